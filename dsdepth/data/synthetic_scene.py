@@ -1,0 +1,249 @@
+"""Procedural driving scenes: *what* is where and how it moves (no rendering here).
+
+A scene is a `SceneSpec` of small numpy arrays (picklable, so DataLoader workers can render
+it). Frames: world = camera frame of frame 0 (OpenCV: x right, y down, z forward); the ground
+is the plane y = CAM_HEIGHT. Every object is a union of boxes in its local frame (origin on the
+ground at its footprint centre, local y down, local z = its length) that *translates* with a
+constant velocity in metres per frame (no rotation, so normals and Lambertian shading are
+constant and brightness constancy holds). Velocity 0 = static.
+
+Traffic that matters for DS-Depth: parked cars (static), oncoming cars, crossing pedestrians
+and cars, walkers on the pavement, and (with prob. 0.85) a car ahead in the camera's lane
+moving *with* the camera at exactly its forward speed - a static cost volume puts it at infinity.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import List
+
+import numpy as np
+
+CAM_HEIGHT = 1.65  # metres, KITTI's camera height
+# texture kinds (index into the shader table of synthetic_render.py)
+ROAD, GROUND, PAVEMENT, FACADE, POLE, CAR, PED = range(7)
+KIND_NAMES = ("road", "ground", "pavement", "facade", "pole", "car", "pedestrian")
+
+
+def default_intrinsics(width: int, height: int) -> np.ndarray:
+    """3x3 K: KITTI's horizontal field of view (fx = 0.58 W, as Monodepth2), square pixels,
+    principal point (W/2, H/2) in this project's pixel convention (pixel centres at integers)."""
+    f = 0.58 * width
+    return np.array([[f, 0, 0.5 * width], [0, f, 0.5 * height], [0, 0, 1]], dtype=np.float64)
+
+
+def rot_y(a: float) -> np.ndarray:
+    """Rotation about the (down-pointing) y axis; positive a turns z (forward) towards +x (right)."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+@dataclass
+class SceneSpec:
+    width: int
+    height: int
+    num_frames: int
+    K: np.ndarray                     # 3x3 float64
+    cam: np.ndarray                   # (speed, lat_amp, lat_period, lat_phase, yaw_amp, yaw_period, yaw_phase)
+    kind: np.ndarray                  # (n,) int   texture kind per object
+    color: np.ndarray                 # (n, 3)     main albedo
+    color2: np.ndarray                # (n, 3)     secondary albedo
+    params: np.ndarray                # (n, 4)     per-kind texture parameters
+    tex_seed: np.ndarray              # (n,) int   noise seed
+    p0: np.ndarray                    # (n, 3)     local origin in world at frame 0
+    vel: np.ndarray                   # (n, 3)     metres per frame, world
+    yaw: np.ndarray                   # (n,)       constant orientation
+    box_obj: np.ndarray               # (m,) int   owning object of each box
+    box_center: np.ndarray            # (m, 3)     local
+    box_half: np.ndarray              # (m, 3)     local half extents
+
+    @property
+    def num_objects(self) -> int:
+        return len(self.kind)
+
+    def cam_to_world(self, t: float) -> np.ndarray:
+        """4x4 float64 camera-to-world pose of frame t (any real t, also t < 0)."""
+        speed, la, lp, lph, ya, yp, yph = self.cam
+        T = np.eye(4)
+        T[:3, :3] = rot_y(ya * np.sin(2 * np.pi * t / yp + yph))
+        T[:3, 3] = (la * np.sin(2 * np.pi * t / lp + lph), 0.0, speed * t)
+        return T
+
+    def object_positions(self, t: float) -> np.ndarray:
+        """(n, 3) world position of every object's local origin at frame t."""
+        return self.p0 + self.vel * t
+
+    def object_rotations(self) -> np.ndarray:
+        """(n, 3, 3) local-to-world rotations (constant over time)."""
+        return np.stack([rot_y(a) for a in self.yaw]) if len(self.yaw) else np.zeros((0, 3, 3))
+
+    @property
+    def moving(self) -> np.ndarray:
+        """(n,) bool: objects with a non-zero velocity (the dynamic mask)."""
+        return np.abs(self.vel).sum(1) > 0
+
+
+@dataclass
+class _Builder:
+    rng: np.random.Generator
+    objs: List[dict] = field(default_factory=list)
+    boxes: List[tuple] = field(default_factory=list)
+
+    def add(self, kind, pos, boxes, color, color2=(0, 0, 0), params=(0, 0, 0, 0), vel=(0, 0, 0), yaw=0.0):
+        """boxes: [(center_local, half_local)], local y down (a box standing on the ground has
+        center y = -half_y)."""
+        i = len(self.objs)
+        self.objs.append(dict(kind=kind, pos=pos, color=color, color2=color2, params=params,
+                              vel=vel, yaw=yaw, seed=int(self.rng.integers(1 << 30))))
+        for c, h in boxes:
+            self.boxes.append((i, c, h))
+        return i
+
+    def spec(self, width, height, num_frames, K, cam) -> SceneSpec:
+        o = self.objs
+        arr = lambda k, dt=np.float64: np.array([d[k] for d in o], dtype=dt)
+        return SceneSpec(
+            width=width, height=height, num_frames=num_frames, K=K, cam=np.asarray(cam, np.float64),
+            kind=arr("kind", np.int64), color=arr("color"), color2=arr("color2"), params=arr("params"),
+            tex_seed=arr("seed", np.int64), p0=arr("pos"), vel=arr("vel"), yaw=arr("yaw"),
+            box_obj=np.array([b[0] for b in self.boxes], np.int64),
+            box_center=np.array([b[1] for b in self.boxes], np.float64),
+            box_half=np.array([b[2] for b in self.boxes], np.float64))
+
+
+def _stand(w, h, l, y0=0.0):
+    """One box of width w (x), height h (y, upwards), length l (z) standing at height y0."""
+    return ((0.0, -(y0 + h / 2), 0.0), (w / 2, h / 2, l / 2))
+
+
+def _car_boxes(rng):
+    L, Wd = rng.uniform(3.8, 4.8), rng.uniform(1.65, 1.9)
+    hb, hc = rng.uniform(0.85, 1.05), rng.uniform(0.45, 0.6)
+    lc = L * rng.uniform(0.45, 0.6)
+    cab = ((0.0, -(hb + hc / 2), rng.uniform(-0.1, 0.2) * L), (Wd * 0.43, hc / 2, lc / 2))
+    return [_stand(Wd, hb, L), cab], (L, Wd, hb, hc)
+
+
+def _car_colors(rng):
+    palette = np.array([[0.75, 0.1, 0.1], [0.1, 0.2, 0.6], [0.85, 0.85, 0.85], [0.15, 0.15, 0.15],
+                        [0.6, 0.6, 0.62], [0.1, 0.45, 0.2], [0.9, 0.7, 0.1], [0.4, 0.25, 0.15]])
+    c = palette[rng.integers(len(palette))] * rng.uniform(0.85, 1.1) + rng.uniform(-0.05, 0.05, 3)
+    return np.clip(c, 0.03, 0.97), np.clip(rng.uniform(0.05, 0.2, 3), 0, 1)
+
+
+def make_scene(seed: int, width: int = 256, height: int = 96, num_frames: int = 20) -> SceneSpec:
+    """A deterministic scene for a sequence of `num_frames` frames (frame ids 0..num_frames-1)."""
+    if width < 8 or height < 8:
+        raise ValueError(f"image size must be at least 8x8, got {width}x{height}")
+    if num_frames < 1:
+        raise ValueError(f"num_frames must be >= 1, got {num_frames}")
+    rng = np.random.default_rng(seed)
+    speed = rng.uniform(0.5, 1.5)
+    cam = (speed, rng.uniform(0.0, 0.3), rng.uniform(25, 60), rng.uniform(0, 2 * np.pi),
+           np.deg2rad(rng.uniform(0.0, 1.5)), rng.uniform(15, 40), rng.uniform(0, 2 * np.pi))
+    z_cam = lambda t: speed * t
+    z_lo, z_hi = -40.0, z_cam(num_frames) + 160.0
+    zc, zl = (z_lo + z_hi) / 2, (z_hi - z_lo) / 2
+
+    b = _Builder(rng)
+    G = CAM_HEIGHT
+    lane = rng.uniform(3.2, 3.8)
+    park_r, park_l = (rng.uniform(2.0, 2.4) if rng.random() < 0.7 else 0.0 for _ in range(2))
+    x_r, x_l = lane / 2 + park_r, -1.5 * lane - park_l           # road edges
+    grey = rng.uniform(0.22, 0.34)
+    # road: a thin slab whose top face is the ground plane; params = lane geometry for markings
+    b.add(ROAD, (0, G, zc), [((0.5 * (x_l + x_r), 0.05, 0.0), (0.5 * (x_r - x_l), 0.05, zl))],
+          color=(grey, grey, grey * 1.04), params=(lane / 2, -lane / 2, -1.5 * lane, rng.uniform(4, 8)))
+
+    sides = []
+    for side, x_edge in ((1, x_r), (-1, x_l)):
+        pw, ph = rng.uniform(1.8, 4.0), rng.uniform(0.12, 0.18)
+        xin, xout = x_edge, x_edge + side * pw
+        c = rng.uniform(0.5, 0.68)
+        b.add(PAVEMENT, (0.5 * (xin + xout), G, zc), [_stand(pw, ph, 2 * zl)],
+              color=(c, c * 0.98, c * 0.95), params=(rng.uniform(0.4, 0.8), ph, 0, 0))
+        gx0, gx1 = xout, xout + side * 120.0
+        gc = rng.uniform(0.25, 0.4)
+        b.add(GROUND, (0.5 * (gx0 + gx1), G, zc), [((0, 0.05, 0), (60.0, 0.05, zl))],
+              color=(gc * 0.8, gc, gc * 0.6), color2=(gc, gc * 0.9, gc * 0.7))
+        sides.append((side, x_edge, xout, ph))
+        # facades: consecutive buildings at varied set-backs, with occasional gaps
+        z = z_lo
+        while z < z_hi:
+            length = rng.uniform(6, 28)
+            if rng.random() < 0.15:
+                z += rng.uniform(3, 12)
+                continue
+            setback, depth, h = rng.uniform(0, 6), rng.uniform(8, 14), rng.uniform(5, 24)
+            xf = xout + side * (setback + depth / 2)
+            wall = np.clip(rng.uniform(0.25, 0.85, 3) * rng.uniform(0.7, 1.0), 0.05, 0.95)
+            params = (rng.uniform(0.2, 0.3), rng.uniform(0.06, 0.09), rng.uniform(2.5, 4.5), rng.uniform(2.8, 3.4))
+            b.add(FACADE, (xf, G, z + length / 2), [_stand(depth, h, length)], color=wall,
+                  color2=rng.uniform(0.08, 0.3, 3), params=params)
+            z += length
+        # poles at the kerb
+        z = z_lo + rng.uniform(0, 20)
+        while z < z_hi:
+            ph_ = rng.uniform(4, 7)
+            c = rng.uniform(0.3, 0.6)
+            b.add(POLE, (x_edge + side * 0.4, G - ph, z), [_stand(0.16, ph_, 0.16)], color=(c, c, c * 1.05))
+            z += rng.uniform(12, 30)
+        # parked cars on the parking strip
+        park = park_r if side == 1 else park_l
+        if park > 0:
+            z = z_lo + rng.uniform(0, 8)
+            while z < z_hi:
+                boxes, (L, *_rest) = _car_boxes(rng)
+                if rng.random() < 0.7:
+                    c1, c2 = _car_colors(rng)
+                    b.add(CAR, (x_edge - side * park / 2, G, z + L / 2), boxes, c1, c2, params=(*_rest, L))
+                z += L + rng.uniform(1.0, 8.0)
+
+    def mover(kind, pos, boxes, vel, yaw=0.0, dims=(0, 0, 0, 0)):
+        if kind == CAR:
+            c1, c2 = _car_colors(rng)
+        else:
+            c1, c2 = rng.uniform(0.15, 0.9, 3), rng.uniform(0.05, 0.6, 3)
+        b.add(kind, pos, boxes, c1, c2, params=dims, vel=vel, yaw=yaw)
+
+    def ped_boxes():
+        h = rng.uniform(1.5, 1.9)
+        return [_stand(rng.uniform(0.45, 0.6), h, rng.uniform(0.3, 0.4))], (h, rng.uniform(), 0, 0)
+
+    # 1. a car ahead in the camera lane at exactly the camera's forward speed
+    d_lead = None
+    if rng.random() < 0.85:
+        d_lead = rng.uniform(9, 25)
+        boxes, dims = _car_boxes(rng)
+        mover(CAR, (rng.uniform(-0.2, 0.2), G, d_lead + dims[0] / 2), boxes, (0, 0, speed), dims=(*dims[1:], dims[0]))
+    # 2. oncoming cars in the left lane, passing the camera at a random time
+    for _ in range(rng.integers(1, 4)):
+        v, tp = rng.uniform(0.4, 1.3), rng.uniform(0, num_frames + 15)
+        boxes, dims = _car_boxes(rng)
+        mover(CAR, (-lane + rng.uniform(-0.2, 0.2), G, z_cam(tp) + v * tp), boxes, (0, 0, -v), dims=(*dims[1:], dims[0]))
+    # 3. crossers: at time tc at x = 0, distance d ahead; far enough ahead that they have left
+    #    the camera's path (|x| > 3 m) before the camera gets there - no camera inside a box
+    n_ped = rng.integers(1, 4)
+    for k in range(n_ped + (rng.random() < 0.4)):
+        is_car = k >= n_ped
+        vx = rng.uniform(0.4, 1.0) if is_car else rng.uniform(0.08, 0.2)
+        vx *= rng.choice([-1, 1])
+        d = max(8.0, 3.5 * speed / abs(vx)) + rng.uniform(0, 15)
+        if d_lead is not None and abs(d - d_lead) < 7:
+            d = d_lead + 7 + rng.uniform(0, 8)
+        tc = rng.uniform(-3, num_frames * 0.8)
+        pos = (-vx * tc, G, z_cam(tc) + d)
+        if is_car:
+            boxes, dims = _car_boxes(rng)
+            mover(CAR, pos, boxes, (vx, 0, 0), yaw=np.pi / 2, dims=(*dims[1:], dims[0]))
+        else:
+            boxes, dims = ped_boxes()
+            mover(PED, pos, boxes, (vx, 0, 0), dims=dims)
+    # 4. walkers along the pavements
+    for _ in range(rng.integers(0, 5)):
+        side, x_edge, xout, ph = sides[rng.integers(2)]
+        vz = rng.uniform(0.08, 0.16) * rng.choice([-1, 1])
+        boxes, dims = ped_boxes()
+        mover(PED, (0.5 * (x_edge + xout), G - ph, z_cam(rng.uniform(0, num_frames)) + rng.uniform(5, 40)),
+              boxes, (0, 0, vz), dims=dims)
+
+    return b.spec(width, height, num_frames, default_intrinsics(width, height), cam)
