@@ -1,0 +1,160 @@
+"""Evaluation protocols: eigen, eigen_benchmark, cityscapes, synthetic (Monodepth2/ManyDepth rules).
+
+Per image, in this order (Monodepth2's `evaluate_depth.py`):
+  1. cityscapes: the gt loses its bottom 25 % (bonnet);
+  2. the prediction is resized to the gt size *as a disparity* (bilinear on 1/depth, as Monodepth2
+     resizes its disparities) and inverted back;
+  3. cityscapes: gt and prediction cut to ManyDepth's window (`metrics.cityscapes_crop`);
+  4. valid pixels: eigen: min < gt < max inside the Garg/Eigen crop; eigen_benchmark: gt > 0
+     (Monodepth2 applies no crop there); cityscapes and synthetic: min < gt < max;
+     AND the optional per-image mask (dynamic-only evaluation);
+  5. median scaling: pred *= median(gt) / median(pred) over those pixels (optional);
+  6. prediction capped to [min_depth, max_depth]; 7. the 7 metrics; averaged over images.
+Images whose selection is empty (e.g. no dynamic pixel) are skipped and counted.
+
+The model loop (`run_evaluation`) takes `predict(batch) -> B x 1 x H x W depth` so any model or
+checkpoint can be plugged in by the caller (the CLI).
+"""
+from __future__ import annotations
+
+from typing import Callable, Dict, Optional, Sequence
+
+import numpy as np
+import torch
+
+from . import metrics as M
+
+PROTOCOLS = ("eigen", "eigen_benchmark", "cityscapes", "synthetic")
+MIN_DEPTH, MAX_DEPTH = 1e-3, 80.0
+
+
+def resize_depth_as_disparity(pred: np.ndarray, h: int, w: int) -> np.ndarray:
+    """h x w depth from an H' x W' depth map by bilinear resizing of its inverse (cv2, as Monodepth2)."""
+    import cv2
+
+    pred = np.asarray(pred, dtype=np.float32)
+    if pred.shape == (h, w):
+        return pred
+    disp = 1.0 / np.maximum(pred, 1e-12)
+    return 1.0 / np.maximum(cv2.resize(disp, (w, h), interpolation=cv2.INTER_LINEAR), 1e-12)
+
+
+def _as_map(x, what: str, i: int) -> np.ndarray:
+    if isinstance(x, torch.Tensor):
+        x = x.detach().cpu().numpy()
+    x = np.asarray(x, dtype=np.float32).squeeze()
+    if x.ndim != 2:
+        raise ValueError(f"{what} {i}: expected an H x W map (or 1 x H x W), got shape {np.shape(x)}")
+    return x
+
+
+def select_pixels(gt: np.ndarray, pred: np.ndarray, protocol: str, mask: Optional[np.ndarray] = None,
+                  min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH):
+    """Steps 1-4 for one image: (gt values, pred values) 1-D at the valid pixels."""
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {protocol!r}; choose one of {', '.join(PROTOCOLS)}")
+    if mask is not None:
+        mask = _as_map(mask, "mask", 0) > 0.5
+        if mask.shape != gt.shape:
+            raise ValueError(f"mask shape {mask.shape} differs from the ground truth's {gt.shape}")
+    if protocol == "cityscapes":
+        keep = M.cityscapes_keep_height(gt.shape[0])
+        gt = gt[:keep]
+        mask = None if mask is None else mask[:keep]
+    h, w = gt.shape
+    pred = resize_depth_as_disparity(pred, h, w)
+    if protocol == "cityscapes":
+        gt, pred = M.cityscapes_crop(gt, True), M.cityscapes_crop(pred, True)
+        mask = None if mask is None else M.cityscapes_crop(mask, True)
+    if protocol == "eigen_benchmark":
+        valid = gt > 0
+    else:
+        valid = (gt > min_depth) & (gt < max_depth)
+    if protocol == "eigen":
+        valid &= M.eigen_crop_mask(h, w)
+    if mask is not None:
+        valid &= mask
+    return gt[valid], pred[valid]
+
+
+def evaluate_depths(gt_list: Sequence, pred_list: Sequence, protocol: str = "eigen",
+                    median_scaling: bool = True, masks: Optional[Sequence] = None,
+                    min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH,
+                    return_per_image: bool = False) -> Dict:
+    """Mean metrics over images under a protocol (see the module docstring).
+
+    gt_list: H x W metric maps (0 = invalid; any indexable sequence, e.g. a lazy loader).
+    pred_list: predicted depth maps (h x w or 1 x h x w, any resolution, arrays or tensors).
+    masks: None or one H x W bool/0-1 map per image (at the gt size) restricting the pixels.
+    Returns the 7 metrics plus n_images, n_skipped and, with median scaling, ratio_median and
+    ratio_std (std of ratios / their median, Monodepth2's scale-consistency number);
+    `per_image` (list of dicts, None for skipped) if asked.
+    """
+    if len(gt_list) != len(pred_list):
+        raise ValueError(f"{len(gt_list)} ground-truth maps but {len(pred_list)} predictions")
+    if masks is not None and len(masks) != len(gt_list):
+        raise ValueError(f"{len(masks)} masks for {len(gt_list)} images")
+    per_image, ratios = [], []
+    for i in range(len(gt_list)):
+        gt = _as_map(gt_list[i], "ground truth", i)
+        pred = _as_map(pred_list[i], "prediction", i)
+        g, p = select_pixels(gt, pred, protocol, None if masks is None else masks[i], min_depth, max_depth)
+        if g.size == 0:
+            per_image.append(None)
+            continue
+        if median_scaling:
+            p, r = M.median_scale(g, p)
+            ratios.append(r)
+        p = M.cap_depth(p, min_depth, max_depth)
+        per_image.append(M.compute_depth_metrics(g, p))
+    done = [m for m in per_image if m is not None]
+    if not done:
+        raise ValueError("no image had valid pixels to evaluate")
+    out: Dict = M.mean_metrics(done)
+    out["n_images"] = len(done)
+    out["n_skipped"] = len(per_image) - len(done)
+    if ratios:
+        med = float(np.median(ratios))
+        out["ratio_median"] = med
+        out["ratio_std"] = float(np.std(np.asarray(ratios) / med))
+    if return_per_image:
+        out["per_image"] = per_image
+    return out
+
+
+def run_evaluation(dataset, predict: Callable[[Dict], torch.Tensor], gt_list: Sequence,
+                   protocol: str = "eigen", batch_size: int = 1, num_workers: int = 0,
+                   masks: Optional[Sequence] = None, **kwargs) -> Dict:
+    """Runs `predict(batch) -> B x 1 x H x W depth` over `dataset` (in order) and evaluates.
+
+    Predictions are matched to `gt_list` by the batch's `index` (a loader that skipped an
+    unreadable sample returns a neighbour's index, which is then evaluated once, not twice);
+    images never predicted are reported in `n_missing`. kwargs go to `evaluate_depths`.
+    """
+    if len(gt_list) != len(dataset):
+        raise ValueError(f"{len(gt_list)} ground-truth maps for a data set of {len(dataset)} samples")
+    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=num_workers)
+    preds: Dict[int, np.ndarray] = {}
+    with torch.no_grad():
+        for batch in loader:
+            depth = predict(batch)
+            if depth.dim() != 4 or depth.shape[1] != 1:
+                raise ValueError(f"predict must return B x 1 x H x W depth, got {tuple(depth.shape)}")
+            for j, idx in enumerate(batch["index"].tolist()):
+                preds[int(idx)] = depth[j, 0].detach().cpu().numpy()
+    order = sorted(preds)
+    out = evaluate_depths([gt_list[i] for i in order], [preds[i] for i in order], protocol,
+                          masks=None if masks is None else [masks[i] for i in order], **kwargs)
+    out["n_missing"] = len(gt_list) - len(order)
+    return out
+
+
+def format_table(rows: Dict[str, Dict[str, float]], extra_header: Sequence[str] = ()) -> str:
+    """Markdown table in the paper's format: `| Method | AbsRel | SqRel | RMSE | RMSElog | δ<1.25 |
+    δ<1.25² | δ<1.25³ |`, one row per name, 3 decimals. extra_header: columns between the name
+    and the metrics (their values come from each row's "extra" list, e.g. ["640 x 192"])."""
+    head = ["Method", *extra_header, *M.PAPER_HEADERS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, m in rows.items():
+        lines.append(M.format_metrics_row(m, name, [str(x) for x in m.get("extra", [])]))
+    return "\n".join(lines)
