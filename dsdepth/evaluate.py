@@ -149,6 +149,45 @@ def run_evaluation(dataset, predict: Callable[[Dict], torch.Tensor], gt_list: Se
     return out
 
 
+def load_ground_truth(protocol: str, splits_dir, gt_path=None) -> Sequence:
+    """The ground-truth maps of a real protocol, in split order.
+
+    eigen / eigen_benchmark: `gt_path` or `<splits_dir>/<protocol>/gt_depths.npz` (Monodepth2's place;
+    write it with `dsdepth.data.kitti.export_gt_depths_kitti`). cityscapes: `gt_path` or
+    `<splits_dir>/cityscapes/gt_depths/` (ManyDepth's `<i:03d>_depth.npy` files, read lazily).
+    """
+    from pathlib import Path
+
+    if protocol in ("eigen", "eigen_benchmark"):
+        from .data.kitti import load_gt_depths
+
+        p = Path(gt_path) if gt_path else Path(splits_dir) / protocol / "gt_depths.npz"
+        if not p.is_file():
+            raise FileNotFoundError(f"ground truth not found: {p} (write it with export_gt_depths_kitti)")
+        return load_gt_depths(p)
+    if protocol == "cityscapes":
+        from .data.cityscapes import CityscapesGtDepths
+
+        return CityscapesGtDepths(Path(gt_path) if gt_path else Path(splits_dir) / "cityscapes" / "gt_depths")
+    raise ValueError(f"no stored ground truth for protocol {protocol!r} (synthetic samples carry gt_depth)")
+
+
+def eval_dataset(protocol: str, data_path, splits_dir, height: Optional[int] = None, width: Optional[int] = None):
+    """The test data set of a real protocol: KITTI `<splits_dir>/<eigen|eigen_benchmark>/test_files.txt`
+    at 640 x 192 by default, Cityscapes `<splits_dir>/cityscapes/test_files.txt` (raw images) at 416 x 128."""
+    from .data.splits import split_path
+
+    if protocol in ("eigen", "eigen_benchmark"):
+        from .data.kitti import KittiRawDataset
+
+        return KittiRawDataset(data_path, split_path(splits_dir, protocol, "test"), height or 192, width or 640)
+    if protocol == "cityscapes":
+        from .data.cityscapes import CityscapesEvalDataset
+
+        return CityscapesEvalDataset(data_path, split_path(splits_dir, "cityscapes", "test"), height or 128, width or 416)
+    raise ValueError(f"unknown real protocol {protocol!r}; choose eigen, eigen_benchmark or cityscapes")
+
+
 def format_table(rows: Dict[str, Dict[str, float]], extra_header: Sequence[str] = ()) -> str:
     """Markdown table in the paper's format: `| Method | AbsRel | SqRel | RMSE | RMSElog | δ<1.25 |
     δ<1.25² | δ<1.25³ |`, one row per name, 3 decimals. extra_header: columns between the name

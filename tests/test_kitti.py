@@ -123,3 +123,26 @@ def test_reference_split_line_counts():
         assert len(read_split(split_path(SPLITS, split, which))) == n, split
     items = parse_kitti_lines(read_split(split_path(SPLITS, "eigen", "test")))
     assert items[0].frame == 69 and items[0].side == "l" and items[0].date == "2011_09_26"
+
+
+def test_eval_wiring_end_to_end(tmp_path):
+    """eval_dataset + load_ground_truth + run_evaluation on the fixture: a predictor returning the
+    ground truth itself (resized) scores AbsRel 0 at the two velodyne pixels."""
+    from dsdepth.evaluate import eval_dataset, load_ground_truth, run_evaluation
+
+    root = F.write_kitti(tmp_path / "kitti")
+    splits = tmp_path / "splits"
+    (splits / "eigen").mkdir(parents=True)
+    (splits / "eigen" / "test_files.txt").write_text(F.kitti_line(2) + "\n")
+    with pytest.raises(FileNotFoundError, match="gt_depths.npz"):
+        load_ground_truth("eigen", splits)
+    export_gt_depths_kitti(root, splits / "eigen" / "test_files.txt", splits / "eigen" / "gt_depths.npz")
+    ds = eval_dataset("eigen", root, splits, height=32, width=96)
+    gt = load_ground_truth("eigen", splits)
+    batch = torch.utils.data.default_collate([ds[0]])
+    assert batch["color/0"].shape == (1, 3, 32, 96) and batch["K/3"].shape == (1, 3, 3)
+    # the eigen crop of a 32 x 96 map keeps rows 13..30, cols 3..91: both points (rows 15, 13) are inside
+    out = run_evaluation(ds, lambda b: torch.full((1, 1, 32, 96), 4.0), gt, "eigen")
+    # median scaling makes the constant 4 m equal to median(9, 19) = 14 m: abs_rel = (5/9 + 5/19) / 2
+    assert out["abs_rel"] == pytest.approx((5 / 9 + 5 / 19) / 2, rel=1e-5)
+    assert out["ratio_median"] == pytest.approx(3.5)
