@@ -1,0 +1,318 @@
+"""The embedded synthetic driving data set: rendered on the fly (with a disk cache) or read from
+a folder written by `dsviz synth` / `write_sequences`.
+
+Per frame (see `synthetic_render`): rgb uint8, depth float32 metres z-depth (0 = sky = invalid),
+obj_id uint16 (0 = sky), flow float32 H x W x 2 pixels to the previous frame, occlusion bool.
+Frame 0 of a sequence has no previous frame: flow 0, occlusion everywhere. Samples use target
+frames 1 .. M-2 (they need t-1 and t+1).
+
+Folder layout (KITTI-odometry-like, `README` in the folder repeats it):
+    DIR/<seq>/image/%06d.png         RGB
+    DIR/<seq>/depth/%06d.npy         float32 metres H x W, 0 = sky (invalid)
+    DIR/<seq>/dynamic_mask/%06d.png  0/255 moving-object pixels
+    DIR/<seq>/object_id/%06d.png     uint16 object id, 0 = sky
+    DIR/<seq>/flow/%06d.npy          float32 H x W x 2 pixels, this frame -> previous frame
+    DIR/<seq>/occlusion/%06d.png     0/255 pixels of this frame not visible in the previous one
+    DIR/<seq>/poses.txt              camera-to-world 3x4 row-major per line (KITTI odometry)
+    DIR/<seq>/K.txt                  3x3 intrinsics in pixels (pixel centres at integers)
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import random
+import tempfile
+from collections import OrderedDict
+from pathlib import Path
+from typing import Dict, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import torch
+
+from . import NUM_SCALES
+from . import synthetic_render as R
+from . import synthetic_scene as S
+from .transforms import ColorAug, intrinsics_pyramid, to_tensor_rgb
+
+VERSION = "synthetic-v1"  # bump when the renderer changes: it keys the cache
+SPLITS = {"train": 0, "val": 1, "test": 2}
+README = __doc__[__doc__.index("Folder layout"):]
+
+
+def parse_size(size: Union[str, Sequence[int]]) -> Tuple[int, int]:
+    """'WxH' or (W, H) -> (W, H); ValueError naming the problem otherwise."""
+    try:
+        if isinstance(size, str):
+            w, h = (int(v) for v in size.lower().split("x"))
+        else:
+            w, h = (int(v) for v in size)
+    except (ValueError, TypeError):
+        raise ValueError(f"size must be WxH (e.g. 256x96), got {size!r}") from None
+    if w < 16 or h < 16 or w % 8 or h % 8:
+        raise ValueError(f"size must be at least 16x16 and a multiple of 8 in each side (for the "
+                         f"{NUM_SCALES}-scale pyramid), got {w}x{h}")
+    return w, h
+
+
+def sequence_seed(seed: int, split: str, index: int) -> int:
+    """Independent seed of sequence `index` of `split` (train/val/test never share a scene)."""
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
+    return int(np.random.SeedSequence([int(seed), SPLITS[split], int(index)]).generate_state(1)[0])
+
+
+def relative_pose(T_cur: np.ndarray, T_src: np.ndarray) -> np.ndarray:
+    """camera-to-world poses -> T_cur_to_src (X_src = T @ X_cur), 4x4 float64."""
+    return np.linalg.inv(T_src) @ T_cur
+
+
+def _atomic_save_npz(path: Path, **arrays):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+class SequenceRenderer:
+    """Frames of one procedural sequence with their ground truth; small in-memory LRU plus an
+    optional disk cache. Picklable (the open3d scene is built inside each render call)."""
+
+    def __init__(self, seed: int, size=(256, 96), num_frames: int = 20, cache_dir: Optional[Path] = None,
+                 lru: int = 8):
+        self.seed, self.size, self.num_frames = int(seed), tuple(size), int(num_frames)
+        self.spec = S.make_scene(self.seed, self.size[0], self.size[1], self.num_frames)
+        key = json.dumps([VERSION, self.seed, list(self.size), self.num_frames])
+        self.cache_dir = Path(cache_dir) / hashlib.sha1(key.encode()).hexdigest()[:16] if cache_dir else None
+        self._lru: "OrderedDict[int, dict]" = OrderedDict()
+        self._lru_size = lru
+
+    def __getstate__(self):
+        d = dict(self.__dict__)
+        d["_lru"] = OrderedDict()
+        return d
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.spec.K
+
+    def pose(self, t: int) -> np.ndarray:
+        """4x4 camera-to-world of frame t."""
+        return self.spec.cam_to_world(t)
+
+    def _remember(self, t, fr):
+        self._lru[t] = fr
+        self._lru.move_to_end(t)
+        while len(self._lru) > self._lru_size:
+            self._lru.popitem(last=False)
+        return fr
+
+    def _cached(self, t):
+        if t in self._lru:
+            self._lru.move_to_end(t)
+            return self._lru[t]
+        if self.cache_dir is not None:
+            path = self.cache_dir / f"{t:06d}.npz"
+            if path.exists():
+                try:
+                    with np.load(path) as z:
+                        return self._remember(t, {k: z[k] for k in z.files})
+                except (OSError, ValueError, KeyError):
+                    pass  # a damaged cache file is simply rendered again
+        return None
+
+    def frame(self, t: int) -> Dict[str, np.ndarray]:
+        """rgb, depth, obj_id, flow (t -> t-1), occlusion of frame t (numpy, see module doc)."""
+        if not 0 <= t < self.num_frames:
+            raise IndexError(f"frame {t} outside 0..{self.num_frames - 1}")
+        fr = self._cached(t)
+        if fr is not None:
+            return fr
+        fr = R.render_frame(self.spec, t)
+        if t == 0:
+            H, W = fr["depth"].shape
+            flow, occ = np.zeros((H, W, 2), np.float32), np.ones((H, W), bool)
+        else:
+            prev = self._cached(t - 1) or R.render_frame(self.spec, t - 1)
+            flow, occ = R.flow_to_previous(self.spec, t, fr, prev)
+        fr.update(flow=flow, occlusion=occ)
+        if self.cache_dir is not None:
+            _atomic_save_npz(self.cache_dir / f"{t:06d}.npz", **fr)
+        return self._remember(t, fr)
+
+    def dynamic_mask(self, obj_id: np.ndarray) -> np.ndarray:
+        moving = np.concatenate([[False], self.spec.moving])
+        return moving[obj_id]
+
+
+class _FolderSequence:
+    """One sequence folder written by `write_sequences` (same interface as SequenceRenderer)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.K = np.loadtxt(path / "K.txt").reshape(3, 3)
+        poses = np.loadtxt(path / "poses.txt", ndmin=2)
+        self._poses = [np.vstack([p.reshape(3, 4), [0, 0, 0, 1]]) for p in poses]
+        self.num_frames = len(sorted((path / "image").glob("*.png")))
+        if self.num_frames != len(self._poses):
+            raise ValueError(f"{path}: {self.num_frames} images but {len(self._poses)} poses")
+
+    def pose(self, t):
+        return self._poses[t]
+
+    def frame(self, t):
+        import cv2
+
+        n = f"{t:06d}"
+        rgb = cv2.imread(str(self.path / "image" / f"{n}.png"), cv2.IMREAD_COLOR)
+        if rgb is None:
+            raise FileNotFoundError(f"cannot read {self.path / 'image' / (n + '.png')}")
+        read = lambda d: cv2.imread(str(self.path / d / f"{n}.png"), cv2.IMREAD_UNCHANGED)
+        return dict(rgb=cv2.cvtColor(rgb, cv2.COLOR_BGR2RGB), depth=np.load(self.path / "depth" / f"{n}.npy"),
+                    obj_id=read("object_id"), flow=np.load(self.path / "flow" / f"{n}.npy"),
+                    occlusion=read("occlusion") > 127, dynamic=read("dynamic_mask") > 127)
+
+
+def default_cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "dsviz" / "synthetic"
+
+
+class SyntheticDataset(torch.utils.data.Dataset):
+    """Samples of the embedded synthetic driving data (keys: `dsdepth/data/__init__.py`).
+
+    root: a folder written by `dsviz synth` (then split/num_sequences/seed/size are ignored);
+      None renders on the fly. split: train | val | test (disjoint seeds). size: (W, H) or 'WxH'.
+    cache_dir: None = `default_cache_dir()`, False = no disk cache, else a folder.
+    Each sequence of `frames_per_sequence` frames gives frames_per_sequence - 2 samples.
+    """
+
+    def __init__(self, root=None, split: str = "train", num_sequences: int = 8, frames_per_sequence: int = 20,
+                 size=(256, 96), seed: int = 0, augment: bool = False, cache_dir=None):
+        self.augment = augment
+        if root is not None:
+            root = Path(root)
+            if not root.is_dir():
+                raise FileNotFoundError(f"synthetic data folder {root} does not exist")
+            dirs = sorted(p for p in root.iterdir() if (p / "poses.txt").exists())
+            if not dirs:
+                raise FileNotFoundError(f"{root} holds no sequence folders (<seq>/poses.txt)")
+            self.sequences = [_FolderSequence(p) for p in dirs]
+        else:
+            if frames_per_sequence < 3:
+                raise ValueError(f"frames_per_sequence must be >= 3, got {frames_per_sequence}")
+            if num_sequences < 1:
+                raise ValueError(f"num_sequences must be >= 1, got {num_sequences}")
+            size = parse_size(size)
+            cache = None if cache_dir is False else Path(cache_dir) if cache_dir else default_cache_dir()
+            self.sequences = [SequenceRenderer(sequence_seed(seed, split, i), size, frames_per_sequence, cache)
+                              for i in range(num_sequences)]
+        self.index = [(s, t) for s, seq in enumerate(self.sequences) for t in range(1, seq.num_frames - 1)]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> Dict[str, torch.Tensor]:
+        if not 0 <= i < len(self):
+            raise IndexError(f"sample {i} outside 0..{len(self) - 1}")
+        s, t = self.index[i]
+        seq = self.sequences[s]
+        cur = seq.frame(t)
+        out = {f"color/{k}": to_tensor_rgb(seq.frame(t + k)["rgb"] if k else cur["rgb"]) for k in (-1, 0, 1)}
+        aug = ColorAug() if self.augment else None
+        frames = [out[f"color/{k}"] for k in (-1, 0, 1)]
+        for k, f in zip((-1, 0, 1), aug(frames) if aug else [f.clone() for f in frames]):
+            out[f"color_aug/{k}"] = f
+        out.update(intrinsics_pyramid(seq.K))
+        dyn = cur["dynamic"] if "dynamic" in cur else seq.dynamic_mask(cur["obj_id"])
+        out["gt_depth"] = torch.from_numpy(np.ascontiguousarray(cur["depth"], np.float32))[None]
+        out["gt_dynamic_mask"] = torch.from_numpy(dyn.astype(np.float32))[None]
+        out["gt_flow"] = torch.from_numpy(np.ascontiguousarray(cur["flow"], np.float32)).permute(2, 0, 1).contiguous()
+        out["gt_occlusion"] = torch.from_numpy(cur["occlusion"].astype(np.float32))[None]
+        for k in (-1, 1):
+            T = relative_pose(seq.pose(t), seq.pose(t + k))
+            out[f"gt_pose/{k}"] = torch.from_numpy(T.astype(np.float32))
+        out["index"] = i
+        return out
+
+
+def _write_png(path: Path, img: np.ndarray):
+    import cv2
+
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+    if not cv2.imwrite(str(path), img):
+        raise ValueError(f"cannot write {path}")
+
+
+def _check_out_dir(out_dir) -> Path:
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output path {out} exists and is not a folder")
+    if not out.parent.is_dir():
+        raise ValueError(f"parent folder of {out} does not exist")
+    try:
+        out.mkdir(exist_ok=True)
+        probe = out / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise ValueError(f"output folder {out} is not writable ({e.strerror})") from None
+    return out
+
+
+def write_sequences(out_dir, sequences: int = 2, frames: int = 20, size=(256, 96), seed: int = 0,
+                    split: str = "train", log=print) -> Path:
+    """Renders `sequences` sequences of `frames` frames into the folder layout of the module doc;
+    the same scenes as `SyntheticDataset(split=split, seed=seed, size=size, ...)`."""
+    size = parse_size(size)
+    if sequences < 1 or frames < 1:
+        raise ValueError(f"need at least 1 sequence and 1 frame, got {sequences} and {frames}")
+    out = _check_out_dir(out_dir)
+    (out / "README").write_text("Synthetic driving data written by `dsviz synth` "
+                                f"(size {size[0]}x{size[1]}, seed {seed}, split {split}).\n\n" + README)
+    for i in range(sequences):
+        seq = SequenceRenderer(sequence_seed(seed, split, i), size, frames, cache_dir=None)
+        d = out / f"{i:02d}"
+        for sub in ("image", "depth", "dynamic_mask", "object_id", "flow", "occlusion"):
+            (d / sub).mkdir(parents=True, exist_ok=True)
+        poses = []
+        for t in range(frames):
+            fr = seq.frame(t)
+            n = f"{t:06d}"
+            _write_png(d / "image" / f"{n}.png", fr["rgb"])
+            np.save(d / "depth" / f"{n}.npy", fr["depth"].astype(np.float32))
+            _write_png(d / "dynamic_mask" / f"{n}.png", seq.dynamic_mask(fr["obj_id"]).astype(np.uint8) * 255)
+            _write_png(d / "object_id" / f"{n}.png", fr["obj_id"].astype(np.uint16))
+            np.save(d / "flow" / f"{n}.npy", fr["flow"].astype(np.float32))
+            _write_png(d / "occlusion" / f"{n}.png", fr["occlusion"].astype(np.uint8) * 255)
+            poses.append(seq.pose(t)[:3].reshape(-1))
+        np.savetxt(d / "poses.txt", np.array(poses), fmt="%.9e")
+        np.savetxt(d / "K.txt", seq.K, fmt="%.9f")
+        if log:
+            log(f"wrote {d}: {frames} frames {size[0]}x{size[1]} (image, depth, dynamic_mask, object_id, "
+                f"flow, occlusion, poses.txt, K.txt)")
+    return out
+
+
+def write_example_pair(out_dir, seed: int = 0, size=(640, 192), frame: int = 5) -> Dict[str, Path]:
+    """Exports one (previous, current) pair of test-split sequence 0 for demos:
+    prev.png, cur.png, K.txt (3x3), pose.txt (4x4 T_cur_to_src), depth.npy (GT of cur, metres)."""
+    size = parse_size(size)
+    out = _check_out_dir(out_dir)
+    seq = SequenceRenderer(sequence_seed(seed, "test", 0), size, frame + 1, cache_dir=None)
+    paths = {k: out / n for k, n in (("prev", "prev.png"), ("cur", "cur.png"), ("K", "K.txt"),
+                                     ("pose", "pose.txt"), ("depth", "depth.npy"))}
+    _write_png(paths["prev"], seq.frame(frame - 1)["rgb"])
+    cur = seq.frame(frame)
+    _write_png(paths["cur"], cur["rgb"])
+    np.savetxt(paths["K"], seq.K, fmt="%.9f")
+    np.savetxt(paths["pose"], relative_pose(seq.pose(frame), seq.pose(frame - 1)), fmt="%.9e")
+    np.save(paths["depth"], cur["depth"])
+    return paths

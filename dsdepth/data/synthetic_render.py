@@ -1,0 +1,336 @@
+"""Renders a `SceneSpec` frame with open3d's CPU ray casting, and its ground truth.
+
+Conventions (DESIGN.md): pixel (x, y) centre = intrinsic coords (x, y); the ray of pixel u is
+R_wc K^-1 [x, y, 1] (built here, not by `create_rays_pinhole`, which would add 0.5). Its
+direction has camera-z 1, so open3d's `t_hit` (in multiples of the direction) *is* the z-depth.
+Sky (rays that hit nothing): depth 0 = invalid, object id 0, colour from the ray direction only
+(so it is consistent with a point at infinity).
+
+Textures are functions of the hit point in the object's local frame (they move with it), box
+filtered analytically over the pixel footprint (lines, bricks, windows) or faded per octave
+(noise), so one ray per pixel barely aliases and bilinear warping stays close to brightness
+constancy. Shading: fixed Lambertian sun + ambient, no view-dependent term.
+"""
+from __future__ import annotations
+
+from typing import Dict
+
+import numpy as np
+
+from . import synthetic_scene as S
+
+SUN = np.array([0.45, -1.0, 0.3]) / np.linalg.norm([0.45, -1.0, 0.3])  # towards the sun (y down)
+AMBIENT, DIFFUSE = 0.5, 0.5
+_CUBE = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], np.float64)
+# 12 triangles of the cube above, counter-clockwise seen from outside
+_CUBE_T = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                    [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]], np.int64)
+
+
+# ---------------------------------------------------------------- procedural texture helpers
+def _hash01(ix, iy, iz, seed):
+    """Integer lattice coords (int64 arrays) -> pseudo-random floats in [0, 1)."""
+    u = np.uint64
+    h = (ix.astype(u) * u(0x9E3779B1)) ^ (iy.astype(u) * u(0x85EBCA77)) ^ \
+        (iz.astype(u) * u(0xC2B2AE3D)) ^ (np.asarray(seed).astype(u) * u(0x27D4EB2F))
+    h ^= h >> u(15)
+    h *= u(0x2C1B3C6D)
+    h ^= h >> u(12)
+    h *= u(0x297A2D39)
+    h ^= h >> u(15)
+    return (h & u(0xFFFFFF)).astype(np.float64) / float(1 << 24)
+
+
+def value_noise(p, seed):
+    """Smooth 3-D value noise; p (N, 3) lattice units, seed (N,) or int -> (N,) in [0, 1]."""
+    i = np.floor(p)
+    f = p - i
+    s = f * f * (3 - 2 * f)
+    i = i.astype(np.int64)
+    out = np.zeros(len(p))
+    for dx in (0, 1):
+        wx = s[:, 0] if dx else 1 - s[:, 0]
+        for dy in (0, 1):
+            wxy = wx * (s[:, 1] if dy else 1 - s[:, 1])
+            for dz in (0, 1):
+                w = wxy * (s[:, 2] if dz else 1 - s[:, 2])
+                out += w * _hash01(i[:, 0] + dx, i[:, 1] + dy, i[:, 2] + dz, seed)
+    return out
+
+
+def fbm(p, seed, freq, octaves, fp):
+    """Zero-mean fractal noise (about [-0.5, 0.5]); octaves whose wavelength approaches the
+    pixel footprint fp (N,) metres fade to their mean instead of aliasing."""
+    tot, norm, amp = np.zeros(len(p)), 0.0, 1.0
+    for k in range(octaves):
+        f = freq * 2.0 ** k
+        w = np.clip(2.0 - 4.0 * fp * f, 0.0, 1.0)
+        on = w > 0  # evaluate only where the octave is not faded out (most far pixels)
+        if on.any():
+            sd = seed[on] if np.ndim(seed) else seed
+            n = np.zeros(len(p))
+            n[on] = w[on] * (value_noise(p[on] * f, sd + 101 * k) - 0.5)
+            tot = tot + amp * n
+        norm += amp
+        amp *= 0.5
+    return tot / norm * 1.6
+
+
+def band(x, a, b, fp):
+    """Box-filtered indicator of a <= x < b over a footprint fp: coverage in [0, 1]."""
+    fp = np.maximum(fp, 1e-6)
+    return np.clip((np.minimum(x + fp / 2, b) - np.maximum(x - fp / 2, a)) / fp, 0.0, 1.0)
+
+
+def pulse(x, period, width, fp):
+    """Box-filtered periodic pulse train: 1 on [k*period, k*period + width), else 0."""
+    w = width / period
+    fpn = np.maximum(fp / period, 1e-6)
+    F = lambda t: np.floor(t) * w + np.minimum(t - np.floor(t), w)
+    return np.clip((F(x / period + fpn / 2) - F(x / period - fpn / 2)) / fpn, 0.0, 1.0)
+
+
+def _mix(a, b, t):
+    return a + (b - a) * t[:, None]
+
+
+def _gray(v):
+    return np.repeat(np.asarray(v, np.float64)[:, None], 3, 1)
+
+
+# ---------------------------------------------------------------- one shader per object kind
+def _face_uv(pl, nl):
+    """Face coordinates (metres): u along the face, v up the face (height for side faces)."""
+    ax = np.argmax(np.abs(nl), 1)
+    u = np.where(ax == 0, pl[:, 2], pl[:, 0])
+    v = np.where(ax == 1, pl[:, 2], -pl[:, 1])
+    return u, v, ax
+
+
+def _road(pl, nl, fp, o, sp):
+    c, seed, prm = sp.color[o], sp.tex_seed[o], sp.params[o]
+    a = c * (1 + 0.45 * fbm(pl, seed, 2.0, 5, fp) + 0.25 * fbm(pl, seed + 7, 0.2, 2, fp))[:, None]
+    x, z, lw = pl[:, 0], pl[:, 2], 0.15
+    er, ctr, el, dash = prm[:, 0], prm[:, 1], prm[:, 2], prm[:, 3]
+    m = band(x, er - 0.1 - lw, er - 0.1, fp) + band(x, el + 0.1, el + 0.1 + lw, fp)
+    m = m + band(x, ctr - lw / 2, ctr + lw / 2, fp) * pulse(z, 2 * dash, dash, fp)
+    return _mix(a, _gray(0.85 + 0.1 * fbm(pl, seed + 3, 6.0, 2, fp)), np.clip(m, 0, 1))
+
+
+def _ground(pl, nl, fp, o, sp):
+    t = np.clip(0.5 + 1.5 * fbm(pl, sp.tex_seed[o], 0.3, 3, fp), 0, 1)
+    a = _mix(sp.color[o], sp.color2[o], t)
+    return a * (1 + 0.5 * fbm(pl, sp.tex_seed[o] + 5, 3.0, 4, fp))[:, None]
+
+
+def _pavement(pl, nl, fp, o, sp):
+    u, v, ax = _face_uv(pl, nl)
+    tile = sp.params[o, 0]
+    seed = sp.tex_seed[o]
+    joint = 1 - (1 - pulse(u, tile, 0.03, fp)) * (1 - pulse(v, tile, 0.03, fp))
+    iu, iv = np.floor(u / tile).astype(np.int64), np.floor(v / tile).astype(np.int64)
+    var = (_hash01(iu, iv, iu * 0, seed) - 0.5) * 0.25 * np.clip(2 - 4 * fp / tile, 0, 1)
+    a = sp.color[o] * (1 + var + 0.3 * fbm(pl, seed, 4.0, 4, fp))[:, None]
+    a = _mix(a, sp.color[o] * 0.55, joint)
+    return np.where((ax == 1)[:, None], a, a * 0.8)  # kerb faces darker
+
+
+def _facade(pl, nl, fp, o, sp):
+    u, v, ax = _face_uv(pl, nl)
+    c, c2, seed = sp.color[o], sp.color2[o], sp.tex_seed[o]
+    bl, bh, wp, fh = (sp.params[o, k] for k in range(4))
+    row = np.floor(v / bh)
+    uo = u + 0.5 * bl * (row % 2)
+    mortar = 1 - (1 - pulse(v, bh, 0.012, fp)) * (1 - pulse(uo, bl, 0.012, fp))
+    brick = (_hash01(row.astype(np.int64), np.floor(uo / bl).astype(np.int64), ax, seed) - 0.5) \
+        * 0.3 * np.clip(2 - 4 * fp / bh, 0, 1)
+    a = c * (1 + brick + 0.35 * fbm(pl, seed, 1.5, 5, fp))[:, None]
+    a = _mix(a, np.full_like(a, 0.75), mortar)
+    # windows on the upper floors (frame + glass), a darker plinth and shop band below
+    ww, wh = 0.45 * wp, 0.5 * fh
+    upper = (v > fh).astype(np.float64)
+    fu = pulse(u + 0.5 * (ww + 0.2), wp, ww + 0.2, fp) * pulse(v - 0.3 * fh + 0.1, fh, wh + 0.2, fp)
+    gu = pulse(u + 0.5 * ww, wp, ww, fp) * pulse(v - 0.3 * fh, fh, wh, fp)
+    glass = c2 * (1 + 1.2 * fbm(pl, seed + 11, 0.4, 3, fp))[:, None]
+    a = _mix(a, np.full_like(a, 0.85), fu * upper * (ax != 1))
+    a = _mix(a, glass, gu * upper * (ax != 1))
+    shop = band(v, 0.6, 0.75 * fh, fp) * pulse(u, 2 * wp, 1.4 * wp, fp) * (ax != 1)
+    a = _mix(a, glass * 0.8, shop)
+    a = _mix(a, c * 0.45, band(v, -1.0, 0.6, fp) * (ax != 1))
+    return np.where((ax == 1)[:, None], c * 0.6 * (1 + 0.3 * fbm(pl, seed, 1.0, 3, fp))[:, None], a)
+
+
+def _pole(pl, nl, fp, o, sp):
+    return sp.color[o] * (1 + 0.4 * fbm(pl * [1, 0.3, 1], sp.tex_seed[o], 6.0, 3, fp))[:, None]
+
+
+def _car(pl, nl, fp, o, sp):
+    u, h, ax = _face_uv(pl, nl)
+    c, c2, seed = sp.color[o], sp.color2[o], sp.tex_seed[o]
+    W, hb, hc, L = (sp.params[o, k] for k in range(4))
+    x, z = pl[:, 0], pl[:, 2]
+    a = c * (1 + 0.2 * fbm(pl, seed, 3.0, 4, fp))[:, None]
+    dark = np.full_like(a, 0.06)
+    a = _mix(a, dark, band(h, 0.5, 0.57, fp) * (ax != 1))                      # trim line
+    side = (ax == 0).astype(np.float64)
+    wheel = (band(z, -L / 2 + 0.5, -L / 2 + 1.2, fp) + band(z, L / 2 - 1.2, L / 2 - 0.5, fp)) * band(h, -1, 0.62, fp)
+    a = _mix(a, dark * (1 + 3 * band(h, 0.22, 0.4, fp))[:, None], side * wheel)
+    end = (ax == 2).astype(np.float64)
+    lamp = band(np.abs(x), W / 2 - 0.45, W / 2 - 0.1, fp) * band(h, hb - 0.35, hb - 0.15, fp) * end
+    lamp_c = np.where((z > 0)[:, None], [[0.95, 0.9, 0.7]], [[0.8, 0.08, 0.05]])
+    a = _mix(a, lamp_c, lamp)
+    a = _mix(a, np.full_like(a, 0.92), band(x, -0.26, 0.26, fp) * band(h, 0.3, 0.42, fp) * end)
+    # cabin: glass with pillars; its roof is paint
+    glass = c2 * (1 + 1.5 * fbm(pl, seed + 9, 0.8, 3, fp))[:, None]
+    pillar = np.where(ax == 0, pulse(u + 0.08, 1.1, 0.16, fp), band(np.abs(x), W * 0.43 - 0.12, 9, fp))
+    cabin = ((h > hb + 1e-3) & (ax != 1)).astype(np.float64)
+    a = _mix(a, _mix(glass, a, pillar), cabin)
+    return a
+
+
+def _ped(pl, nl, fp, o, sp):
+    _, v, ax = _face_uv(pl, nl)
+    H, r = sp.params[o, 0], sp.params[o, 1]
+    c, c2, seed = sp.color[o], sp.color2[o], sp.tex_seed[o]
+    torso = c * (1 - 0.4 * (r > 0.5) * pulse(v, 0.14, 0.06, fp))[:, None]
+    a = _mix(c2, torso, band(v, 0.47 * H, 9, fp))
+    a = _mix(a, np.array([[0.78, 0.58, 0.45]]) * np.ones_like(a), band(v, 0.85 * H, 9, fp))
+    return a * (1 + 0.25 * fbm(pl, seed, 5.0, 3, fp))[:, None]
+
+
+_SHADERS = {S.ROAD: _road, S.GROUND: _ground, S.PAVEMENT: _pavement, S.FACADE: _facade,
+            S.POLE: _pole, S.CAR: _car, S.PED: _ped}
+
+
+def _sky(d, fpa):
+    """Colour from the world direction alone (d (N, 3) unit); fpa: angular pixel footprint."""
+    e = np.clip(-d[:, 1] / 0.5, 0, 1)
+    base = _mix(np.array([[0.78, 0.84, 0.92]]) * np.ones_like(d), np.array([[0.32, 0.52, 0.85]]) * np.ones_like(d), e)
+    cl = fbm(d * [1.0, 2.5, 1.0], 4242, 4.0, 4, fpa)
+    return _mix(base, np.full_like(d, 0.96), 0.8 * np.clip((cl + 0.05) / 0.25, 0, 1))
+
+
+# ---------------------------------------------------------------- geometry and ray casting
+def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(H, W, 3) float64 K^-1 [x, y, 1] for integer pixel centres (camera z = 1)."""
+    xs, ys = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    pix = np.stack([xs, ys, np.ones_like(xs)], -1)
+    return pix @ np.linalg.inv(K).T
+
+
+def scene_triangles(spec: S.SceneSpec, t: float):
+    """World-space triangle soup of frame t: (vertices (8m, 3) float32, triangles (12m, 3)
+    uint32, triangle -> object index (12m,))."""
+    R = spec.object_rotations()[spec.box_obj]
+    corners = spec.box_center[:, None, :] + spec.box_half[:, None, :] * _CUBE[None]
+    world = np.einsum("mij,mkj->mki", R, corners) + spec.object_positions(t)[spec.box_obj][:, None, :]
+    tris = (np.arange(len(R)) * 8)[:, None, None] + _CUBE_T[None]
+    return (world.reshape(-1, 3).astype(np.float32), tris.reshape(-1, 3).astype(np.uint32),
+            np.repeat(spec.box_obj, 12))
+
+
+def render_frame(spec: S.SceneSpec, t: int) -> Dict[str, np.ndarray]:
+    """Renders frame t. Returns rgb (H, W, 3) uint8, depth (H, W) float32 metres z-depth
+    (0 = sky), obj_id (H, W) uint16 (0 = sky, else object index + 1)."""
+    import open3d as o3d  # imported here so a spec can be pickled into workers without it
+
+    W, H = spec.width, spec.height
+    T = spec.cam_to_world(t)
+    d_cam = pixel_rays(spec.K, W, H).reshape(-1, 3)
+    d_w = d_cam @ T[:3, :3].T
+    verts, tris, tri_obj = scene_triangles(spec, t)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(tris))
+    rays = np.concatenate([np.broadcast_to(T[:3, 3], d_w.shape), d_w], 1).astype(np.float32)
+    ans = scene.cast_rays(o3d.core.Tensor(rays))
+    t_hit = ans["t_hit"].numpy()
+    hit = np.isfinite(t_hit)
+    prim = ans["primitive_ids"].numpy()
+    obj = np.zeros(len(t_hit), np.int64)
+    obj[hit] = tri_obj[prim[hit]] + 1
+
+    rgb = np.zeros((len(t_hit), 3))
+    dn = d_w / np.linalg.norm(d_w, axis=1, keepdims=True)
+    miss = ~hit
+    rgb[miss] = _sky(dn[miss], np.full(miss.sum(), 1.0 / spec.K[0, 0]))
+    if hit.any():
+        z = t_hit[hit].astype(np.float64)
+        X = T[:3, 3] + z[:, None] * d_w[hit]
+        n = ans["primitive_normals"].numpy()[hit].astype(np.float64)
+        n *= -np.sign(np.sum(n * dn[hit], 1, keepdims=True) + 1e-12)  # face the camera
+        o = obj[hit] - 1
+        Rt = spec.object_rotations()[o].transpose(0, 2, 1)
+        pl = np.einsum("nij,nj->ni", Rt, X - spec.object_positions(t)[o])
+        nl = np.einsum("nij,nj->ni", Rt, n)
+        cos = np.abs(np.sum(n * dn[hit], 1))
+        fp = z / spec.K[0, 0] / np.maximum(cos, 0.2)
+        alb = np.zeros((len(z), 3))
+        for kind, shader in _SHADERS.items():
+            sel = spec.kind[o] == kind
+            if sel.any():
+                alb[sel] = shader(pl[sel], nl[sel], fp[sel], o[sel], spec)
+        shade = AMBIENT + DIFFUSE * np.clip(n @ SUN, 0, None)
+        rgb[hit] = alb * shade[:, None]
+    depth = np.where(hit, t_hit, 0).astype(np.float32)
+    return dict(rgb=np.round(np.clip(rgb, 0, 1) * 255).astype(np.uint8).reshape(H, W, 3),
+                depth=depth.reshape(H, W), obj_id=obj.astype(np.uint16).reshape(H, W))
+
+
+# ---------------------------------------------------------------- ground truth t -> t-1
+def flow_to_previous(spec: S.SceneSpec, t: int, cur: Dict[str, np.ndarray], prev: Dict[str, np.ndarray],
+                     rel_tol: float = 0.03):
+    """GT optical flow of frame t to frame t-1 and occlusion, from the renders of both frames.
+
+    flow (H, W, 2) float32 pixels: pixel u of t sits at u + flow in t-1 (its surface point moved
+    by its object's velocity; sky: the point at infinity, rotation only).
+    occlusion (H, W) bool: the point projects outside frame t-1 (or behind it), or frame t-1
+    sees something else there: its inverse depth differs by more than rel_tol from the bilinear
+    inverse depth of t-1 (exact on planes; used where all 4 neighbours show the same object) and
+    from every neighbour that shows the same object.
+    """
+    W, H, K = spec.width, spec.height, spec.K
+    T_cur, T_prev = spec.cam_to_world(t), spec.cam_to_world(t - 1)
+    rays = pixel_rays(K, W, H).reshape(-1, 3)
+    depth = cur["depth"].reshape(-1).astype(np.float64)
+    obj = cur["obj_id"].reshape(-1).astype(np.int64)
+    hit = depth > 0
+    # world points (hits) / world directions (sky, w = 0) of frame t, moved back to time t-1
+    Xh = np.where(hit[:, None], rays * depth[:, None], rays)
+    Xw = Xh @ T_cur[:3, :3].T + hit[:, None] * T_cur[:3, 3]
+    vel = np.vstack([np.zeros((1, 3)), spec.vel])[obj]
+    Xw = Xw - vel * hit[:, None]
+    Xp = (Xw - hit[:, None] * T_prev[:3, 3]) @ T_prev[:3, :3]
+    zp = Xp[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        proj = (Xp @ K.T)[:, :2] / zp[:, None]
+    proj = np.where(zp[:, None] > 1e-9, proj, -1e6)
+    uv = np.stack(np.meshgrid(np.arange(W), np.arange(H)), -1).reshape(-1, 2)
+    flow = (proj - uv).astype(np.float32)
+
+    px, py = proj[:, 0], proj[:, 1]
+    inside = (px >= 0) & (px <= W - 1) & (py >= 0) & (py <= H - 1) & (zp > 1e-9)
+    x0 = np.clip(np.floor(px), 0, W - 2).astype(np.int64)
+    y0 = np.clip(np.floor(py), 0, H - 2).astype(np.int64)
+    ax, ay = np.clip(px - x0, 0, 1), np.clip(py - y0, 0, 1)
+    dp = prev["depth"].astype(np.float64)
+    inv_p = np.where(dp > 0, 1.0 / np.maximum(dp, 1e-9), 0.0)
+    id_p = prev["obj_id"].astype(np.int64)
+    with np.errstate(divide="ignore"):
+        target = np.where(hit, 1.0 / np.where(zp > 0, zp, np.inf), 0.0)
+    tol = rel_tol * target
+    bil = np.zeros_like(target)
+    same = np.ones(len(target), bool)
+    vis_nb = np.zeros(len(target), bool)
+    sky_nb = np.zeros(len(target), bool)
+    for dy in (0, 1):
+        for dx in (0, 1):
+            w = (ax if dx else 1 - ax) * (ay if dy else 1 - ay)
+            yy, xx = y0 + dy, x0 + dx
+            inv_n, id_n = inv_p[yy, xx], id_p[yy, xx]
+            bil += w * inv_n
+            same &= id_n == obj
+            vis_nb |= (id_n == obj) & (np.abs(inv_n - target) <= tol)
+            sky_nb |= id_n == 0
+    vis_hit = (same & (np.abs(bil - target) <= tol)) | vis_nb
+    visible = inside & np.where(hit, vis_hit, sky_nb)
+    return flow.reshape(H, W, 2), (~visible).reshape(H, W)

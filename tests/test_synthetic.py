@@ -1,0 +1,196 @@
+"""The synthetic data set: determinism, sample contract, and that its ground truth is *right*
+(geometry to < 0.01 px, brightness constancy under the GT warp, moving objects break the
+rigid warp), plus the `dsviz synth` folder round trip."""
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from dsdepth.data import FRAME_IDS, NUM_SCALES
+from dsdepth.data.synthetic import SyntheticDataset, parse_size, write_example_pair, write_sequences
+
+W, H = 256, 96
+
+
+@pytest.fixture(scope="module")
+def ds():
+    return SyntheticDataset(split="val", num_sequences=3, frames_per_sequence=5, size=(W, H), seed=7,
+                            cache_dir=False)
+
+
+@pytest.fixture(scope="module")
+def samples(ds):
+    return [ds[i] for i in range(len(ds))]
+
+
+def _pixels(h, w):
+    ys, xs = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    return torch.stack([xs, ys], -1)  # H x W x 2
+
+
+def _rigid_target(s):
+    """Where each pixel of t lands in t-1 by GT depth + GT pose (H x W x 2, float64), with
+    this test's own pinhole maths (independent of the renderer's)."""
+    d, K, T = s["gt_depth"][0].double(), s["K/0"].double(), s["gt_pose/-1"].double()
+    h, w = d.shape
+    pix = torch.cat([_pixels(h, w), torch.ones(h, w, 1, dtype=torch.float64)], -1).reshape(-1, 3).T
+    X = torch.linalg.inv(K) @ pix * d.reshape(1, -1)
+    p = K @ (T[:3, :3] @ X + T[:3, 3:])
+    return (p[:2] / p[2:]).T.reshape(h, w, 2)
+
+
+def _warp(img, target):
+    """img 3 x H x W sampled at target (H x W x 2 pixels), grid_sample align_corners=True."""
+    h, w = img.shape[-2:]
+    g = torch.stack([target[..., 0] / (w - 1) * 2 - 1, target[..., 1] / (h - 1) * 2 - 1], -1).float()
+    return F.grid_sample(img[None], g[None], align_corners=True, padding_mode="border")[0]
+
+
+def _interior(s, ds, i):
+    """Pixels whose 3x3 neighbourhood shows one object (geometry edges alias at 1 ray/px)."""
+    seq, t = ds.index[i]
+    ids = torch.from_numpy(ds.sequences[seq].frame(t)["obj_id"].astype(np.float32))[None, None]
+    return (F.max_pool2d(ids, 3, 1, 1) == -F.max_pool2d(-ids, 3, 1, 1))[0, 0]
+
+
+def test_sample_contract(ds, samples):
+    assert len(ds) == 3 * 3
+    s = samples[0]
+    for k in FRAME_IDS:
+        for name in ("color", "color_aug"):
+            x = s[f"{name}/{k}"]
+            assert x.shape == (3, H, W) and x.dtype == torch.float32 and 0 <= x.min() and x.max() <= 1
+        if k:
+            assert s[f"gt_pose/{k}"].shape == (4, 4)
+    for sc in range(NUM_SCALES):
+        K = s[f"K/{sc}"]
+        assert K.shape == (3, 3) and torch.isclose(K[0, 0], s["K/0"][0, 0] / 2 ** sc)
+    assert s["gt_depth"].shape == (1, H, W) and s["gt_flow"].shape == (2, H, W)
+    for k in ("gt_dynamic_mask", "gt_occlusion"):
+        assert s[k].shape == (1, H, W) and set(s[k].unique().tolist()) <= {0.0, 1.0}
+    assert s["index"] == 0
+    d = s["gt_depth"]
+    assert (d == 0).any() and (d > 0).mean(dtype=torch.float32) > 0.5 and d.max() < 400  # sky is 0
+    # camera drives forward 0.5..1.5 m per frame: t-1 is behind, t+1 ahead (z of X_src = T X_cur)
+    assert 0.4 < s["gt_pose/-1"][2, 3] < 1.6 and -1.6 < s["gt_pose/1"][2, 3] < -0.4
+    assert torch.allclose(s["gt_pose/-1"].inverse(), s["gt_pose/1"], atol=0.2)  # near-constant motion
+    # at least one sample shows moving objects
+    assert any(x["gt_dynamic_mask"].sum() > 20 for x in samples)
+
+
+def test_deterministic_and_splits_differ(samples):
+    again = SyntheticDataset(split="val", num_sequences=1, frames_per_sequence=5, size=(W, H), seed=7, cache_dir=False)
+    other = SyntheticDataset(split="train", num_sequences=1, frames_per_sequence=5, size=(W, H), seed=7, cache_dir=False)
+    a = again[1]
+    for k in ("color/0", "color/-1", "gt_depth", "gt_flow", "gt_occlusion", "gt_pose/-1"):
+        assert torch.equal(a[k], samples[1][k]), k
+    assert not torch.equal(other[1]["color/0"], a["color/0"])
+
+
+def test_static_ground_truth_matches_projection(samples):
+    """Back-project with GT depth and K, move by the GT pose, project: equals the GT flow target
+    on every static, non-sky pixel to well under 0.01 px."""
+    worst = 0.0
+    for s in samples:
+        st = (s["gt_depth"][0] > 0) & (s["gt_dynamic_mask"][0] == 0)
+        target = _pixels(H, W) + s["gt_flow"].permute(1, 2, 0).double()
+        worst = max(worst, (_rigid_target(s) - target).norm(dim=-1)[st].max().item())
+    assert worst < 1e-3
+
+
+def test_geometry_module_agrees(samples):
+    geometry = pytest.importorskip("dsdepth.geometry")
+    s = samples[4]
+    K, T = s["K/0"][None], s["gt_pose/-1"][None]
+    pix = geometry.project(geometry.backproject(s["gt_depth"][None], torch.linalg.inv(K)), K, T)[0]
+    st = (s["gt_depth"][0] > 0) & (s["gt_dynamic_mask"][0] == 0)
+    target = _pixels(H, W).float() + s["gt_flow"].permute(1, 2, 0)
+    assert (pix - target).norm(dim=-1)[st].max() < 0.01
+
+
+def test_brightness_constancy_and_moving_objects(ds, samples):
+    """Warping t-1 into t with GT depth + pose reproduces t on static visible pixels; on moving
+    objects only the GT flow does. Thresholds measured at 256x96 (1 ray per pixel, bilinear
+    resampling of filtered procedural textures): static ~0.01 mean abs error."""
+    st_err, dyn_rigid, dyn_flow = [], [], []
+    for i, s in enumerate(samples):
+        cur, prev = s["color/0"], s["color/-1"]
+        keep = (s["gt_depth"][0] > 0) & (s["gt_occlusion"][0] == 0) & _interior(s, ds, i)
+        dyn = s["gt_dynamic_mask"][0] > 0
+        e_rigid = (_warp(prev, _rigid_target(s)) - cur).abs().mean(0)
+        e_flow = (_warp(prev, _pixels(H, W) + s["gt_flow"].permute(1, 2, 0).double()) - cur).abs().mean(0)
+        st_err.append(e_rigid[keep & ~dyn])
+        # moving objects: the rigid warp is wrong by their own motion (for the car that drives
+        # with the camera that motion is the camera's, so the rigid warp is far off)
+        moved = (_rigid_target(s) - _pixels(H, W) - s["gt_flow"].permute(1, 2, 0)).norm(dim=-1) > 1.0
+        dyn_rigid.append(e_rigid[keep & dyn & moved])
+        dyn_flow.append(e_flow[keep & dyn & moved])
+    st, dr, df = (torch.cat(x) for x in (st_err, dyn_rigid, dyn_flow))
+    assert st.numel() > 0.4 * len(samples) * H * W
+    assert st.mean() < 0.02, st.mean()
+    assert torch.quantile(st, 0.5) < 0.01
+    assert dr.numel() > 200
+    assert df.mean() < 0.03, df.mean()
+    assert dr.mean() > 2.5 * df.mean() and dr.mean() > 0.04, (dr.mean(), df.mean())
+
+
+def test_occlusion_marks_out_of_view_and_hidden(samples):
+    for s in samples:
+        target = _pixels(H, W) + s["gt_flow"].permute(1, 2, 0).double()
+        outside = (target[..., 0] < 0) | (target[..., 0] > W - 1) | (target[..., 1] < 0) | (target[..., 1] > H - 1)
+        assert bool((s["gt_occlusion"][0][outside] == 1).all())
+    assert sum(s["gt_occlusion"].sum() for s in samples) > 0
+    assert all(s["gt_occlusion"].mean() < 0.3 for s in samples)
+
+
+def test_synth_folder_round_trip(tmp_path, ds):
+    from dsviz.cli import main
+
+    out = tmp_path / "synth"
+    assert main(["synth", "--out", str(out), "--sequences", "1", "--frames", "5", "--size", f"{W}x{H}",
+                 "--seed", "7", "--split", "val"]) == 0
+    seq = out / "00"
+    for sub, ext in (("image", "png"), ("depth", "npy"), ("dynamic_mask", "png"), ("flow", "npy"),
+                     ("occlusion", "png"), ("object_id", "png")):
+        assert len(list((seq / sub).glob(f"*.{ext}"))) == 5, sub
+    assert (out / "README").read_text().startswith("Synthetic")
+    assert np.loadtxt(seq / "poses.txt").shape == (5, 12)
+    back = SyntheticDataset(root=out)
+    assert len(back) == 3
+    a, b = back[1], ds[1]  # sequence 0, target frame 2 of the same scene
+    for k, v in a.items():
+        if k == "index":
+            continue
+        tol = 1e-5 if k.startswith("gt_pose") else 0
+        assert torch.allclose(v, b[k], atol=tol, rtol=0), k
+
+
+def test_bad_input_errors(tmp_path):
+    from dsviz.cli import main
+
+    with pytest.raises(ValueError, match="WxH"):
+        parse_size("256by96")
+    with pytest.raises(ValueError, match="does not exist"):
+        write_sequences(tmp_path / "no" / "such", sequences=1, frames=1)
+    assert main(["synth", "--out", str(tmp_path / "x"), "--size", "12x3"]) == 2
+    with pytest.raises(FileNotFoundError):
+        SyntheticDataset(root=tmp_path / "missing")
+
+
+def test_example_pair_and_disk_cache(tmp_path):
+    paths = write_example_pair(tmp_path / "pair", seed=3, size=(W, H), frame=2)
+    assert all(p.exists() for p in paths.values())
+    assert np.loadtxt(paths["K"]).shape == (3, 3) and np.loadtxt(paths["pose"]).shape == (4, 4)
+    cache = tmp_path / "cache"
+    a = SyntheticDataset(num_sequences=1, frames_per_sequence=3, size=(W, H), seed=3, cache_dir=cache)[0]
+    files = list(cache.rglob("*.npz"))
+    assert len(files) == 3 and not list(cache.rglob("*.tmp*"))
+    b = SyntheticDataset(num_sequences=1, frames_per_sequence=3, size=(W, H), seed=3, cache_dir=cache)[0]
+    assert all(torch.equal(a[k], b[k]) for k in a if k != "index")
+
+
+def test_picklable_for_workers(ds):
+    import pickle
+
+    clone = pickle.loads(pickle.dumps(ds))
+    assert torch.equal(clone[2]["gt_depth"], ds[2]["gt_depth"])
