@@ -110,10 +110,11 @@ class Outputs:
     Keys of the dicts are scale indices s (resolution H / 2**s).
     - `disp[s]`, `mono_disp[s]`: B x 1 x H/2^s x W/2^s sigmoid disparity of the multi-frame / teacher net
     - `depth`, `mono_depth`: B x 1 x H x W depth at scale 0 (from disp via `disp_to_depth`)
-    - `residual_flow[s]`: B x 2 x H/2^s x W/2^s, pixels at that scale
+    - `residual_flow[f][s]`: B x 2 x H/2^s x W/2^s, pixels at that scale, for source frame f
     - `poses[f]`: B x 4 x 4 T_cur_to_src for source frame f (-1, +1)
     - `lowest_cost_depth`: B x 1 x h x w argmin depth of the fused volume
-    - `consistency_mask`: B x 1 x h x w float, 1 where the multi-frame depth is trusted
+    - `confidence`: B x 1 x h x w float, 1 where the fused volume observed every hypothesis
+    - `consistency_mask`: B x 1 x H x W float, 1 where the multi-frame depth is trusted
     - `augmentation_mask`: B x 1 x 1 x 1 float, 1 where matching augmentation removed the sample
       from the multi-frame reprojection loss
     - `min_depth_bin`, `max_depth_bin`: teacher depth range seen this step (for the adaptive-bin EMA)
@@ -123,10 +124,11 @@ class Outputs:
     depth: Tensor
     mono_disp: Dict[int, Tensor]
     mono_depth: Tensor
-    residual_flow: Dict[int, Tensor]
+    residual_flow: Dict[int, Dict[int, Tensor]]
     poses: Dict[int, Tensor]
     lowest_cost_depth: Optional[Tensor] = None
     consistency_mask: Optional[Tensor] = None
+    confidence: Optional[Tensor] = None
     augmentation_mask: Optional[Tensor] = None
     min_depth_bin: Optional[Tensor] = None
     max_depth_bin: Optional[Tensor] = None

@@ -1,0 +1,165 @@
+"""Dataclass configs and presets. A run's `config.json` is `asdict(Config)`.
+
+Presets:
+  tiny              narrow networks, 256x96, synthetic data: trains on a laptop CPU in minutes
+  paper-kitti       the paper: ResNet18, 640x192, Adam 1e-4, 30 epochs, batch 12, lr/10 every 10, freeze at 25
+  paper-cityscapes  the paper: 512x192, batch 8, freeze at epoch 5
+  authors-kitti     the authors' released defaults for KITTI (same as the paper's, smoothness 2e-4)
+  authors-cityscapes the authors' released defaults: 10 epochs, lr 1e-5, step 5, smoothness 2e-4
+"""
+from __future__ import annotations
+
+import copy
+import json
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from typing import Optional, Tuple
+
+
+@dataclass
+class ModelConfig:
+    num_layers: int = 18
+    enc_widths: Tuple[int, ...] = (64, 128, 256, 512)
+    dec_widths: Tuple[int, ...] = (16, 32, 64, 128, 256)
+    pose_dec_width: int = 256
+    flow_conv: Tuple[int, ...] = (32, 64, 128, 256, 512, 512, 512)
+    flow_up: Tuple[int, ...] = (512, 512, 256, 128, 64, 32, 16)
+    num_depth_bins: int = 96
+    fusion: str = "both"                 # static | dynamic | complementary | concatenate | both
+    cost_metric: str = "photometric"     # photometric | l1 | ssim (Table 3)
+    cost_alpha: float = 0.4
+    depth_binning: str = "linear"        # linear | inverse
+    min_depth: float = 0.1               # disp_to_depth range
+    max_depth: float = 100.0
+    min_depth_bin: float = 0.1           # initial adaptive-bin range (ManyDepth's start values)
+    max_depth_bin: float = 10.0
+    height: int = 192
+    width: int = 640
+    pretrained: bool = False             # torchvision ImageNet weights from the local cache only
+    use_flow_net: bool = True
+
+
+@dataclass
+class LossConfig:
+    ssim_weight: float = 0.85
+    apm: bool = True                     # adaptive photometric loss (Eq. 08-090)
+    automask: bool = True
+    smoothness: float = 1e-3             # Monodepth2's; the authors' released code uses 2e-4
+    pyramid_distillation: bool = True    # Eq. 10
+    pd_weight: float = 1.0
+    pd_q: float = 0.4
+    pd_eps: float = 0.1
+    consistency: bool = True             # ManyDepth's consistency loss
+    flow_smoothness: float = 1e-4
+    teacher: bool = True                 # train the single-frame teacher jointly
+
+
+@dataclass
+class TrainConfig:
+    epochs: int = 30
+    steps: Optional[int] = None          # overrides epochs when set
+    batch_size: int = 12
+    lr: float = 1e-4
+    lr_step_epochs: int = 10
+    lr_gamma: float = 0.1
+    freeze_teacher_epoch: int = 25       # teacher, pose and flow nets frozen from this epoch on
+    matching_augmentation: bool = True
+    depth_bin_ema: float = 0.99
+    checkpoint_every: int = 500          # steps; plus one at each epoch end
+    keep_checkpoints: int = 3
+    num_workers: int = 0
+    seed: int = 0
+    amp: bool = True                     # CUDA only
+    channels_last: bool = True           # CUDA only
+    log_every: int = 50
+    val_every: Optional[int] = None      # steps; None = each epoch end
+    val_batches: int = 8
+
+
+@dataclass
+class DataConfig:
+    dataset: str = "synthetic"           # synthetic | kitti | cityscapes
+    path: Optional[str] = None
+    splits_dir: Optional[str] = None
+    split: Optional[str] = None
+    synthetic_sequences: int = 8
+    synthetic_frames: int = 20
+    synthetic_val_sequences: int = 2
+    seed: int = 0
+
+
+@dataclass
+class Config:
+    preset: str = "paper-kitti"
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=2)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Config":
+        return _from_dict(cls, d)
+
+
+def _from_dict(cls, d):
+    kw = {}
+    for f in fields(cls):
+        if f.name not in d:
+            continue
+        v = d[f.name]
+        default = f.default_factory() if f.default_factory is not None else f.default  # type: ignore
+        if is_dataclass(default):
+            v = _from_dict(type(default), v)
+        elif isinstance(default, tuple):
+            v = tuple(v)
+        kw[f.name] = v
+    return cls(**kw)
+
+
+def _tiny() -> Config:
+    c = Config(preset="tiny")
+    c.model = ModelConfig(enc_widths=(16, 32, 64, 128), dec_widths=(8, 16, 32, 64, 128), pose_dec_width=64,
+                          flow_conv=(16, 32, 48, 64, 96, 96, 96), flow_up=(96, 96, 64, 48, 32, 16, 8),
+                          num_depth_bins=32, height=96, width=256, min_depth_bin=1.0, max_depth_bin=40.0)
+    c.train = TrainConfig(epochs=4, batch_size=4, lr=3e-4, lr_step_epochs=3, freeze_teacher_epoch=3,
+                          checkpoint_every=100, log_every=10, val_batches=4)
+    c.data = DataConfig(dataset="synthetic", synthetic_sequences=6, synthetic_frames=16)
+    return c
+
+
+def _paper_kitti() -> Config:
+    return Config(preset="paper-kitti", data=DataConfig(dataset="kitti"))
+
+
+def _paper_cityscapes() -> Config:
+    c = Config(preset="paper-cityscapes", data=DataConfig(dataset="cityscapes"))
+    c.model.width, c.model.height = 512, 192
+    c.train = TrainConfig(batch_size=8, freeze_teacher_epoch=5)
+    return c
+
+
+def _authors_kitti() -> Config:
+    c = _paper_kitti()
+    c.preset = "authors-kitti"
+    c.loss.smoothness = 2e-4
+    return c
+
+
+def _authors_cityscapes() -> Config:
+    c = _paper_cityscapes()
+    c.preset = "authors-cityscapes"
+    c.loss.smoothness = 2e-4
+    c.train.epochs, c.train.lr, c.train.lr_step_epochs = 10, 1e-5, 5
+    return c
+
+
+PRESETS = {"tiny": _tiny, "paper-kitti": _paper_kitti, "paper-cityscapes": _paper_cityscapes,
+           "authors-kitti": _authors_kitti, "authors-cityscapes": _authors_cityscapes}
+
+
+def get_preset(name: str) -> Config:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return copy.deepcopy(PRESETS[name]())

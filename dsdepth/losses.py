@@ -1,0 +1,204 @@
+"""Losses of the paper's Sec. Loss Function, named after it, each switchable by `LossConfig`.
+
+Images are B x 3 x H x W in [0, 1]; per-pixel errors B x 1 x H x W.
+"""
+from __future__ import annotations
+
+from typing import Dict, Optional
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .config import LossConfig
+from .geometry import rigid_flow, warp_by_flow
+from .networks.decoders import disp_to_depth
+
+Tensor = torch.Tensor
+C1, C2 = 0.01 ** 2, 0.03 ** 2
+
+
+def ssim_map(x: Tensor, y: Tensor) -> Tensor:
+    """Per-pixel, per-channel SSIM (3 x 3 windows, reflection padding), B x C x H x W in [-1, 1]."""
+    x, y = F.pad(x, (1, 1, 1, 1), mode="reflect"), F.pad(y, (1, 1, 1, 1), mode="reflect")
+    mu_x, mu_y = F.avg_pool2d(x, 3, 1), F.avg_pool2d(y, 3, 1)
+    sig_x = F.avg_pool2d(x * x, 3, 1) - mu_x ** 2
+    sig_y = F.avg_pool2d(y * y, 3, 1) - mu_y ** 2
+    sig_xy = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
+    n = (2 * mu_x * mu_y + C1) * (2 * sig_xy + C2)
+    d = (mu_x ** 2 + mu_y ** 2 + C1) * (sig_x + sig_y + C2)
+    return n / d
+
+
+def reprojection_error(pred: Tensor, target: Tensor, alpha: float = 0.85) -> Tensor:
+    """Eq. 8: alpha/2 (1 - SSIM) + (1 - alpha) |I - I_hat|, averaged over channels -> B x 1 x H x W."""
+    l1 = (pred - target).abs().mean(1, keepdim=True)
+    dssim = ((1 - ssim_map(pred, target)) / 2).clamp(0, 1).mean(1, keepdim=True)
+    return alpha * dssim + (1 - alpha) * l1
+
+
+def adaptive_photometric_error(target: Tensor, pred_static: Tensor, pred_dynamic: Tensor, alpha: float = 0.85) -> Tensor:
+    """APM, Eq. 08-090: alpha/2 (1 - max(SSIM_static, SSIM_dynamic)) + (1 - alpha) min(L1_static, L1_dynamic),
+    SSIM and L1 averaged over channels per pixel first. B x 1 x H x W."""
+    s_st = ssim_map(pred_static, target).mean(1, keepdim=True)
+    s_dy = ssim_map(pred_dynamic, target).mean(1, keepdim=True)
+    l_st = (pred_static - target).abs().mean(1, keepdim=True)
+    l_dy = (pred_dynamic - target).abs().mean(1, keepdim=True)
+    S = (1 - torch.maximum(s_st, s_dy)).clamp(0, 2)
+    return alpha / 2 * S + (1 - alpha) * torch.minimum(l_st, l_dy)
+
+
+def min_reprojection_with_automask(errors, identity_errors: Optional[list], mask: Optional[Tensor] = None,
+                                   noise: float = 1e-5) -> Tensor:
+    """Monodepth2's per-pixel min over source frames with auto-masking: a pixel counts only where
+    some warped source beats every *unwarped* source (so static-camera frames and objects moving with
+    the camera drop out). `mask` (B x 1 x H x W) further restricts the pixels. Returns the mean loss."""
+    err = torch.cat(errors, 1)
+    if identity_errors:
+        ident = torch.cat(identity_errors, 1)
+        ident = ident + noise * torch.randn_like(ident)  # break ties, as Monodepth2
+        combined = torch.cat([ident, err], 1)
+        val, idx = combined.min(1, keepdim=True)
+        keep = (idx >= ident.shape[1]).float()
+    else:
+        val = err.min(1, keepdim=True)[0]
+        keep = torch.ones_like(val)
+    if mask is not None:
+        keep = keep * mask
+        return (val * keep).sum() / keep.sum().clamp_min(1.0)
+    return (val * keep).sum() / keep.sum().clamp_min(1.0) if identity_errors else val.mean()
+
+
+def edge_aware_smoothness(disp: Tensor, img: Tensor) -> Tensor:
+    """Eq. 9 on mean-normalised disparity: |dx d| e^{-|dx I|} + |dy d| e^{-|dy I|}."""
+    d = disp / (disp.mean((2, 3), keepdim=True) + 1e-7)
+    dx = (d[..., :, :-1] - d[..., :, 1:]).abs()
+    dy = (d[..., :-1, :] - d[..., 1:, :]).abs()
+    ix = (img[..., :, :-1] - img[..., :, 1:]).abs().mean(1, keepdim=True)
+    iy = (img[..., :-1, :] - img[..., 1:, :]).abs().mean(1, keepdim=True)
+    return (dx * torch.exp(-ix)).mean() + (dy * torch.exp(-iy)).mean()
+
+
+def robust_penalty(x: Tensor, q: float = 0.4, eps: float = 0.1) -> Tensor:
+    """F(x) = (|x| + eps)^q (DDFlow)."""
+    return (x.abs() + eps) ** q
+
+
+def pyramid_distillation(disps: Dict[int, Tensor], q: float = 0.4, eps: float = 0.1) -> Tensor:
+    """Eq. 10: sum over the coarser scales i of mean F(D_f - up(D_i)); the final full-resolution
+    disparity D_f is the (detached) pseudo-label."""
+    target = disps[0].detach()
+    loss = target.new_zeros(())
+    for s, d in disps.items():
+        if s == 0:
+            continue
+        up = F.interpolate(d, size=target.shape[2:], mode="bilinear", align_corners=False)
+        loss = loss + robust_penalty(target - up, q, eps).mean()
+    return loss
+
+
+def consistency_loss(depth: Tensor, mono_depth: Tensor, consistency_mask: Tensor) -> Tensor:
+    """ManyDepth: where the multi-frame and teacher depths disagree (mask 0), L1 to the teacher depth."""
+    inv = 1.0 - consistency_mask
+    return ((depth - mono_depth.detach()).abs() * inv).sum() / inv.sum().clamp_min(1.0)
+
+
+def flow_smoothness(flow: Tensor, img: Tensor) -> Tensor:
+    """Edge-aware first-order smoothness of a flow (B x 2 x H x W pixels), in half-width units."""
+    f = flow / (flow.shape[3] / 2.0)
+    fx = (f[..., :, :-1] - f[..., :, 1:]).abs().mean(1, keepdim=True)
+    fy = (f[..., :-1, :] - f[..., 1:, :]).abs().mean(1, keepdim=True)
+    ix = (img[..., :, :-1] - img[..., :, 1:]).abs().mean(1, keepdim=True)
+    iy = (img[..., :-1, :] - img[..., 1:, :]).abs().mean(1, keepdim=True)
+    return (fx * torch.exp(-ix)).mean() + (fy * torch.exp(-iy)).mean()
+
+
+def _up(x: Tensor, size) -> Tensor:
+    return x if x.shape[2:] == size else F.interpolate(x, size=size, mode="bilinear", align_corners=False)
+
+
+def _up_flow(flow: Tensor, size) -> Tensor:
+    return flow if flow.shape[2:] == size else _up(flow, size) * (size[1] / flow.shape[3])
+
+
+class DSDepthLoss(nn.Module):
+    """L = L_p + L_s + L_consistency + L_d (+ the teacher's own L_p + L_s, + flow smoothness).
+
+    The multi-frame view: APM of the static and dynamic synthesised views (`apm`), else the dynamic
+    view where a residual flow exists, else the static view (the ManyDepth baseline). With pyramid
+    distillation the multi-frame net's photometric loss is taken at full resolution only and the
+    coarser scales are distilled from it (the paper: photometric error is unreliable at low resolution).
+    """
+
+    def __init__(self, cfg: LossConfig = None, fusion: str = "both", min_depth=0.1, max_depth=100.0):
+        super().__init__()
+        self.cfg = cfg or LossConfig()
+        self.fusion = fusion
+        self.min_depth, self.max_depth = min_depth, max_depth
+
+    def _views(self, src, depth, K, T, flow):
+        rigid = rigid_flow(depth, K, T)
+        st = warp_by_flow(src, rigid)
+        dy = warp_by_flow(src, rigid + flow) if flow is not None else None
+        return st, dy
+
+    def photometric(self, batch, disps, outputs, multi: bool) -> Tensor:
+        c = self.cfg
+        target = batch["color/0"]
+        size = target.shape[2:]
+        K = batch["K/0"]
+        frames = list(outputs.poses.keys())
+        scales = [0] if (multi and c.pyramid_distillation) else sorted(disps)
+        identity = [reprojection_error(batch[f"color/{f}"], target, c.ssim_weight) for f in frames] if c.automask else None
+        mask = None
+        if multi:
+            mask = (1.0 - outputs.augmentation_mask).expand_as(target[:, :1])
+            if c.consistency:
+                mask = mask * outputs.consistency_mask
+        total = target.new_zeros(())
+        for s in scales:
+            _, depth = disp_to_depth(_up(disps[s], size), self.min_depth, self.max_depth)
+            errs = []
+            for f in frames:
+                src = batch[f"color/{f}"]
+                use_flow = multi and self.fusion != "static" and f in outputs.residual_flow
+                flow = _up_flow(outputs.residual_flow[f][s], size) if use_flow else None
+                st, dy = self._views(src, depth, K, outputs.poses[f], flow)
+                if flow is None:
+                    errs.append(reprojection_error(st, target, c.ssim_weight))
+                elif c.apm:
+                    errs.append(adaptive_photometric_error(target, st, dy, c.ssim_weight))
+                else:
+                    errs.append(reprojection_error(dy, target, c.ssim_weight))
+            total = total + min_reprojection_with_automask(errs, identity, mask)
+        return total / len(scales)
+
+    def smoothness(self, batch, disps, multi: bool) -> Tensor:
+        scales = [0] if (multi and self.cfg.pyramid_distillation) else sorted(disps)
+        loss = 0.0
+        for s in scales:
+            img = F.interpolate(batch["color/0"], size=disps[s].shape[2:], mode="area") if s else batch["color/0"]
+            loss = loss + edge_aware_smoothness(disps[s], img) / (2 ** s)
+        return self.cfg.smoothness * loss / len(scales)
+
+    def forward(self, batch, outputs) -> Dict[str, Tensor]:
+        c = self.cfg
+        L: Dict[str, Tensor] = {}
+        L["photometric"] = self.photometric(batch, outputs.disp, outputs, multi=True)
+        L["smoothness"] = self.smoothness(batch, outputs.disp, multi=True)
+        if c.consistency:
+            L["consistency"] = consistency_loss(outputs.depth, outputs.mono_depth, outputs.consistency_mask)
+        if c.pyramid_distillation:
+            L["pyramid_distillation"] = c.pd_weight * pyramid_distillation(outputs.disp, c.pd_q, c.pd_eps)
+        if c.teacher and outputs.mono_disp[0].requires_grad:
+            L["teacher_photometric"] = self.photometric(batch, outputs.mono_disp, outputs, multi=False)
+            L["teacher_smoothness"] = self.smoothness(batch, outputs.mono_disp, multi=False)
+        if c.flow_smoothness and outputs.residual_flow and self.fusion != "static":
+            fs = 0.0
+            for f, flows in outputs.residual_flow.items():
+                if flows[0].requires_grad:
+                    fs = fs + flow_smoothness(flows[0], batch["color/0"])
+            if torch.is_tensor(fs):
+                L["flow_smoothness"] = c.flow_smoothness * fs
+        L["total"] = sum(v for k, v in L.items())
+        return L

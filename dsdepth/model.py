@@ -1,0 +1,209 @@
+"""DSDepth: the single-frame teacher, pose net, residual-flow net and the multi-frame net composed
+into one forward. It returns `Outputs` and, on request, `Diagnostics`; it never logs.
+
+Forward order (Fig. 4 of the paper): pose net -> teacher depth -> rigid flow of the teacher ->
+residual-flow net -> static + dynamic cost volumes at 1/4 resolution -> fusion -> depth decoder.
+"""
+from __future__ import annotations
+
+from typing import Dict, Optional
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .config import ModelConfig
+from .cost_volume import build_cost_volume, depth_bins
+from .geometry import rigid_flow, transformation_from_parameters, warp_by_flow
+from .losses import reprojection_error
+from .networks.decoders import DepthDecoder, PoseDecoder, disp_to_depth
+from .networks.flow_net import ResidualFlowNet, flow_net_input
+from .networks.matching_encoder import MatchingEncoder
+from .networks.resnet import ResnetEncoder
+from .outputs import Diagnostics, Outputs
+
+Tensor = torch.Tensor
+
+
+class DSDepth(nn.Module):
+    """Submodules map one-to-one onto the official weights folder: encoder (matching encoder),
+    depth, mono_encoder, mono_depth, pose_encoder, pose, flow."""
+
+    def __init__(self, cfg: ModelConfig = None):
+        super().__init__()
+        cfg = cfg or ModelConfig()
+        if cfg.height % 32 or cfg.width % 32:
+            raise ValueError(f"height and width must be multiples of 32, got {cfg.width}x{cfg.height}")
+        self.cfg = cfg
+        w = cfg.enc_widths
+        self.encoder = MatchingEncoder(cfg.num_layers, w, cfg.num_depth_bins, cfg.fusion, cfg.cost_metric, cfg.cost_alpha)
+        self.depth = DepthDecoder(self.encoder.num_ch_enc, cfg.dec_widths)
+        self.mono_encoder = ResnetEncoder(cfg.num_layers, w, 1, cfg.pretrained)
+        self.mono_depth = DepthDecoder(self.mono_encoder.num_ch_enc, cfg.dec_widths)
+        self.pose_encoder = ResnetEncoder(cfg.num_layers, w, 2, cfg.pretrained)
+        self.pose = PoseDecoder(self.pose_encoder.num_ch_enc, cfg.pose_dec_width)
+        self.flow = ResidualFlowNet(cfg.flow_conv, cfg.flow_up) if cfg.use_flow_net else None
+        if cfg.fusion != "static" and self.flow is None:
+            raise ValueError(f"fusion {cfg.fusion!r} needs the residual-flow net (use_flow_net=True)")
+        # adaptive depth-bin range, saved in encoder.pth as min_depth_bin / max_depth_bin
+        self.register_buffer("min_depth_bin", torch.tensor(float(cfg.min_depth_bin)))
+        self.register_buffer("max_depth_bin", torch.tensor(float(cfg.max_depth_bin)))
+        self.teacher_frozen = False
+
+    # ----------------------------------------------------------------- parts
+    @property
+    def frozen_modules(self):
+        return [m for m in (self.mono_encoder, self.mono_depth, self.pose_encoder, self.pose, self.flow) if m is not None]
+
+    def freeze_teacher_pose_flow(self, frozen: bool = True) -> None:
+        """From `freeze_teacher_epoch` on: teacher, pose and flow nets stop learning (eval-mode BN)."""
+        self.teacher_frozen = frozen
+        for m in self.frozen_modules:
+            m.requires_grad_(not frozen)
+            m.train(self.training and not frozen)
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self.teacher_frozen:
+            for m in self.frozen_modules:
+                m.eval()
+        return self
+
+    def bins(self) -> Tensor:
+        return depth_bins(self.min_depth_bin.item(), self.max_depth_bin.item(), self.cfg.num_depth_bins,
+                          self.cfg.depth_binning, device=self.min_depth_bin.device)
+
+    @torch.no_grad()
+    def update_depth_bins(self, mono_depth: Tensor, momentum: float = 0.99) -> None:
+        """EMA of the teacher's depth range (x0.9 min, x1.1 max), as ManyDepth's adaptive bins."""
+        lo = (mono_depth.detach().amin() * 0.9).clamp_min(self.cfg.min_depth)
+        hi = (mono_depth.detach().amax() * 1.1).clamp_max(self.cfg.max_depth)
+        self.min_depth_bin.mul_(momentum).add_((1 - momentum) * lo)
+        self.max_depth_bin.mul_(momentum).add_((1 - momentum) * hi)
+        if self.max_depth_bin <= self.min_depth_bin * 1.01:
+            self.max_depth_bin.copy_(self.min_depth_bin * 1.5)
+
+    def predict_pose(self, cur: Tensor, src: Tensor, frame_id: int) -> Tensor:
+        """T_cur_to_src (B x 4 x 4). Frames go into the pose net in temporal order (Monodepth2)."""
+        pair = torch.cat([src, cur], 1) if frame_id < 0 else torch.cat([cur, src], 1)
+        axisangle, translation = self.pose(self.pose_encoder(pair))
+        return transformation_from_parameters(axisangle[:, 0], translation[:, 0], invert=frame_id < 0)
+
+    def predict_mono(self, cur: Tensor) -> Dict[int, Tensor]:
+        return self.mono_depth(self.mono_encoder(cur))
+
+    def predict_residual_flow(self, cur: Tensor, src: Tensor, mono_depth: Tensor, K: Tensor, T: Tensor):
+        """Residual flow {s: B x 2 x H/2^s x W/2^s} and the rigid flow (B x 2 x H x W) of the teacher."""
+        rigid = rigid_flow(mono_depth.detach(), K, T.detach())
+        if self.flow is None:
+            b, _, h, w = cur.shape
+            return {s: cur.new_zeros(b, 2, h >> s, w >> s) for s in range(4)}, rigid
+        warped = warp_by_flow(src, rigid)
+        err = (cur - warped).norm(dim=1, keepdim=True)
+        return self.flow(flow_net_input(cur, src, warped, rigid, err)), rigid
+
+    # ----------------------------------------------------------------- forward
+    def forward(self, batch: Dict[str, Tensor], diagnostics: bool = False, matching_augmentation: bool = False,
+                generator: Optional[torch.Generator] = None, source_frames=None) -> Outputs:
+        """batch: the sample dict of `dsdepth.data` (batched). A known pose `pose/-1` (B x 4 x 4,
+        T_cur_to_src) replaces the pose net for frame -1. source_frames: frames that get a pose and a
+        residual flow (default: -1 and, if present, +1)."""
+        cur = batch["color_aug/0"] if "color_aug/0" in batch else batch["color/0"]
+        K, K4 = batch["K/0"], batch["K/2"]
+        if source_frames is None:
+            source_frames = [f for f in (-1, 1) if f"color/{f}" in batch]
+        srcs = {f: batch.get(f"color_aug/{f}", batch[f"color/{f}"]) for f in source_frames}
+        b = cur.shape[0]
+        teacher_grad = torch.is_grad_enabled() and not self.teacher_frozen
+
+        with torch.set_grad_enabled(teacher_grad):
+            poses = {}
+            for f in source_frames:
+                poses[f] = batch[f"pose/{f}"] if f"pose/{f}" in batch else self.predict_pose(cur, srcs[f], f)
+            mono_disp = self.predict_mono(cur)
+            _, mono_depth = disp_to_depth(mono_disp[0], self.cfg.min_depth, self.cfg.max_depth)
+            flows, rigid = {}, {}
+            need_flow = [f for f in source_frames if self.flow is not None]
+            for f in source_frames:
+                if f in need_flow or f == -1:
+                    flows[f], rigid[f] = self.predict_residual_flow(cur, srcs[f], mono_depth, K, poses[f])
+
+        # matching augmentation (ManyDepth): static camera (source := current) or no cost volume
+        src_match = srcs[-1]
+        no_matching = None
+        aug_mask = cur.new_zeros(b, 1, 1, 1)
+        if matching_augmentation:
+            r = torch.rand(b, generator=generator).to(cur.device)
+            static_cam = r < 0.25
+            no_matching = (r >= 0.25) & (r < 0.5)
+            src_match = torch.where(static_cam.view(-1, 1, 1, 1), cur, src_match)
+            aug_mask = (static_cam | no_matching).float().view(-1, 1, 1, 1)
+
+        bins = self.bins()
+        m = self.encoder(cur, src_match, poses[-1], K4, bins, flows[-1][2], no_matching)
+        disp = self.depth(m.features)
+        _, depth = disp_to_depth(disp[0], self.cfg.min_depth, self.cfg.max_depth)
+        lowest = bins[m.cost_fused.argmin(1)].unsqueeze(1)  # B x 1 x h x w
+        consistency = self.consistency_mask(lowest, mono_depth, m.confidence)
+
+        out = Outputs(disp=disp, depth=depth, mono_disp=mono_disp, mono_depth=mono_depth, residual_flow=flows,
+                      poses=poses, lowest_cost_depth=lowest, consistency_mask=consistency,
+                      confidence=m.confidence.unsqueeze(1).float(), augmentation_mask=aug_mask,
+                      min_depth_bin=mono_depth.detach().amin(), max_depth_bin=mono_depth.detach().amax())
+        if diagnostics:
+            out.diagnostics = self._diagnostics(batch, out, m, bins, rigid[-1], K, K4)
+        return out
+
+    @staticmethod
+    def consistency_mask(lowest_cost_depth: Tensor, mono_depth: Tensor, confidence: Tensor) -> Tensor:
+        """B x 1 x H x W float: 1 where the lowest-cost depth and the teacher depth differ by less than
+        100% relative, both ways, and the cost volume observed the pixel (ManyDepth's matching mask)."""
+        size = mono_depth.shape[2:]
+        lc = F.interpolate(lowest_cost_depth, size=size, mode="nearest")
+        conf = F.interpolate(confidence.unsqueeze(1).float(), size=size, mode="nearest") > 0.5
+        md = mono_depth.detach()
+        ok = ((lc - md) / md < 1.0) & ((md - lc) / lc < 1.0) & conf
+        return ok.float()
+
+    @torch.no_grad()
+    def _diagnostics(self, batch, out: Outputs, m, bins, rigid, K, K4) -> Diagnostics:
+        src_color = batch["color/-1"]
+        cur_color = batch["color/0"]
+        static, dynamic = m.static, m.dynamic
+        kw = dict(metric=self.encoder.cost_metric, alpha=self.encoder.cost_alpha, cost_fn=self.encoder.cost_fn)
+        # single-volume modes: build the other volume too, so every viewer can compare them
+        if static is None or dynamic is None:
+            _, cf = self.encoder.extract(cur_color if "color_aug/0" not in batch else batch["color_aug/0"])
+            _, sf = self.encoder.extract(batch.get("color_aug/-1", src_color))
+            if static is None:
+                static = build_cost_volume(cf, sf, out.poses[-1], K4, bins, **kw)
+            if dynamic is None:
+                dynamic = build_cost_volume(cf, sf, out.poses[-1], K4, bins, residual_flow=out.residual_flow[-1][2], **kw)
+        T = out.poses[-1]
+        res0 = out.residual_flow[-1][0]
+        rigid_final = rigid_flow(out.depth, K, T)
+        warped_static = warp_by_flow(src_color, rigid_final)
+        warped_dynamic = warp_by_flow(src_color, rigid_final + res0)
+
+        def argmin_depth(c):
+            return bins[c.argmin(1)]
+
+        d = Diagnostics(
+            depth_bins=bins.detach(), cost_static=static.cost.detach(), cost_dynamic=dynamic.cost.detach(),
+            cost_fused=m.cost_fused.detach(), missing_static=static.missing, missing_dynamic=dynamic.missing,
+            occlusion_static=static.occlusion, occlusion_dynamic=dynamic.occlusion, fusion_choice=m.fusion_choice,
+            lowest_cost_depth_static=argmin_depth(static.cost), lowest_cost_depth_dynamic=argmin_depth(dynamic.cost),
+            lowest_cost_depth_fused=argmin_depth(m.cost_fused), residual_flow=res0.detach(), rigid_flow=rigid_final,
+            consistency_mask=out.consistency_mask[:, 0] > 0.5, mono_depth=out.mono_depth.detach(),
+            depth=out.depth.detach(), warped_static=warped_static, warped_dynamic=warped_dynamic,
+            photometric_error_static=reprojection_error(warped_static, cur_color),
+            photometric_error_dynamic=reprojection_error(warped_dynamic, cur_color),
+            pose=T.detach(), K=K[:, :3, :3].detach(), color=cur_color, color_source=src_color,
+        )
+        for k in ("gt_depth", "gt_dynamic_mask", "gt_flow", "gt_occlusion"):
+            if k in batch:
+                setattr(d, k, batch[k])
+        return d
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())

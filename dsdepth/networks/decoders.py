@@ -1,0 +1,94 @@
+"""Monodepth2's depth decoder (4 scales, sigmoid disparity) and pose decoder (axis-angle + translation).
+Module names follow Monodepth2's (`decoder.N`, `net.N`) so the official weights load strictly."""
+from __future__ import annotations
+
+from typing import Dict, Sequence
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+class Conv3x3(nn.Module):
+    """Reflection-padded 3 x 3 convolution."""
+
+    def __init__(self, cin: int, cout: int):
+        super().__init__()
+        self.pad = nn.ReflectionPad2d(1)
+        self.conv = nn.Conv2d(cin, cout, 3)
+
+    def forward(self, x):
+        return self.conv(self.pad(x))
+
+
+class ConvBlock(nn.Module):
+    def __init__(self, cin: int, cout: int):
+        super().__init__()
+        self.conv = Conv3x3(cin, cout)
+        self.nonlin = nn.ELU(inplace=True)
+
+    def forward(self, x):
+        return self.nonlin(self.conv(x))
+
+
+class DepthDecoder(nn.Module):
+    """features (5 maps, channels num_ch_enc) -> {s: B x 1 x H/2^s x W/2^s sigmoid disparity}, s = 0..3.
+    `decoder` holds upconv(4,0), upconv(4,1), ..., upconv(0,1), then dispconv 0..3 (Monodepth2's order)."""
+
+    def __init__(self, num_ch_enc: Sequence[int], num_ch_dec: Sequence[int] = (16, 32, 64, 128, 256), scales=range(4)):
+        super().__init__()
+        self.scales = list(scales)
+        enc, dec = list(num_ch_enc), list(num_ch_dec)
+        layers = []
+        for i in range(4, -1, -1):
+            cin = enc[-1] if i == 4 else dec[i + 1]
+            layers.append(ConvBlock(cin, dec[i]))
+            cin = dec[i] + (enc[i - 1] if i > 0 else 0)
+            layers.append(ConvBlock(cin, dec[i]))
+        for s in range(4):
+            layers.append(Conv3x3(dec[s], 1))
+        self.decoder = nn.ModuleList(layers)
+
+    def forward(self, features) -> Dict[int, torch.Tensor]:
+        out = {}
+        x = features[-1]
+        for k, i in enumerate(range(4, -1, -1)):
+            x = self.decoder[2 * k](x)
+            x = [F.interpolate(x, scale_factor=2, mode="nearest")]
+            if i > 0:
+                x.append(features[i - 1])
+            x = self.decoder[2 * k + 1](torch.cat(x, 1))
+            if i in self.scales:
+                out[i] = torch.sigmoid(self.decoder[10 + i](x))
+        return out
+
+
+class PoseDecoder(nn.Module):
+    """Encoder features of two stacked frames -> axis-angle, translation (B x 2 x 1 x 3 each, scaled by
+    0.01 as Monodepth2 does so the initial motion is near zero). ManyDepth/DS-Depth use index 0."""
+
+    def __init__(self, num_ch_enc: Sequence[int], width: int = 256, num_frames_to_predict_for: int = 2):
+        super().__init__()
+        self.n = num_frames_to_predict_for
+        self.net = nn.ModuleList([
+            nn.Conv2d(num_ch_enc[-1], width, 1),
+            nn.Conv2d(width, width, 3, 1, 1),
+            nn.Conv2d(width, width, 3, 1, 1),
+            nn.Conv2d(width, 6 * self.n, 1),
+        ])
+        self.relu = nn.ReLU()
+
+    def forward(self, features):
+        x = self.relu(self.net[0](features[-1]))
+        x = self.relu(self.net[1](x))
+        x = self.relu(self.net[2](x))
+        x = self.net[3](x).mean(3).mean(2)
+        x = 0.01 * x.view(-1, self.n, 1, 6)
+        return x[..., :3], x[..., 3:]
+
+
+def disp_to_depth(disp: torch.Tensor, min_depth: float = 0.1, max_depth: float = 100.0):
+    """Sigmoid disparity -> (scaled disparity, depth), Monodepth2's mapping to [min_depth, max_depth]."""
+    min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
+    scaled = min_disp + (max_disp - min_disp) * disp
+    return scaled, 1.0 / scaled
