@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import copy
 import json
-from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
 from typing import Optional, Tuple
 
 
@@ -36,6 +36,9 @@ class ModelConfig:
     width: int = 640
     pretrained: bool = False             # torchvision ImageNet weights from the local cache only
     use_flow_net: bool = True
+    # intrinsics used when a user gives none: (fx/W, fy/H, cx/W, cy/H) of the image as uploaded.
+    # KITTI's normalised K (Monodepth2); the synthetic presets store their renderer's.
+    default_intrinsics: Tuple[float, ...] = (0.58, 1.92, 0.5, 0.5)
 
 
 @dataclass
@@ -109,7 +112,7 @@ def _from_dict(cls, d):
         if f.name not in d:
             continue
         v = d[f.name]
-        default = f.default_factory() if f.default_factory is not None else f.default  # type: ignore
+        default = f.default_factory() if f.default_factory is not MISSING else f.default  # type: ignore
         if is_dataclass(default):
             v = _from_dict(type(default), v)
         elif isinstance(default, tuple):
@@ -122,7 +125,8 @@ def _tiny() -> Config:
     c = Config(preset="tiny")
     c.model = ModelConfig(enc_widths=(16, 32, 64, 128), dec_widths=(8, 16, 32, 64, 128), pose_dec_width=64,
                           flow_conv=(16, 32, 48, 64, 96, 96, 96), flow_up=(96, 96, 64, 48, 32, 16, 8),
-                          num_depth_bins=32, height=96, width=256, min_depth_bin=1.0, max_depth_bin=40.0)
+                          num_depth_bins=32, height=96, width=256, min_depth_bin=1.0, max_depth_bin=40.0,
+                          default_intrinsics=(0.58, 0.58 * 256 / 96, 0.5, 0.5))
     c.train = TrainConfig(epochs=4, batch_size=4, lr=3e-4, lr_step_epochs=3, freeze_teacher_epoch=3,
                           checkpoint_every=100, log_every=10, val_batches=4)
     c.data = DataConfig(dataset="synthetic", synthetic_sequences=6, synthetic_frames=16)

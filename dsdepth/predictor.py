@@ -1,0 +1,159 @@
+"""Inference API: two frames in, depth and every diagnostic out.
+
+    p = Predictor.from_pretrained("demo")            # or an official/dsviz weights folder
+    pred = p.predict(prev_rgb, cur_rgb)              # H x W x 3 uint8 arrays, any (equal) size
+    pred.depth                                       # H x W metres/network units, input resolution
+    pred.diagnostics                                 # Diagnostics at the network resolution (batch of 1)
+
+Intrinsics K (3x3, pixels of the given images): None uses the model's documented default
+(`ModelConfig.default_intrinsics`, normalised fx/W, fy/H, cx/W, cy/H; KITTI's for official weights).
+pose: a known 4x4 T_cur_to_src (metres) replaces the pose net, e.g. a stereo baseline.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import List, Optional
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .checkpoint import load_weights_folder
+from .outputs import Diagnostics
+
+MIN_SIDE = 64
+DEMO_WEIGHTS = Path(__file__).resolve().parent.parent / "assets" / "demo_weights"
+
+
+@dataclass
+class Prediction:
+    depth: np.ndarray                    # H x W, input resolution
+    mono_depth: np.ndarray               # H x W, the single-frame teacher, input resolution
+    diagnostics: Diagnostics             # network resolution, batch of 1
+    K: np.ndarray                        # 3 x 3 at the network resolution
+    input_size: tuple                    # (W, H) of the given frames
+    network_size: tuple                  # (W, H) the model ran at
+    notes: List[str] = field(default_factory=list)
+
+
+def resolve_weights(path_or_name) -> Path:
+    if str(path_or_name) == "demo":
+        if not (DEMO_WEIGHTS / "encoder.pth").is_file():
+            raise FileNotFoundError(f"the demo checkpoint is not in {DEMO_WEIGHTS}; train one with "
+                                    f"`dsviz train --preset tiny` and pass --weights RUN_DIR/last")
+        return DEMO_WEIGHTS
+    p = Path(path_or_name)
+    if p.is_dir() and not (p / "encoder.pth").exists() and (p / "last").exists():
+        p = p / "last"  # a run folder: its newest checkpoint
+    return p
+
+
+def validate_frame(img, name: str) -> np.ndarray:
+    """H x W x 3 uint8 (grayscale and RGBA converted); raises ValueError with a one-line reason."""
+    if img is None:
+        raise ValueError(f"{name} frame is missing")
+    a = np.asarray(img)
+    if a.ndim == 2:
+        a = np.repeat(a[..., None], 3, 2)
+    if a.ndim != 3 or a.shape[2] not in (1, 3, 4):
+        raise ValueError(f"{name} frame must be an H x W x 3 image, got shape {a.shape}")
+    if a.shape[2] == 1:
+        a = np.repeat(a, 3, 2)
+    if a.shape[2] == 4:
+        a = a[..., :3]
+    if a.dtype != np.uint8:
+        if np.issubdtype(a.dtype, np.floating) and a.size and a.max() <= 1.0:
+            a = a * 255.0
+        a = np.clip(a, 0, 255).astype(np.uint8)
+    if min(a.shape[:2]) < MIN_SIDE:
+        raise ValueError(f"{name} frame is {a.shape[1]}x{a.shape[0]}; frames must be at least {MIN_SIDE} px on each side")
+    return a
+
+
+def check_intrinsics(K: np.ndarray, w: int, h: int) -> np.ndarray:
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape == (4, 4):
+        K = K[:3, :3]
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+        raise ValueError(f"intrinsics must be a finite 3x3 matrix, got shape {K.shape}")
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if fx <= 0 or fy <= 0:
+        raise ValueError(f"intrinsics need positive focal lengths, got fx={fx:g}, fy={fy:g}")
+    if not (0 <= cx <= w and 0 <= cy <= h):
+        raise ValueError(f"principal point ({cx:g}, {cy:g}) lies outside the {w}x{h} image")
+    if not (0.05 * w <= fx <= 20 * w):
+        raise ValueError(f"focal length fx={fx:g} px is implausible for a {w} px wide image")
+    return K
+
+
+def intrinsics_from_string(s: str, w: int, h: int) -> np.ndarray:
+    try:
+        fx, fy, cx, cy = (float(v) for v in s.split(","))
+    except ValueError:
+        raise ValueError(f"--intrinsics must be fx,fy,cx,cy in pixels, got {s!r}")
+    return check_intrinsics(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]]), w, h)
+
+
+class Predictor:
+    def __init__(self, model, config, device="cpu"):
+        self.model = model.to(device).eval()
+        self.config = config
+        self.device = torch.device(device)
+
+    @classmethod
+    def from_pretrained(cls, path_or_name="demo", device="cpu") -> "Predictor":
+        model, cfg = load_weights_folder(resolve_weights(path_or_name), device=device)
+        return cls(model, cfg, device)
+
+    @property
+    def network_size(self):
+        return self.model.cfg.width, self.model.cfg.height
+
+    def default_K(self, w: int, h: int) -> np.ndarray:
+        fx, fy, cx, cy = self.model.cfg.default_intrinsics
+        return np.array([[fx * w, 0, cx * w], [0, fy * h, cy * h], [0, 0, 1]], dtype=np.float64)
+
+    def make_batch(self, prev_rgb, cur_rgb, K=None, pose=None):
+        prev = validate_frame(prev_rgb, "previous")
+        cur = validate_frame(cur_rgb, "current")
+        if prev.shape != cur.shape:
+            raise ValueError(f"the two frames differ in size: previous {prev.shape[1]}x{prev.shape[0]}, "
+                             f"current {cur.shape[1]}x{cur.shape[0]}")
+        h, w = cur.shape[:2]
+        K = self.default_K(w, h) if K is None else check_intrinsics(K, w, h)
+        W, H = self.network_size
+        notes = []
+        if (w, h) != (W, H):
+            notes.append(f"frames resized from {w}x{h} to the model's {W}x{H}")
+        Kn = K.copy()
+        Kn[0] *= W / w
+        Kn[1] *= H / h
+
+        def prep(a):
+            t = torch.from_numpy(a).permute(2, 0, 1).float().div(255).unsqueeze(0).to(self.device)
+            return F.interpolate(t, size=(H, W), mode="bilinear", align_corners=False, antialias=True) if (w, h) != (W, H) else t
+
+        batch = {"color/0": prep(cur), "color/-1": prep(prev)}
+        Kt = torch.from_numpy(Kn).float().to(self.device)
+        for s in range(4):
+            Ks = Kt.clone()
+            Ks[:2] /= 2 ** s
+            batch[f"K/{s}"] = Ks.unsqueeze(0)
+        if pose is not None:
+            T = np.asarray(pose, dtype=np.float64)
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise ValueError(f"a known pose must be a finite 4x4 T_cur_to_src matrix, got shape {T.shape}")
+            batch["pose/-1"] = torch.from_numpy(T).float().unsqueeze(0).to(self.device)
+        return batch, Kn, (w, h), notes
+
+    @torch.no_grad()
+    def predict(self, prev_rgb, cur_rgb, K=None, pose=None) -> Prediction:
+        batch, Kn, (w, h), notes = self.make_batch(prev_rgb, cur_rgb, K, pose)
+        out = self.model(batch, diagnostics=True, source_frames=[-1])
+        d = out.diagnostics.to("cpu")
+
+        def full(t):
+            return F.interpolate(t, size=(h, w), mode="bilinear", align_corners=False)[0, 0].numpy()
+
+        return Prediction(full(d.depth), full(d.mono_depth), d, Kn, (w, h), self.network_size, notes)

@@ -1,0 +1,67 @@
+"""`dsviz infer --weights DIR|demo --prev A.png --cur B.png [--intrinsics fx,fy,cx,cy] [--out OUT.npz]`"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def add_arguments(p):
+    p.add_argument("--weights", default="demo", help="weights folder (official layout), a run folder, or 'demo'")
+    p.add_argument("--prev", required=True, help="previous frame (t-1)")
+    p.add_argument("--cur", required=True, help="current frame (t)")
+    p.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels of the given images (default: the model's)")
+    p.add_argument("--pose", help="known T_cur_to_src as a text file with a 4x4 matrix (replaces the pose net)")
+    p.add_argument("--out", default="prediction.npz", help="output .npz (depth + every diagnostic)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--fast", action="store_true", help="torch.compile the cost volumes (warm-up first)")
+    from dsviz.rerun_args import add_rerun_arguments
+    add_rerun_arguments(p)
+
+
+def save_prediction(path, pred) -> Path:
+    """Writes depth (input resolution) and every Diagnostics field (network resolution) to a .npz."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = pred.diagnostics.as_numpy()
+    arrays["depth_full"] = pred.depth.astype(np.float32)
+    arrays["mono_depth_full"] = pred.mono_depth.astype(np.float32)
+    arrays["input_size"] = np.array(pred.input_size)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    tmp.replace(path)
+    return path
+
+
+def run(args) -> int:
+    from dsdepth.data.transforms import load_rgb
+    from dsdepth.predictor import Predictor, intrinsics_from_string
+
+    prev, cur = load_rgb(args.prev), load_rgb(args.cur)
+    K = intrinsics_from_string(args.intrinsics, cur.shape[1], cur.shape[0]) if args.intrinsics else None
+    pose = None
+    if args.pose:
+        try:
+            pose = np.loadtxt(args.pose).reshape(4, 4)
+        except (OSError, ValueError) as e:
+            raise ValueError(f"--pose {args.pose}: expected a text file with a 4x4 matrix ({e})")
+    predictor = Predictor.from_pretrained(args.weights, device=args.device)
+    if args.fast:
+        from dsdepth.fast import enable_fast_cost, warm_up
+        enable_fast_cost(predictor.model)
+        warm_up(predictor)
+    t0 = time.perf_counter()
+    pred = predictor.predict(prev, cur, K=K, pose=pose)
+    dt = time.perf_counter() - t0
+    out = save_prediction(args.out, pred)
+    for n in pred.notes:
+        print(f"note: {n}")
+    d = pred.depth
+    print(f"depth {d.shape[1]}x{d.shape[0]}: min {d.min():.2f} median {np.median(d):.2f} max {d.max():.2f} "
+          f"({dt:.2f} s on {args.device}) -> {out}")
+    from dsviz.rerun_args import rerun_requested
+    if rerun_requested(args):
+        from dsviz.rerun_log import log_prediction
+        log_prediction(pred, args)
+    return 0
