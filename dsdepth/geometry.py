@@ -13,8 +13,9 @@ import torch.nn.functional as F
 Tensor = torch.Tensor
 
 
-def _check(t: Tensor, ndim: int, name: str, shape_doc: str):
-    if not isinstance(t, torch.Tensor) or t.dim() != ndim:
+def _check(t: Tensor, ndim: int, name: str, shape_doc: str, channels: int = None):
+    """Boundary check: ndim dims and, if given, `channels` in dim 1 (catches B x H x W x C layouts)."""
+    if not isinstance(t, torch.Tensor) or t.dim() != ndim or (channels is not None and t.shape[1] != channels):
         got = tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__
         raise ValueError(f"{name} must be {shape_doc}, got {got}")
 
@@ -85,7 +86,7 @@ def backproject(depth: Tensor, inv_K: Tensor) -> Tensor:
     >>> backproject(torch.full((1, 1, 3, 3), 4.), torch.inverse(K))[0, :, 0, 0].tolist()
     [-2.0, -2.0, 4.0]
     """
-    _check(depth, 4, "depth", "B x 1 x H x W")
+    _check(depth, 4, "depth", "B x 1 x H x W", 1)
     b, _, h, w = depth.shape
     inv_K = as_3x3(inv_K).to(depth.dtype)
     grid = pixel_grid(h, w, depth.device, depth.dtype)
@@ -98,7 +99,7 @@ def project(points: Tensor, K: Tensor, T: Tensor = None, eps: float = 1e-7) -> T
     """points B x 3 x H x W in the current frame -> pixel coordinates B x H x W x 2 (x, y) in the
     camera T (B x 4 x 4, X_src = T @ X; None = identity) with intrinsics K (B x 3 x 3 or 4x4).
     Points at or behind the camera get z clamped to eps (far outside the image)."""
-    _check(points, 4, "points", "B x 3 x H x W")
+    _check(points, 4, "points", "B x 3 x H x W", 3)
     b, _, h, w = points.shape
     K = as_3x3(K).to(points.dtype)
     X = points.reshape(b, 3, h * w)
@@ -134,7 +135,7 @@ def sample(src: Tensor, pix: Tensor, padding_mode: str = "border") -> Tensor:
 def warp_by_flow(src: Tensor, flow: Tensor, padding_mode: str = "border") -> Tensor:
     """Synthesises the current view from src (B x C x H x W): out(u) = src(u + flow(u)),
     flow B x 2 x H x W in pixels (current -> source)."""
-    _check(flow, 4, "flow", "B x 2 x H x W")
+    _check(flow, 4, "flow", "B x 2 x H x W", 2)
     grid = pixel_grid(flow.shape[2], flow.shape[3], flow.device, flow.dtype).unsqueeze(0)
     return sample(src, (grid + flow).permute(0, 2, 3, 1), padding_mode)
 
