@@ -1,0 +1,59 @@
+"""Shared test set-up: quiet viewers, two CPU threads, and a random batch in the loaders' format."""
+import os
+
+os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
+os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+torch.set_num_threads(2)
+
+
+def make_K(h: int, w: int, b: int = 1) -> torch.Tensor:
+    """B x 3 x 3 intrinsics of a KITTI-like camera (fx = 0.58 W, fy = 1.92 H, centred) at h x w."""
+    K = torch.tensor([[0.58 * w, 0.0, 0.5 * w], [0.0, 1.92 * h, 0.5 * h], [0.0, 0.0, 1.0]])
+    return K.expand(b, 3, 3).clone()
+
+
+def model_config(preset: str = "tiny", **overrides):
+    """The ModelConfig of a preset, with field overrides (e.g. height=64, width=128)."""
+    from dataclasses import replace
+
+    from dsdepth.config import get_preset
+
+    return replace(get_preset(preset).model, **overrides)
+
+
+def make_batch(preset="tiny", batch_size: int = 2, seed: int = 0, frames=(-1, 0, 1), aug: bool = True,
+               gt: bool = False) -> dict:
+    """A batched sample dict as `dsdepth.data` returns it (see its table) at the input size of
+    `preset` (a preset name or a ModelConfig): `color/f`, `color_aug/f` (B x 3 x H x W in [0, 1]),
+    `K/0`..`K/3` at H/2^s x W/2^s, `index`; with gt, constant ground truth. Frames are smooth random
+    images, the previous/next frame shifted by 2 px, so the warps have something to match."""
+    cfg = model_config(preset) if isinstance(preset, str) else preset
+    height, width = cfg.height, cfg.width
+    g = torch.Generator().manual_seed(seed)
+    base = torch.rand(batch_size, 3, height // 8 + 2, width // 8 + 2, generator=g)
+    big = torch.nn.functional.interpolate(base, size=(height + 8, width + 8), mode="bilinear", align_corners=False)
+    batch = {}
+    for f in frames:
+        off = 4 + 2 * f
+        img = big[:, :, 4:4 + height, off:off + width].contiguous()
+        batch[f"color/{f}"] = img
+        if aug:
+            batch[f"color_aug/{f}"] = (img * 0.9 + 0.05).clamp(0, 1)
+    for s in range(4):
+        batch[f"K/{s}"] = make_K(height >> s, width >> s, batch_size)
+    batch["index"] = torch.arange(batch_size)
+    if gt:
+        batch["gt_depth"] = torch.full((batch_size, 1, height, width), 10.0)
+        batch["gt_dynamic_mask"] = torch.zeros(batch_size, 1, height, width)
+        batch["gt_flow"] = torch.zeros(batch_size, 2, height, width)
+        batch["gt_occlusion"] = torch.zeros(batch_size, 1, height, width)
+    return batch
+
+
+@pytest.fixture
+def batch_factory():
+    return make_batch
