@@ -197,3 +197,78 @@ def format_table(rows: Dict[str, Dict[str, float]], extra_header: Sequence[str] 
     for name, m in rows.items():
         lines.append(M.format_metrics_row(m, name, [str(x) for x in m.get("extra", [])]))
     return "\n".join(lines)
+
+
+def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = None, masks: Optional[Sequence] = None,
+                   dynamic_only: bool = False, median_scaling: bool = True, teacher: bool = True,
+                   batch_size: int = 1, device="cpu", max_batches: Optional[int] = None,
+                   progress: Optional[Callable[[int, int], None]] = None) -> Dict:
+    """The paper's evaluation of a DSDepth model on one data set.
+
+    Ground truth: `gt_list` (real protocols) or each batch's `gt_depth` (synthetic); dynamic-only:
+    `masks` (one per image, real data) or each batch's `gt_dynamic_mask` (synthetic).
+    Returns {"multi": metrics, "teacher": metrics, "abs_rel_histogram": (counts, edges) over all
+    evaluated pixels of the multi-frame depth (Fig. 6), "consistency_error": mean |d_cv - d_teacher|/d_teacher
+    (Fig. 8a), "parameters": count, "seconds_per_batch": median inference time (Table 6)}.
+    """
+    import time
+
+    model = model.to(device).eval()
+    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
+    preds, mono, gts, msk = [], [], [], []
+    times, cons = [], []
+    with torch.no_grad():
+        for bi, batch in enumerate(loader):
+            if max_batches is not None and bi >= max_batches:
+                break
+            batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
+            t0 = time.perf_counter()
+            out = model(batch, source_frames=[-1])
+            if device != "cpu" and torch.cuda.is_available():
+                torch.cuda.synchronize()
+            times.append(time.perf_counter() - t0)
+            lc = torch.nn.functional.interpolate(out.lowest_cost_depth, size=out.mono_depth.shape[2:], mode="nearest")
+            cons.append(M.consistency_error(out.mono_depth.cpu(), lc.cpu()))
+            for j, idx in enumerate(batch["index"].tolist()):
+                preds.append(out.depth[j, 0].cpu().numpy())
+                mono.append(out.mono_depth[j, 0].cpu().numpy())
+                if gt_list is not None:
+                    gts.append(gt_list[int(idx)])
+                else:
+                    if "gt_depth" not in batch:
+                        raise ValueError(f"protocol {protocol!r} needs ground truth: the data set has no gt_depth")
+                    gts.append(batch["gt_depth"][j, 0].cpu().numpy())
+                if dynamic_only:
+                    if masks is not None:
+                        msk.append(masks[int(idx)])
+                    elif "gt_dynamic_mask" in batch:
+                        msk.append(batch["gt_dynamic_mask"][j, 0].cpu().numpy())
+                    else:
+                        raise ValueError("--dynamic-only needs object masks: synthetic data carries them; "
+                                         "for real data pass a mask folder")
+            if progress:
+                progress(bi + 1, len(loader))
+    masks_used = msk if dynamic_only else None
+    kw = dict(protocol=protocol, median_scaling=median_scaling, masks=masks_used)
+    res = {"multi": evaluate_depths(gts, preds, **kw)}
+    if teacher:
+        res["teacher"] = evaluate_depths(gts, mono, **kw)
+    # Fig. 6: per-pixel AbsRel over every evaluated pixel (after median scaling, capped)
+    errs_g, errs_p = [], []
+    for i in range(len(gts)):
+        g, p = select_pixels(_as_map(gts[i], "ground truth", i), _as_map(preds[i], "prediction", i), protocol,
+                             None if masks_used is None else masks_used[i])
+        if g.size == 0:
+            continue
+        if median_scaling:
+            p, _ = M.median_scale(g, p)
+        errs_g.append(g)
+        errs_p.append(M.cap_depth(p, MIN_DEPTH, MAX_DEPTH))
+    if errs_g:
+        counts, edges = M.abs_rel_histogram(np.concatenate(errs_g), np.concatenate(errs_p))
+        res["abs_rel_histogram"] = {"counts": counts.tolist(), "edges": edges.tolist()}
+    res["consistency_error"] = float(np.mean(cons)) if cons else float("nan")
+    res["parameters"] = int(sum(p.numel() for p in model.parameters()))
+    res["seconds_per_batch"] = float(np.median(times[1:] if len(times) > 1 else times))
+    res["batch_size"] = batch_size
+    return res

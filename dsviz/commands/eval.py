@@ -1,0 +1,90 @@
+"""`dsviz eval --weights DIR --data synthetic|kitti|cityscapes [--split ...] [--dynamic-only]`:
+the paper's protocol, printed as the paper's table rows (and JSON with --json)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def add_arguments(p):
+    p.add_argument("--weights", required=True, help="weights folder (official layout), run folder, or 'demo'")
+    p.add_argument("--data", default="synthetic", choices=["synthetic", "kitti", "cityscapes"])
+    p.add_argument("--data-path", help="data root (KITTI raw / Cityscapes / a `dsviz synth` folder)")
+    p.add_argument("--splits-dir", help="folder holding eigen/, eigen_benchmark/, cityscapes/ split lists")
+    p.add_argument("--split", choices=["eigen", "eigen_benchmark", "cityscapes", "synthetic"])
+    p.add_argument("--gt-path", help="ground truth file/folder (default: inside --splits-dir)")
+    p.add_argument("--dynamic-only", action="store_true", help="evaluate only dynamic-object pixels (Table 7)")
+    p.add_argument("--mask-dir", help="object masks for --dynamic-only on real data: <i:03d>.png|.npy in split order")
+    p.add_argument("--no-median-scaling", action="store_true")
+    p.add_argument("--batch-size", type=int, default=1)
+    p.add_argument("--max-batches", type=int, help="evaluate only the first N batches (quick look)")
+    p.add_argument("--synthetic-sequences", type=int, default=2)
+    p.add_argument("--synthetic-frames", type=int, default=12)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--json", help="write every number to this JSON file")
+
+
+def _load_masks(mask_dir, n):
+    import cv2
+
+    d = Path(mask_dir)
+    if not d.is_dir():
+        raise FileNotFoundError(f"--mask-dir {d} does not exist")
+    masks = []
+    for i in range(n):
+        for ext in (".npy", ".png"):
+            f = d / f"{i:03d}{ext}"
+            if f.is_file():
+                masks.append(np.load(f) if ext == ".npy" else (cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) > 127))
+                break
+        else:
+            raise FileNotFoundError(f"--mask-dir {d}: no mask for image {i} ({i:03d}.png or .npy)")
+    return masks
+
+
+def run(args) -> int:
+    from dsdepth.checkpoint import load_weights_folder
+    from dsdepth.evaluate import eval_dataset, evaluate_model, format_table, load_ground_truth
+    from dsdepth.predictor import resolve_weights
+
+    model, cfg = load_weights_folder(resolve_weights(args.weights), device=args.device)
+    split = args.split or {"synthetic": "synthetic", "kitti": "eigen", "cityscapes": "cityscapes"}[args.data]
+    gt_list = masks = None
+    if split == "synthetic":
+        from dsdepth.data.synthetic import SyntheticDataset
+
+        ds = SyntheticDataset(root=args.data_path, split="test", num_sequences=args.synthetic_sequences,
+                              frames_per_sequence=args.synthetic_frames, size=(cfg.model.width, cfg.model.height),
+                              seed=cfg.data.seed)
+    else:
+        if not args.data_path or not args.splits_dir:
+            raise ValueError(f"--split {split} needs --data-path and --splits-dir")
+        ds = eval_dataset(split, args.data_path, args.splits_dir, cfg.model.height, cfg.model.width)
+        gt_list = load_ground_truth(split, args.splits_dir, args.gt_path)
+        if args.dynamic_only:
+            if not args.mask_dir:
+                raise ValueError("--dynamic-only on real data needs --mask-dir (object masks per test image)")
+            masks = _load_masks(args.mask_dir, len(ds))
+    res = evaluate_model(model, ds, split, gt_list=gt_list, masks=masks, dynamic_only=args.dynamic_only,
+                         median_scaling=not args.no_median_scaling, batch_size=args.batch_size, device=args.device,
+                         max_batches=args.max_batches)
+    region = "dynamic regions" if args.dynamic_only else "whole image"
+    size = f"{cfg.model.width}x{cfg.model.height}"
+    rows = {f"DS-Depth ({cfg.model.fusion}, 2 frames)": dict(res["multi"], extra=[size]),
+            "single-frame teacher": dict(res["teacher"], extra=[size])}
+    print(f"{split}, {region}, {res['multi']['n_images']} images"
+          + (", median scaling" if not args.no_median_scaling else ""))
+    print(format_table(rows, ["WxH"]))
+    print(f"consistency error (teacher vs lowest-cost depth, Fig. 8a): {res['consistency_error']:.3f}")
+    h = res.get("abs_rel_histogram")
+    if h:
+        c = np.asarray(h["counts"], float)
+        print("per-pixel AbsRel histogram (Fig. 6), % per 0.05 bin: " + " ".join(f"{v:.1f}" for v in 100 * c / c.sum()))
+    print(f"parameters {res['parameters'] / 1e6:.2f} M, inference {res['seconds_per_batch']:.3f} s/batch "
+          f"(batch {args.batch_size}, {args.device}) (Table 6)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2))
+        print(f"wrote {args.json}")
+    return 0
