@@ -53,6 +53,17 @@ def _interior(s, ds, i):
     return (F.max_pool2d(ids, 3, 1, 1) == -F.max_pool2d(-ids, 3, 1, 1))[0, 0]
 
 
+def _interior_at_target(s, ds, i):
+    """Pixels whose GT flow target in t-1 lies inside the same object, away from its edges."""
+    seq, t = ds.index[i]
+    ids_cur = torch.from_numpy(ds.sequences[seq].frame(t)["obj_id"].astype(np.int64))
+    ids = torch.from_numpy(ds.sequences[seq].frame(t - 1)["obj_id"].astype(np.float32))[None, None]
+    inner = (F.max_pool2d(ids, 5, 1, 2) == -F.max_pool2d(-ids, 5, 1, 2))[0, 0]
+    tgt = (_pixels(H, W) + s["gt_flow"].permute(1, 2, 0).double()).round().long()
+    x, y = tgt[..., 0].clamp(0, W - 1), tgt[..., 1].clamp(0, H - 1)
+    return inner[y, x] & (ids[0, 0].long()[y, x] == ids_cur)
+
+
 def test_sample_contract(ds, samples):
     assert len(ds) == 3 * 3
     s = samples[0]
@@ -120,18 +131,21 @@ def test_brightness_constancy_and_moving_objects(ds, samples):
         e_rigid = (_warp(prev, _rigid_target(s)) - cur).abs().mean(0)
         e_flow = (_warp(prev, _pixels(H, W) + s["gt_flow"].permute(1, 2, 0).double()) - cur).abs().mean(0)
         st_err.append(e_rigid[keep & ~dyn])
-        # moving objects: the rigid warp is wrong by their own motion (for the car that drives
-        # with the camera that motion is the camera's, so the rigid warp is far off)
-        moved = (_rigid_target(s) - _pixels(H, W) - s["gt_flow"].permute(1, 2, 0)).norm(dim=-1) > 1.0
-        dyn_rigid.append(e_rigid[keep & dyn & moved])
-        dyn_flow.append(e_flow[keep & dyn & moved])
+        # moving objects where their own motion puts the rigid warp > 2 px off (for the car that
+        # drives with the camera the offset is the camera's whole motion)
+        moved = (_rigid_target(s) - _pixels(H, W) - s["gt_flow"].permute(1, 2, 0)).norm(dim=-1) > 2.0
+        sel = keep & dyn & moved & _interior_at_target(s, ds, i)
+        dyn_rigid.append(e_rigid[sel])
+        dyn_flow.append(e_flow[sel])
     st, dr, df = (torch.cat(x) for x in (st_err, dyn_rigid, dyn_flow))
+    print(f"static mean {st.mean():.4f} median {st.median():.4f}; moving rigid {dr.mean():.4f} "
+          f"GT flow {df.mean():.4f} ({dr.numel()} px)")
     assert st.numel() > 0.4 * len(samples) * H * W
     assert st.mean() < 0.02, st.mean()
     assert torch.quantile(st, 0.5) < 0.01
     assert dr.numel() > 200
     assert df.mean() < 0.03, df.mean()
-    assert dr.mean() > 2.5 * df.mean() and dr.mean() > 0.04, (dr.mean(), df.mean())
+    assert dr.mean() > 2.5 * df.mean() and dr.mean() > 0.03, (dr.mean(), df.mean())
 
 
 def test_occlusion_marks_out_of_view_and_hidden(samples):

@@ -28,34 +28,52 @@ _CUBE_T = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5
 
 
 # ---------------------------------------------------------------- procedural texture helpers
+_U = np.uint32
+_PX, _PY, _PZ, _PS = _U(0x8DA6B343), _U(0xD8163841), _U(0xCB1AB31F), _U(0x165667B1)
+
+
+def _mix32(h):
+    """Avalanche of uint32 hashes (in place) -> floats in [0, 1)."""
+    h ^= h >> _U(16)
+    h *= _U(0x7FEB352D)
+    h ^= h >> _U(15)
+    h *= _U(0x846CA68B)
+    h ^= h >> _U(16)
+    return (h >> _U(8)).astype(np.float32) * np.float32(1.0 / (1 << 24))
+
+
+def _lattice(i):
+    """int64 lattice coordinates -> uint32 (wrapping, deterministic)."""
+    return (i.astype(np.int64) & 0xFFFFFFFF).astype(_U)
+
+
 def _hash01(ix, iy, iz, seed):
-    """Integer lattice coords (int64 arrays) -> pseudo-random floats in [0, 1)."""
-    u = np.uint64
-    h = (ix.astype(u) * u(0x9E3779B1)) ^ (iy.astype(u) * u(0x85EBCA77)) ^ \
-        (iz.astype(u) * u(0xC2B2AE3D)) ^ (np.asarray(seed).astype(u) * u(0x27D4EB2F))
-    h ^= h >> u(15)
-    h *= u(0x2C1B3C6D)
-    h ^= h >> u(12)
-    h *= u(0x297A2D39)
-    h ^= h >> u(15)
-    return (h & u(0xFFFFFF)).astype(np.float64) / float(1 << 24)
+    """Integer lattice coords (int arrays) -> pseudo-random floats in [0, 1)."""
+    return _mix32((_lattice(ix) * _PX) ^ (_lattice(iy) * _PY) ^ (_lattice(iz) * _PZ)
+                  ^ (_lattice(np.atleast_1d(seed)) * _PS))
 
 
 def value_noise(p, seed):
-    """Smooth 3-D value noise; p (N, 3) lattice units, seed (N,) or int -> (N,) in [0, 1]."""
+    """Smooth 3-D value noise; p (N, 3) lattice units, seed (N,) or int -> (N,) in [0, 1].
+    uint32 hashing of the 8 lattice corners (corner offsets added to the pre-multiplied
+    coordinates, so each corner costs one xor chain), trilinear with smoothstep weights."""
     i = np.floor(p)
-    f = p - i
+    f = (p - i).astype(np.float32)
     s = f * f * (3 - 2 * f)
-    i = i.astype(np.int64)
-    out = np.zeros(len(p))
+    hx, hy, hz = (_lattice(i[:, k]) * P for k, P in enumerate((_PX, _PY, _PZ)))
+    hs = _lattice(np.atleast_1d(seed)) * _PS
+    c = {}
     for dx in (0, 1):
-        wx = s[:, 0] if dx else 1 - s[:, 0]
+        ax = hx + _PX if dx else hx
         for dy in (0, 1):
-            wxy = wx * (s[:, 1] if dy else 1 - s[:, 1])
+            axy = ax ^ (hy + _PY if dy else hy) ^ hs
             for dz in (0, 1):
-                w = wxy * (s[:, 2] if dz else 1 - s[:, 2])
-                out += w * _hash01(i[:, 0] + dx, i[:, 1] + dy, i[:, 2] + dz, seed)
-    return out
+                c[dx, dy, dz] = _mix32(axy ^ (hz + _PZ if dz else hz))
+    sx, sy, sz = s[:, 0], s[:, 1], s[:, 2]
+    lz = {k: c[k + (0,)] + sz * (c[k + (1,)] - c[k + (0,)]) for k in ((0, 0), (0, 1), (1, 0), (1, 1))}
+    y0 = lz[0, 0] + sy * (lz[0, 1] - lz[0, 0])
+    y1 = lz[1, 0] + sy * (lz[1, 1] - lz[1, 0])
+    return (y0 + sx * (y1 - y0)).astype(np.float64)
 
 
 def fbm(p, seed, freq, octaves, fp):
@@ -169,7 +187,7 @@ def _car(pl, nl, fp, o, sp):
     c, c2, seed = sp.color[o], sp.color2[o], sp.tex_seed[o]
     W, hb, hc, L = (sp.params[o, k] for k in range(4))
     x, z = pl[:, 0], pl[:, 2]
-    a = c * (1 + 0.2 * fbm(pl, seed, 3.0, 4, fp))[:, None]
+    a = c * (1 + 0.4 * fbm(pl, seed, 3.0, 4, fp))[:, None]
     dark = np.full_like(a, 0.06)
     a = _mix(a, dark, band(h, 0.5, 0.57, fp) * (ax != 1))                      # trim line
     side = (ax == 0).astype(np.float64)
@@ -195,7 +213,7 @@ def _ped(pl, nl, fp, o, sp):
     torso = c * (1 - 0.4 * (r > 0.5) * pulse(v, 0.14, 0.06, fp))[:, None]
     a = _mix(c2, torso, band(v, 0.47 * H, 9, fp))
     a = _mix(a, np.array([[0.78, 0.58, 0.45]]) * np.ones_like(a), band(v, 0.85 * H, 9, fp))
-    return a * (1 + 0.25 * fbm(pl, seed, 5.0, 3, fp))[:, None]
+    return a * (1 + 0.4 * fbm(pl, seed, 5.0, 3, fp))[:, None]
 
 
 _SHADERS = {S.ROAD: _road, S.GROUND: _ground, S.PAVEMENT: _pavement, S.FACADE: _facade,
@@ -213,9 +231,10 @@ def _sky(d, fpa):
 # ---------------------------------------------------------------- geometry and ray casting
 def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
     """(H, W, 3) float64 K^-1 [x, y, 1] for integer pixel centres (camera z = 1)."""
-    xs, ys = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
-    pix = np.stack([xs, ys, np.ones_like(xs)], -1)
-    return pix @ np.linalg.inv(K).T
+    Ki = np.linalg.inv(K)
+    xs = np.arange(width, dtype=np.float64)[None, :, None]
+    ys = np.arange(height, dtype=np.float64)[:, None, None]
+    return xs * Ki[:, 0] + ys * Ki[:, 1] + Ki[:, 2]
 
 
 def scene_triangles(spec: S.SceneSpec, t: float):
@@ -245,24 +264,26 @@ def render_frame(spec: S.SceneSpec, t: int) -> Dict[str, np.ndarray]:
     ans = scene.cast_rays(o3d.core.Tensor(rays))
     t_hit = ans["t_hit"].numpy()
     hit = np.isfinite(t_hit)
-    prim = ans["primitive_ids"].numpy()
+    hi, mi = np.flatnonzero(hit), np.flatnonzero(~hit)
     obj = np.zeros(len(t_hit), np.int64)
-    obj[hit] = tri_obj[prim[hit]] + 1
+    obj[hi] = tri_obj[ans["primitive_ids"].numpy()[hi]] + 1
 
     rgb = np.zeros((len(t_hit), 3))
     dn = d_w / np.linalg.norm(d_w, axis=1, keepdims=True)
-    miss = ~hit
-    rgb[miss] = _sky(dn[miss], np.full(miss.sum(), 1.0 / spec.K[0, 0]))
-    if hit.any():
-        z = t_hit[hit].astype(np.float64)
-        X = T[:3, 3] + z[:, None] * d_w[hit]
-        n = ans["primitive_normals"].numpy()[hit].astype(np.float64)
-        n *= -np.sign(np.sum(n * dn[hit], 1, keepdims=True) + 1e-12)  # face the camera
-        o = obj[hit] - 1
-        Rt = spec.object_rotations()[o].transpose(0, 2, 1)
-        pl = np.einsum("nij,nj->ni", Rt, X - spec.object_positions(t)[o])
-        nl = np.einsum("nij,nj->ni", Rt, n)
-        cos = np.abs(np.sum(n * dn[hit], 1))
+    rgb[mi] = _sky(dn[mi], np.full(len(mi), 1.0 / spec.K[0, 0]))
+    if len(hi):
+        z = t_hit[hi].astype(np.float64)
+        dnh = dn[hi]
+        X = T[:3, 3] + z[:, None] * d_w[hi]
+        n = ans["primitive_normals"].numpy()[hi].astype(np.float64)
+        ndd = np.sum(n * dnh, 1)
+        n *= -np.sign(ndd + 1e-12)[:, None]  # face the camera
+        o = obj[hi] - 1
+        # world -> object-local: undo the translation and the yaw (objects only rotate about y)
+        c, sn = np.cos(spec.yaw)[o], np.sin(spec.yaw)[o]
+        unyaw = lambda v: np.stack([c * v[:, 0] - sn * v[:, 2], v[:, 1], sn * v[:, 0] + c * v[:, 2]], 1)
+        pl, nl = unyaw(X - spec.object_positions(t)[o]), unyaw(n)
+        cos = np.abs(ndd)
         fp = z / spec.K[0, 0] / np.maximum(cos, 0.2)
         alb = np.zeros((len(z), 3))
         for kind, shader in _SHADERS.items():
@@ -270,7 +291,7 @@ def render_frame(spec: S.SceneSpec, t: int) -> Dict[str, np.ndarray]:
             if sel.any():
                 alb[sel] = shader(pl[sel], nl[sel], fp[sel], o[sel], spec)
         shade = AMBIENT + DIFFUSE * np.clip(n @ SUN, 0, None)
-        rgb[hit] = alb * shade[:, None]
+        rgb[hi] = alb * shade[:, None]
     depth = np.where(hit, t_hit, 0).astype(np.float32)
     return dict(rgb=np.round(np.clip(rgb, 0, 1) * 255).astype(np.uint8).reshape(H, W, 3),
                 depth=depth.reshape(H, W), obj_id=obj.astype(np.uint16).reshape(H, W))
