@@ -1,0 +1,249 @@
+"""Losses of the paper's Sec. Loss Function against small hand-computed cases (dsdepth/losses.py)."""
+import math
+from dataclasses import replace
+
+import pytest
+import torch
+
+from dsdepth.config import LossConfig
+from dsdepth.losses import (DSDepthLoss, adaptive_photometric_error, consistency_loss, edge_aware_smoothness,
+                            flow_smoothness, min_reprojection_with_automask, pyramid_distillation,
+                            reprojection_error, robust_penalty, ssim_map)
+from dsdepth.networks.decoders import disp_to_depth
+from dsdepth.outputs import Outputs
+
+C1 = 0.01 ** 2
+
+
+def const(v, h=6, w=7, c=3):
+    return torch.full((1, c, h, w), float(v))
+
+
+def ssim_const(a, b):
+    """SSIM of two constant images: variances and covariance are 0, so the contrast-structure factor
+    is C2 / C2 = 1 and SSIM = (2 a b + C1) / (a^2 + b^2 + C1)."""
+    return (2 * a * b + C1) / (a * a + b * b + C1)
+
+
+def test_reprojection_error_identical_is_zero():
+    x = torch.rand(2, 3, 8, 9, generator=torch.Generator().manual_seed(0))
+    assert reprojection_error(x, x).abs().max().item() < 1e-6
+    assert reprojection_error(x, x).shape == (2, 1, 8, 9)
+
+
+def test_reprojection_error_constant_offset_hand_computed():
+    # a = 0.25, b = 0.5: SSIM = (0.25 + 1e-4) / (0.0625 + 0.25 + 1e-4) = 0.2501 / 0.3126 = 0.800064
+    # -> 0.85 * (1 - 0.800064) / 2 + 0.15 * 0.25 = 0.084973 + 0.0375 = 0.122473 (not just 0.15 * c:
+    # the SSIM luminance term sees the offset)
+    assert ssim_map(const(0.25), const(0.5)).mean().item() == pytest.approx(0.2501 / 0.3126, abs=1e-5)
+    err = reprojection_error(const(0.25), const(0.5))
+    assert torch.allclose(err, torch.full_like(err, 0.1224728), atol=1e-5)
+
+
+def test_apm_takes_max_ssim_and_min_l1():
+    target, A, B = const(0.5), const(0.3), const(0.75)
+    # A: L1 0.20, SSIM (0.3 + C1) / (0.34 + C1)    = 0.882388  -> A wins L1
+    # B: L1 0.25, SSIM (0.75 + C1) / (0.8125 + C1) = 0.923086  -> B wins SSIM
+    sA, sB = ssim_const(0.3, 0.5), ssim_const(0.75, 0.5)
+    assert sB > sA
+    expected = 0.85 / 2 * (1 - sB) + 0.15 * 0.2  # = 0.0626883, below both single-view errors
+    apm = adaptive_photometric_error(target, A, B)
+    assert apm.shape == (1, 1, 6, 7)
+    assert torch.allclose(apm, torch.full_like(apm, expected), atol=1e-5)
+    assert expected == pytest.approx(0.0626883, abs=1e-6)
+    assert apm.max() < reprojection_error(A, target).min() - 0.005
+    assert apm.max() < reprojection_error(B, target).min() - 0.005
+    # symmetric in the two views
+    assert torch.allclose(adaptive_photometric_error(target, B, A), apm)
+
+
+def test_apm_per_pixel_combination():
+    # left half: A is the perfect view; right half: B is. APM is 0 everywhere except near the seam.
+    g = torch.Generator().manual_seed(0)
+    target = torch.rand(1, 3, 8, 12, generator=g)
+    A, B = target.clone(), target.clone()
+    A[..., 6:] += 0.3
+    B[..., :6] -= 0.3
+    apm = adaptive_photometric_error(target, A, B)
+    assert apm[..., :5].abs().max() < 1e-5 and apm[..., 7:].abs().max() < 1e-5
+    assert reprojection_error(A, target)[..., 7:].min() > 0.04
+
+
+def test_automask_drops_pixels_where_the_unwarped_source_is_better():
+    # pixel 0: warped 0.1 < unwarped 0.3 -> kept; pixel 1: warped 0.5 > unwarped 0.2 -> dropped
+    err = torch.tensor([0.1, 0.5]).view(1, 1, 1, 2)
+    ident = torch.tensor([0.3, 0.2]).view(1, 1, 1, 2)
+    assert min_reprojection_with_automask([err], [ident]).item() == pytest.approx(0.1, abs=1e-6)
+    # without auto-masking: the plain mean
+    assert min_reprojection_with_automask([err], None).item() == pytest.approx(0.3, abs=1e-6)
+    # two sources: per-pixel min over them (0.1, 0.15), all beat their identity errors
+    err2 = torch.tensor([0.4, 0.15]).view(1, 1, 1, 2)
+    ident2 = torch.tensor([0.9, 0.9]).view(1, 1, 1, 2)
+    assert min_reprojection_with_automask([err, err2], [ident2, ident2]).item() == pytest.approx(0.125, abs=1e-6)
+    # an extra mask restricts the pixels further
+    m = torch.tensor([0.0, 1.0]).view(1, 1, 1, 2)
+    assert min_reprojection_with_automask([err, err2], [ident2, ident2], m).item() == pytest.approx(0.15, abs=1e-6)
+    # a static camera (source == target) is masked out entirely
+    assert min_reprojection_with_automask([err], [torch.zeros_like(err)]).item() == 0.0
+
+
+def test_edge_aware_smoothness_constant_and_ramp():
+    img = torch.rand(1, 3, 5, 4, generator=torch.Generator().manual_seed(0))
+    assert edge_aware_smoothness(torch.full((1, 1, 5, 4), 0.3), img).item() == pytest.approx(0.0, abs=1e-7)
+    # ramp d = x + 1 over 4 columns: mean 2.5, so |dx (d / 2.5)| = 0.4 and dy = 0.
+    ramp = (torch.arange(4.0) + 1).view(1, 1, 1, 4).expand(1, 1, 5, 4)
+    assert edge_aware_smoothness(ramp, torch.zeros(1, 3, 5, 4)).item() == pytest.approx(0.4, abs=1e-5)
+    # an image step of 1 between columns 1 and 2 weighs that gradient by e^-1: 0.4 (2 + e^-1) / 3
+    step = torch.zeros(1, 3, 5, 4)
+    step[..., 2:] = 1.0
+    assert edge_aware_smoothness(ramp, step).item() == pytest.approx(0.4 * (2 + math.exp(-1)) / 3, abs=1e-5)
+    # scale invariant (mean-normalised disparity)
+    assert edge_aware_smoothness(3 * ramp, step).item() == pytest.approx(0.4 * (2 + math.exp(-1)) / 3, abs=1e-5)
+
+
+def test_robust_penalty_values():
+    x = torch.tensor([0.0, -0.9, 3.1])
+    # (|x| + 0.1)^0.4: 0.1^0.4 = 0.398107, 1^0.4 = 1, 3.2^0.4 = 1.592429
+    assert robust_penalty(x).tolist() == pytest.approx([0.398107, 1.0, 1.592429], abs=1e-5)
+
+
+def test_pyramid_distillation_equal_scales_and_gradients():
+    disps = {s: torch.full((1, 1, 16 >> s, 32 >> s), 0.4, requires_grad=True) for s in range(4)}
+    loss = pyramid_distillation(disps)
+    # three coarser scales, each mean F(0) = 0.1^0.4
+    assert loss.item() == pytest.approx(3 * 0.1 ** 0.4, abs=1e-5)
+    # gradients (away from |x| = 0, where d|x|/dx = 0): the coarse scales only
+    disps = {s: torch.full((1, 1, 16 >> s, 32 >> s), 0.4 + 0.1 * s, requires_grad=True) for s in range(4)}
+    pyramid_distillation(disps).backward()
+    assert disps[0].grad is None  # the full-resolution disparity is a (detached) pseudo-label
+    assert all(disps[s].grad is not None and (disps[s].grad > 0).all() for s in (1, 2, 3))
+    # one coarse scale off by 0.9 everywhere: that term becomes F(0.9) = 1
+    disps = {s: torch.full((1, 1, 16 >> s, 32 >> s), 0.05) for s in range(4)}
+    disps[2] = disps[2] + 0.9
+    assert pyramid_distillation(disps).item() == pytest.approx(2 * 0.1 ** 0.4 + 1.0, abs=1e-5)
+
+
+def test_consistency_loss_uses_only_masked_out_pixels():
+    depth = torch.tensor([[[[1.0, 5.0, 9.0, 2.0]]]], requires_grad=True)
+    mono = torch.tensor([[[[100.0, 3.0, 7.0, 50.0]]]], requires_grad=True)
+    mask = torch.tensor([[[[1.0, 0.0, 0.0, 1.0]]]])  # 1 = trusted multi-frame depth: no teacher loss there
+    loss = consistency_loss(depth, mono, mask)
+    assert loss.item() == pytest.approx(2.0)  # mean(|5 - 3|, |9 - 7|)
+    loss.backward()
+    assert mono.grad is None  # the teacher is not pulled towards the student
+    assert depth.grad[0, 0, 0].tolist() == pytest.approx([0.0, 0.5, 0.5, 0.0])
+    assert consistency_loss(depth, mono, torch.ones_like(mask)).item() == 0.0
+
+
+def test_flow_smoothness_constant_and_ramp():
+    img = torch.rand(1, 3, 4, 8, generator=torch.Generator().manual_seed(0))
+    assert flow_smoothness(torch.full((1, 2, 4, 8), 3.0), img).item() == pytest.approx(0.0, abs=1e-7)
+    # x-flow = column index (px), width 8 -> half-width units x / 4: dx = 0.25 on channel 0, 0 on channel 1
+    ramp = torch.zeros(1, 2, 4, 8)
+    ramp[:, 0] = torch.arange(8.0)
+    assert flow_smoothness(ramp, torch.zeros(1, 3, 4, 8)).item() == pytest.approx(0.125, abs=1e-6)
+
+
+# ---------------------------------------------------------------------------------- DSDepthLoss
+
+H, W = 32, 64
+
+
+def fake_outputs(batch, seed=0, flow_px=1.5):
+    """Outputs with learnable-looking tensors (leaves that require grad) in the shapes of `outputs.py`."""
+    g = torch.Generator().manual_seed(seed)
+    b = batch["color/0"].shape[0]
+
+    def disps():
+        return {s: torch.sigmoid(torch.randn(b, 1, H >> s, W >> s, generator=g)).requires_grad_() for s in range(4)}
+
+    disp, mono = disps(), disps()
+    T = torch.eye(4).repeat(b, 1, 1)
+    T[:, 0, 3] = 0.05
+    flows = {f: {s: (flow_px * torch.randn(b, 2, H >> s, W >> s, generator=g)).requires_grad_() for s in range(4)}
+             for f in (-1, 1)}
+    cm = torch.ones(b, 1, H, W)
+    cm[..., : H // 2, :] = 0
+    return Outputs(disp=disp, depth=disp_to_depth(disp[0])[1], mono_disp=mono, mono_depth=disp_to_depth(mono[0])[1],
+                   residual_flow=flows, poses={-1: T, 1: T.clone()}, consistency_mask=cm,
+                   augmentation_mask=torch.zeros(b, 1, 1, 1))
+
+
+@pytest.fixture
+def batch():
+    from conftest import make_batch, model_config
+    return make_batch(model_config("tiny", height=H, width=W), 2)
+
+
+def test_dsdepth_loss_finite_and_total_is_the_sum(batch):
+    out = fake_outputs(batch)
+    L = DSDepthLoss(LossConfig())(batch, out)
+    expected = {"photometric", "smoothness", "consistency", "pyramid_distillation", "teacher_photometric",
+                "teacher_smoothness", "flow_smoothness", "total"}
+    assert set(L) == expected
+    assert all(torch.isfinite(v) and v.dim() == 0 for v in L.values())
+    assert L["total"].item() == pytest.approx(sum(v.item() for k, v in L.items() if k != "total"), rel=1e-6)
+    assert all(L[k] > 0 for k in expected)
+    L["total"].backward()
+    assert out.residual_flow[-1][0].grad.abs().sum() > 0  # the flow gets gradients from APM + smoothness
+    assert out.mono_disp[0].grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("switch, value, gone", [
+    ("pyramid_distillation", False, "pyramid_distillation"),
+    ("consistency", False, "consistency"),
+    ("flow_smoothness", 0.0, "flow_smoothness"),
+    ("teacher", False, "teacher_photometric"),
+])
+def test_each_switch_removes_its_term(batch, switch, value, gone):
+    L = DSDepthLoss(replace(LossConfig(), **{switch: value}))(batch, fake_outputs(batch))
+    assert gone not in L
+    assert all(torch.isfinite(v) for v in L.values())
+    if switch == "teacher":
+        assert "teacher_smoothness" not in L
+
+
+def test_smoothness_weight_zero_and_scaling(batch):
+    out = fake_outputs(batch)
+    assert DSDepthLoss(replace(LossConfig(), smoothness=0.0))(batch, out)["smoothness"].item() == 0.0
+    a = DSDepthLoss(replace(LossConfig(), smoothness=1e-3))(batch, out)["smoothness"].item()
+    b = DSDepthLoss(replace(LossConfig(), smoothness=2e-3))(batch, out)["smoothness"].item()
+    assert b == pytest.approx(2 * a, rel=1e-5) and a > 0
+
+
+def test_apm_switch_uses_the_dynamic_view_alone(batch):
+    out = fake_outputs(batch, flow_px=3.0)
+    on = DSDepthLoss(replace(LossConfig(), automask=False, consistency=False))(batch, out)["photometric"]
+    off = DSDepthLoss(replace(LossConfig(), automask=False, consistency=False, apm=False))(batch, out)["photometric"]
+    assert on < off  # APM combines the best of both views per pixel, so it can only be lower
+    # with zero residual flow the dynamic and static views coincide: APM = plain reprojection
+    for f in out.residual_flow:
+        out.residual_flow[f] = {s: torch.zeros_like(v) for s, v in out.residual_flow[f].items()}
+    on = DSDepthLoss(replace(LossConfig(), automask=False))(batch, out)["photometric"]
+    off = DSDepthLoss(replace(LossConfig(), automask=False, apm=False))(batch, out)["photometric"]
+    assert on.item() == pytest.approx(off.item(), rel=1e-5)
+
+
+def test_automask_switch_on_a_static_camera(batch):
+    # every source equals the current frame (static camera) but the pose moves: the unwarped source
+    # beats every warp, so auto-masking drops every pixel and the photometric terms vanish.
+    static = dict(batch)
+    for f in (-1, 1):
+        static[f"color/{f}"] = batch["color/0"]
+    out = fake_outputs(static)
+    on = DSDepthLoss(LossConfig())(static, out)
+    off = DSDepthLoss(replace(LossConfig(), automask=False))(static, out)
+    assert on["photometric"].item() == 0.0 and on["teacher_photometric"].item() == 0.0
+    assert off["photometric"] > 1e-3 and off["teacher_photometric"] > 1e-3
+
+
+def test_augmentation_and_consistency_masks_remove_pixels(batch):
+    out = fake_outputs(batch)
+    cfg = replace(LossConfig(), automask=False)
+    full = DSDepthLoss(cfg)(batch, out)["photometric"]
+    out.augmentation_mask = torch.ones(2, 1, 1, 1)  # both samples augmented: no multi-frame photometric loss
+    assert DSDepthLoss(cfg)(batch, out)["photometric"].item() == 0.0
+    out.augmentation_mask = torch.zeros(2, 1, 1, 1)
+    out.consistency_mask = torch.zeros(2, 1, H, W)  # nothing trusted: only the consistency loss remains
+    assert DSDepthLoss(cfg)(batch, out)["photometric"].item() == 0.0
+    assert full > 0
