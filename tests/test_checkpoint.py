@@ -1,0 +1,135 @@
+"""The official weights-folder layout: strict loading, round trips, one-line errors."""
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from dsdepth.checkpoint import (CheckpointError, PARTS, config_from_folder, load_weights_folder,
+                                save_weights_folder)
+from dsdepth.config import get_preset
+from dsdepth.model import DSDepth
+from tests.conftest import make_batch
+
+MANIFEST = Path(__file__).resolve().parents[2] / "shared" / "reference" / "official_checkpoint_manifest.json"
+
+
+def write_manifest_folder(folder: Path, seed=0, drop=None, reshape=None):
+    """A folder shaped like the authors' published one: random tensors of the manifest's shapes."""
+    if not MANIFEST.is_file():
+        pytest.skip(f"{MANIFEST} not available")
+    man = json.loads(MANIFEST.read_text())
+    g = torch.Generator().manual_seed(seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    for part, spec in man.items():
+        sd = {}
+        for k, shape in spec.items():
+            if (part, k) == drop:
+                continue
+            if shape == "int":
+                sd[k] = {"height": 192, "width": 640}[k]
+            elif shape == "float":
+                sd[k] = {"min_depth_bin": 2.5, "max_depth_bin": 61.0}[k]
+            elif k.endswith("num_batches_tracked"):
+                sd[k] = torch.tensor(7)
+            else:
+                if (part, k) == (reshape or (None, None))[:2]:
+                    shape = reshape[2]
+                sd[k] = torch.rand(shape, generator=g) * 0.1 + (1.0 if "running_var" in k else 0.0)
+        torch.save(sd, folder / f"{part}.pth")
+    return folder
+
+
+def test_official_manifest_folder_loads_strictly(tmp_path):
+    folder = write_manifest_folder(tmp_path / "official")
+    cfg = config_from_folder(folder)
+    assert (cfg.model.width, cfg.model.height) == (640, 192)
+    assert cfg.model.fusion == "both" and cfg.model.num_depth_bins == 96
+    model, _ = load_weights_folder(folder)
+    assert float(model.min_depth_bin) == pytest.approx(2.5) and float(model.max_depth_bin) == pytest.approx(61.0)
+    # every learned tensor came from the folder
+    sd = torch.load(folder / "depth.pth", weights_only=True)
+    assert torch.equal(model.depth.state_dict()["decoder.3.conv.conv.weight"], sd["decoder.3.conv.conv.weight"])
+    sd = torch.load(folder / "flow.pth", weights_only=True)
+    assert torch.equal(model.flow.state_dict()["iconv3.0.weight"], sd["iconv3.0.weight"])
+
+
+def test_round_trip_reproduces_outputs_exactly(tmp_path):
+    cfg = get_preset("tiny")
+    torch.manual_seed(0)
+    model = DSDepth(cfg.model).eval()
+    model.min_depth_bin.fill_(1.7)
+    batch = make_batch(cfg.model, batch_size=1)
+    with torch.no_grad():
+        a = model(batch)
+    save_weights_folder(model, tmp_path / "w", cfg)
+    assert sorted(p.name for p in (tmp_path / "w").iterdir()) == sorted(
+        [f"{p}.pth" for p in PARTS] + ["dsviz_config.json"])
+    enc = torch.load(tmp_path / "w" / "encoder.pth", weights_only=True)
+    assert enc["height"] == 96 and enc["width"] == 256 and enc["min_depth_bin"] == pytest.approx(1.7)
+    loaded, cfg2 = load_weights_folder(tmp_path / "w")
+    assert cfg2.preset == "tiny"
+    with torch.no_grad():
+        b = loaded(batch)
+    assert torch.equal(a.depth, b.depth) and torch.equal(a.mono_depth, b.mono_depth)
+    # saving over an existing folder replaces it whole, leaving no temporary folders behind
+    save_weights_folder(loaded, tmp_path / "w", cfg2)
+    assert [p.name for p in tmp_path.iterdir()] == ["w"]
+
+
+def _one_line(e):
+    s = str(e.value)
+    assert "\n" not in s
+    return s
+
+
+def test_missing_key_names_file_and_key(tmp_path):
+    folder = write_manifest_folder(tmp_path / "o", drop=("depth", "decoder.5.conv.conv.bias"))
+    with pytest.raises(CheckpointError) as e:
+        load_weights_folder(folder)
+    s = _one_line(e)
+    assert "depth.pth" in s and "decoder.5.conv.conv.bias" in s and "[64]" in s
+
+
+def test_misshaped_tensor_names_shapes(tmp_path):
+    folder = write_manifest_folder(tmp_path / "o", reshape=("pose", "net.3.weight", [6, 256, 1, 1]))
+    with pytest.raises(CheckpointError) as e:
+        load_weights_folder(folder)
+    s = _one_line(e)
+    assert "pose.pth" in s and "net.3.weight" in s and "[6, 256, 1, 1]" in s and "[12, 256, 1, 1]" in s
+
+
+def test_missing_file_and_corrupt_file(tmp_path):
+    folder = write_manifest_folder(tmp_path / "o")
+    (folder / "mono_depth.pth").unlink()
+    with pytest.raises(CheckpointError) as e:
+        load_weights_folder(folder)
+    assert "mono_depth.pth" in _one_line(e)
+    write_manifest_folder(folder)
+    (folder / "pose.pth").write_bytes(b"not a torch file")
+    with pytest.raises(CheckpointError) as e:
+        load_weights_folder(folder)
+    assert "pose.pth" in _one_line(e)
+    with pytest.raises(FileNotFoundError):
+        load_weights_folder(tmp_path / "nowhere")
+
+
+def test_manydepth_folder_is_recognised(tmp_path):
+    folder = write_manifest_folder(tmp_path / "md")
+    enc = torch.load(folder / "encoder.pth", weights_only=True)
+    enc = {k: v for k, v in enc.items() if not k.startswith("reduce.")}
+    enc["prematching_conv.0.weight"] = torch.zeros(16, 64, 1, 1)
+    torch.save(enc, folder / "encoder.pth")
+    (folder / "flow.pth").unlink()
+    with pytest.raises(CheckpointError) as e:
+        config_from_folder(folder)
+    assert "ManyDepth" in _one_line(e)
+
+
+def test_tiny_weights_into_paper_model_fail_clearly(tmp_path):
+    save_weights_folder(DSDepth(get_preset("tiny").model), tmp_path / "tiny", get_preset("tiny"))
+    model = DSDepth(get_preset("paper-kitti").model)
+    from dsdepth.checkpoint import load_state_into
+    with pytest.raises(CheckpointError) as e:
+        load_state_into(model, tmp_path / "tiny")
+    assert "encoder.pth" in _one_line(e)
