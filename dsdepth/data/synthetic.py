@@ -3,10 +3,10 @@ a folder written by `dsviz synth` / `write_sequences`.
 
 Per frame (see `synthetic_render`): rgb uint8, depth float32 metres z-depth (0 = sky = invalid),
 obj_id uint16 (0 = sky), flow float32 H x W x 2 pixels to the previous frame, occlusion bool.
-Frame 0 of a sequence has no previous frame: flow 0, occlusion everywhere. Samples use target
-frames 1 .. M-2 (they need t-1 and t+1).
+Samples use target frames 1 .. M-2 (they need t-1 and t+1). The per-pixel object id is not in
+the sample dict (not part of the loader contract); `dataset.sequences[s].frame(t)` has it.
 
-Folder layout (KITTI-odometry-like, `README` in the folder repeats it):
+Folder layout (KITTI-odometry-like):
     DIR/<seq>/image/%06d.png         RGB
     DIR/<seq>/depth/%06d.npy         float32 metres H x W, 0 = sky (invalid)
     DIR/<seq>/dynamic_mask/%06d.png  0/255 moving-object pixels
@@ -15,13 +15,15 @@ Folder layout (KITTI-odometry-like, `README` in the folder repeats it):
     DIR/<seq>/occlusion/%06d.png     0/255 pixels of this frame not visible in the previous one
     DIR/<seq>/poses.txt              camera-to-world 3x4 row-major per line (KITTI odometry)
     DIR/<seq>/K.txt                  3x3 intrinsics in pixels (pixel centres at integers)
+Depth is z-depth along the optical axis (not ray length). Camera frame x right, y down, z
+forward; world = camera frame of frame 0. Frame 0 has no previous frame: flow 0, occlusion 255
+everywhere. Sky: depth 0, object id 0, flow of a point at infinity (camera rotation only).
 """
 from __future__ import annotations
 
 import hashlib
 import json
 import os
-import random
 import tempfile
 from collections import OrderedDict
 from pathlib import Path
