@@ -128,12 +128,13 @@ def test_brightness_constancy_and_moving_objects(ds, samples):
         cur, prev = s["color/0"], s["color/-1"]
         keep = (s["gt_depth"][0] > 0) & (s["gt_occlusion"][0] == 0) & _interior(s, ds, i)
         dyn = s["gt_dynamic_mask"][0] > 0
-        e_rigid = (_warp(prev, _rigid_target(s)) - cur).abs().mean(0)
-        e_flow = (_warp(prev, _pixels(H, W) + s["gt_flow"].permute(1, 2, 0).double()) - cur).abs().mean(0)
+        rigid, gt = _rigid_target(s), _pixels(H, W) + s["gt_flow"].permute(1, 2, 0).double()
+        e_rigid = (_warp(prev, rigid) - cur).abs().mean(0)
+        e_flow = (_warp(prev, gt) - cur).abs().mean(0)
         st_err.append(e_rigid[keep & ~dyn])
         # moving objects where their own motion puts the rigid warp > 2 px off (for the car that
         # drives with the camera the offset is the camera's whole motion)
-        moved = (_rigid_target(s) - _pixels(H, W) - s["gt_flow"].permute(1, 2, 0)).norm(dim=-1) > 2.0
+        moved = (rigid - gt).norm(dim=-1) > 2.0
         sel = keep & dyn & moved & _interior_at_target(s, ds, i)
         dyn_rigid.append(e_rigid[sel])
         dyn_flow.append(e_flow[sel])
