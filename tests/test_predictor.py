@@ -1,0 +1,104 @@
+"""Predictor and `dsviz infer`: shapes at the input resolution, a known pose, one-line errors."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from dsdepth.checkpoint import save_weights_folder
+from dsdepth.config import get_preset
+from dsdepth.model import DSDepth
+from dsdepth.outputs import DIAGNOSTIC_FIELDS, Diagnostics
+from dsdepth.predictor import Predictor
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    d = tmp_path_factory.mktemp("w") / "tiny"
+    torch.manual_seed(0)
+    save_weights_folder(DSDepth(get_preset("tiny").model), d, get_preset("tiny"))
+    return d
+
+
+@pytest.fixture(scope="module")
+def predictor(weights):
+    return Predictor.from_pretrained(weights)
+
+
+def frames(w=200, h=80, seed=0):
+    rng = np.random.default_rng(seed)
+    a = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+    return a, np.roll(a, 2, axis=1)
+
+
+def test_predict_shapes_at_input_resolution(predictor):
+    prev, cur = frames()
+    p = predictor.predict(prev, cur)
+    assert p.depth.shape == (80, 200) and p.mono_depth.shape == (80, 200)
+    assert p.network_size == (256, 96) and p.input_size == (200, 80)
+    assert any("resized" in n for n in p.notes)
+    assert p.diagnostics.cost_static.shape == (1, 32, 24, 64)
+    assert np.isfinite(p.depth).all() and (p.depth > 0).all()
+    # the default K is the model's normalised one, scaled to the network resolution
+    fx, fy, cx, cy = get_preset("tiny").model.default_intrinsics
+    assert p.K[0, 0] == pytest.approx(fx * 256) and p.K[1, 2] == pytest.approx(cy * 96)
+
+
+def test_known_pose_replaces_pose_net(predictor):
+    prev, cur = frames()
+    T = np.eye(4)
+    T[0, 3] = -0.54
+    p = predictor.predict(prev, cur, pose=T)
+    assert np.allclose(p.diagnostics.pose[0].numpy(), T, atol=1e-6)
+    q = predictor.predict(prev, cur)
+    assert not np.allclose(q.diagnostics.pose[0].numpy(), T, atol=1e-3)
+
+
+@pytest.mark.parametrize("bad, msg", [
+    (lambda a, b: (a, b[:, :-10]), "differ in size"),
+    (lambda a, b: (a[:40, :40], b[:40, :40]), "at least 64"),
+    (lambda a, b: (None, b), "missing"),
+    (lambda a, b: (a[:, :, :2], b), "H x W x 3"),
+])
+def test_bad_frames_one_line(predictor, bad, msg):
+    prev, cur = bad(*frames())
+    with pytest.raises(ValueError) as e:
+        predictor.predict(prev, cur)
+    assert msg in str(e.value) and "\n" not in str(e.value)
+
+
+def test_grayscale_and_rgba_accepted(predictor):
+    prev, cur = frames()
+    p = predictor.predict(prev[..., 0], cur)  # grayscale previous frame
+    assert p.depth.shape == (80, 200)
+    p = predictor.predict(np.dstack([prev, prev[..., :1]]), np.dstack([cur, cur[..., :1]]))
+    assert p.depth.shape == (80, 200)
+
+
+def test_nonsense_intrinsics(predictor):
+    prev, cur = frames()
+    for K, msg in ((np.diag([-5.0, 5.0, 1.0]), "positive"), (np.array([[100, 0, 900], [0, 100, 40], [0, 0, 1.0]]), "outside")):
+        with pytest.raises(ValueError) as e:
+            predictor.predict(prev, cur, K=K)
+        assert msg in str(e.value)
+
+
+def test_infer_cli_writes_every_diagnostic(weights, tmp_path):
+    import cv2
+
+    prev, cur = frames(256, 96)
+    cv2.imwrite(str(tmp_path / "a.png"), prev)
+    cv2.imwrite(str(tmp_path / "b.png"), cur)
+    out = tmp_path / "p.npz"
+    r = subprocess.run([sys.executable, "-m", "dsviz.cli", "infer", "--weights", str(weights), "--prev", str(tmp_path / "a.png"),
+                        "--cur", str(tmp_path / "b.png"), "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    z = np.load(out)
+    missing = [f for f in DIAGNOSTIC_FIELDS if not f.startswith("gt_") and f not in z]
+    assert not missing
+    assert z["depth_full"].shape == (96, 256)
+    Diagnostics.from_numpy(z)  # readable back as the viewers' contract
+    r = subprocess.run([sys.executable, "-m", "dsviz.cli", "infer", "--weights", str(weights), "--prev", str(tmp_path / "nope.png"),
+                        "--cur", str(tmp_path / "b.png")], capture_output=True, text=True)
+    assert r.returncode == 2 and "nope.png" in r.stderr and "Traceback" not in r.stderr
