@@ -1,0 +1,418 @@
+"""The Viser point-cloud browser: owns the server and the scene, composes the panels of
+`dsviz/viser_panels.py`, draws the clouds of `dsviz/viser_clouds.py`.
+
+    b = Browser(port=8080)                     # binds 127.0.0.1 by default; b.url
+    b.add_snapshot(load_snapshot(path))        # one entry per snapshot (a run's step, or a frame)
+    b.show(i); b.probe(i, x, y); b.export_ply("out.ply")
+
+Entries are what the slider walks: a training run's logging steps (each with a few samples, all
+placed at the current camera, the source camera drawn from the pose) or a sequence's frames (one
+sample each, cameras chained by the poses so that the sequence builds up a scene). Clouds are built
+once per entry and style; moving the slider then only toggles visibility, which keeps it fluid.
+Everything is thread-safe: the live observer adds entries from a worker thread while GUI callbacks
+run on viser's threads.
+"""
+from __future__ import annotations
+
+import socket
+import threading
+import time
+import types
+from dataclasses import dataclass, field
+from itertools import count
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from dsviz import products as P
+from dsviz import viser_clouds as C
+from dsviz.viser_panels import ExportPanel, LayersPanel, PlaybackPanel, ProbePanel, StylePanel
+
+# fields the browser keeps in memory per sample (the rest of a snapshot is for other viewers)
+KEEP_FIELDS = ("depth_bins", "cost_static", "cost_dynamic", "cost_fused", "occlusion_static", "occlusion_dynamic",
+               "fusion_choice", "lowest_cost_depth_static", "lowest_cost_depth_dynamic", "lowest_cost_depth_fused",
+               "residual_flow", "mono_depth", "depth", "pose", "K", "color", "gt_depth", "gt_dynamic_mask")
+THUMB_WIDTH = 160
+
+
+def check_port_free(host: str, port: int) -> None:
+    """Viser silently moves to the next free port; a user who asked for one gets it or an error."""
+    if port == 0:
+        return
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            raise ValueError(f"port {port} on {host} is busy ({e.strerror}); pass --port N or --port 0 for any free port")
+
+
+def start_server(host: str = "127.0.0.1", port: int = 8080, label: str = "dsviz"):
+    import viser
+
+    check_port_free(host, port)
+    server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
+    if port and server.get_port() != port:
+        server.stop()
+        raise ValueError(f"port {port} on {host} became busy while starting; pass another --port")
+    return server
+
+
+def compact(d: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
+    """One sample's arrays trimmed to what the browser draws; cost volumes float16 (curves only)."""
+    out = {}
+    for k in KEEP_FIELDS:
+        if k in d and d[k] is not None:
+            v = np.asarray(d[k])
+            out[k] = v.astype(np.float16) if k.startswith("cost_") else v
+    return out
+
+
+@dataclass
+class Entry:
+    label: str
+    samples: List[Dict[str, np.ndarray]]
+    camera_to_world: List[np.ndarray]            # per sample: where its (current) camera sits
+    source_to_world: List[Optional[np.ndarray]]  # per sample: its source camera, or None
+    info: str = ""
+    step: int = 0
+    uid: int = field(default_factory=count().__next__)
+
+
+def entries_from_snapshot(snap, camera_to_world=None, use_gt_pose: bool = False) -> Entry:
+    """A Snapshot (batch of samples) -> an Entry; sources placed by the predicted (or true) pose."""
+    diag = snap.diagnostics
+    samples, c2w, s2w = [], [], []
+    for i in range(diag.batch_size):
+        d = compact(C.sample_arrays(diag, i))
+        samples.append(d)
+        c2w.append(np.eye(4) if camera_to_world is None else np.asarray(camera_to_world, np.float64))
+        T = snap.gt_pose[i] if (use_gt_pose and snap.gt_pose is not None) else d["pose"]
+        s2w.append(c2w[-1] @ np.linalg.inv(np.asarray(T, np.float64)))  # X_src = T X_cur
+    losses = ", ".join(f"{k} {v:.4g}" for k, v in list(snap.losses.items())[:6])
+    info = f"**{snap.label}** · epoch {snap.epoch}" + (f"  \n{losses}" if losses else "")
+    return Entry(snap.label, samples, c2w, s2w, info, snap.step)
+
+
+class Browser:
+    """The viewer. unit: 'step' (a run) or 'frame' (a sequence). keep: entries kept in memory
+    (None: all); older ones thin out as in the snapshot folder."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8080, unit: str = "step", max_depth: float = 80.0,
+                 accumulate: Optional[bool] = None, out_dir: str = ".", keep: Optional[int] = None,
+                 title: str = "dsviz"):
+        self.server = start_server(host, port, title)
+        self.url = f"http://{host}:{self.server.get_port()}"
+        self.unit, self.keep, self.sequence = unit, keep, unit == "frame"
+        self.lock = threading.RLock()
+        self.entries: List[Entry] = []
+        self.index, self.sample = 0, 0
+        self.nodes: Dict[int, dict] = {}   # entry uid -> {"frame", "cams", "clouds": {layer: (handle, cloud)}, "style"}
+        self.last_probe: Optional[dict] = None
+        self._syncing = False
+        self._playing = False
+        srv = self.server
+        srv.gui.configure_theme(control_width="medium", show_logo=False, show_share_button=False)
+        srv.scene.set_up_direction("-y")          # OpenCV camera frame: y points down
+        srv.initial_camera.position = (0.0, -3.0, -7.0)
+        srv.initial_camera.look_at = (0.0, 0.0, 10.0)
+        self.playback = PlaybackPanel(self, unit)
+        self.layers = LayersPanel(self)
+        self.style = StylePanel(self, max_depth, self.sequence if accumulate is None else accumulate)
+        self.probe_panel = ProbePanel(self)
+        self.export = ExportPanel(self, str(out_dir))
+        srv.scene.on_click()(self._on_click)
+
+    # ------------------------------------------------------------------ data in
+    def add_entry(self, entry: Entry, show: Optional[bool] = None) -> int:
+        """Appends an entry (thread-safe); the slider grows; shown when 'follow newest' is on."""
+        with self.lock:
+            self.entries.append(entry)
+            if self.keep and len(self.entries) > self.keep:
+                self._thin()
+            n = len(self.entries)
+            self.layers.set_available(set().union(*(C.available_layers(d) for d in entry.samples)))
+            self.playback.set_count(n, max(len(e.samples) for e in self.entries))
+            if show if show is not None else (self.playback.follow.value or n == 1):
+                self.show(n - 1)
+            return n - 1
+
+    def add_snapshot(self, snap, camera_to_world=None, show: Optional[bool] = None) -> int:
+        return self.add_entry(entries_from_snapshot(snap, camera_to_world), show)
+
+    def _thin(self) -> None:
+        from dsviz.snapshots import to_drop
+
+        steps = [e.step for e in self.entries]
+        for s in to_drop(steps, self.keep):
+            j = next(k for k, e in enumerate(self.entries) if e.step == s)
+            self._remove_nodes(self.entries.pop(j).uid)
+            if self.index >= j:
+                self.index = max(self.index - 1, 0)
+
+    # ------------------------------------------------------------------ drawing
+    def _style_key(self):
+        return (self.sample, self.style.color.value, float(self.style.max_depth.value), float(self.style.voxel.value))
+
+    def _remove_nodes(self, uid: int) -> None:
+        n = self.nodes.pop(uid, None)
+        if n is not None:
+            n["frame"].remove()  # children go with it
+
+    def _ensure_frame(self, j: int) -> dict:
+        e = self.entries[j]
+        n = self.nodes.get(e.uid)
+        s = min(self.sample, len(e.samples) - 1)
+        if n is not None and n["sample"] == s:
+            return n
+        if n is not None:
+            self._remove_nodes(e.uid)
+        scene, d = self.server.scene, e.samples[s]
+        q, t = C.wxyz_position(e.camera_to_world[s])
+        root = f"/entries/e{e.uid}"
+        frame = scene.add_frame(root, show_axes=False, wxyz=q, position=t)
+        H, W = P.squeeze_hw(d["depth"]).shape
+        fy = float(d["K"][1, 1])
+        fov, aspect = 2 * np.arctan(H / (2 * fy)), W / H
+        thumb = P.resize_nearest(P.chw_to_hwc_uint8(d["color"]), (int(THUMB_WIDTH * H / W), THUMB_WIDTH))
+        cams = [scene.add_camera_frustum(f"{root}/camera", fov=fov, aspect=aspect, scale=0.6, image=thumb,
+                                         format="jpeg", jpeg_quality=80, color=(30, 30, 30))]
+        src = e.source_to_world[s]
+        if src is not None and not self.sequence:
+            qs, ts = C.wxyz_position(np.linalg.inv(e.camera_to_world[s]) @ src)
+            cams.append(scene.add_camera_frustum(f"{root}/source_camera", fov=fov, aspect=aspect, scale=0.6,
+                                                 color=(150, 150, 150), wxyz=qs, position=ts))
+        n = {"frame": frame, "cams": cams, "clouds": {}, "style": None, "sample": s, "root": root}
+        self.nodes[e.uid] = n
+        return n
+
+    def _ensure_clouds(self, j: int) -> dict:
+        n = self._ensure_frame(j)
+        e = self.entries[j]
+        key = self._style_key()
+        if n["style"] != key:
+            for h, _ in n["clouds"].values():
+                h.remove()
+            n["clouds"], n["style"] = {}, key
+        d = e.samples[n["sample"]]
+        wanted = [l for l in self.layers.selected() if C.LAYERS[l] in d]
+        for layer in list(n["clouds"]):
+            if layer not in wanted:
+                n["clouds"].pop(layer)[0].remove()
+        for layer in wanted:
+            if layer in n["clouds"]:
+                continue
+            cloud = self._build(d, layer)
+            h = self.server.scene.add_point_cloud(f"{n['root']}/{C.LAYERS[layer]}", cloud["points"], cloud["colors"],
+                                                  point_size=float(self.style.point_size.value),
+                                                  point_shape="rounded", point_shading="flat")
+            n["clouds"][layer] = (h, cloud)
+        return n
+
+    def _build(self, d, layer):
+        mode = self.style.color.value
+        try:
+            return C.build_cloud(d, layer, mode, float(self.style.max_depth.value), float(self.style.voxel.value))
+        except ValueError as e:  # e.g. AbsRel without ground truth: say so, draw RGB
+            self._notify("colour mode unavailable", str(e))
+            return C.build_cloud(d, layer, "RGB", float(self.style.max_depth.value), float(self.style.voxel.value))
+
+    def visible_indices(self) -> List[int]:
+        i = self.index
+        return list(range(i + 1)) if self.style.accumulate.value else [i]
+
+    def show(self, i: int) -> None:
+        """Shows entry i (and, accumulating, the ones before); builds what is missing."""
+        with self.lock:
+            if not self.entries:
+                return
+            i = int(np.clip(i, 0, len(self.entries) - 1))
+            self.index = i
+            if int(self.playback.slider.value) != i and not self._syncing:
+                self._syncing = True
+                try:
+                    self.playback.slider.value = i
+                finally:
+                    self._syncing = False
+            vis = set(self.visible_indices())
+            cams_vis = set(range(i + 1)) if self.sequence else {i}
+            frustums = bool(self.style.frustums.value)
+            for j in sorted(vis | cams_vis):
+                n = self._ensure_clouds(j) if j in vis else self._ensure_frame(j)
+                for h, _ in n["clouds"].values():
+                    h.visible = j in vis
+                for c in n["cams"]:
+                    c.visible = frustums and j in cams_vis
+                n["frame"].visible = True
+            uids = {self.entries[j].uid for j in vis | cams_vis}
+            for uid, n in self.nodes.items():
+                if uid not in uids:
+                    n["frame"].visible = False
+            e = self.entries[i]
+            pts = sum(len(c["points"]) for j in vis for _, c in self.nodes[self.entries[j].uid]["clouds"].values())
+            self.playback.info.content = f"{e.info}  \n{pts:,} points drawn"
+
+    def redraw(self) -> None:
+        self.show(self.index)
+
+    def restyle(self) -> None:
+        """Colour, cap or voxel changed: hidden entries rebuild lazily when shown again."""
+        self.redraw()
+
+    def set_sample(self, s: int) -> None:
+        with self.lock:
+            self.sample = int(s)
+            self.redraw()
+
+    def set_point_size(self, size: float) -> None:
+        with self.lock:
+            for n in self.nodes.values():
+                for h, _ in n["clouds"].values():
+                    h.point_size = size
+
+    def drawn_points(self) -> int:
+        with self.lock:
+            vis = self.visible_indices() if self.entries else []
+            return sum(len(c["points"]) for j in vis for _, c in self.nodes[self.entries[j].uid]["clouds"].values())
+
+    # ------------------------------------------------------------------ play
+    def toggle_play(self) -> None:
+        self._playing = not self._playing
+        self.playback.play.label = "Pause" if self._playing else "Play"
+        if self._playing:
+            threading.Thread(target=self._play_loop, daemon=True, name="dsviz-viser-play").start()
+
+    def _play_loop(self) -> None:
+        while self._playing and len(self.entries) > 1:
+            t0 = time.perf_counter()
+            self.show((self.index + 1) % len(self.entries))
+            time.sleep(max(0.0, 1.0 / float(self.playback.fps.value) - (time.perf_counter() - t0)))
+
+    # ------------------------------------------------------------------ probing
+    def probe(self, j: int, x: int, y: int, sample: Optional[int] = None) -> dict:
+        """Matching curves of pixel (x, y) (network resolution) of entry j: products.matching_curves."""
+        with self.lock:
+            e = self.entries[j]
+            d = e.samples[min(self.sample if sample is None else sample, len(e.samples) - 1)]
+            ns = types.SimpleNamespace(**{k: (v if k == "depth_bins" else v[None]) for k, v in d.items()})
+            if "gt_depth" not in d:
+                ns.gt_depth = None
+            c = P.matching_curves(ns, int(x), int(y))
+            self.last_probe = c
+            self.probe_panel.show(c, e.label)
+            return c
+
+    def pick(self, origin, direction):
+        """(entry index, layer, (x, y), world point) of the drawn point nearest to a ray, or None."""
+        with self.lock:
+            best = None
+            for j in self.visible_indices():
+                n = self.nodes.get(self.entries[j].uid)
+                if n is None:
+                    continue
+                C2W = self.entries[j].camera_to_world[n["sample"]]
+                for layer, (_, cloud) in n["clouds"].items():
+                    pw = C.to_world(cloud["points"], C2W)
+                    k = C.pick_point(pw, origin, direction)
+                    if k is None:
+                        continue
+                    v = pw[k] - np.asarray(origin)
+                    ang = np.linalg.norm(np.cross(v, direction)) / max(np.linalg.norm(v) * np.linalg.norm(direction), 1e-12)
+                    if best is None or ang < best[0]:
+                        best = (ang, j, layer, tuple(int(a) for a in cloud["pixels"][k]), pw[k])
+            return None if best is None else best[1:]
+
+    def handle_click(self, origin, direction) -> Optional[dict]:
+        hit = self.pick(origin, direction)
+        if hit is None:
+            return None
+        j, layer, (x, y), pw = hit
+        c = self.probe(j, x, y)
+        c["layer"], c["entry"] = layer, j
+        self.server.scene.add_icosphere("/probe", radius=0.08, color=(255, 0, 255), position=tuple(pw)) \
+            if hasattr(self.server.scene, "add_icosphere") else None
+        return c
+
+    def _on_click(self, event) -> None:
+        if self.handle_click(event.ray_origin, event.ray_direction) is None:
+            self._notify("no point there", "click closer to a point of the cloud", client=event.client)
+
+    # ------------------------------------------------------------------ export
+    def visible_cloud(self):
+        """World-frame points N x 3 and colors N x 3 uint8 of everything drawn."""
+        with self.lock:
+            pts, cols = [], []
+            for j in self.visible_indices():
+                n = self.nodes.get(self.entries[j].uid)
+                if n is None:
+                    continue
+                for _, cloud in n["clouds"].values():
+                    pts.append(C.to_world(cloud["points"], self.entries[j].camera_to_world[n["sample"]]))
+                    cols.append(cloud["colors"])
+            if not pts:
+                return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
+            return np.concatenate(pts), np.concatenate(cols)
+
+    def export_ply(self, path) -> Path:
+        import open3d as o3d
+
+        pts, cols = self.visible_cloud()
+        if len(pts) == 0:
+            raise ValueError("nothing is drawn: switch a layer on first")
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
+        pc.colors = o3d.utility.Vector3dVector(cols.astype(np.float64) / 255.0)
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if not o3d.io.write_point_cloud(str(path), pc):
+            raise ValueError(f"could not write {path}")
+        return path
+
+    def export_png(self, client, path, height: int = 720, width: int = 1280) -> Path:
+        import cv2
+
+        img = client.get_render(height=height, width=width, transport_format="png", timeout=30)
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(path), np.ascontiguousarray(img[..., 2::-1]))
+        return path
+
+    def _export_name(self, ext: str) -> Path:
+        e = self.entries[self.index] if self.entries else None
+        stem = (e.label if e else "empty").replace(" ", "_").replace("/", "_")
+        return Path(self.export.folder.value) / f"dsviz_{stem}.{ext}"
+
+    def export_ply_clicked(self, client) -> None:
+        self._export(client, lambda: self.export_ply(self._export_name("ply")))
+
+    def export_png_clicked(self, client) -> None:
+        self._export(client, lambda: self.export_png(client, self._export_name("png")))
+
+    def _export(self, client, fn) -> None:
+        try:
+            p = fn()
+        except Exception as e:  # a GUI button must never take the server down
+            self.export.status.content = f"export failed: {e}"
+            return
+        self.export.status.content = f"saved `{p}`"
+        if client is not None:
+            client.send_file_download(p.name, p.read_bytes())
+
+    # ------------------------------------------------------------------ misc
+    def set_note(self, text: str) -> None:
+        self.playback.note.content = text
+
+    def _notify(self, title, body, client=None) -> None:
+        targets = [client] if client is not None else list(self.server.get_clients().values())
+        for c in targets:
+            c.add_notification(title, body, auto_close_seconds=4.0)
+
+    def stop(self) -> None:
+        self._playing = False
+        self.server.stop()
+
+
+def __getattr__(name):  # `from dsviz.viser_browser import ViserObserver` without an import cycle
+    if name == "ViserObserver":
+        from dsviz.viser_live import ViserObserver
+        return ViserObserver
+    raise AttributeError(name)

@@ -1,0 +1,154 @@
+"""Point clouds for the Viser browser, as plain numpy (no server): which depth map a layer draws,
+how a colour mode paints it, voxel down-sampling, camera placement along a sequence, and which
+pixel a click ray hits. `dsviz/viser_browser.py` composes these; tests call them directly.
+
+Frames: camera coordinates are OpenCV's (x right, y down, z forward, metres); `camera_to_world`
+is a 4 x 4 matrix of the first camera's frame. Pixels are (x, y) at the network resolution H x W.
+"""
+from __future__ import annotations
+
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from dsviz import products as P
+
+# layer label -> Diagnostics field; the lowest-cost depths live at 1/4 resolution (h x w)
+LAYERS = {
+    "final depth": "depth",
+    "teacher depth": "mono_depth",
+    "lowest-cost static": "lowest_cost_depth_static",
+    "lowest-cost dynamic": "lowest_cost_depth_dynamic",
+    "lowest-cost fused": "lowest_cost_depth_fused",
+    "ground truth": "gt_depth",
+}
+COLOR_MODES = ("RGB", "depth", "AbsRel error", "residual flow", "occlusion static", "occlusion dynamic",
+               "fusion choice", "dynamic mask")
+ABS_REL_MAX = 0.3          # AbsRel colour scale: black 0 .. white >= 0.3
+OCCLUSION_COLOR = (255, 40, 40)
+DYNAMIC_COLOR = (255, 200, 0)
+
+
+def sample_arrays(diag, i: int = 0) -> Dict[str, np.ndarray]:
+    """Diagnostics (batch) -> field -> numpy array of sample i without the batch dim (None left out)."""
+    out = {}
+    for k, v in diag.as_numpy().items():
+        out[k] = v if k == "depth_bins" else v[i]
+    return out
+
+
+def available_layers(d: Dict[str, np.ndarray]) -> List[str]:
+    return [label for label, key in LAYERS.items() if key in d]
+
+
+def layer_depth(d: Dict[str, np.ndarray], layer: str) -> Tuple[np.ndarray, np.ndarray, int]:
+    """(depth h' x w', K 3x3 at that resolution, factor) where factor = H / h' (1 or 4)."""
+    if layer not in LAYERS:
+        raise ValueError(f"unknown layer {layer!r}; choose one of {', '.join(LAYERS)}")
+    key = LAYERS[layer]
+    if key not in d:
+        raise ValueError(f"this snapshot has no {layer} ({key})")
+    depth = P.squeeze_hw(d[key]).astype(np.float32)
+    H = P.squeeze_hw(d["depth"]).shape[0]
+    f = max(1, int(round(H / depth.shape[0])))
+    K = np.asarray(d["K"], np.float64).reshape(-1, 3)[:3].copy()
+    K[:2] /= f  # integer-centre convention: pixel x at 1/f resolution sits at f*x
+    return depth, K, f
+
+
+def layer_colors(d: Dict[str, np.ndarray], layer: str, mode: str, depth: np.ndarray) -> np.ndarray:
+    """h' x w' x 3 uint8 colours of one layer's pixels for a colour mode (ValueError if the mode
+    needs data the snapshot lacks, e.g. ground truth)."""
+    hw = depth.shape
+    rgb = P.resize_nearest(P.chw_to_hwc_uint8(d["color"]), hw) if mode != "depth" else None
+    if mode == "RGB":
+        return rgb
+    if mode == "depth":
+        return P.colorize_depth(depth)
+    if mode == "AbsRel error":
+        if "gt_depth" not in d:
+            raise ValueError("AbsRel needs ground truth, which this snapshot lacks")
+        err = P.abs_rel_error(depth, P.resize_nearest(P.squeeze_hw(d["gt_depth"]), hw))
+        out = P.colorize_scalar(np.nan_to_num(err, nan=0.0), 0.0, ABS_REL_MAX)
+        out[~np.isfinite(err)] = (90, 90, 90)
+        return out
+    if mode == "residual flow":
+        f = P.squeeze_hw(d["residual_flow"])
+        return P.resize_nearest(P.colorize_scalar(np.hypot(f[0], f[1]), 0.0, None), hw)
+    if mode in ("occlusion static", "occlusion dynamic"):
+        return P.overlay_mask(rgb, d[f"occlusion_{mode.split()[1]}"], OCCLUSION_COLOR, 0.7)
+    if mode == "fusion choice":
+        return P.resize_nearest(P.fusion_choice_to_color(d["fusion_choice"]), hw)
+    if mode == "dynamic mask":
+        if "gt_dynamic_mask" not in d:
+            raise ValueError("the dynamic mask is ground truth, which this snapshot lacks")
+        return P.overlay_mask(rgb, P.squeeze_hw(d["gt_dynamic_mask"]) > 0.5, DYNAMIC_COLOR, 0.7)
+    raise ValueError(f"unknown colour mode {mode!r}; choose one of {', '.join(COLOR_MODES)}")
+
+
+def voxel_downsample(points: np.ndarray, colors: np.ndarray, pixels: np.ndarray, voxel: float):
+    """open3d voxel grid: one point per voxel (mean position and colour); pixels keep the first
+    member's pixel so a click still maps back to the image."""
+    if voxel <= 0 or len(points) == 0:
+        return points, colors, pixels
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    pc.colors = o3d.utility.Vector3dVector(colors.astype(np.float64) / 255.0)
+    lo, hi = points.min(0) - voxel, points.max(0) + voxel
+    down, _, members = pc.voxel_down_sample_and_trace(voxel, lo, hi, False)
+    first = np.array([m[0] for m in members], np.int64)
+    return (np.asarray(down.points, np.float32), (np.asarray(down.colors) * 255 + 0.5).astype(np.uint8),
+            pixels[first])
+
+
+def build_cloud(d: Dict[str, np.ndarray], layer: str, mode: str = "RGB", max_depth: Optional[float] = None,
+                voxel: float = 0.0) -> Dict[str, np.ndarray]:
+    """One layer of one sample -> points N x 3 (camera frame), colors N x 3 uint8, pixels N x 2
+    (x, y at the network resolution)."""
+    depth, K, f = layer_depth(d, layer)
+    cloud = P.point_cloud(depth, K, colors=layer_colors(d, layer, mode, depth), max_depth=max_depth)
+    pts, cols, pix = voxel_downsample(cloud["points"], cloud["colors"], cloud["pixels"] * f, voxel)
+    return {"points": pts, "colors": cols, "pixels": pix.astype(np.int32)}
+
+
+# ------------------------------------------------------------------------------------------ poses
+def chain_poses(T_cur_to_src: Sequence[np.ndarray]) -> List[np.ndarray]:
+    """Camera-to-world of frames 0..N from the N relative poses of consecutive pairs: pair k maps
+    frame k+1 into frame k (X_k = T @ X_{k+1}), so C_{k+1} = C_k @ T. World = frame 0's camera."""
+    C = [np.eye(4)]
+    for T in T_cur_to_src:
+        C.append(C[-1] @ np.asarray(T, np.float64).reshape(4, 4))
+    return C
+
+
+def wxyz_position(T: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """4 x 4 rigid transform -> (quaternion wxyz, translation) for a viser scene node."""
+    import viser.transforms as vtf
+
+    T = np.asarray(T, np.float64)
+    R = T[:3, :3]
+    u, _, vt = np.linalg.svd(R)  # re-orthonormalise: predicted poses drift from SO(3) in float32
+    R = u @ vt
+    return vtf.SO3.from_matrix(R).wxyz, T[:3, 3].copy()
+
+
+def pick_point(points_world: np.ndarray, origin, direction, max_angle: float = 0.02) -> Optional[int]:
+    """Index of the point nearest to a click ray (smallest angle seen from the ray origin, points in
+    front only), or None when nothing is within `max_angle` radians."""
+    if len(points_world) == 0:
+        return None
+    o = np.asarray(origin, np.float64)
+    dvec = np.asarray(direction, np.float64)
+    dvec = dvec / max(np.linalg.norm(dvec), 1e-12)
+    v = points_world.astype(np.float64) - o
+    t = v @ dvec
+    perp = np.linalg.norm(v - t[:, None] * dvec, axis=1)
+    ang = np.where(t > 1e-6, perp / np.maximum(t, 1e-6), np.inf)
+    i = int(np.argmin(ang))
+    return i if ang[i] <= max_angle else None
+
+
+def to_world(points: np.ndarray, camera_to_world: np.ndarray) -> np.ndarray:
+    C = np.asarray(camera_to_world, np.float64)
+    return points @ C[:3, :3].T + C[:3, 3]

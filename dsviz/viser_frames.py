@@ -1,0 +1,115 @@
+"""A folder of frames -> browser entries: consecutive pairs through the Predictor, cameras chained
+by the predicted poses (or placed by a `dsviz synth` folder's true ones).
+
+Folder layouts: images (*.png, *.jpg, *.jpeg) in name order, or a `dsviz synth` sequence folder
+(`image/%06d.png`, `depth/`, `dynamic_mask/`, `poses.txt`, `K.txt`) whose ground truth joins the
+diagnostics. Intrinsics: `--intrinsics fx,fy,cx,cy`, else `K.txt` in the folder, else the model's
+default. Frame 0 has no previous frame: its depth comes from the pair (frame 1 -> frame 0).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, List, Optional, Tuple
+
+import numpy as np
+
+IMAGE_EXTS = (".png", ".jpg", ".jpeg")
+
+
+@dataclass
+class FrameFolder:
+    paths: List[Path]
+    size: Tuple[int, int]                       # (W, H)
+    K: Optional[np.ndarray]                     # 3x3 at (W, H), None = the model's default
+    K_source: str
+    gt_root: Optional[Path] = None              # a dsviz synth sequence folder
+    gt_poses: Optional[List[np.ndarray]] = None  # camera-to-world, frame 0 = identity
+
+
+def read_size(path: Path) -> Tuple[int, int]:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"cannot read image {path} (missing or corrupt)")
+    return img.shape[1], img.shape[0]
+
+
+def scan_frames(folder, intrinsics: Optional[str] = None, max_frames: Optional[int] = None) -> FrameFolder:
+    """Checks a frames folder (one-line errors) without running any model."""
+    from dsdepth.predictor import check_intrinsics, intrinsics_from_string
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"frames folder {folder} does not exist")
+    img_dir = folder / "image" if (folder / "image").is_dir() else folder
+    paths = sorted(p for p in img_dir.iterdir() if p.suffix.lower() in IMAGE_EXTS)
+    if max_frames:
+        paths = paths[:max_frames]
+    if len(paths) < 2:
+        raise ValueError(f"{img_dir} holds {len(paths)} image(s); a sequence needs at least 2 frames")
+    sizes = [read_size(p) for p in paths]
+    for p, s in zip(paths, sizes):
+        if s != sizes[0]:
+            raise ValueError(f"frames differ in size: {paths[0].name} is {sizes[0][0]}x{sizes[0][1]}, "
+                             f"{p.name} is {s[0]}x{s[1]}")
+    w, h = sizes[0]
+    if intrinsics:
+        K, src = intrinsics_from_string(intrinsics, w, h), "--intrinsics"
+    elif (folder / "K.txt").is_file():
+        try:
+            K = np.loadtxt(folder / "K.txt").reshape(3, 3)
+        except ValueError as e:
+            raise ValueError(f"{folder / 'K.txt'}: expected a 3x3 matrix ({e})")
+        K, src = check_intrinsics(K, w, h), str(folder / "K.txt")
+    else:
+        K, src = None, "the model's default (pass --intrinsics fx,fy,cx,cy)"
+    ff = FrameFolder(paths, (w, h), K, src)
+    if img_dir != folder and (folder / "poses.txt").is_file():
+        P = np.loadtxt(folder / "poses.txt", ndmin=2)
+        if len(P) >= len(paths):
+            P = [np.vstack([p.reshape(3, 4), [0, 0, 0, 1]]) for p in P[:len(paths)]]
+            inv0 = np.linalg.inv(P[0])
+            ff.gt_root, ff.gt_poses = folder, [inv0 @ p for p in P]
+    return ff
+
+
+def _attach_gt(diag, root: Path, name: str):
+    """Adds a synth folder's depth and dynamic mask (resized nearest to the network size)."""
+    import cv2
+    import torch
+
+    from dsviz.products import resize_nearest
+
+    H, W = diag.depth.shape[-2:]
+    dp = root / "depth" / f"{Path(name).stem}.npy"
+    if dp.is_file():
+        diag.gt_depth = torch.from_numpy(resize_nearest(np.load(dp).astype(np.float32), (H, W)))[None, None]
+    mp = root / "dynamic_mask" / name
+    if mp.is_file():
+        m = cv2.imread(str(mp), cv2.IMREAD_GRAYSCALE)
+        diag.gt_dynamic_mask = torch.from_numpy(resize_nearest((m > 127).astype(np.float32), (H, W)))[None, None]
+    return diag
+
+
+def predict_sequence(predictor, ff: FrameFolder, use_gt_poses: bool = False) -> Iterator[tuple]:
+    """Yields (Snapshot, camera_to_world) per frame, in order, as the predictions finish."""
+    from dsdepth.data.transforms import load_rgb
+    from dsviz.snapshots import Snapshot
+
+    C = np.eye(4)
+    prev = None
+    for t, path in enumerate(ff.paths):
+        cur = load_rgb(path)
+        if t == 0:
+            pred = predictor.predict(load_rgb(ff.paths[1]), cur, K=ff.K)
+        else:
+            pred = predictor.predict(prev, cur, K=ff.K)
+            C = C @ pred.diagnostics.pose[0].numpy().astype(np.float64)  # X_{t-1} = T X_t: C_t = C_{t-1} T
+        diag = pred.diagnostics
+        if ff.gt_root is not None:
+            diag = _attach_gt(diag, ff.gt_root, path.name)
+        place = ff.gt_poses[t] if (use_gt_poses and ff.gt_poses) else C
+        yield Snapshot(diagnostics=diag, step=t, label=path.name), place
+        prev = cur

@@ -1,0 +1,183 @@
+"""The Viser browser driven from Python (its server-side API): the scene holds the expected nodes,
+layers and colour modes change what is drawn, a click returns the clicked pixel's curves, the
+slider/accumulation toggle what is visible, exports work, live steps appear, bad input errs."""
+import socket
+import types
+
+import numpy as np
+import pytest
+
+from dsviz import viser_clouds as C
+from dsviz.viser_browser import Browser
+from tests.viser_fixtures import fake_diagnostics, fake_snapshot
+
+
+@pytest.fixture
+def browser():
+    b = Browser(port=0)
+    yield b
+    b.stop()
+
+
+def nodes(b):
+    return set(b.server.scene._handle_from_node_name)
+
+
+def test_scene_holds_expected_nodes(browser):
+    browser.add_snapshot(fake_snapshot(step=10))
+    root = f"/entries/e{browser.entries[0].uid}"
+    assert {root, f"{root}/camera", f"{root}/source_camera", f"{root}/depth"} <= nodes(browser)
+    cloud = browser.nodes[browser.entries[0].uid]["clouds"]["final depth"][1]
+    assert browser.drawn_points() == len(cloud["points"]) == 32 * 64
+    # the source frustum sits where the pose says: X_src = T X_cur with the source 0.5 m behind
+    src = browser.server.scene._handle_from_node_name[f"{root}/source_camera"]
+    np.testing.assert_allclose(src.position, (0, 0, 0.5), atol=1e-6)
+
+
+def test_layers_and_colour_modes_change_what_is_drawn(browser):
+    browser.add_snapshot(fake_snapshot())
+    uid = browser.entries[0].uid
+    handles = browser.server.scene._handle_from_node_name
+    rgb = handles[f"/entries/e{uid}/depth"].colors.copy()
+    browser.layers.boxes["teacher depth"].value = True
+    browser.layers.boxes["lowest-cost fused"].value = True
+    assert {f"/entries/e{uid}/mono_depth", f"/entries/e{uid}/lowest_cost_depth_fused"} <= nodes(browser)
+    assert browser.drawn_points() == 2 * 32 * 64 + 8 * 16  # the lowest-cost layer is at 1/4 resolution
+    browser.layers.boxes["teacher depth"].value = False
+    assert f"/entries/e{uid}/mono_depth" not in nodes(browser)
+    for mode in ("AbsRel error", "fusion choice", "residual flow", "dynamic mask"):
+        browser.style.color.value = mode
+        now = browser.server.scene._handle_from_node_name[f"/entries/e{uid}/depth"].colors
+        assert now.shape == rgb.shape and not np.array_equal(now, rgb), mode
+    browser.style.color.value = "fusion choice"  # all static in the fixture: every point static blue
+    now = browser.server.scene._handle_from_node_name[f"/entries/e{uid}/depth"].colors
+    assert (now == np.array([66, 135, 245])).all()
+    browser.style.max_depth.value = 7.0  # depth ramps 5..10 m along x: the cap drops the far part
+    assert 0 < browser.drawn_points() < 32 * 64 + 8 * 16
+
+
+def test_click_returns_the_clicked_pixels_curve(browser):
+    browser.add_snapshot(fake_snapshot())
+    d = browser.entries[0].samples[0]
+    x, y = 41, 22
+    z = float(d["depth"][0, y, x])
+    K = d["K"]
+    p = np.array([(x - K[0, 2]) / K[0, 0] * z, (y - K[1, 2]) / K[1, 1] * z, z])  # that pixel's 3-D point
+    origin = np.array([0.3, -0.2, -2.0])
+    c = browser.handle_click(origin, p - origin)
+    assert c["pixel"] == (x, y) and c["layer"] == "final depth"
+    i, j = y // 4, x // 4
+    assert int(np.argmax(c["static"])) == (i + j) % 8  # the fixture's cost minimum for this cell
+    assert c["depth"] == pytest.approx(z) and c["gt_depth"] == pytest.approx(z * 1.05, rel=1e-4)
+    assert "pixel (41, 22)" in browser.probe_panel.text.content and browser.probe_panel.image.visible
+    assert browser.handle_click(origin, -(p - origin)) is None  # pointing away: nothing picked
+
+
+def test_slider_and_accumulation(browser):
+    for s in range(3):
+        browser.add_entry(C_entry(s), show=False)
+    browser.style.accumulate.value = False
+    browser.show(2)
+    vis = lambda b: [n["frame"].visible for n in (b.nodes.get(e.uid) for e in b.entries) if n is not None]
+    assert browser.playback.slider.value == 2 and browser.playback.slider.max == 2
+    assert browser.drawn_points() == 32 * 64
+    browser.style.accumulate.value = True
+    assert browser.drawn_points() == 3 * 32 * 64 and all(vis(browser))
+    browser.show(0)
+    assert browser.drawn_points() == 32 * 64
+
+
+def C_entry(step):
+    from dsviz.viser_browser import entries_from_snapshot
+
+    T = np.eye(4)
+    T[2, 3] = 1.0 * step
+    return entries_from_snapshot(fake_snapshot(step=step, B=1), camera_to_world=T)
+
+
+def test_exports_ply(browser, tmp_path):
+    import open3d as o3d
+
+    browser.add_snapshot(fake_snapshot())
+    browser.export.folder.value = str(tmp_path)
+    browser.export_ply_clicked(None)
+    (ply,) = tmp_path.glob("*.ply")
+    assert len(o3d.io.read_point_cloud(str(ply)).points) == browser.drawn_points()
+
+
+def test_live_observer_grows_the_slider():
+    from dsviz.viser_browser import ViserObserver
+
+    obs = ViserObserver.from_args(types.SimpleNamespace(viser_port=0), "/tmp", every=2)
+    try:
+        for step in range(7):
+            out = types.SimpleNamespace(diagnostics=fake_diagnostics() if obs.wants_diagnostics(step) else None)
+            obs.on_step(step, {}, out, {"loss": 0.1}, dict(epoch=0, lr=1e-4, it_per_s=3.0, rank=0))
+            obs.flush()
+            assert len(obs.browser.entries) == step // 2 + 1
+            assert obs.browser.index == step // 2  # following the newest step
+        obs.on_validation(6, 0, {"abs_rel": 0.2})
+        obs.flush()
+        assert "abs_rel 0.2" in obs.browser.playback.note.content
+        assert obs.browser.entries[-1].label == "step 6"
+    finally:
+        obs.close()
+
+
+def test_voxel_downsampling_keeps_pixels():
+    d = C.sample_arrays(fake_diagnostics(B=1), 0)
+    full = C.build_cloud(d, "final depth")
+    down = C.build_cloud(d, "final depth", voxel=0.5)
+    assert 0 < len(down["points"]) < len(full["points"]) / 4
+    # each kept point's pixel back-projects near its voxel's mean
+    K, (x, y) = d["K"], down["pixels"][0]
+    z = d["depth"][0, y, x]
+    assert np.linalg.norm(down["points"][0] - [(x - K[0, 2]) / K[0, 0] * z, (y - K[1, 2]) / K[1, 1] * z, z]) < 1.0
+
+
+def test_chain_poses():
+    T = np.eye(4)
+    T[0, 3] = 1.0
+    Cs = C.chain_poses([T, T])
+    np.testing.assert_allclose(Cs[2][:3, 3], [2, 0, 0])
+
+
+# ------------------------------------------------------------------------------------- bad input
+@pytest.fixture
+def cli(capsys):
+    from dsviz.cli import main
+
+    def call(*args):
+        rc = main(["view", *args])
+        return rc, capsys.readouterr().err.strip()
+    return call
+
+
+def test_busy_port_is_a_one_line_error(cli, tmp_path):
+    from dsviz.snapshots import SnapshotObserver
+
+    obs = SnapshotObserver(tmp_path, every=1, background=False)
+    obs.on_step(0, {}, types.SimpleNamespace(diagnostics=fake_diagnostics()), {}, {"rank": 0})
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(ValueError, match=f"port {port} on 127.0.0.1 is busy"):
+            Browser(port=port)
+        rc, err = cli("--run", str(tmp_path), "--port", str(port))
+        assert rc == 2 and f"port {port} on 127.0.0.1 is busy" in err and len(err.splitlines()) == 1
+
+
+def test_cli_bad_inputs(cli, tmp_path):
+    import cv2
+
+    rc, err = cli("--run", str(tmp_path), "--port", "0")
+    assert rc == 2 and "no snapshots" in err and len(err.splitlines()) == 1
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    cv2.imwrite(str(frames / "a.png"), np.zeros((96, 256, 3), np.uint8))
+    rc, err = cli("--frames", str(frames), "--weights", "demo", "--port", "0")
+    assert rc == 2 and "at least 2 frames" in err and len(err.splitlines()) == 1
+    cv2.imwrite(str(frames / "b.png"), np.zeros((90, 256, 3), np.uint8))
+    rc, err = cli("--frames", str(frames), "--weights", "demo", "--port", "0")
+    assert rc == 2 and "differ in size" in err and "b.png is 256x90" in err and len(err.splitlines()) == 1
