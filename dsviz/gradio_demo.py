@@ -1,0 +1,422 @@
+"""The Gradio page: two frames in, depth and every DS-Depth diagnostic out.
+
+    app = DemoApp("demo")                 # loads + warms the model, owns a temporary folder
+    demo = app.build()                    # gr.Blocks; app.launch(...) or demo.launch(...)
+    app.close()                           # closes the server, deletes every file it wrote
+
+`DemoApp.analyse` is the page's work without Gradio (frames + fields -> a dict of images and
+files); `DemoApp.run` wraps it for the page (gr.Error for bad input, gr.Warning for conversions,
+a progress bar). Images come from `dsviz.products`, so the page shows what Rerun and Viser show.
+Sizes: final/teacher depth, the click view and the cloud are at the (possibly downscaled) input
+resolution; every other map is at the network resolution (cost-volume maps upsampled nearest).
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import time
+import traceback
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from dsviz import gradio_io as io
+from dsviz import products as P
+
+log = logging.getLogger("dsviz.demo")
+
+# (key, label) of the image outputs in page/API order; OUTPUT_KEYS is what tests iterate over
+IMAGE_OUTPUTS = [
+    ("depth", "final depth (multi-frame)"), ("mono_depth", "teacher depth (single frame)"),
+    ("lowest_cost_depth_static", "lowest-cost depth: static volume"),
+    ("lowest_cost_depth_dynamic", "lowest-cost depth: dynamic volume"),
+    ("lowest_cost_depth_fused", "lowest-cost depth: fused volume"),
+    ("residual_flow", "residual flow (colour wheel: hue = direction, saturation = magnitude)"),
+    ("consistency_mask", "consistency mask (orange: multi-frame depth not trusted)"),
+    ("occlusion_static", "occlusion of the static volume (red)"),
+    ("occlusion_dynamic", "occlusion of the dynamic volume (red)"),
+    ("fusion_choice", "fusion choice (Eq. 7)"),
+    ("warped_static", "previous frame warped: static (rigid)"),
+    ("warped_dynamic", "previous frame warped: dynamic (+ residual flow)"),
+    ("photometric_error_static", "photometric error: static"),
+    ("photometric_error_dynamic", "photometric error: dynamic"),
+]
+FULL_RES = {"depth", "mono_depth"}
+# the .rrd slot is cleared by each run and filled by the "rrd" endpoint (written on demand)
+OUTPUT_KEYS = ["status"] + [k for k, _ in IMAGE_OUTPUTS] + ["cloud_glb", "probe", "curve", "npz", "ply", "rrd"]
+
+
+def _rerun_logger():
+    """dsviz.rerun_log.log_prediction when that module exists (it is optional for the page)."""
+    try:
+        from dsviz.rerun_log import log_prediction
+        return log_prediction
+    except Exception:  # not written yet, or rerun missing: the page hides the .rrd download
+        return None
+
+
+def fusion_legend_html() -> str:
+    sw = "".join(f'<span style="display:inline-block;margin-right:14px"><span style="display:inline-block;'
+                 f'width:12px;height:12px;background:rgb{rgb};vertical-align:middle;margin-right:4px"></span>'
+                 f'{k} = {name}</span>' for k, (name, rgb) in P.FUSION_LEGEND.items())
+    return f"<div><b>fusion choice</b>: {sw}</div>"
+
+
+class DemoApp:
+    def __init__(self, weights: str = "demo", device: str = "cpu", threads: Optional[int] = None,
+                 with_rerun: bool = True, warm_up: bool = True):
+        import torch
+        from dsdepth.predictor import Predictor
+
+        if threads:
+            torch.set_num_threads(threads)
+        self.workspace = io.Workspace()
+        self.weights = str(weights)
+        self.predictor = Predictor.from_pretrained(weights, device=device)
+        self.examples = io.list_examples()
+        self.gt_index = io.GroundTruthIndex(self.examples)
+        self.log_rerun = _rerun_logger() if with_rerun else None
+        self.demo = None
+        if warm_up:
+            self._warm_up()
+
+    # ------------------------------------------------------------ work
+    def _warm_up(self):
+        """Two full requests before the first user's: they pay for oneDNN kernel selection and the
+        lazy imports (trimesh, cv2), so the first real request is as fast as the rest."""
+        if self.examples:
+            e = self.examples[0]
+            args = (e["prev"], e["cur"])
+        else:
+            W, H = self.predictor.network_size
+            a = np.random.default_rng(0).integers(0, 255, (H, W, 3), dtype=np.uint8)
+            args = (a, a)
+        for _ in range(2):
+            self.analyse(*args)
+
+    def analyse(self, prev, cur, fx=None, fy=None, cx=None, cy=None, tx=None, ty=None, tz=None,
+                progress=None) -> Dict[str, object]:
+        """Uploads (gradio FileData dicts, paths or H x W x C arrays) and the optional fields ->
+        {"images": {key: H x W x 3 uint8}, "files": {...}, "status": markdown, "warnings": [...],
+        "state": what a click needs}. Raises ValueError with a one-line message for bad input."""
+        t0 = time.perf_counter()
+        step = progress or (lambda *a, **k: None)
+        step(0.02, desc="reading the frames")
+        if prev is None and cur is None:
+            raise ValueError("both frames are missing: upload, paste or pick an example")
+        cur_rgb, warn_c = io.read_image(cur, io.CUR)
+        prev_rgb, warn_p = io.read_image(prev, io.PREV)
+        warnings = warn_p + warn_c
+        orig_hw = cur_rgb.shape[:2]
+        K = io.parse_intrinsics(fx, fy, cx, cy, cur_rgb.shape[1], cur_rgb.shape[0])
+        pose, _ = io.parse_translation(tx, ty, tz)
+        gt = self.gt_index.lookup(cur_rgb)
+        prev_rgb, cur_rgb, scale, notes = io.fit_frames(prev_rgb, cur_rgb)
+        h, w = cur_rgb.shape[:2]
+        if K is not None and scale != 1.0:
+            K = K.copy()
+            K[:2] *= scale
+        if gt is not None and gt.shape != (h, w):
+            gt = None
+        step(0.15, desc="running DS-Depth")
+        t1 = time.perf_counter()
+        pred = self.predictor.predict(prev_rgb, cur_rgb, K=K, pose=pose)
+        t_model = time.perf_counter() - t1
+        if gt is not None:
+            import torch
+            pred.diagnostics.gt_depth = torch.from_numpy(gt)[None, None]
+        notes += pred.notes
+        step(0.55, desc="rendering the diagnostics")
+        images = self._images(pred, cur_rgb)
+        W, H = pred.network_size
+        probe = self._default_probe(pred.diagnostics, (w, h))
+        req = self.workspace.request_dir()
+        state = {"diag": pred.diagnostics, "size": (w, h), "orig_size": (orig_hw[1], orig_hw[0]),
+                 "network_size": (W, H), "cur": cur_rgb, "pred": pred, "dir": str(req)}
+        step(0.7, desc="building the point cloud")
+        K_in = self.predictor.default_K(w, h) if K is None else K
+        files = self._files(req, pred, cur_rgb, K_in)
+        curve, probe_img = self.curve(state, *probe)
+        images.update(probe=probe_img, curve=curve)
+        src = "given translation" if pose is not None else "pose net"
+        fxv, fyv, cxv, cyv = K_in[0, 0], K_in[1, 1], K_in[0, 2], K_in[1, 2]
+        d = pred.depth
+        lines = [f"**{w}x{h}** frames -> network {W}x{H}; weights `{self.weights}`; camera motion: {src}; "
+                 f"intrinsics {'given' if K is not None else 'default'} fx={fxv:.1f} fy={fyv:.1f} cx={cxv:.1f} cy={cyv:.1f} px; "
+                 f"depth {np.percentile(d, 5):.1f}-{np.percentile(d, 95):.1f} (5th-95th pct)"
+                 + ("; true depth known (example)" if gt is not None else "")
+                 + f"; model {t_model:.2f} s, total {time.perf_counter() - t0:.2f} s."]
+        lines += [f"- note: {n}" for n in notes] + [f"- warning: {m}" for m in warnings]
+        step(1.0, desc="done")
+        return {"images": images, "files": files, "status": "\n".join(lines), "warnings": warnings,
+                "notes": notes, "state": state, "probe_xy": probe}
+
+    def _images(self, pred, cur_rgb) -> Dict[str, np.ndarray]:
+        d = pred.diagnostics
+        H, W = P.squeeze_hw(d.depth).shape
+        dn = P.squeeze_hw(d.depth)
+        lo, hi = np.percentile(dn[dn > 0], [5, 95]) if (dn > 0).any() else (1.0, 2.0)
+        rng = dict(vmin=float(lo), vmax=float(max(hi, lo * 1.01)))  # one depth colour scale on the page
+        frame = P.chw_to_hwc_uint8(d.color)
+
+        def up(a):  # cost-volume maps (h x w) -> network resolution
+            return P.resize_nearest(a, (H, W))
+
+        out = {"depth": P.colorize_depth(pred.depth, **rng), "mono_depth": P.colorize_depth(pred.mono_depth, **rng)}
+        for v in P.VOLUMES:
+            out[f"lowest_cost_depth_{v}"] = up(P.colorize_depth(getattr(d, f"lowest_cost_depth_{v}"), **rng))
+        out["residual_flow"] = P.flow_to_color(d.residual_flow)
+        out["consistency_mask"] = P.overlay_mask(frame, ~P.squeeze_hw(d.consistency_mask).astype(bool), (255, 140, 0))
+        for v in ("static", "dynamic"):
+            out[f"occlusion_{v}"] = P.overlay_mask(frame, getattr(d, f"occlusion_{v}"), (255, 0, 0))
+            out[f"warped_{v}"] = P.chw_to_hwc_uint8(getattr(d, f"warped_{v}"))
+        out["fusion_choice"] = (0.35 * frame + 0.65 * up(P.fusion_choice_to_color(d.fusion_choice))).astype(np.uint8)
+        errs = [P.squeeze_hw(getattr(d, f"photometric_error_{v}")) for v in ("static", "dynamic")]
+        vmax = float(np.percentile(np.concatenate([e.ravel() for e in errs]), 99)) or 1.0
+        for v, e in zip(("static", "dynamic"), errs):
+            out[f"photometric_error_{v}"] = P.colorize_scalar(e, 0.0, vmax)
+        return out
+
+    def _files(self, req: Path, pred, cur_rgb, K_in) -> Dict[str, Optional[str]]:
+        d = pred.diagnostics
+        files = {"npz": str(io.save_npz(req / "diagnostics.npz", pred))}
+        dn = P.squeeze_hw(d.depth).astype(np.float32)
+        cap = self._depth_cap(dn)
+        K_net = P.to_np(d.K).reshape(-1, 3)[:3]
+        pts = P.backproject_np(dn, K_net)
+        valid = np.isfinite(dn) & (dn > 0) & (dn <= cap)
+        files["cloud_glb"] = str(io.write_glb_surface(req / "cloud.glb", pts, P.chw_to_hwc_uint8(d.color), valid))
+        pc = P.point_cloud(pred.depth, K_in, colors=cur_rgb, max_depth=cap)
+        files["ply"] = str(io.write_ply(req / "cloud.ply", pc["points"], pc["colors"]))
+        return files
+
+    def recording(self, state) -> str:
+        """Writes the request's .rrd on demand (logging costs ~0.5 s, more than the 2 s budget allows
+        on every request for a file only Rerun users want). Raises ValueError when unavailable."""
+        if self.log_rerun is None:
+            raise ValueError("Rerun recordings are not available in this build (dsviz.rerun_log missing)")
+        if not state:
+            raise ValueError("run the model first, then ask for the recording")
+        rrd = Path(state["dir"]) / "request.rrd"
+        if not rrd.is_file():
+            args = argparse.Namespace(log_rerun=True, rerun_save=str(rrd), rerun_connect=None, rerun_spawn=False,
+                                      out=str(rrd.with_suffix(".npz")))
+            out = self.log_rerun(state["pred"], args)
+            if out is None or not Path(out).is_file():
+                raise ValueError("writing the Rerun recording failed (see the server log)")
+        return str(rrd)
+
+    @staticmethod
+    def _depth_cap(dn: np.ndarray) -> float:
+        """Far limit of the cloud: the 97th percentile, so the sky does not swamp the scene."""
+        v = dn[np.isfinite(dn) & (dn > 0)]
+        return float(np.percentile(v, 97)) if v.size else 1.0
+
+    def _default_probe(self, diag, size):
+        """The first click is made for the user: a pixel where static and dynamic disagree most
+        (on a moving car in the examples), else the image centre; in input pixels."""
+        w, h = size
+        W, H = P.squeeze_hw(diag.depth).shape[::-1]
+        try:
+            pix = P.probe_pixels(diag)
+            _, x, y = next(p for p in pix if p[0] == "moving") if any(p[0] == "moving" for p in pix) else pix[0]
+            return int(x * w / W), int(y * h / H)
+        except Exception:
+            return w // 2, h // 2
+
+    def curve(self, state, x, y):
+        """Matching curves at pixel (x, y) of the shown current frame -> (plot, frame with a marker)."""
+        import cv2
+
+        if not state:
+            raise ValueError("run the model first, then click a pixel of the current frame")
+        w, h = state["size"]
+        try:
+            x, y = int(round(float(x))), int(round(float(y)))
+        except (TypeError, ValueError):
+            raise ValueError(f"pixel must be two numbers, got ({x!r}, {y!r})")
+        if not (0 <= x < w and 0 <= y < h):
+            raise ValueError(f"pixel ({x}, {y}) lies outside the {w}x{h} frame")
+        W, H = state["network_size"]
+        xn, yn = min(int(x * W / w), W - 1), min(int(y * H / h), H - 1)
+        c = P.matching_curves(state["diag"], xn, yn)
+        c["pixel"] = (x, y)
+        c["network_size"] = f"input ({xn}, {yn}) network"
+        img = state["cur"].copy()
+        cv2.drawMarker(img, (x, y), (255, 255, 255), cv2.MARKER_CROSS, 22, 4)
+        cv2.drawMarker(img, (x, y), (230, 30, 30), cv2.MARKER_CROSS, 20, 2)
+        return io.render_curves(c), img
+
+    # ------------------------------------------------------------ page
+    def run(self, prev, cur, fx, fy, cx, cy, tx, ty, tz, progress=None):
+        import gradio as gr
+
+        try:
+            r = self.analyse(prev, cur, fx, fy, cx, cy, tx, ty, tz, progress=progress)
+        except ValueError as e:
+            raise gr.Error(str(e), print_exception=False)
+        except Exception as e:  # a bug, not the user's input: log it, keep serving, say so in one line
+            log.error("demo request failed:\n%s", traceback.format_exc())
+            raise gr.Error(f"internal error ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); "
+                           f"the server keeps running", print_exception=False)
+        for m in r["warnings"] + [n for n in r["notes"] if "downscaled" in n]:
+            gr.Warning(m)
+        f, req = r["files"], Path(r["state"]["dir"])
+        # PNGs written by us at zlib level 1: gradio's own encoder (level 6) took ~0.4 s per request here
+        im = {k: str(io.write_png(req / f"{k}.png", v)) for k, v in r["images"].items()}
+        vals = [r["status"]] + [im[k] for k, _ in IMAGE_OUTPUTS] + [f["cloud_glb"], im["probe"], im["curve"],
+                                                                    f["npz"], f["ply"], None]
+        x, y = r["probe_xy"]
+        return vals + [x, y, r["state"]]
+
+    def probe(self, state, x, y):
+        import gradio as gr
+
+        try:
+            return self.curve(state, x, y)
+        except ValueError as e:
+            raise gr.Error(str(e), print_exception=False)
+
+    def rrd(self, state):
+        import gradio as gr
+
+        try:
+            return self.recording(state)
+        except ValueError as e:
+            raise gr.Error(str(e), print_exception=False)
+
+    def build(self):
+        # gradio's cache goes into our folder, so closing the app deletes every file it wrote
+        self._prev_temp_dir = os.environ.get("GRADIO_TEMP_DIR")
+        os.environ["GRADIO_TEMP_DIR"] = str(self.workspace.gradio_cache)
+        os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")
+        import gradio as gr
+
+        W, H = self.predictor.network_size
+        fxd, fyd, cxd, cyd = self.predictor.model.cfg.default_intrinsics
+        with gr.Blocks(title="DS-Depth demo", delete_cache=(600, 1800), analytics_enabled=False) as demo:
+            gr.Markdown(
+                "## DS-Depth: static + dynamic cost volumes\n"
+                "Give two consecutive frames of a moving camera (or pick an example below) and press **Run**. "
+                "The static cost volume assumes a rigid world and fails on moving cars; the dynamic one adds a "
+                "residual flow; the fusion keeps the better of the two. **Click a pixel** of the current frame "
+                f"(or of the view next to the curve) to see its matching-probability curves. Model input: {W}x{H}.")
+            with gr.Row():
+                prev = gr.Image(label="previous frame (t-1)", sources=["upload", "clipboard"], type="filepath",
+                                image_mode=None, height=200)
+                cur = gr.Image(label="current frame (t): click a pixel after a run", sources=["upload", "clipboard"],
+                               type="filepath", image_mode=None, height=200)
+            with gr.Accordion("camera (optional)", open=False):
+                gr.Markdown(f"Intrinsics in pixels of the uploaded frames; blank = the model's default "
+                            f"fx = {fxd:.3g}·W, fy = {fyd:.3g}·H, cx = {cxd:.3g}·W, cy = {cyd:.3g}·H. "
+                            "Known motion replaces the pose net: the current camera's position in the previous "
+                            "camera's frame (x right, y down, z forward, metres; no rotation), e.g. a stereo baseline.")
+                with gr.Row():
+                    nums = [gr.Number(label=n, value=None) for n in ("fx", "fy", "cx", "cy")]
+                with gr.Row():
+                    mot = [gr.Number(label=n, value=None) for n in ("tx (m)", "ty (m)", "tz (m)")]
+            go = gr.Button("Run", variant="primary")
+            inputs = [prev, cur] + nums + mot
+            rows = []
+            for e in self.examples:
+                K = e["K"] if e["K"] is not None else np.full((3, 3), np.nan)
+                kv = [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])]
+                rows.append([e["prev"], e["cur"]] + kv + [None, None, None])
+            if self.examples and self.examples[-1]["pose"] is not None:
+                t = self.examples[-1]["pose"][:3, 3]  # one example runs on the true motion instead of the pose net
+                rows[-1][6:9] = [round(float(v), 4) for v in t]
+            labels = [e["name"] + (" (known motion)" if i == len(rows) - 1 and rows[i][6] is not None else "")
+                      for i, e in enumerate(self.examples)]
+            if rows:
+                gr.Examples(rows, inputs=inputs, example_labels=labels, label="synthetic examples (moving cars)")
+            status = gr.Markdown("")
+            img = {}
+
+            def image(key, label, **kw):
+                img[key] = gr.Image(label=label, type="numpy", format="png", interactive=False, **kw)
+
+            lab = dict(IMAGE_OUTPUTS)
+            with gr.Row():
+                image("depth", lab["depth"])
+                image("mono_depth", lab["mono_depth"])
+            with gr.Row():
+                for v in P.VOLUMES:
+                    image(f"lowest_cost_depth_{v}", lab[f"lowest_cost_depth_{v}"])
+            with gr.Row():
+                with gr.Column():
+                    probe_img = gr.Image(label="current frame: click a pixel", type="numpy", format="png",
+                                         interactive=False)
+                    with gr.Row():
+                        px, py = gr.Number(label="x (px)", precision=0), gr.Number(label="y (px)", precision=0)
+                        show = gr.Button("curve at (x, y)")
+                curve = gr.Image(label="matching probability at the pixel", type="numpy", format="png",
+                                 interactive=False)
+            with gr.Row():
+                for k in ("occlusion_static", "occlusion_dynamic", "fusion_choice"):
+                    image(k, lab[k])
+            gr.HTML(fusion_legend_html())
+            with gr.Row():
+                image("residual_flow", lab["residual_flow"])
+                image("consistency_mask", lab["consistency_mask"])
+            with gr.Row():
+                for k in ("warped_static", "warped_dynamic", "photometric_error_static", "photometric_error_dynamic"):
+                    image(k, lab[k])
+            with gr.Row():
+                cloud = gr.Model3D(label="3-D: final depth back-projected (drag to orbit)", height=360,
+                                   clear_color=(0.95, 0.95, 0.95, 1.0), camera_position=(90, 90, 12))
+                with gr.Column():
+                    npz = gr.File(label="diagnostics (.npz)")
+                    ply = gr.File(label="point cloud (.ply)")
+                    has_rr = self.log_rerun is not None
+                    rrd_btn = gr.Button("write a Rerun recording (.rrd) of this request", visible=has_rr)
+                    rrd = gr.File(label="Rerun recording (.rrd)", visible=has_rr)
+            state = gr.State(None)
+            outputs = ([status] + [img[k] for k, _ in IMAGE_OUTPUTS] + [cloud, probe_img, curve, npz, ply, rrd]
+                       + [px, py, state])
+
+            def run(prev, cur, fx, fy, cx, cy, tx, ty, tz, progress=gr.Progress()):
+                return self.run(prev, cur, fx, fy, cx, cy, tx, ty, tz, progress=progress)
+
+            # preprocess=False: the frames arrive as raw uploads, so a corrupt file gets our message
+            go.click(run, inputs, outputs, api_name="run", preprocess=False, concurrency_limit=1)
+            show.click(self.probe, [state, px, py], [curve, probe_img], api_name="curve")
+            rrd_btn.click(self.rrd, [state], [rrd], api_name="rrd")
+
+            def on_probe_select(state, evt: gr.SelectData):
+                x, y = evt.index[:2]
+                return list(self.probe(state, x, y)) + [x, y]
+
+            def on_cur_select(state, evt: gr.SelectData):
+                if not state:
+                    raise gr.Error("run the model first, then click a pixel of the current frame", print_exception=False)
+                (w, h), (ow, oh) = state["size"], state["orig_size"]
+                x, y = int(evt.index[0] * w / ow), int(evt.index[1] * h / oh)
+                return list(self.probe(state, x, y)) + [x, y]
+
+            for fn in (on_probe_select, on_cur_select):  # real classes: this module's annotations are strings
+                fn.__annotations__ = {"state": dict, "evt": gr.SelectData}
+            probe_img.select(on_probe_select, [state], [curve, probe_img, px, py], api_visibility="private")
+            cur.select(on_cur_select, [state], [curve, probe_img, px, py], api_visibility="private")
+        self.demo = demo
+        return demo
+
+    def launch(self, host: str = "127.0.0.1", port: int = 7860, share: bool = False, **kw):
+        demo = self.demo or self.build()
+        return demo.queue(default_concurrency_limit=1).launch(
+            server_name=host, server_port=port, share=share, max_file_size=io.MAX_UPLOAD, show_error=True,
+            allowed_paths=[str(io.EXAMPLES_DIR)], ssr_mode=False, footer_links=["api"], **kw)
+
+    def close(self):
+        if self.demo is not None:
+            try:
+                self.demo.close()
+            except Exception:
+                pass
+        self.workspace.close()
+        if self.demo is not None and os.environ.get("GRADIO_TEMP_DIR") == str(self.workspace.gradio_cache):
+            if self._prev_temp_dir is None:
+                os.environ.pop("GRADIO_TEMP_DIR", None)
+            else:
+                os.environ["GRADIO_TEMP_DIR"] = self._prev_temp_dir

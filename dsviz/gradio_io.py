@@ -1,0 +1,355 @@
+"""Helpers of the Gradio page that need no Gradio: reading uploads with one-line reasons, parsing
+the intrinsics / known-motion fields, the app's temporary workspace, the shipped example pairs,
+and the two renderings the page adds to `dsviz.products` (matching-curve plot, coloured .glb/.ply).
+
+Every function that rejects input raises ValueError with a message meant for the page as is.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import shutil
+import tempfile
+from collections import deque
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple
+
+import numpy as np
+
+EXAMPLES_DIR = Path(__file__).resolve().parent.parent / "assets" / "examples"
+MAX_UPLOAD = "10mb"          # the server refuses bigger uploads (gradio's max_file_size)
+MAX_PIXELS = 40_000_000      # decoded-size guard (a small file can still decode to a huge image)
+MAX_SIDE = 1280              # frames above this are downscaled first: the model runs at 256x96 anyway
+CUR, PREV = "current", "previous"
+
+
+# ---------------------------------------------------------------- uploads
+def _payload_path(payload) -> Tuple[Optional[str], Optional[bytes], str]:
+    """(path, bytes, display name) of what gradio hands over with preprocess=False: a FileData dict,
+    a path string, or a data: URL (pasted images in some browsers)."""
+    if isinstance(payload, dict):
+        name = payload.get("orig_name") or Path(payload.get("path") or "image").name
+        url = payload.get("url") or ""
+        if not payload.get("path") and url.startswith("data:"):
+            import base64
+            return None, base64.b64decode(url.split(",", 1)[1]), name
+        return payload.get("path"), None, name
+    if isinstance(payload, (str, Path)):
+        return str(payload), None, Path(payload).name
+    raise ValueError(f"unsupported upload of type {type(payload).__name__}")
+
+
+def read_image(payload, which: str) -> Tuple[np.ndarray, List[str]]:
+    """Upload -> H x W x 3 uint8 and the warnings to show. Raises ValueError naming the frame and
+    the problem: missing, not an image, corrupt/truncated, too many pixels. Grayscale, 16-bit,
+    palette and RGBA images are converted (with a warning). EXIF rotation is applied."""
+    from PIL import Image, ImageOps, UnidentifiedImageError
+
+    if payload is None or (isinstance(payload, dict) and not (payload.get("path") or payload.get("url"))):
+        raise ValueError(f"the {which} frame is missing: upload, paste or pick an example for both frames")
+    if isinstance(payload, np.ndarray):
+        return _array_to_rgb(payload, which)
+    path, data, name = _payload_path(payload)
+    warnings: List[str] = []
+    Image.MAX_IMAGE_PIXELS = MAX_PIXELS
+    try:
+        im = Image.open(io.BytesIO(data) if data is not None else path)
+        im.load()  # decodes now, so a truncated file fails here and not half-way through
+    except Image.DecompressionBombError:
+        raise ValueError(f"the {which} frame ({name}) has more than {MAX_PIXELS // 1_000_000} million pixels")
+    except UnidentifiedImageError:
+        raise ValueError(f"the {which} frame ({name}) is not an image PIL can read (PNG, JPEG, WebP, BMP, ...)")
+    except (OSError, SyntaxError, ValueError) as e:
+        raise ValueError(f"the {which} frame ({name}) is corrupt or truncated: {str(e).splitlines()[0]}")
+    try:
+        im = ImageOps.exif_transpose(im)
+    except Exception:  # a broken EXIF block is not worth refusing the frame for
+        pass
+    mode = im.mode
+    if mode in ("I;16", "I;16B", "I;16L", "I", "F"):
+        a = np.asarray(im, dtype=np.float64)
+        hi = a.max() if a.size and a.max() > 0 else 1.0
+        im = Image.fromarray((a / hi * 255).astype(np.uint8))
+        warnings.append(f"the {which} frame is a {mode} single-channel image: scaled to 8 bit and used as grayscale")
+        mode = "L"
+    if mode in ("L", "LA", "1"):
+        warnings.append(f"the {which} frame is grayscale: converted to RGB (the model was trained on colour)")
+    elif mode in ("RGBA", "LA", "PA") or (mode == "P" and "transparency" in im.info):
+        warnings.append(f"the {which} frame has an alpha channel: dropped")
+    elif mode not in ("RGB", "P", "CMYK", "YCbCr"):
+        warnings.append(f"the {which} frame is in mode {mode}: converted to RGB")
+    return np.array(im.convert("RGB"), dtype=np.uint8), warnings
+
+
+def _array_to_rgb(a: np.ndarray, which: str) -> Tuple[np.ndarray, List[str]]:
+    from dsdepth.predictor import validate_frame
+
+    warnings = []
+    if a.ndim == 2 or (a.ndim == 3 and a.shape[2] == 1):
+        warnings.append(f"the {which} frame is grayscale: converted to RGB (the model was trained on colour)")
+    elif a.ndim == 3 and a.shape[2] == 4:
+        warnings.append(f"the {which} frame has an alpha channel: dropped")
+    return validate_frame(a, which), warnings
+
+
+def fit_frames(prev: np.ndarray, cur: np.ndarray, max_side: int = MAX_SIDE):
+    """Checks the pair (same size, >= 64 px) and downscales frames larger than `max_side` (area
+    filter). Returns (prev, cur, scale, notes); scale = new / given size (multiply K by it)."""
+    import cv2
+    from dsdepth.predictor import validate_frame
+
+    prev, cur = validate_frame(prev, PREV), validate_frame(cur, CUR)
+    if prev.shape != cur.shape:
+        raise ValueError(f"the two frames differ in size: previous {prev.shape[1]}x{prev.shape[0]}, "
+                         f"current {cur.shape[1]}x{cur.shape[0]}; upload two frames of one camera")
+    h, w = cur.shape[:2]
+    s = min(1.0, max_side / max(h, w))
+    if s == 1.0:
+        return prev, cur, 1.0, []
+    size = (max(64, round(w * s)), max(64, round(h * s)))
+    rs = [cv2.resize(a, size, interpolation=cv2.INTER_AREA) for a in (prev, cur)]
+    return rs[0], rs[1], size[0] / w, [f"frames downscaled from {w}x{h} to {size[0]}x{size[1]} "
+                                       f"(the model runs at a lower resolution anyway)"]
+
+
+# ---------------------------------------------------------------- numeric fields
+def _blank(v) -> bool:
+    return v is None or (isinstance(v, str) and not v.strip()) or (isinstance(v, float) and np.isnan(v))
+
+
+def parse_intrinsics(fx, fy, cx, cy, w: int, h: int) -> Optional[np.ndarray]:
+    """Four fields (pixels of the uploaded frames) -> 3x3 K, or None when all are blank (the
+    model's default). Raises ValueError when only some are given or they make no sense."""
+    from dsdepth.predictor import check_intrinsics
+
+    vals = [fx, fy, cx, cy]
+    if all(_blank(v) for v in vals):
+        return None
+    if any(_blank(v) for v in vals):
+        raise ValueError("intrinsics: give all four of fx, fy, cx, cy (pixels) or leave all blank for the default")
+    try:
+        fx, fy, cx, cy = (float(v) for v in vals)
+    except (TypeError, ValueError):
+        raise ValueError(f"intrinsics must be numbers, got fx={vals[0]!r}, fy={vals[1]!r}, cx={vals[2]!r}, cy={vals[3]!r}")
+    try:
+        return check_intrinsics(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]]), w, h)
+    except ValueError as e:
+        raise ValueError(f"intrinsics: {e}")
+
+
+def parse_translation(tx, ty, tz) -> Tuple[Optional[np.ndarray], List[str]]:
+    """Known camera motion: the current camera's position in the previous camera's frame (x right,
+    y down, z forward, metres), no rotation -> 4x4 T_cur_to_src (X_prev = X_cur + t), or None when
+    all blank (the pose net estimates it). Blank components count as 0."""
+    vals = [tx, ty, tz]
+    if all(_blank(v) for v in vals):
+        return None, []
+    try:
+        t = np.array([0.0 if _blank(v) else float(v) for v in vals])
+    except (TypeError, ValueError):
+        raise ValueError(f"camera translation must be numbers in metres, got {vals}")
+    if not np.all(np.isfinite(t)):
+        raise ValueError(f"camera translation must be finite, got {t.tolist()}")
+    n = float(np.linalg.norm(t))
+    if n > 100:
+        raise ValueError(f"camera translation of {n:g} m between two frames is implausible (expected < 100 m)")
+    if n < 1e-6:
+        raise ValueError("camera translation is zero: without motion the cost volume sees no parallax; "
+                         "leave the fields blank to let the pose net estimate it")
+    T = np.eye(4)
+    T[:3, 3] = t
+    return T, []
+
+
+# ---------------------------------------------------------------- workspace
+class Workspace:
+    """The app's one temporary folder: gradio's cache (GRADIO_TEMP_DIR) and one sub-folder per
+    request, the oldest deleted once more than `keep` exist (their downloads are stale by then).
+    `close()` deletes everything."""
+
+    def __init__(self, keep: int = 8):
+        self._tmp = tempfile.TemporaryDirectory(prefix="dsviz-demo-")
+        self.root = Path(self._tmp.name)
+        self.gradio_cache = self.root / "gradio"
+        self.gradio_cache.mkdir()
+        self._requests: deque = deque()
+        self.keep = keep
+
+    def request_dir(self) -> Path:
+        d = Path(tempfile.mkdtemp(prefix="req-", dir=self.root))
+        self._requests.append(d)
+        while len(self._requests) > self.keep:
+            shutil.rmtree(self._requests.popleft(), ignore_errors=True)
+        return d
+
+    def close(self):
+        self._tmp.cleanup()
+
+
+# ---------------------------------------------------------------- examples
+def _digest(rgb: np.ndarray) -> str:
+    return hashlib.sha1(np.ascontiguousarray(rgb).tobytes()).hexdigest()
+
+
+def list_examples(root: Path = EXAMPLES_DIR) -> List[Dict[str, object]]:
+    """Example pairs under assets/examples/<name>/ (prev.png, cur.png, K.txt, optional pose.txt,
+    depth.npz with the true depth of cur as float16 metres)."""
+    out = []
+    for d in sorted(p for p in Path(root).glob("*") if (p / "cur.png").is_file() and (p / "prev.png").is_file()):
+        K = np.loadtxt(d / "K.txt") if (d / "K.txt").is_file() else None
+        pose = np.loadtxt(d / "pose.txt") if (d / "pose.txt").is_file() else None
+        out.append({"name": d.name, "prev": str(d / "prev.png"), "cur": str(d / "cur.png"), "K": K, "pose": pose,
+                    "depth": str(d / "depth.npz") if (d / "depth.npz").is_file() else None})
+    return out
+
+
+class GroundTruthIndex:
+    """Recognises an example's current frame by its pixels (whatever path gradio copied it to)
+    and returns its true depth, so the curves of the examples can mark the true depth."""
+
+    def __init__(self, examples: List[Dict[str, object]]):
+        from PIL import Image
+
+        self._by_digest = {}
+        for e in examples:
+            if e["depth"]:
+                rgb = np.asarray(Image.open(e["cur"]).convert("RGB"))
+                self._by_digest[_digest(rgb)] = e["depth"]
+
+    def lookup(self, cur_rgb: np.ndarray) -> Optional[np.ndarray]:
+        p = self._by_digest.get(_digest(cur_rgb))
+        return None if p is None else np.load(p)["depth"].astype(np.float32)
+
+
+# ---------------------------------------------------------------- renderings
+CURVE_MARKS = {"teacher": (150, 60, 200), "final": (20, 20, 20), "true": (230, 160, 0)}
+
+
+def _font(size: int):
+    from PIL import ImageFont
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:  # Pillow < 10.1: bitmap font, fixed size
+        return ImageFont.load_default()
+
+
+def render_curves(c: Dict[str, object], size=(720, 320)) -> np.ndarray:
+    """`products.matching_curves` output -> H x W x 3 uint8 plot: matching probability over the
+    depth bins for the static, dynamic and fused volumes, with the teacher, final and (if known)
+    true depth as vertical lines. Drawn with PIL so it renders the same with or without a browser."""
+    from PIL import Image, ImageDraw
+    from dsviz.products import VOLUME_COLORS
+
+    W, H = size
+    L, R, T, B = 56, 16, 58, 42
+    img = Image.new("RGB", (W, H), "white")
+    g = ImageDraw.Draw(img)
+    f, fs = _font(14), _font(12)
+    bins = np.asarray(c["bins"], np.float64)
+    lo, hi = float(bins.min()), float(bins.max())
+    pmax = max(float(max(np.max(c[v]) for v in ("static", "dynamic", "fused"))) * 1.1, 1e-6)
+
+    def X(d):
+        return L + (float(np.clip(d, lo, hi)) - lo) / max(hi - lo, 1e-9) * (W - L - R)
+
+    def Y(p):
+        return H - B - p / pmax * (H - T - B)
+
+    g.rectangle([L, T, W - R, H - B], outline=(160, 160, 160))
+    for k in range(6):  # axis ticks
+        d = lo + k * (hi - lo) / 5
+        g.line([X(d), H - B, X(d), H - B + 4], fill=(90, 90, 90))
+        g.text((X(d), H - B + 6), f"{d:.1f}", fill=(60, 60, 60), font=fs, anchor="ma")
+        p = k * pmax / 5
+        g.line([L - 4, Y(p), L, Y(p)], fill=(90, 90, 90))
+        g.text((L - 6, Y(p)), f"{p:.2f}", fill=(60, 60, 60), font=fs, anchor="rm")
+    g.text(((L + W - R) / 2, H - 4), "depth (bins)", fill=(40, 40, 40), font=fs, anchor="md")
+    g.text((4, T - 14), "matching probability", fill=(40, 40, 40), font=fs)
+    marks = [("teacher", c.get("mono_depth")), ("final", c.get("depth")), ("true", c.get("gt_depth"))]
+    for name, d in marks:
+        if d is None:
+            continue
+        x = X(d)
+        for y0 in range(T, H - B, 8):  # dashed
+            g.line([x, y0, x, min(y0 + 4, H - B)], fill=CURVE_MARKS[name], width=2)
+    for v in ("static", "dynamic", "fused"):
+        pts = [(X(d), Y(float(p))) for d, p in zip(bins, c[v])]
+        g.line(pts, fill=VOLUME_COLORS[v], width=3 if v == "fused" else 2)
+    x0, y0 = c["pixel"]
+    title = (f"pixel ({x0}, {y0}) at {c.get('network_size', '')}   fusion kept: {c['fusion_choice']}   "
+             f"occluded: static {'yes' if c['occluded_static'] else 'no'}, dynamic {'yes' if c['occluded_dynamic'] else 'no'}")
+    g.text((L, 6), title, fill=(20, 20, 20), font=f)
+    xl = L
+    items = [(v, VOLUME_COLORS[v], False) for v in ("static", "dynamic", "fused")]
+    items += [(n + (f" {d:.1f}" if d is not None else " (unknown)"), CURVE_MARKS[n], True) for n, d in marks]
+    for label, col, dashed in items:
+        g.line([xl, 34, xl + 18, 34], fill=col, width=2 if dashed else 3)
+        g.text((xl + 22, 34), label, fill=(30, 30, 30), font=fs, anchor="lm")
+        xl += 34 + int(g.textlength(label, font=fs))
+    return np.asarray(img)
+
+
+def write_glb_surface(path, points_hw3: np.ndarray, colors_hw3: np.ndarray, valid: np.ndarray,
+                      max_jump: float = 0.08) -> Path:
+    """A coloured triangle mesh through the back-projected pixels (H x W x 3, camera frame x right,
+    y down, z forward) as .glb for gr.Model3D: a surface is readable in a browser where 1-px points
+    are not. Triangles across depth edges (relative jump > max_jump) or invalid pixels are dropped.
+    Written in glTF axes (y up, camera looking along -z)."""
+    import trimesh
+
+    h, w = valid.shape
+    idx = np.arange(h * w).reshape(h, w)
+    z = points_hw3[..., 2]
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
+    zz = np.stack([z[:-1, :-1], z[:-1, 1:], z[1:, :-1], z[1:, 1:]], -1)
+    ok = valid[:-1, :-1] & valid[:-1, 1:] & valid[1:, :-1] & valid[1:, 1:]
+    ok &= (zz.max(-1) - zz.min(-1)) <= max_jump * zz.min(-1)
+    faces = np.concatenate([np.stack([a, c, b], -1)[ok], np.stack([b, c, d], -1)[ok]])
+    v = points_hw3.reshape(-1, 3) * np.array([1.0, -1.0, -1.0])
+    col = np.concatenate([colors_hw3.reshape(-1, 3), np.full((h * w, 1), 255, np.uint8)], 1)
+    mesh = trimesh.Trimesh(vertices=v, faces=faces, vertex_colors=col, process=False)
+    mesh.remove_unreferenced_vertices()
+    path = Path(path)
+    mesh.export(path, file_type="glb")
+    return path
+
+
+def write_png(path, rgb: np.ndarray) -> Path:
+    """H x W x 3 uint8 RGB -> fast, lightly compressed PNG (lossless, so masks stay crisp)."""
+    import cv2
+
+    path = Path(path)
+    if not cv2.imwrite(str(path), np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+        raise OSError(f"could not write {path}")
+    return path
+
+
+def save_npz(path, pred) -> Path:
+    """The keys of `dsviz.commands.infer.save_prediction` (every Diagnostics field + depth_full,
+    mono_depth_full, input_size), written uncompressed: zlib on float maps costs ~1.5 s here,
+    most of the page's latency budget, for a file that never leaves localhost compressed anyway."""
+    arrays = pred.diagnostics.as_numpy()
+    arrays["depth_full"] = pred.depth.astype(np.float32)
+    arrays["mono_depth_full"] = pred.mono_depth.astype(np.float32)
+    arrays["input_size"] = np.array(pred.input_size)
+    path = Path(path)
+    np.savez(path, **arrays)
+    return path
+
+
+def write_ply(path, points: np.ndarray, colors: np.ndarray) -> Path:
+    """N x 3 float32 points (camera frame, metres) + N x 3 uint8 colours -> binary little-endian .ply."""
+    n = len(points)
+    rec = np.empty(n, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    for i, k in enumerate("xyz"):
+        rec[k] = points[:, i]
+    for i, k in enumerate(("red", "green", "blue")):
+        rec[k] = colors[:, i]
+    header = ("ply\nformat binary_little_endian 1.0\ncomment dsviz demo: camera frame x right, y down, z forward, metres\n"
+              f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
+              "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
+    path = Path(path)
+    with open(path, "wb") as fh:
+        fh.write(header.encode("ascii"))
+        fh.write(rec.tobytes())
+    return path
