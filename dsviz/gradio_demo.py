@@ -305,9 +305,9 @@ class DemoApp:
                 f"(or of the view next to the curve) to see its matching-probability curves. Model input: {W}x{H}.")
             with gr.Row():
                 prev = gr.Image(label="previous frame (t-1)", sources=["upload", "clipboard"], type="filepath",
-                                image_mode=None, height=200)
+                                image_mode=None, height=200, elem_id="prev")
                 cur = gr.Image(label="current frame (t): click a pixel after a run", sources=["upload", "clipboard"],
-                               type="filepath", image_mode=None, height=200)
+                               type="filepath", image_mode=None, height=200, elem_id="cur")
             with gr.Accordion("camera (optional)", open=False):
                 gr.Markdown(f"Intrinsics in pixels of the uploaded frames; blank = the model's default "
                             f"fx = {fxd:.3g}·W, fy = {fyd:.3g}·H, cx = {cxd:.3g}·W, cy = {cyd:.3g}·H. "
@@ -317,7 +317,7 @@ class DemoApp:
                     nums = [gr.Number(label=n, value=None) for n in ("fx", "fy", "cx", "cy")]
                 with gr.Row():
                     mot = [gr.Number(label=n, value=None) for n in ("tx (m)", "ty (m)", "tz (m)")]
-            go = gr.Button("Run", variant="primary")
+            go = gr.Button("Run", variant="primary", elem_id="run")
             inputs = [prev, cur] + nums + mot
             rows = []
             for e in self.examples:
@@ -331,11 +331,11 @@ class DemoApp:
                       for i, e in enumerate(self.examples)]
             if rows:
                 gr.Examples(rows, inputs=inputs, example_labels=labels, label="synthetic examples (moving cars)")
-            status = gr.Markdown("")
+            status = gr.Markdown("", elem_id="status")
             img = {}
 
             def image(key, label, **kw):
-                img[key] = gr.Image(label=label, type="numpy", format="png", interactive=False, **kw)
+                img[key] = gr.Image(label=label, type="numpy", format="png", interactive=False, elem_id=key, **kw)
 
             lab = dict(IMAGE_OUTPUTS)
             with gr.Row():
@@ -347,12 +347,13 @@ class DemoApp:
             with gr.Row():
                 with gr.Column():
                     probe_img = gr.Image(label="current frame: click a pixel", type="numpy", format="png",
-                                         interactive=False)
+                                         interactive=False, elem_id="probe")
                     with gr.Row():
-                        px, py = gr.Number(label="x (px)", precision=0), gr.Number(label="y (px)", precision=0)
+                        px = gr.Number(label="x (px)", precision=0, elem_id="probe_x")
+                        py = gr.Number(label="y (px)", precision=0, elem_id="probe_y")
                         show = gr.Button("curve at (x, y)")
                 curve = gr.Image(label="matching probability at the pixel", type="numpy", format="png",
-                                 interactive=False)
+                                 interactive=False, elem_id="curve", show_label=False)
             with gr.Row():
                 for k in ("occlusion_static", "occlusion_dynamic", "fusion_choice"):
                     image(k, lab[k])
@@ -365,13 +366,14 @@ class DemoApp:
                     image(k, lab[k])
             with gr.Row():
                 cloud = gr.Model3D(label="3-D: final depth back-projected (drag to orbit)", height=360,
-                                   clear_color=(0.95, 0.95, 0.95, 1.0), camera_position=(90, 90, 12))
+                                   clear_color=(0.95, 0.95, 0.95, 1.0), camera_position=(90, 90, 12),
+                                   elem_id="cloud")
                 with gr.Column():
-                    npz = gr.File(label="diagnostics (.npz)")
-                    ply = gr.File(label="point cloud (.ply)")
+                    npz = gr.File(label="diagnostics (.npz)", height=90)
+                    ply = gr.File(label="point cloud (.ply)", height=90)
                     has_rr = self.log_rerun is not None
                     rrd_btn = gr.Button("write a Rerun recording (.rrd) of this request", visible=has_rr)
-                    rrd = gr.File(label="Rerun recording (.rrd)", visible=has_rr)
+                    rrd = gr.File(label="Rerun recording (.rrd)", visible=has_rr, height=90)
             state = gr.State(None)
             outputs = ([status] + [img[k] for k, _ in IMAGE_OUTPUTS] + [cloud, probe_img, curve, npz, ply, rrd]
                        + [px, py, state])

@@ -1,0 +1,90 @@
+"""The Gradio page in headless Chromium (Playwright from PyPI driving Debian's /usr/bin/chromium):
+upload two frames, run, wait for the outputs, click a pixel, the curve changes; the page is
+screenshotted to docs/gradio.png (set DSVIZ_SCREENSHOT=0 to skip writing it)."""
+import os
+import socket
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("gradio")
+sync_api = pytest.importorskip("playwright.sync_api")
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run",
+        # software WebGL, so gr.Model3D draws the cloud instead of an empty box
+        "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
+ROOT = Path(__file__).resolve().parent.parent
+EX = ROOT / "assets" / "examples" / "scene0"
+
+pytestmark = [pytest.mark.browser,
+              pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian chromium not installed")]
+
+
+@pytest.fixture(scope="module")
+def url():
+    from dsdepth.predictor import DEMO_WEIGHTS
+    from dsviz.gradio_demo import DemoApp
+
+    weights = "demo" if (DEMO_WEIGHTS / "encoder.pth").is_file() else None
+    if weights is None:  # before the checkpoint is shipped: a random tiny model
+        import tempfile
+
+        from dsdepth.checkpoint import save_weights_folder
+        from dsdepth.config import get_preset
+        from dsdepth.model import DSDepth
+
+        cfg = get_preset("tiny")
+        cfg.model.pretrained = False
+        weights = str(save_weights_folder(DSDepth(cfg.model), Path(tempfile.mkdtemp()) / "tiny", cfg))
+    import torch
+
+    threads = torch.get_num_threads()
+    app = DemoApp(weights, threads=1)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    app.launch(port=port, prevent_thread_lock=True, quiet=True)
+    yield f"http://127.0.0.1:{port}/"
+    app.close()
+    torch.set_num_threads(threads)
+
+
+def test_upload_run_click_curve(url):
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            errors = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(url)
+            page.wait_for_selector("#run", timeout=60_000)
+            page.set_input_files("#prev input[type=file]", str(EX / "prev.png"))
+            page.set_input_files("#cur input[type=file]", str(EX / "cur.png"))
+            page.wait_for_selector("#cur img", timeout=30_000)
+            page.wait_for_selector("#prev img", timeout=30_000)
+            page.click("#run")
+            page.wait_for_selector("#curve img", timeout=90_000)
+            for k in ("depth", "mono_depth", "lowest_cost_depth_static", "fusion_choice", "residual_flow", "probe"):
+                page.wait_for_selector(f"#{k} img", timeout=30_000)
+            assert "frames -> network" in page.inner_text("#status")
+            before = page.get_attribute("#curve img", "src")
+            probe = page.locator("#probe img")
+            probe.scroll_into_view_if_needed()
+            box = probe.bounding_box()
+            probe.click(position={"x": box["width"] * 0.3, "y": box["height"] * 0.6})
+            page.wait_for_function("s => { const i = document.querySelector('#curve img'); return i && i.src !== s; }",
+                                   arg=before, timeout=60_000)
+            x = float(page.input_value("#probe_x input"))
+            assert abs(x - 0.3 * 640) < 6, x  # the clicked pixel, in pixels of the 640 px frame
+            assert not errors, errors
+            if os.environ.get("DSVIZ_SCREENSHOT", "1") != "0":
+                page.locator("#cloud").scroll_into_view_if_needed()
+                time.sleep(6)  # the software-rendered 3-D view needs a few seconds
+                page.evaluate("window.scrollTo(0, 0)")
+                (ROOT / "docs").mkdir(exist_ok=True)
+                page.screenshot(path=str(ROOT / "docs" / "gradio.png"), full_page=True)
+        finally:
+            browser.close()
