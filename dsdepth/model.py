@@ -75,9 +75,12 @@ class DSDepth(nn.Module):
 
     @torch.no_grad()
     def update_depth_bins(self, mono_depth: Tensor, momentum: float = 0.99) -> None:
-        """EMA of the teacher's depth range (x0.9 min, x1.1 max), as ManyDepth's adaptive bins."""
-        lo = (mono_depth.detach().amin() * 0.9).clamp_min(self.cfg.min_depth)
-        hi = (mono_depth.detach().amax() * 1.1).clamp_max(self.cfg.max_depth)
+        """EMA of the teacher's depth range (x0.9 min, x1.1 max), as ManyDepth's adaptive bins.
+        mono_depth: B x 1 x H x W. As ManyDepth, each image's min/max is averaged over the batch (the
+        batch-wide extremes would let one outlier image stretch the range of every step)."""
+        d = mono_depth.detach().flatten(1)
+        lo = (d.amin(1).mean() * 0.9).clamp_min(self.cfg.min_depth)
+        hi = (d.amax(1).mean() * 1.1).clamp_max(self.cfg.max_depth)
         self.min_depth_bin.mul_(momentum).add_((1 - momentum) * lo)
         self.max_depth_bin.mul_(momentum).add_((1 - momentum) * hi)
         if self.max_depth_bin <= self.min_depth_bin * 1.01:
