@@ -1,0 +1,220 @@
+"""DSDepth forward/backward, Diagnostics contract, pose injection, freezing, adaptive bins and
+matching augmentation (dsdepth/model.py). Small inputs (64 x 64 / 64 x 128) keep the CPU time low;
+the networks are the same as at full size."""
+from dataclasses import replace
+
+import pytest
+import torch
+
+from conftest import make_batch, model_config
+from dsdepth.config import LossConfig, get_preset
+from dsdepth.cost_volume import build_cost_volume
+from dsdepth.losses import DSDepthLoss
+from dsdepth.model import DSDepth
+from dsdepth.networks.matching_encoder import FUSION_MODES
+from dsdepth.outputs import DIAGNOSTIC_FIELDS
+
+UNUSED = (".fc.",)  # torchvision's classifier, kept only so that ImageNet/official files load strictly
+
+
+def build(preset="tiny", seed=0, **overrides):
+    torch.manual_seed(seed)
+    return DSDepth(model_config(preset, **overrides))
+
+
+def grad_report(model):
+    none = [n for n, p in model.named_parameters() if not any(u in n for u in UNUSED)
+            and (p.grad is None or p.grad.abs().sum() == 0)]
+    return none
+
+
+def photometric_grads(model, loss):
+    """Which learnable parts the multi-frame photometric (APM) loss alone reaches."""
+    names = [n for n, p in model.named_parameters() if n.startswith(("flow.", "encoder.reduce."))]
+    params = [p for n, p in model.named_parameters() if n in names]
+    grads = torch.autograd.grad(loss["photometric"], params, retain_graph=True, allow_unused=True)
+    return {n: (g is not None and g.abs().sum().item() > 0) for n, g in zip(names, grads)}
+
+
+@pytest.mark.parametrize("preset, overrides, b", [
+    ("tiny", {}, 1),                                  # the tiny preset at its own 256 x 96
+    ("paper-kitti", dict(height=64, width=64), 1),    # the paper's networks, reduced input
+])
+def test_forward_backward_every_parameter_learns(preset, overrides, b):
+    model = build(preset, **overrides).train()
+    batch = make_batch(model.cfg, b)
+    out = model(batch)
+    loss_cfg = get_preset(preset).loss
+    if preset == "tiny":
+        # at initialisation the teacher predicts ~0.2 while the tiny preset's bins start at 1..40, so the
+        # consistency mask rejects every pixel; switch it off to see where the APM loss reaches
+        loss_cfg = replace(loss_cfg, consistency=False)
+    L = DSDepthLoss(loss_cfg, model.cfg.fusion)(batch, out)
+    assert all(torch.isfinite(v) for v in L.values()), L
+    assert L["photometric"] > 0
+    reached = photometric_grads(model, L)
+    assert reached and all(reached.values()), [n for n, ok in reached.items() if not ok]
+    L["total"].backward()
+    assert grad_report(model) == []
+    assert out.depth.shape == (b, 1, model.cfg.height, model.cfg.width)
+    assert set(out.disp) == {0, 1, 2, 3} and set(out.poses) == {-1, 1}
+
+
+def test_tiny_preset_is_small():
+    n = build("tiny").num_parameters()
+    assert 1e6 < n < 8e6, n
+
+
+EXPECTED = {  # name: (shape with B=2, D=32, h=w=16, H=W=64, dtype)
+    "depth_bins": ((32,), torch.float32),
+    "cost_static": ((2, 32, 16, 16), torch.float32), "cost_dynamic": ((2, 32, 16, 16), torch.float32),
+    "cost_fused": ((2, 32, 16, 16), torch.float32),
+    "missing_static": ((2, 32, 16, 16), torch.bool), "missing_dynamic": ((2, 32, 16, 16), torch.bool),
+    "occlusion_static": ((2, 16, 16), torch.bool), "occlusion_dynamic": ((2, 16, 16), torch.bool),
+    "fusion_choice": ((2, 16, 16), torch.uint8),
+    "lowest_cost_depth_static": ((2, 16, 16), torch.float32),
+    "lowest_cost_depth_dynamic": ((2, 16, 16), torch.float32),
+    "lowest_cost_depth_fused": ((2, 16, 16), torch.float32),
+    "residual_flow": ((2, 2, 64, 64), torch.float32), "rigid_flow": ((2, 2, 64, 64), torch.float32),
+    "consistency_mask": ((2, 64, 64), torch.bool),
+    "mono_depth": ((2, 1, 64, 64), torch.float32), "depth": ((2, 1, 64, 64), torch.float32),
+    "warped_static": ((2, 3, 64, 64), torch.float32), "warped_dynamic": ((2, 3, 64, 64), torch.float32),
+    "photometric_error_static": ((2, 1, 64, 64), torch.float32),
+    "photometric_error_dynamic": ((2, 1, 64, 64), torch.float32),
+    "pose": ((2, 4, 4), torch.float32), "K": ((2, 3, 3), torch.float32),
+    "color": ((2, 3, 64, 64), torch.float32), "color_source": ((2, 3, 64, 64), torch.float32),
+    "gt_depth": ((2, 1, 64, 64), torch.float32), "gt_dynamic_mask": ((2, 1, 64, 64), torch.float32),
+    "gt_flow": ((2, 2, 64, 64), torch.float32), "gt_occlusion": ((2, 1, 64, 64), torch.float32),
+}
+
+
+@pytest.mark.parametrize("fusion", FUSION_MODES)
+def test_diagnostics_fields_shapes_dtypes(fusion):
+    model = build("tiny", height=64, width=64, fusion=fusion).train()
+    batch = make_batch(model.cfg, 2, gt=True)
+    out = model(batch, diagnostics=True)  # grad enabled: diagnostics must still come back detached
+    d = out.diagnostics
+    assert set(EXPECTED) == set(DIAGNOSTIC_FIELDS)
+    for name, (shape, dtype) in EXPECTED.items():
+        v = getattr(d, name)
+        assert v is not None, name
+        assert tuple(v.shape) == shape and v.dtype == dtype, (name, tuple(v.shape), v.dtype)
+        assert not v.requires_grad, name
+        if v.is_floating_point():
+            assert torch.isfinite(v).all(), name
+    choice = d.fusion_choice
+    if fusion == "static":
+        assert (choice == 0).all()
+    elif fusion == "dynamic":
+        assert (choice == 1).all()
+    else:
+        assert set(choice.unique().tolist()) <= {0, 1, 2}
+    # the network consumed its volume zeroed where unobserved (confidence), as given in cost_fused
+    if fusion in ("static", "dynamic"):
+        own = d.cost_static if fusion == "static" else d.cost_dynamic
+        conf = out.confidence.bool()
+        assert torch.allclose(d.cost_fused, own * conf)
+    # missing entries follow the 2-px border rule of the current map
+    assert d.missing_static[:, :, :2].all() and d.missing_static[..., -2:].all()
+    assert torch.equal(d.occlusion_static, d.missing_static.any(1))
+    assert d.depth_bins[0].item() == pytest.approx(model.min_depth_bin.item(), rel=1e-5)
+    assert torch.equal(d.consistency_mask, out.consistency_mask[:, 0] > 0.5)
+
+
+def direct_static_volume(model, cur, src, T, K4):
+    """The static volume built here from the matching encoder's own features (no network around it)."""
+    enc = model.encoder
+    _, cf = enc.extract(cur)
+    _, sf = enc.extract(src)
+    return build_cost_volume(cf, sf, T, K4, model.bins(), metric=enc.cost_metric, alpha=enc.cost_alpha).cost
+
+
+def test_known_pose_replaces_the_pose_net():
+    model = build("tiny", height=64, width=64).eval()
+    batch = make_batch(model.cfg, 2)
+    T = torch.eye(4).repeat(2, 1, 1)
+    T[:, 0, 3] = torch.tensor([0.3, -0.2])
+    batch["pose/-1"] = T
+    calls = []
+    h = model.pose_encoder.register_forward_hook(lambda *a: calls.append(1))
+    with torch.no_grad():
+        out = model(batch, diagnostics=True)
+        direct = direct_static_volume(model, batch["color_aug/0"], batch["color_aug/-1"], T, batch["K/2"])
+    h.remove()
+    assert torch.equal(out.poses[-1], T)
+    assert torch.equal(out.diagnostics.pose, T)
+    assert len(calls) == 1  # only frame +1 still asks the pose net
+    assert torch.allclose(out.diagnostics.cost_static, direct, atol=1e-5)  # the cost volume used T
+
+
+def test_freeze_teacher_pose_flow():
+    model = build("tiny", height=64, width=64).train()
+    batch = make_batch(model.cfg, 2)
+    model.freeze_teacher_pose_flow()
+    model.train()  # the trainer calls train() every epoch: frozen BN must stay in eval
+    frozen = [model.mono_encoder, model.mono_depth, model.pose_encoder, model.pose, model.flow]
+    bns = [m for f in frozen for m in f.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    assert bns and not any(m.training for m in bns)
+    assert all(m.training for m in model.encoder.modules())
+    stats = [m.running_mean.clone() for m in bns]
+    out = model(batch)
+    L = DSDepthLoss(LossConfig(), model.cfg.fusion)(batch, out)
+    assert "teacher_photometric" not in L and "flow_smoothness" not in L
+    L["total"].backward()
+    for f in frozen:
+        assert all(p.grad is None and not p.requires_grad for p in f.parameters())
+    assert all(torch.equal(s, m.running_mean) for s, m in zip(stats, bns))
+    assert any(p.grad is not None for p in model.encoder.parameters())
+    assert any(p.grad is not None for p in model.depth.parameters())
+    model.freeze_teacher_pose_flow(False)
+    assert all(m.training for m in bns) and all(p.requires_grad for f in frozen for p in f.parameters())
+
+
+def test_update_depth_bins_ema():
+    model = build("tiny", height=64, width=64, min_depth_bin=1.0, max_depth_bin=40.0)
+    mono = torch.empty(2, 1, 4, 4)
+    mono[0].uniform_(5.0, 15.0)
+    mono[1].uniform_(5.0, 25.0)
+    mono[0, 0, 0, 0], mono[0, 0, 0, 1] = 2.0, 20.0
+    mono[1, 0, 0, 0], mono[1, 0, 0, 1] = 4.0, 40.0
+    model.update_depth_bins(mono, momentum=0.99)
+    # ManyDepth: per-image min/max, averaged over the batch: min 3, max 30 -> x0.9 = 2.7, x1.1 = 33
+    assert model.min_depth_bin.item() == pytest.approx(0.99 * 1.0 + 0.01 * 2.7, rel=1e-6)
+    assert model.max_depth_bin.item() == pytest.approx(0.99 * 40.0 + 0.01 * 33.0, rel=1e-6)
+    for _ in range(2000):
+        model.update_depth_bins(mono)
+    assert model.min_depth_bin.item() == pytest.approx(2.7, rel=1e-3)
+    assert model.max_depth_bin.item() == pytest.approx(33.0, rel=1e-3)
+    assert model.bins()[0].item() == pytest.approx(2.7, rel=1e-3)
+    # the lower end never goes below the network's min_depth
+    model.update_depth_bins(torch.full((1, 1, 2, 2), 0.01), momentum=0.0)
+    assert model.min_depth_bin.item() == pytest.approx(model.cfg.min_depth)
+    # the bins are a buffer: saved and restored with the state dict
+    assert "min_depth_bin" in model.state_dict() and "max_depth_bin" in model.state_dict()
+
+
+def test_matching_augmentation_seeded():
+    model = build("tiny", height=64, width=64).eval()
+    b = 4
+    batch = make_batch(model.cfg, b)
+    T = torch.eye(4).repeat(b, 1, 1)
+    T[:, 0, 3] = 0.2
+    batch["pose/-1"] = T  # known pose, so the static volume depends only on the frames
+    r = torch.rand(b, generator=torch.Generator().manual_seed(0))  # [0.50, 0.77, 0.09, 0.13]
+    static_cam, no_match = r < 0.25, (r >= 0.25) & (r < 0.5)
+    keep = ~(static_cam | no_match)
+    assert static_cam.any() and no_match.any() and keep.any()  # the seed exercises every case
+    with torch.no_grad():
+        out = model(batch, diagnostics=True, matching_augmentation=True, generator=torch.Generator().manual_seed(0))
+        cur, src = batch["color_aug/0"], batch["color_aug/-1"]
+        vs_self = direct_static_volume(model, cur, cur, T, batch["K/2"])
+        vs_src = direct_static_volume(model, cur, src, T, batch["K/2"])
+    assert torch.equal(out.augmentation_mask.view(b) > 0.5, static_cam | no_match)
+    d = out.diagnostics
+    # pose zeroed: no cost volume at all for those samples
+    assert (d.cost_fused[no_match] == 0).all() and (out.confidence[no_match] == 0).all()
+    assert (d.cost_fused[~no_match].flatten(1).abs().amax(1) > 0).all()
+    # static camera: the source of the cost volume is the current frame itself
+    assert torch.allclose(d.cost_static[static_cam], vs_self[static_cam], atol=1e-5)
+    assert torch.allclose(d.cost_static[keep], vs_src[keep], atol=1e-5)
+    assert not torch.allclose(vs_self[static_cam], vs_src[static_cam], atol=1e-3)
