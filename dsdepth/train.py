@@ -1,0 +1,373 @@
+"""The DS-Depth trainer: a loop over parts that live elsewhere.
+
+    model      dsdepth.model.DSDepth (teacher, pose, flow and multi-frame nets, trained jointly)
+    losses     dsdepth.losses.DSDepthLoss (every switch of the ablations via LossConfig)
+    data       dsdepth.train_data (which sets), dsdepth.sampling (resumable order + seeded samples)
+    schedule   dsdepth.optim (Adam, step decay, the freeze step)
+    run folder dsdepth.run_dir (atomic checkpoints, `last`, jsonl logs)
+    scale-out  dsdepth.distributed (torchrun / DDP; rank 0 alone validates, logs, checkpoints)
+    viewing    observers (below): the trainer calls them and never imports a viewer
+
+Per step: [freeze teacher/pose/flow at the freeze step] -> forward with matching augmentation
+(a seeded generator) -> losses -> Adam -> adaptive depth bins (EMA of the teacher's range, until
+the teacher freezes, as ManyDepth) -> lr schedule -> observers. Each epoch end: validation and a
+checkpoint; plus a checkpoint every `checkpoint_every` steps. A checkpoint holds everything the
+next step depends on (weights, optimizer, scheduler, every RNG, the data position), so `resume`
+continues with the same loss curve -- bitwise on the CPU.
+"""
+from __future__ import annotations
+
+import os
+import random
+import time
+import warnings
+from dataclasses import fields, is_dataclass, replace
+from pathlib import Path
+from typing import Dict, Optional, Protocol, Sequence, runtime_checkable
+
+import numpy as np
+import torch
+
+from . import distributed as D
+from . import run_dir as R
+from .checkpoint import load_state_into, load_trainer_state, save_weights_folder
+from .config import Config
+from .losses import DSDepthLoss
+from .model import DSDepth
+from .optim import make_optimizer, make_schedule
+from .sampling import ResumableBatchSampler, SeededDataset, WorkerInit, capture_rng, restore_rng, sample_seed
+from .train_data import build_datasets
+from .validation import validate
+
+STATE_VERSION = 1
+
+
+@runtime_checkable
+class Observer(Protocol):
+    """What a viewer (Rerun, snapshots, the console, Viser) implements to watch training.
+
+    Every method is optional (the trainer uses `getattr` with no-op defaults) and only rank 0 has
+    observers. `step` counts optimizer steps from 1.
+      wants_diagnostics(step) -> bool   True: the trainer runs that step's forward with
+                                        diagnostics=True, so `outputs.diagnostics` is filled
+      on_step(step, batch, outputs, losses, info)
+                                        after the step. batch: the sample dict on the device;
+                                        outputs: dsdepth.outputs.Outputs; losses: {name: float};
+                                        info: {epoch, lr, it_per_s, min_depth_bin, max_depth_bin, rank}
+      on_validation(step, epoch, metrics)  metrics: {name: float} (dsdepth.validation)
+      close()                           at the end of training (also after an error)
+    """
+
+    def wants_diagnostics(self, step: int) -> bool: ...
+
+    def on_step(self, step: int, batch: dict, outputs, losses: Dict[str, float], info: dict) -> None: ...
+
+    def on_validation(self, step: int, epoch: int, metrics: Dict[str, float]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def _call(obs, name, *args, default=None):
+    fn = getattr(obs, name, None)
+    return fn(*args) if callable(fn) else default
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2 ** 32)
+    torch.manual_seed(seed)
+
+
+def _float_outputs(x):
+    """AMP: the losses warp and compare images, so they run in float32 on float32 outputs."""
+    if torch.is_tensor(x):
+        return x.float() if x.is_floating_point() and x.dtype != torch.float32 else x
+    if isinstance(x, dict):
+        return {k: _float_outputs(v) for k, v in x.items()}
+    if is_dataclass(x):
+        return replace(x, **{f.name: _float_outputs(getattr(x, f.name)) for f in fields(x) if f.name != "diagnostics"})
+    return x
+
+
+def resolve_weights(path) -> Path:
+    """A weights folder, or a run folder (its newest checkpoint)."""
+    p = Path(path)
+    if p.is_dir() and not (p / "encoder.pth").exists():
+        ck = (p / "last") if (p / "last").exists() else R.newest_checkpoint(p)
+        if ck is not None:
+            return ck
+    return p
+
+
+class Trainer:
+    """Trains `cfg` into `run_dir`. datasets: (train, val) to use instead of `cfg.data`'s.
+    weights: a folder to start from (official layout; ignored when resuming a checkpoint).
+    resume: continue from the newest checkpoint of `run_dir` (fresh start if there is none).
+    log: where one-line messages go (rank 0 only)."""
+
+    def __init__(self, cfg: Config, run_dir, device: str = "cpu", observers: Sequence[object] = (),
+                 weights=None, resume: bool = False, datasets=None, log=print):
+        self.cfg, t = cfg, cfg.train
+        self.run_dir = Path(run_dir)
+        self.dist = D.init(device)
+        self.device = D.device_for(device, self.dist)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError("--device cuda: no CUDA device is available (use --device cpu)")
+        self.main = self.dist.is_main
+        self.log = log if self.main else (lambda *a, **k: None)
+        self.observers = list(observers) if self.main else []
+        self.cuda = self.device.type == "cuda"
+
+        seed_everything(t.seed)  # the same initial weights on every rank
+        self.model = DSDepth(cfg.model)
+        if weights and not (resume and R.newest_checkpoint(self.run_dir)):
+            folder = resolve_weights(weights)
+            load_state_into(self.model, folder)
+            self.log(f"starting from the weights in {folder}")
+        self.model.to(self.device)
+        if self.cuda and t.channels_last:
+            self.model.to(memory_format=torch.channels_last)
+        self.loss_fn = DSDepthLoss(cfg.loss, cfg.model.fusion, cfg.model.min_depth, cfg.model.max_depth)
+
+        train_set, val_set = datasets if datasets is not None else build_datasets(cfg)
+        self.n_train = len(train_set)
+        self.sampler = ResumableBatchSampler(len(train_set), t.batch_size, t.seed, True,
+                                             self.dist.rank, self.dist.world_size)
+        # the loader's own generator only seeds workers (samples are seeded by SeededDataset); giving
+        # it one keeps DataLoader from drawing on the global RNG that the losses use
+        self.train_loader = torch.utils.data.DataLoader(
+            SeededDataset(train_set), batch_sampler=self.sampler, num_workers=t.num_workers,
+            worker_init_fn=WorkerInit(), pin_memory=self.cuda, generator=torch.Generator().manual_seed(t.seed))
+        self.val_loader = None
+        if val_set is not None and self.main and len(val_set) > 0:
+            self.val_loader = torch.utils.data.DataLoader(
+                val_set, batch_size=t.batch_size, shuffle=False, num_workers=min(t.num_workers, 1),
+                worker_init_fn=WorkerInit(), generator=torch.Generator().manual_seed(t.seed))
+        self.schedule = make_schedule(t, self.sampler.batches_per_epoch)
+        self.optimizer, self.scheduler = make_optimizer(self.model, t, self.schedule)
+        self.amp_dtype = None
+        if self.cuda and t.amp:
+            self.amp_dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp_dtype == torch.float16)
+
+        # per-rank streams: matching augmentation and the losses' noise differ between ranks
+        rank = self.dist.rank
+        self.generator = torch.Generator().manual_seed(sample_seed(t.seed, -2, rank))
+        seed_everything(sample_seed(t.seed, -3, rank))
+        self.step = self.epoch = self.batch_in_epoch = 0
+        self.last_saved: Optional[int] = None
+        self.last_validated: Optional[int] = None
+        self.metrics: Dict[str, float] = {}
+        self.resumed_from: Optional[Path] = None
+        if resume:
+            self._resume()
+        if self.step >= self.schedule.freeze_step:
+            self.model.freeze_teacher_pose_flow()
+        self.ddp = D.wrap(self.model, self.dist, self.device)
+
+    # ------------------------------------------------------------------ state
+    def trainer_state(self) -> dict:
+        mine = {"global": capture_rng(), "matching_aug": self.generator.get_state()}
+        per_rank = D.all_gather_objects(mine, self.dist)
+        return {"version": STATE_VERSION, "step": self.step, "epoch": self.epoch,
+                "batch_in_epoch": self.batch_in_epoch, "world_size": self.dist.world_size,
+                "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
+                "scaler": self.scaler.state_dict(), "rng": per_rank,
+                "teacher_frozen": bool(self.model.teacher_frozen)}
+
+    def _resume(self) -> None:
+        ck = R.newest_checkpoint(self.run_dir)
+        if ck is None:
+            self.log(f"no checkpoint in {self.run_dir}: starting from step 0")
+            return
+        state = load_trainer_state(ck)
+        if not state or state.get("version") != STATE_VERSION:
+            raise ValueError(f"{ck}: no usable trainer state (was it written by another dsviz version?)")
+        load_state_into(self.model, ck)
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        if state.get("scaler"):
+            self.scaler.load_state_dict(state["scaler"])
+        self.step, self.epoch, self.batch_in_epoch = state["step"], state["epoch"], state["batch_in_epoch"]
+        if self.batch_in_epoch >= self.sampler.batches_per_epoch:  # data set changed size
+            self.epoch, self.batch_in_epoch = self.epoch + 1, 0
+        rngs = state["rng"]
+        if len(rngs) != self.dist.world_size:
+            warnings.warn(f"{ck} was written by {len(rngs)} process(es), now {self.dist.world_size}: "
+                          f"the data order continues but random streams restart", RuntimeWarning)
+            self.generator.manual_seed(sample_seed(self.cfg.train.seed, -4 - self.step, self.dist.rank))
+        else:
+            mine = rngs[self.dist.rank]
+            restore_rng(mine["global"])
+            self.generator.set_state(mine["matching_aug"])
+        self.last_saved = self.step
+        self.resumed_from = ck
+        if self.main:
+            R.truncate_jsonl(self.run_dir / R.LOSSES, self.step)
+            R.truncate_jsonl(self.run_dir / R.VALIDATION, self.step)
+        self.log(f"resuming from {ck} (step {self.step}, epoch {self.epoch})")
+
+    def checkpoint(self) -> Optional[Path]:
+        """Writes RUN_DIR/weights_<step> (rank 0), points `last` at it, prunes old ones."""
+        if self.last_saved == self.step:
+            return None
+        state = self.trainer_state()  # every rank: gathers their RNG states
+        self.last_saved = self.step
+        if not self.main:
+            return None
+        folder = save_weights_folder(self.model, self.run_dir / f"weights_{self.step}", self.cfg, state)
+        R.point_last(self.run_dir, folder)
+        R.prune(self.run_dir, self.cfg.train.keep_checkpoints)
+        return folder
+
+    # ------------------------------------------------------------------ steps
+    def _to_device(self, batch: dict) -> dict:
+        out = {}
+        for k, v in batch.items():
+            if torch.is_tensor(v):
+                v = v.to(self.device, non_blocking=True)
+                if self.cuda and self.cfg.train.channels_last and v.dim() == 4:
+                    v = v.contiguous(memory_format=torch.channels_last)
+            out[k] = v
+        return out
+
+    def _maybe_freeze(self) -> None:
+        if self.step == self.schedule.freeze_step and not self.model.teacher_frozen:
+            self.model.freeze_teacher_pose_flow()
+            self.ddp = D.wrap(self.model, self.dist, self.device)  # DDP's parameter set is fixed
+            self.log(f"step {self.step}: teacher, pose and flow nets frozen")
+
+    def train_step(self, batch: dict):
+        """One optimizer step on a (device) batch; returns (outputs, {loss name: float})."""
+        t = self.cfg.train
+        nxt = self.step + 1
+        diag = any(_call(o, "wants_diagnostics", nxt, default=False) for o in self.observers)
+        with torch.autocast(device_type=self.device.type, dtype=self.amp_dtype or torch.float32,
+                            enabled=self.amp_dtype is not None):
+            out = self.ddp(batch, diagnostics=diag, matching_augmentation=t.matching_augmentation,
+                           generator=self.generator)
+        if self.amp_dtype is not None:
+            out = _float_outputs(out)
+        losses = self.loss_fn(batch, out)
+        total = losses["total"]
+        self.optimizer.zero_grad(set_to_none=True)
+        if not torch.isfinite(total.detach()):
+            raise FloatingPointError(f"the loss is {float(total)} at step {nxt} (try a lower --lr)")
+        self.scaler.scale(total).backward()
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        if not self.model.teacher_frozen:
+            self.model.update_depth_bins(out.mono_depth, t.depth_bin_ema)
+        self.scheduler.step()
+        names = list(losses)
+        values = torch.stack([losses[k].detach().float() for k in names]).cpu().tolist()
+        return out, dict(zip(names, values))
+
+    def validate(self) -> Dict[str, float]:
+        if self.last_validated == self.step:
+            return self.metrics
+        self.last_validated = self.step
+        if not self.main or self.val_loader is None:
+            return {}
+        self.metrics = validate(self.model, self.loss_fn, self.val_loader, self.device,
+                                self.cfg.train.val_batches, self._to_device)
+        if self.metrics:
+            R.append_jsonl(self.run_dir / R.VALIDATION, {"step": self.step, "epoch": self.epoch, "metrics": self.metrics})
+            for o in self.observers:
+                _call(o, "on_validation", self.step, self.epoch, dict(self.metrics))
+        return self.metrics
+
+    # ------------------------------------------------------------------ loop
+    def describe(self) -> str:
+        s, t = self.schedule, self.cfg.train
+        ddp = f" x {self.dist.world_size} processes" if self.dist.enabled else ""
+        return (f"{self.cfg.preset} on {self.cfg.data.dataset}: {self.n_train} samples, batch {t.batch_size}{ddp}, "
+                f"{s.batches_per_epoch} steps/epoch, {s.total_steps} steps (~{s.epochs} epochs); freeze at step "
+                f"{s.freeze_step}, lr {t.lr:g} x{t.lr_gamma:g} every {s.lr_step_size} steps; {self.device}")
+
+    def fit(self) -> dict:
+        """Trains to the end of the schedule; returns {step, epoch, metrics, checkpoint}."""
+        t, s = self.cfg.train, self.schedule
+        try:
+            if self.main:
+                self.run_dir.mkdir(parents=True, exist_ok=True)
+                R.clean_stale(self.run_dir)
+                R.write_text_atomic(self.run_dir / R.CONFIG, self.cfg.to_json())
+            if self.step >= s.total_steps:
+                self.log(f"{self.run_dir}: already trained for {self.step} steps (budget {s.total_steps})")
+                return self.summary()
+            self.model.train()
+            last_t, rate = time.perf_counter(), None
+            while self.step < s.total_steps:
+                self.sampler.set_epoch(self.epoch, self.batch_in_epoch)
+                for batch in self.train_loader:
+                    self._maybe_freeze()
+                    batch = self._to_device(batch)
+                    out, losses = self.train_step(batch)
+                    self.step += 1
+                    self.batch_in_epoch += 1
+                    now = time.perf_counter()
+                    dt, last_t = max(now - last_t, 1e-9), now
+                    rate = 1.0 / dt if rate is None else 0.9 * rate + 0.1 / dt
+                    self._after_step(batch, out, losses, rate)
+                    del out
+                    end_of_epoch = self.batch_in_epoch >= s.batches_per_epoch
+                    if t.val_every and self.step % t.val_every == 0 and not end_of_epoch:
+                        self.validate()
+                    if t.checkpoint_every and self.step % t.checkpoint_every == 0 and not end_of_epoch:
+                        self.checkpoint()
+                    if self.step >= s.total_steps:
+                        break
+                if self.batch_in_epoch >= s.batches_per_epoch:
+                    self.epoch, self.batch_in_epoch = self.epoch + 1, 0
+                    self.validate()
+                    self.checkpoint()
+            self.validate()
+            self.checkpoint()
+            self._debug_hash()
+            return self.summary()
+        finally:
+            for o in self.observers:
+                try:
+                    _call(o, "close")
+                except Exception as e:  # a viewer failing must not hide the training result
+                    warnings.warn(f"observer {type(o).__name__}.close() failed: {e}", RuntimeWarning)
+
+    def _after_step(self, batch, out, losses, rate) -> None:
+        if not self.main:
+            return
+        lr = self.optimizer.param_groups[0]["lr"]
+        R.append_jsonl(self.run_dir / R.LOSSES, {"step": self.step, "epoch": self.epoch, "lr": lr, "losses": losses})
+        if not self.observers:
+            return
+        info = dict(epoch=self.epoch, lr=lr, it_per_s=rate, min_depth_bin=float(self.model.min_depth_bin),
+                    max_depth_bin=float(self.model.max_depth_bin), rank=self.dist.rank,
+                    total_steps=self.schedule.total_steps)
+        for o in self.observers:
+            _call(o, "on_step", self.step, batch, out, losses, info)
+
+    def summary(self) -> dict:
+        last = self.run_dir / "last"
+        return {"step": self.step, "epoch": self.epoch, "metrics": dict(self.metrics),
+                "checkpoint": last.resolve() if last.exists() else None}
+
+    def _debug_hash(self) -> None:
+        """Test hook: DSVIZ_DEBUG_PARAM_HASH=DIR makes every rank write DIR/rank<r>.sha256 of its
+        parameters (DDP replicas must agree)."""
+        d = os.environ.get("DSVIZ_DEBUG_PARAM_HASH")
+        if d:
+            h = D.parameter_hash(self.model, buffers=False)
+            Path(d).mkdir(parents=True, exist_ok=True)
+            (Path(d) / f"rank{self.dist.rank}.sha256").write_text(h + "\n")
+
+    def close(self) -> None:
+        D.close(self.dist)
+
+
+def train(cfg: Config, run_dir, **kwargs) -> dict:
+    """Convenience: builds a Trainer, fits, closes the process group."""
+    tr = Trainer(cfg, run_dir, **kwargs)
+    try:
+        return tr.fit()
+    finally:
+        tr.close()

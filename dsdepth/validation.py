@@ -1,0 +1,53 @@
+"""Validation during training: the loss on held-out samples and, where the batch carries ground
+truth (`gt_depth`, synthetic data), the depth metrics of the multi-frame net.
+
+Synthetic data has a metric scale, so the plain metrics (no median scaling) are the headline
+numbers (`abs_rel`, ...); the median-scaled AbsRel/δ<1.25 of Monodepth2's protocol are reported
+next to them (`abs_rel_ms`, `a1_ms`) together with the median gt/pred ratio (`scale_ratio`).
+"""
+from __future__ import annotations
+
+from typing import Dict
+
+import torch
+
+from .evaluate import evaluate_depths
+
+
+@torch.no_grad()
+def validate(model, loss_fn, loader, device, max_batches: int, to_device) -> Dict[str, float]:
+    """model: the plain (not DDP-wrapped) DSDepth; loader: an ordered DataLoader of the val set.
+    Returns {'loss', and with ground truth 'abs_rel', 'sq_rel', 'rmse', 'rmse_log', 'a1', 'a2',
+    'a3', 'abs_rel_ms', 'a1_ms', 'scale_ratio', 'teacher_abs_rel'} (floats)."""
+    was_training = model.training
+    model.eval()
+    losses, gts, preds, mono = [], [], [], []
+    try:
+        # the training RNG stream must not depend on whether (or how often) we validated
+        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+            for i, batch in enumerate(loader):
+                if max_batches and i >= max_batches:
+                    break
+                batch = to_device(batch)
+                out = model(batch)
+                losses.append(float(loss_fn(batch, out)["total"]))
+                if "gt_depth" in batch:
+                    gts += list(batch["gt_depth"][:, 0].cpu())
+                    preds += list(out.depth[:, 0].float().cpu())
+                    mono += list(out.mono_depth[:, 0].float().cpu())
+    finally:
+        model.train(was_training)
+    if not losses:
+        return {}
+    metrics = {"loss": sum(losses) / len(losses)}
+    if gts:
+        try:
+            plain = evaluate_depths(gts, preds, "synthetic", median_scaling=False)
+            ms = evaluate_depths(gts, preds, "synthetic", median_scaling=True)
+            teacher = evaluate_depths(gts, mono, "synthetic", median_scaling=False)
+        except ValueError:  # no valid ground-truth pixel in these samples
+            return metrics
+        metrics.update({k: plain[k] for k in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")})
+        metrics.update(abs_rel_ms=ms["abs_rel"], a1_ms=ms["a1"], scale_ratio=ms.get("ratio_median", 1.0),
+                       teacher_abs_rel=teacher["abs_rel"])
+    return metrics

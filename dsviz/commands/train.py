@@ -1,0 +1,322 @@
+"""`dsviz train`: DS-Depth training with a progress bar, checkpoints that survive and optional viewers.
+
+    dsviz train --data synthetic --steps 300 --out runs/tiny            # the tiny preset, CPU minutes
+    dsviz train --data kitti --data-path KITTI_RAW --splits-dir SPLITS --out runs/kitti --device cuda
+    dsviz train --out runs/tiny --resume                                # continue the newest checkpoint
+    torchrun --nproc_per_node 2 --no-python dsviz train ...              # DDP (gloo on CPU, nccl on CUDA)
+
+`--set SECTION.FIELD=VALUE` (repeatable) overrides any Config field, e.g. `--set loss.apm=false`
+for the ablations. With `--resume` the run's own config.json is used (only --steps/--epochs and
+--num-workers may change), so the loss curve continues as it would have.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+import warnings
+from dataclasses import fields, is_dataclass
+from pathlib import Path
+
+DATA_PRESET = {"synthetic": "tiny", "kitti": "paper-kitti", "cityscapes": "paper-cityscapes"}
+
+
+def add_arguments(p):
+    from dsdepth.config import PRESETS
+
+    p.add_argument("--data", choices=("synthetic", "kitti", "cityscapes"), default="synthetic")
+    p.add_argument("--data-path", metavar="DIR", help="data root (synthetic: a `dsviz synth` folder; default: render)")
+    p.add_argument("--splits-dir", metavar="DIR", help="folder of split lists (eigen_zhou/, cityscapes_preprocessed/)")
+    p.add_argument("--split", help="split name under --splits-dir (default eigen_zhou / cityscapes_preprocessed)")
+    p.add_argument("--preset", choices=sorted(PRESETS), help="default: tiny for synthetic, paper-* otherwise")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--steps", type=int, help="training budget in optimizer steps (the schedule scales to it)")
+    g.add_argument("--epochs", type=int, help="training budget in epochs")
+    p.add_argument("--batch-size", type=int, help="per process (under torchrun the effective batch is N times this)")
+    p.add_argument("--size", metavar="WxH", help="network input size, multiples of 32, each side >= 64")
+    p.add_argument("--out", metavar="RUN_DIR", help="run folder (default runs/<preset>-<time>)")
+    p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint of --out")
+    p.add_argument("--device", default="auto", help="cpu | cuda | auto (cuda when available)")
+    p.add_argument("--weights", metavar="DIR", help="start from a weights folder (official layout) or run folder")
+    p.add_argument("--log-every", type=int, help="steps between viewer/snapshot logs")
+    p.add_argument("--checkpoint-every", type=int, help="steps between checkpoints (plus one each epoch)")
+    p.add_argument("--val-every", type=int, help="steps between validations (default: each epoch end)")
+    p.add_argument("--val-batches", type=int, help="validation batches per validation")
+    p.add_argument("--num-workers", type=int, help="DataLoader worker processes")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--fusion", choices=("static", "dynamic", "complementary", "concatenate", "both"),
+                   help="cost-volume fusion (ablation)")
+    p.add_argument("--pretrained", action="store_true", help="ImageNet ResNet weights from the local torchvision cache")
+    p.add_argument("--synthetic-sequences", type=int, help="synthetic training sequences")
+    p.add_argument("--synthetic-frames", type=int, help="frames per synthetic sequence")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a Config field, e.g. loss.apm=false, train.keep_checkpoints=5")
+    p.add_argument("--no-snapshots", action="store_true", help="do not write diagnostics snapshots for the viewers")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per --log-every steps)")
+    from dsviz.rerun_args import add_rerun_arguments
+    add_rerun_arguments(p)
+    p.add_argument("--log-viser", action="store_true", help="show training in a Viser point-cloud browser")
+    p.add_argument("--viser-port", type=int, default=8080)
+
+
+# ---------------------------------------------------------------------------- config
+
+def _parse_value(text: str, default, key: str):
+    t = text.strip()
+    if isinstance(default, bool):
+        if t.lower() in ("1", "true", "yes", "on"):
+            return True
+        if t.lower() in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"--set {key}: expected true/false, got {text!r}")
+    if t.lower() in ("none", "null") and not isinstance(default, (int, float, tuple)):
+        return None
+    try:
+        if isinstance(default, tuple):
+            kind = type(default[0]) if default else float
+            return tuple(kind(v) for v in t.split(",") if v.strip())
+        if isinstance(default, int):
+            return int(t)
+        if isinstance(default, float):
+            return float(t)
+        if default is None:
+            for kind in (int, float):
+                try:
+                    return kind(t)
+                except ValueError:
+                    pass
+        return t
+    except ValueError:
+        raise ValueError(f"--set {key}: cannot read {text!r} as {type(default).__name__}") from None
+
+
+def apply_overrides(cfg, items):
+    """`section.field=value` strings applied to a Config (types follow the current values)."""
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--set expects KEY=VALUE (e.g. loss.apm=false), got {item!r}")
+        key, value = item.split("=", 1)
+        parts = key.strip().split(".")
+        obj = cfg
+        for name in parts[:-1]:
+            if not is_dataclass(obj) or not hasattr(obj, name):
+                raise ValueError(f"--set {key}: no config section {name!r}")
+            obj = getattr(obj, name)
+        names = {f.name for f in fields(obj)} if is_dataclass(obj) else set()
+        if parts[-1] not in names or is_dataclass(getattr(obj, parts[-1])):
+            raise ValueError(f"--set {key}: unknown field; {type(obj).__name__} has {', '.join(sorted(names))}")
+        setattr(obj, parts[-1], _parse_value(value, getattr(obj, parts[-1]), key))
+    return cfg
+
+
+def _size(text):
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--size must be WxH (e.g. 256x96), got {text!r}") from None
+    return w, h
+
+
+def check_model_size(m):
+    if m.width % 32 or m.height % 32 or m.width < 64 or m.height < 64:
+        raise ValueError(f"network size {m.width}x{m.height}: each side must be a multiple of 32 and at least 64 "
+                         f"(the encoders downsample 32x)")
+
+
+def build_config(args, run_dir: Path):
+    """The resolved Config: the run's config.json when resuming, else preset + flags."""
+    from dsdepth.config import Config, get_preset
+
+    saved = run_dir / "config.json"
+    if args.resume and saved.is_file():
+        try:
+            cfg = Config.from_dict(json.loads(saved.read_text()))
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"{saved}: not a dsviz config ({e})") from None
+        cfg.train.steps = args.steps if args.steps is not None else cfg.train.steps
+        if args.epochs is not None:
+            cfg.train.epochs, cfg.train.steps = args.epochs, None
+        if args.num_workers is not None:
+            cfg.train.num_workers = args.num_workers
+        return cfg
+    cfg = get_preset(args.preset or DATA_PRESET[args.data])
+    d, t, m = cfg.data, cfg.train, cfg.model
+    d.dataset = args.data
+    d.path, d.splits_dir = args.data_path, args.splits_dir
+    d.split = args.split or d.split
+    if args.steps is not None:
+        t.steps = args.steps
+    if args.epochs is not None:
+        t.epochs, t.steps = args.epochs, None
+    for flag, obj, name in (("batch_size", t, "batch_size"), ("checkpoint_every", t, "checkpoint_every"),
+                            ("val_every", t, "val_every"), ("val_batches", t, "val_batches"),
+                            ("num_workers", t, "num_workers"), ("seed", t, "seed"), ("lr", t, "lr"),
+                            ("log_every", t, "log_every"), ("fusion", m, "fusion"),
+                            ("synthetic_sequences", d, "synthetic_sequences"),
+                            ("synthetic_frames", d, "synthetic_frames")):
+        v = getattr(args, flag)
+        if v is not None:
+            setattr(obj, name, v)
+    if args.seed is not None:
+        d.seed = args.seed
+    if args.pretrained:
+        m.pretrained = True
+    if args.size:
+        m.width, m.height = _size(args.size)
+    apply_overrides(cfg, args.overrides)
+    check_model_size(cfg.model)
+    return cfg
+
+
+# ---------------------------------------------------------------------------- console
+
+class ConsoleObserver:
+    """The progress bar (loss, it/s, ETA) and one summary line per validation."""
+
+    def __init__(self, total: int, initial: int, every: int, bar: bool = True):
+        from tqdm import tqdm
+
+        self.every = max(1, every)
+        self.bar = tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, mininterval=1.0,
+                        file=sys.stderr, disable=not bar)
+        self.plain = not bar
+        self.t0, self.start = time.perf_counter(), initial
+
+    def write(self, msg: str) -> None:
+        from tqdm import tqdm
+
+        tqdm.write(msg, file=sys.stderr if not self.plain else sys.stdout)
+
+    def on_step(self, step, batch, outputs, losses, info):
+        self.bar.update(1)
+        self.bar.set_postfix(loss=f"{losses['total']:.4f}", ep=info["epoch"], lr=f"{info['lr']:.1e}", refresh=False)
+        if self.plain and step % self.every == 0:
+            rate = (step - self.start) / max(time.perf_counter() - self.t0, 1e-9)
+            eta = (info.get("total_steps", step) - step) / max(rate, 1e-9)
+            print(f"step {step}: loss {losses['total']:.4f}  {rate:.2f} it/s  ETA {eta / 60:.1f} min", flush=True)
+
+    def on_validation(self, step, epoch, metrics):
+        self.write(format_validation(step, epoch, metrics))
+
+    def close(self):
+        self.bar.close()
+
+
+def format_validation(step, epoch, m) -> str:
+    s = f"val @ step {step} (epoch {epoch}): loss {m.get('loss', float('nan')):.4f}"
+    if "abs_rel" in m:
+        s += (f" | AbsRel {m['abs_rel']:.3f} (median-scaled {m['abs_rel_ms']:.3f}, teacher {m['teacher_abs_rel']:.3f})"
+              f" | d<1.25 {m['a1']:.3f} | RMSE {m['rmse']:.2f} m")
+    return s
+
+
+def _one_line_warnings():
+    warnings.formatwarning = lambda message, category, filename, lineno, line=None: \
+        f"dsviz train: warning: {message}\n"
+
+
+# ---------------------------------------------------------------------------- run
+
+def make_observers(args, run_dir):
+    """The viewers asked for, exactly as the team agreed (each import only when its flag is used)."""
+    from dsviz.cli import UserError
+    from dsviz.rerun_args import rerun_requested
+
+    every = args.log_every
+    observers = []
+    if not args.no_snapshots:
+        try:
+            from dsviz.snapshots import SnapshotObserver          # always: diagnostics snapshots for the viewers
+        except ImportError as e:
+            warnings.warn(f"no diagnostics snapshots ({e})", RuntimeWarning)
+        else:
+            observers.append(SnapshotObserver(run_dir, every=every))
+    if rerun_requested(args):
+        try:
+            from dsviz.rerun_log import RerunObserver
+        except ImportError as e:
+            raise UserError(f"--log-rerun needs dsviz.rerun_log ({e})") from None
+        observers.append(RerunObserver.from_args(args, run_dir, every=every))
+    if args.log_viser:
+        try:
+            from dsviz.viser_browser import ViserObserver
+        except ImportError as e:
+            raise UserError(f"--log-viser needs dsviz.viser_browser ({e})") from None
+        observers.append(ViserObserver.from_args(args, run_dir, every=every))
+    return observers
+
+
+def _short(e: BaseException) -> str:
+    """A DataLoader worker's error arrives with the worker's traceback inside the message."""
+    text = str(e)
+    if "Traceback" in text:
+        lines = [ln for ln in text.strip().splitlines() if ln.strip()]
+        return lines[-1].strip()
+    return text.splitlines()[0] if text else type(e).__name__
+
+
+def default_run_dir(cfg) -> Path:
+    return Path("runs") / f"{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def run(args) -> int:
+    import torch
+
+    from dsdepth import distributed as D
+    from dsdepth import run_dir as R
+    from dsdepth.train import Trainer
+    from dsviz.cli import UserError
+
+    _one_line_warnings()
+    if args.resume and not args.out:
+        raise UserError("--resume needs --out RUN_DIR (the run folder to continue)")
+    run_dir = Path(args.out) if args.out else None
+    cfg = build_config(args, run_dir or Path("."))
+    run_dir = run_dir or default_run_dir(cfg)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise UserError(f"--out {run_dir} exists and is not a folder")
+    if not args.resume and R.checkpoints(run_dir):
+        raise UserError(f"{run_dir} already holds checkpoints: pass --resume to continue it, or choose another --out")
+    if args.log_every is None:
+        args.log_every = cfg.train.log_every
+    device = args.device
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    main = D.env_rank() == 0
+    if not main:
+        warnings.simplefilter("ignore")  # rank 0 speaks for the job
+
+    console = ConsoleObserver(1, 0, args.log_every, bar=False)  # replaced once the schedule is known
+    try:
+        trainer = Trainer(cfg, run_dir, device=device, weights=args.weights, resume=args.resume,
+                          log=lambda m: print(m, flush=True))
+    except FloatingPointError as e:
+        raise UserError(str(e)) from None
+    try:
+        if main:
+            print(f"training {trainer.describe()}", flush=True)
+            print(f"run folder: {run_dir}", flush=True)
+        done = trainer.step >= trainer.schedule.total_steps
+        if main and not done:
+            console = ConsoleObserver(trainer.schedule.total_steps, trainer.step, args.log_every,
+                                      bar=not args.no_progress and sys.stderr.isatty())
+            trainer.log = console.write
+            trainer.observers = [console] + make_observers(args, run_dir)
+        try:
+            summary = trainer.fit()
+        except (FloatingPointError, RuntimeError) as e:
+            if "DataLoader worker" in str(e) or isinstance(e, FloatingPointError):
+                raise UserError(_short(e)) from None
+            raise
+        except (ValueError, FileNotFoundError) as e:
+            raise type(e)(_short(e)) from None
+    finally:
+        trainer.close()
+    if main:
+        m = summary["metrics"]
+        line = f"done: step {summary['step']}, checkpoint {run_dir / 'last'}"
+        if "abs_rel" in m:
+            line += f", validation AbsRel {m['abs_rel']:.3f} (median-scaled {m['abs_rel_ms']:.3f})"
+        print(line, flush=True)
+    return 0
