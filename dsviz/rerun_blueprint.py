@@ -1,0 +1,156 @@
+"""The layout a Rerun recording of dsviz opens with, and the Markdown that explains it.
+
+Entity tree (p = `s0`, `s1`, ... one per logged sample of the batch; leaf names are the
+`Diagnostics` field names, so the Rerun, Viser and Gradio views read alike):
+
+    world                                   ViewCoordinates RIGHT_HAND_Y_DOWN (static)
+    world/{p}/camera                        Pinhole (K at H x W) at the origin: the current camera
+    world/{p}/camera/color|depth|mono_depth|gt_depth|probes
+    world/{p}/source_camera                 Transform3D (pose^-1: source camera in the current frame) + Pinhole
+    world/{p}/source_camera/color_source
+    world/{p}/points/rgb|abs_rel            back-projected final depth, coloured by RGB / by AbsRel error
+    {p}/volumes/{static,dynamic,fused}/     lowest_cost_depth_*, occlusion_*, cost_* (tensor), fusion_choice
+    {p}/warps/                              warped_static|dynamic, photometric_error_static|dynamic
+    {p}/masks/                              consistency_mask, gt_dynamic_mask
+    {p}/flows/{residual_flow,rigid_flow}    colour wheel image + /arrows
+    {p}/curves/{moving,occluded,static}/    matching probability per volume over depth + true_depth
+    train/..., val/...                      scalars
+    readme                                  this explanation
+"""
+from __future__ import annotations
+
+VOLUMES = ("static", "dynamic", "fused")
+
+README = """\
+# DS-Depth, live
+
+Each tab **sample k** shows one training sample at the step under the time cursor
+(drag the `step` timeline at the bottom to replay training).
+
+**Top row** — the *current* frame (coloured dots: probe pixels of the curves), the *source* frame
+it is matched against, the single-frame **teacher** depth and the **final** multi-frame depth
+(hover for metres).
+
+**The three volumes** — depth of the lowest matching cost of the **static** cost volume (camera motion only),
+the **dynamic** one (camera motion + residual flow) and the **fused** one. Red tint: the volume's
+*occluded* set O (the hypothesis left the source image). On a moving car the static volume
+picks a wrong depth; the dynamic one follows it; the fusion keeps the better of the two.
+
+**Curves** — matching probability (softmax of -cost) over the depth bins at one pixel:
+on a *moving* object, in an *occluded* region and on *static* background; one colour per volume,
+the grey bar is the true depth (the paper's Fig. 8b).
+
+**Bottom tabs** — fusion choice (blue static, red dynamic, grey min of both, Eq. 7),
+consistency mask (where the multi-frame depth is trusted over the teacher), warped source views
+and their photometric errors, residual and rigid flow (colour wheel + arrows), and the full
+cost volumes (slice them along `depth_bin`).
+
+**3-D** — the final depth back-projected and coloured by RGB, by AbsRel error (where ground truth
+exists), and the two camera frusta (current at the origin, source placed by the predicted pose).
+
+**Scalars** — every loss term, learning rate, adaptive depth-bin range, it/s, validation metrics.
+"""
+
+
+def sample_tab(p: str, name: str, has_gt: bool = True):
+    """The tab for one sample (entity prefix p)."""
+    import rerun.blueprint as rrb
+
+    cam = f"world/{p}/camera"
+    frames = rrb.Horizontal(
+        rrb.Spatial2DView(origin=cam, contents=["$origin/color", "$origin/probes"], name="current frame"),
+        rrb.Spatial2DView(origin=f"world/{p}/source_camera", contents=["$origin/color_source"], name="source frame"),
+        rrb.Spatial2DView(origin=cam, contents=["$origin/mono_depth"], name="teacher depth (mono_depth)"),
+        rrb.Spatial2DView(origin=cam, contents=["$origin/depth"], name="final depth"),
+        name="frames and depth",
+    )
+    volumes = rrb.Horizontal(
+        *[rrb.Spatial2DView(origin=f"{p}/volumes/{v}", name=f"{v} volume: lowest-cost depth",
+                            contents=[f"$origin/lowest_cost_depth_{v}"] + ([f"$origin/occlusion_{v}"] if v != "fused" else []))
+          for v in VOLUMES],
+        name="the three cost volumes",
+    )
+    curves = rrb.Horizontal(
+        *[rrb.BarChartView(origin=f"{p}/curves/{kind}", name=f"matching probability: {kind} pixel",
+                           plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightTop))
+          for kind in ("moving", "occluded", "static")],
+        name="matching curves",
+    )
+    details = rrb.Tabs(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin=f"{p}/volumes/fused", contents=["$origin/fusion_choice"], name="fusion choice"),
+            rrb.Spatial2DView(origin=f"{p}/masks", contents=["$origin/consistency_mask"], name="consistency mask"),
+            *([rrb.Spatial2DView(origin=f"{p}/masks", contents=["$origin/gt_dynamic_mask"], name="true moving objects")]
+              if has_gt else []),
+            name="fusion and masks",
+        ),
+        rrb.Grid(
+            rrb.Spatial2DView(origin=f"{p}/warps/warped_static", name="warped static"),
+            rrb.Spatial2DView(origin=f"{p}/warps/warped_dynamic", name="warped dynamic"),
+            rrb.Spatial2DView(origin=f"{p}/warps/photometric_error_static", name="photometric error static"),
+            rrb.Spatial2DView(origin=f"{p}/warps/photometric_error_dynamic", name="photometric error dynamic"),
+            grid_columns=2, name="warps and errors",
+        ),
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin=f"{p}/flows/residual_flow", name="residual flow"),
+            rrb.Spatial2DView(origin=f"{p}/flows/rigid_flow", name="rigid flow"),
+            name="flows",
+        ),
+        rrb.Horizontal(
+            *[rrb.TensorView(origin=f"{p}/volumes/{v}/cost_{v}", name=f"cost_{v}",
+                             # dims: 0 depth_bin (slider), 1 height, 2 width
+                             slice_selection=rrb.TensorSliceSelection(width=2, height=1, slider=[0]),
+                             scalar_mapping=rrb.TensorScalarMapping(colormap="viridis"))
+              for v in VOLUMES],
+            name="cost volume slices",
+        ),
+        name="details",
+    )
+    three_d = rrb.Tabs(
+        rrb.Spatial3DView(origin="world", name="3-D: depth coloured by RGB",
+                          contents=[f"$origin/{p}/points/rgb", f"$origin/{p}/camera", f"$origin/{p}/camera/color",
+                                    f"$origin/{p}/source_camera", f"$origin/{p}/source_camera/color_source"]),
+        *([rrb.Spatial3DView(origin="world", name="3-D: AbsRel error",
+                             contents=[f"$origin/{p}/points/abs_rel", f"$origin/{p}/camera", f"$origin/{p}/source_camera"])]
+          if has_gt else []),
+        rrb.Spatial3DView(origin="world", name="3-D: depth image back-projected",
+                          contents=[f"$origin/{p}/camera", f"$origin/{p}/camera/depth", f"$origin/{p}/source_camera"]),
+        name="3-D",
+    )
+    left = rrb.Vertical(frames, volumes, details, row_shares=[1, 1, 1.3])
+    right = rrb.Vertical(three_d, curves, row_shares=[1.4, 1])
+    return rrb.Horizontal(left, right, column_shares=[1.6, 1], name=name)
+
+
+def scalars_tab():
+    import rerun.blueprint as rrb
+
+    return rrb.Vertical(
+        rrb.Horizontal(
+            rrb.TimeSeriesView(origin="train/loss", name="losses"),
+            rrb.TimeSeriesView(origin="val", name="validation metrics"),
+        ),
+        rrb.Horizontal(
+            rrb.TimeSeriesView(origin="train/depth_bins", name="adaptive depth-bin range"),
+            rrb.TimeSeriesView(origin="train", contents=["$origin/lr"], name="learning rate"),
+            rrb.TimeSeriesView(origin="train", contents=["$origin/it_per_s"], name="it/s"),
+        ),
+        name="scalars",
+    )
+
+
+def default_blueprint(num_samples: int = 2, has_gt: bool = True, training: bool = True):
+    """Tabs: one per sample, then the scalars (training only), then the readme."""
+    import rerun.blueprint as rrb
+
+    tabs = [sample_tab(f"s{i}", f"sample {i}", has_gt) for i in range(max(1, num_samples))]
+    if training:
+        tabs.append(scalars_tab())
+    tabs.append(rrb.TextDocumentView(origin="readme", name="what am I looking at?"))
+    return rrb.Blueprint(
+        rrb.Tabs(*tabs, active_tab=0),
+        rrb.TimePanel(timeline="step" if training else "frame", state="collapsed" if not training else "expanded"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        collapse_panels=False,
+    )
