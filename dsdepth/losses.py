@@ -98,9 +98,9 @@ def pyramid_distillation(disps: Dict[int, Tensor], q: float = 0.4, eps: float = 
 
 
 def consistency_loss(depth: Tensor, mono_depth: Tensor, consistency_mask: Tensor) -> Tensor:
-    """ManyDepth: where the multi-frame and teacher depths disagree (mask 0), L1 to the teacher depth."""
-    inv = 1.0 - consistency_mask
-    return ((depth - mono_depth.detach()).abs() * inv).sum() / inv.sum().clamp_min(1.0)
+    """ManyDepth: where the multi-frame depth is not trusted (mask 0), L1 to the (detached) teacher
+    depth. As ManyDepth, the mean runs over *all* pixels, so the term shrinks with the untrusted area."""
+    return ((depth - mono_depth.detach()).abs() * (1.0 - consistency_mask)).mean()
 
 
 def flow_smoothness(flow: Tensor, img: Tensor) -> Tensor:
@@ -125,7 +125,9 @@ class DSDepthLoss(nn.Module):
     """L = L_p + L_s + L_consistency + L_d (+ the teacher's own L_p + L_s, + flow smoothness).
 
     The multi-frame view: APM of the static and dynamic synthesised views (`apm`), else the dynamic
-    view where a residual flow exists, else the static view (the ManyDepth baseline). With pyramid
+    view where a residual flow exists, else the static view (the ManyDepth baseline). As in ManyDepth,
+    the multi-frame reprojection loss uses the pose detached and no auto-masking: its pixels are those
+    of `multi_frame_mask`, the others get the consistency loss; auto-masking is the teacher's. With pyramid
     distillation the multi-frame net's photometric loss is taken at full resolution only and the
     coarser scales are distilled from it (the paper: photometric error is unreliable at low resolution).
     """
@@ -142,6 +144,14 @@ class DSDepthLoss(nn.Module):
         dy = warp_by_flow(src, rigid + flow) if flow is not None else None
         return st, dy
 
+    def multi_frame_mask(self, target, outputs) -> Tensor:
+        """B x 1 x H x W: pixels where the multi-frame net gets the reprojection loss (consistent and
+        not removed by matching augmentation); the rest get the consistency loss."""
+        mask = (1.0 - outputs.augmentation_mask).expand_as(target[:, :1])
+        if self.cfg.consistency:
+            mask = mask * outputs.consistency_mask
+        return mask
+
     def photometric(self, batch, disps, outputs, multi: bool) -> Tensor:
         c = self.cfg
         target = batch["color/0"]
@@ -149,12 +159,11 @@ class DSDepthLoss(nn.Module):
         K = batch["K/0"]
         frames = list(outputs.poses.keys())
         scales = [0] if (multi and c.pyramid_distillation) else sorted(disps)
-        identity = [reprojection_error(batch[f"color/{f}"], target, c.ssim_weight) for f in frames] if c.automask else None
-        mask = None
-        if multi:
-            mask = (1.0 - outputs.augmentation_mask).expand_as(target[:, :1])
-            if c.consistency:
-                mask = mask * outputs.consistency_mask
+        # ManyDepth: the multi-frame net is masked by consistency + augmentation *instead of* auto-masking
+        identity = None
+        if c.automask and not multi:
+            identity = [reprojection_error(batch[f"color/{f}"], target, c.ssim_weight) for f in frames]
+        mask = self.multi_frame_mask(target, outputs) if multi else None
         total = target.new_zeros(())
         for s in scales:
             _, depth = disp_to_depth(_up(disps[s], size), self.min_depth, self.max_depth)
@@ -163,7 +172,9 @@ class DSDepthLoss(nn.Module):
                 src = batch[f"color/{f}"]
                 use_flow = multi and self.fusion != "static" and f in outputs.residual_flow
                 flow = _up_flow(outputs.residual_flow[f][s], size) if use_flow else None
-                st, dy = self._views(src, depth, K, outputs.poses[f], flow)
+                # the multi-frame loss does not train the pose net (ManyDepth detaches the pose there)
+                T = outputs.poses[f].detach() if multi else outputs.poses[f]
+                st, dy = self._views(src, depth, K, T, flow)
                 if flow is None:
                     errs.append(reprojection_error(st, target, c.ssim_weight))
                 elif c.apm:
@@ -187,7 +198,8 @@ class DSDepthLoss(nn.Module):
         L["photometric"] = self.photometric(batch, outputs.disp, outputs, multi=True)
         L["smoothness"] = self.smoothness(batch, outputs.disp, multi=True)
         if c.consistency:
-            L["consistency"] = consistency_loss(outputs.depth, outputs.mono_depth, outputs.consistency_mask)
+            L["consistency"] = consistency_loss(outputs.depth, outputs.mono_depth,
+                                                self.multi_frame_mask(batch["color/0"], outputs))
         if c.pyramid_distillation:
             L["pyramid_distillation"] = c.pd_weight * pyramid_distillation(outputs.disp, c.pd_q, c.pd_eps)
         if c.teacher and outputs.mono_disp[0].requires_grad:
