@@ -128,10 +128,11 @@ def test_consistency_loss_uses_only_masked_out_pixels():
     mono = torch.tensor([[[[100.0, 3.0, 7.0, 50.0]]]], requires_grad=True)
     mask = torch.tensor([[[[1.0, 0.0, 0.0, 1.0]]]])  # 1 = trusted multi-frame depth: no teacher loss there
     loss = consistency_loss(depth, mono, mask)
-    assert loss.item() == pytest.approx(2.0)  # mean(|5 - 3|, |9 - 7|)
+    # ManyDepth's mean over all 4 pixels of the masked L1: (0 + |5 - 3| + |9 - 7| + 0) / 4
+    assert loss.item() == pytest.approx(1.0)
     loss.backward()
     assert mono.grad is None  # the teacher is not pulled towards the student
-    assert depth.grad[0, 0, 0].tolist() == pytest.approx([0.0, 0.5, 0.5, 0.0])
+    assert depth.grad[0, 0, 0].tolist() == pytest.approx([0.0, 0.25, 0.25, 0.0])
     assert consistency_loss(depth, mono, torch.ones_like(mask)).item() == 0.0
 
 
@@ -226,23 +227,42 @@ def test_apm_switch_uses_the_dynamic_view_alone(batch):
 
 def test_automask_switch_on_a_static_camera(batch):
     # every source equals the current frame (static camera) but the pose moves: the unwarped source
-    # beats every warp, so auto-masking drops every pixel and the photometric terms vanish.
+    # beats every warp, so auto-masking drops every pixel of the teacher's loss. The multi-frame net is
+    # not auto-masked (ManyDepth: its consistency and augmentation masks replace auto-masking).
     static = dict(batch)
     for f in (-1, 1):
         static[f"color/{f}"] = batch["color/0"]
     out = fake_outputs(static)
     on = DSDepthLoss(LossConfig())(static, out)
     off = DSDepthLoss(replace(LossConfig(), automask=False))(static, out)
-    assert on["photometric"].item() == 0.0 and on["teacher_photometric"].item() == 0.0
-    assert off["photometric"] > 1e-3 and off["teacher_photometric"] > 1e-3
+    assert on["teacher_photometric"].item() == 0.0 and off["teacher_photometric"] > 1e-3
+    assert on["photometric"] > 1e-3
+    assert on["photometric"].item() == pytest.approx(off["photometric"].item(), rel=1e-6)
+
+
+def test_multi_frame_loss_does_not_train_the_pose_net(batch):
+    out = fake_outputs(batch)
+    for f in out.poses:
+        out.poses[f].requires_grad_()
+    L = DSDepthLoss(LossConfig())(batch, out)
+    multi = torch.autograd.grad(L["photometric"], list(out.poses.values()), retain_graph=True, allow_unused=True)
+    assert all(g is None for g in multi)
+    teacher = torch.autograd.grad(L["teacher_photometric"], list(out.poses.values()), allow_unused=True)
+    assert all(g is not None and g.abs().sum() > 0 for g in teacher)
 
 
 def test_augmentation_and_consistency_masks_remove_pixels(batch):
     out = fake_outputs(batch)
     cfg = replace(LossConfig(), automask=False)
     full = DSDepthLoss(cfg)(batch, out)["photometric"]
+    cons = DSDepthLoss(cfg)(batch, out)["consistency"]
+    # consistency_mask trusts the lower half: the loss is the mean over all pixels of the upper half's L1
+    l1 = (out.depth - out.mono_depth).abs()
+    assert cons.item() == pytest.approx((l1[..., : H // 2, :].sum() / l1.numel()).item(), rel=1e-5)
     out.augmentation_mask = torch.ones(2, 1, 1, 1)  # both samples augmented: no multi-frame photometric loss
-    assert DSDepthLoss(cfg)(batch, out)["photometric"].item() == 0.0
+    L = DSDepthLoss(cfg)(batch, out)
+    assert L["photometric"].item() == 0.0
+    assert L["consistency"].item() == pytest.approx(l1.mean().item(), rel=1e-5)  # ... but consistency everywhere
     out.augmentation_mask = torch.zeros(2, 1, 1, 1)
     out.consistency_mask = torch.zeros(2, 1, H, W)  # nothing trusted: only the consistency loss remains
     assert DSDepthLoss(cfg)(batch, out)["photometric"].item() == 0.0
