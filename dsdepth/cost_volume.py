@@ -8,7 +8,7 @@ Lower cost = better match.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -87,32 +87,78 @@ def _missing_mask(pix: Tensor, in_front: Tensor, h: int, w: int) -> Tensor:
     return ~observed | border
 
 
-def _pool3(x: Tensor) -> Tensor:
-    """3 x 3 box mean over the last two dims, zero padded, as two separable passes of shifted sums
-    (about 2.7x faster than avg_pool2d on CPU). Zero instead of SSIM's usual reflection padding:
-    only the 1-px border differs, and the 2-px border is always missing, so observed entries are
-    identical and no padded copy per bin is needed."""
-    p = F.pad(x, (1, 1, 1, 1))
-    r = p[..., :, :-2] + p[..., :, 1:-1] + p[..., :, 2:]
-    return (r[..., :-2, :] + r[..., 1:-1, :] + r[..., 2:, :]) * (1.0 / 9.0)
+# --------------------------------------------------------------------------- per-chunk costs
+# Both layouts compute the same numbers: the eager path keeps grid_sample's B x C x D x h x w output,
+# the compiled path (dsdepth.fast) gathers into B x D x h x w x C, where the bilinear taps and the
+# channel mean are contiguous and inductor fuses sampling, SSIM and L1 into two loops.
+# SSIM windows are only evaluated where all 9 taps lie inside the map ("valid" 3 x 3 sums): the 1-px
+# rim that reflection (or zero) padding would change lies inside the 2-px border that is missing by
+# definition, so observed entries are exactly those of a padded SSIM, without a padded copy per bin.
+
+def _box3(t: Tensor, hdim: int) -> Tensor:
+    """Valid 3 x 3 box mean over dims (hdim, hdim + 1), as two separable passes: sizes shrink by 2."""
+    h, w = t.shape[hdim], t.shape[hdim + 1]
+    r = t.narrow(hdim + 1, 0, w - 2) + t.narrow(hdim + 1, 1, w - 2) + t.narrow(hdim + 1, 2, w - 2)
+    return (r.narrow(hdim, 0, h - 2) + r.narrow(hdim, 1, h - 2) + r.narrow(hdim, 2, h - 2)) * (1.0 / 9.0)
+
+
+def _current_stats(cur: Tensor, metric: str, hdim: int):
+    """The current frame's SSIM statistics (mean, variance over valid windows), once for all bins and volumes."""
+    if metric == "l1":
+        return None, None
+    mu_y = _box3(cur, hdim)
+    return mu_y, _box3(cur * cur, hdim) - mu_y * mu_y
+
+
+def _cost_terms(x: Tensor, cur: Tensor, mu_y: Tensor, sig_y: Tensor, metric: str, alpha: float,
+                hdim: int, cdim: int) -> Tensor:
+    """x: warped source, cur: current features broadcast over bins (h x w at dims hdim, hdim + 1,
+    channels at cdim); returns the cost with channels averaged, 0 on the 1-px rim for SSIM metrics."""
+    l1 = (x - cur).abs().mean(cdim) if metric != "ssim" else None
+    if metric == "l1":
+        return l1
+    mu_x = _box3(x, hdim)
+    sig_x = _box3(x * x, hdim) - mu_x * mu_x
+    sig_xy = _box3(x * cur, hdim) - mu_x * mu_y
+    num = (2 * mu_x * mu_y + SSIM_C1) * (2 * sig_xy + SSIM_C2)
+    den = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (sig_x + sig_y + SSIM_C2)
+    dssim = F.pad((1 - num / den).clamp(0, 2).mean(cdim), (1, 1, 1, 1))
+    return dssim if metric == "ssim" else alpha * dssim + (1 - alpha) * l1
 
 
 def _chunk_cost(warped: Tensor, cur: Tensor, mu_y: Tensor, sig_y: Tensor, metric: str, alpha: float) -> Tensor:
-    """warped: B x C x Dc x h x w, cur: B x C x 1 x h x w; returns B x Dc x h x w."""
-    if metric == "l1":
-        return (warped - cur).abs().mean(1)
-    b, c, dc, h, w = warped.shape
-    x = warped.reshape(b * c, dc, h, w)
-    y = cur.reshape(b * c, 1, h, w)
-    mu_x = _pool3(x)
-    sig_x = _pool3(x * x) - mu_x * mu_x
-    sig_xy = _pool3(x * y) - mu_x * mu_y
-    num = (2 * mu_x * mu_y + SSIM_C1) * (2 * sig_xy + SSIM_C2)
-    den = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (sig_x + sig_y + SSIM_C2)
-    dssim = (1 - num / den).clamp(0, 2).reshape(b, c, dc, h, w)
-    if metric == "ssim":
-        return dssim.mean(1)
-    return alpha * dssim.mean(1) + (1 - alpha) * (warped - cur).abs().mean(1)
+    """Eager layout. warped: B x C x Dc x h x w, cur: B x C x 1 x h x w, mu_y/sig_y: B x C x 1 x h-2 x w-2;
+    returns B x Dc x h x w."""
+    return _cost_terms(warped, cur, mu_y, sig_y, metric, alpha, hdim=3, cdim=1)
+
+
+def bilinear_gather(src_hwc: Tensor, grid: Tensor) -> Tensor:
+    """grid_sample(bilinear, zeros padding, align_corners=True) written as four row gathers, for inductor.
+    src_hwc: B x h x w x C; grid: B x Dc x h' x w' x 2 in [-1, 1]; returns B x Dc x h' x w' x C."""
+    b, h, w, c = src_hwc.shape
+    ix = (grid[..., 0] + 1) * (0.5 * (w - 1))  # grid_sample's own un-normalisation
+    iy = (grid[..., 1] + 1) * (0.5 * (h - 1))
+    x0, y0 = torch.floor(ix), torch.floor(iy)
+    fx, fy = ix - x0, iy - y0
+    x0, y0 = x0.long(), y0.long()
+    flat = src_hwc.reshape(b * h * w, c)
+    base = (torch.arange(b, device=grid.device) * (h * w)).view(b, 1, 1, 1)
+    out = 0
+    for dy, wy in ((0, 1 - fy), (1, fy)):
+        for dx, wx in ((0, 1 - fx), (1, fx)):
+            xi, yi = x0 + dx, y0 + dy
+            inside = (xi >= 0) & (xi <= w - 1) & (yi >= 0) & (yi <= h - 1)
+            idx = base + yi.clamp(0, h - 1) * w + xi.clamp(0, w - 1)
+            out = out + (wx * wy * inside).unsqueeze(-1) * flat[idx]
+    return out
+
+
+def chunk_cost_hwc(src_hwc: Tensor, cur: Tensor, mu_y: Tensor, sig_y: Tensor, grid: Tensor, metric: str,
+                   alpha: float) -> Tensor:
+    """Channels-last chunk cost, the function `dsdepth.fast` compiles: samples and scores Dc bins.
+    src_hwc: B x h x w x C; cur: B x 1 x h x w x C; mu_y/sig_y: B x 1 x h-2 x w-2 x C (None for l1);
+    grid: B x Dc x h x w x 2 (normalised); returns B x Dc x h x w."""
+    return _cost_terms(bilinear_gather(src_hwc, grid), cur, mu_y, sig_y, metric, alpha, hdim=2, cdim=4)
 
 
 def build_cost_volume(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tensor, K: Tensor, bins: Tensor,
@@ -124,41 +170,59 @@ def build_cost_volume(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tensor
     bins: D or B x D depths; residual_flow: B x 2 x h x w pixels added to the rigid sampling location.
     metric: "photometric" = alpha * (1 - SSIM) + (1 - alpha) * L1 over channels (Eq. 18, alpha = 0.4),
     "l1", or "ssim" (1 - SSIM); SSIM uses 3 x 3 windows per channel, averaged over channels.
-    The current frame's SSIM statistics are computed once for all bins; bins are processed in chunks
-    of `chunk` so that peak memory stays ~chunk/D of the full warped volume. `cost_fn` may replace the
-    per-chunk cost (a torch.compile'd `_chunk_cost`, see `dsdepth.fast`).
+    Bins are processed in chunks of `chunk` so that peak memory stays ~chunk/D of the full warped
+    volume. `cost_fn`: a compiled `chunk_cost_hwc` (see `dsdepth.fast`), used when no gradient is needed.
     Missing entries are set to the per-pixel max of the observed costs (0 where none is observed).
     """
+    return build_cost_volumes(cur_feats, src_feats, T_cur_to_src, K, bins, [residual_flow], metric, alpha,
+                              chunk, cost_fn)[0]
+
+
+def build_cost_volumes(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tensor, K: Tensor, bins: Tensor,
+                       residual_flows: Sequence[Optional[Tensor]], metric: str = "photometric", alpha: float = 0.4,
+                       chunk: int = 16, cost_fn=None) -> List[CostVolume]:
+    """One volume per entry of residual_flows (None = static) between the same frame pair, as
+    `build_cost_volume`, sharing the hypothesis pixels and the current frame's layout and SSIM statistics."""
     if metric not in METRICS:
         raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
     if cur_feats.shape != src_feats.shape or cur_feats.dim() != 4:
         raise ValueError(f"cur_feats and src_feats must both be B x C x h x w, got {tuple(cur_feats.shape)} "
                          f"and {tuple(src_feats.shape)}")
     b, c, h, w = cur_feats.shape
-    pix, in_front = hypothesis_pixels(bins, K, T_cur_to_src, h, w)
-    if residual_flow is not None:
-        if residual_flow.shape != (b, 2, h, w):
-            raise ValueError(f"residual_flow must be {b} x 2 x {h} x {w}, got {tuple(residual_flow.shape)}")
-        pix = pix + residual_flow.permute(0, 2, 3, 1).unsqueeze(1)
-    missing = _missing_mask(pix, in_front, h, w)
-    n_bins = pix.shape[1]
-    grid = pixels_to_grid(pix, h, w)
-    cur = cur_feats.unsqueeze(2)
-    mu_y = sig_y = None
-    if metric != "l1":
-        y = cur_feats.reshape(b * c, 1, h, w)
-        mu_y = _pool3(y)
-        sig_y = _pool3(y * y) - mu_y * mu_y
-    fn = cost_fn or _chunk_cost
-    costs = []
-    for d0 in range(0, n_bins, chunk):
-        g = grid[:, d0:d0 + chunk]
-        dc = g.shape[1]
-        warped = F.grid_sample(src_feats, g.reshape(b, dc * h, w, 2), mode="bilinear",
-                               padding_mode="zeros", align_corners=True).view(b, c, dc, h, w)
-        costs.append(fn(warped, cur, mu_y, sig_y, metric, alpha))
-    cost = torch.cat(costs, 1) if len(costs) > 1 else costs[0]
-    return CostVolume(fill_missing_with_max(cost, missing), missing)
+    if h < 2 * EDGE + 1 or w < 2 * EDGE + 1:
+        raise ValueError(f"feature maps must be at least {2 * EDGE + 1} x {2 * EDGE + 1}, got {h} x {w}")
+    for flow in residual_flows:
+        if flow is not None and flow.shape != (b, 2, h, w):
+            raise ValueError(f"residual_flow must be {b} x 2 x {h} x {w}, got {tuple(flow.shape)}")
+    rigid, in_front = hypothesis_pixels(bins, K, T_cur_to_src, h, w)
+    needs_grad = torch.is_grad_enabled() and (cur_feats.requires_grad or src_feats.requires_grad)
+    fast = cost_fn is not None and not needs_grad  # compiled kernels are built for inference only
+    if fast:  # channels-last: B x 1 x h x w x C
+        cur = cur_feats.permute(0, 2, 3, 1).unsqueeze(1).contiguous()
+        src = src_feats.permute(0, 2, 3, 1).contiguous()
+        mu_y, sig_y = _current_stats(cur, metric, hdim=2)
+    else:  # grid_sample reads a channels-last source ~1.4x faster; its output stays B x C x (Dc h) x w
+        cur = cur_feats.unsqueeze(2)
+        src = src_feats.contiguous(memory_format=torch.channels_last)
+        mu_y, sig_y = _current_stats(cur, metric, hdim=3)
+    volumes = []
+    for flow in residual_flows:
+        pix = rigid if flow is None else rigid + flow.permute(0, 2, 3, 1).unsqueeze(1)
+        missing = _missing_mask(pix, in_front, h, w)
+        grid = pixels_to_grid(pix, h, w)
+        costs = []
+        for d0 in range(0, grid.shape[1], chunk):
+            g = grid[:, d0:d0 + chunk]
+            if fast:
+                costs.append(cost_fn(src, cur, mu_y, sig_y, g.contiguous(), metric, alpha))
+                continue
+            dc = g.shape[1]
+            warped = F.grid_sample(src, g.reshape(b, dc * h, w, 2), mode="bilinear", padding_mode="zeros",
+                                   align_corners=True).view(b, c, dc, h, w)
+            costs.append(_chunk_cost(warped, cur, mu_y, sig_y, metric, alpha))
+        cost = torch.cat(costs, 1) if len(costs) > 1 else costs[0]
+        volumes.append(CostVolume(fill_missing_with_max(cost, missing), missing))
+    return volumes
 
 
 def fill_missing_with_max(cost: Tensor, missing: Tensor) -> Tensor:

@@ -17,7 +17,7 @@ from typing import List, Optional, Sequence
 import torch
 import torch.nn as nn
 
-from ..cost_volume import CostVolume, build_cost_volume, fuse_cost_volumes
+from ..cost_volume import CostVolume, build_cost_volumes, fuse_cost_volumes
 from .resnet import IMAGENET_MEAN, IMAGENET_STD, BLOCKS, make_layer
 
 FUSION_MODES = ("static", "dynamic", "complementary", "concatenate", "both")
@@ -76,14 +76,17 @@ class MatchingEncoder(nn.Module):
         with torch.no_grad():  # the source only provides features to match against (saves memory, as ManyDepth)
             _, src = self.extract(src_image)
         T = T_cur_to_src.detach()
-        kw = dict(metric=self.cost_metric, alpha=self.cost_alpha, cost_fn=self.cost_fn)
-        static = dynamic = None
+        flows = []  # None = static volume; both volumes share rays, hypotheses and the current frame's stats
         if self.fusion != "dynamic":
-            static = build_cost_volume(cur, src, T, K4, bins, **kw)
+            flows.append(None)
         if self.fusion != "static":
             if residual_flow is None:
                 raise ValueError(f"fusion {self.fusion!r} needs the residual flow")
-            dynamic = build_cost_volume(cur, src, T, K4, bins, residual_flow=residual_flow.detach(), **kw)
+            flows.append(residual_flow.detach())
+        volumes = build_cost_volumes(cur, src, T, K4, bins, flows, self.cost_metric, self.cost_alpha,
+                                     cost_fn=self.cost_fn)
+        static = volumes[0] if self.fusion != "dynamic" else None
+        dynamic = volumes[-1] if self.fusion != "static" else None
 
         if self.fusion == "static":
             cost, choice, occluded = static.cost, _choice(static.cost, 0), static.occlusion
