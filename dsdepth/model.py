@@ -176,8 +176,13 @@ class DSDepth(nn.Module):
         kw = dict(metric=self.encoder.cost_metric, alpha=self.encoder.cost_alpha, cost_fn=self.encoder.cost_fn)
         # single-volume modes: build the other volume too, so every viewer can compare them
         if static is None or dynamic is None:
+            # this extra feature pass is for the viewers only: in train mode it would move the BatchNorm
+            # running statistics, so they are put back afterwards (observing must not change training)
+            saved = [b.clone() for b in self.encoder.buffers()]
             _, cf = self.encoder.extract(cur_color if "color_aug/0" not in batch else batch["color_aug/0"])
             _, sf = self.encoder.extract(batch.get("color_aug/-1", src_color))
+            for b, v in zip(self.encoder.buffers(), saved):
+                b.copy_(v)
             if static is None:
                 static = build_cost_volume(cf, sf, out.poses[-1], K4, bins, **kw)
             if dynamic is None:
