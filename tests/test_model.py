@@ -218,3 +218,18 @@ def test_matching_augmentation_seeded():
     assert torch.allclose(d.cost_static[static_cam], vs_self[static_cam], atol=1e-5)
     assert torch.allclose(d.cost_static[keep], vs_src[keep], atol=1e-5)
     assert not torch.allclose(vs_self[static_cam], vs_src[static_cam], atol=1e-3)
+
+
+def test_diagnostics_do_not_change_training_state(fusion="static"):
+    # single-volume modes build the other volume for the viewers; in train mode that extra feature pass
+    # must not move the matching encoder's BatchNorm statistics (observing must not change training)
+    model = build("tiny", height=64, width=64, fusion=fusion).train()
+    batch = make_batch(model.cfg, 2)
+    with torch.no_grad():
+        model(batch)
+        plain = {k: v.clone() for k, v in model.encoder.named_buffers()}
+    model2 = build("tiny", height=64, width=64, fusion=fusion).train()
+    with torch.no_grad():
+        model2(batch, diagnostics=True)
+    for k, v in model2.encoder.named_buffers():
+        assert torch.equal(v, plain[k]), k
