@@ -112,14 +112,14 @@ class Browser:
         self._syncing = False
         self._playing = False
         srv = self.server
-        srv.gui.configure_theme(control_width="medium", show_logo=False, show_share_button=False)
+        srv.gui.configure_theme(control_width="large", show_logo=False, show_share_button=False)
         srv.scene.set_up_direction("-y")          # OpenCV camera frame: y points down
         srv.initial_camera.position = (0.0, -3.0, -7.0)
         srv.initial_camera.look_at = (0.0, 0.0, 10.0)
         self.playback = PlaybackPanel(self, unit)
+        self.probe_panel = ProbePanel(self)  # high up: a click's answer must be in sight
         self.layers = LayersPanel(self)
         self.style = StylePanel(self, max_depth, self.sequence if accumulate is None else accumulate)
-        self.probe_panel = ProbePanel(self)
         self.export = ExportPanel(self, str(out_dir))
         srv.scene.on_click()(self._on_click)
 
@@ -289,17 +289,25 @@ class Browser:
             time.sleep(max(0.0, 1.0 / float(self.playback.fps.value) - (time.perf_counter() - t0)))
 
     # ------------------------------------------------------------------ probing
-    def probe(self, j: int, x: int, y: int, sample: Optional[int] = None) -> dict:
-        """Matching curves of pixel (x, y) (network resolution) of entry j: products.matching_curves."""
+    def probe(self, j: int, x: int, y: int, sample: Optional[int] = None, at=None) -> dict:
+        """Matching curves of pixel (x, y) (network resolution) of entry j: products.matching_curves.
+        A marker goes to `at` (world point) or to the pixel's final-depth point."""
         with self.lock:
             e = self.entries[j]
-            d = e.samples[min(self.sample if sample is None else sample, len(e.samples) - 1)]
+            s = min(self.sample if sample is None else sample, len(e.samples) - 1)
+            d = e.samples[s]
             ns = types.SimpleNamespace(**{k: (v if k == "depth_bins" else v[None]) for k, v in d.items()})
             if "gt_depth" not in d:
                 ns.gt_depth = None
             c = P.matching_curves(ns, int(x), int(y))
             self.last_probe = c
             self.probe_panel.show(c, e.label)
+            if at is None:
+                K = d["K"]
+                z = c["depth"]
+                at = C.to_world(np.array([[(x - K[0, 2]) / K[0, 0] * z, (y - K[1, 2]) / K[1, 1] * z, z]]),
+                                e.camera_to_world[s])[0]
+            self.server.scene.add_icosphere("/probe", radius=0.12, color=(255, 0, 255), position=tuple(map(float, at)))
             return c
 
     def pick(self, origin, direction):
@@ -327,10 +335,8 @@ class Browser:
         if hit is None:
             return None
         j, layer, (x, y), pw = hit
-        c = self.probe(j, x, y)
+        c = self.probe(j, x, y, at=pw)
         c["layer"], c["entry"] = layer, j
-        self.server.scene.add_icosphere("/probe", radius=0.08, color=(255, 0, 255), position=tuple(pw)) \
-            if hasattr(self.server.scene, "add_icosphere") else None
         return c
 
     def _on_click(self, event) -> None:
@@ -371,6 +377,9 @@ class Browser:
         import cv2
 
         img = client.get_render(height=height, width=width, transport_format="png", timeout=30)
+        if img.shape[-1] == 4:  # the canvas is transparent: composite on the page's white
+            a = img[..., 3:4].astype(np.float32) / 255.0
+            img = (img[..., :3] * a + 255.0 * (1 - a)).astype(np.uint8)
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(path), np.ascontiguousarray(img[..., 2::-1]))

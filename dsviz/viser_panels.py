@@ -142,7 +142,7 @@ class ExportPanel:
 # ------------------------------------------------------------------------------------------ chart
 def curve_image(c: Dict[str, object], width: int = 420, height: int = 230) -> np.ndarray:
     """The three matching-probability curves over the depth bins as an RGB chart, with vertical
-    markers at the teacher (dashed grey), final (black) and true (green) depth."""
+    markers at the teacher (dashed grey), final (black) and true (magenta, like the click marker) depth."""
     import cv2
 
     img = np.full((height, width, 3), 255, np.uint8)
@@ -165,16 +165,16 @@ def curve_image(c: Dict[str, object], width: int = 420, height: int = 230) -> np
     cv2.putText(img, f"{ymax:.2f}", (2, top + 4), font, 0.35, (80, 80, 80), 1, cv2.LINE_AA)
     cv2.putText(img, "0", (24, height - bottom), font, 0.35, (80, 80, 80), 1, cv2.LINE_AA)
     marks = [("teacher", c["mono_depth"], (130, 130, 130)), ("final", c["depth"], (0, 0, 0)),
-             ("true", c["gt_depth"], (0, 160, 0))]
+             ("true", c["gt_depth"], (220, 0, 220))]
     for name, d, col in marks:
         if d is None or not np.isfinite(d):
             continue
         x = X(d)
         for y0 in range(top, height - bottom, 6 if name == "teacher" else 1000):
-            cv2.line(img, (x, y0), (x, min(y0 + (3 if name == "teacher" else 1000), height - bottom)), col, 1)
-    for v in P.VOLUMES:
+            cv2.line(img, (x, y0), (x, min(y0 + (3 if name == "teacher" else 1000), height - bottom)), col, 2)
+    for v, width in zip(P.VOLUMES, (4, 2, 2)):  # static widest: where the volumes agree it rims the others
         pts = np.stack([[X(b) for b in bins], [Y(p) for p in np.asarray(c[v], np.float64)]], 1).astype(np.int32)
-        cv2.polylines(img, [pts], False, P.VOLUME_COLORS[v], 2, cv2.LINE_AA)
+        cv2.polylines(img, [pts], False, P.VOLUME_COLORS[v], width, cv2.LINE_AA)
     x0 = left + 4
     for text, col in [(v, P.VOLUME_COLORS[v]) for v in P.VOLUMES] + [(n, col) for n, d, col in marks if d is not None]:
         cv2.putText(img, text, (x0, 14), font, 0.38, col, 1, cv2.LINE_AA)

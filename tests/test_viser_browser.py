@@ -181,3 +181,40 @@ def test_cli_bad_inputs(cli, tmp_path):
     cv2.imwrite(str(frames / "b.png"), np.zeros((90, 256, 3), np.uint8))
     rc, err = cli("--frames", str(frames), "--weights", "demo", "--port", "0")
     assert rc == 2 and "differ in size" in err and "b.png is 256x90" in err and len(err.splitlines()) == 1
+
+
+def test_view_frames_folder_chains_predicted_poses(tmp_path):
+    import cv2
+    import torch
+
+    from dsdepth.checkpoint import save_weights_folder
+    from dsdepth.config import get_preset
+    from dsdepth.model import DSDepth
+    from dsviz.commands.view import open_browser
+    from tests.conftest import make_batch, model_config
+
+    cfg = get_preset("tiny")
+    cfg.model = model_config("tiny", height=64, width=128)
+    torch.manual_seed(0)
+    save_weights_folder(DSDepth(cfg.model), tmp_path / "w", cfg)
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    imgs = make_batch(cfg.model, 1, frames=(-1, 0, 1), aug=False)
+    for k, f in enumerate((-1, 0, 1)):
+        cv2.imwrite(str(frames / f"{k:03d}.png"), (imgs[f"color/{f}"][0].permute(1, 2, 0).numpy() * 255).astype(np.uint8))
+    np.savetxt(frames / "K.txt", [[74.0, 0, 64], [0, 123, 32], [0, 0, 1]])
+    args = types.SimpleNamespace(run=None, frames=str(frames), weights=str(tmp_path / "w"), intrinsics=None,
+                                 poses="predicted", max_frames=None, host="127.0.0.1", port=0, device="cpu",
+                                 max_depth=80.0, no_watch=True)
+    b, th = open_browser(args)
+    try:
+        th.join(timeout=120)
+        assert [e.label for e in b.entries] == ["000.png", "001.png", "002.png"]
+        T1, T2 = (b.entries[k].samples[0]["pose"].astype(np.float64) for k in (1, 2))
+        np.testing.assert_allclose(b.entries[2].camera_to_world[0], T1 @ T2, atol=1e-5)
+        np.testing.assert_allclose(b.entries[0].samples[0]["K"], [[74, 0, 64], [0, 123, 32], [0, 0, 1]], atol=1e-4)
+        b.style.accumulate.value = True
+        b.show(2)
+        assert b.drawn_points() == 3 * 64 * 128 and b.playback.slider.max == 2
+    finally:
+        b.stop()
