@@ -38,17 +38,19 @@ class CompiledCost:
     answers that chunk with the eager function and detaches itself from the encoder (eager from then on)."""
 
     def __init__(self, encoder):
-        self.encoder, self.fn = encoder, _compiled()
+        self.encoder, self.fn, self.failed = encoder, _compiled(), False
 
     def __call__(self, *args):
-        try:
-            return self.fn(*args)
-        except Exception as e:  # inductor needs a working C++ compiler; any failure here must not stop inference
-            warnings.warn(f"dsdepth.fast: compiled cost volume failed ({type(e).__name__}: {str(e)[:200]}); "
-                          "using the eager cost volume", RuntimeWarning, stacklevel=2)
-            if self.encoder.cost_fn is self:
-                self.encoder.cost_fn = None
-            return chunk_cost_hwc(*args)
+        if not self.failed:
+            try:
+                return self.fn(*args)
+            except Exception as e:  # inductor needs a working C++ compiler; a failure must not stop inference
+                self.failed = True
+                warnings.warn(f"dsdepth.fast: compiled cost volume failed ({type(e).__name__}: {str(e)[:200]}); "
+                              "using the eager cost volume", RuntimeWarning, stacklevel=2)
+                if self.encoder.cost_fn is self:
+                    self.encoder.cost_fn = None
+        return chunk_cost_hwc(*args)  # the rest of the volume being built; the next one goes eager
 
 
 def _encoder(model):
