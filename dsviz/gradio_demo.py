@@ -66,7 +66,7 @@ def fusion_legend_html() -> str:
 
 class DemoApp:
     def __init__(self, weights: str = "demo", device: str = "cpu", threads: Optional[int] = None,
-                 with_rerun: bool = True, warm_up: bool = True):
+                 with_rerun: bool = True, warm_up: int = 2):
         import torch
         from dsdepth.predictor import Predictor
 
@@ -79,12 +79,11 @@ class DemoApp:
         self.gt_index = io.GroundTruthIndex(self.examples)
         self.log_rerun = _rerun_logger() if with_rerun else None
         self.demo = None
-        if warm_up:
-            self._warm_up()
+        self._warm_up(warm_up)
 
     # ------------------------------------------------------------ work
-    def _warm_up(self):
-        """Two full requests before the first user's: they pay for oneDNN kernel selection and the
+    def _warm_up(self, n: int):
+        """`n` full requests before the first user's: they pay for oneDNN kernel selection and the
         lazy imports (trimesh, cv2), so the first real request is as fast as the rest."""
         if self.examples:
             e = self.examples[0]
@@ -93,7 +92,7 @@ class DemoApp:
             W, H = self.predictor.network_size
             a = np.random.default_rng(0).integers(0, 255, (H, W, 3), dtype=np.uint8)
             args = (a, a)
-        for _ in range(2):
+        for _ in range(n):
             self.analyse(*args)
 
     def analyse(self, prev, cur, fx=None, fy=None, cx=None, cy=None, tx=None, ty=None, tz=None,
@@ -106,12 +105,12 @@ class DemoApp:
         step(0.02, desc="reading the frames")
         if prev is None and cur is None:
             raise ValueError("both frames are missing: upload, paste or pick an example")
-        cur_rgb, warn_c = io.read_image(cur, io.CUR)
         prev_rgb, warn_p = io.read_image(prev, io.PREV)
+        cur_rgb, warn_c = io.read_image(cur, io.CUR)
         warnings = warn_p + warn_c
         orig_hw = cur_rgb.shape[:2]
         K = io.parse_intrinsics(fx, fy, cx, cy, cur_rgb.shape[1], cur_rgb.shape[0])
-        pose, _ = io.parse_translation(tx, ty, tz)
+        pose = io.parse_translation(tx, ty, tz)
         gt = self.gt_index.lookup(cur_rgb)
         prev_rgb, cur_rgb, scale, notes = io.fit_frames(prev_rgb, cur_rgb)
         h, w = cur_rgb.shape[:2]
@@ -366,7 +365,7 @@ class DemoApp:
                     image(k, lab[k])
             with gr.Row():
                 cloud = gr.Model3D(label="3-D: final depth back-projected (drag to orbit)", height=360,
-                                   clear_color=(0.95, 0.95, 0.95, 1.0), camera_position=(90, 90, 12),
+                                   clear_color=(0.95, 0.95, 0.95, 1.0), camera_position=(90, 80, None),
                                    elem_id="cloud")
                 with gr.Column():
                     npz = gr.File(label="diagnostics (.npz)", height=90)
@@ -374,7 +373,8 @@ class DemoApp:
                     has_rr = self.log_rerun is not None
                     rrd_btn = gr.Button("write a Rerun recording (.rrd) of this request", visible=has_rr)
                     rrd = gr.File(label="Rerun recording (.rrd)", visible=has_rr, height=90)
-            state = gr.State(None)
+            # a request's state (~5 MB: Diagnostics incl. cost volumes) lives 30 min, for the clicks
+            state = gr.State(None, time_to_live=1800)
             outputs = ([status] + [img[k] for k, _ in IMAGE_OUTPUTS] + [cloud, probe_img, curve, npz, ply, rrd]
                        + [px, py, state])
 
@@ -408,7 +408,7 @@ class DemoApp:
         demo = self.demo or self.build()
         return demo.queue(default_concurrency_limit=1).launch(
             server_name=host, server_port=port, share=share, max_file_size=io.MAX_UPLOAD, show_error=True,
-            allowed_paths=[str(io.EXAMPLES_DIR)], ssr_mode=False, footer_links=["api"], **kw)
+            allowed_paths=[str(io.EXAMPLES_DIR)], ssr_mode=False, state_session_capacity=100, footer_links=["api"], **kw)
 
     def close(self):
         if self.demo is not None:

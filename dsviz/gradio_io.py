@@ -137,13 +137,13 @@ def parse_intrinsics(fx, fy, cx, cy, w: int, h: int) -> Optional[np.ndarray]:
         raise ValueError(f"intrinsics: {e}")
 
 
-def parse_translation(tx, ty, tz) -> Tuple[Optional[np.ndarray], List[str]]:
+def parse_translation(tx, ty, tz) -> Optional[np.ndarray]:
     """Known camera motion: the current camera's position in the previous camera's frame (x right,
     y down, z forward, metres), no rotation -> 4x4 T_cur_to_src (X_prev = X_cur + t), or None when
     all blank (the pose net estimates it). Blank components count as 0."""
     vals = [tx, ty, tz]
     if all(_blank(v) for v in vals):
-        return None, []
+        return None
     try:
         t = np.array([0.0 if _blank(v) else float(v) for v in vals])
     except (TypeError, ValueError):
@@ -158,7 +158,7 @@ def parse_translation(tx, ty, tz) -> Tuple[Optional[np.ndarray], List[str]]:
                          "leave the fields blank to let the pose net estimate it")
     T = np.eye(4)
     T[:3, 3] = t
-    return T, []
+    return T
 
 
 # ---------------------------------------------------------------- workspace

@@ -1,6 +1,6 @@
 """The Gradio page in headless Chromium (Playwright from PyPI driving Debian's /usr/bin/chromium):
 upload two frames, run, wait for the outputs, click a pixel, the curve changes; the page is
-screenshotted to docs/gradio.png (set DSVIZ_SCREENSHOT=0 to skip writing it)."""
+screenshotted (to the test's tmp folder; `DSVIZ_SCREENSHOT=docs/gradio.png` refreshes the README's)."""
 import os
 import socket
 import time
@@ -42,7 +42,7 @@ def url():
     import torch
 
     threads = torch.get_num_threads()
-    app = DemoApp(weights, threads=1)
+    app = DemoApp(weights, threads=1, warm_up=1)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -52,7 +52,7 @@ def url():
     torch.set_num_threads(threads)
 
 
-def test_upload_run_click_curve(url):
+def test_upload_run_click_curve(url, tmp_path):
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
         try:
@@ -80,11 +80,13 @@ def test_upload_run_click_curve(url):
             x = float(page.input_value("#probe_x input"))
             assert abs(x - 0.3 * 640) < 6, x  # the clicked pixel, in pixels of the 640 px frame
             assert not errors, errors
-            if os.environ.get("DSVIZ_SCREENSHOT", "1") != "0":
-                page.locator("#cloud").scroll_into_view_if_needed()
-                time.sleep(6)  # the software-rendered 3-D view needs a few seconds
-                page.evaluate("window.scrollTo(0, 0)")
-                (ROOT / "docs").mkdir(exist_ok=True)
-                page.screenshot(path=str(ROOT / "docs" / "gradio.png"), full_page=True)
+            page.locator("#cloud").scroll_into_view_if_needed()
+            time.sleep(6)  # the software-rendered 3-D view needs a few seconds
+            page.evaluate("window.scrollTo(0, 0)")
+            shot = Path(os.environ.get("DSVIZ_SCREENSHOT") or tmp_path / "gradio.png")
+            shot = shot if shot.is_absolute() else ROOT / shot
+            shot.parent.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(shot), full_page=True)
+            assert shot.stat().st_size > 50_000
         finally:
             browser.close()

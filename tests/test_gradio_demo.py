@@ -37,7 +37,7 @@ def served(tmp_path_factory):
     cfg = get_preset("tiny")
     cfg.model.pretrained = False
     weights = save_weights_folder(DSDepth(cfg.model), tmp_path_factory.mktemp("w") / "tiny", cfg)
-    app = DemoApp(str(weights), threads=1)
+    app = DemoApp(str(weights), threads=1, warm_up=1)
     app.build()
     port = free_port()
     app.launch(port=port, prevent_thread_lock=True, quiet=True)
@@ -166,9 +166,9 @@ def test_parsers_without_a_server():
     assert K[0, 0] == 300 and K[1, 2] == 96
     with pytest.raises(ValueError, match="numbers"):
         io.parse_intrinsics("a", 1, 1, 1, 640, 192)
-    T, _ = io.parse_translation(0.54, None, None)
+    T = io.parse_translation(0.54, None, None)
     assert T[0, 3] == 0.54 and T[2, 3] == 0 and np.allclose(T[:3, :3], np.eye(3))
-    assert io.parse_translation(None, None, None)[0] is None
+    assert io.parse_translation(None, None, None) is None
     with pytest.raises(ValueError, match="implausible"):
         io.parse_translation(1e4, 0, 0)
     with pytest.raises(ValueError, match="missing"):
