@@ -125,7 +125,7 @@ def _tiny() -> Config:
     c = Config(preset="tiny")
     c.model = ModelConfig(enc_widths=(16, 32, 64, 128), dec_widths=(8, 16, 32, 64, 128), pose_dec_width=64,
                           flow_conv=(16, 32, 48, 64, 96, 96, 96), flow_up=(96, 96, 64, 48, 32, 16, 8),
-                          num_depth_bins=32, height=96, width=256, min_depth_bin=1.0, max_depth_bin=40.0,
+                          num_depth_bins=32, height=96, width=256,
                           default_intrinsics=(0.58, 0.58 * 256 / 96, 0.5, 0.5))
     c.train = TrainConfig(epochs=4, batch_size=4, lr=3e-4, lr_step_epochs=3, freeze_teacher_epoch=3,
                           checkpoint_every=100, log_every=10, val_batches=4)
