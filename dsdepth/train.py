@@ -312,7 +312,7 @@ class Trainer:
                     self._after_step(batch, out, losses, rate)
                     del out
                     end_of_epoch = self.batch_in_epoch >= s.batches_per_epoch
-                    if t.val_every and self.step % t.val_every == 0 and not end_of_epoch:
+                    if t.val_every and self.step % t.val_every == 0:
                         self.validate()
                     if t.checkpoint_every and self.step % t.checkpoint_every == 0 and not end_of_epoch:
                         self.checkpoint()
@@ -320,7 +320,8 @@ class Trainer:
                         break
                 if self.batch_in_epoch >= s.batches_per_epoch:
                     self.epoch, self.batch_in_epoch = self.epoch + 1, 0
-                    self.validate()
+                    if not t.val_every:  # val_every replaces the per-epoch validation
+                        self.validate()
                     self.checkpoint()
             self.validate()
             self.checkpoint()

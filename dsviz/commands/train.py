@@ -43,6 +43,7 @@ def add_arguments(p):
     p.add_argument("--val-every", type=int, help="steps between validations (default: each epoch end)")
     p.add_argument("--val-batches", type=int, help="validation batches per validation")
     p.add_argument("--num-workers", type=int, help="DataLoader worker processes")
+    p.add_argument("--threads", type=int, help="torch CPU threads per process (on a busy CPU fewer can be faster)")
     p.add_argument("--seed", type=int)
     p.add_argument("--lr", type=float)
     p.add_argument("--fusion", choices=("static", "dynamic", "complementary", "concatenate", "both"),
@@ -244,7 +245,7 @@ def make_observers(args, run_dir):
         except ImportError as e:
             raise UserError(f"--log-viser needs dsviz.viser_browser ({e})") from None
         observers.append(ViserObserver.from_args(args, run_dir, every=every))
-    return observers
+    return [o for o in observers if o is not None]  # from_args may decline (no sink)
 
 
 def _short(e: BaseException) -> str:
@@ -269,6 +270,8 @@ def run(args) -> int:
     from dsviz.cli import UserError
 
     _one_line_warnings()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     if args.resume and not args.out:
         raise UserError("--resume needs --out RUN_DIR (the run folder to continue)")
     run_dir = Path(args.out) if args.out else None

@@ -1,0 +1,65 @@
+"""`dsviz demo-run` (what `make demo` runs): trains the tiny preset on the synthetic driving scenes for
+a small CPU budget into runs/demo, streaming to a Rerun recording, then says what to open next.
+
+It always resumes: a second `make demo` continues an interrupted run, or finishes at once when the
+budget is spent (`--steps` larger than before extends it).
+"""
+from __future__ import annotations
+
+import importlib.util
+import shlex
+import time
+from pathlib import Path
+
+DEMO_STEPS = 200
+
+
+def add_arguments(p):
+    p.add_argument("--out", default="runs/demo", help="run folder (default runs/demo)")
+    p.add_argument("--steps", type=int, default=DEMO_STEPS, help=f"training budget (default {DEMO_STEPS})")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--num-workers", type=int, default=1, help="data workers (rendering overlaps training)")
+    p.add_argument("--threads", type=int, help="torch CPU threads")
+    p.add_argument("--no-rerun", action="store_true", help="do not write the Rerun recording")
+
+
+def _rerun_available() -> bool:
+    try:
+        return importlib.util.find_spec("dsviz.rerun_log") is not None and importlib.util.find_spec("rerun") is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def run(args) -> int:
+    from dsviz.cli import build_parser
+    from dsviz.commands import train
+
+    out = Path(args.out)
+    argv = ["train", "--data", "synthetic", "--preset", "tiny", "--steps", str(args.steps), "--out", str(out),
+            "--resume", "--device", args.device, "--num-workers", str(args.num_workers),
+            "--checkpoint-every", "50", "--val-every", "50"]
+    if args.threads:
+        argv += ["--threads", str(args.threads)]
+    rerun = not args.no_rerun and _rerun_available()
+    if rerun:
+        argv += ["--log-rerun"]
+    elif not args.no_rerun:
+        print("note: dsviz.rerun_log / rerun-sdk not importable: training without the Rerun recording")
+    print("dsviz " + " ".join(shlex.quote(a) for a in argv), flush=True)
+    t0 = time.perf_counter()
+    rc = train.run(build_parser().parse_args(argv))
+    dt = time.perf_counter() - t0
+    if rc:
+        return rc
+    print(f"\ndemo run finished in {dt / 60:.1f} min. Next:")
+    rrd = out / "recording.rrd"
+    if rrd.exists():
+        try:
+            from dsviz.rerun_log import rerun_command
+            cmd = rerun_command()
+        except ImportError:
+            cmd = "rerun"
+        print(f"  {cmd} {rrd}                          # the training recording (losses, cost volumes, depth)")
+    print(f"  dsviz view --run {out}                    # point clouds of the training snapshots in Viser")
+    print(f"  dsviz demo --weights {out / 'last'}          # the Gradio page with the model you just trained")
+    return 0

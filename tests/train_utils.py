@@ -1,0 +1,71 @@
+"""Shared set-up of the trainer tests: the tiny preset shrunk further (narrow layers, 8 depth bins,
+64 x 64 frames, one short synthetic sequence) so each step costs well under a second on an idle CPU,
+and a runner for `dsviz train` in a subprocess."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+MICRO = {"model.enc_widths": "8,8,16,16", "model.dec_widths": "4,4,8,8,16", "model.pose_dec_width": "16",
+         "model.flow_conv": "8,8,8,8,8,8,8", "model.flow_up": "8,8,8,8,8,8,8", "model.num_depth_bins": "8"}
+MICRO_FLAGS = [a for k, v in MICRO.items() for a in ("--set", f"{k}={v}")]
+REPO = Path(__file__).resolve().parent.parent
+
+
+def micro_config(steps: int = 4, samples: int = 1, **train):
+    """Config of the micro model on `samples` synthetic samples (one sequence), no validation set."""
+    from dsdepth.config import get_preset
+    from dsviz.commands.train import apply_overrides
+
+    cfg = apply_overrides(get_preset("tiny"), [f"{k}={v}" for k, v in MICRO.items()])
+    cfg.model.height = cfg.model.width = 64
+    cfg.data.synthetic_sequences, cfg.data.synthetic_frames, cfg.data.synthetic_val_sequences = 1, samples + 2, 0
+    cfg.train.batch_size, cfg.train.steps = 1, steps
+    for k, v in train.items():
+        setattr(cfg.train, k, v)
+    return cfg
+
+
+def env(cache_dir, **extra) -> dict:
+    """Environment of a `dsviz` subprocess: one thread, a shared synthetic cache, no telemetry."""
+    e = dict(os.environ, XDG_CACHE_HOME=str(cache_dir), OMP_NUM_THREADS="1", RERUN_TELEMETRY_ENABLED="false",
+             PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    e.pop("DSVIZ_DEBUG", None)
+    e.update({k: str(v) for k, v in extra.items()})
+    return e
+
+
+def dsviz_cmd(*args) -> list:
+    return [sys.executable, "-m", "dsviz.cli", *map(str, args)]
+
+
+def popen(args, cache_dir, **extra) -> subprocess.Popen:
+    return subprocess.Popen(dsviz_cmd(*args), cwd=REPO, env=env(cache_dir, **extra), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+TRAIN_MICRO = ["train", "--size", "64x64", "--synthetic-sequences", "1", "--batch-size", "1", "--threads", "1",
+               "--no-snapshots", "--set", "data.synthetic_val_sequences=0", *MICRO_FLAGS]
+
+
+def _cache_fixture():
+    import pytest
+
+    @pytest.fixture(scope="session")
+    def synth_cache(tmp_path_factory):
+        """One synthetic-render cache for every trainer test (rendering is the slow part of a sample)."""
+        d = tmp_path_factory.mktemp("synth_cache")
+        old = os.environ.get("XDG_CACHE_HOME")
+        os.environ["XDG_CACHE_HOME"] = str(d)
+        yield d
+        if old is None:
+            os.environ.pop("XDG_CACHE_HOME", None)
+        else:
+            os.environ["XDG_CACHE_HOME"] = old
+
+    return synth_cache
+
+
+synth_cache = _cache_fixture()
