@@ -12,6 +12,7 @@ from typing import List, Optional, Sequence, Tuple
 
 import torch
 import torch.nn.functional as F
+from torch.utils.checkpoint import checkpoint
 
 from .geometry import as_3x3, pixel_grid, pixels_to_grid
 
@@ -132,6 +133,15 @@ def _chunk_cost(warped: Tensor, cur: Tensor, mu_y: Tensor, sig_y: Tensor, metric
     return _cost_terms(warped, cur, mu_y, sig_y, metric, alpha, hdim=3, cdim=1)
 
 
+def _sampled_chunk_cost(src: Tensor, cur: Tensor, mu_y, sig_y, grid: Tensor, metric: str, alpha: float) -> Tensor:
+    """Eager: grid_sample Dc bins at once (src B x C x h x w, grid B x Dc x h x w x 2), then `_chunk_cost`."""
+    b, c, h, w = src.shape
+    dc = grid.shape[1]
+    warped = F.grid_sample(src, grid.reshape(b, dc * h, w, 2), mode="bilinear", padding_mode="zeros",
+                           align_corners=True).view(b, c, dc, h, w)
+    return _chunk_cost(warped, cur, mu_y, sig_y, metric, alpha)
+
+
 def bilinear_gather(src_hwc: Tensor, grid: Tensor) -> Tensor:
     """grid_sample(bilinear, zeros padding, align_corners=True) written as four row gathers, for inductor.
     src_hwc: B x h x w x C; grid: B x Dc x h' x w' x 2 in [-1, 1]; returns B x Dc x h' x w' x C."""
@@ -216,10 +226,11 @@ def build_cost_volumes(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tenso
             if fast:
                 costs.append(cost_fn(src, cur, mu_y, sig_y, g.contiguous(), metric, alpha))
                 continue
-            dc = g.shape[1]
-            warped = F.grid_sample(src, g.reshape(b, dc * h, w, 2), mode="bilinear", padding_mode="zeros",
-                                   align_corners=True).view(b, c, dc, h, w)
-            costs.append(_chunk_cost(warped, cur, mu_y, sig_y, metric, alpha))
+            if needs_grad:  # keep only the inputs; recompute the chunk in backward (~10x less memory)
+                costs.append(checkpoint(_sampled_chunk_cost, src, cur, mu_y, sig_y, g, metric, alpha,
+                                        use_reentrant=False))
+            else:
+                costs.append(_sampled_chunk_cost(src, cur, mu_y, sig_y, g, metric, alpha))
         cost = torch.cat(costs, 1) if len(costs) > 1 else costs[0]
         volumes.append(CostVolume(fill_missing_with_max(cost, missing), missing))
     return volumes

@@ -238,13 +238,19 @@ def test_shared_volumes_equal_separate_calls():
     assert torch.equal(d.cost, build_cost_volume(cur, src, T, K, bins, residual_flow=flow).cost)
 
 
-def test_gradient_reaches_current_features():
+def test_gradient_equals_reference_loop():
+    # training recomputes each chunk in backward (checkpointing): the gradient must be the plain one
     g = torch.Generator().manual_seed(4)
-    cur = torch.rand(1, 4, 12, 20, generator=g).requires_grad_()
-    src = torch.rand(1, 4, 12, 20, generator=g)
-    cv = build_cost_volume(cur, src, lateral_pose(0.3), K_of(12, 20), depth_bins(1, 10, 8))
-    cv.cost.sum().backward()
-    assert cur.grad is not None and cur.grad.abs().sum() > 0
+    cur = torch.rand(2, 4, 12, 20, generator=g).requires_grad_()
+    src = torch.rand(2, 4, 12, 20, generator=g)
+    T, K, bins = lateral_pose(0.3).repeat(2, 1, 1), K_of(12, 20, 2), depth_bins(1, 10, 8)
+    T[:, 1, 3], T[:, 2, 3] = 0.02, -0.1  # no hypothesis exactly on the 2-px line (a pure sideways step puts rows there)
+    weights = torch.rand(2, 8, 12, 20, generator=g)
+    (build_cost_volume(cur, src, T, K, bins, chunk=3).cost * weights).sum().backward()
+    got, cur.grad = cur.grad, None
+    (reference_volume(cur, src, T, K, bins, None, "photometric")[0] * weights).sum().backward()
+    assert got.abs().sum() > 0
+    assert (got - cur.grad).abs().max() <= 1e-5
 
 
 def test_depth_bins_and_matching_probability():
