@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -53,7 +54,8 @@ def main(argv=None) -> int:
     env = dict(os.environ, RERUN_TELEMETRY_ENABLED="false")
     server = subprocess.Popen([str(viewer), "--bind", "127.0.0.1", "--serve-web", "--web-viewer-port", str(web),
                                "--port", str(grpc), str(rrd)], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              start_new_session=True)  # .venv/bin/rerun is a wrapper: stop its whole group
     try:
         wait_for_port(web)
         wait_for_port(grpc)
@@ -75,11 +77,11 @@ def main(argv=None) -> int:
             browser.close()
         print(f"wrote {args.out}")
     finally:
-        server.terminate()
+        os.killpg(server.pid, signal.SIGTERM)
         try:
             server.wait(10)
         except subprocess.TimeoutExpired:
-            server.kill()
+            os.killpg(server.pid, signal.SIGKILL)
     return 0
 
 

@@ -77,7 +77,7 @@ def rerun_warnings(caplog):
 D, h, w, H, W = 32, 24, 64, 96, 256  # tiny preset
 
 
-def check_recording(path, steps, samples=2, gt=True):
+def check_recording(path, steps, samples=2, gt=True, val=True):
     ents = read_rrd(path)
     shapes = {
         "world/{p}/camera/depth": (H, W), "world/{p}/camera/mono_depth": (H, W),
@@ -115,7 +115,7 @@ def check_recording(path, steps, samples=2, gt=True):
         assert e["rows"] == steps and "step" in e["timelines"]
     for name in ("lr", "it_per_s", "depth_bins/min_depth_bin", "depth_bins/max_depth_bin"):
         assert f"/train/{name}" in ents
-    assert "/val/abs_rel" in ents
+    assert ("/val/abs_rel" in ents) == val
     v = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True)
     assert v.returncode == 0, v.stdout + v.stderr
     return ents
@@ -130,6 +130,33 @@ def test_observer_logs_every_diagnostic(tmp_path, diag, caplog):
     assert obs.logged_steps == 3 and obs.dropped == 0
     ents = check_recording(rrd, steps=3)
     assert ents["/world/s0/camera/depth"]["rows"] == 3
+
+
+def dsviz_train(tmp_path, *flags, steps=3):
+    """A real `dsviz train` of the tiny preset, as small as it gets: batch 1, 5 frames, no validation."""
+    cmd = [sys.executable, "-m", "dsviz.cli", "train", "--preset", "tiny", "--steps", str(steps), "--log-every", "1",
+           "--batch-size", "1", "--synthetic-sequences", "1", "--synthetic-frames", "5",
+           "--set", "data.synthetic_val_sequences=0", "--no-snapshots", "--no-progress", "--out", str(tmp_path / "run"),
+           *flags]
+    env = dict(os.environ, RERUN_TELEMETRY_ENABLED="false", OMP_NUM_THREADS="2")
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+
+
+def test_dsviz_train_rerun_save_reads_back(tmp_path):
+    rrd = tmp_path / "X.rrd"
+    r = dsviz_train(tmp_path, "--rerun-save", str(rrd))
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "warning" not in (r.stdout + r.stderr).lower(), r.stderr[-2000:]
+    ents = check_recording(rrd, steps=3, samples=1, val=False)
+    assert ents["/world/s0/camera/depth"]["rows"] == 3 and "/s1/volumes/fused/lowest_cost_depth_fused" not in ents
+
+
+def test_dsviz_train_connect_nothing_listens(tmp_path):
+    r = dsviz_train(tmp_path, "--rerun-connect", f"rerun+http://127.0.0.1:{free_port()}/proxy", steps=1)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = r.stdout + r.stderr
+    assert out.lower().count("warning") == 1 and "nothing listens" in out, out[-2000:]
+    assert "done: step 1" in r.stdout
 
 
 def test_log_rerun_alone_saves_in_run_dir(tmp_path, capsys):
@@ -195,4 +222,4 @@ def test_log_prediction_frame_timeline(tmp_path, diag):
     ents = read_rrd(path)
     e = ents["/world/s0/camera/depth"]
     assert "frame" in e["timelines"] and "step" not in e["timelines"] and (H, W) in e["shapes"]
-    assert "/s1/volumes/fused/fusion_choice" not in ents
+    assert "/s1/volumes/fused/lowest_cost_depth_fused" not in ents
