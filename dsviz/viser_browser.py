@@ -73,25 +73,28 @@ class Entry:
     label: str
     samples: List[Dict[str, np.ndarray]]
     camera_to_world: List[np.ndarray]            # per sample: where its (current) camera sits
-    source_to_world: List[Optional[np.ndarray]]  # per sample: its source camera, or None
+    source_to_world: List[Optional[np.ndarray]]  # per sample: its source camera (predicted pose), or None
+    true_source_to_world: Optional[List[np.ndarray]] = None  # per sample, where the batch had the true pose
     info: str = ""
     step: int = 0
     uid: int = field(default_factory=count().__next__)
 
 
-def entries_from_snapshot(snap, camera_to_world=None, use_gt_pose: bool = False) -> Entry:
-    """A Snapshot (batch of samples) -> an Entry; sources placed by the predicted (or true) pose."""
+def entries_from_snapshot(snap, camera_to_world=None) -> Entry:
+    """A Snapshot (batch of samples) -> an Entry; the source camera placed by the predicted pose
+    and, where the snapshot has it, by the true one."""
     diag = snap.diagnostics
-    samples, c2w, s2w = [], [], []
+    samples, c2w, s2w, true = [], [], [], []
     for i in range(diag.batch_size):
         d = compact(C.sample_arrays(diag, i))
         samples.append(d)
         c2w.append(np.eye(4) if camera_to_world is None else np.asarray(camera_to_world, np.float64))
-        T = snap.gt_pose[i] if (use_gt_pose and snap.gt_pose is not None) else d["pose"]
-        s2w.append(c2w[-1] @ np.linalg.inv(np.asarray(T, np.float64)))  # X_src = T X_cur
+        s2w.append(c2w[-1] @ np.linalg.inv(np.asarray(d["pose"], np.float64)))  # X_src = T X_cur
+        if snap.gt_pose is not None:
+            true.append(c2w[-1] @ np.linalg.inv(np.asarray(snap.gt_pose[i], np.float64)))
     losses = ", ".join(f"{k} {v:.4g}" for k, v in list(snap.losses.items())[:6])
     info = f"**{snap.label}** · epoch {snap.epoch}" + (f"  \n{losses}" if losses else "")
-    return Entry(snap.label, samples, c2w, s2w, info, snap.step)
+    return Entry(snap.label, samples, c2w, s2w, true or None, info, snap.step)
 
 
 class Browser:
@@ -182,6 +185,10 @@ class Browser:
             qs, ts = C.wxyz_position(np.linalg.inv(e.camera_to_world[s]) @ src)
             cams.append(scene.add_camera_frustum(f"{root}/source_camera", fov=fov, aspect=aspect, scale=0.6,
                                                  color=(150, 150, 150), wxyz=qs, position=ts))
+            if e.true_source_to_world is not None:  # the true pose beside the predicted one
+                qs, ts = C.wxyz_position(np.linalg.inv(e.camera_to_world[s]) @ e.true_source_to_world[s])
+                cams.append(scene.add_camera_frustum(f"{root}/source_camera_true", fov=fov, aspect=aspect,
+                                                     scale=0.6, color=(220, 0, 220), wxyz=qs, position=ts))
         n = {"frame": frame, "cams": cams, "clouds": {}, "style": None, "sample": s, "root": root}
         self.nodes[e.uid] = n
         return n

@@ -30,7 +30,7 @@ class PlaybackPanel:
             self.follow = gui.add_checkbox("follow newest", True, hint="jump to each step as it arrives")
             self.info = gui.add_markdown("_waiting for the first snapshot_")
             self.note = gui.add_markdown("")
-        self.slider.on_update(lambda _: viewer.show(int(self.slider.value)))
+        self.slider.on_update(lambda _: None if viewer._syncing else viewer.show(int(self.slider.value)))
         self.sample.on_update(lambda _: viewer.set_sample(int(self.sample.value)))
         self.play.on_click(lambda _: viewer.toggle_play())
 
@@ -77,7 +77,8 @@ class StylePanel:
                                         hint="open3d voxel down-sampling, so large clouds stay fluid")
             self.accumulate = gui.add_checkbox("accumulate frames", accumulate,
                                                hint="keep the clouds of earlier frames: the sequence builds a scene")
-            self.frustums = gui.add_checkbox("camera frustums", True)
+            self.frustums = gui.add_checkbox("camera frustums", True, hint="black: current camera; grey: source "
+                                             "by the predicted pose; magenta: by the true pose")
             self.legend = gui.add_markdown("")
         for h in (self.color, self.max_depth, self.voxel):
             h.on_update(lambda _: viewer.restyle())

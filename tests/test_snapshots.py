@@ -69,9 +69,10 @@ def test_real_model_snapshot_size(tmp_path):
     obs.close()
     (path,) = S.list_snapshots(tmp_path)
     snap = S.load_snapshot(path)
-    assert snap.gt_pose.shape == (2, 4, 4) and snap.diagnostics.gt_depth.shape == (2, 1, 96, 256)
-    assert snap.diagnostics.cost_static.shape == (2, 32, 24, 64)
-    assert path.stat().st_size < 2_000_000, path.stat().st_size  # the documented ~0.6 MB, with margin
+    assert snap.gt_pose.shape == (2, 4, 4) and snap.diagnostics.gt_depth.shape == (2, 1, 64, 128)
+    assert snap.diagnostics.cost_static.shape == (2, 32, 16, 32)
+    np.testing.assert_allclose(snap.diagnostics.cost_fused.numpy(), out.diagnostics.cost_fused[:2].numpy(), rtol=2e-3, atol=2e-3)
+    assert path.stat().st_size < 1_000_000, path.stat().st_size  # a third of the tiny preset's 256x96
 
 
 def test_bad_folders(tmp_path):

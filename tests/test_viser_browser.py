@@ -218,3 +218,29 @@ def test_view_frames_folder_chains_predicted_poses(tmp_path):
         assert b.drawn_points() == 3 * 64 * 128 and b.playback.slider.max == 2
     finally:
         b.stop()
+
+
+def test_training_with_viser_shows_each_logging_step(tmp_path):
+    """A few `tiny` steps through the real Trainer: after each logging step the browser has one more."""
+    pytest.importorskip("dsdepth.train")
+    from dsdepth.config import get_preset
+    from dsdepth.data.synthetic import SyntheticDataset
+    from dsdepth.train import Trainer
+    from dsviz.viser_browser import ViserObserver
+
+    cfg = get_preset("tiny")
+    cfg.model.height, cfg.model.width = 64, 128
+    cfg.train.steps, cfg.train.batch_size, cfg.train.checkpoint_every, cfg.train.val_every = 3, 1, 0, None
+    train = SyntheticDataset(num_sequences=1, frames_per_sequence=3, size=(128, 64))
+    viser = ViserObserver.from_args(types.SimpleNamespace(viser_port=0, viser_host="127.0.0.1"), tmp_path, every=2)
+    seen = []
+
+    class Probe:  # runs after the viser observer: what a client would find after that step
+        def on_step(self, step, batch, outputs, losses, info):
+            viser.flush()
+            seen.append((step, len(viser.browser.entries), viser.browser.entries[-1].label if viser.browser.entries else None))
+
+    browser = viser.browser
+    Trainer(cfg, tmp_path, observers=[viser, Probe()], datasets=(train, None), log=lambda *a: None).fit()
+    assert seen == [(1, 0, None), (2, 1, "step 2"), (3, 1, "step 2")]
+    assert f"/entries/e{browser.entries[-1].uid}/depth" in nodes(browser)

@@ -50,16 +50,19 @@ def fake_snapshot(step=0, **kw):
     return Snapshot(diagnostics=fake_diagnostics(**kw), step=step, label=f"step {step}", losses={"loss": 1.0 / (step + 1)})
 
 
-def tiny_model_outputs(batch_size=2, seed=0):
-    """(batch, outputs) of a random-weight `tiny` DSDepth on a synthetic batch with ground truth."""
+def tiny_model_outputs(batch_size=2, seed=0, size=(128, 64)):
+    """(batch, outputs) of a random-weight `tiny` DSDepth (at size W x H) on a synthetic batch with
+    ground truth."""
+    from dataclasses import replace
+
     from dsdepth.config import get_preset
     from dsdepth.data.synthetic import SyntheticDataset
     from dsdepth.model import DSDepth
 
-    ds = SyntheticDataset(num_sequences=1, frames_per_sequence=batch_size + 2, seed=seed)
+    ds = SyntheticDataset(num_sequences=1, frames_per_sequence=batch_size + 2, seed=seed, size=size)
     batch = torch.utils.data.default_collate([ds[i] for i in range(batch_size)])
     torch.manual_seed(seed)
-    model = DSDepth(get_preset("tiny").model).eval()
+    model = DSDepth(replace(get_preset("tiny").model, width=size[0], height=size[1])).eval()
     with torch.no_grad():
         out = model(batch, diagnostics=True)
     return batch, out
