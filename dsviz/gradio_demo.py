@@ -30,7 +30,7 @@ log = logging.getLogger("dsviz.demo")
 # (key, label) of the image outputs in page/API order; OUTPUT_KEYS is what tests iterate over
 IMAGE_OUTPUTS = [
     ("depth", "final depth (multi-frame)"), ("mono_depth", "teacher depth (single frame)"),
-    ("lowest_cost_depth_static", "lowest-cost depth: static volume"),
+    ("lowest_cost_depth_static", "lowest-cost depth: static volume (colours span the depth bins)"),
     ("lowest_cost_depth_dynamic", "lowest-cost depth: dynamic volume"),
     ("lowest_cost_depth_fused", "lowest-cost depth: fused volume"),
     ("residual_flow", "residual flow (colour wheel: hue = direction, saturation = magnitude)"),
@@ -144,7 +144,7 @@ class DemoApp:
         d = pred.depth
         lines = [f"**{w}x{h}** frames -> network {W}x{H}; weights `{self.weights}`; camera motion: {src}; "
                  f"intrinsics {'given' if K is not None else 'default'} fx={fxv:.1f} fy={fyv:.1f} cx={cxv:.1f} cy={cyv:.1f} px; "
-                 f"depth {np.percentile(d, 5):.1f}-{np.percentile(d, 95):.1f} (5th-95th pct)"
+                 f"depth {np.percentile(d, 5):.3g}-{np.percentile(d, 95):.3g} (5th-95th pct)"
                  + ("; true depth known (example)" if gt is not None else "")
                  + f"; model {t_model:.2f} s, total {time.perf_counter() - t0:.2f} s."]
         lines += [f"- note: {n}" for n in notes] + [f"- warning: {m}" for m in warnings]
@@ -165,7 +165,11 @@ class DemoApp:
 
         out = {"depth": P.colorize_depth(pred.depth, **rng), "mono_depth": P.colorize_depth(pred.mono_depth, **rng)}
         for v in P.VOLUMES:
-            out[f"lowest_cost_depth_{v}"] = up(P.colorize_depth(getattr(d, f"lowest_cost_depth_{v}"), **rng))
+            # the volumes' own scale (the depth bins): a model whose depth units drifted from its
+            # bins would otherwise paint all three black
+            bins = P.to_np(d.depth_bins)
+            out[f"lowest_cost_depth_{v}"] = up(P.colorize_depth(getattr(d, f"lowest_cost_depth_{v}"),
+                                                                vmin=float(bins.min()), vmax=float(bins.max())))
         out["residual_flow"] = P.flow_to_color(d.residual_flow)
         out["consistency_mask"] = P.overlay_mask(frame, ~P.squeeze_hw(d.consistency_mask).astype(bool), (255, 140, 0))
         for v in ("static", "dynamic"):
@@ -242,7 +246,7 @@ class DemoApp:
         xn, yn = min(int(x * W / w), W - 1), min(int(y * H / h), H - 1)
         c = P.matching_curves(state["diag"], xn, yn)
         c["pixel"] = (x, y)
-        c["network_size"] = f"input ({xn}, {yn}) network"
+        c["network_pixel"] = (xn, yn)
         img = state["cur"].copy()
         cv2.drawMarker(img, (x, y), (255, 255, 255), cv2.MARKER_CROSS, 22, 4)
         cv2.drawMarker(img, (x, y), (230, 30, 30), cv2.MARKER_CROSS, 20, 2)
@@ -266,7 +270,7 @@ class DemoApp:
         # PNGs written by us at zlib level 1: gradio's own encoder (level 6) took ~0.4 s per request here
         im = {k: str(io.write_png(req / f"{k}.png", v)) for k, v in r["images"].items()}
         vals = [r["status"]] + [im[k] for k, _ in IMAGE_OUTPUTS] + [f["cloud_glb"], im["probe"], im["curve"],
-                                                                    f["npz"], f["ply"], None]
+                                                                    f["npz"], f["ply"], gr.File(value=None, visible=False)]
         x, y = r["probe_xy"]
         return vals + [x, y, r["state"]]
 
@@ -282,7 +286,7 @@ class DemoApp:
         import gradio as gr
 
         try:
-            return self.recording(state)
+            return gr.File(value=self.recording(state), visible=True)
         except ValueError as e:
             raise gr.Error(str(e), print_exception=False)
 
@@ -372,7 +376,7 @@ class DemoApp:
                     ply = gr.File(label="point cloud (.ply)", height=90)
                     has_rr = self.log_rerun is not None
                     rrd_btn = gr.Button("write a Rerun recording (.rrd) of this request", visible=has_rr)
-                    rrd = gr.File(label="Rerun recording (.rrd)", visible=has_rr, height=90)
+                    rrd = gr.File(label="Rerun recording (.rrd)", visible=False, height=90)  # shown once written
             # a request's state (~5 MB: Diagnostics incl. cost volumes) lives 30 min, for the clicks
             state = gr.State(None, time_to_live=1800)
             outputs = ([status] + [img[k] for k, _ in IMAGE_OUTPUTS] + [cloud, probe_img, curve, npz, ply, rrd]

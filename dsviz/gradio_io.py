@@ -276,7 +276,8 @@ def render_curves(c: Dict[str, object], size=(720, 320)) -> np.ndarray:
         pts = [(X(d), Y(float(p))) for d, p in zip(bins, c[v])]
         g.line(pts, fill=VOLUME_COLORS[v], width=3 if v == "fused" else 2)
     x0, y0 = c["pixel"]
-    title = (f"pixel ({x0}, {y0}) at {c.get('network_size', '')}   fusion kept: {c['fusion_choice']}   "
+    xn, yn = c.get("network_pixel", c["pixel"])
+    title = (f"pixel ({x0}, {y0}), network ({xn}, {yn})   fusion kept: {c['fusion_choice']}   "
              f"occluded: static {'yes' if c['occluded_static'] else 'no'}, dynamic {'yes' if c['occluded_dynamic'] else 'no'}")
     g.text((L, 6), title, fill=(20, 20, 20), font=f)
     xl = L

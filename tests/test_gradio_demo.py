@@ -67,6 +67,8 @@ def as_dict(result):
 
 
 def path_of(v) -> Path:
+    if isinstance(v, dict) and v.get("__type__") == "update":  # a component returned with visible=...
+        v = v["value"]
     return Path(v["path"] if isinstance(v, dict) else v)
 
 
