@@ -18,8 +18,13 @@ def run(args) -> int:
         raise ValueError(f"--port must be 1-65535, got {args.port}")
     from dsviz.gradio_demo import DemoApp
 
+    import signal
+    import sys
+
     print(f"loading {args.weights} and warming up ...", flush=True)
     app = DemoApp(args.weights, device=args.device, threads=args.threads)
+    # a `kill` (SIGTERM) must also delete the temporary folder, as Ctrl-C does
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
     try:
         app.launch(host=args.host, port=args.port, share=args.share)
     except OSError as e:  # port taken and the like: one line, not a traceback
