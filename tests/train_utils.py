@@ -69,3 +69,54 @@ def _cache_fixture():
 
 
 synth_cache = _cache_fixture()
+
+
+class Poller:
+    """Lists a run folder every few ms on a thread. `partial`: visible weights_* folders that lacked a
+    file; `inodes`: {folder name: set of inodes seen} (two inodes = the folder was written twice)."""
+
+    WANT = ("encoder.pth", "depth.pth", "mono_encoder.pth", "mono_depth.pth", "pose_encoder.pth", "pose.pth",
+            "flow.pth", "trainer_state.pth", "dsviz_config.json")
+
+    def __init__(self, folder):
+        import threading
+
+        self.folder, self.partial, self.inodes = Path(folder), [], {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(5)
+
+    @property
+    def seen(self):
+        return set(self.inodes)
+
+    def poll(self):
+        import re
+
+        if not self.folder.is_dir():
+            return
+        for p in list(self.folder.iterdir()):
+            if not re.match(r"^weights_\d+$", p.name):
+                continue
+            try:
+                ino = os.stat(p).st_ino
+                names = set(os.listdir(p))
+            except FileNotFoundError:  # pruned between the two listings: fine
+                continue
+            if not set(self.WANT) <= names and p.exists():
+                self.partial.append((p.name, sorted(names)))
+            self.inodes.setdefault(p.name, set()).add(ino)
+
+    def _loop(self):
+        import time
+
+        while not self._stop.is_set():
+            self.poll()
+            time.sleep(0.005)
