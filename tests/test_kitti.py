@@ -11,7 +11,8 @@ from dsdepth.data.splits import parse_kitti_lines, read_split, split_path
 from dsdepth.data.transforms import load_rgb, to_tensor_rgb
 from tests import real_fixtures as F
 
-SPLITS = Path("/work/shared/reference/splits")
+# shared/ lies beside the checkout (CI copies it there); the splits are read from it, never copied
+SPLITS = Path(__file__).resolve().parents[2] / "shared" / "reference" / "splits"
 
 
 def _img(root, frame, cam="image_02"):
