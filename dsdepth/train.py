@@ -202,9 +202,6 @@ class Trainer:
             self.generator.set_state(mine["matching_aug"])
         self.last_saved = self.step
         self.resumed_from = ck
-        if self.main:
-            R.truncate_jsonl(self.run_dir / R.LOSSES, self.step)
-            R.truncate_jsonl(self.run_dir / R.VALIDATION, self.step)
         self.log(f"resuming from {ck} (step {self.step}, epoch {self.epoch})")
 
     def checkpoint(self) -> Optional[Path]:
@@ -293,6 +290,8 @@ class Trainer:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
                 R.clean_stale(self.run_dir)
                 R.write_text_atomic(self.run_dir / R.CONFIG, self.cfg.to_json())
+                for log in (R.LOSSES, R.VALIDATION):  # steps after the checkpoint are run (and logged) again
+                    R.truncate_jsonl(self.run_dir / log, self.step)
             if self.step >= s.total_steps:
                 self.log(f"{self.run_dir}: already trained for {self.step} steps (budget {s.total_steps})")
                 return self.summary()
