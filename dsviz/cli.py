@@ -15,7 +15,6 @@ COMMANDS = {
     "view": "browse back-projected point clouds in Viser",
     "demo": "the Gradio web page",
     "synth": "write the synthetic driving data set to disk",
-    "bench": "quick speed benchmark of the model",
     "demo-run": "what `make demo` runs",
 }
 
