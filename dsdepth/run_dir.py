@@ -3,7 +3,7 @@
     RUN_DIR/config.json          the resolved Config
     RUN_DIR/weights_<step>/      official layout + dsviz_config.json + trainer_state.pth
     RUN_DIR/last -> weights_<n>  the newest checkpoint (a relative symlink, swapped with os.replace)
-    RUN_DIR/losses.jsonl         one line per training step: {"step", "epoch", "lr", "losses": {...}}
+    RUN_DIR/losses.jsonl         one line per training step: {"step", "epoch", "lr", "time", "losses": {...}}
     RUN_DIR/validation.jsonl     one line per validation: {"step", "epoch", "metrics": {...}}
 
 A reader never sees a partial `weights_*` folder: they are written under a dot-prefixed name and

@@ -337,7 +337,8 @@ class Trainer:
         if not self.main:
             return
         lr = self.optimizer.param_groups[0]["lr"]
-        R.append_jsonl(self.run_dir / R.LOSSES, {"step": self.step, "epoch": self.epoch, "lr": lr, "losses": losses})
+        R.append_jsonl(self.run_dir / R.LOSSES, {"step": self.step, "epoch": self.epoch, "lr": lr,
+                                                "time": round(time.time(), 3), "losses": losses})
         if not self.observers:
             return
         info = dict(epoch=self.epoch, lr=lr, it_per_s=rate, min_depth_bin=float(self.model.min_depth_bin),
