@@ -73,7 +73,7 @@ def main(argv=None) -> int:
                 page.mouse.click(x, y)
                 time.sleep(3)
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            page.screenshot(path=args.out)
+            page.screenshot(path=args.out, timeout=180_000)  # a busy software-rendered page answers late
             browser.close()
         print(f"wrote {args.out}")
     finally:

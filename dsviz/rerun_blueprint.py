@@ -5,13 +5,12 @@ Entity tree (p = `s0`, `s1`, ... one per logged sample of the batch; leaf names 
 
     world                                   ViewCoordinates RIGHT_HAND_Y_DOWN (static)
     world/{p}/camera                        Pinhole (K at H x W) at the origin: the current camera
-    world/{p}/camera/color|depth|mono_depth|gt_depth|probes
+    world/{p}/camera/color|depth|mono_depth|gt_depth|probes|consistency_mask|gt_dynamic_mask
     world/{p}/source_camera                 Transform3D (pose^-1: source camera in the current frame) + Pinhole
     world/{p}/source_camera/color_source
     world/{p}/points/rgb|abs_rel            back-projected final depth, coloured by RGB / by AbsRel error
     {p}/volumes/{static,dynamic,fused}/     lowest_cost_depth_*, occlusion_*, cost_* (tensor), fusion_choice
     {p}/warps/                              warped_static|dynamic, photometric_error_static|dynamic
-    {p}/masks/                              consistency_mask, gt_dynamic_mask
     {p}/flows/{residual_flow,rigid_flow}    colour wheel image + /arrows
     {p}/curves/{moving,occluded,static}/    matching probability per volume over depth + true_depth
     train/..., val/...                      scalars
@@ -20,6 +19,7 @@ Entity tree (p = `s0`, `s1`, ... one per logged sample of the batch; leaf names 
 from __future__ import annotations
 
 VOLUMES = ("static", "dynamic", "fused")
+PLOT_W, PLOT_H = 100.0, 24.0  # the curve panels' plot units (dsviz.rerun_log.log_curve_plot draws in them)
 
 README = """\
 # DS-Depth, live
@@ -38,10 +38,10 @@ picks a wrong depth; the dynamic one follows it; the fusion keeps the better of 
 
 **Curves** — matching probability (softmax of -cost) over the depth bins at one pixel:
 on a *moving* object, in an *occluded* region and on *static* background; one colour per volume,
-the grey bar is the true depth (the paper's Fig. 8b).
+the dark vertical line is the true depth (the paper's Fig. 8b).
 
-**Bottom tabs** — fusion choice (blue static, red dynamic, grey min of both, Eq. 7),
-consistency mask (where the multi-frame depth is trusted over the teacher), warped source views
+**Bottom tabs** — fusion choice (blue static, red dynamic, grey min of both, Eq. 7), each
+volume's *occluded* set O (red: a hypothesis left the source image), the consistency mask (where the multi-frame depth is trusted over the teacher), warped source views
 and their photometric errors, residual and rigid flow (colour wheel + arrows), and the full
 cost volumes (slice them along `depth_bin`).
 
@@ -57,32 +57,36 @@ def sample_tab(p: str, name: str, has_gt: bool = True):
     import rerun.blueprint as rrb
 
     cam = f"world/{p}/camera"
-    frames = rrb.Horizontal(
+    frames = rrb.Grid(
         rrb.Spatial2DView(origin=cam, contents=["$origin/color", "$origin/probes"], name="current frame"),
         rrb.Spatial2DView(origin=f"world/{p}/source_camera", contents=["$origin/color_source"], name="source frame"),
         rrb.Spatial2DView(origin=cam, contents=["$origin/mono_depth"], name="teacher depth (mono_depth)"),
         rrb.Spatial2DView(origin=cam, contents=["$origin/depth"], name="final depth"),
-        name="frames and depth",
+        grid_columns=2, name="frames and depth",
     )
     volumes = rrb.Horizontal(
-        *[rrb.Spatial2DView(origin=f"{p}/volumes/{v}", name=f"{v} volume: lowest-cost depth",
-                            contents=[f"$origin/lowest_cost_depth_{v}"] + ([f"$origin/occlusion_{v}"] if v != "fused" else []))
-          for v in VOLUMES],
+        *[rrb.Spatial2DView(origin=f"{p}/volumes/{v}", contents=[f"$origin/lowest_cost_depth_{v}"],
+                            name=f"{v} volume: lowest-cost depth") for v in VOLUMES],
         name="the three cost volumes",
     )
-    curves = rrb.Horizontal(
-        *[rrb.BarChartView(origin=f"{p}/curves/{kind}", name=f"matching probability: {kind} pixel",
-                           plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightTop))
+    curves = rrb.Vertical(
+        *[rrb.Spatial2DView(origin=f"{p}/curves/{kind}", background=(255, 255, 255),
+                            visual_bounds=rrb.VisualBounds2D(x_range=[-14, PLOT_W + 4], y_range=[-PLOT_H * 1.3, 7]),
+                            name=f"matching probability over depth: {kind} pixel "
+                                 "(blue static, red dynamic, green fused)")
           for kind in ("moving", "occluded", "static")],
         name="matching curves",
     )
     details = rrb.Tabs(
-        rrb.Horizontal(
+        rrb.Grid(
             rrb.Spatial2DView(origin=f"{p}/volumes/fused", contents=["$origin/fusion_choice"], name="fusion choice"),
-            rrb.Spatial2DView(origin=f"{p}/masks", contents=["$origin/consistency_mask"], name="consistency mask"),
-            *([rrb.Spatial2DView(origin=f"{p}/masks", contents=["$origin/gt_dynamic_mask"], name="true moving objects")]
-              if has_gt else []),
-            name="fusion and masks",
+            rrb.Spatial2DView(origin=cam, contents=["$origin/color", "$origin/consistency_mask"],
+                              name="consistency mask (green: multi-frame trusted)"),
+            *([rrb.Spatial2DView(origin=cam, contents=["$origin/color", "$origin/gt_dynamic_mask"],
+                                 name="true moving objects")] if has_gt else []),
+            *[rrb.Spatial2DView(origin=f"{p}/volumes/{v}", contents=[f"$origin/lowest_cost_depth_{v}", f"$origin/occlusion_{v}"],
+                                name=f"occluded set O, {v} volume") for v in ("static", "dynamic")],
+            grid_columns=3, name="fusion and masks",
         ),
         rrb.Grid(
             rrb.Spatial2DView(origin=f"{p}/warps/warped_static", name="warped static"),
@@ -117,9 +121,9 @@ def sample_tab(p: str, name: str, has_gt: bool = True):
                           contents=[f"$origin/{p}/camera", f"$origin/{p}/camera/depth", f"$origin/{p}/source_camera"]),
         name="3-D",
     )
-    left = rrb.Vertical(frames, volumes, details, row_shares=[1, 1, 1.3])
-    right = rrb.Vertical(three_d, curves, row_shares=[1.4, 1])
-    return rrb.Horizontal(left, right, column_shares=[1.6, 1], name=name)
+    left = rrb.Vertical(frames, volumes, details, row_shares=[1.6, 0.8, 1.4])
+    right = rrb.Vertical(three_d, curves, row_shares=[1, 1.2])
+    return rrb.Horizontal(left, right, column_shares=[1.5, 1], name=name)
 
 
 def scalars_tab():
@@ -149,7 +153,7 @@ def default_blueprint(num_samples: int = 2, has_gt: bool = True, training: bool 
     tabs.append(rrb.TextDocumentView(origin="readme", name="what am I looking at?"))
     return rrb.Blueprint(
         rrb.Tabs(*tabs, active_tab=0),
-        rrb.TimePanel(timeline="step" if training else "frame", state="collapsed" if not training else "expanded"),
+        rrb.TimePanel(timeline="step" if training else "frame", state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         collapse_panels=False,

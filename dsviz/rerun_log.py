@@ -30,7 +30,7 @@ os.environ.setdefault("RUST_LOG", "warn,re_grpc_client=off,re_sdk=off,re_sdk_com
 log = logging.getLogger("dsviz.rerun")
 APP_ID = "dsviz"
 PROBE_COLORS = {"moving": (245, 93, 66), "occluded": (230, 200, 30), "static": (66, 135, 245)}
-TRUE_DEPTH_COLOR = (120, 120, 120)
+TRUE_DEPTH_COLOR = (40, 40, 40)
 JPEG_QUALITY = 85
 MAX_POINTS = 20000
 MAX_ARROWS = 300
@@ -158,6 +158,44 @@ def _grid_arrows(flow: np.ndarray, min_px: float = 0.5):
     return org[keep], vec[keep]
 
 
+from dsviz.rerun_blueprint import PLOT_H, PLOT_W  # noqa: E402  (curve panels' plot units)
+
+
+def log_curve_plot(rec, root: str, c: Dict, kind: str) -> None:
+    """The matching probability of each volume over the depth bins at one pixel, drawn as line
+    strips in a 2-D view (x: depth in metres, y: probability), with the true depth as a vertical
+    line -- the paper's Fig. 8b. A bar-chart or time-series view cannot overlay three curves on a
+    metric depth axis that follows the step cursor; 2-D strips can, and hover shows the volume."""
+    import rerun as rr
+    from dsviz.products import VOLUME_COLORS
+
+    bins = np.asarray(c["bins"], np.float64)
+    dmax = float(bins.max()) * 1.02
+    pmax = max(float(np.max(c[v])) for v in ("static", "dynamic", "fused")) * 1.1 or 1.0
+
+    def xy(d, p):  # plot coordinates; y grows downwards in 2-D views
+        return np.stack([np.asarray(d) / dmax * PLOT_W, -np.asarray(p) / pmax * PLOT_H], -1).astype(np.float32)
+
+    for v in ("static", "dynamic", "fused"):
+        rec.log(f"{root}/{v}", rr.LineStrips2D([xy(bins, c[v])], colors=[VOLUME_COLORS[v]], labels=[v],
+                                              radii=rr.Radius.ui_points(1.5), show_labels=False))
+    ticks = [t for t in np.linspace(0, dmax, 6)[1:]]
+    axes = [xy([0, dmax], [0, 0]), xy([0, 0], [0, pmax])] + [xy([t, t], [0, -0.03 * pmax]) for t in ticks]
+    rec.log(f"{root}/axes", rr.LineStrips2D(axes, colors=[(150, 150, 150)], radii=rr.Radius.ui_points(0.75)))
+    at = np.concatenate([xy(ticks, np.full(len(ticks), -0.09 * pmax)), xy([0], [pmax])])
+    rec.log(f"{root}/axes/labels", rr.Points2D(at, radii=0.01, colors=[(90, 90, 90)], show_labels=True,
+                                              labels=[f"{t:.0f} m" for t in ticks] + [f"p = {pmax / 1.1:.3f}"]))
+    gt = c.get("gt_depth")
+    if gt is not None:
+        rec.log(f"{root}/true_depth", rr.LineStrips2D([xy([gt, gt], [0, pmax])], colors=[TRUE_DEPTH_COLOR],
+                                                      labels=[f"true depth {gt:.1f} m"], show_labels=True,
+                                                      radii=rr.Radius.ui_points(1.0)))
+    info = (f"{kind} pixel {c['pixel']}: lowest cost at " + ", ".join(
+        f"{v} {c[f'lowest_cost_depth_{v}']:.1f} m" for v in ("static", "dynamic", "fused")))
+    rec.log(f"{root}/title", rr.Points2D(xy([dmax / 2], [pmax * 1.15]), radii=0.01, labels=[info], show_labels=True,
+                                         colors=[(60, 60, 60)]))
+
+
 def log_diagnostics(rec, diag, sample: int = 0, prefix: str = "s0", cost_volumes: bool = True,
                     jpeg_quality: int = JPEG_QUALITY) -> None:
     """Logs sample `sample` of a Diagnostics batch (any device) under entity prefix `prefix` at the
@@ -198,7 +236,7 @@ def log_diagnostics(rec, diag, sample: int = 0, prefix: str = "s0", cost_volumes
     rec.log(f"world/{p}/source_camera/color_source", jpeg(rgb_src))
 
     # depths: one range for teacher / final / true so their colours compare
-    lo, hi = (float(v) for v in np.percentile(depth, [1, 99]))
+    lo, hi = (float(v) for v in np.percentile(np.concatenate([depth.ravel(), mono.ravel()]), [1, 99]))
     rng = (max(lo, 1e-3), max(hi, lo + 1e-3))
     rec.log(f"{cam}/depth", rr.DepthImage(depth.astype(np.float16), meter=1.0, depth_range=rng))
     rec.log(f"{cam}/mono_depth", rr.DepthImage(mono.astype(np.float16), meter=1.0, depth_range=rng))
@@ -242,18 +280,8 @@ def log_diagnostics(rec, diag, sample: int = 0, prefix: str = "s0", cost_volumes
                                              colors=[PROBE_COLORS[k] for k, _, _ in probes], radii=3.0))
     else:
         rec.log(f"{cam}/probes", rr.Clear(recursive=False))
-    width = np.gradient(bins) if len(bins) > 1 else np.ones(1, np.float32)
     for kind, x, y in probes:
-        c = P.matching_curves(diag, x, y, sample=i)
-        for k, v in enumerate(("static", "dynamic", "fused")):
-            # grouped bars: each volume a third of a bin wide, side by side
-            rec.log(f"{p}/curves/{kind}/{v}", rr.BarChart(c[v], abscissa=bins + (k - 1) * width / 3,
-                                                          widths=width / 3, color=P.VOLUME_COLORS[v]))
-        if c["gt_depth"] is not None:
-            peak = max(float(c[v].max()) for v in ("static", "dynamic", "fused"))
-            rec.log(f"{p}/curves/{kind}/true_depth", rr.BarChart([peak], abscissa=[c["gt_depth"]],
-                                                                 widths=[float(np.median(width)) / 3],
-                                                                 color=TRUE_DEPTH_COLOR))
+        log_curve_plot(rec, f"{p}/curves/{kind}", P.matching_curves(diag, x, y, sample=i), kind)
 
     # point clouds of the final depth, by RGB and by AbsRel error (where ground truth exists)
     stride = max(1, int(np.ceil(np.sqrt(H * W / MAX_POINTS))))

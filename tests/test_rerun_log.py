@@ -86,7 +86,7 @@ def check_recording(path, steps, samples=2, gt=True, val=True):
         "{p}/volumes/dynamic/occlusion_dynamic": (h, w), "{p}/volumes/fused/fusion_choice": (h, w),
         "world/{p}/camera/consistency_mask": (H, W),
         "{p}/volumes/static/cost_static": (D, h, w), "{p}/volumes/dynamic/cost_dynamic": (D, h, w),
-        "{p}/volumes/fused/cost_fused": (D, h, w), "{p}/curves/moving/static": (D,), "{p}/curves/static/fused": (D,),
+        "{p}/volumes/fused/cost_fused": (D, h, w),
     }
     if gt:
         shapes.update({"world/{p}/camera/gt_depth": (H, W), "world/{p}/camera/gt_dynamic_mask": (H, W)})
@@ -110,6 +110,9 @@ def check_recording(path, steps, samples=2, gt=True, val=True):
     assert "Transform3D:translation" in ents["/world/s0/source_camera"]["components"]
     assert "AnnotationContext:context" in ents["/s0/volumes/fused/fusion_choice"]["components"]
     assert "/world" in ents and "/readme" in ents
+    for kind in ("moving", "occluded", "static"):  # matching curves: one strip per volume (+ true depth)
+        for v in ("static", "dynamic", "fused") + (("true_depth",) if gt else ()):
+            assert "LineStrips2D:strips" in ents[f"/s0/curves/{kind}/{v}"]["components"], (kind, v)
     for name in ("total", "photometric"):
         e = ents[f"/train/loss/{name}"]
         assert e["rows"] == steps and "step" in e["timelines"]
