@@ -195,6 +195,10 @@ def test_update_depth_bins_ema():
 
 def test_matching_augmentation_seeded():
     model = build("tiny", height=64, width=64).eval()
+    # a trained range: with bins down to 0.1 m a 0.2 m baseline pushes the near hypotheses out of
+    # view at every pixel, and ManyDepth's confidence mask then (rightly) zeroes the whole volume
+    model.min_depth_bin.fill_(2.0)
+    model.max_depth_bin.fill_(20.0)
     b = 4
     batch = make_batch(model.cfg, b)
     T = torch.eye(4).repeat(b, 1, 1)
