@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_viser.py slider   [--frames 50 --size 640x192]
     .venv/bin/python benchmarks/bench_viser.py training [--steps 30 --every 10 --repeats 2]
+    .venv/bin/python benchmarks/bench_viser.py costs    [--every 10 --repeats 2]
     .venv/bin/python benchmarks/bench_viser.py size
 
 slider: a 50-frame sequence at 640x192 (96 bins) in the browser; server-side time per slider step
@@ -10,6 +11,8 @@ slider: a 50-frame sequence at 640x192 (96 bins) in the browser; server-side tim
   "prediction", the camera moving 0.5 m per frame (the content does not change the cost).
 training: the same `tiny` training run with and without `ViserObserver` (diagnostics forward every
   `every` steps + live clouds), alternating A/B runs in one process; the ratio of step times.
+costs: the same cost taken apart (diagnostics forward, training-thread copy, worker) against a
+  step: the ratio without the A/B noise of a shared machine.
 size: bytes per snapshot file (2 samples) at the tiny and the paper resolution.
 """
 from __future__ import annotations
@@ -164,6 +167,53 @@ def bench_training(a):
     print(f"ratio with/without: {viser / base:.3f} (bound 1.05)")
 
 
+def bench_costs(a):
+    """The parts of --log-viser's cost measured directly (robust to a shared machine's noise):
+    the extra forward work for diagnostics, the copy on the training thread, the worker's cloud
+    building; against one training step (forward + backward + Adam)."""
+    import torch
+
+    from dsdepth.config import get_preset
+    from dsdepth.losses import DSDepthLoss
+    from dsdepth.model import DSDepth
+    from dsviz.viser_live import ViserObserver
+    from tests.conftest import make_batch
+
+    torch.set_num_threads(2)
+    cfg = get_preset("tiny")
+    batch = make_batch(cfg.model, cfg.train.batch_size, gt=True)
+    model = DSDepth(cfg.model)
+    loss_fn = DSDepthLoss(cfg.loss, cfg.model.fusion, cfg.model.min_depth, cfg.model.max_depth)
+    opt = torch.optim.Adam(model.parameters(), 1e-4)
+    obs = ViserObserver.from_args(argparse.Namespace(viser_port=0), "/tmp", every=a.every)
+    rows = {"step": [], "step_diag": [], "on_step": [], "worker": []}
+    for k in range(a.repeats + 1):
+        for diag in (False, True):
+            t0 = time.perf_counter()
+            out = model(batch, diagnostics=diag, matching_augmentation=True)
+            losses = loss_fn(batch, out)
+            opt.zero_grad()
+            losses["total"].backward()
+            opt.step()
+            rows["step_diag" if diag else "step"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        obs.on_step(a.every * (k + 1), batch, out, {n: v.detach() for n, v in losses.items()}, {"epoch": 0, "rank": 0})
+        rows["on_step"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        obs.flush()
+        rows["worker"].append(time.perf_counter() - t0)
+    obs.close()
+    m = {k: float(np.median(v[1:])) for k, v in rows.items()}  # the first round warms up
+    extra = (m["step_diag"] - m["step"]) + m["on_step"] + m["worker"]
+    print(f"\ntiny preset, batch {cfg.train.batch_size}, median of {a.repeats} rounds (seconds)")
+    for k, label in (("step", "training step"), ("step_diag", "training step with diagnostics"),
+                     ("on_step", "ViserObserver.on_step (training thread)"), ("worker", "worker: clouds -> viser")):
+        print(f"  {label:42s} {m[k]:8.3f}")
+    print(f"cost per logging step {extra:.3f} s; every {a.every} steps -> ratio {1 + extra / (a.every * m['step']):.3f}"
+          f" (the diagnostics part is shared with the snapshots `dsviz train` always writes:"
+          f" viewer alone -> {1 + (m['on_step'] + m['worker']) / (a.every * m['step']):.3f})")
+
+
 def bench_size(a):
     import torch
 
@@ -192,14 +242,14 @@ def bench_size(a):
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=("slider", "training", "size", "all"))
+    ap.add_argument("what", choices=("slider", "training", "costs", "size", "all"))
     ap.add_argument("--frames", type=int, default=50)
     ap.add_argument("--size", default="640x192")
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--every", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=2)
     a = ap.parse_args()
-    for w in (("slider", bench_slider), ("size", bench_size), ("training", bench_training)):
+    for w in (("slider", bench_slider), ("size", bench_size), ("costs", bench_costs), ("training", bench_training)):
         if a.what in (w[0], "all"):
             w[1](a)
     return 0

@@ -87,19 +87,19 @@ def layer_colors(d: Dict[str, np.ndarray], layer: str, mode: str, depth: np.ndar
 
 
 def voxel_downsample(points: np.ndarray, colors: np.ndarray, pixels: np.ndarray, voxel: float):
-    """open3d voxel grid: one point per voxel (mean position and colour); pixels keep the first
-    member's pixel so a click still maps back to the image."""
+    """open3d voxel grid (tensor API, C++ throughout): one point per voxel with the members' mean
+    position, colour and pixel (rounded), so a click on a voxel still maps back to the image."""
     if voxel <= 0 or len(points) == 0:
         return points, colors, pixels
     import open3d as o3d
 
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
-    pc.colors = o3d.utility.Vector3dVector(colors.astype(np.float64) / 255.0)
-    lo, hi = points.min(0) - voxel, points.max(0) + voxel
-    down, _, members = pc.voxel_down_sample_and_trace(voxel, lo, hi, False)
-    first = np.array([m[0] for m in members], np.int64)
-    return (np.asarray(down.points, np.float32), (np.asarray(down.colors) * 255 + 0.5).astype(np.uint8),
-            pixels[first])
+    pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.ascontiguousarray(points, np.float32)))
+    pc.point.colors = o3d.core.Tensor(colors.astype(np.float32))
+    pc.point.pixels = o3d.core.Tensor(pixels.astype(np.float32))
+    down = pc.voxel_down_sample(voxel)
+    return (down.point.positions.numpy().astype(np.float32),
+            np.clip(down.point.colors.numpy() + 0.5, 0, 255).astype(np.uint8),
+            np.rint(down.point.pixels.numpy()).astype(np.int32))
 
 
 def build_cloud(d: Dict[str, np.ndarray], layer: str, mode: str = "RGB", max_depth: Optional[float] = None,

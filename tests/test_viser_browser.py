@@ -244,3 +244,19 @@ def test_training_with_viser_shows_each_logging_step(tmp_path):
     Trainer(cfg, tmp_path, observers=[viser, Probe()], datasets=(train, None), log=lambda *a: None).fit()
     assert seen == [(1, 0, None), (2, 1, "step 2"), (3, 1, "step 2")]
     assert f"/entries/e{browser.entries[-1].uid}/depth" in nodes(browser)
+
+
+def test_view_one_infer_npz(tmp_path):
+    from dsviz.commands.infer import save_prediction
+    from dsviz.commands.view import open_browser
+
+    d = fake_diagnostics(B=1)
+    pred = types.SimpleNamespace(diagnostics=d, depth=d.depth[0, 0].numpy(), mono_depth=d.mono_depth[0, 0].numpy(),
+                                 input_size=(64, 32))
+    path = save_prediction(tmp_path / "pair.npz", pred)
+    args = types.SimpleNamespace(run=str(path), frames=None, host="127.0.0.1", port=0, max_depth=80.0, no_watch=False)
+    b, th = open_browser(args)
+    try:
+        assert th is None and [e.label for e in b.entries] == ["pair"] and b.drawn_points() == 32 * 64
+    finally:
+        b.stop()

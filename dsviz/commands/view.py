@@ -10,7 +10,8 @@ import time
 
 def add_arguments(p):
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--run", help="run folder with snapshots/step_*.npz (written during training)")
+    src.add_argument("--run", help="run folder with snapshots/step_*.npz (written during training), "
+                                   "or one .npz (a snapshot or `dsviz infer --out`)")
     src.add_argument("--frames", help="folder of frames in name order (or a `dsviz synth` sequence folder)")
     p.add_argument("--weights", help="weights folder, run folder or 'demo' (with --frames)")
     p.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels of the frames (default: K.txt in the folder)")
@@ -31,14 +32,18 @@ def open_browser(args):
     from dsviz.viser_browser import Browser
 
     if args.run:
-        files = list_snapshots(args.run)
+        from pathlib import Path
+
+        one = Path(args.run).suffix == ".npz"
+        files = [Path(args.run)] if one else list_snapshots(args.run)
         first = load_snapshot(files[0])  # fail on an unreadable folder before serving it
-        b = Browser(args.host, args.port, unit="step", max_depth=args.max_depth, out_dir=args.run)
+        b = Browser(args.host, args.port, unit="step", max_depth=args.max_depth,
+                    out_dir=str(Path(args.run).parent if one else args.run))
         b.add_snapshot(first, show=True)
         for f in files[1:]:
             b.add_snapshot(load_snapshot(f), show=False)
         b.show(len(b.entries) - 1)
-        th = None if args.no_watch else _watch(b, args.run, {f.name for f in files})
+        th = None if (args.no_watch or one) else _watch(b, args.run, {f.name for f in files})
         return b, th
     if not args.weights:
         raise ValueError("--frames needs --weights DIR (a weights folder, a run folder or 'demo')")
