@@ -12,8 +12,8 @@ File format (one `np.savez_compressed` archive; `dsviz infer`'s .npz reads the s
   `warped_*`) as uint8 (listed in `_uint8_fields`), depths, bins, K and pose float32, masks bool;
   `_format` ("dsviz-snapshot-1"), `step`, `epoch`, `_losses` / `_info` (JSON text),
   optionally `gt_pose` (S x 4 x 4 T_cur_to_src from the batch) and `index` (sample ids).
-Size per snapshot (2 samples, measured by `benchmarks/bench_viser.py`): tiny preset (256x96, 32 bins)
-about 0.6 MB; paper resolution (640x192, 96 bins) about 9 MB, so `keep=24` bounds a paper run at ~220 MB.
+Size per snapshot (2 samples, random weights, `benchmarks/bench_viser.py size`): tiny preset (256x96,
+32 bins) 1.5 MB; paper resolution (640x192, 96 bins) 9.9 MB, so `keep=24` bounds a run at 36 / 240 MB.
 
 Reader: `load_snapshot(path) -> Snapshot` (float32 Diagnostics again), `list_snapshots(run_dir)`.
 """
