@@ -182,9 +182,9 @@ def log_curve_plot(rec, root: str, c: Dict, kind: str) -> None:
     ticks = [t for t in np.linspace(0, dmax, 6)[1:]]
     axes = [xy([0, dmax], [0, 0]), xy([0, 0], [0, pmax])] + [xy([t, t], [0, -0.03 * pmax]) for t in ticks]
     rec.log(f"{root}/axes", rr.LineStrips2D(axes, colors=[(150, 150, 150)], radii=rr.Radius.ui_points(0.75)))
-    at = np.concatenate([xy(ticks, np.full(len(ticks), -0.09 * pmax)), xy([0], [pmax])])
+    at = np.concatenate([xy(ticks, np.full(len(ticks), -0.09 * pmax)), xy([-0.06 * dmax], [pmax * 0.92])])
     rec.log(f"{root}/axes/labels", rr.Points2D(at, radii=0.01, colors=[(90, 90, 90)], show_labels=True,
-                                              labels=[f"{t:.0f} m" for t in ticks] + [f"p = {pmax / 1.1:.3f}"]))
+                                              labels=[f"{t:.0f} m" for t in ticks] + [f"{pmax / 1.1:.3f}"]))
     gt = c.get("gt_depth")
     if gt is not None:
         rec.log(f"{root}/true_depth", rr.LineStrips2D([xy([gt, gt], [0, pmax])], colors=[TRUE_DEPTH_COLOR],
@@ -192,7 +192,7 @@ def log_curve_plot(rec, root: str, c: Dict, kind: str) -> None:
                                                       radii=rr.Radius.ui_points(1.0)))
     info = (f"{kind} pixel {c['pixel']}: lowest cost at " + ", ".join(
         f"{v} {c[f'lowest_cost_depth_{v}']:.1f} m" for v in ("static", "dynamic", "fused")))
-    rec.log(f"{root}/title", rr.Points2D(xy([dmax / 2], [pmax * 1.15]), radii=0.01, labels=[info], show_labels=True,
+    rec.log(f"{root}/title", rr.Points2D(xy([dmax / 2], [pmax * 1.2]), radii=0.01, labels=[info], show_labels=True,
                                          colors=[(60, 60, 60)]))
 
 
