@@ -76,6 +76,7 @@ def main(argv=None) -> int:
         rr_t, obs = run_once(cfg, datasets, args.device, rerun_path=rrd, every=every)
         size = rrd.stat().st_size if rrd.exists() else 0
         rows.append((r, base, rr_t, rr_t / base, obs.logged_steps, obs.dropped, size))
+        print(f"pair {r}: without {base:.2f} s, with --log-rerun {rr_t:.2f} s", file=sys.stderr, flush=True)
     print(f"tiny preset, {args.steps} steps, batch {cfg.train.batch_size}, --log-every {every}, device {args.device}, "
           f"torch threads {torch.get_num_threads()}, {os.cpu_count()} CPUs")
     print(f"{'pair':>4} {'without s':>10} {'with rerun s':>13} {'ratio':>7} {'logged':>7} {'dropped':>8} {'rrd MB':>7} {'MB/logged step':>15}")
