@@ -4,7 +4,7 @@ ratio of the medians.
 
     .venv/bin/python benchmarks/bench_logging.py [--steps 40] [--repeats 2] [--log-every N] [--device cpu]
 
-The Rerun side includes everything a user waits for: the diagnostics forward on logging steps,
+Runs alternate ABBA. The Rerun side includes everything a user waits for: the diagnostics forward on logging steps,
 the worker thread sharing the CPU, and close() flushing the queue into the .rrd file.
 """
 from __future__ import annotations
@@ -71,9 +71,13 @@ def main(argv=None) -> int:
     rrd = Path(args.out) if args.out else tmp / "bench.rrd"
     run_once(cfg, datasets, args.device)  # warm-up (allocator, kernels, page cache), not counted
     rows = []
-    for r in range(args.repeats):
-        base, _ = run_once(cfg, datasets, args.device)
-        rr_t, obs = run_once(cfg, datasets, args.device, rerun_path=rrd, every=every)
+    for r in range(args.repeats):  # ABBA order: a drift in machine speed favours neither side
+        if r % 2 == 0:
+            base, _ = run_once(cfg, datasets, args.device)
+            rr_t, obs = run_once(cfg, datasets, args.device, rerun_path=rrd, every=every)
+        else:
+            rr_t, obs = run_once(cfg, datasets, args.device, rerun_path=rrd, every=every)
+            base, _ = run_once(cfg, datasets, args.device)
         size = rrd.stat().st_size if rrd.exists() else 0
         rows.append((r, base, rr_t, rr_t / base, obs.logged_steps, obs.dropped, size))
         print(f"pair {r}: without {base:.2f} s, with --log-rerun {rr_t:.2f} s", file=sys.stderr, flush=True)
