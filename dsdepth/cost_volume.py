@@ -19,6 +19,10 @@ from .geometry import as_3x3, pixel_grid, pixels_to_grid
 Tensor = torch.Tensor
 EDGE = 2  # px: hypotheses landing this close to the source border, and this border of the current map, are missing
 SSIM_C1, SSIM_C2 = 0.01 ** 2, 0.03 ** 2
+# Training recomputes bin chunks in backward (activation checkpointing) only when the warped feature
+# volume B x C x D x h x w exceeds this many elements (the paper's KITTI batch: ~570M). Below it, keeping
+# the chunk intermediates costs a few hundred MB at most and saves a second forward pass per step.
+RECOMPUTE_ABOVE = 2 ** 25
 METRICS = ("photometric", "l1", "ssim")
 
 
@@ -215,6 +219,7 @@ def build_cost_volumes(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tenso
         cur = cur_feats.unsqueeze(2)
         src = src_feats.contiguous(memory_format=torch.channels_last)
         mu_y, sig_y = _current_stats(cur, metric, hdim=3)
+    recompute = needs_grad and b * c * rigid.shape[1] * h * w > RECOMPUTE_ABOVE
     volumes = []
     for flow in residual_flows:
         pix = rigid if flow is None else rigid + flow.permute(0, 2, 3, 1).unsqueeze(1)
@@ -226,7 +231,7 @@ def build_cost_volumes(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tenso
             if fast:
                 costs.append(cost_fn(src, cur, mu_y, sig_y, g.contiguous(), metric, alpha))
                 continue
-            if needs_grad:  # keep only the inputs; recompute the chunk in backward (~10x less memory)
+            if recompute:  # keep only the inputs; recompute the chunk in backward (~10x less memory)
                 costs.append(checkpoint(_sampled_chunk_cost, src, cur, mu_y, sig_y, g, metric, alpha,
                                         use_reentrant=False))
             else:

@@ -18,13 +18,33 @@ Tensor = torch.Tensor
 C1, C2 = 0.01 ** 2, 0.03 ** 2
 
 
+class _Box3(torch.autograd.Function):
+    """Valid 3 x 3 box mean (B x C x H x W -> B x C x H-2 x W-2) as separable shifted sums.
+    On the CPU this is ~10x faster than avg_pool2d(3, 1), whose backward is slower still; the
+    backward of a valid box filter is the full box filter of the gradient (the kernel is symmetric)."""
+
+    @staticmethod
+    def forward(ctx, t):
+        return _box3_valid(t)
+
+    @staticmethod
+    def backward(ctx, g):
+        return _box3_valid(F.pad(g, (2, 2, 2, 2)))
+
+
+def _box3_valid(t: Tensor) -> Tensor:
+    r = t[..., :-2] + t[..., 1:-1] + t[..., 2:]
+    return (r[..., :-2, :] + r[..., 1:-1, :] + r[..., 2:, :]) * (1.0 / 9.0)
+
+
 def ssim_map(x: Tensor, y: Tensor) -> Tensor:
     """Per-pixel, per-channel SSIM (3 x 3 windows, reflection padding), B x C x H x W in [-1, 1]."""
     x, y = F.pad(x, (1, 1, 1, 1), mode="reflect"), F.pad(y, (1, 1, 1, 1), mode="reflect")
-    mu_x, mu_y = F.avg_pool2d(x, 3, 1), F.avg_pool2d(y, 3, 1)
-    sig_x = F.avg_pool2d(x * x, 3, 1) - mu_x ** 2
-    sig_y = F.avg_pool2d(y * y, 3, 1) - mu_y ** 2
-    sig_xy = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
+    box = _Box3.apply
+    mu_x, mu_y = box(x), box(y)
+    sig_x = box(x * x) - mu_x ** 2
+    sig_y = box(y * y) - mu_y ** 2
+    sig_xy = box(x * y) - mu_x * mu_y
     n = (2 * mu_x * mu_y + C1) * (2 * sig_xy + C2)
     d = (mu_x ** 2 + mu_y ** 2 + C1) * (sig_x + sig_y + C2)
     return n / d

@@ -238,8 +238,12 @@ def test_shared_volumes_equal_separate_calls():
     assert torch.equal(d.cost, build_cost_volume(cur, src, T, K, bins, residual_flow=flow).cost)
 
 
-def test_gradient_equals_reference_loop():
-    # training recomputes each chunk in backward (checkpointing): the gradient must be the plain one
+@pytest.mark.parametrize("recompute", [True, False])
+def test_gradient_equals_reference_loop(recompute, monkeypatch):
+    # large volumes recompute each chunk in backward (checkpointing), small ones keep the chunk
+    # intermediates: either way the gradient must be the plain one
+    import dsdepth.cost_volume as cv
+    monkeypatch.setattr(cv, "RECOMPUTE_ABOVE", 0 if recompute else 2 ** 40)
     g = torch.Generator().manual_seed(4)
     cur = torch.rand(2, 4, 12, 20, generator=g).requires_grad_()
     src = torch.rand(2, 4, 12, 20, generator=g)

@@ -40,6 +40,33 @@ def test_reprojection_error_constant_offset_hand_computed():
     assert torch.allclose(err, torch.full_like(err, 0.1224728), atol=1e-5)
 
 
+def test_ssim_map_and_its_gradient_equal_avg_pool_reference():
+    # ssim_map uses separable shifted sums with a hand-written backward; the reference is Monodepth2's
+    # formulation with avg_pool2d and autograd
+    import torch.nn.functional as F
+
+    def reference(x, y):
+        x, y = F.pad(x, (1, 1, 1, 1), mode="reflect"), F.pad(y, (1, 1, 1, 1), mode="reflect")
+        mx, my = F.avg_pool2d(x, 3, 1), F.avg_pool2d(y, 3, 1)
+        sx = F.avg_pool2d(x * x, 3, 1) - mx ** 2
+        sy = F.avg_pool2d(y * y, 3, 1) - my ** 2
+        sxy = F.avg_pool2d(x * y, 3, 1) - mx * my
+        return (2 * mx * my + C1) * (2 * sxy + 0.03 ** 2) / ((mx ** 2 + my ** 2 + C1) * (sx + sy + 0.03 ** 2))
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(2, 3, 9, 11, generator=g, dtype=torch.float64, requires_grad=True)
+    y = torch.rand(2, 3, 9, 11, generator=g, dtype=torch.float64, requires_grad=True)
+    assert torch.allclose(ssim_map(x, y), reference(x, y), atol=1e-12)
+    w = torch.rand(2, 3, 9, 11, generator=g, dtype=torch.float64)
+    got = torch.autograd.grad((ssim_map(x, y) * w).sum(), (x, y))
+    want = torch.autograd.grad((reference(x, y) * w).sum(), (x, y))
+    assert got[0].abs().sum() > 0
+    for a, b in zip(got, want):
+        assert torch.allclose(a, b, atol=1e-10)
+    assert torch.autograd.gradcheck(ssim_map, (x[:1, :1, :6, :7].detach().requires_grad_(),
+                                               y[:1, :1, :6, :7].detach().requires_grad_()))
+
+
 def test_apm_takes_max_ssim_and_min_l1():
     target, A, B = const(0.5), const(0.3), const(0.75)
     # A: L1 0.20, SSIM (0.3 + C1) / (0.34 + C1)    = 0.882388  -> A wins L1
