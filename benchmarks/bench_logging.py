@@ -1,11 +1,14 @@
-"""What `--log-rerun` costs training: the same tiny run (same steps, same seed, same data) with and
-without the Rerun observer, alternated so a busy machine slows both alike; prints a table and the
-ratio of the medians.
+"""What `--log-rerun` and `--log-viser` cost training: the same tiny run (same steps, seed and data)
+without a viewer, with the Rerun observer and with the live Viser browser, in alternating order so a
+busy machine slows every arm alike; prints a table and each arm's ratio of medians to the bare run.
 
-    .venv/bin/python benchmarks/bench_logging.py [--steps 40] [--repeats 2] [--log-every N] [--device cpu]
+    .venv/bin/python benchmarks/bench_logging.py [--steps 40] [--repeats 2] [--log-every N] [--viewers rerun,viser]
 
-Runs alternate ABBA. The Rerun side includes everything a user waits for: the diagnostics forward on logging steps,
-the worker thread sharing the CPU, and close() flushing the queue into the .rrd file.
+Order per repeat: none, rerun, viser, then reversed (ABBA). Each viewer arm includes everything a user
+waits for: the diagnostics forward on logging steps, the worker thread sharing the CPU, and close()
+flushing the queue (the .rrd file; the viser server). The Viser arm has one client connected (a
+websocket reader in this process standing in for a browser tab), so the server really serialises
+and sends every cloud; drawing them is the browser's work and is not counted.
 """
 from __future__ import annotations
 
@@ -21,22 +24,65 @@ os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
-def run_once(cfg, datasets, device, rerun_path=None, every=None):
-    from dsdepth.train import Trainer
-    from dsviz.rerun_log import RerunObserver, Sink
+class ViserClient:
+    """Reads every message a viser server sends, as a browser tab would (no drawing)."""
 
-    observers = []
-    obs = None
-    if rerun_path is not None:
-        obs = RerunObserver(Sink("save", str(rerun_path)), every=every, announce=False)
-        observers.append(obs)
+    def __init__(self, port: int):
+        import threading
+
+        import viser
+        from websockets.sync.client import connect
+
+        self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None)
+        self.bytes = 0
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self):
+        try:
+            for msg in self.ws:
+                self.bytes += len(msg)
+        except Exception:
+            pass
+
+    def close(self):
+        self.ws.close()
+        self.thread.join(5)
+
+
+def run_once(cfg, datasets, device, arm="none", rrd=None, every=None):
+    """One training run; returns (seconds, stats) where stats = (logged steps, dropped, bytes written or sent)."""
+    import types
+
+    from dsdepth.train import Trainer
+
+    observers, obs, client = [], None, None
     with tempfile.TemporaryDirectory() as run_dir:
+        if arm == "rerun":
+            from dsviz.rerun_log import RerunObserver, Sink
+
+            obs = RerunObserver(Sink("save", str(rrd)), every=every, announce=False)
+        elif arm == "viser":
+            from dsviz.viser_live import ViserObserver
+
+            obs = ViserObserver.from_args(types.SimpleNamespace(viser_port=0, viser_host="127.0.0.1"), run_dir,
+                                          every=every)
+            client = ViserClient(obs.browser.server.get_port())
+        if obs is not None:
+            observers.append(obs)
         tr = Trainer(cfg, run_dir, device=device, observers=observers, datasets=datasets, log=lambda m: None)
         t0 = time.perf_counter()
-        tr.fit()  # closes the observers (flushes the recording) before returning
+        tr.fit()  # closes the observers (flushes the recording, stops the server) before returning
         dt = time.perf_counter() - t0
         tr.close()
-    return dt, obs
+    if arm == "rerun":
+        stats = (obs.logged_steps, obs.dropped, rrd.stat().st_size if rrd.exists() else 0)
+    elif arm == "viser":
+        client.close()
+        stats = (len(obs.browser.entries), 0, client.bytes)
+    else:
+        stats = (0, 0, 0)
+    return dt, stats
 
 
 def main(argv=None) -> int:
@@ -46,6 +92,7 @@ def main(argv=None) -> int:
     ap.add_argument("--log-every", type=int, help="default: the tiny preset's train.log_every")
     ap.add_argument("--batch-size", type=int)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--viewers", default="rerun,viser", help="comma-separated: rerun, viser")
     ap.add_argument("--out", help="keep the last recording here (default: a temporary folder)")
     args = ap.parse_args(argv)
 
@@ -64,30 +111,39 @@ def main(argv=None) -> int:
     m, d = cfg.model, cfg.data
     train = SyntheticDataset(split="train", num_sequences=d.synthetic_sequences, frames_per_sequence=d.synthetic_frames,
                              size=(m.width, m.height), seed=d.seed, augment=True)
-    for i in range(len(train)):  # render/cache every frame first: both runs read the same warm data
+    for i in range(len(train)):  # render/cache every frame first: all runs read the same warm data
         train[i]
     datasets = (train, None)
     tmp = Path(tempfile.mkdtemp(prefix="bench_logging_"))
     rrd = Path(args.out) if args.out else tmp / "bench.rrd"
+    arms = ["none"] + [v for v in args.viewers.split(",") if v]
+    for v in arms[1:]:
+        if v not in ("rerun", "viser"):
+            ap.error(f"--viewers: unknown viewer {v!r} (rerun, viser)")
     run_once(cfg, datasets, args.device)  # warm-up (allocator, kernels, page cache), not counted
-    rows = []
-    for r in range(args.repeats):  # ABBA order: a drift in machine speed favours neither side
-        if r % 2 == 0:
-            base, _ = run_once(cfg, datasets, args.device)
-            rr_t, obs = run_once(cfg, datasets, args.device, rerun_path=rrd, every=every)
-        else:
-            rr_t, obs = run_once(cfg, datasets, args.device, rerun_path=rrd, every=every)
-            base, _ = run_once(cfg, datasets, args.device)
-        size = rrd.stat().st_size if rrd.exists() else 0
-        rows.append((r, base, rr_t, rr_t / base, obs.logged_steps, obs.dropped, size))
-        print(f"pair {r}: without {base:.2f} s, with --log-rerun {rr_t:.2f} s", file=sys.stderr, flush=True)
+    times = {a: [] for a in arms}
+    stats = {}
+    for r in range(args.repeats):  # ABBA order: a drift in machine speed favours no arm
+        for arm in (arms if r % 2 == 0 else arms[::-1]):
+            dt, st = run_once(cfg, datasets, args.device, arm, rrd, every)
+            times[arm].append(dt)
+            stats[arm] = st
+            print(f"repeat {r}: {arm:<6} {dt:.2f} s", file=sys.stderr, flush=True)
     print(f"tiny preset, {args.steps} steps, batch {cfg.train.batch_size}, --log-every {every}, device {args.device}, "
-          f"torch threads {torch.get_num_threads()}, {os.cpu_count()} CPUs")
-    print(f"{'pair':>4} {'without s':>10} {'with rerun s':>13} {'ratio':>7} {'logged':>7} {'dropped':>8} {'rrd MB':>7} {'MB/logged step':>15}")
-    for r, b, t, q, n, dr, sz in rows:
-        print(f"{r:>4} {b:>10.2f} {t:>13.2f} {q:>7.3f} {n:>7} {dr:>8} {sz / 1e6:>7.2f} {sz / 1e6 / max(n, 1):>15.3f}")
-    ratio = statistics.median(t for _, _, t, *_ in rows) / statistics.median(b for _, b, *_ in rows)
-    print(f"ratio of medians (with / without --log-rerun): {ratio:.3f}  ({(ratio - 1) * 100:+.1f}%)")
+          f"torch threads {torch.get_num_threads()}, {os.cpu_count()} CPUs, {args.repeats} repeats (ABBA)")
+    base = statistics.median(times["none"])
+    label = {"none": "no viewer", "rerun": "--log-rerun", "viser": "--log-viser (1 client)"}
+    print(f"| {'arm':<22} | {'runs (s)':<24} | {'median s':>8} | {'ratio':>6} | {'logged':>6} | {'MB out':>7} | {'MB/logged step':>14} |")
+    print(f"|{'-' * 24}|{'-' * 26}|{'-' * 10}|{'-' * 8}|{'-' * 8}|{'-' * 9}|{'-' * 16}|")
+    for arm in arms:
+        med = statistics.median(times[arm])
+        n, _, size = stats.get(arm, (0, 0, 0))
+        runs = ", ".join(f"{t:.1f}" for t in times[arm])
+        per = f"{size / 1e6 / n:.3f}" if n else "-"
+        print(f"| {label[arm]:<22} | {runs:<24} | {med:>8.2f} | {med / base:>6.3f} | {n:>6} | {size / 1e6:>7.2f} | {per:>14} |")
+    for arm in arms[1:]:
+        ratio = statistics.median(times[arm]) / base
+        print(f"{label[arm]}: ratio of medians {ratio:.3f} ({(ratio - 1) * 100:+.1f}%)")
     return 0
 
 
