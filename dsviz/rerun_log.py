@@ -17,9 +17,10 @@ import socket
 import sys
 import threading
 import time
+import uuid
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import Dict, Optional
+from typing import Dict, Optional, Tuple
 from urllib.parse import urlparse
 
 import numpy as np
@@ -59,6 +60,29 @@ def sink_from_args(args, default_path) -> Optional[Sink]:
     if getattr(args, "log_rerun", False):
         return Sink("save", str(default_path))
     return None
+
+
+def run_recording(run_dir) -> Tuple[Path, str]:
+    """The file a run folder's next training session records into, and the run's recording id.
+
+    One run is one Rerun recording, however often it is resumed: the first session writes
+    RUN/recording.rrd, each resumed one its own RUN/recording.partN.rrd (an .rrd file cannot be
+    appended to), all under the recording id kept in RUN/rerun_recording_id. Rerun merges files
+    that share a recording id, so `rerun RUN/recording*.rrd` shows the whole run on one timeline."""
+    run_dir = Path(run_dir)
+    id_file = run_dir / "rerun_recording_id"
+    if id_file.is_file():
+        rid = id_file.read_text().strip()
+    else:
+        rid = str(uuid.uuid4())
+        run_dir.mkdir(parents=True, exist_ok=True)
+        tmp = id_file.with_name(id_file.name + ".tmp")
+        tmp.write_text(rid + "\n")
+        os.replace(tmp, id_file)
+    path, n = run_dir / "recording.rrd", 2
+    while path.exists():
+        path, n = run_dir / f"recording.part{n}.rrd", n + 1
+    return path, rid
 
 
 def normalise_url(url: str) -> str:
@@ -327,7 +351,9 @@ class RerunObserver:
     """
 
     def __init__(self, sink: Sink, every: int = 50, num_samples: int = 2, has_gt: bool = True,
-                 max_pending: int = 2, min_free_bytes: int = 64 << 20, announce: bool = True):
+                 max_pending: int = 2, min_free_bytes: int = 64 << 20, announce: bool = True,
+                 recording_id: Optional[str] = None):
+        self.recording_id = recording_id
         self.sink, self.every, self.num_samples = sink, max(1, int(every)), max(1, int(num_samples))
         self.has_gt, self.max_pending, self.min_free_bytes = has_gt, max(1, max_pending), min_free_bytes
         self.enabled, self.warned, self.dropped, self.logged_steps = True, False, 0, 0
@@ -338,14 +364,25 @@ class RerunObserver:
         self._rec = None
         self._volume_every = None
         if announce and sink.kind == "save":
-            print(f"Rerun: recording to {sink.target}; open it with: {rerun_command()} {sink.target}", flush=True)
+            target = Path(sink.target)
+            opens = str(target)
+            if recording_id is not None and target.name != "recording.rrd":  # a resumed run's part
+                opens = f"{target.parent}/recording*.rrd"
+            print(f"Rerun: recording to {sink.target}; open it with: {rerun_command()} {opens}", flush=True)
         self._thread = threading.Thread(target=self._run, name="dsviz-rerun", daemon=True)
         self._thread.start()
 
     @classmethod
     def from_args(cls, args, run_dir, every: Optional[int] = None, **kw) -> Optional["RerunObserver"]:
-        """None when no Rerun flag is set; --log-rerun alone saves to RUN_DIR/recording.rrd."""
-        sink = sink_from_args(args, Path(run_dir) / "recording.rrd")
+        """None when no Rerun flag is set; --log-rerun alone saves to RUN_DIR/recording.rrd (a resumed
+        run to RUN_DIR/recording.partN.rrd, the same recording: see `run_recording`)."""
+        explicit = any(getattr(args, k, None) for k in ("rerun_save", "rerun_connect", "rerun_spawn"))
+        if not explicit and getattr(args, "log_rerun", False):
+            path, rid = run_recording(run_dir)
+            sink = Sink("save", str(path))
+            kw.setdefault("recording_id", rid)
+        else:
+            sink = sink_from_args(args, None)
         if sink is None:
             return None
         every = every if every is not None else getattr(args, "log_every", None) or 50
@@ -420,7 +457,8 @@ class RerunObserver:
         try:
             from dsviz.rerun_blueprint import default_blueprint
 
-            self._rec = open_recording(self.sink, default_blueprint(self.num_samples, self.has_gt))
+            self._rec = open_recording(self.sink, default_blueprint(self.num_samples, self.has_gt),
+                                       recording_id=self.recording_id)
             log_static(self._rec, self.num_samples)
         except Exception as e:  # noqa: BLE001 -- any failure of the sink turns logging off, never training
             self._disable(str(e).splitlines()[0] if str(e) else type(e).__name__)

@@ -173,6 +173,36 @@ def test_log_rerun_alone_saves_in_run_dir(tmp_path, capsys):
     assert RL.RerunObserver.from_args(none, tmp_path) is None
 
 
+def test_resumed_run_continues_one_recording(tmp_path, diag):
+    """A resumed run writes recording.part2.rrd under the first session's recording id, so Rerun
+    merges both parts into one timeline (checked with `rerun rrd merge`, Rerun's own merge)."""
+    args = SimpleNamespace(rerun_save=None, rerun_connect=None, rerun_spawn=False, log_rerun=True, log_every=1)
+    first = RL.RerunObserver.from_args(args, tmp_path, max_pending=8, announce=False)
+    drive(first, diag, steps=2)
+    second = RL.RerunObserver.from_args(args, tmp_path, max_pending=8, announce=False)
+    assert Path(second.sink.target) == tmp_path / "recording.part2.rrd"
+    assert second.recording_id == first.recording_id
+    for step in (3, 4):  # the resumed session continues the step timeline
+        out = SimpleNamespace(diagnostics=diag if second.wants_diagnostics(step) else None)
+        second.on_step(step, {}, out, {"total": 0.1, "photometric": 0.05}, dict(epoch=0, rank=0))
+    second.close()
+    parts = sorted(tmp_path.glob("recording*.rrd"))
+    assert [p.name for p in parts] == ["recording.part2.rrd", "recording.rrd"]
+    ids = set()
+    for p in parts:
+        txt = subprocess.run([RERUN, "rrd", "print", "-vvv", str(p)], capture_output=True, text=True, check=True,
+                             env=dict(os.environ, RERUN_TELEMETRY_ENABLED="false")).stdout
+        ids |= set(re.findall(r'StoreId\(\s*Recording,\s*"dsviz",\s*"([^"]+)"', txt))
+    assert ids == {first.recording_id}
+    merged = tmp_path / "merged.rrd"
+    with open(merged, "wb") as f:
+        subprocess.run([RERUN, "rrd", "merge", *map(str, parts)], stdout=f, check=True,
+                       env=dict(os.environ, RERUN_TELEMETRY_ENABLED="false"))
+    ents = read_rrd(merged)
+    assert ents["/train/loss/total"]["rows"] == 4
+    assert ents["/world/s0/camera/depth"]["rows"] == 4
+
+
 def free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -52,8 +52,9 @@ def run(args) -> int:
     if rc:
         return rc
     print(f"\ndemo run finished in {dt / 60:.1f} min. Next:")
-    rrd = out / "recording.rrd"
-    if rrd.exists():
+    if (out / "recording.rrd").exists():
+        parts = sorted(out.glob("recording*.rrd"))  # a resumed demo adds recording.partN.rrd (one recording)
+        rrd = parts[0] if len(parts) == 1 else f"{out}/recording*.rrd"
         try:
             from dsviz.rerun_log import rerun_command
             cmd = rerun_command()
