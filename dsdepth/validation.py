@@ -1,9 +1,10 @@
 """Validation during training: the loss on held-out samples and, where the batch carries ground
 truth (`gt_depth`, synthetic data), the depth metrics of the multi-frame net.
 
-Synthetic data has a metric scale, so the plain metrics (no median scaling) are the headline
-numbers (`abs_rel`, ...); the median-scaled AbsRel/δ<1.25 of Monodepth2's protocol are reported
-next to them (`abs_rel_ms`, `a1_ms`) together with the median gt/pred ratio (`scale_ratio`).
+The pose net learns the translation only up to scale, so a self-supervised model's depth has an
+arbitrary scale: the median-scaled AbsRel/δ<1.25 of Monodepth2's protocol (`abs_rel_ms`, `a1_ms`,
+`teacher_abs_rel_ms`) are the headline numbers. The plain metrics (`abs_rel`, ...) and the median
+gt/pred ratio (`scale_ratio`) sit next to them: they show whether the scale drifts.
 """
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from .evaluate import evaluate_depths
 def validate(model, loss_fn, loader, device, max_batches: int, to_device) -> Dict[str, float]:
     """model: the plain (not DDP-wrapped) DSDepth; loader: an ordered DataLoader of the val set.
     Returns {'loss', and with ground truth 'abs_rel', 'sq_rel', 'rmse', 'rmse_log', 'a1', 'a2',
-    'a3', 'abs_rel_ms', 'a1_ms', 'scale_ratio', 'teacher_abs_rel'} (floats)."""
+    'a3', 'abs_rel_ms', 'a1_ms', 'scale_ratio', 'teacher_abs_rel', 'teacher_abs_rel_ms'} (floats)."""
     was_training = model.training
     model.eval()
     losses, gts, preds, mono = [], [], [], []
@@ -45,9 +46,10 @@ def validate(model, loss_fn, loader, device, max_batches: int, to_device) -> Dic
             plain = evaluate_depths(gts, preds, "synthetic", median_scaling=False)
             ms = evaluate_depths(gts, preds, "synthetic", median_scaling=True)
             teacher = evaluate_depths(gts, mono, "synthetic", median_scaling=False)
+            teacher_ms = evaluate_depths(gts, mono, "synthetic", median_scaling=True)
         except ValueError:  # no valid ground-truth pixel in these samples
             return metrics
         metrics.update({k: plain[k] for k in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")})
         metrics.update(abs_rel_ms=ms["abs_rel"], a1_ms=ms["a1"], scale_ratio=ms.get("ratio_median", 1.0),
-                       teacher_abs_rel=teacher["abs_rel"])
+                       teacher_abs_rel=teacher["abs_rel"], teacher_abs_rel_ms=teacher_ms["abs_rel"])
     return metrics

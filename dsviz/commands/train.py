@@ -207,8 +207,9 @@ class ConsoleObserver:
 def format_validation(step, epoch, m) -> str:
     s = f"val @ step {step} (epoch {epoch}): loss {m.get('loss', float('nan')):.4f}"
     if "abs_rel" in m:
-        s += (f" | AbsRel {m['abs_rel']:.3f} (median-scaled {m['abs_rel_ms']:.3f}, teacher {m['teacher_abs_rel']:.3f})"
-              f" | d<1.25 {m['a1']:.3f} | RMSE {m['rmse']:.2f} m")
+        teacher = m.get("teacher_abs_rel_ms", float("nan"))
+        s += (f" | median-scaled AbsRel {m['abs_rel_ms']:.3f} (teacher {teacher:.3f}) d<1.25 {m['a1_ms']:.3f}"
+              f" | unscaled AbsRel {m['abs_rel']:.3f}, scale x{m.get('scale_ratio', float('nan')):.1f}")
     return s
 
 
@@ -320,6 +321,6 @@ def run(args) -> int:
         m = summary["metrics"]
         line = f"done: step {summary['step']}, checkpoint {run_dir / 'last'}"
         if "abs_rel" in m:
-            line += f", validation AbsRel {m['abs_rel']:.3f} (median-scaled {m['abs_rel_ms']:.3f})"
+            line += f", validation median-scaled AbsRel {m['abs_rel_ms']:.3f} (unscaled {m['abs_rel']:.3f})"
         print(line, flush=True)
     return 0
