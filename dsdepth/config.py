@@ -54,6 +54,10 @@ class LossConfig:
     consistency: bool = True             # ManyDepth's consistency loss
     flow_smoothness: float = 1e-4
     teacher: bool = True                 # train the single-frame teacher jointly
+    # not in the paper: L1 of the pose net's output to ground-truth poses where the data have them
+    # (synthetic). The `tiny` preset uses it so a CPU budget escapes the "camera barely moves"
+    # minimum the pose net falls into from random weights; the depth stays self-supervised.
+    pose_supervision: float = 0.0
 
 
 @dataclass
@@ -130,6 +134,7 @@ def _tiny() -> Config:
     c.train = TrainConfig(epochs=4, batch_size=4, lr=3e-4, lr_step_epochs=3, freeze_teacher_epoch=3,
                           checkpoint_every=100, log_every=10, val_batches=4)
     c.data = DataConfig(dataset="synthetic", synthetic_sequences=6, synthetic_frames=16)
+    c.loss.pose_supervision = 0.05
     return c
 
 

@@ -133,6 +133,15 @@ def flow_smoothness(flow: Tensor, img: Tensor) -> Tensor:
     return (fx * torch.exp(-ix)).mean() + (fy * torch.exp(-iy)).mean()
 
 
+def pose_supervision_loss(poses: Dict[int, Tensor], batch) -> Optional[Tensor]:
+    """Mean over source frames of |t - t_gt|_1 (metres) + |R - R_gt|_1 (matrix entries) between the
+    predicted T_cur_to_src (B x 4 x 4) and the batch's `gt_pose/<f>`; None without ground truth."""
+    terms = [(T[:, :3, 3] - batch[f"gt_pose/{f}"][:, :3, 3]).abs().sum(1).mean()
+             + (T[:, :3, :3] - batch[f"gt_pose/{f}"][:, :3, :3]).abs().sum((1, 2)).mean()
+             for f, T in poses.items() if f"gt_pose/{f}" in batch and f"pose/{f}" not in batch and T.requires_grad]
+    return sum(terms) / len(terms) if terms else None
+
+
 def _up(x: Tensor, size) -> Tensor:
     return x if x.shape[2:] == size else F.interpolate(x, size=size, mode="bilinear", align_corners=False)
 
@@ -232,5 +241,9 @@ class DSDepthLoss(nn.Module):
                     fs = fs + flow_smoothness(flows[0], batch["color/0"])
             if torch.is_tensor(fs):
                 L["flow_smoothness"] = c.flow_smoothness * fs
+        if c.pose_supervision:
+            ps = pose_supervision_loss(outputs.poses, batch)
+            if ps is not None:
+                L["pose_supervision"] = c.pose_supervision * ps
         L["total"] = sum(v for k, v in L.items())
         return L

@@ -294,3 +294,22 @@ def test_augmentation_and_consistency_masks_remove_pixels(batch):
     out.consistency_mask = torch.zeros(2, 1, H, W)  # nothing trusted: only the consistency loss remains
     assert DSDepthLoss(cfg)(batch, out)["photometric"].item() == 0.0
     assert full > 0
+
+
+def test_pose_supervision_loss():
+    from dsdepth.losses import pose_supervision_loss
+
+    gt = torch.eye(4).repeat(2, 1, 1)
+    gt[:, 2, 3] = 1.5  # 1.5 m forward
+    T = gt.clone().requires_grad_()
+    batch = {"gt_pose/-1": gt}
+    assert pose_supervision_loss({-1: T}, batch).item() == 0.0
+    off = gt.clone()
+    off[:, 0, 3] += 0.2  # 0.2 m sideways
+    off.requires_grad_()
+    loss = pose_supervision_loss({-1: off}, batch)
+    assert loss.item() == pytest.approx(0.2)
+    loss.backward()
+    assert off.grad[:, 0, 3].abs().sum() > 0
+    assert pose_supervision_loss({-1: off}, {}) is None  # no ground truth: no term
+    assert pose_supervision_loss({-1: off}, {**batch, "pose/-1": gt}) is None  # a given pose is not learnt

@@ -1,6 +1,10 @@
 """`dsviz demo-run` (what `make demo` runs): trains the tiny preset on the synthetic driving scenes for
 a small CPU budget into runs/demo, streaming to a Rerun recording, then says what to open next.
 
+By default it continues from the shipped checkpoint (assets/demo_weights), so the recording shows
+cost volumes, flows and masks of a model that has learnt something; `--from-scratch` starts from
+random weights instead (a few minutes of CPU then shows an untrained model).
+
 It always resumes: a second `make demo` continues an interrupted run, or finishes at once when the
 budget is spent (`--steps` larger than before extends it).
 """
@@ -11,7 +15,7 @@ import shlex
 import time
 from pathlib import Path
 
-DEMO_STEPS = 200
+DEMO_STEPS = 100
 
 
 def add_arguments(p):
@@ -21,6 +25,8 @@ def add_arguments(p):
     p.add_argument("--num-workers", type=int, default=1, help="data workers (rendering overlaps training)")
     p.add_argument("--threads", type=int, help="torch CPU threads")
     p.add_argument("--no-rerun", action="store_true", help="do not write the Rerun recording")
+    p.add_argument("--from-scratch", action="store_true",
+                   help="random initial weights instead of the shipped checkpoint (assets/demo_weights)")
 
 
 def _rerun_available() -> bool:
@@ -40,6 +46,10 @@ def run(args) -> int:
             "--checkpoint-every", "50", "--val-every", "50"]
     if args.threads:
         argv += ["--threads", str(args.threads)]
+    from dsdepth.predictor import DEMO_WEIGHTS
+
+    if not args.from_scratch and (DEMO_WEIGHTS / "encoder.pth").is_file():
+        argv += ["--weights", str(DEMO_WEIGHTS)]
     rerun = not args.no_rerun and _rerun_available()
     if rerun:
         argv += ["--log-rerun"]

@@ -1,0 +1,16 @@
+"""`dsviz demo-run` (what `make demo` runs): one step from the shipped checkpoint, then the next commands."""
+import subprocess
+
+from tests.train_utils import REPO, dsviz_cmd, env, synth_cache  # noqa: F401  (fixture)
+
+
+def test_demo_run_continues_the_shipped_checkpoint(tmp_path, synth_cache):
+    run = tmp_path / "demo"
+    r = subprocess.run(dsviz_cmd("demo-run", "--steps", "1", "--no-rerun", "--threads", "1", "--num-workers", "0",
+                                 "--out", run), cwd=REPO, env=env(synth_cache), capture_output=True, text=True,
+                       timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "starting from the weights in" in r.stdout and "demo_weights" in r.stdout, r.stdout[-2000:]
+    assert "done: step 1" in r.stdout
+    assert f"dsviz demo --weights {run / 'last'}" in r.stdout
+    assert (run / "last" / "encoder.pth").is_file()
