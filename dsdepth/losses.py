@@ -134,9 +134,16 @@ def flow_smoothness(flow: Tensor, img: Tensor) -> Tensor:
 
 
 def pose_supervision_loss(poses: Dict[int, Tensor], batch) -> Optional[Tensor]:
-    """Mean over source frames of |t - t_gt|_1 (metres) + |R - R_gt|_1 (matrix entries) between the
-    predicted T_cur_to_src (B x 4 x 4) and the batch's `gt_pose/<f>`; None without ground truth."""
-    terms = [(T[:, :3, 3] - batch[f"gt_pose/{f}"][:, :3, 3]).abs().sum(1).mean()
+    """Mean over source frames of |t/|t| - t_gt/|t_gt||_1 + |R - R_gt|_1 between the predicted
+    T_cur_to_src (B x 4 x 4) and the batch's `gt_pose/<f>`; None without ground truth.
+
+    Only the direction of the translation is supervised: a self-supervised model's scale is its own
+    (the depth starts near 0.2 m, the pose decoder's outputs near 1 cm), and pulling it to metres
+    would fight the photometric loss; the direction is what the random start gets wrong."""
+    def unit(t):
+        return t / t.norm(dim=1, keepdim=True).clamp_min(1e-6)
+
+    terms = [(unit(T[:, :3, 3]) - unit(batch[f"gt_pose/{f}"][:, :3, 3])).abs().sum(1).mean()
              + (T[:, :3, :3] - batch[f"gt_pose/{f}"][:, :3, :3]).abs().sum((1, 2)).mean()
              for f, T in poses.items() if f"gt_pose/{f}" in batch and f"pose/{f}" not in batch and T.requires_grad]
     return sum(terms) / len(terms) if terms else None

@@ -305,10 +305,13 @@ def test_pose_supervision_loss():
     batch = {"gt_pose/-1": gt}
     assert pose_supervision_loss({-1: T}, batch).item() == 0.0
     off = gt.clone()
-    off[:, 0, 3] += 0.2  # 0.2 m sideways
+    off[:, 0, 3] += 1.5  # as far sideways as forward: 45 degrees off
     off.requires_grad_()
     loss = pose_supervision_loss({-1: off}, batch)
-    assert loss.item() == pytest.approx(0.2)
+    assert loss.item() == pytest.approx(2 ** -0.5 + (1 - 2 ** -0.5))  # |x| + |z - 1| of the unit vectors
+    scaled = gt.clone()
+    scaled[:, 2, 3] = 0.01  # the right direction at the network's own scale costs nothing
+    assert pose_supervision_loss({-1: scaled.requires_grad_()}, batch).item() == pytest.approx(0.0, abs=1e-6)
     loss.backward()
     assert off.grad[:, 0, 3].abs().sum() > 0
     assert pose_supervision_loss({-1: off}, {}) is None  # no ground truth: no term
