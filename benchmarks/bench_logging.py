@@ -7,7 +7,7 @@ busy machine slows every arm alike; prints a table and each arm's ratio of media
 Order per repeat: none, rerun, viser, then reversed (ABBA). Each viewer arm includes everything a user
 waits for: the diagnostics forward on logging steps, the worker thread sharing the CPU, and close()
 flushing the queue (the .rrd file; the viser server). The Viser arm has one client connected (a
-websocket reader in this process standing in for a browser tab), so the server really serialises
+websocket reader in its own process standing in for a browser tab), so the server really serialises
 and sends every cloud; drawing them is the browser's work and is not counted.
 """
 from __future__ import annotations
@@ -24,30 +24,36 @@ os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
+_CLIENT = """
+import sys, viser
+from websockets.sync.client import connect
+n = 0
+with connect(sys.argv[1], subprotocols=["viser-v" + viser.__version__], max_size=None) as ws:
+    print("connected", flush=True)
+    try:
+        for msg in ws:
+            n += len(msg)
+    except Exception:
+        pass
+print(n, flush=True)
+"""
+
+
 class ViserClient:
-    """Reads every message a viser server sends, as a browser tab would (no drawing)."""
+    """Reads every message a viser server sends, as a browser tab would (no drawing), in its own
+    process: a tab does not share the training process's interpreter lock."""
 
     def __init__(self, port: int):
-        import threading
+        import subprocess
 
-        import viser
-        from websockets.sync.client import connect
-
-        self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None)
+        self.proc = subprocess.Popen([sys.executable, "-c", _CLIENT, f"ws://127.0.0.1:{port}"],
+                                     stdout=subprocess.PIPE, text=True)
+        assert self.proc.stdout.readline().strip() == "connected"
         self.bytes = 0
-        self.thread = threading.Thread(target=self._read, daemon=True)
-        self.thread.start()
 
-    def _read(self):
-        try:
-            for msg in self.ws:
-                self.bytes += len(msg)
-        except Exception:
-            pass
-
-    def close(self):
-        self.ws.close()
-        self.thread.join(5)
+    def close(self):  # the server has stopped: the client's loop ends and it prints what it read
+        out, _ = self.proc.communicate(timeout=30)
+        self.bytes = int(out.split()[-1]) if out.split() else 0
 
 
 def run_once(cfg, datasets, device, arm="none", rrd=None, every=None):
