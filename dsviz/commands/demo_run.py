@@ -49,7 +49,9 @@ def run(args) -> int:
     from dsdepth.predictor import DEMO_WEIGHTS
 
     if not args.from_scratch and (DEMO_WEIGHTS / "encoder.pth").is_file():
-        argv += ["--weights", str(DEMO_WEIGHTS)]
+        # continue as the checkpoint was trained: without pyramid distillation (README: it flattened
+        # the multi-frame depth at this budget)
+        argv += ["--weights", str(DEMO_WEIGHTS), "--set", "loss.pyramid_distillation=false"]
     rerun = not args.no_rerun and _rerun_available()
     if rerun:
         argv += ["--log-rerun"]
