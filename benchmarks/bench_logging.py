@@ -46,8 +46,10 @@ class ViserClient:
     def __init__(self, port: int):
         import subprocess
 
+        # a tab is not pinned with the trainer: under `taskset` the client may use every core
         self.proc = subprocess.Popen([sys.executable, "-c", _CLIENT, f"ws://127.0.0.1:{port}"],
-                                     stdout=subprocess.PIPE, text=True)
+                                     stdout=subprocess.PIPE, text=True,
+                                     preexec_fn=lambda: os.sched_setaffinity(0, range(os.cpu_count())))
         assert self.proc.stdout.readline().strip() == "connected"
         self.bytes = 0
 
