@@ -1,10 +1,11 @@
 """Screenshot of a dsviz recording in Rerun's web viewer, served locally, in headless Chromium.
 
-    .venv/bin/python benchmarks/screenshot_rerun.py RECORDING.rrd [--out docs/rerun.png] [--wait 25]
+    .venv/bin/python benchmarks/screenshot_rerun.py RECORDING.rrd [--out docs/rerun.png] [--wait 120]
         [--tab N]   click the N-th tab title of the top container first (0 = as opened)
 
 Uses Debian's /usr/bin/chromium through Playwright (never a downloaded browser) with software
-WebGL; the viewer needs ~20-25 s under swiftshader before it has drawn its views.
+WebGL; under swiftshader the viewer needs ~20-25 s for a small recording and ~120 s for the
+16 MB `make demo` one before every view is drawn.
 """
 from __future__ import annotations
 
@@ -42,7 +43,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("recording")
     ap.add_argument("--out", default="docs/rerun.png")
-    ap.add_argument("--wait", type=float, default=25.0)
+    ap.add_argument("--wait", type=float, default=120.0)
     ap.add_argument("--size", default="1800x1000", help="viewport WxH")
     ap.add_argument("--click", action="append", default=[], help="text of a tab/title to click before the shot")
     args = ap.parse_args(argv)
