@@ -100,7 +100,7 @@ def _missing_mask(pix: Tensor, in_front: Tensor, h: int, w: int) -> Tensor:
 # rim that reflection (or zero) padding would change lies inside the 2-px border that is missing by
 # definition, so observed entries are exactly those of a padded SSIM, without a padded copy per bin.
 
-def _box3(t: Tensor, hdim: int) -> Tensor:
+def box3_mean(t: Tensor, hdim: int) -> Tensor:
     """Valid 3 x 3 box mean over dims (hdim, hdim + 1), as two separable passes: sizes shrink by 2."""
     h, w = t.shape[hdim], t.shape[hdim + 1]
     r = t.narrow(hdim + 1, 0, w - 2) + t.narrow(hdim + 1, 1, w - 2) + t.narrow(hdim + 1, 2, w - 2)
@@ -111,8 +111,8 @@ def _current_stats(cur: Tensor, metric: str, hdim: int):
     """The current frame's SSIM statistics (mean, variance over valid windows), once for all bins and volumes."""
     if metric == "l1":
         return None, None
-    mu_y = _box3(cur, hdim)
-    return mu_y, _box3(cur * cur, hdim) - mu_y * mu_y
+    mu_y = box3_mean(cur, hdim)
+    return mu_y, box3_mean(cur * cur, hdim) - mu_y * mu_y
 
 
 def _cost_terms(x: Tensor, cur: Tensor, mu_y: Tensor, sig_y: Tensor, metric: str, alpha: float,
@@ -122,9 +122,9 @@ def _cost_terms(x: Tensor, cur: Tensor, mu_y: Tensor, sig_y: Tensor, metric: str
     l1 = (x - cur).abs().mean(cdim) if metric != "ssim" else None
     if metric == "l1":
         return l1
-    mu_x = _box3(x, hdim)
-    sig_x = _box3(x * x, hdim) - mu_x * mu_x
-    sig_xy = _box3(x * cur, hdim) - mu_x * mu_y
+    mu_x = box3_mean(x, hdim)
+    sig_x = box3_mean(x * x, hdim) - mu_x * mu_x
+    sig_xy = box3_mean(x * cur, hdim) - mu_x * mu_y
     num = (2 * mu_x * mu_y + SSIM_C1) * (2 * sig_xy + SSIM_C2)
     den = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (sig_x + sig_y + SSIM_C2)
     dssim = F.pad((1 - num / den).clamp(0, 2).mean(cdim), (1, 1, 1, 1))

@@ -11,6 +11,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .config import LossConfig
+from .cost_volume import box3_mean
 from .geometry import rigid_flow, warp_by_flow
 from .networks.decoders import disp_to_depth
 
@@ -19,22 +20,17 @@ C1, C2 = 0.01 ** 2, 0.03 ** 2
 
 
 class _Box3(torch.autograd.Function):
-    """Valid 3 x 3 box mean (B x C x H x W -> B x C x H-2 x W-2) as separable shifted sums.
+    """Valid 3 x 3 box mean (B x C x H x W -> B x C x H-2 x W-2), the cost volume's separable sums.
     On the CPU this is ~10x faster than avg_pool2d(3, 1), whose backward is slower still; the
     backward of a valid box filter is the full box filter of the gradient (the kernel is symmetric)."""
 
     @staticmethod
     def forward(ctx, t):
-        return _box3_valid(t)
+        return box3_mean(t, 2)
 
     @staticmethod
     def backward(ctx, g):
-        return _box3_valid(F.pad(g, (2, 2, 2, 2)))
-
-
-def _box3_valid(t: Tensor) -> Tensor:
-    r = t[..., :-2] + t[..., 1:-1] + t[..., 2:]
-    return (r[..., :-2, :] + r[..., 1:-1, :] + r[..., 2:, :]) * (1.0 / 9.0)
+        return box3_mean(F.pad(g, (2, 2, 2, 2)), 2)
 
 
 def ssim_map(x: Tensor, y: Tensor) -> Tensor:
