@@ -12,5 +12,6 @@ def test_demo_run_continues_the_shipped_checkpoint(tmp_path, synth_cache):
     assert r.returncode == 0, r.stderr[-2000:]
     assert "starting from the weights in" in r.stdout and "demo_weights" in r.stdout, r.stdout[-2000:]
     assert "done: step 1" in r.stdout
+    assert "--set loss.pyramid_distillation=false" in r.stdout  # the loss the checkpoint was trained with
     assert f"dsviz demo --weights {run / 'last'}" in r.stdout
     assert (run / "last" / "encoder.pth").is_file()

@@ -49,9 +49,19 @@ def run(args) -> int:
     from dsdepth.predictor import DEMO_WEIGHTS
 
     if not args.from_scratch and (DEMO_WEIGHTS / "encoder.pth").is_file():
-        # continue as the checkpoint was trained: without pyramid distillation (README: it flattened
-        # the multi-frame depth at this budget)
-        argv += ["--weights", str(DEMO_WEIGHTS), "--set", "loss.pyramid_distillation=false"]
+        # continue with the loss the checkpoint was trained with (it has no pyramid distillation: README)
+        import json
+
+        from dataclasses import asdict
+
+        from dsdepth.config import get_preset
+
+        trained = json.loads((DEMO_WEIGHTS / "dsviz_config.json").read_text()).get("loss", {})
+        preset = asdict(get_preset("tiny").loss)
+        argv += ["--weights", str(DEMO_WEIGHTS)]
+        for k, v in trained.items():
+            if k in preset and preset[k] != v:
+                argv += ["--set", f"loss.{k}={json.dumps(v)}"]
     rerun = not args.no_rerun and _rerun_available()
     if rerun:
         argv += ["--log-rerun"]
