@@ -198,19 +198,22 @@ class DSDepth(nn.Module):
 
         d = Diagnostics(
             depth_bins=bins.detach(), cost_static=static.cost.detach(), cost_dynamic=dynamic.cost.detach(),
-            cost_fused=m.cost_fused.detach(), missing_static=static.missing, missing_dynamic=dynamic.missing,
+            cost_fused=m.cost_com.detach(), missing_static=static.missing, missing_dynamic=dynamic.missing,
             occlusion_static=static.occlusion, occlusion_dynamic=dynamic.occlusion, fusion_choice=m.fusion_choice,
             lowest_cost_depth_static=argmin_depth(static.cost), lowest_cost_depth_dynamic=argmin_depth(dynamic.cost),
-            lowest_cost_depth_fused=argmin_depth(m.cost_fused), residual_flow=res0.detach(), rigid_flow=rigid_final,
+            lowest_cost_depth_fused=argmin_depth(m.cost_com), residual_flow=res0.detach(), rigid_flow=rigid_final,
             consistency_mask=out.consistency_mask[:, 0] > 0.5, mono_depth=out.mono_depth.detach(),
             depth=out.depth.detach(), warped_static=warped_static, warped_dynamic=warped_dynamic,
             photometric_error_static=reprojection_error(warped_static, cur_color),
             photometric_error_dynamic=reprojection_error(warped_dynamic, cur_color),
             pose=T.detach(), K=K[:, :3, :3].detach(), color=cur_color, color_source=src_color,
+            fused_activation=m.cost_fused.detach() if self.cfg.fusion in ("concatenate", "both") else None,
         )
         for k in ("gt_depth", "gt_dynamic_mask", "gt_flow", "gt_occlusion"):
             if k in batch:
                 setattr(d, k, batch[k])
+        if "gt_pose/-1" in batch:
+            d.gt_pose = batch["gt_pose/-1"]
         return d
 
     def num_parameters(self) -> int:

@@ -19,11 +19,14 @@ class Diagnostics:
 
     | field | shape | meaning |
     | `depth_bins` | D | hypothesised depths (network units / metres) |
-    | `cost_static`, `cost_dynamic`, `cost_fused` | B x D x h x w | cost volumes, lower = better match |
+    | `cost_static`, `cost_dynamic` | B x D x h x w | CV_S, CV_D (Eq. 11, 12), lower = better match |
+    | `cost_fused` | B x D x h x w | CV_com, the non-learned complementary volume (Eq. 7): a cost |
+    | `fused_activation` | B x D x h x w or None | the learned fused volume the decoder consumed (CV_cat or
+      CV_f = CV_com + CV_cat, Eq. 16): learned activations, *not a cost*; None without a learned branch |
     | `missing_static`, `missing_dynamic` | B x D x h x w bool | hypothesis unobserved |
     | `occlusion_static`, `occlusion_dynamic` | B x h x w bool | not observed at every hypothesis (set O) |
     | `fusion_choice` | B x h x w uint8 | 0 static kept, 1 dynamic kept, 2 min of both (Eq. 7) |
-    | `lowest_cost_depth_static/_dynamic/_fused` | B x h x w | argmin depth of each volume |
+    | `lowest_cost_depth_static/_dynamic/_fused` | B x h x w | argmin depth of each cost volume |
     | `residual_flow`, `rigid_flow` | B x 2 x H x W | pixels, current -> source |
     | `consistency_mask` | B x H x W bool | True where the multi-frame depth is trusted |
     | `mono_depth`, `depth` | B x 1 x H x W | teacher and final depth |
@@ -33,7 +36,8 @@ class Diagnostics:
     | `K` | B x 3 x 3 | intrinsics at H x W |
     | `color`, `color_source` | B x 3 x H x W | current and source frame, [0, 1] |
     Ground truth, where the batch has it (synthetic): `gt_depth` B x 1 x H x W (0 = invalid),
-    `gt_dynamic_mask` B x 1 x H x W, `gt_flow` B x 2 x H x W, `gt_occlusion` B x 1 x H x W.
+    `gt_dynamic_mask` B x 1 x H x W, `gt_flow` B x 2 x H x W, `gt_occlusion` B x 1 x H x W,
+    `gt_pose` B x 4 x 4 (the true T_cur_to_src).
     """
 
     depth_bins: Tensor
@@ -61,10 +65,12 @@ class Diagnostics:
     K: Tensor
     color: Tensor
     color_source: Tensor
+    fused_activation: Optional[Tensor] = None
     gt_depth: Optional[Tensor] = None
     gt_dynamic_mask: Optional[Tensor] = None
     gt_flow: Optional[Tensor] = None
     gt_occlusion: Optional[Tensor] = None
+    gt_pose: Optional[Tensor] = None
 
     def to(self, device) -> "Diagnostics":
         kw = {f.name: (getattr(self, f.name).to(device) if getattr(self, f.name) is not None else None)

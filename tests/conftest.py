@@ -51,6 +51,7 @@ def make_batch(preset="tiny", batch_size: int = 2, seed: int = 0, frames=(-1, 0,
         batch["gt_dynamic_mask"] = torch.zeros(batch_size, 1, height, width)
         batch["gt_flow"] = torch.zeros(batch_size, 2, height, width)
         batch["gt_occlusion"] = torch.zeros(batch_size, 1, height, width)
+        batch["gt_pose/-1"] = torch.eye(4).expand(batch_size, 4, 4).clone()
     return batch
 
 

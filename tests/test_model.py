@@ -8,7 +8,7 @@ import torch
 
 from conftest import make_batch, model_config
 from dsdepth.config import LossConfig, get_preset
-from dsdepth.cost_volume import build_cost_volume
+from dsdepth.cost_volume import CostVolume, build_cost_volume, fuse_cost_volumes
 from dsdepth.losses import DSDepthLoss
 from dsdepth.model import DSDepth
 from dsdepth.networks.matching_encoder import FUSION_MODES
@@ -85,6 +85,7 @@ EXPECTED = {  # name: (shape with B=2, D=32, h=w=16, H=W=64, dtype)
     "color": ((2, 3, 64, 64), torch.float32), "color_source": ((2, 3, 64, 64), torch.float32),
     "gt_depth": ((2, 1, 64, 64), torch.float32), "gt_dynamic_mask": ((2, 1, 64, 64), torch.float32),
     "gt_flow": ((2, 2, 64, 64), torch.float32), "gt_occlusion": ((2, 1, 64, 64), torch.float32),
+    "gt_pose": ((2, 4, 4), torch.float32), "fused_activation": ((2, 32, 16, 16), torch.float32),
 }
 
 
@@ -97,6 +98,9 @@ def test_diagnostics_fields_shapes_dtypes(fusion):
     assert set(EXPECTED) == set(DIAGNOSTIC_FIELDS)
     for name, (shape, dtype) in EXPECTED.items():
         v = getattr(d, name)
+        if name == "fused_activation" and fusion not in ("concatenate", "both"):
+            assert v is None  # no learned branch: nothing that is not a cost
+            continue
         assert v is not None, name
         assert tuple(v.shape) == shape and v.dtype == dtype, (name, tuple(v.shape), v.dtype)
         assert not v.requires_grad, name
@@ -109,11 +113,14 @@ def test_diagnostics_fields_shapes_dtypes(fusion):
         assert (choice == 1).all()
     else:
         assert set(choice.unique().tolist()) <= {0, 1, 2}
-    # the network consumed its volume zeroed where unobserved (confidence), as given in cost_fused
+    # cost_fused is a cost: the single volume itself, or CV_com; never the learned branch
     if fusion in ("static", "dynamic"):
         own = d.cost_static if fusion == "static" else d.cost_dynamic
-        conf = out.confidence.bool()
-        assert torch.allclose(d.cost_fused, own * conf)
+        assert torch.equal(d.cost_fused, own)
+    elif fusion != "static":
+        com, _ = fuse_cost_volumes(CostVolume(d.cost_static, d.missing_static),
+                                   CostVolume(d.cost_dynamic, d.missing_dynamic), "complementary")
+        assert torch.equal(d.cost_fused, com)
     # missing entries follow the 2-px border rule of the current map
     assert d.missing_static[:, :, :2].all() and d.missing_static[..., -2:].all()
     assert torch.equal(d.occlusion_static, d.missing_static.any(1))

@@ -28,6 +28,7 @@ Tensor = torch.Tensor
 class MatchingResult:
     features: List[Tensor]          # 5 maps for the depth decoder
     cost_fused: Tensor              # B x D x h x w, the volume the network consumed (after confidence masking)
+    cost_com: Tensor                # B x D x h x w, the non-learned volume (CV_com, or the single volume)
     confidence: Tensor              # B x h x w bool: pixel observed at every hypothesis of the used volume(s)
     static: Optional[CostVolume]
     dynamic: Optional[CostVolume]
@@ -90,8 +91,10 @@ class MatchingEncoder(nn.Module):
 
         if self.fusion == "static":
             cost, choice, occluded = static.cost, _choice(static.cost, 0), static.occlusion
+            com = cost
         elif self.fusion == "dynamic":
             cost, choice, occluded = dynamic.cost, _choice(dynamic.cost, 1), dynamic.occlusion
+            com = cost
         else:
             occluded = static.occlusion & dynamic.occlusion
             com, choice = fuse_cost_volumes(static, dynamic, "complementary")
@@ -106,13 +109,14 @@ class MatchingEncoder(nn.Module):
         keep = confidence.unsqueeze(1)
         if no_matching is not None:
             keep = keep & ~no_matching.view(-1, 1, 1, 1)
+            com = com * (~no_matching).view(-1, 1, 1, 1).to(com.dtype)
             confidence = confidence & ~no_matching.view(-1, 1, 1)
         cost = cost * keep.to(cost.dtype)
         post = self.reduce_conv(torch.cat([cur, cost], 1))
         f2 = self.layer2(post)
         f3 = self.layer3(f2)
         f4 = self.layer4(f3)
-        return MatchingResult([f0, post, f2, f3, f4], cost, confidence, static, dynamic, choice)
+        return MatchingResult([f0, post, f2, f3, f4], cost, com, confidence, static, dynamic, choice)
 
 
 def _choice(cost: Tensor, value: int) -> Tensor:
