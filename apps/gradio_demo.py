@@ -1,5 +1,5 @@
 """Launcher in the habit of Gradio/Spaces app.py files: `python apps/gradio_demo.py [dsviz demo flags]`.
-The page itself lives in dsviz/gradio_demo.py."""
+The page itself lives in dsviz/gradio/page.py."""
 import os
 import sys
 

@@ -1,5 +1,5 @@
 """Launcher of the Viser point-cloud browser: `python apps/viser_browser.py --run RUN_DIR` (or
-`--weights DIR --frames DIR`), the same as `dsviz view`. The logic lives in dsviz/viser_browser.py."""
+`--weights DIR --frames DIR`), the same as `dsviz view`. The logic lives in dsviz/viser/."""
 import sys
 
 from dsviz.cli import main

@@ -32,7 +32,7 @@ def main() -> int:
     from gradio_client import Client, handle_file
 
     from dsviz import gradio_io as io
-    from dsviz.gradio_demo import DemoApp
+    from dsviz.gradio.page import DemoApp
 
     ex = io.EXAMPLES_DIR / a.example
     K = np.loadtxt(ex / "K.txt")

@@ -60,21 +60,19 @@ class ViserClient:
 
 def run_once(cfg, datasets, device, arm="none", rrd=None, every=None):
     """One training run; returns (seconds, stats) where stats = (logged steps, dropped, bytes written or sent)."""
-    import types
-
     from dsdepth.train import Trainer
 
     observers, obs, client = [], None, None
     with tempfile.TemporaryDirectory() as run_dir:
         if arm == "rerun":
-            from dsviz.rerun_log import RerunObserver, Sink
+            from dsviz.rerun.observer import RerunObserver
+            from dsviz.rerun.sinks import Sink
 
             obs = RerunObserver(Sink("save", str(rrd)), every=every, announce=False)
         elif arm == "viser":
-            from dsviz.viser_live import ViserObserver
+            from dsviz.viser.live import ViserObserver
 
-            obs = ViserObserver.from_args(types.SimpleNamespace(viser_port=0, viser_host="127.0.0.1"), run_dir,
-                                          every=every)
+            obs = ViserObserver.serve("127.0.0.1", 0, out_dir=run_dir, every=every)
             client = ViserClient(obs.browser.server.get_port())
         if obs is not None:
             observers.append(obs)

@@ -78,7 +78,7 @@ def timed(fn, n=1):
 
 def bench_slider(a):
     from dsviz.snapshots import Snapshot
-    from dsviz.viser_browser import Browser
+    from dsviz.viser.server import Browser
 
     w, h = (int(v) for v in a.size.split("x"))
     t0 = time.perf_counter()
@@ -132,7 +132,7 @@ def bench_training(a):
     from dsdepth.config import get_preset
     from dsdepth.data.synthetic import SyntheticDataset
     from dsdepth.train import Trainer
-    from dsviz.viser_live import ViserObserver
+    from dsviz.viser.live import ViserObserver
 
     torch.set_num_threads(int(os.environ.get("BENCH_THREADS", "2")))
     cfg = get_preset("tiny")
@@ -151,7 +151,7 @@ def bench_training(a):
         run = Path(tempfile.mkdtemp(prefix="bench-viser-"))
         obs = []
         if kind != "without":
-            obs = [ViserObserver.from_args(argparse.Namespace(viser_port=0), run, every=a.every)]
+            obs = [ViserObserver.serve("127.0.0.1", 0, out_dir=run, every=a.every)]
         tr = Trainer(cfg, run, device="cpu", observers=obs, datasets=(train, None), log=lambda *x: None)
         t0 = time.perf_counter()
         tr.fit()
@@ -176,7 +176,7 @@ def bench_costs(a):
     from dsdepth.config import get_preset
     from dsdepth.losses import DSDepthLoss
     from dsdepth.model import DSDepth
-    from dsviz.viser_live import ViserObserver
+    from dsviz.viser.live import ViserObserver
     from tests.conftest import make_batch
 
     torch.set_num_threads(2)
@@ -185,7 +185,7 @@ def bench_costs(a):
     model = DSDepth(cfg.model)
     loss_fn = DSDepthLoss(cfg.loss, cfg.model.fusion, cfg.model.min_depth, cfg.model.max_depth)
     opt = torch.optim.Adam(model.parameters(), 1e-4)
-    obs = ViserObserver.from_args(argparse.Namespace(viser_port=0), "/tmp", every=a.every)
+    obs = ViserObserver.serve("127.0.0.1", 0, out_dir="/tmp", every=a.every)
     rows = {"step": [], "step_diag": [], "on_step": [], "worker": []}
     for k in range(a.repeats + 1):
         for diag in (False, True):

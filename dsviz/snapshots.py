@@ -11,7 +11,8 @@ File format (one `np.savez_compressed` archive; `dsviz infer`'s .npz reads the s
   cost volumes, flows and photometric errors as float16, colour images (`color`, `color_source`,
   `warped_*`) as uint8 (listed in `_uint8_fields`), depths, bins, K and pose float32, masks bool;
   `_format` ("dsviz-snapshot-1"), `step`, `epoch`, `_losses` / `_info` (JSON text),
-  optionally `gt_pose` (S x 4 x 4 T_cur_to_src from the batch) and `index` (sample ids).
+  optionally `gt_pose` (S x 4 x 4 T_cur_to_src, the Diagnostics field or the batch's) and `index`
+  (sample ids). Optional Diagnostics fields (ground truth, `fused_activation`) may be absent.
 Size per snapshot (2 samples, random weights, `benchmarks/bench_viser.py size`): tiny preset (256x96,
 32 bins) 1.5 MB; paper resolution (640x192, 96 bins) 9.9 MB, so `keep=24` bounds a run at 36 / 240 MB.
 
@@ -24,17 +25,20 @@ import os
 import queue
 import threading
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Dict, List, Optional
 
 import numpy as np
 
 from dsdepth.outputs import DIAGNOSTIC_FIELDS, Diagnostics
+from dsviz.products.sample import head
 
 FORMAT = "dsviz-snapshot-1"
-HALF_FIELDS = ("cost_static", "cost_dynamic", "cost_fused", "residual_flow", "rigid_flow",
+HALF_FIELDS = ("cost_static", "cost_dynamic", "cost_fused", "fused_activation", "residual_flow", "rigid_flow",
                "photometric_error_static", "photometric_error_dynamic", "gt_flow")
+# fields a snapshot may lack: those with a default (None) in Diagnostics (ground truth, fused_activation)
+OPTIONAL_FIELDS = tuple(f.name for f in fields(Diagnostics) if f.default is not MISSING)
 UINT8_FIELDS = ("color", "color_source", "warped_static", "warped_dynamic")
 
 
@@ -66,7 +70,7 @@ def encode(diag: Diagnostics, samples: int, step: int = 0, epoch: int = 0, losse
     arrays: Dict[str, np.ndarray] = {}
     n = min(samples, diag.batch_size)
     uint8 = []
-    for name, a in _first(diag, n).as_numpy().items():
+    for name, a in head(diag, n).as_numpy().items():
         if name in UINT8_FIELDS and a.dtype.kind == "f":
             a = (np.clip(a, 0, 1) * 255 + 0.5).astype(np.uint8)
             uint8.append(name)
@@ -91,15 +95,6 @@ def encode(diag: Diagnostics, samples: int, step: int = 0, epoch: int = 0, losse
 
 def _np(x):
     return x.detach().cpu().numpy() if hasattr(x, "detach") else np.asarray(x)
-
-
-def _first(diag: Diagnostics, n: int) -> Diagnostics:
-    """The first n samples, moved to the CPU (small copies, done on the training thread)."""
-    kw = {}
-    for name in DIAGNOSTIC_FIELDS:
-        v = getattr(diag, name)
-        kw[name] = None if v is None else (v.detach() if name == "depth_bins" else v[:n].detach()).cpu().clone()
-    return Diagnostics(**kw)
 
 
 def write_npz(path: Path, arrays: Dict[str, np.ndarray]) -> Path:
@@ -131,7 +126,7 @@ def decode(arrays, path: Optional[Path] = None) -> Snapshot:
         elif a.dtype.kind == "f":
             a = a.astype(np.float32)
         diag_arrays[name] = np.ascontiguousarray(a)
-    missing = [n for n in DIAGNOSTIC_FIELDS if n not in diag_arrays and not n.startswith("gt_")]
+    missing = [n for n in DIAGNOSTIC_FIELDS if n not in diag_arrays and n not in OPTIONAL_FIELDS]
     if missing:
         raise ValueError(f"{path or 'snapshot'}: lacks diagnostics {', '.join(missing)}")
     diag = Diagnostics.from_numpy(diag_arrays)
@@ -212,7 +207,7 @@ class SnapshotObserver:
         if diag is None or not self.wants_diagnostics(step) or int((info or {}).get("rank", 0)) != 0:
             return
         n = min(self.samples, diag.batch_size)
-        job = (step, _first(diag, n), losses, dict(info or {}),
+        job = (step, head(diag, n), losses, dict(info or {}),
                _np(batch["gt_pose/-1"])[:n] if isinstance(batch, dict) and "gt_pose/-1" in batch else None,
                batch.get("index") if isinstance(batch, dict) else None)
         if self._thread is None:

@@ -11,21 +11,25 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import torch
 
 os.environ["RERUN_TELEMETRY_ENABLED"] = "false"
 rr = pytest.importorskip("rerun")
 
-from dsviz import rerun_log as RL  # noqa: E402
+from dsviz import products as P  # noqa: E402
+from dsviz.rerun import args as RA  # noqa: E402
+from dsviz.rerun import observer as RO  # noqa: E402
+from dsviz.rerun import sinks as RS  # noqa: E402
 
-RERUN = str(Path(sys.executable).parent / "rerun")
+RERUN = [sys.executable, "-m", "rerun"]  # the CLI of the installed rerun-sdk, wherever its script lives
 
 
 def read_rrd(path):
     """entity path -> {'timelines': set, 'components': set, 'shapes': [shape tuples], 'rows': int}
     parsed from `rerun rrd print -vvv` (Rerun's own reader)."""
-    txt = subprocess.run([RERUN, "rrd", "print", "-vvv", str(path)], capture_output=True, text=True,
+    txt = subprocess.run([*RERUN, "rrd", "print", "-vvv", str(path)], capture_output=True, text=True,
                          check=True, env=dict(os.environ, RERUN_TELEMETRY_ENABLED="false")).stdout
     out = {}
     for part in re.split(r"\n(?=Chunk\()", txt):
@@ -94,7 +98,7 @@ def check_recording(path, steps, samples=2, gt=True, val=True):
                "{p}/warps/warped_dynamic", "{p}/warps/photometric_error_static", "{p}/warps/photometric_error_dynamic",
                "{p}/flows/residual_flow", "{p}/flows/rigid_flow", "{p}/flows/residual_flow/arrows",
                "{p}/flows/rigid_flow/arrows", "world/{p}/points/rgb", "world/{p}/camera", "world/{p}/source_camera",
-               "world/{p}/camera/probes"] + (["world/{p}/points/abs_rel", "{p}/curves/moving/true_depth"] if gt else [])
+               "world/{p}/camera/probes"] + (["world/{p}/points/abs_rel", "{p}/curves/moving/gt_depth"] if gt else [])
     for i in range(samples):
         p = f"s{i}"
         for tmpl, shape in shapes.items():
@@ -110,16 +114,16 @@ def check_recording(path, steps, samples=2, gt=True, val=True):
     assert "Transform3D:translation" in ents["/world/s0/source_camera"]["components"]
     assert "AnnotationContext:context" in ents["/s0/volumes/fused/fusion_choice"]["components"]
     assert "/world" in ents and "/readme" in ents
-    for kind in ("moving", "occluded", "static"):  # matching curves: one strip per volume (+ true depth)
-        for v in ("static", "dynamic", "fused") + (("true_depth",) if gt else ()):
-            assert "LineStrips2D:strips" in ents[f"/s0/curves/{kind}/{v}"]["components"], (kind, v)
+    for kind in P.PROBE_KINDS:  # matching curves: one bar chart per volume and per known depth, every kind
+        for v in P.VOLUMES + ("depth", "mono_depth") + (("gt_depth",) if gt else ()):
+            assert "BarChart:values" in ents[f"/s0/curves/{kind}/{v}"]["components"], (kind, v)
     for name in ("total", "photometric"):
         e = ents[f"/train/loss/{name}"]
         assert e["rows"] == steps and "step" in e["timelines"]
     for name in ("lr", "it_per_s", "depth_bins/min_depth_bin", "depth_bins/max_depth_bin"):
         assert f"/train/{name}" in ents
     assert ("/val/abs_rel" in ents) == val
-    v = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True)
+    v = subprocess.run([*RERUN, "rrd", "verify", str(path)], capture_output=True, text=True)
     assert v.returncode == 0, v.stdout + v.stderr
     return ents
 
@@ -127,7 +131,7 @@ def check_recording(path, steps, samples=2, gt=True, val=True):
 def test_observer_logs_every_diagnostic(tmp_path, diag, caplog):
     rrd = tmp_path / "x.rrd"
     args = SimpleNamespace(rerun_save=str(rrd), rerun_connect=None, rerun_spawn=False, log_rerun=False, log_every=1)
-    obs = RL.RerunObserver.from_args(args, tmp_path, max_pending=8)  # keep every step (the fake trainer is fast)
+    obs = RA.observer_from_args(args, tmp_path, max_pending=8)  # keep every step (the fake trainer is fast)
     drive(obs, diag, steps=3)
     assert not rerun_warnings(caplog), [r.getMessage() for r in rerun_warnings(caplog)]
     assert obs.logged_steps == 3 and obs.dropped == 0
@@ -164,22 +168,22 @@ def test_dsviz_train_connect_nothing_listens(tmp_path):
 
 def test_log_rerun_alone_saves_in_run_dir(tmp_path, capsys):
     args = SimpleNamespace(rerun_save=None, rerun_connect=None, rerun_spawn=False, log_rerun=True, log_every=7)
-    assert RL.sink_from_args(args, tmp_path / "recording.rrd") == RL.Sink("save", str(tmp_path / "recording.rrd"))
-    obs = RL.RerunObserver.from_args(args, tmp_path)
+    assert RA.sink_from_args(args, tmp_path / "recording.rrd") == RS.Sink("save", str(tmp_path / "recording.rrd"))
+    obs = RA.observer_from_args(args, tmp_path)
     assert obs.every == 7 and obs.wants_diagnostics(1) and obs.wants_diagnostics(14) and not obs.wants_diagnostics(8)
     obs.close()
     assert f"open it with: " in capsys.readouterr().out and (tmp_path / "recording.rrd").exists()
     none = SimpleNamespace(rerun_save=None, rerun_connect=None, rerun_spawn=False, log_rerun=False)
-    assert RL.RerunObserver.from_args(none, tmp_path) is None
+    assert RA.observer_from_args(none, tmp_path) is None
 
 
 def test_resumed_run_continues_one_recording(tmp_path, diag):
     """A resumed run writes recording.part2.rrd under the first session's recording id, so Rerun
     merges both parts into one timeline (checked with `rerun rrd merge`, Rerun's own merge)."""
     args = SimpleNamespace(rerun_save=None, rerun_connect=None, rerun_spawn=False, log_rerun=True, log_every=1)
-    first = RL.RerunObserver.from_args(args, tmp_path, max_pending=8, announce=False)
+    first = RA.observer_from_args(args, tmp_path, max_pending=8, announce=False)
     drive(first, diag, steps=2)
-    second = RL.RerunObserver.from_args(args, tmp_path, max_pending=8, announce=False)
+    second = RA.observer_from_args(args, tmp_path, max_pending=8, announce=False)
     assert Path(second.sink.target) == tmp_path / "recording.part2.rrd"
     assert second.recording_id == first.recording_id
     for step in (3, 4):  # the resumed session continues the step timeline
@@ -190,13 +194,13 @@ def test_resumed_run_continues_one_recording(tmp_path, diag):
     assert [p.name for p in parts] == ["recording.part2.rrd", "recording.rrd"]
     ids = set()
     for p in parts:
-        txt = subprocess.run([RERUN, "rrd", "print", "-vvv", str(p)], capture_output=True, text=True, check=True,
+        txt = subprocess.run([*RERUN, "rrd", "print", "-vvv", str(p)], capture_output=True, text=True, check=True,
                              env=dict(os.environ, RERUN_TELEMETRY_ENABLED="false")).stdout
         ids |= set(re.findall(r'StoreId\(\s*Recording,\s*"dsviz",\s*"([^"]+)"', txt))
     assert ids == {first.recording_id}
     merged = tmp_path / "merged.rrd"
     with open(merged, "wb") as f:
-        subprocess.run([RERUN, "rrd", "merge", *map(str, parts)], stdout=f, check=True,
+        subprocess.run([*RERUN, "rrd", "merge", *map(str, parts)], stdout=f, check=True,
                        env=dict(os.environ, RERUN_TELEMETRY_ENABLED="false"))
     ents = read_rrd(merged)
     assert ents["/train/loss/total"]["rows"] == 4
@@ -210,7 +214,7 @@ def free_port():
 
 
 def test_connect_where_nothing_listens_warns_once(diag, caplog):
-    obs = RL.RerunObserver(RL.Sink("connect", RL.normalise_url(f"127.0.0.1:{free_port()}")), every=1)
+    obs = RO.RerunObserver(RS.Sink("connect", RS.normalise_url(f"127.0.0.1:{free_port()}")), every=1)
     t0 = time.perf_counter()
     drive(obs, diag, steps=3)
     assert time.perf_counter() - t0 < 20
@@ -220,9 +224,9 @@ def test_connect_where_nothing_listens_warns_once(diag, caplog):
 
 
 def test_full_disk_turns_logging_off(tmp_path, diag, caplog, monkeypatch):
-    obs = RL.RerunObserver(RL.Sink("save", str(tmp_path / "d.rrd")), every=1, announce=False)
-    real = RL.shutil.disk_usage
-    monkeypatch.setattr(RL.shutil, "disk_usage", lambda p: real(p)._replace(free=1 << 20))
+    obs = RO.RerunObserver(RS.Sink("save", str(tmp_path / "d.rrd")), every=1, announce=False)
+    real = RO.shutil.disk_usage
+    monkeypatch.setattr(RO.shutil, "disk_usage", lambda p: real(p)._replace(free=1 << 20))
     drive(obs, diag, steps=3)
     warns = rerun_warnings(caplog)
     assert len(warns) == 1 and "MB left" in warns[0].getMessage()
@@ -231,9 +235,9 @@ def test_full_disk_turns_logging_off(tmp_path, diag, caplog, monkeypatch):
 
 def test_full_queue_drops_the_oldest(tmp_path, diag, monkeypatch):
     gate = threading.Event()
-    real_open = RL.open_recording
-    monkeypatch.setattr(RL, "open_recording", lambda *a, **k: (gate.wait(30), real_open(*a, **k))[1])
-    obs = RL.RerunObserver(RL.Sink("save", str(tmp_path / "q.rrd")), every=1, max_pending=2, announce=False)
+    real_open = RO.open_recording
+    monkeypatch.setattr(RO, "open_recording", lambda *a, **k: (gate.wait(30), real_open(*a, **k))[1])
+    obs = RO.RerunObserver(RS.Sink("save", str(tmp_path / "q.rrd")), every=1, max_pending=2, announce=False)
     t0 = time.perf_counter()
     for step in range(1, 6):  # the worker is stuck: diagnostics pile up
         obs.on_step(step, {}, SimpleNamespace(diagnostics=diag), {"total": 1.0}, dict(epoch=0, lr=1e-4, rank=0))
@@ -247,12 +251,163 @@ def test_full_queue_drops_the_oldest(tmp_path, diag, monkeypatch):
 
 
 def test_log_prediction_frame_timeline(tmp_path, diag):
-    pred = SimpleNamespace(diagnostics=RL.first_samples(diag, 1))
+    pred = SimpleNamespace(diagnostics=P.head(diag, 1))
     args = SimpleNamespace(rerun_save=None, rerun_connect=None, rerun_spawn=False, log_rerun=True,
                            out=str(tmp_path / "pred.npz"))
-    path = RL.log_prediction(pred, args)
+    path = RO.log_prediction(pred, RA.prediction_sink(args))
     assert path == tmp_path / "prediction.rrd"
     ents = read_rrd(path)
     e = ents["/world/s0/camera/depth"]
     assert "frame" in e["timelines"] and "step" not in e["timelines"] and (H, W) in e["shapes"]
     assert "/s1/volumes/fused/lowest_cost_depth_fused" not in ents
+
+
+# ------------------------------------------------------------------------------ shown = products, by value
+from tests.fixtures import distinct_diagnostics, known_curve  # noqa: E402
+from tests.rrd_values import last, read_values  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def distinct(tmp_path_factory):
+    """The all-fields-different fixture's two samples through the training observer, read back."""
+    diag = distinct_diagnostics()
+    path = tmp_path_factory.mktemp("rrd") / "distinct.rrd"
+    obs = RO.RerunObserver(RS.Sink("save", str(path)), every=1, num_samples=2, announce=False, max_pending=8)
+    drive(obs, diag, steps=1)
+    return diag, read_values(path)
+
+
+def assert_shows(img, right, *wrong, tol=10.0):
+    """A JPEG-decoded image is the `right` product (mean |diff| < tol) and nearer to it than to any
+    product of another field."""
+    d = lambda a: float(np.abs(img.astype(np.float32) - a.astype(np.float32)).mean())
+    assert img.shape == right.shape, (img.shape, right.shape)
+    assert d(right) < tol, d(right)
+    for w in wrong:
+        assert d(right) < d(w), (d(right), d(w))
+
+
+def test_recording_values_are_the_products_of_the_right_fields(distinct):
+    diag, vals = distinct
+    for b in range(2):
+        s, p = P.sample_of(diag, b), f"s{b}"
+        cam = f"/world/{p}/camera"
+        rng = P.depth_range(s["depth"], s["mono_depth"], s["gt_depth"])
+        for k in ("depth", "mono_depth", "gt_depth"):  # raw metres, float16
+            np.testing.assert_allclose(last(vals, f"{cam}/{k}", "DepthImage:buffer").astype(np.float32), s[k],
+                                       rtol=1e-3, err_msg=k)
+            np.testing.assert_allclose(last(vals, f"{cam}/{k}", "DepthImage:depth_range")[0], rng, rtol=1e-6)
+        for v in P.VOLUMES:
+            vol = f"/{p}/volumes/{v}"
+            np.testing.assert_array_equal(last(vals, f"{vol}/lowest_cost_depth_{v}", "DepthImage:buffer"),
+                                          s[f"lowest_cost_depth_{v}"], err_msg=v)
+            np.testing.assert_allclose(last(vals, f"{vol}/lowest_cost_depth_{v}", "DepthImage:depth_range")[0],
+                                       P.bins_range(s["depth_bins"]))
+            np.testing.assert_allclose(np.asarray(last(vals, f"{vol}/cost_{v}", "Tensor:data"), np.float32),
+                                       s[f"cost_{v}"], atol=1e-3, err_msg=v)
+        act = np.asarray(last(vals, f"/{p}/volumes/fused/fused_activation", "Tensor:data"), np.float32)
+        np.testing.assert_allclose(act, s["fused_activation"], atol=2e-3)
+        assert np.abs(act - s["cost_fused"]).max() > 0.1  # the learned activations are not the cost
+        for v in ("static", "dynamic"):
+            np.testing.assert_array_equal(last(vals, f"/{p}/volumes/{v}/occlusion_{v}", "SegmentationImage:buffer"),
+                                          s[f"occlusion_{v}"].astype(np.uint8), err_msg=v)
+        np.testing.assert_array_equal(last(vals, f"/{p}/volumes/fused/fusion_choice", "SegmentationImage:buffer"),
+                                      s["fusion_choice"])
+        np.testing.assert_array_equal(last(vals, f"{cam}/consistency_mask", "SegmentationImage:buffer"),
+                                      s["consistency_mask"].astype(np.uint8))
+        np.testing.assert_array_equal(last(vals, f"{cam}/gt_dynamic_mask", "SegmentationImage:buffer"),
+                                      (s["gt_dynamic_mask"] > 0.5).astype(np.uint8))
+        im = P.images(s)
+        blob = lambda e: last(vals, e, "EncodedImage:blob")
+        assert_shows(blob(f"{cam}/color"), im["color"], im["color_source"], im["warped_static"], im["warped_dynamic"])
+        assert_shows(blob(f"/world/{p}/source_camera/color_source"), im["color_source"], im["color"])
+        assert_shows(blob(f"/{p}/warps/warped_static"), im["warped_static"], im["warped_dynamic"], im["color"])
+        assert_shows(blob(f"/{p}/warps/warped_dynamic"), im["warped_dynamic"], im["warped_static"], im["color"])
+        for a, o in (("static", "dynamic"), ("dynamic", "static")):
+            assert_shows(blob(f"/{p}/warps/photometric_error_{a}"), im[f"photometric_error_{a}"],
+                         im[f"photometric_error_{o}"])
+        for a, o in (("residual_flow", "rigid_flow"), ("rigid_flow", "residual_flow")):
+            assert_shows(blob(f"/{p}/flows/{a}"), im[a], im[o])
+        # cameras: the source placed by the predicted pose, the true one by gt_pose (X_src = T X_cur)
+        for name, key in (("source_camera", "pose"), ("true_source_camera", "gt_pose")):
+            np.testing.assert_allclose(last(vals, f"/world/{p}/{name}", "Transform3D:translation")[0],
+                                       np.linalg.inv(s[key])[:3, 3], atol=1e-6, err_msg=name)
+        # the final depth's cloud: the products' back-projection, coloured by the frame
+        stride = 1
+        pc = P.point_cloud(s["depth"], s["K"], im["color"], stride=stride)
+        np.testing.assert_allclose(last(vals, f"/world/{p}/points/rgb", "Points3D:positions"), pc["points"], atol=1e-5)
+        np.testing.assert_array_equal(last(vals, f"/world/{p}/points/rgb", "Points3D:colors")[:, :3], pc["colors"])
+        pe = P.point_cloud(s["depth"], s["K"], P.abs_rel_colors(P.abs_rel_error(s["depth"], s["gt_depth"])),
+                           mask=s["gt_depth"] > 0)
+        np.testing.assert_array_equal(last(vals, f"/world/{p}/points/abs_rel", "Points3D:colors")[:, :3], pe["colors"])
+
+
+def test_recording_curves_are_each_volumes_matching_probability(distinct):
+    """Every probe kind has a curve (no empty view), each bar chart holds its own volume's
+    probability -- the products' value and the fixture's closed form -- over the depth bins, and
+    the markers sit at the pixel's final, teacher and true depth."""
+    diag, vals = distinct
+    from dsviz.rerun.entities import BAR_OFFSET, bin_spacing
+
+    for b in range(2):
+        s, p = P.sample_of(diag, b), f"s{b}"
+        probes = P.probe_pixels(s)
+        assert [k for k, *_ in probes] == list(P.PROBE_KINDS)
+        np.testing.assert_array_equal(last(vals, f"/world/{p}/camera/probes", "Points2D:positions"),
+                                      [(x, y) for _, x, y, _ in probes])
+        bins, sp = s["depth_bins"], bin_spacing(s["depth_bins"])
+        for kind, x, y, _ in probes:
+            c, (j, i) = P.matching_curves(s, x, y), P.cell_of(s, x, y)
+            root = f"/{p}/curves/{kind}"
+            for v in P.VOLUMES:
+                got = last(vals, f"{root}/{v}", "BarChart:values")
+                np.testing.assert_allclose(got, c[v], atol=1e-6, err_msg=(kind, v))
+                np.testing.assert_allclose(got, known_curve(v, i, j, b), atol=1e-5, err_msg=(kind, v))
+                np.testing.assert_allclose(last(vals, f"{root}/{v}", "BarChart:abscissa") - BAR_OFFSET[v] * sp, bins,
+                                           atol=1e-4)
+                assert tuple(last(vals, f"{root}/{v}", "BarChart:color")[0, :3]) == P.VOLUME_COLORS[v]
+            for k in ("depth", "mono_depth", "gt_depth"):
+                want = c[k]
+                if want is None:
+                    assert f"{root}/{k}" not in vals or not any("BarChart:values" in r for r in vals[f"{root}/{k}"])
+                    continue
+                np.testing.assert_allclose(last(vals, f"{root}/{k}", "BarChart:abscissa"), [want], rtol=1e-6,
+                                           err_msg=(kind, k))
+                assert tuple(last(vals, f"{root}/{k}", "BarChart:color")[0, :3]) == P.MARKS[k][1]
+
+
+def test_blueprint_views_show_only_their_own_entity(distinct):
+    """Each view's query resolves to entities of the recording (no 'No data available'), and the
+    2-D views of one field pull in that field alone (not, say, the lowest-cost depth under set O)."""
+    import rerun.blueprint as rrb
+
+    from dsviz.rerun.blueprint import sample_tab
+
+    _, vals = distinct
+    ents = set(vals)
+    views = []
+
+    def walk(x):
+        if isinstance(x, rrb.Container):
+            for c in x.contents:
+                walk(c)
+        else:
+            views.append(x)
+
+    walk(sample_tab("s0", "sample 0", has_gt=True, fused_activation=True))
+    for view in views:
+        origin = "/" + str(view.origin).strip("/")
+        exprs = [view.contents] if isinstance(view.contents, str) else list(view.contents)
+        for e in exprs:
+            e = e.replace("$origin", origin)
+            if e.endswith("/**"):
+                assert any(x == e[:-3] or x.startswith(e[:-2]) for x in ents), (view.name, e)
+            else:
+                assert e in ents, (view.name, e)
+        if isinstance(view, rrb.Spatial2DView) and not isinstance(view.contents, str):
+            leaves = [e.split("/")[-1] for e in exprs]
+            for field in ("occlusion_static", "occlusion_dynamic", "lowest_cost_depth_static",
+                          "lowest_cost_depth_dynamic", "lowest_cost_depth_fused", "fusion_choice", "depth",
+                          "mono_depth"):
+                if field in leaves:
+                    assert leaves == [field], (view.name, leaves)

@@ -16,7 +16,7 @@ def add_arguments(p):
 def run(args) -> int:
     if not 0 < args.port < 65536:
         raise ValueError(f"--port must be 1-65535, got {args.port}")
-    from dsviz.gradio_demo import DemoApp
+    from dsviz.gradio.page import DemoApp
 
     import signal
     import sys

@@ -31,7 +31,7 @@ def add_arguments(p):
 
 def _rerun_available() -> bool:
     try:
-        return importlib.util.find_spec("dsviz.rerun_log") is not None and importlib.util.find_spec("rerun") is not None
+        return importlib.util.find_spec("dsviz.rerun.observer") is not None and importlib.util.find_spec("rerun") is not None
     except (ImportError, ValueError):
         return False
 
@@ -66,7 +66,7 @@ def run(args) -> int:
     if rerun:
         argv += ["--log-rerun"]
     elif not args.no_rerun:
-        print("note: dsviz.rerun_log / rerun-sdk not importable: training without the Rerun recording")
+        print("note: dsviz.rerun / rerun-sdk not importable: training without the Rerun recording")
     print("dsviz " + " ".join(shlex.quote(a) for a in argv), flush=True)
     t0 = time.perf_counter()
     rc = train.run(build_parser().parse_args(argv))
@@ -78,7 +78,7 @@ def run(args) -> int:
         parts = sorted(out.glob("recording*.rrd"))  # a resumed demo adds recording.partN.rrd (one recording)
         rrd = parts[0] if len(parts) == 1 else f"{out}/recording*.rrd"
         try:
-            from dsviz.rerun_log import rerun_command
+            from dsviz.rerun.sinks import rerun_command
             cmd = rerun_command()
         except ImportError:
             cmd = "rerun"

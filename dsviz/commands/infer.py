@@ -16,7 +16,7 @@ def add_arguments(p):
     p.add_argument("--out", default="prediction.npz", help="output .npz (depth + every diagnostic)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--fast", action="store_true", help="torch.compile the cost volumes (warm-up first)")
-    from dsviz.rerun_args import add_rerun_arguments
+    from dsviz.rerun.args import add_rerun_arguments
     add_rerun_arguments(p)
 
 
@@ -60,8 +60,8 @@ def run(args) -> int:
     d = pred.depth
     print(f"depth {d.shape[1]}x{d.shape[0]}: min {d.min():.2f} median {np.median(d):.2f} max {d.max():.2f} "
           f"({dt:.2f} s on {args.device}) -> {out}")
-    from dsviz.rerun_args import rerun_requested
+    from dsviz.rerun.args import prediction_sink, rerun_requested
     if rerun_requested(args):
-        from dsviz.rerun_log import log_prediction
-        log_prediction(pred, args)
+        from dsviz.rerun.observer import log_prediction
+        log_prediction(pred, prediction_sink(args))
     return 0

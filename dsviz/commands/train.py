@@ -55,7 +55,7 @@ def add_arguments(p):
                    help="override a Config field, e.g. loss.apm=false, train.keep_checkpoints=5")
     p.add_argument("--no-snapshots", action="store_true", help="do not write diagnostics snapshots for the viewers")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per --log-every steps)")
-    from dsviz.rerun_args import add_rerun_arguments
+    from dsviz.rerun.args import add_rerun_arguments
     add_rerun_arguments(p)
     p.add_argument("--log-viser", action="store_true", help="show training in a Viser point-cloud browser")
     p.add_argument("--viser-port", type=int, default=8080)
@@ -223,7 +223,7 @@ def _one_line_warnings():
 def make_observers(args, run_dir):
     """The viewers asked for, exactly as the team agreed (each import only when its flag is used)."""
     from dsviz.cli import UserError
-    from dsviz.rerun_args import rerun_requested
+    from dsviz.rerun.args import rerun_requested
 
     every = args.log_every
     observers = []
@@ -236,16 +236,17 @@ def make_observers(args, run_dir):
             observers.append(SnapshotObserver(run_dir, every=every))
     if rerun_requested(args):
         try:
-            from dsviz.rerun_log import RerunObserver
+            from dsviz.rerun.args import observer_from_args
         except ImportError as e:
-            raise UserError(f"--log-rerun needs dsviz.rerun_log ({e})") from None
-        observers.append(RerunObserver.from_args(args, run_dir, every=every))
+            raise UserError(f"--log-rerun needs dsviz.rerun ({e})") from None
+        observers.append(observer_from_args(args, run_dir, every=every))
     if args.log_viser:
         try:
-            from dsviz.viser_browser import ViserObserver
+            from dsviz.viser.live import ViserObserver
         except ImportError as e:
-            raise UserError(f"--log-viser needs dsviz.viser_browser ({e})") from None
-        observers.append(ViserObserver.from_args(args, run_dir, every=every))
+            raise UserError(f"--log-viser needs dsviz.viser ({e})") from None
+        observers.append(ViserObserver.serve(getattr(args, "viser_host", None) or "127.0.0.1", args.viser_port,
+                                             out_dir=run_dir, every=every))
     return [o for o in observers if o is not None]  # from_args may decline (no sink)
 
 

@@ -29,7 +29,7 @@ def open_browser(args):
     """Validates the input, starts the browser and loads it; returns (browser, loader thread or None).
     All input errors are raised before the server binds its port."""
     from dsviz.snapshots import list_snapshots, load_snapshot
-    from dsviz.viser_browser import Browser
+    from dsviz.viser.server import Browser
 
     if args.run:
         from pathlib import Path
@@ -48,7 +48,7 @@ def open_browser(args):
     if not args.weights:
         raise ValueError("--frames needs --weights DIR (a weights folder, a run folder or 'demo')")
     from dsdepth.predictor import Predictor
-    from dsviz.viser_frames import predict_sequence, scan_frames
+    from dsviz.viser.frames import predict_sequence, scan_frames
 
     ff = scan_frames(args.frames, args.intrinsics, args.max_frames)
     predictor = Predictor.from_pretrained(args.weights, device=args.device)

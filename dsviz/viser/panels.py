@@ -1,17 +1,18 @@
 """GUI panels of the Viser browser, one class per panel (nerfstudio's habit): each builds its widgets
-in the server's GUI and forwards changes to the viewer (`dsviz/viser_browser.py`), which owns the
-state and the scene. Panels hold no data of their own beyond their handles."""
+in the server's GUI and forwards changes to the viewer (`dsviz/viser/server.py`, which owns the
+state and the scene and is the only module that imports this one). Panels hold no data of their
+own beyond their handles; the curve chart is `dsviz.products.curve_figure`."""
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Dict, Optional
+from typing import TYPE_CHECKING, Dict
 
 import numpy as np
 
 from dsviz import products as P
-from dsviz.viser_clouds import COLOR_MODES, LAYERS
+from dsviz.viser.clouds import COLOR_MODES, LAYERS, SOURCE_COLOR
 
 if TYPE_CHECKING:  # pragma: no cover
-    from dsviz.viser_browser import Browser
+    from dsviz.viser.server import Browser
 
 DEFAULT_LAYERS = ("final depth",)
 
@@ -77,8 +78,8 @@ class StylePanel:
                                         hint="open3d voxel down-sampling, so large clouds stay fluid")
             self.accumulate = gui.add_checkbox("accumulate frames", accumulate,
                                                hint="keep the clouds of earlier frames: the sequence builds a scene")
-            self.frustums = gui.add_checkbox("camera frustums", True, hint="black: current camera; grey: source "
-                                             "by the predicted pose; magenta: by the true pose")
+            self.frustums = gui.add_checkbox("camera frustums", True, hint=f"black: current camera; rgb{SOURCE_COLOR}: "
+                                             f"source by the predicted pose; rgb{P.MARKS['gt_depth'][1]}: by the true pose")
             self.legend = gui.add_markdown("")
         for h in (self.color, self.max_depth, self.voxel):
             h.on_update(lambda _: viewer.restyle())
@@ -90,39 +91,46 @@ class StylePanel:
 
     def _legend(self) -> None:
         m = self.color.value
+        def sw(c):
+            return f"<span style='color:rgb{tuple(c)}'>■</span>"
+
+        lo, hi = P.DEPTH_PERCENTILES
         text = {
-            "fusion choice": " · ".join(f"<span style='color:rgb{c}'>■</span> {n}" for n, c in P.FUSION_LEGEND.values()),
-            "AbsRel error": f"black 0 → white ≥ {0.3:g}; grey: no ground truth",
-            "residual flow": "|residual flow| in px, black 0 → white at the 99th percentile",
-            "occlusion static": "red: not observed at every hypothesis (static volume)",
-            "occlusion dynamic": "red: not observed at every hypothesis (dynamic volume)",
-            "dynamic mask": "yellow: moving objects (ground truth)",
-            "depth": "inverse depth, bright = near",
+            "fusion choice": " · ".join(f"{sw(c)} {n}" for n, c in P.FUSION_LEGEND.values()),
+            "AbsRel error": f"{P.ERROR_CMAP}: 0 → {P.ABS_REL_MAX:g}; {sw(P.NO_DATA_COLOR)} no ground truth",
+            "residual flow": "colour wheel (torchvision flow_to_image): hue = direction, saturation = magnitude",
+            "occlusion static": f"{sw(P.OCCLUSION_COLOR)} occluded set O of the static volume",
+            "occlusion dynamic": f"{sw(P.OCCLUSION_COLOR)} occluded set O of the dynamic volume",
+            "dynamic mask": f"{sw(P.DYNAMIC_COLOR)} moving objects (ground truth)",
+            "depth": f"{P.DEPTH_CMAP}, near → far over the {lo:g}-{hi:g}th percentile (lowest-cost layers: the bins)",
         }.get(m, "")
         self.legend.content = text
 
 
 class ProbePanel:
-    """Click a point: the matching-probability curves of its pixel for the three volumes, with the
-    teacher, final and true depth marked, and the numbers."""
+    """Click a point: the matching-probability curves of its pixel for the three cost volumes
+    (`products.curve_figure`, the chart Gradio shows too) and the numbers."""
 
     def __init__(self, viewer: "Browser"):
+        import plotly.graph_objects as go
+
         gui = viewer.server.gui
         with gui.add_folder("Matching curve (click a point)"):
             self.text = gui.add_markdown("_click a point of the cloud_")
-            self.image = gui.add_image(np.full((8, 8, 3), 255, np.uint8), format="png", visible=False)
+            self.plot = gui.add_plotly(go.Figure(), aspect=1.4, visible=False)
 
     def show(self, c: Dict[str, object], label: str) -> None:
-        self.image.image = curve_image(c)
-        self.image.visible = True
+        self.plot.figure = P.curve_figure(c, prefix=f"{label}: ", height=300)
+        self.plot.visible = True
         gt = c["gt_depth"]
-        rows = [f"**{label}**, pixel ({c['pixel'][0]}, {c['pixel'][1]}) · fused kept **{c['fusion_choice']}**",
-                "", "| | depth (m) |", "|---|---|",
+        rows = [f"**{label}**, pixel ({c['pixel'][0]}, {c['pixel'][1]}) · fusion kept **{c['fusion_choice']}**",
+                "", f"| | depth ({P.DEPTH_UNIT}) |", "|---|---|",
                 f"| final | {c['depth']:.2f} |", f"| teacher | {c['mono_depth']:.2f} |",
                 f"| true | {'—' if gt is None else f'{gt:.2f}'} |"]
-        for v in ("static", "dynamic", "fused"):
+        for v in P.VOLUMES:
             occ = " (occluded)" if c.get(f"occluded_{v}") else ""
-            rows.append(f"| argmin {v}{occ} | {c[f'lowest_cost_depth_{v}']:.2f}, p={float(np.max(c[v])):.2f} |")
+            rows.append(f"| lowest cost, {P.VOLUME_LABELS[v]}{occ} | {c[f'lowest_cost_depth_{v}']:.2f}, "
+                        f"p={float(np.max(c[v])):.2f} |")
         self.text.content = "\n".join(rows)
 
 
@@ -138,46 +146,3 @@ class ExportPanel:
             self.status = gui.add_markdown("")
         self.ply.on_click(lambda ev: viewer.export_ply_clicked(ev.client))
         self.png.on_click(lambda ev: viewer.export_png_clicked(ev.client))
-
-
-# ------------------------------------------------------------------------------------------ chart
-def curve_image(c: Dict[str, object], width: int = 420, height: int = 230) -> np.ndarray:
-    """The three matching-probability curves over the depth bins as an RGB chart, with vertical
-    markers at the teacher (dashed grey), final (black) and true (magenta, like the click marker) depth."""
-    import cv2
-
-    img = np.full((height, width, 3), 255, np.uint8)
-    left, right, top, bottom = 38, 10, 22, 28
-    bins = np.asarray(c["bins"], np.float64)
-    lo, hi = float(bins.min()), float(bins.max())
-    ymax = max(float(max(np.max(c[v]) for v in P.VOLUMES)) * 1.1, 1e-3)
-
-    def X(d):
-        return int(round(left + (np.clip(d, lo, hi) - lo) / max(hi - lo, 1e-9) * (width - left - right)))
-
-    def Y(p):
-        return int(round(height - bottom - p / ymax * (height - top - bottom)))
-
-    cv2.rectangle(img, (left, top), (width - right, height - bottom), (200, 200, 200), 1)
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    for t in np.linspace(lo, hi, 5):
-        cv2.putText(img, f"{t:.0f}", (X(t) - 8, height - bottom + 14), font, 0.35, (80, 80, 80), 1, cv2.LINE_AA)
-    cv2.putText(img, "depth (m)", (width // 2 - 25, height - 3), font, 0.35, (80, 80, 80), 1, cv2.LINE_AA)
-    cv2.putText(img, f"{ymax:.2f}", (2, top + 4), font, 0.35, (80, 80, 80), 1, cv2.LINE_AA)
-    cv2.putText(img, "0", (24, height - bottom), font, 0.35, (80, 80, 80), 1, cv2.LINE_AA)
-    marks = [("teacher", c["mono_depth"], (130, 130, 130)), ("final", c["depth"], (0, 0, 0)),
-             ("true", c["gt_depth"], (220, 0, 220))]
-    for name, d, col in marks:
-        if d is None or not np.isfinite(d):
-            continue
-        x = X(d)
-        for y0 in range(top, height - bottom, 6 if name == "teacher" else 1000):
-            cv2.line(img, (x, y0), (x, min(y0 + (3 if name == "teacher" else 1000), height - bottom)), col, 2)
-    for v, width in zip(P.VOLUMES, (4, 2, 2)):  # static widest: where the volumes agree it rims the others
-        pts = np.stack([[X(b) for b in bins], [Y(p) for p in np.asarray(c[v], np.float64)]], 1).astype(np.int32)
-        cv2.polylines(img, [pts], False, P.VOLUME_COLORS[v], width, cv2.LINE_AA)
-    x0 = left + 4
-    for text, col in [(v, P.VOLUME_COLORS[v]) for v in P.VOLUMES] + [(n, col) for n, d, col in marks if d is not None]:
-        cv2.putText(img, text, (x0, 14), font, 0.38, col, 1, cv2.LINE_AA)
-        x0 += 9 + int(cv2.getTextSize(text, font, 0.38, 1)[0][0])
-    return img

@@ -1,6 +1,6 @@
 """`dsviz train --log-viser`: the browser inside the training process, fed by a trainer observer.
 
-    obs = ViserObserver.from_args(args, run_dir, every=N)   # args.viser_port (8080), args.viser_host
+    obs = ViserObserver.serve(host="127.0.0.1", port=8080, out_dir=run_dir, every=N)
     # the trainer: obs.wants_diagnostics(step) -> forward(diagnostics=True); obs.on_step(...); obs.close()
 
 Only rank 0 serves (elsewhere every hook is a no-op). The training thread only copies the first
@@ -17,7 +17,8 @@ import threading
 import warnings
 from typing import Optional
 
-from dsviz.snapshots import Snapshot, _first, _scalar
+from dsviz.products.sample import head
+from dsviz.snapshots import Snapshot, _scalar
 
 
 class ViserObserver:
@@ -31,16 +32,15 @@ class ViserObserver:
         self._thread.start()
 
     @classmethod
-    def from_args(cls, args, run_dir, every: int = 50, samples: int = 2, keep: int = 50):
-        """Starts the browser (rank 0 only) on args.viser_host (127.0.0.1) : args.viser_port (8080)."""
+    def serve(cls, host: str = "127.0.0.1", port: int = 8080, out_dir=".", every: int = 50, samples: int = 2,
+              keep: int = 50):
+        """Starts the browser (rank 0 only; elsewhere an observer that does nothing) on host:port
+        (0 = any free port); exports go to out_dir."""
         if int(os.environ.get("RANK", "0")) != 0:
             return _Inactive()
-        from dsviz.viser_browser import Browser
+        from dsviz.viser.server import Browser
 
-        host = getattr(args, "viser_host", None) or "127.0.0.1"
-        port = getattr(args, "viser_port", None)
-        port = 8080 if port is None else int(port)
-        browser = Browser(host, port, unit="step", keep=keep, out_dir=str(run_dir), title="dsviz train")
+        browser = Browser(host, int(port), unit="step", keep=keep, out_dir=str(out_dir), title="dsviz train")
         print(f"viser: live point clouds at {browser.url}", flush=True)
         return cls(browser, every, samples)
 
@@ -55,7 +55,7 @@ class ViserObserver:
             return
         n = min(self.samples, diag.batch_size)
         gt_pose = batch.get("gt_pose/-1") if isinstance(batch, dict) else None
-        snap = Snapshot(diagnostics=_first(diag, n), step=int(step), epoch=int(info.get("epoch", 0)),
+        snap = Snapshot(diagnostics=head(diag, n), step=int(step), epoch=int(info.get("epoch", 0)),
                         losses={k: _scalar(v) for k, v in (losses or {}).items()},
                         info={k: v for k, v in info.items() if isinstance(v, (int, float, str))},
                         gt_pose=None if gt_pose is None else gt_pose[:n].detach().cpu().numpy(),

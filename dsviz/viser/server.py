@@ -1,5 +1,7 @@
 """The Viser point-cloud browser: owns the server and the scene, composes the panels of
-`dsviz/viser_panels.py`, draws the clouds of `dsviz/viser_clouds.py`.
+`dsviz/viser/panels.py`, draws the clouds of `dsviz/viser/clouds.py`; every value it shows comes
+from `dsviz.products`. The live training observer (`dsviz/viser/live.py`) feeds it; it imports
+neither.
 
     b = Browser(port=8080)                     # binds 127.0.0.1 by default; b.url
     b.add_snapshot(load_snapshot(path))        # one entry per snapshot (a run's step, or a frame)
@@ -17,7 +19,6 @@ from __future__ import annotations
 import socket
 import threading
 import time
-import types
 from dataclasses import dataclass, field
 from itertools import count
 from pathlib import Path
@@ -26,13 +27,13 @@ from typing import Dict, List, Optional
 import numpy as np
 
 from dsviz import products as P
-from dsviz import viser_clouds as C
-from dsviz.viser_panels import ExportPanel, LayersPanel, PlaybackPanel, ProbePanel, StylePanel
+from dsviz.viser import clouds as C
+from dsviz.viser.panels import ExportPanel, LayersPanel, PlaybackPanel, ProbePanel, StylePanel
 
 # fields the browser keeps in memory per sample (the rest of a snapshot is for other viewers)
 KEEP_FIELDS = ("depth_bins", "cost_static", "cost_dynamic", "cost_fused", "occlusion_static", "occlusion_dynamic",
                "fusion_choice", "lowest_cost_depth_static", "lowest_cost_depth_dynamic", "lowest_cost_depth_fused",
-               "residual_flow", "mono_depth", "depth", "pose", "K", "color", "gt_depth", "gt_dynamic_mask")
+               "residual_flow", "mono_depth", "depth", "pose", "gt_pose", "K", "color", "gt_depth", "gt_dynamic_mask")
 THUMB_WIDTH = 160
 
 
@@ -59,7 +60,8 @@ def start_server(host: str = "127.0.0.1", port: int = 8080, label: str = "dsviz"
 
 
 def compact(d: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
-    """One sample's arrays trimmed to what the browser draws; cost volumes float16 (curves only)."""
+    """One sample (`products.sample_of`) trimmed to what the browser draws; cost volumes float16
+    (they only feed the curves)."""
     out = {}
     for k in KEEP_FIELDS:
         if k in d and d[k] is not None:
@@ -86,12 +88,13 @@ def entries_from_snapshot(snap, camera_to_world=None) -> Entry:
     diag = snap.diagnostics
     samples, c2w, s2w, true = [], [], [], []
     for i in range(diag.batch_size):
-        d = compact(C.sample_arrays(diag, i))
+        d = compact(P.sample_of(diag, i))
         samples.append(d)
         c2w.append(np.eye(4) if camera_to_world is None else np.asarray(camera_to_world, np.float64))
         s2w.append(c2w[-1] @ np.linalg.inv(np.asarray(d["pose"], np.float64)))  # X_src = T X_cur
-        if snap.gt_pose is not None:
-            true.append(c2w[-1] @ np.linalg.inv(np.asarray(snap.gt_pose[i], np.float64)))
+        gt_pose = d.get("gt_pose", None if snap.gt_pose is None else snap.gt_pose[i])
+        if gt_pose is not None:
+            true.append(c2w[-1] @ np.linalg.inv(np.asarray(gt_pose, np.float64)))
     losses = ", ".join(f"{k} {v:.4g}" for k, v in list(snap.losses.items())[:6])
     info = f"**{snap.label}** · epoch {snap.epoch}" + (f"  \n{losses}" if losses else "")
     return Entry(snap.label, samples, c2w, s2w, true or None, info, snap.step)
@@ -174,21 +177,21 @@ class Browser:
         q, t = C.wxyz_position(e.camera_to_world[s])
         root = f"/entries/e{e.uid}"
         frame = scene.add_frame(root, show_axes=False, wxyz=q, position=t)
-        H, W = P.squeeze_hw(d["depth"]).shape
+        H, W = d["depth"].shape
         fy = float(d["K"][1, 1])
         fov, aspect = 2 * np.arctan(H / (2 * fy)), W / H
-        thumb = P.resize_nearest(P.chw_to_hwc_uint8(d["color"]), (int(THUMB_WIDTH * H / W), THUMB_WIDTH))
+        thumb = P.resize_nearest(P.rgb_u8(d["color"]), (int(THUMB_WIDTH * H / W), THUMB_WIDTH))
         cams = [scene.add_camera_frustum(f"{root}/camera", fov=fov, aspect=aspect, scale=0.6, image=thumb,
                                          format="jpeg", jpeg_quality=80, color=(30, 30, 30))]
         src = e.source_to_world[s]
         if src is not None and not self.sequence:
             qs, ts = C.wxyz_position(np.linalg.inv(e.camera_to_world[s]) @ src)
             cams.append(scene.add_camera_frustum(f"{root}/source_camera", fov=fov, aspect=aspect, scale=0.6,
-                                                 color=(150, 150, 150), wxyz=qs, position=ts))
+                                                 color=C.SOURCE_COLOR, wxyz=qs, position=ts))
             if e.true_source_to_world is not None:  # the true pose beside the predicted one
                 qs, ts = C.wxyz_position(np.linalg.inv(e.camera_to_world[s]) @ e.true_source_to_world[s])
-                cams.append(scene.add_camera_frustum(f"{root}/source_camera_true", fov=fov, aspect=aspect,
-                                                     scale=0.6, color=(220, 0, 220), wxyz=qs, position=ts))
+                cams.append(scene.add_camera_frustum(f"{root}/true_source_camera", fov=fov, aspect=aspect,
+                                                     scale=0.6, color=P.MARKS["gt_depth"][1], wxyz=qs, position=ts))
         n = {"frame": frame, "cams": cams, "clouds": {}, "style": None, "sample": s, "root": root}
         self.nodes[e.uid] = n
         return n
@@ -303,18 +306,13 @@ class Browser:
             e = self.entries[j]
             s = min(self.sample if sample is None else sample, len(e.samples) - 1)
             d = e.samples[s]
-            ns = types.SimpleNamespace(**{k: (v if k == "depth_bins" else v[None]) for k, v in d.items()})
-            if "gt_depth" not in d:
-                ns.gt_depth = None
-            c = P.matching_curves(ns, int(x), int(y))
+            c = P.matching_curves(d, int(x), int(y))
             self.last_probe = c
             self.probe_panel.show(c, e.label)
             if at is None:
-                K = d["K"]
-                z = c["depth"]
-                at = C.to_world(np.array([[(x - K[0, 2]) / K[0, 0] * z, (y - K[1, 2]) / K[1, 1] * z, z]]),
-                                e.camera_to_world[s])[0]
-            self.server.scene.add_icosphere("/probe", radius=0.12, color=(255, 0, 255), position=tuple(map(float, at)))
+                at = C.to_world(P.pixel_point(d["depth"], d["K"], x, y)[None], e.camera_to_world[s])[0]
+            self.server.scene.add_icosphere("/probe", radius=0.12, color=P.MARKS["gt_depth"][1],
+                                            position=tuple(map(float, at)))
             return c
 
     def pick(self, origin, direction):
@@ -367,18 +365,11 @@ class Browser:
             return np.concatenate(pts), np.concatenate(cols)
 
     def export_ply(self, path) -> Path:
-        import open3d as o3d
-
         pts, cols = self.visible_cloud()
         if len(pts) == 0:
             raise ValueError("nothing is drawn: switch a layer on first")
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
-        pc.colors = o3d.utility.Vector3dVector(cols.astype(np.float64) / 255.0)
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if not o3d.io.write_point_cloud(str(path), pc):
-            raise ValueError(f"could not write {path}")
-        return path
+        return P.write_ply(path, pts, cols, comment="dsviz view: world frame = the first camera's (x right, y down, "
+                                                    "z forward), depth units")
 
     def export_png(self, client, path, height: int = 720, width: int = 1280) -> Path:
         import cv2
@@ -426,9 +417,3 @@ class Browser:
         self._playing = False
         self.server.stop()
 
-
-def __getattr__(name):  # `from dsviz.viser_browser import ViserObserver` without an import cycle
-    if name == "ViserObserver":
-        from dsviz.viser_live import ViserObserver
-        return ViserObserver
-    raise AttributeError(name)

@@ -12,14 +12,16 @@ Entity tree (p = `s0`, `s1`, ... one per logged sample of the batch; leaf names 
     {p}/volumes/{static,dynamic,fused}/     lowest_cost_depth_*, occlusion_*, cost_* (tensor), fusion_choice
     {p}/warps/                              warped_static|dynamic, photometric_error_static|dynamic
     {p}/flows/{residual_flow,rigid_flow}    colour wheel image + /arrows
-    {p}/curves/{moving,occluded,static}/    matching probability per volume over depth + true_depth
+    world/{p}/true_source_camera            the source camera placed by the true pose (gt_pose), where known
+    {p}/volumes/fused/fused_activation      the learned fused volume: learned activations, not a cost (tensor)
+    {p}/curves/{moving,occluded,static}/    bar charts over depth: static|dynamic|fused (matching probability
+                                            of each cost) + depth|mono_depth|gt_depth (thin marker bars)
     train/..., val/...                      scalars
     readme                                  this explanation
 """
 from __future__ import annotations
 
-VOLUMES = ("static", "dynamic", "fused")
-PLOT_W, PLOT_H = 100.0, 24.0  # the curve panels' plot units (dsviz.rerun_log.log_curve_plot draws in them)
+from dsviz.products.palette import FUSED_ACTIVATION_LABEL, PROBE_KINDS, VOLUME_LABELS, VOLUMES
 
 README = """\
 # DS-Depth, live
@@ -31,19 +33,25 @@ Each tab **sample k** shows one training sample at the step under the time curso
 it is matched against, the single-frame **teacher** depth and the **final** multi-frame depth
 (hover for metres).
 
-**The three volumes** — depth of the lowest matching cost of the **static** cost volume (camera motion only),
-the **dynamic** one (camera motion + residual flow) and the **fused** one. Red tint: the volume's
-*occluded* set O (the hypothesis left the source image). On a moving car the static volume
-picks a wrong depth; the dynamic one follows it; the fusion keeps the better of the two.
+**The three volumes** — depth of the lowest matching cost of the **static** cost volume CV_S (camera
+motion only), the **dynamic** one CV_D (camera motion + residual flow) and the **complementary** one
+CV_com (Eq. 7: per pixel the volume that saw every hypothesis, else the min of both). On a moving
+car the static volume picks a wrong depth; the dynamic one follows it; the fusion keeps the better.
+All three are costs; the learned fused activations the decoder consumes are not, and appear only
+as a tensor ("learned fused activations (not a cost)").
 
-**Curves** — matching probability (softmax of -cost) over the depth bins at one pixel:
-on a *moving* object, in an *occluded* region and on *static* background; one colour per volume,
-the dark vertical line is the true depth (the paper's Fig. 8b).
+**Curves** — matching probability (softmax of -cost) over the depth bins (x: depth in metres, or
+network units without a metric scale) at one pixel: on a *moving* object, in an *occluded* region
+(the static volume's set O; where it is empty, the pixel with the most missing hypotheses) and on
+*static* background; blue static, red dynamic, green complementary, side by side at each bin. Thin
+bars mark the teacher (purple), final (black) and, where known, true (magenta) depth (Fig. 8b).
+The dots on the current frame are those pixels; hover them for why each was picked.
 
 **Bottom tabs** — fusion choice (blue static, red dynamic, grey min of both, Eq. 7), each
-volume's *occluded* set O (red: a hypothesis left the source image), the consistency mask (where the multi-frame depth is trusted over the teacher), warped source views
-and their photometric errors, residual and rigid flow (colour wheel + arrows), and the full
-cost volumes (slice them along `depth_bin`).
+volume's *occluded* set O (red: not observed at every hypothesis), the consistency mask (orange: the
+teacher supervises; green: the multi-frame depth is trusted), warped source views and their
+photometric errors, residual and rigid flow (colour wheel + arrows), and the full cost volumes
+(slice them along `depth_bin`).
 
 **3-D** — the final depth back-projected and coloured by RGB, by AbsRel error (where ground truth
 exists), and the two camera frusta (current at the origin, source placed by the predicted pose).
@@ -52,7 +60,7 @@ exists), and the two camera frusta (current at the origin, source placed by the 
 """
 
 
-def sample_tab(p: str, name: str, has_gt: bool = True):
+def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = True):
     """The tab for one sample (entity prefix p)."""
     import rerun.blueprint as rrb
 
@@ -66,26 +74,25 @@ def sample_tab(p: str, name: str, has_gt: bool = True):
     )
     volumes = rrb.Horizontal(
         *[rrb.Spatial2DView(origin=f"{p}/volumes/{v}", contents=[f"$origin/lowest_cost_depth_{v}"],
-                            name=f"{v} volume: lowest-cost depth") for v in VOLUMES],
+                            name=f"lowest-cost depth, {VOLUME_LABELS[v]}") for v in VOLUMES],
         name="the three cost volumes",
     )
     curves = rrb.Vertical(
-        *[rrb.Spatial2DView(origin=f"{p}/curves/{kind}", background=(255, 255, 255),
-                            visual_bounds=rrb.VisualBounds2D(x_range=[-14, PLOT_W + 4], y_range=[-PLOT_H * 1.3, 7]),
-                            name=f"matching probability over depth: {kind} pixel "
-                                 "(blue static, red dynamic, green fused)")
-          for kind in ("moving", "occluded", "static")],
+        *[rrb.BarChartView(origin=f"{p}/curves/{kind}", name=f"matching probability over depth: {kind} pixel "
+                                                              "(blue static, red dynamic, green complementary)",
+                           plot_legend=rrb.PlotLegend(visible=True))
+          for kind in PROBE_KINDS],
         name="matching curves",
     )
     details = rrb.Tabs(
         rrb.Grid(
             rrb.Spatial2DView(origin=f"{p}/volumes/fused", contents=["$origin/fusion_choice"], name="fusion choice"),
             rrb.Spatial2DView(origin=cam, contents=["$origin/color", "$origin/consistency_mask"],
-                              name="consistency mask (green: multi-frame trusted)"),
+                              name="consistency mask (green: multi-frame trusted, orange: teacher supervises)"),
             *([rrb.Spatial2DView(origin=cam, contents=["$origin/color", "$origin/gt_dynamic_mask"],
                                  name="true moving objects")] if has_gt else []),
-            *[rrb.Spatial2DView(origin=f"{p}/volumes/{v}", contents=[f"$origin/lowest_cost_depth_{v}", f"$origin/occlusion_{v}"],
-                                name=f"occluded set O, {v} volume") for v in ("static", "dynamic")],
+            *[rrb.Spatial2DView(origin=f"{p}/volumes/{v}", contents=[f"$origin/occlusion_{v}"],
+                                name=f"occluded set O, {v} volume (red)") for v in ("static", "dynamic")],
             grid_columns=3, name="fusion and masks",
         ),
         rrb.Grid(
@@ -101,11 +108,14 @@ def sample_tab(p: str, name: str, has_gt: bool = True):
             name="flows",
         ),
         rrb.Horizontal(
-            *[rrb.TensorView(origin=f"{p}/volumes/{v}/cost_{v}", name=f"cost_{v}",
+            *[rrb.TensorView(origin=f"{p}/volumes/{v}/cost_{v}", name=f"cost_{v}: {VOLUME_LABELS[v]}",
                              # dims: 0 depth_bin (slider), 1 height, 2 width
                              slice_selection=rrb.TensorSliceSelection(width=2, height=1, slider=[0]),
                              scalar_mapping=rrb.TensorScalarMapping(colormap="viridis"))
               for v in VOLUMES],
+            *([rrb.TensorView(origin=f"{p}/volumes/fused/fused_activation", name=FUSED_ACTIVATION_LABEL,
+                              slice_selection=rrb.TensorSliceSelection(width=2, height=1, slider=[0]),
+                              scalar_mapping=rrb.TensorScalarMapping(colormap="viridis"))] if fused_activation else []),
             name="cost volume slices",
         ),
         name="details",
@@ -113,7 +123,8 @@ def sample_tab(p: str, name: str, has_gt: bool = True):
     three_d = rrb.Tabs(
         rrb.Spatial3DView(origin="world", name="3-D: depth coloured by RGB",
                           contents=[f"$origin/{p}/points/rgb", f"$origin/{p}/camera", f"$origin/{p}/camera/color",
-                                    f"$origin/{p}/source_camera", f"$origin/{p}/source_camera/color_source"]),
+                                    f"$origin/{p}/source_camera", f"$origin/{p}/source_camera/color_source",
+                                    f"$origin/{p}/true_source_camera"]),
         *([rrb.Spatial3DView(origin="world", name="3-D: AbsRel error",
                              contents=[f"$origin/{p}/points/abs_rel", f"$origin/{p}/camera", f"$origin/{p}/source_camera"])]
           if has_gt else []),
@@ -143,11 +154,13 @@ def scalars_tab():
     )
 
 
-def default_blueprint(num_samples: int = 2, has_gt: bool = True, training: bool = True):
-    """Tabs: one per sample, then the scalars (training only), then the readme."""
+def default_blueprint(num_samples: int = 2, has_gt: bool = True, training: bool = True,
+                      fused_activation: bool = True):
+    """Tabs: one per sample, then the scalars (training only), then the readme. fused_activation:
+    whether the model has a learned fused volume to show (a tensor view)."""
     import rerun.blueprint as rrb
 
-    tabs = [sample_tab(f"s{i}", f"sample {i}", has_gt) for i in range(max(1, num_samples))]
+    tabs = [sample_tab(f"s{i}", f"sample {i}", has_gt, fused_activation) for i in range(max(1, num_samples))]
     if training:
         tabs.append(scalars_tab())
     tabs.append(rrb.TextDocumentView(origin="readme", name="what am I looking at?"))

@@ -4,54 +4,45 @@
     demo = app.build()                    # gr.Blocks; app.launch(...) or demo.launch(...)
     app.close()                           # closes the server, deletes every file it wrote
 
-`DemoApp.analyse` is the page's work without Gradio (frames + fields -> a dict of images and
-files); `DemoApp.run` wraps it for the page (gr.Error for bad input, gr.Warning for conversions,
-a progress bar). Images come from `dsviz.products`, so the page shows what Rerun and Viser show.
+`DemoApp.analyse` is the page's work without Gradio (frames + fields -> a dict of images, the
+curve figure and files); `DemoApp.run` wraps it for the page (gr.Error for bad input, gr.Warning
+for conversions, a progress bar). Every image, the curve chart, the clouds and the .ply come from
+`dsviz.products`, so the page shows what Rerun and Viser show; the page only lays them out.
 Sizes: final/teacher depth, the click view and the cloud are at the (possibly downscaled) input
 resolution; every other map is at the network resolution (cost-volume maps upsampled nearest).
 """
 from __future__ import annotations
 
-import argparse
 import logging
 import os
 import time
 import traceback
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, Optional
 
 import numpy as np
 
-from dsviz import gradio_io as io
 from dsviz import products as P
+from dsviz.gradio import io
 
 log = logging.getLogger("dsviz.demo")
 
 # (key, label) of the image outputs in page/API order; OUTPUT_KEYS is what tests iterate over
-IMAGE_OUTPUTS = [
-    ("depth", "final depth (multi-frame)"), ("mono_depth", "teacher depth (single frame)"),
-    ("lowest_cost_depth_static", "lowest-cost depth: static volume (colours span the depth bins)"),
-    ("lowest_cost_depth_dynamic", "lowest-cost depth: dynamic volume"),
-    ("lowest_cost_depth_fused", "lowest-cost depth: fused volume"),
-    ("residual_flow", "residual flow (colour wheel: hue = direction, saturation = magnitude)"),
-    ("consistency_mask", "consistency mask (orange: multi-frame depth not trusted)"),
-    ("occlusion_static", "occlusion of the static volume (red)"),
-    ("occlusion_dynamic", "occlusion of the dynamic volume (red)"),
-    ("fusion_choice", "fusion choice (Eq. 7)"),
-    ("warped_static", "previous frame warped: static (rigid)"),
-    ("warped_dynamic", "previous frame warped: dynamic (+ residual flow)"),
-    ("photometric_error_static", "photometric error: static"),
-    ("photometric_error_dynamic", "photometric error: dynamic"),
-]
+IMAGE_KEYS = ["depth", "mono_depth", "lowest_cost_depth_static", "lowest_cost_depth_dynamic", "lowest_cost_depth_fused",
+              "residual_flow", "consistency_mask", "occlusion_static", "occlusion_dynamic", "fusion_choice",
+              "warped_static", "warped_dynamic", "photometric_error_static", "photometric_error_dynamic"]
+IMAGE_OUTPUTS = [(k, P.LABELS[k]) for k in IMAGE_KEYS]
 FULL_RES = {"depth", "mono_depth"}
 # the .rrd slot is cleared by each run and filled by the "rrd" endpoint (written on demand)
 OUTPUT_KEYS = ["status"] + [k for k, _ in IMAGE_OUTPUTS] + ["cloud_glb", "probe", "curve", "npz", "ply", "rrd"]
 
 
 def _rerun_logger():
-    """dsviz.rerun_log.log_prediction when that module exists (it is optional for the page)."""
+    """dsviz.rerun.observer.log_prediction when Rerun imports (it is optional for the page)."""
     try:
-        from dsviz.rerun_log import log_prediction
+        import rerun  # noqa: F401
+
+        from dsviz.rerun.observer import log_prediction
         return log_prediction
     except Exception:  # not written yet, or rerun missing: the page hides the .rrd download
         return None
@@ -123,90 +114,73 @@ class DemoApp:
         t1 = time.perf_counter()
         pred = self.predictor.predict(prev_rgb, cur_rgb, K=K, pose=pose)
         t_model = time.perf_counter() - t1
-        if gt is not None:
+        W, H = pred.network_size
+        if gt is not None:  # the truth at the network resolution, like every other Diagnostics field
             import torch
-            pred.diagnostics.gt_depth = torch.from_numpy(gt)[None, None]
+            pred.diagnostics.gt_depth = torch.from_numpy(P.resize_nearest(gt, (H, W)))[None, None]
         notes += pred.notes
         step(0.55, desc="rendering the diagnostics")
-        images = self._images(pred, cur_rgb)
-        W, H = pred.network_size
-        probe = self._default_probe(pred.diagnostics, (w, h))
+        s = P.sample_of(pred.diagnostics, 0)
+        images = self._images(s, pred)
+        probe = self._default_probe(s, (w, h))
         req = self.workspace.request_dir()
-        state = {"diag": pred.diagnostics, "size": (w, h), "orig_size": (orig_hw[1], orig_hw[0]),
+        state = {"sample": s, "size": (w, h), "orig_size": (orig_hw[1], orig_hw[0]),
                  "network_size": (W, H), "cur": cur_rgb, "pred": pred, "dir": str(req)}
         step(0.7, desc="building the point cloud")
         K_in = self.predictor.default_K(w, h) if K is None else K
-        files = self._files(req, pred, cur_rgb, K_in)
-        curve, probe_img = self.curve(state, *probe)
-        images.update(probe=probe_img, curve=curve)
+        files = self._files(req, pred, s, cur_rgb, K_in)
+        figure, probe_img = self.curve(state, *probe)
+        images["probe"] = probe_img
         src = "given translation" if pose is not None else "pose net"
         fxv, fyv, cxv, cyv = K_in[0, 0], K_in[1, 1], K_in[0, 2], K_in[1, 2]
-        d = pred.depth
+        lo, hi = P.depth_range(*P.shown_depths(s).values())
         lines = [f"**{w}x{h}** frames -> network {W}x{H}; weights `{self.weights}`; camera motion: {src}; "
                  f"intrinsics {'given' if K is not None else 'default'} fx={fxv:.1f} fy={fyv:.1f} cx={cxv:.1f} cy={cyv:.1f} px; "
-                 f"depth {np.percentile(d, 5):.3g}-{np.percentile(d, 95):.3g} (5th-95th pct)"
+                 f"depth colours {lo:.3g}-{hi:.3g} (the {P.DEPTH_PERCENTILES[0]:g}-{P.DEPTH_PERCENTILES[1]:g}th percentile)"
                  + ("; true depth known (example)" if gt is not None else "")
                  + f"; model {t_model:.2f} s, total {time.perf_counter() - t0:.2f} s."]
         lines += [f"- note: {n}" for n in notes] + [f"- warning: {m}" for m in warnings]
         step(1.0, desc="done")
-        return {"images": images, "files": files, "status": "\n".join(lines), "warnings": warnings,
+        return {"images": images, "curve": figure, "files": files, "status": "\n".join(lines), "warnings": warnings,
                 "notes": notes, "state": state, "probe_xy": probe}
 
-    def _images(self, pred, cur_rgb) -> Dict[str, np.ndarray]:
-        d = pred.diagnostics
-        H, W = P.squeeze_hw(d.depth).shape
-        dn = P.squeeze_hw(d.depth)
-        lo, hi = np.percentile(dn[dn > 0], [5, 95]) if (dn > 0).any() else (1.0, 2.0)
-        rng = dict(vmin=float(lo), vmax=float(max(hi, lo * 1.01)))  # one depth colour scale on the page
-        frame = P.chw_to_hwc_uint8(d.color)
-
-        def up(a):  # cost-volume maps (h x w) -> network resolution
-            return P.resize_nearest(a, (H, W))
-
-        out = {"depth": P.colorize_depth(pred.depth, **rng), "mono_depth": P.colorize_depth(pred.mono_depth, **rng)}
-        for v in P.VOLUMES:
-            # the volumes' own scale (the depth bins): a model whose depth units drifted from its
-            # bins would otherwise paint all three black
-            bins = P.to_np(d.depth_bins)
-            out[f"lowest_cost_depth_{v}"] = up(P.colorize_depth(getattr(d, f"lowest_cost_depth_{v}"),
-                                                                vmin=float(bins.min()), vmax=float(bins.max())))
-        out["residual_flow"] = P.flow_to_color(d.residual_flow)
-        out["consistency_mask"] = P.overlay_mask(frame, ~P.squeeze_hw(d.consistency_mask).astype(bool), (255, 140, 0))
-        for v in ("static", "dynamic"):
-            out[f"occlusion_{v}"] = P.overlay_mask(frame, getattr(d, f"occlusion_{v}"), (255, 0, 0))
-            out[f"warped_{v}"] = P.chw_to_hwc_uint8(getattr(d, f"warped_{v}"))
-        out["fusion_choice"] = (0.35 * frame + 0.65 * up(P.fusion_choice_to_color(d.fusion_choice))).astype(np.uint8)
-        errs = [P.squeeze_hw(getattr(d, f"photometric_error_{v}")) for v in ("static", "dynamic")]
-        vmax = float(np.percentile(np.concatenate([e.ravel() for e in errs]), 99)) or 1.0
-        for v, e in zip(("static", "dynamic"), errs):
-            out[f"photometric_error_{v}"] = P.colorize_scalar(e, 0.0, vmax)
+    @staticmethod
+    def _images(s, pred) -> Dict[str, np.ndarray]:
+        """The products' images of the page: final and teacher depth at the input resolution (the
+        products' colour range of the network-resolution depths), the rest at the network
+        resolution (cost-volume maps upsampled nearest)."""
+        H, W = s["depth"].shape
+        imgs = P.images(s, keys=IMAGE_KEYS)
+        out = {k: P.resize_nearest(v, (H, W)) for k, v in imgs.items()}
+        rng = P.depth_range(*P.shown_depths(s).values())
+        out["depth"] = P.colorize_depth(pred.depth, rng)
+        out["mono_depth"] = P.colorize_depth(pred.mono_depth, rng)
         return out
 
-    def _files(self, req: Path, pred, cur_rgb, K_in) -> Dict[str, Optional[str]]:
-        d = pred.diagnostics
+    def _files(self, req: Path, pred, s, cur_rgb, K_in) -> Dict[str, Optional[str]]:
         files = {"npz": str(io.save_npz(req / "diagnostics.npz", pred))}
-        dn = P.squeeze_hw(d.depth).astype(np.float32)
+        dn = s["depth"]
         cap = self._depth_cap(dn)
-        K_net = P.to_np(d.K).reshape(-1, 3)[:3]
-        pts = P.backproject_np(dn, K_net)
         valid = np.isfinite(dn) & (dn > 0) & (dn <= cap)
-        files["cloud_glb"] = str(io.write_glb_surface(req / "cloud.glb", pts, P.chw_to_hwc_uint8(d.color), valid))
-        pc = P.point_cloud(pred.depth, K_in, colors=cur_rgb, max_depth=cap)
-        files["ply"] = str(io.write_ply(req / "cloud.ply", pc["points"], pc["colors"]))
+        files["cloud_glb"] = str(io.write_glb_surface(req / "cloud.glb", P.backproject(dn, s["K"]),
+                                                      P.rgb_u8(s["color"]), valid))
+        pc = P.point_cloud(pred.depth, K_in, cur_rgb, max_depth=cap)
+        files["ply"] = str(P.write_ply(req / "cloud.ply", pc["points"], pc["colors"],
+                                       comment="dsviz demo: camera frame x right, y down, z forward, metres"))
         return files
 
     def recording(self, state) -> str:
         """Writes the request's .rrd on demand (logging costs ~0.5 s, more than the 2 s budget allows
         on every request for a file only Rerun users want). Raises ValueError when unavailable."""
         if self.log_rerun is None:
-            raise ValueError("Rerun recordings are not available in this build (dsviz.rerun_log missing)")
+            raise ValueError("Rerun recordings are not available in this build (rerun-sdk missing)")
         if not state:
             raise ValueError("run the model first, then ask for the recording")
         rrd = Path(state["dir"]) / "request.rrd"
         if not rrd.is_file():
-            args = argparse.Namespace(log_rerun=True, rerun_save=str(rrd), rerun_connect=None, rerun_spawn=False,
-                                      out=str(rrd.with_suffix(".npz")))
-            out = self.log_rerun(state["pred"], args)
+            from dsviz.rerun.sinks import Sink
+
+            out = self.log_rerun(state["pred"], Sink("save", str(rrd)))
             if out is None or not Path(out).is_file():
                 raise ValueError("writing the Rerun recording failed (see the server log)")
         return str(rrd)
@@ -217,20 +191,18 @@ class DemoApp:
         v = dn[np.isfinite(dn) & (dn > 0)]
         return float(np.percentile(v, 97)) if v.size else 1.0
 
-    def _default_probe(self, diag, size):
-        """The first click is made for the user: a pixel where static and dynamic disagree most
-        (on a moving car in the examples), else the image centre; in input pixels."""
+    @staticmethod
+    def _default_probe(s, size):
+        """The first click is made for the user: the products' "moving" probe pixel (on a true
+        moving object where known, else where static and dynamic disagree most); in input pixels."""
         w, h = size
-        W, H = P.squeeze_hw(diag.depth).shape[::-1]
-        try:
-            pix = P.probe_pixels(diag)
-            _, x, y = next(p for p in pix if p[0] == "moving") if any(p[0] == "moving" for p in pix) else pix[0]
-            return int(x * w / W), int(y * h / H)
-        except Exception:
-            return w // 2, h // 2
+        H, W = s["depth"].shape
+        _, x, y, _ = P.probe_pixels(s)[0]
+        return int(x * w / W), int(y * h / H)
 
     def curve(self, state, x, y):
-        """Matching curves at pixel (x, y) of the shown current frame -> (plot, frame with a marker)."""
+        """Matching curves at pixel (x, y) of the shown current frame -> (products.curve_figure,
+        frame with a marker)."""
         import cv2
 
         if not state:
@@ -244,13 +216,11 @@ class DemoApp:
             raise ValueError(f"pixel ({x}, {y}) lies outside the {w}x{h} frame")
         W, H = state["network_size"]
         xn, yn = min(int(x * W / w), W - 1), min(int(y * H / h), H - 1)
-        c = P.matching_curves(state["diag"], xn, yn)
-        c["pixel"] = (x, y)
-        c["network_pixel"] = (xn, yn)
+        c = P.matching_curves(state["sample"], xn, yn)
         img = state["cur"].copy()
         cv2.drawMarker(img, (x, y), (255, 255, 255), cv2.MARKER_CROSS, 22, 4)
-        cv2.drawMarker(img, (x, y), (230, 30, 30), cv2.MARKER_CROSS, 20, 2)
-        return io.render_curves(c), img
+        cv2.drawMarker(img, (x, y), P.MARKS["gt_depth"][1], cv2.MARKER_CROSS, 20, 2)
+        return P.curve_figure(c, prefix=f"frame pixel ({x}, {y}) = network "), img
 
     # ------------------------------------------------------------ page
     def run(self, prev, cur, fx, fy, cx, cy, tx, ty, tz, progress=None):
@@ -269,7 +239,7 @@ class DemoApp:
         f, req = r["files"], Path(r["state"]["dir"])
         # PNGs written by us at zlib level 1: gradio's own encoder (level 6) took ~0.4 s per request here
         im = {k: str(io.write_png(req / f"{k}.png", v)) for k, v in r["images"].items()}
-        vals = [r["status"]] + [im[k] for k, _ in IMAGE_OUTPUTS] + [f["cloud_glb"], im["probe"], im["curve"],
+        vals = [r["status"]] + [im[k] for k, _ in IMAGE_OUTPUTS] + [f["cloud_glb"], im["probe"], r["curve"],
                                                                     f["npz"], f["ply"], gr.File(value=None, visible=False)]
         x, y = r["probe_xy"]
         return vals + [x, y, r["state"]]
@@ -355,8 +325,7 @@ class DemoApp:
                         px = gr.Number(label="x (px)", precision=0, elem_id="probe_x")
                         py = gr.Number(label="y (px)", precision=0, elem_id="probe_y")
                         show = gr.Button("curve at (x, y)")
-                curve = gr.Image(label="matching probability at the pixel", type="numpy", format="png",
-                                 interactive=False, elem_id="curve", show_label=False)
+                curve = gr.Plot(label="matching probability at the pixel", elem_id="curve", show_label=False)
             with gr.Row():
                 for k in ("occlusion_static", "occlusion_dynamic", "fusion_choice"):
                     image(k, lab[k])

@@ -1,6 +1,7 @@
 """Point clouds for the Viser browser, as plain numpy (no server): which depth map a layer draws,
 how a colour mode paints it, voxel down-sampling, camera placement along a sequence, and which
-pixel a click ray hits. `dsviz/viser_browser.py` composes these; tests call them directly.
+pixel a click ray hits. `dsviz/viser/server.py` composes these; every colour and point comes
+from `dsviz.products`.
 
 Frames: camera coordinates are OpenCV's (x right, y down, z forward, metres); `camera_to_world`
 is a 4 x 4 matrix of the first camera's frame. Pixels are (x, y) at the network resolution H x W.
@@ -19,22 +20,12 @@ LAYERS = {
     "teacher depth": "mono_depth",
     "lowest-cost static": "lowest_cost_depth_static",
     "lowest-cost dynamic": "lowest_cost_depth_dynamic",
-    "lowest-cost fused": "lowest_cost_depth_fused",
+    "lowest-cost complementary": "lowest_cost_depth_fused",
     "ground truth": "gt_depth",
 }
 COLOR_MODES = ("RGB", "depth", "AbsRel error", "residual flow", "occlusion static", "occlusion dynamic",
                "fusion choice", "dynamic mask")
-ABS_REL_MAX = 0.3          # AbsRel colour scale: black 0 .. white >= 0.3
-OCCLUSION_COLOR = (255, 40, 40)
-DYNAMIC_COLOR = (255, 200, 0)
-
-
-def sample_arrays(diag, i: int = 0) -> Dict[str, np.ndarray]:
-    """Diagnostics (batch) -> field -> numpy array of sample i without the batch dim (None left out)."""
-    out = {}
-    for k, v in diag.as_numpy().items():
-        out[k] = v if k == "depth_bins" else v[i]
-    return out
+SOURCE_COLOR = (150, 150, 150)  # the source camera's frustum (by the predicted pose)
 
 
 def available_layers(d: Dict[str, np.ndarray]) -> List[str]:
@@ -48,41 +39,36 @@ def layer_depth(d: Dict[str, np.ndarray], layer: str) -> Tuple[np.ndarray, np.nd
     key = LAYERS[layer]
     if key not in d:
         raise ValueError(f"this snapshot has no {layer} ({key})")
-    depth = P.squeeze_hw(d[key]).astype(np.float32)
-    H = P.squeeze_hw(d["depth"]).shape[0]
-    f = max(1, int(round(H / depth.shape[0])))
-    K = np.asarray(d["K"], np.float64).reshape(-1, 3)[:3].copy()
-    K[:2] /= f  # integer-centre convention: pixel x at 1/f resolution sits at f*x
-    return depth, K, f
+    depth = np.asarray(d[key], np.float32)
+    f = max(1, int(round(d["depth"].shape[0] / depth.shape[0])))
+    return depth, P.intrinsics_at(d["K"], f), f
 
 
 def layer_colors(d: Dict[str, np.ndarray], layer: str, mode: str, depth: np.ndarray) -> np.ndarray:
-    """h' x w' x 3 uint8 colours of one layer's pixels for a colour mode (ValueError if the mode
-    needs data the snapshot lacks, e.g. ground truth)."""
+    """h' x w' x 3 uint8 colours of one layer's pixels for a colour mode, all from dsviz.products
+    (ValueError if the mode needs data the snapshot lacks, e.g. ground truth)."""
     hw = depth.shape
-    rgb = P.resize_nearest(P.chw_to_hwc_uint8(d["color"]), hw) if mode != "depth" else None
+    rgb = P.resize_nearest(P.rgb_u8(d["color"]), hw)
     if mode == "RGB":
         return rgb
-    if mode == "depth":
-        return P.colorize_depth(depth)
+    if mode == "depth":  # the products' one rule: volumes' maps on the bins, depths on the shared percentiles
+        lowest = LAYERS[layer].startswith("lowest_cost_depth")
+        rng = P.bins_range(d["depth_bins"]) if lowest else P.depth_range(*P.shown_depths(d).values())
+        return P.colorize_depth(depth, rng)
     if mode == "AbsRel error":
         if "gt_depth" not in d:
             raise ValueError("AbsRel needs ground truth, which this snapshot lacks")
-        err = P.abs_rel_error(depth, P.resize_nearest(P.squeeze_hw(d["gt_depth"]), hw))
-        out = P.colorize_scalar(np.nan_to_num(err, nan=0.0), 0.0, ABS_REL_MAX)
-        out[~np.isfinite(err)] = (90, 90, 90)
-        return out
+        return P.abs_rel_colors(P.abs_rel_error(depth, P.resize_nearest(d["gt_depth"], hw)))
     if mode == "residual flow":
-        f = P.squeeze_hw(d["residual_flow"])
-        return P.resize_nearest(P.colorize_scalar(np.hypot(f[0], f[1]), 0.0, None), hw)
+        return P.resize_nearest(P.flow_colors(d["residual_flow"]), hw)
     if mode in ("occlusion static", "occlusion dynamic"):
-        return P.overlay_mask(rgb, d[f"occlusion_{mode.split()[1]}"], OCCLUSION_COLOR, 0.7)
+        return P.overlay(rgb, d[f"occlusion_{mode.split()[1]}"], P.OCCLUSION_COLOR)
     if mode == "fusion choice":
-        return P.resize_nearest(P.fusion_choice_to_color(d["fusion_choice"]), hw)
+        return P.resize_nearest(P.fusion_choice_colors(d["fusion_choice"]), hw)
     if mode == "dynamic mask":
         if "gt_dynamic_mask" not in d:
             raise ValueError("the dynamic mask is ground truth, which this snapshot lacks")
-        return P.overlay_mask(rgb, P.squeeze_hw(d["gt_dynamic_mask"]) > 0.5, DYNAMIC_COLOR, 0.7)
+        return P.overlay(rgb, d["gt_dynamic_mask"] > 0.5, P.DYNAMIC_COLOR)
     raise ValueError(f"unknown colour mode {mode!r}; choose one of {', '.join(COLOR_MODES)}")
 
 
@@ -107,7 +93,7 @@ def build_cloud(d: Dict[str, np.ndarray], layer: str, mode: str = "RGB", max_dep
     """One layer of one sample -> points N x 3 (camera frame), colors N x 3 uint8, pixels N x 2
     (x, y at the network resolution)."""
     depth, K, f = layer_depth(d, layer)
-    cloud = P.point_cloud(depth, K, colors=layer_colors(d, layer, mode, depth), max_depth=max_depth)
+    cloud = P.point_cloud(depth, K, layer_colors(d, layer, mode, depth), max_depth=max_depth)
     pts, cols, pix = voxel_downsample(cloud["points"], cloud["colors"], cloud["pixels"] * f, voxel)
     return {"points": pts, "colors": cols, "pixels": pix.astype(np.int32)}
 

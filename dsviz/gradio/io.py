@@ -1,6 +1,6 @@
 """Helpers of the Gradio page that need no Gradio: reading uploads with one-line reasons, parsing
 the intrinsics / known-motion fields, the app's temporary workspace, the shipped example pairs,
-and the two renderings the page adds to `dsviz.products` (matching-curve plot, coloured .glb/.ply).
+and the .glb surface (gr.Model3D's format) through the products' back-projected points.
 
 Every function that rejects input raises ValueError with a message meant for the page as is.
 """
@@ -16,7 +16,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-EXAMPLES_DIR = Path(__file__).resolve().parent.parent / "assets" / "examples"
+EXAMPLES_DIR = Path(__file__).resolve().parent.parent.parent / "assets" / "examples"
 MAX_UPLOAD = "10mb"          # the server refuses bigger uploads (gradio's max_file_size)
 MAX_PIXELS = 40_000_000      # decoded-size guard (a small file can still decode to a huge image)
 MAX_SIDE = 1280              # frames above this are downscaled first: the model runs at 256x96 anyway
@@ -222,74 +222,6 @@ class GroundTruthIndex:
 
 
 # ---------------------------------------------------------------- renderings
-CURVE_MARKS = {"teacher": (150, 60, 200), "final": (20, 20, 20), "true": (230, 160, 0)}
-
-
-def _font(size: int):
-    from PIL import ImageFont
-    try:
-        return ImageFont.load_default(size=size)
-    except TypeError:  # Pillow < 10.1: bitmap font, fixed size
-        return ImageFont.load_default()
-
-
-def render_curves(c: Dict[str, object], size=(720, 320)) -> np.ndarray:
-    """`products.matching_curves` output -> H x W x 3 uint8 plot: matching probability over the
-    depth bins for the static, dynamic and fused volumes, with the teacher, final and (if known)
-    true depth as vertical lines. Drawn with PIL so it renders the same with or without a browser."""
-    from PIL import Image, ImageDraw
-    from dsviz.products import VOLUME_COLORS
-
-    W, H = size
-    L, R, T, B = 56, 16, 58, 42
-    img = Image.new("RGB", (W, H), "white")
-    g = ImageDraw.Draw(img)
-    f, fs = _font(14), _font(12)
-    bins = np.asarray(c["bins"], np.float64)
-    lo, hi = float(bins.min()), float(bins.max())
-    pmax = max(float(max(np.max(c[v]) for v in ("static", "dynamic", "fused"))) * 1.1, 1e-6)
-
-    def X(d):
-        return L + (float(np.clip(d, lo, hi)) - lo) / max(hi - lo, 1e-9) * (W - L - R)
-
-    def Y(p):
-        return H - B - p / pmax * (H - T - B)
-
-    g.rectangle([L, T, W - R, H - B], outline=(160, 160, 160))
-    for k in range(6):  # axis ticks
-        d = lo + k * (hi - lo) / 5
-        g.line([X(d), H - B, X(d), H - B + 4], fill=(90, 90, 90))
-        g.text((X(d), H - B + 6), f"{d:.1f}", fill=(60, 60, 60), font=fs, anchor="ma")
-        p = k * pmax / 5
-        g.line([L - 4, Y(p), L, Y(p)], fill=(90, 90, 90))
-        g.text((L - 6, Y(p)), f"{p:.2f}", fill=(60, 60, 60), font=fs, anchor="rm")
-    g.text(((L + W - R) / 2, H - 4), "depth (bins)", fill=(40, 40, 40), font=fs, anchor="md")
-    g.text((4, T - 14), "matching probability", fill=(40, 40, 40), font=fs)
-    marks = [("teacher", c.get("mono_depth")), ("final", c.get("depth")), ("true", c.get("gt_depth"))]
-    for name, d in marks:
-        if d is None:
-            continue
-        x = X(d)
-        for y0 in range(T, H - B, 8):  # dashed
-            g.line([x, y0, x, min(y0 + 4, H - B)], fill=CURVE_MARKS[name], width=2)
-    for v in ("static", "dynamic", "fused"):
-        pts = [(X(d), Y(float(p))) for d, p in zip(bins, c[v])]
-        g.line(pts, fill=VOLUME_COLORS[v], width=3 if v == "fused" else 2)
-    x0, y0 = c["pixel"]
-    xn, yn = c.get("network_pixel", c["pixel"])
-    title = (f"pixel ({x0}, {y0}), network ({xn}, {yn})   fusion kept: {c['fusion_choice']}   "
-             f"occluded: static {'yes' if c['occluded_static'] else 'no'}, dynamic {'yes' if c['occluded_dynamic'] else 'no'}")
-    g.text((L, 6), title, fill=(20, 20, 20), font=f)
-    xl = L
-    items = [(v, VOLUME_COLORS[v], False) for v in ("static", "dynamic", "fused")]
-    items += [(n + (f" {d:.1f}" if d is not None else " (unknown)"), CURVE_MARKS[n], True) for n, d in marks]
-    for label, col, dashed in items:
-        g.line([xl, 34, xl + 18, 34], fill=col, width=2 if dashed else 3)
-        g.text((xl + 22, 34), label, fill=(30, 30, 30), font=fs, anchor="lm")
-        xl += 34 + int(g.textlength(label, font=fs))
-    return np.asarray(img)
-
-
 def write_glb_surface(path, points_hw3: np.ndarray, colors_hw3: np.ndarray, valid: np.ndarray,
                       max_jump: float = 0.08) -> Path:
     """A coloured triangle mesh through the back-projected pixels (H x W x 3, camera frame x right,
@@ -335,22 +267,4 @@ def save_npz(path, pred) -> Path:
     arrays["input_size"] = np.array(pred.input_size)
     path = Path(path)
     np.savez(path, **arrays)
-    return path
-
-
-def write_ply(path, points: np.ndarray, colors: np.ndarray) -> Path:
-    """N x 3 float32 points (camera frame, metres) + N x 3 uint8 colours -> binary little-endian .ply."""
-    n = len(points)
-    rec = np.empty(n, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
-    for i, k in enumerate("xyz"):
-        rec[k] = points[:, i]
-    for i, k in enumerate(("red", "green", "blue")):
-        rec[k] = colors[:, i]
-    header = ("ply\nformat binary_little_endian 1.0\ncomment dsviz demo: camera frame x right, y down, z forward, metres\n"
-              f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
-              "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
-    path = Path(path)
-    with open(path, "wb") as fh:
-        fh.write(header.encode("ascii"))
-        fh.write(rec.tobytes())
     return path

@@ -1,0 +1,66 @@
+"""One palette and one set of labels and units for every viewer (Rerun, Viser, Gradio).
+
+Colours are RGB uint8 triples. Labels are keyed by `Diagnostics` field names, so a person who
+learns one viewer reads the others.
+"""
+from __future__ import annotations
+
+VOLUMES = ("static", "dynamic", "fused")
+
+# the matching curves and the lowest-cost depths come from costs only: CV_S, CV_D and CV_com (Eq. 7)
+VOLUME_LABELS = {"static": "static (CV_S)", "dynamic": "dynamic (CV_D)", "fused": "complementary (CV_com, Eq. 7)"}
+VOLUME_COLORS = {"static": (66, 135, 245), "dynamic": (245, 93, 66), "fused": (60, 180, 75)}
+FUSED_ACTIVATION_LABEL = "learned fused activations (not a cost)"
+
+# fusion_choice values (Eq. 7) -> (label, RGB)
+FUSION_LEGEND = {0: ("static", VOLUME_COLORS["static"]), 1: ("dynamic", VOLUME_COLORS["dynamic"]),
+                 2: ("min of both", (140, 140, 140))}
+
+OCCLUSION_COLOR = (230, 25, 75)      # the occluded set O of a volume
+DYNAMIC_COLOR = (255, 200, 0)        # true moving objects (gt_dynamic_mask)
+UNTRUSTED_COLOR = (255, 140, 0)      # consistency_mask False: the teacher supervises there
+TRUSTED_COLOR = (60, 180, 75)        # consistency_mask True
+NO_DATA_COLOR = (90, 90, 90)         # e.g. AbsRel where there is no ground truth
+OVERLAY_ALPHA = 0.6
+
+# vertical markers of the matching-curve chart: Diagnostics field -> (label, RGB, dashed)
+MARKS = {"mono_depth": ("teacher", (150, 60, 200), True), "depth": ("final", (20, 20, 20), False),
+         "gt_depth": ("true", (220, 0, 220), False)}
+PROBE_KINDS = ("moving", "occluded", "static")
+PROBE_COLORS = {"moving": (245, 93, 66), "occluded": (230, 200, 30), "static": (66, 135, 245)}
+
+DEPTH_CMAP = "turbo"                 # depth maps: linear in depth over DEPTH_PERCENTILES (Rerun's DepthImage too)
+DEPTH_PERCENTILES = (1.0, 99.0)      # the one depth colour range: of the valid pixels of the maps shown together
+ERROR_CMAP = "inferno"               # photometric errors: 0 .. 99th percentile of both errors
+ERROR_PERCENTILE = 99.0
+ABS_REL_MAX = 0.3                    # AbsRel colour scale 0 .. 0.3
+
+DEPTH_UNIT = "m"
+DEPTH_AXIS = "depth (m; network units without a metric scale)"
+PROBABILITY_AXIS = "matching probability"
+
+LABELS = {
+    "color": "current frame (t)",
+    "color_source": "source frame (t-1)",
+    "depth": "final depth (multi-frame)",
+    "mono_depth": "teacher depth (single frame)",
+    "gt_depth": "true depth",
+    "lowest_cost_depth_static": "lowest-cost depth: static volume (colours span the depth bins)",
+    "lowest_cost_depth_dynamic": "lowest-cost depth: dynamic volume",
+    "lowest_cost_depth_fused": "lowest-cost depth: complementary volume (Eq. 7)",
+    "cost_static": "cost volume: static (CV_S)",
+    "cost_dynamic": "cost volume: dynamic (CV_D)",
+    "cost_fused": "cost volume: complementary (CV_com, Eq. 7)",
+    "fused_activation": FUSED_ACTIVATION_LABEL,
+    "residual_flow": "residual flow (colour wheel: hue = direction, saturation = magnitude)",
+    "rigid_flow": "rigid flow (colour wheel)",
+    "consistency_mask": "consistency mask (orange: multi-frame depth not trusted)",
+    "occlusion_static": "occluded set O of the static volume (red)",
+    "occlusion_dynamic": "occluded set O of the dynamic volume (red)",
+    "fusion_choice": "fusion choice (Eq. 7)",
+    "warped_static": "source warped: static (rigid)",
+    "warped_dynamic": "source warped: dynamic (+ residual flow)",
+    "photometric_error_static": "photometric error: static",
+    "photometric_error_dynamic": "photometric error: dynamic",
+    "gt_dynamic_mask": "true moving objects (yellow)",
+}

@@ -1,0 +1,178 @@
+"""What a dsviz recording holds for one sample, and where (the tree: `dsviz.rerun.blueprint`).
+
+`log_sample(rec, s, prefix)` logs one sample (`dsviz.products.sample_of`) at the recording's
+current time. Values come from `dsviz.products`: raw depths, masks and volumes are logged as they
+are (hover shows metres; Rerun colours depths with the products' colour map and range), flows
+and errors as the products' images, curves as native bar charts of the products' chart series.
+"""
+from __future__ import annotations
+
+from typing import Dict
+
+import numpy as np
+
+from dsviz import products as P
+
+JPEG_QUALITY = 85
+MAX_POINTS = 20000
+MAX_ARROWS = 300
+# the matching-curve bars: the three volumes side by side around each bin (offset, width as
+# fractions of the local bin spacing); markers are thin bars at their depth
+BAR_OFFSET = {"static": -0.3, "dynamic": 0.0, "fused": 0.3}
+BAR_WIDTH = 0.28
+MARK_WIDTH = 0.08
+
+
+def _legend(*entries):
+    import rerun as rr
+
+    return rr.AnnotationContext([rr.AnnotationInfo(id=i, label=l, color=c) for i, l, c in entries])
+
+
+def log_static(rec, num_samples: int) -> None:
+    """Logged once per recording: world axes, the readme, the mask legends (palette colours)."""
+    import rerun as rr
+
+    from dsviz.rerun.blueprint import README
+
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Y_DOWN, static=True)
+    rec.log("readme", rr.TextDocument(README, media_type=rr.MediaType.MARKDOWN), static=True)
+    fusion = _legend(*[(k, lab, rgb) for k, (lab, rgb) in P.FUSION_LEGEND.items()])
+    occlusion = _legend((0, "observed at every hypothesis", (40, 40, 40)), (1, "occluded (set O)", P.OCCLUSION_COLOR))
+    for i in range(num_samples):
+        p = f"s{i}"
+        rec.log(f"{p}/volumes/fused/fusion_choice", fusion, static=True)
+        for v in ("static", "dynamic"):
+            rec.log(f"{p}/volumes/{v}/occlusion_{v}", occlusion, static=True)
+        cam = f"world/{p}/camera"
+        rec.log(f"{cam}/consistency_mask", _legend((0, "teacher supervises", P.UNTRUSTED_COLOR),
+                                                   (1, "multi-frame depth trusted", P.TRUSTED_COLOR)), static=True)
+        rec.log(f"{cam}/gt_dynamic_mask", _legend((0, "static", (0, 0, 0, 0)), (1, "moving object", P.DYNAMIC_COLOR)),
+                static=True)
+
+
+def log_scalars(rec, prefix: str, values: Dict[str, float]) -> None:
+    import rerun as rr
+
+    for k, v in values.items():
+        if v is not None:
+            rec.log(f"{prefix}/{k}", rr.Scalars(float(v)))
+
+
+def grid_arrows(flow: np.ndarray, min_px: float = 0.5):
+    """Sparse arrows of a 2 x H x W flow on a regular grid: origins N x 2, vectors N x 2 (pixels)."""
+    _, H, W = flow.shape
+    step = max(4, int(np.ceil(np.sqrt(H * W / MAX_ARROWS))))
+    ys, xs = np.mgrid[step // 2:H:step, step // 2:W:step]
+    vec = flow[:, ys, xs].reshape(2, -1).T
+    org = np.stack([xs.ravel(), ys.ravel()], 1).astype(np.float32)
+    keep = np.hypot(vec[:, 0], vec[:, 1]) >= min_px
+    return org[keep], vec[keep]
+
+
+def bin_spacing(bins: np.ndarray) -> np.ndarray:
+    """D local spacings of (possibly non-uniform) depth bins."""
+    b = np.asarray(bins, np.float64)
+    return np.gradient(b) if len(b) > 1 else np.ones_like(b)
+
+
+def log_curves(rec, root: str, c: Dict[str, object]) -> None:
+    """The products' chart series of one pixel as bar charts under `root`: `static`, `dynamic`,
+    `fused` (abscissa = depth bin + BAR_OFFSET x spacing, values = matching probability) and one
+    thin bar per known depth (`depth`, `mono_depth`, `gt_depth`) as high as the chart."""
+    import rerun as rr
+
+    bins = np.asarray(c["bins"], np.float64)
+    sp = bin_spacing(bins)
+    top = P.y_max(c)
+    series = P.chart_series(c)
+    for k in set(P.MARKS) - {s["key"] for s in series}:  # a depth unknown at this pixel must not linger
+        rec.log(f"{root}/{k}", rr.Clear(recursive=False))
+    for s in series:
+        if s["kind"] == "curve":
+            rec.log(f"{root}/{s['key']}", rr.BarChart(np.asarray(s["y"], np.float32), color=s["color"],
+                                                      abscissa=(bins + BAR_OFFSET[s["key"]] * sp).astype(np.float32),
+                                                      widths=(BAR_WIDTH * sp).astype(np.float32)))
+        else:
+            rec.log(f"{root}/{s['key']}", rr.BarChart(np.array([top], np.float32), color=s["color"],
+                                                      abscissa=np.array([s["x"]], np.float32),
+                                                      widths=np.array([MARK_WIDTH * float(sp.mean())], np.float32)))
+
+
+def log_sample(rec, s: P.Sample, prefix: str = "s0", cost_volumes: bool = True,
+               jpeg_quality: int = JPEG_QUALITY) -> None:
+    """Logs one sample under entity prefix `prefix`. cost_volumes: also the full D x h x w volumes
+    (and fused_activation) as tensors, the largest part of a step (float16)."""
+    import rerun as rr
+
+    p = f"{prefix}"
+    depth = s["depth"]
+    H, W = depth.shape
+    K = s["K"].astype(np.float32)
+    imgs = P.images(s)
+
+    def jpeg(img):
+        return rr.Image(img).compress(jpeg_quality=jpeg_quality)
+
+    # cameras: the current one at the origin, the source one placed by the pose (X_src = T X_cur)
+    cam = f"world/{p}/camera"
+    rec.log(cam, rr.Pinhole(image_from_camera=K, resolution=[W, H], image_plane_distance=1.0))
+    for name, key, color in (("source_camera", "pose", P.VOLUME_COLORS["dynamic"]),
+                             ("true_source_camera", "gt_pose", P.MARKS["gt_depth"][1])):
+        if key in s:
+            src_in_cur = np.linalg.inv(s[key].astype(np.float64))
+            rec.log(f"world/{p}/{name}", rr.Transform3D(translation=src_in_cur[:3, 3], mat3x3=src_in_cur[:3, :3]),
+                    rr.Pinhole(image_from_camera=K, resolution=[W, H], image_plane_distance=1.0, color=color))
+    rec.log(f"{cam}/color", jpeg(imgs["color"]))
+    rec.log(f"world/{p}/source_camera/color_source", jpeg(imgs["color_source"]))
+
+    # depths: the products' one range for teacher / final / true, in the products' colour map
+    rng = P.depth_range(*P.shown_depths(s).values())
+    for k, d in P.shown_depths(s).items():
+        rec.log(f"{cam}/{k}", rr.DepthImage(d.astype(np.float16), meter=1.0, colormap=P.DEPTH_CMAP, depth_range=rng))
+
+    # masks, warps, flows: full resolution, so they live under the camera (2-D <-> 3-D linking)
+    rec.log(f"{cam}/consistency_mask", rr.SegmentationImage(s["consistency_mask"].astype(np.uint8), opacity=0.55))
+    if "gt_dynamic_mask" in s:
+        rec.log(f"{cam}/gt_dynamic_mask", rr.SegmentationImage((s["gt_dynamic_mask"] > 0.5).astype(np.uint8),
+                                                               opacity=0.6))
+    for v in ("static", "dynamic"):
+        rec.log(f"{p}/warps/warped_{v}", jpeg(imgs[f"warped_{v}"]))
+        rec.log(f"{p}/warps/photometric_error_{v}", jpeg(imgs[f"photometric_error_{v}"]))
+    for name in ("residual_flow", "rigid_flow"):
+        rec.log(f"{p}/flows/{name}", jpeg(imgs[name]))
+        org, vec = grid_arrows(s[name])
+        rec.log(f"{p}/flows/{name}/arrows", rr.Arrows2D(origins=org, vectors=vec, colors=(20, 20, 20), radii=0.6))
+
+    # the three cost volumes: lowest-cost depth on the bins' range, occluded set O, fusion choice, tensors
+    brng = P.bins_range(s["depth_bins"])
+    for v in P.VOLUMES:
+        root = f"{p}/volumes/{v}"
+        rec.log(f"{root}/lowest_cost_depth_{v}", rr.DepthImage(s[f"lowest_cost_depth_{v}"].astype(np.float32), meter=1.0,
+                                                               colormap=P.DEPTH_CMAP, depth_range=brng))
+        if v != "fused":
+            rec.log(f"{root}/occlusion_{v}", rr.SegmentationImage(s[f"occlusion_{v}"].astype(np.uint8)))
+        if cost_volumes:
+            rec.log(f"{root}/cost_{v}", rr.Tensor(s[f"cost_{v}"].astype(np.float16),
+                                                  dim_names=["depth_bin", "height", "width"]))
+    rec.log(f"{p}/volumes/fused/fusion_choice", rr.SegmentationImage(s["fusion_choice"].astype(np.uint8)))
+    if cost_volumes and "fused_activation" in s:  # learned activations, not a cost: shown raw, never as curves
+        rec.log(f"{p}/volumes/fused/fused_activation", rr.Tensor(s["fused_activation"].astype(np.float16),
+                                                                 dim_names=["depth_bin", "height", "width"]))
+
+    # matching curves at the probe pixels (one per kind, always: products.probe_pixels falls back)
+    probes = P.probe_pixels(s)
+    rec.log(f"{cam}/probes", rr.Points2D([(x, y) for _, x, y, _ in probes],
+                                         labels=[f"{k} ({x}, {y}): {why}" for k, x, y, why in probes],
+                                         colors=[P.PROBE_COLORS[k] for k, _, _, _ in probes], radii=3.0))
+    for kind, x, y, _ in probes:
+        log_curves(rec, f"{p}/curves/{kind}", P.matching_curves(s, x, y))
+
+    # point clouds of the final depth, by RGB and by AbsRel error (where ground truth exists)
+    stride = max(1, int(np.ceil(np.sqrt(H * W / MAX_POINTS))))
+    pc = P.point_cloud(depth, K, imgs["color"], stride=stride)
+    rec.log(f"world/{p}/points/rgb", rr.Points3D(pc["points"], colors=pc["colors"]))
+    if "gt_depth" in s:
+        err = P.abs_rel_error(depth, s["gt_depth"])
+        pe = P.point_cloud(depth, K, P.abs_rel_colors(err), stride=stride, mask=s["gt_depth"] > 0)
+        rec.log(f"world/{p}/points/abs_rel", rr.Points3D(pe["points"], colors=pe["colors"]))
