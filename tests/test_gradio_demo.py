@@ -12,7 +12,9 @@ pytest.importorskip("gradio")
 gradio_client = pytest.importorskip("gradio_client")
 from PIL import Image  # noqa: E402
 
-from dsviz import gradio_io as io  # noqa: E402
+from dsviz import products as P  # noqa: E402
+from dsviz.gradio import io  # noqa: E402
+from tests.fixtures import distinct_diagnostics, known_curve  # noqa: E402
 
 EX = io.EXAMPLES_DIR / "scene0"
 
@@ -30,7 +32,7 @@ def served(tmp_path_factory):
     from dsdepth.checkpoint import save_weights_folder
     from dsdepth.config import get_preset
     from dsdepth.model import DSDepth
-    from dsviz.gradio_demo import DemoApp
+    from dsviz.gradio.page import DemoApp
 
     threads = torch.get_num_threads()
     torch.manual_seed(0)
@@ -60,7 +62,7 @@ def run(client, prev, cur, K=(None,) * 4, t=(None,) * 3):
 
 
 def as_dict(result):
-    from dsviz.gradio_demo import OUTPUT_KEYS
+    from dsviz.gradio.page import OUTPUT_KEYS
 
     assert len(result) == len(OUTPUT_KEYS) + 2  # + the x, y fields of the default probe
     return dict(zip(OUTPUT_KEYS, result))
@@ -70,6 +72,14 @@ def path_of(v) -> Path:
     if isinstance(v, dict) and v.get("__type__") == "update":  # a component returned with visible=...
         v = v["value"]
     return Path(v["path"] if isinstance(v, dict) else v)
+
+
+def plot_series(v):
+    """A gr.Plot output as the client gets it ({"type": "plotly", "plot": JSON}) -> trace name -> x, y."""
+    import json
+
+    assert isinstance(v, dict) and v.get("type") == "plotly", v
+    return P.figure_series(json.loads(v["plot"]))
 
 
 def size_of(v):
@@ -86,14 +96,14 @@ def check_good(app, result, wh=(640, 192)):
               "consistency_mask", "occlusion_static", "occlusion_dynamic", "fusion_choice", "warped_static",
               "warped_dynamic", "photometric_error_static", "photometric_error_dynamic"):
         assert size_of(out[k]) == (W, H), k
-    assert size_of(out["curve"]) == (720, 320)
+    assert set(P.VOLUME_LABELS.values()) <= set(plot_series(out["curve"]))
     z = np.load(path_of(out["npz"]))
     assert z["cost_static"].shape[1:] == (app.predictor.model.cfg.num_depth_bins, H // 4, W // 4)
     assert z["depth_full"].shape == wh[::-1]
     assert path_of(out["cloud_glb"]).read_bytes()[:4] == b"glTF"
     assert path_of(out["ply"]).read_bytes().startswith(b"ply\nformat binary_little_endian")
     root = str(app.workspace.root)
-    for k in ("depth", "cloud_glb", "npz", "ply", "curve"):  # nothing outside the app's temporary folder
+    for k in ("depth", "cloud_glb", "npz", "ply"):  # nothing outside the app's temporary folder
         assert str(path_of(out[k])).startswith(root), (k, out[k])
     return out
 
@@ -109,7 +119,7 @@ def test_example_pair_every_output_and_click(served):
     out = check_good(app, run(client, EX / "prev.png", EX / "cur.png", K_fields()))
     assert "true depth known" in out["status"] and "pose net" in out["status"]
     curve, probe = client.predict(100, 150, api_name="/curve")
-    assert size_of(curve) == (720, 320) and size_of(probe) == (640, 192)
+    assert set(P.VOLUME_LABELS.values()) <= set(plot_series(curve)) and size_of(probe) == (640, 192)
     with pytest.raises(Exception, match="outside"):
         client.predict(5000, 1, api_name="/curve")
     if app.log_rerun is not None:
@@ -175,3 +185,90 @@ def test_parsers_without_a_server():
         io.parse_translation(1e4, 0, 0)
     with pytest.raises(ValueError, match="missing"):
         io.read_image(None, io.CUR)
+
+
+# ------------------------------------------------------------------------------ shown = products, by value
+def fake_prediction(size=(128, 64)):
+    """A Prediction of the all-fields-different fixture (network 64 x 32), frames of `size`."""
+    import cv2
+
+    from dsdepth.predictor import Prediction
+
+    d = distinct_diagnostics(B=1)
+    w, h = size
+    full = lambda a: cv2.resize(a[0, 0].numpy(), (w, h), interpolation=cv2.INTER_NEAREST)
+    return Prediction(full(d.depth), full(d.mono_depth), d, d.K[0].numpy(), (w, h), (64, 32), [])
+
+
+def expected_images(s, pred):
+    """Every image slot of the page, from the RIGHT field of the fixture (named here, not taken
+    from the page's own table)."""
+    H, W = s["depth"].shape
+    up = lambda a: P.resize_nearest(a, (H, W))
+    frame = P.rgb_u8(s["color"])
+    rng = P.depth_range(s["depth"], s["mono_depth"], s["gt_depth"])
+    erng = P.error_range(s["photometric_error_static"], s["photometric_error_dynamic"])
+    out = {"depth": P.colorize_depth(pred.depth, rng), "mono_depth": P.colorize_depth(pred.mono_depth, rng),
+           "residual_flow": P.flow_colors(s["residual_flow"]),
+           "consistency_mask": P.consistency_colors(frame, s["consistency_mask"]),
+           "fusion_choice": up(P.fusion_choice_colors(s["fusion_choice"]))}
+    for v in P.VOLUMES:
+        out[f"lowest_cost_depth_{v}"] = up(P.colorize_depth(s[f"lowest_cost_depth_{v}"], P.bins_range(s["depth_bins"])))
+    for v in ("static", "dynamic"):
+        out[f"occlusion_{v}"] = P.overlay(frame, s[f"occlusion_{v}"], P.OCCLUSION_COLOR)
+        out[f"warped_{v}"] = P.rgb_u8(s[f"warped_{v}"])
+        out[f"photometric_error_{v}"] = P.colorize_scalar(s[f"photometric_error_{v}"], erng)
+    return out
+
+
+def check_curves(series, s, x, y):
+    """The plotted curves at network pixel (x, y) are each volume's own matching probability."""
+    j, i = P.cell_of(s, x, y)
+    for v in P.VOLUMES:
+        got = series[P.VOLUME_LABELS[v]]
+        np.testing.assert_allclose(got["x"], s["depth_bins"], rtol=1e-6)
+        np.testing.assert_allclose(got["y"], known_curve(v, i, j), atol=1e-5, err_msg=v)
+    for k in ("depth", "mono_depth"):
+        name = next(n for n in series if n.startswith(P.MARKS[k][0] + " "))
+        np.testing.assert_allclose(series[name]["x"], [s[k][y, x]] * 2, rtol=1e-6)
+
+
+@pytest.fixture
+def fake_pred(served, monkeypatch):
+    app, client = served
+    pred = fake_prediction()
+    monkeypatch.setattr(app.predictor, "predict", lambda *a, **k: pred)
+    return app, client, pred
+
+
+def test_analyse_shows_the_products_of_the_right_fields(fake_pred):
+    app, _, pred = fake_pred
+    frame = np.random.default_rng(0).integers(0, 255, (64, 128, 3), dtype=np.uint8)
+    r = app.analyse(frame, frame)
+    s = P.sample_of(pred.diagnostics, 0)
+    want = expected_images(s, pred)
+    for k, img in want.items():
+        np.testing.assert_array_equal(r["images"][k], img, err_msg=k)
+    x, y = r["probe_xy"]  # frame pixels: twice the network's here
+    check_curves(P.figure_series(r["curve"]), s, x // 2, y // 2)
+    pts, cols = P.read_ply(r["files"]["ply"])
+    cap = float(np.percentile(s["depth"], 97))
+    pc = P.point_cloud(pred.depth, app.predictor.default_K(128, 64), frame, max_depth=cap)
+    np.testing.assert_allclose(pts, pc["points"], atol=1e-5)
+    np.testing.assert_array_equal(cols, pc["colors"])
+
+
+def test_page_serves_the_products_of_the_right_fields(fake_pred, tmp_path):
+    """The same through the server and gradio_client: every PNG slot by value (lossless), the
+    curve plot's data, and a click's curve."""
+    app, client, pred = fake_pred
+    frame = tmp_path / "frame.png"
+    Image.fromarray(np.random.default_rng(0).integers(0, 255, (64, 128, 3), dtype=np.uint8)).save(frame)
+    result = run(client, frame, frame)
+    out, (x, y) = as_dict(result), result[-2:]
+    s = P.sample_of(pred.diagnostics, 0)
+    for k, img in expected_images(s, pred).items():
+        np.testing.assert_array_equal(np.asarray(Image.open(path_of(out[k])).convert("RGB")), img, err_msg=k)
+    check_curves(plot_series(out["curve"]), s, int(x) // 2, int(y) // 2)
+    curve, _ = client.predict(90, 40, api_name="/curve")
+    check_curves(plot_series(curve), s, 45, 20)

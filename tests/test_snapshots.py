@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dsviz import snapshots as S
-from tests.viser_fixtures import fake_diagnostics, tiny_model_outputs
+from tests.fixtures import distinct_diagnostics as fake_diagnostics, tiny_model_outputs
 
 
 def test_roundtrip_keeps_values_and_meta(tmp_path):
@@ -20,7 +20,22 @@ def test_roundtrip_keeps_values_and_meta(tmp_path):
     np.testing.assert_allclose(g.cost_static.numpy(), d.cost_static[:2].numpy(), atol=1e-3)
     np.testing.assert_array_equal(g.depth.numpy(), d.depth[:2].numpy())  # depths stay float32
     assert g.gt_depth is not None and g.fusion_choice.dtype == d.fusion_choice.dtype
+    np.testing.assert_allclose(g.fused_activation.numpy(), d.fused_activation[:2].numpy(), atol=2e-3)
+    np.testing.assert_array_equal(g.gt_pose.numpy(), d.gt_pose[:2].numpy())
+    np.testing.assert_array_equal(snap.gt_pose, d.gt_pose[:2].numpy())
+    for name in ("occlusion_static", "occlusion_dynamic", "lowest_cost_depth_dynamic", "mono_depth"):
+        np.testing.assert_array_equal(getattr(g, name).numpy(), getattr(d, name)[:2].numpy(), err_msg=name)
     assert not list(tmp_path.glob(".*"))  # no temp file left behind
+
+
+def test_optional_fields_may_be_absent(tmp_path):
+    """A model without the learned concat branch (fused_activation None) and data without ground
+    truth still make snapshots the viewers read."""
+    d = fake_diagnostics(B=1, gt=False, fused_activation=False)
+    snap = S.load_snapshot(S.write_npz(tmp_path / "s.npz", S.encode(d, samples=1)))
+    g = snap.diagnostics
+    assert g.fused_activation is None and g.gt_depth is None and g.gt_pose is None and snap.gt_pose is None
+    np.testing.assert_allclose(g.cost_fused.numpy(), d.cost_fused.numpy(), atol=1e-3)
 
 
 def test_observer_every_n_atomic_and_bounded(tmp_path):

@@ -7,9 +7,11 @@ import types
 import numpy as np
 import pytest
 
-from dsviz import viser_clouds as C
-from dsviz.viser_browser import Browser
-from tests.viser_fixtures import fake_diagnostics, fake_snapshot
+from dsviz import products as P
+from dsviz.viser import clouds as C
+from dsviz.viser.live import ViserObserver
+from dsviz.viser.server import Browser, entries_from_snapshot
+from tests.fixtures import distinct_diagnostics, fake_snapshot, known_curve
 
 
 @pytest.fixture
@@ -29,9 +31,11 @@ def test_scene_holds_expected_nodes(browser):
     assert {root, f"{root}/camera", f"{root}/source_camera", f"{root}/depth"} <= nodes(browser)
     cloud = browser.nodes[browser.entries[0].uid]["clouds"]["final depth"][1]
     assert browser.drawn_points() == len(cloud["points"]) == 32 * 64
-    # the source frustum sits where the pose says: X_src = T X_cur with the source 0.5 m behind
+    # the source frustums sit where the poses say: X_src = T X_cur (predicted, and the true one)
     src = browser.server.scene._handle_from_node_name[f"{root}/source_camera"]
-    np.testing.assert_allclose(src.position, (0, 0, 0.5), atol=1e-6)
+    np.testing.assert_allclose(src.position, (-0.1, 0, 0.5), atol=1e-6)
+    true = browser.server.scene._handle_from_node_name[f"{root}/true_source_camera"]
+    np.testing.assert_allclose(true.position, (-0.12, 0, 0.55), atol=1e-6)
 
 
 def test_layers_and_colour_modes_change_what_is_drawn(browser):
@@ -40,7 +44,7 @@ def test_layers_and_colour_modes_change_what_is_drawn(browser):
     handles = browser.server.scene._handle_from_node_name
     rgb = handles[f"/entries/e{uid}/depth"].colors.copy()
     browser.layers.boxes["teacher depth"].value = True
-    browser.layers.boxes["lowest-cost fused"].value = True
+    browser.layers.boxes["lowest-cost complementary"].value = True
     assert {f"/entries/e{uid}/mono_depth", f"/entries/e{uid}/lowest_cost_depth_fused"} <= nodes(browser)
     assert browser.drawn_points() == 2 * 32 * 64 + 8 * 16  # the lowest-cost layer is at 1/4 resolution
     browser.layers.boxes["teacher depth"].value = False
@@ -49,9 +53,6 @@ def test_layers_and_colour_modes_change_what_is_drawn(browser):
         browser.style.color.value = mode
         now = browser.server.scene._handle_from_node_name[f"/entries/e{uid}/depth"].colors
         assert now.shape == rgb.shape and not np.array_equal(now, rgb), mode
-    browser.style.color.value = "fusion choice"  # all static in the fixture: every point static blue
-    now = browser.server.scene._handle_from_node_name[f"/entries/e{uid}/depth"].colors
-    assert (now == np.array([66, 135, 245])).all()
     browser.style.max_depth.value = 7.0  # depth ramps 5..10 m along x: the cap drops the far part
     assert 0 < browser.drawn_points() < 32 * 64 + 8 * 16
 
@@ -60,16 +61,17 @@ def test_click_returns_the_clicked_pixels_curve(browser):
     browser.add_snapshot(fake_snapshot())
     d = browser.entries[0].samples[0]
     x, y = 41, 22
-    z = float(d["depth"][0, y, x])
+    z = float(d["depth"][y, x])
     K = d["K"]
     p = np.array([(x - K[0, 2]) / K[0, 0] * z, (y - K[1, 2]) / K[1, 1] * z, z])  # that pixel's 3-D point
     origin = np.array([0.3, -0.2, -2.0])
     c = browser.handle_click(origin, p - origin)
     assert c["pixel"] == (x, y) and c["layer"] == "final depth"
     i, j = y // 4, x // 4
-    assert int(np.argmax(c["static"])) == (i + j) % 8  # the fixture's cost minimum for this cell
+    for v in P.VOLUMES:  # the fixture's closed-form curve of each volume at this cell
+        np.testing.assert_allclose(c[v], known_curve(v, i, j), atol=1e-5)
     assert c["depth"] == pytest.approx(z) and c["gt_depth"] == pytest.approx(z * 1.05, rel=1e-4)
-    assert "pixel (41, 22)" in browser.probe_panel.text.content and browser.probe_panel.image.visible
+    assert "pixel (41, 22)" in browser.probe_panel.text.content and browser.probe_panel.plot.visible
     assert browser.handle_click(origin, -(p - origin)) is None  # pointing away: nothing picked
 
 
@@ -88,8 +90,6 @@ def test_slider_and_accumulation(browser):
 
 
 def C_entry(step):
-    from dsviz.viser_browser import entries_from_snapshot
-
     T = np.eye(4)
     T[2, 3] = 1.0 * step
     return entries_from_snapshot(fake_snapshot(step=step, B=1), camera_to_world=T)
@@ -102,16 +102,18 @@ def test_exports_ply(browser, tmp_path):
     browser.export.folder.value = str(tmp_path)
     browser.export_ply_clicked(None)
     (ply,) = tmp_path.glob("*.ply")
-    assert len(o3d.io.read_point_cloud(str(ply)).points) == browser.drawn_points()
+    assert len(o3d.io.read_point_cloud(str(ply)).points) == browser.drawn_points()  # a reader not ours
+    pts, cols = P.read_ply(ply)
+    want_pts, want_cols = browser.visible_cloud()
+    np.testing.assert_allclose(pts, want_pts, atol=1e-5)
+    np.testing.assert_array_equal(cols, want_cols)
 
 
-def test_live_observer_grows_the_slider():
-    from dsviz.viser_browser import ViserObserver
-
-    obs = ViserObserver.from_args(types.SimpleNamespace(viser_port=0), "/tmp", every=2)
+def test_live_observer_grows_the_slider(tmp_path):
+    obs = ViserObserver.serve("127.0.0.1", 0, out_dir=tmp_path, every=2)
     try:
         for step in range(7):
-            out = types.SimpleNamespace(diagnostics=fake_diagnostics() if obs.wants_diagnostics(step) else None)
+            out = types.SimpleNamespace(diagnostics=distinct_diagnostics() if obs.wants_diagnostics(step) else None)
             obs.on_step(step, {}, out, {"loss": 0.1}, dict(epoch=0, lr=1e-4, it_per_s=3.0, rank=0))
             obs.flush()
             assert len(obs.browser.entries) == step // 2 + 1
@@ -125,13 +127,13 @@ def test_live_observer_grows_the_slider():
 
 
 def test_voxel_downsampling_keeps_pixels():
-    d = C.sample_arrays(fake_diagnostics(B=1), 0)
+    d = P.sample_of(distinct_diagnostics(B=1), 0)
     full = C.build_cloud(d, "final depth")
     down = C.build_cloud(d, "final depth", voxel=0.5)
     assert 0 < len(down["points"]) < len(full["points"]) / 4
     # each kept point's pixel back-projects near its voxel's mean
     K, (x, y) = d["K"], down["pixels"][0]
-    z = d["depth"][0, y, x]
+    z = d["depth"][y, x]
     assert np.linalg.norm(down["points"][0] - [(x - K[0, 2]) / K[0, 0] * z, (y - K[1, 2]) / K[1, 1] * z, z]) < 1.0
 
 
@@ -157,7 +159,7 @@ def test_busy_port_is_a_one_line_error(cli, tmp_path):
     from dsviz.snapshots import SnapshotObserver
 
     obs = SnapshotObserver(tmp_path, every=1, background=False)
-    obs.on_step(0, {}, types.SimpleNamespace(diagnostics=fake_diagnostics()), {}, {"rank": 0})
+    obs.on_step(0, {}, types.SimpleNamespace(diagnostics=distinct_diagnostics()), {}, {"rank": 0})
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
@@ -227,13 +229,12 @@ def test_training_with_viser_shows_each_logging_step(tmp_path):
     from dsdepth.config import get_preset
     from dsdepth.data.synthetic import SyntheticDataset
     from dsdepth.train import Trainer
-    from dsviz.viser_browser import ViserObserver
 
     cfg = get_preset("tiny")
     cfg.model.height, cfg.model.width = 64, 128
     cfg.train.steps, cfg.train.batch_size, cfg.train.checkpoint_every, cfg.train.val_every = 3, 1, 0, None
     train = SyntheticDataset(num_sequences=1, frames_per_sequence=3, size=(128, 64))
-    viser = ViserObserver.from_args(types.SimpleNamespace(viser_port=0, viser_host="127.0.0.1"), tmp_path, every=2)
+    viser = ViserObserver.serve("127.0.0.1", 0, out_dir=tmp_path, every=2)
     seen = []
 
     class Probe:  # runs after the viser observer: what a client would find after that step
@@ -251,7 +252,7 @@ def test_view_one_infer_npz(tmp_path):
     from dsviz.commands.infer import save_prediction
     from dsviz.commands.view import open_browser
 
-    d = fake_diagnostics(B=1)
+    d = distinct_diagnostics(B=1)
     pred = types.SimpleNamespace(diagnostics=d, depth=d.depth[0, 0].numpy(), mono_depth=d.mono_depth[0, 0].numpy(),
                                  input_size=(64, 32))
     path = save_prediction(tmp_path / "pair.npz", pred)
@@ -261,3 +262,96 @@ def test_view_one_infer_npz(tmp_path):
         assert th is None and [e.label for e in b.entries] == ["pair"] and b.drawn_points() == 32 * 64
     finally:
         b.stop()
+
+
+# ------------------------------------------------------------------------------ shown = products, by value
+# layer label -> the Diagnostics field it must draw and that field's resolution factor, named here
+# independently of the browser's own table
+LAYER_FIELDS = {"final depth": ("depth", 1), "teacher depth": ("mono_depth", 1),
+                "lowest-cost static": ("lowest_cost_depth_static", 4),
+                "lowest-cost dynamic": ("lowest_cost_depth_dynamic", 4),
+                "lowest-cost complementary": ("lowest_cost_depth_fused", 4), "ground truth": ("gt_depth", 1)}
+
+
+def expected_colors(s, mode, depth):
+    """What a colour mode must paint a layer of depth `depth` with, from the right fields."""
+    hw = depth.shape
+    rgb = P.resize_nearest(P.rgb_u8(s["color"]), hw)
+    return {
+        "RGB": lambda: rgb,
+        "occlusion static": lambda: P.overlay(rgb, s["occlusion_static"], P.OCCLUSION_COLOR),
+        "occlusion dynamic": lambda: P.overlay(rgb, s["occlusion_dynamic"], P.OCCLUSION_COLOR),
+        "fusion choice": lambda: P.resize_nearest(P.fusion_choice_colors(s["fusion_choice"]), hw),
+        "residual flow": lambda: P.resize_nearest(P.flow_colors(s["residual_flow"]), hw),
+        "dynamic mask": lambda: P.overlay(rgb, s["gt_dynamic_mask"] > 0.5, P.DYNAMIC_COLOR),
+        "AbsRel error": lambda: P.abs_rel_colors(P.abs_rel_error(depth, P.resize_nearest(s["gt_depth"], hw))),
+    }[mode]()
+
+
+def test_layers_draw_the_products_of_their_own_field(browser):
+    browser.add_snapshot(fake_snapshot())
+    for label in LAYER_FIELDS:
+        browser.layers.boxes[label].value = True
+    e = browser.entries[0]
+    for b in range(2):
+        browser.set_sample(b)
+        s = P.sample_of(distinct_diagnostics(), b)
+        clouds = browser.nodes[e.uid]["clouds"]
+        assert set(clouds) == set(LAYER_FIELDS)
+        for label, (field, f) in LAYER_FIELDS.items():
+            want = P.point_cloud(s[field], P.intrinsics_at(s["K"], f), P.resize_nearest(P.rgb_u8(s["color"]),
+                                                                                       s[field].shape))
+            handle, cloud = clouds[label]
+            np.testing.assert_allclose(cloud["points"], want["points"], atol=1e-5, err_msg=label)
+            np.testing.assert_allclose(handle.points, want["points"], rtol=2e-3, atol=1e-3, err_msg=label)  # float16
+            np.testing.assert_array_equal(handle.colors, want["colors"], err_msg=label)
+            np.testing.assert_array_equal(cloud["pixels"], want["pixels"] * f, err_msg=label)
+
+
+def test_colour_modes_paint_the_products_of_their_own_field(browser):
+    browser.add_snapshot(fake_snapshot())
+    browser.layers.boxes["lowest-cost dynamic"].value = True
+    uid = browser.entries[0].uid
+    s = P.sample_of(distinct_diagnostics(), 0)
+    for mode in ("occlusion static", "occlusion dynamic", "fusion choice", "residual flow", "dynamic mask",
+                 "AbsRel error"):
+        browser.style.color.value = mode
+        for label in ("final depth", "lowest-cost dynamic"):
+            field, f = LAYER_FIELDS[label]
+            handle, cloud = browser.nodes[uid]["clouds"][label]
+            x, y = (cloud["pixels"] // f).T
+            want = expected_colors(s, mode, s[field])[y, x]
+            np.testing.assert_array_equal(handle.colors, want, err_msg=(mode, label))
+    browser.style.color.value = "depth"  # depths on the shared percentile range, lowest-cost ones on the bins
+    h_final, c_final = browser.nodes[uid]["clouds"]["final depth"]
+    want = P.colorize_depth(s["depth"], P.depth_range(s["depth"], s["mono_depth"], s["gt_depth"]))
+    x, y = c_final["pixels"].T
+    np.testing.assert_array_equal(h_final.colors, want[y, x])
+    h_low, c_low = browser.nodes[uid]["clouds"]["lowest-cost dynamic"]
+    want = P.colorize_depth(s["lowest_cost_depth_dynamic"], P.bins_range(s["depth_bins"]))
+    x, y = (c_low["pixels"] // 4).T
+    np.testing.assert_array_equal(h_low.colors, want[y, x])
+
+
+def test_curve_panel_plots_each_volumes_matching_probability(browser):
+    browser.add_snapshot(fake_snapshot())
+    for b, (x, y) in ((0, (41, 22)), (1, (7, 30))):
+        browser.set_sample(b)
+        s = P.sample_of(distinct_diagnostics(), b)
+        c = browser.probe(0, x, y)
+        j, i = P.cell_of(s, x, y)
+        series = P.figure_series(browser.probe_panel.plot.figure)
+        for v in P.VOLUMES:
+            got = series[P.VOLUME_LABELS[v]]
+            np.testing.assert_allclose(got["x"], s["depth_bins"], rtol=1e-6)
+            np.testing.assert_allclose(got["y"], known_curve(v, i, j, b), atol=1e-5, err_msg=v)
+        for k in ("depth", "mono_depth", "gt_depth"):
+            want = c[k]
+            name = next((n for n in series if n.startswith(P.MARKS[k][0] + " ")), None)
+            if want is None:
+                assert name is None, k
+            else:
+                np.testing.assert_allclose(series[name]["x"], [s[k][y, x]] * 2 if k != "gt_depth" else
+                                           [P.resize_nearest(s["gt_depth"], s["depth"].shape)[y, x]] * 2, rtol=1e-6)
+        for v in P.VOLUMES:
+            assert f"{s[f'lowest_cost_depth_{v}'][i, j]:.2f}" in browser.probe_panel.text.content
