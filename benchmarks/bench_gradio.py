@@ -31,7 +31,7 @@ def main() -> int:
     import torch
     from gradio_client import Client, handle_file
 
-    from dsviz import gradio_io as io
+    from dsviz.gradio import io
     from dsviz.gradio.page import DemoApp
 
     ex = io.EXAMPLES_DIR / a.example

@@ -26,7 +26,7 @@ pytestmark = [pytest.mark.browser,
 @pytest.fixture(scope="module")
 def url():
     from dsdepth.predictor import DEMO_WEIGHTS
-    from dsviz.gradio_demo import DemoApp
+    from dsviz.gradio.page import DemoApp
 
     weights = "demo" if (DEMO_WEIGHTS / "encoder.pth").is_file() else None
     if weights is None:  # before the checkpoint is shipped: a random tiny model
@@ -66,17 +66,18 @@ def test_upload_run_click_curve(url, tmp_path):
             page.wait_for_selector("#cur img", timeout=30_000)
             page.wait_for_selector("#prev img", timeout=30_000)
             page.click("#run")
-            page.wait_for_selector("#curve img", timeout=90_000)
+            page.wait_for_selector("#curve .js-plotly-plot .gtitle", timeout=90_000)  # products.curve_figure
             for k in ("depth", "mono_depth", "lowest_cost_depth_static", "fusion_choice", "residual_flow", "probe"):
                 page.wait_for_selector(f"#{k} img", timeout=30_000)
             assert "frames -> network" in page.inner_text("#status")
-            before = page.get_attribute("#curve img", "src")
+            before = page.inner_text("#curve .gtitle")
             probe = page.locator("#probe img")
             probe.scroll_into_view_if_needed()
             box = probe.bounding_box()
             probe.click(position={"x": box["width"] * 0.3, "y": box["height"] * 0.6})
-            page.wait_for_function("s => { const i = document.querySelector('#curve img'); return i && i.src !== s; }",
-                                   arg=before, timeout=60_000)
+            page.wait_for_function("s => { const t = document.querySelector('#curve .gtitle'); "
+                                   "return t && t.textContent !== s; }", arg=before, timeout=60_000)
+            assert "complementary" in page.inner_text("#curve")  # the legend of the one chart
             x = float(page.input_value("#probe_x input"))
             assert abs(x - 0.3 * 640) < 6, x  # the clicked pixel, in pixels of the 640 px frame
             assert not errors, errors
