@@ -51,12 +51,11 @@ def main(argv=None) -> int:
     if not rrd.is_file():
         raise SystemExit(f"error: {rrd} does not exist")
     web, grpc = free_port(), free_port()
-    viewer = Path(sys.executable).parent / "rerun"
     env = dict(os.environ, RERUN_TELEMETRY_ENABLED="false")
-    server = subprocess.Popen([str(viewer), "--bind", "127.0.0.1", "--serve-web", "--web-viewer-port", str(web),
+    server = subprocess.Popen([sys.executable, "-m", "rerun", "--bind", "127.0.0.1", "--serve-web", "--web-viewer-port", str(web),
                                "--port", str(grpc), str(rrd)], env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              start_new_session=True)  # .venv/bin/rerun is a wrapper: stop its whole group
+                              start_new_session=True)  # `python -m rerun` runs the viewer binary as a child: stop the group
     try:
         wait_for_port(web)
         wait_for_port(grpc)

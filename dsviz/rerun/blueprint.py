@@ -6,6 +6,7 @@ Entity tree (p = `s0`, `s1`, ... one per logged sample of the batch; leaf names 
     world                                   ViewCoordinates RIGHT_HAND_Y_DOWN (static)
     world/{p}/camera                        Pinhole (K at H x W) at the origin: the current camera
     world/{p}/camera/color|depth|mono_depth|gt_depth|probes|consistency_mask|gt_dynamic_mask
+    world/{p}/camera/probes/why             Markdown: why each probe pixel was picked
     world/{p}/source_camera                 Transform3D (pose^-1: source camera in the current frame) + Pinhole
     world/{p}/source_camera/color_source
     world/{p}/points/rgb|abs_rel            back-projected final depth, coloured by RGB / by AbsRel error
@@ -82,7 +83,8 @@ def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = 
                                                               "(blue static, red dynamic, green complementary)",
                            plot_legend=rrb.PlotLegend(visible=True))
           for kind in PROBE_KINDS],
-        name="matching curves",
+        rrb.TextDocumentView(origin=f"{cam}/probes/why", name="why these pixels"),
+        row_shares=[1, 1, 1, 0.45], name="matching curves",
     )
     details = rrb.Tabs(
         rrb.Grid(

@@ -20,7 +20,7 @@ MAX_ARROWS = 300
 # fractions of the local bin spacing); markers are thin bars at their depth
 BAR_OFFSET = {"static": -0.3, "dynamic": 0.0, "fused": 0.3}
 BAR_WIDTH = 0.28
-MARK_WIDTH = 0.08
+MARK_WIDTH = 0.15
 
 
 def _legend(*entries):
@@ -162,9 +162,10 @@ def log_sample(rec, s: P.Sample, prefix: str = "s0", cost_volumes: bool = True,
 
     # matching curves at the probe pixels (one per kind, always: products.probe_pixels falls back)
     probes = P.probe_pixels(s)
-    rec.log(f"{cam}/probes", rr.Points2D([(x, y) for _, x, y, _ in probes],
-                                         labels=[f"{k} ({x}, {y}): {why}" for k, x, y, why in probes],
+    rec.log(f"{cam}/probes", rr.Points2D([(x, y) for _, x, y, _ in probes], labels=[k for k, *_ in probes],
                                          colors=[P.PROBE_COLORS[k] for k, _, _, _ in probes], radii=3.0))
+    rec.log(f"{cam}/probes/why", rr.TextDocument("\n".join(f"- **{k}** ({x}, {y}): {why}" for k, x, y, why in probes),
+                                                 media_type=rr.MediaType.MARKDOWN))
     for kind, x, y, _ in probes:
         log_curves(rec, f"{p}/curves/{kind}", P.matching_curves(s, x, y))
 
