@@ -70,7 +70,7 @@ def test_upload_run_click_curve(url, tmp_path):
             for k in ("depth", "mono_depth", "lowest_cost_depth_static", "fusion_choice", "residual_flow", "probe"):
                 page.wait_for_selector(f"#{k} img", timeout=30_000)
             assert "frames -> network" in page.inner_text("#status")
-            before = page.inner_text("#curve .gtitle")
+            before = page.text_content("#curve .gtitle")  # an SVG text node
             probe = page.locator("#probe img")
             probe.scroll_into_view_if_needed()
             box = probe.bounding_box()

@@ -206,7 +206,7 @@ def expected_images(s, pred):
     H, W = s["depth"].shape
     up = lambda a: P.resize_nearest(a, (H, W))
     frame = P.rgb_u8(s["color"])
-    rng = P.depth_range(s["depth"], s["mono_depth"], s["gt_depth"])
+    rng = P.depth_range(s["depth"], s["mono_depth"])
     erng = P.error_range(s["photometric_error_static"], s["photometric_error_dynamic"])
     out = {"depth": P.colorize_depth(pred.depth, rng), "mono_depth": P.colorize_depth(pred.mono_depth, rng),
            "residual_flow": P.flow_colors(s["residual_flow"]),

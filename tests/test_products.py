@@ -56,16 +56,30 @@ def test_ground_truth_marker_only_where_valid(samples):
 
 
 def test_one_depth_range_rule(samples):
+    """Final and teacher share the 1st-99th percentile of both; the truth has its own (metres, while
+    a self-supervised model may answer in network units); the volumes' maps span the bins."""
     s = samples[0]
-    v = np.concatenate([s["depth"].ravel(), s["mono_depth"].ravel(), s["gt_depth"][s["gt_depth"] > 0]])
-    lo, hi = np.percentile(v, [1, 99])
-    assert P.depth_range(s["depth"], s["mono_depth"], s["gt_depth"]) == pytest.approx((lo, hi))
+    lo, hi = np.percentile(np.concatenate([s["depth"].ravel(), s["mono_depth"].ravel()]), [1, 99])
+    glo, ghi = np.percentile(s["gt_depth"][s["gt_depth"] > 0], [1, 99])
+    r = P.depth_ranges(s)
+    assert r["depth"] == r["mono_depth"] == pytest.approx((lo, hi)) and r["gt_depth"] == pytest.approx((glo, ghi))
     img = P.images(s)
     np.testing.assert_array_equal(img["depth"], P.colorize_depth(s["depth"], (lo, hi)))
     np.testing.assert_array_equal(img["mono_depth"], P.colorize_depth(s["mono_depth"], (lo, hi)))
+    np.testing.assert_array_equal(img["gt_depth"], P.colorize_depth(s["gt_depth"], (glo, ghi)))
     assert (img["gt_depth"][:4, :8] == 0).all()  # invalid truth is black
     np.testing.assert_array_equal(img["lowest_cost_depth_dynamic"],
                                   P.colorize_depth(s["lowest_cost_depth_dynamic"], (2.0, 16.0)))
+
+
+def test_a_marker_off_the_bins_is_named_not_drawn(samples):
+    s = dict(samples[0])
+    s["gt_depth"] = s["gt_depth"] * 10  # the truth in other units than the bins (2 .. 16)
+    c = P.matching_curves(s, 30, 20)
+    (gt,) = [x for x in P.chart_series(c) if x["key"] == "gt_depth"]
+    assert not gt["inside"] and "off the bins" in gt["label"]
+    fig = P.curve_figure(c)
+    assert tuple(fig.layout.xaxis.range) == pytest.approx((1.0, 17.0))  # the axis stays on the bins
 
 
 def test_flow_colours_are_torchvisions_wheel(samples):

@@ -98,7 +98,7 @@ def check_recording(path, steps, samples=2, gt=True, val=True):
                "{p}/warps/warped_dynamic", "{p}/warps/photometric_error_static", "{p}/warps/photometric_error_dynamic",
                "{p}/flows/residual_flow", "{p}/flows/rigid_flow", "{p}/flows/residual_flow/arrows",
                "{p}/flows/rigid_flow/arrows", "world/{p}/points/rgb", "world/{p}/camera", "world/{p}/source_camera",
-               "world/{p}/camera/probes"] + (["world/{p}/points/abs_rel", "{p}/curves/moving/gt_depth"] if gt else [])
+               "world/{p}/camera/probes"] + (["world/{p}/points/abs_rel"] if gt else [])
     for i in range(samples):
         p = f"s{i}"
         for tmpl, shape in shapes.items():
@@ -114,8 +114,8 @@ def check_recording(path, steps, samples=2, gt=True, val=True):
     assert "Transform3D:translation" in ents["/world/s0/source_camera"]["components"]
     assert "AnnotationContext:context" in ents["/s0/volumes/fused/fusion_choice"]["components"]
     assert "/world" in ents and "/readme" in ents
-    for kind in P.PROBE_KINDS:  # matching curves: one bar chart per volume and per known depth, every kind
-        for v in P.VOLUMES + ("depth", "mono_depth") + (("gt_depth",) if gt else ()):
+    for kind in P.PROBE_KINDS:  # matching curves: one bar chart per volume, every kind (markers: by value below)
+        for v in P.VOLUMES:
             assert "BarChart:values" in ents[f"/s0/curves/{kind}/{v}"]["components"], (kind, v)
     for name in ("total", "photometric"):
         e = ents[f"/train/loss/{name}"]
@@ -292,11 +292,12 @@ def test_recording_values_are_the_products_of_the_right_fields(distinct):
     for b in range(2):
         s, p = P.sample_of(diag, b), f"s{b}"
         cam = f"/world/{p}/camera"
-        rng = P.depth_range(s["depth"], s["mono_depth"], s["gt_depth"])
+        shared = P.depth_range(s["depth"], s["mono_depth"])
+        rng = {"depth": shared, "mono_depth": shared, "gt_depth": P.depth_range(s["gt_depth"])}
         for k in ("depth", "mono_depth", "gt_depth"):  # raw metres, float16
             np.testing.assert_allclose(last(vals, f"{cam}/{k}", "DepthImage:buffer").astype(np.float32), s[k],
                                        rtol=1e-3, err_msg=k)
-            np.testing.assert_allclose(last(vals, f"{cam}/{k}", "DepthImage:depth_range")[0], rng, rtol=1e-6)
+            np.testing.assert_allclose(last(vals, f"{cam}/{k}", "DepthImage:depth_range")[0], rng[k], rtol=1e-6)
         for v in P.VOLUMES:
             vol = f"/{p}/volumes/{v}"
             np.testing.assert_array_equal(last(vals, f"{vol}/lowest_cost_depth_{v}", "DepthImage:buffer"),
@@ -366,9 +367,10 @@ def test_recording_curves_are_each_volumes_matching_probability(distinct):
                 np.testing.assert_allclose(last(vals, f"{root}/{v}", "BarChart:abscissa") - BAR_OFFSET[v] * sp, bins,
                                            atol=1e-4)
                 assert tuple(last(vals, f"{root}/{v}", "BarChart:color")[0, :3]) == P.VOLUME_COLORS[v]
+            half_bin = 0.5 * (bins.max() - bins.min()) / (len(bins) - 1)
             for k in ("depth", "mono_depth", "gt_depth"):
                 want = c[k]
-                if want is None:
+                if want is None or not bins.min() - half_bin <= want <= bins.max() + half_bin:
                     assert f"{root}/{k}" not in vals or not any("BarChart:values" in r for r in vals[f"{root}/{k}"])
                     continue
                 np.testing.assert_allclose(last(vals, f"{root}/{k}", "BarChart:abscissa"), [want], rtol=1e-6,

@@ -324,7 +324,7 @@ def test_colour_modes_paint_the_products_of_their_own_field(browser):
             np.testing.assert_array_equal(handle.colors, want, err_msg=(mode, label))
     browser.style.color.value = "depth"  # depths on the shared percentile range, lowest-cost ones on the bins
     h_final, c_final = browser.nodes[uid]["clouds"]["final depth"]
-    want = P.colorize_depth(s["depth"], P.depth_range(s["depth"], s["mono_depth"], s["gt_depth"]))
+    want = P.colorize_depth(s["depth"], P.depth_range(s["depth"], s["mono_depth"]))
     x, y = c_final["pixels"].T
     np.testing.assert_array_equal(h_final.colors, want[y, x])
     h_low, c_low = browser.nodes[uid]["clouds"]["lowest-cost dynamic"]

@@ -133,10 +133,11 @@ class DemoApp:
         images["probe"] = probe_img
         src = "given translation" if pose is not None else "pose net"
         fxv, fyv, cxv, cyv = K_in[0, 0], K_in[1, 1], K_in[0, 2], K_in[1, 2]
-        lo, hi = P.depth_range(*P.shown_depths(s).values())
+        lo, hi = P.depth_ranges(s)["depth"]
         lines = [f"**{w}x{h}** frames -> network {W}x{H}; weights `{self.weights}`; camera motion: {src}; "
                  f"intrinsics {'given' if K is not None else 'default'} fx={fxv:.1f} fy={fyv:.1f} cx={cxv:.1f} cy={cyv:.1f} px; "
-                 f"depth colours {lo:.3g}-{hi:.3g} (the {P.DEPTH_PERCENTILES[0]:g}-{P.DEPTH_PERCENTILES[1]:g}th percentile)"
+                 f"depth colours {lo:.3g}-{hi:.3g} (the {P.DEPTH_PERCENTILES[0]:g}-{P.DEPTH_PERCENTILES[1]:g}th percentile "
+                 f"of final and teacher)"
                  + ("; true depth known (example)" if gt is not None else "")
                  + f"; model {t_model:.2f} s, total {time.perf_counter() - t0:.2f} s."]
         lines += [f"- note: {n}" for n in notes] + [f"- warning: {m}" for m in warnings]
@@ -152,9 +153,9 @@ class DemoApp:
         H, W = s["depth"].shape
         imgs = P.images(s, keys=IMAGE_KEYS)
         out = {k: P.resize_nearest(v, (H, W)) for k, v in imgs.items()}
-        rng = P.depth_range(*P.shown_depths(s).values())
-        out["depth"] = P.colorize_depth(pred.depth, rng)
-        out["mono_depth"] = P.colorize_depth(pred.mono_depth, rng)
+        rng = P.depth_ranges(s)
+        out["depth"] = P.colorize_depth(pred.depth, rng["depth"])
+        out["mono_depth"] = P.colorize_depth(pred.mono_depth, rng["mono_depth"])
         return out
 
     def _files(self, req: Path, pred, s, cur_rgb, K_in) -> Dict[str, Optional[str]]:

@@ -13,6 +13,6 @@ from .clouds import backproject, intrinsics_at, pixel_point, point_cloud, read_p
 from .curves import TEMPERATURE, cell_of, marks, matching_curves, probabilities, probe_pixels
 from .maps import (abs_rel_colors, abs_rel_error, bins_range, colorize_depth, colorize_scalar, colormap,
                    consistency_colors, depth_range, error_range, flow_colors, fusion_choice_colors, images, overlay,
-                   resize_nearest, rgb_u8, shown_depths)
+                   resize_nearest, rgb_u8, depth_ranges)
 from .palette import *  # noqa: F401,F403 -- the palette's names are part of the products' vocabulary
 from .sample import Sample, head, sample_of, samples_of, to_numpy

@@ -18,14 +18,25 @@ from .curves import marks
 def chart_series(c: Dict[str, object]) -> List[Dict[str, object]]:
     """`matching_curves` output -> the chart's series, in drawing order:
     {"key": "static"|"dynamic"|"fused", "kind": "curve", "label", "color", "x": bins, "y": probabilities}
-    then {"key": "depth"|"mono_depth"|"gt_depth", "kind": "mark", "label", "color", "dashed", "x": depth}
-    (markers only where known)."""
+    then {"key": "depth"|"mono_depth"|"gt_depth", "kind": "mark", "label", "color", "dashed", "x": depth,
+    "inside": on the bins' axis} (markers only where known; one outside the bins' range -- e.g. the
+    truth in metres beside a model in network units -- is named in the legend, not drawn)."""
+    bins = np.asarray(c["bins"], np.float32)
+    lo, hi = x_range(c)
     out = [{"key": v, "kind": "curve", "label": C.VOLUME_LABELS[v], "color": C.VOLUME_COLORS[v],
-            "x": np.asarray(c["bins"], np.float32), "y": np.asarray(c[v], np.float32)} for v in C.VOLUMES]
+            "x": bins, "y": np.asarray(c[v], np.float32)} for v in C.VOLUMES]
     for key, label, depth, rgb, dashed in marks(c):
-        out.append({"key": key, "kind": "mark", "label": f"{label} {depth:.3g}", "color": rgb, "dashed": dashed,
-                    "x": float(depth)})
+        inside = lo <= depth <= hi
+        out.append({"key": key, "kind": "mark", "label": f"{label} {depth:.3g}" + ("" if inside else " (off the bins)"),
+                    "color": rgb, "dashed": dashed, "x": float(depth), "inside": inside})
     return out
+
+
+def x_range(c: Dict[str, object]):
+    """The chart's depth axis: the bins' range and a margin of half a bin."""
+    b = np.asarray(c["bins"], np.float64)
+    pad = 0.5 * (b.max() - b.min()) / max(len(b) - 1, 1)
+    return float(b.min() - pad), float(b.max() + pad)
 
 
 def y_max(c: Dict[str, object]) -> float:
@@ -62,7 +73,7 @@ def curve_figure(c: Dict[str, object], prefix: str = "", height: int = 320):
     fig.update_layout(template="none", height=height, margin=dict(l=56, r=12, t=64, b=48),
                       title=dict(text=title(c, prefix), font=dict(size=13), x=0.01, y=0.98),
                       legend=dict(orientation="h", x=0, y=1.0, yanchor="bottom", font=dict(size=11)),
-                      xaxis=dict(title=dict(text=C.DEPTH_AXIS), showgrid=True, zeroline=False),
+                      xaxis=dict(title=dict(text=C.DEPTH_AXIS), range=list(x_range(c)), showgrid=True, zeroline=False),
                       yaxis=dict(title=dict(text=C.PROBABILITY_AXIS), range=[0, top], showgrid=True),
                       paper_bgcolor="white", plot_bgcolor="white")
     return fig

@@ -3,8 +3,9 @@
     imgs = images(s)      # {Diagnostics field name: H' x W' x 3 uint8}, at the field's own resolution
 
 One rule per kind of map (palette.py): depths in `turbo`, linear in depth over the 1st-99th
-percentile of the valid pixels of the depths shown together (final, teacher, true); lowest-cost
-depths over the depth bins' range; photometric errors 0 .. 99th percentile of both; flows through
+percentile of the valid pixels (`depth_ranges`: final and teacher share one range, the truth has its
+own, since a self-supervised model's units need not be metres); lowest-cost depths over the depth
+bins' range; photometric errors 0 .. 99th percentile of both; flows through
 torchvision's `flow_to_image` (the standard Middlebury colour wheel); masks tinted on the frame.
 """
 from __future__ import annotations
@@ -145,9 +146,15 @@ def abs_rel_colors(err: np.ndarray) -> np.ndarray:
     return out
 
 
-def shown_depths(s) -> Dict[str, np.ndarray]:
-    """The full-resolution depths that share one colour range: final, teacher and (if known) true."""
-    return {k: s[k] for k in ("depth", "mono_depth", "gt_depth") if k in s}
+def depth_ranges(s) -> Dict[str, Range]:
+    """The colour range of each full-resolution depth of a sample: `depth` and `mono_depth` share
+    `depth_range` of both (their colours compare), `gt_depth` (where known) has its own (metres,
+    while the predictions may be in network units)."""
+    shared = depth_range(s["depth"], s["mono_depth"])
+    out = {"depth": shared, "mono_depth": shared}
+    if "gt_depth" in s:
+        out["gt_depth"] = depth_range(s["gt_depth"])
+    return out
 
 
 def images(s, keys: Optional[Sequence[str]] = None) -> Dict[str, np.ndarray]:
@@ -164,11 +171,9 @@ def images(s, keys: Optional[Sequence[str]] = None) -> Dict[str, np.ndarray]:
     for k in ("color", "color_source", "warped_static", "warped_dynamic"):
         if on(k):
             out[k] = rgb_u8(s[k])
-    depths = shown_depths(s)
-    rng = depth_range(*depths.values())
-    for k, d in depths.items():
+    for k, rng in depth_ranges(s).items():
         if on(k):
-            out[k] = colorize_depth(d, rng)
+            out[k] = colorize_depth(s[k], rng)
     brng = bins_range(s["depth_bins"])
     for v in C.VOLUMES:
         k = f"lowest_cost_depth_{v}"

@@ -30,7 +30,7 @@ PROBE_KINDS = ("moving", "occluded", "static")
 PROBE_COLORS = {"moving": (245, 93, 66), "occluded": (230, 200, 30), "static": (66, 135, 245)}
 
 DEPTH_CMAP = "turbo"                 # depth maps: linear in depth over DEPTH_PERCENTILES (Rerun's DepthImage too)
-DEPTH_PERCENTILES = (1.0, 99.0)      # the one depth colour range: of the valid pixels of the maps shown together
+DEPTH_PERCENTILES = (1.0, 99.0)      # the one depth colour range: of the valid pixels (final + teacher together)
 ERROR_CMAP = "inferno"               # photometric errors: 0 .. 99th percentile of both errors
 ERROR_PERCENTILE = 99.0
 ABS_REL_MAX = 0.3                    # AbsRel colour scale 0 .. 0.3

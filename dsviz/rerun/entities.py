@@ -86,9 +86,10 @@ def log_curves(rec, root: str, c: Dict[str, object]) -> None:
     sp = bin_spacing(bins)
     top = P.y_max(c)
     series = P.chart_series(c)
-    for k in set(P.MARKS) - {s["key"] for s in series}:  # a depth unknown at this pixel must not linger
+    drawn = {s["key"] for s in series if s["kind"] == "curve" or s["inside"]}
+    for k in set(P.MARKS) - drawn:  # a depth unknown (or off the bins' axis) at this pixel must not linger
         rec.log(f"{root}/{k}", rr.Clear(recursive=False))
-    for s in series:
+    for s in (s for s in series if s["key"] in drawn):
         if s["kind"] == "curve":
             rec.log(f"{root}/{s['key']}", rr.BarChart(np.asarray(s["y"], np.float32), color=s["color"],
                                                       abscissa=(bins + BAR_OFFSET[s["key"]] * sp).astype(np.float32),
@@ -126,10 +127,9 @@ def log_sample(rec, s: P.Sample, prefix: str = "s0", cost_volumes: bool = True,
     rec.log(f"{cam}/color", jpeg(imgs["color"]))
     rec.log(f"world/{p}/source_camera/color_source", jpeg(imgs["color_source"]))
 
-    # depths: the products' one range for teacher / final / true, in the products' colour map
-    rng = P.depth_range(*P.shown_depths(s).values())
-    for k, d in P.shown_depths(s).items():
-        rec.log(f"{cam}/{k}", rr.DepthImage(d.astype(np.float16), meter=1.0, colormap=P.DEPTH_CMAP, depth_range=rng))
+    # depths: the products' ranges (teacher and final share one) in the products' colour map
+    for k, rng in P.depth_ranges(s).items():
+        rec.log(f"{cam}/{k}", rr.DepthImage(s[k].astype(np.float16), meter=1.0, colormap=P.DEPTH_CMAP, depth_range=rng))
 
     # masks, warps, flows: full resolution, so they live under the camera (2-D <-> 3-D linking)
     rec.log(f"{cam}/consistency_mask", rr.SegmentationImage(s["consistency_mask"].astype(np.uint8), opacity=0.55))

@@ -51,9 +51,9 @@ def layer_colors(d: Dict[str, np.ndarray], layer: str, mode: str, depth: np.ndar
     rgb = P.resize_nearest(P.rgb_u8(d["color"]), hw)
     if mode == "RGB":
         return rgb
-    if mode == "depth":  # the products' one rule: volumes' maps on the bins, depths on the shared percentiles
-        lowest = LAYERS[layer].startswith("lowest_cost_depth")
-        rng = P.bins_range(d["depth_bins"]) if lowest else P.depth_range(*P.shown_depths(d).values())
+    if mode == "depth":  # the products' rule: volumes' maps on the bins, depths on their percentile ranges
+        key = LAYERS[layer]
+        rng = P.bins_range(d["depth_bins"]) if key.startswith("lowest_cost_depth") else P.depth_ranges(d)[key]
         return P.colorize_depth(depth, rng)
     if mode == "AbsRel error":
         if "gt_depth" not in d:
