@@ -64,7 +64,9 @@ def curve_figure(c: Dict[str, object], prefix: str = "", height: int = 320):
     for s in chart_series(c):
         if s["kind"] == "curve":
             fig.add_trace(go.Scatter(x=s["x"].tolist(), y=s["y"].tolist(), name=s["label"], mode="lines+markers",
-                                     line=dict(color=_rgb(s["color"]), width=2), marker=dict(size=4),
+                                     # static widest: where the volumes agree it rims the others
+                                     line=dict(color=_rgb(s["color"]), width=5 if s["key"] == "static" else 2),
+                                     marker=dict(size=4),
                                      hovertemplate="%{x:.3g}: p %{y:.3f}<extra>" + s["key"] + "</extra>"))
         else:
             fig.add_trace(go.Scatter(x=[s["x"], s["x"]], y=[0.0, top], name=s["label"], mode="lines",

@@ -124,7 +124,7 @@ class ProbePanel:
         self.plot.visible = True
         gt = c["gt_depth"]
         rows = [f"**{label}**, pixel ({c['pixel'][0]}, {c['pixel'][1]}) · fusion kept **{c['fusion_choice']}**",
-                "", f"| | depth ({P.DEPTH_UNIT}) |", "|---|---|",
+                "", "| | depth |", "|---|---|",
                 f"| final | {c['depth']:.2f} |", f"| teacher | {c['mono_depth']:.2f} |",
                 f"| true | {'—' if gt is None else f'{gt:.2f}'} |"]
         for v in P.VOLUMES:
