@@ -114,7 +114,9 @@ def probe_pixels(s, seed: int = 0, border: int = 8) -> List[Tuple[str, int, int,
             else np.zeros((H, W))
         n = np.where(inner, n, -1.0)
         y, x = np.unravel_index(int(np.argmax(n)), n.shape)
-        out.append(("occluded", int(x), int(y), "no pixel of set O inside the border: the most missing hypotheses"))
+        why = ("no pixel of set O inside the border: the most missing hypotheses" if n.max() > 0 else
+               "no pixel of set O and no missing hypothesis inside the border: an arbitrary inner pixel")
+        out.append(("occluded", int(x), int(y), why))
     static = inner & ~occ & ~dyn
     if static.any():
         out.append(("static", *pick(static), "outside the moving and occluded pixels"))
