@@ -110,7 +110,8 @@ def check_folder(folder) -> Path:
 
 def config_from_folder(folder) -> Config:
     """The folder's Config: dsviz's own `dsviz_config.json`, else inferred from the official files
-    (paper-kitti preset; size and depth-bin range from encoder.pth; fusion from which tensors exist)."""
+    (the authors-kitti preset, since such folders come from the authors' code; size and depth-bin
+    range from encoder.pth; fusion from which tensors exist)."""
     folder = check_folder(folder)
     if (folder / CONFIG_FILE).is_file():
         try:
@@ -121,7 +122,7 @@ def config_from_folder(folder) -> Config:
     if any(k.startswith("prematching_conv.") for k in enc):
         raise CheckpointError(f"weights folder {folder}: this is a ManyDepth folder (encoder has prematching_conv.*, "
                               f"no reduce.*); dsviz runs DS-Depth folders")
-    cfg = get_preset("paper-kitti")
+    cfg = get_preset("authors-kitti")
     m = cfg.model
     for k in ENCODER_SCALARS:
         if k not in enc:

@@ -4,8 +4,11 @@ Presets:
   tiny              narrow networks, 256x96, synthetic data: trains on a laptop CPU in minutes
   paper-kitti       the paper: ResNet18, 640x192, Adam 1e-4, 30 epochs, batch 12, lr/10 every 10, freeze at 25
   paper-cityscapes  the paper: 512x192, batch 8, freeze at epoch 5
-  authors-kitti     the authors' released defaults for KITTI (same as the paper's, smoothness 2e-4)
-  authors-cityscapes the authors' released defaults: 10 epochs, lr 1e-5, step 5, smoothness 2e-4
+  authors-kitti     the authors' released code and defaults for KITTI (smoothness 2e-4, their trainer's
+                    flow-net input, APM and flow smoothness, no pyramid distillation)
+  authors-cityscapes the same for Cityscapes: 10 epochs, lr 1e-5, step 5, smoothness 2e-4
+The paper-* and tiny presets follow the paper where it is explicit, the authors' code elsewhere
+(docs/FIDELITY.md lists every switch and what each preset picks).
 """
 from __future__ import annotations
 
@@ -36,6 +39,20 @@ class ModelConfig:
     width: int = 640
     pretrained: bool = False             # torchvision ImageNet weights from the local cache only
     use_flow_net: bool = True
+    # --- fidelity switches (docs/FIDELITY.md). Defaults: the authors' released code, which produced
+    # their published weights and numbers; the paper-* presets switch to the paper where it is explicit.
+    decoder_skip: str = "prematching"    # 1/4-res decoder skip: prematching (authors, ManyDepth) | postmatching
+    flow_scale: float = 0.1              # residual-flow output scale; the flow is in normalised grid units
+    flow_input: str = "authors_eval"     # flow-net input layout at inference: authors_eval | authors_train
+    flow_input_train: str = "authors_eval"  # ... in training (their trainer.py differs: authors_train)
+    flow_input_grad: bool = True         # the flow-net input (teacher depth, pose) keeps its gradient (authors)
+    flow_volume_source: str = "full_resized"  # dynamic volume's flow: full-res head resized (authors) | quarter head
+    cost_ssim_term: str = "authors"      # authors: alpha (1-SSIM)/2 | paper: alpha (1-SSIM) (Eq. 18)
+    cost_l1_term: str = "shared_min"     # shared_min: min(|F^S-F|, |F^D-F|) for both (authors) | own (Eq. 11, 12)
+    cost_edge_mask: str = "authors"      # authors: the static hypotheses' mask for both | own: each volume's
+    fusion_form: str = "authors"         # CV_com: authors (min / sum / 0, concat unmasked) | paper (Eq. 7)
+    consistency_cost: str = "complementary"  # lowest-cost depth of the consistency mask: complementary | fused
+    cost_volume_grad: bool = False       # backprop through the cost volume into layers 0-1 (authors: no)
     # intrinsics used when a user gives none: (fx/W, fy/H, cx/W, cy/H) of the image as uploaded.
     # KITTI's normalised K (Monodepth2); the synthetic presets store their renderer's.
     default_intrinsics: Tuple[float, ...] = (0.58, 1.92, 0.5, 0.5)
@@ -48,9 +65,12 @@ class LossConfig:
     automask: bool = True
     smoothness: float = 1e-3             # Monodepth2's; the authors' released code uses 2e-4
     pyramid_distillation: bool = True    # Eq. 10
-    pd_weight: float = 1.0
+    pd_form: str = "paper"               # paper: Eq. 10 as printed | authors: their commented-out form
+    pd_weight: float = 1.0               # paper form: weight, q, eps of F(x) = (|x| + eps)^q
     pd_q: float = 0.4
     pd_eps: float = 0.1
+    apm_form: str = "paper"              # paper: 1 - max(SSIM) (Eq. 09) | authors: mean of both (1-SSIM)/2
+    flow_smoothness_form: str = "authors"  # authors: |grad| of the normalised flow, every scale | edge_aware
     consistency: bool = True             # ManyDepth's consistency loss
     flow_smoothness: float = 1e-4
     teacher: bool = True                 # train the single-frame teacher jointly
@@ -125,6 +145,25 @@ def _from_dict(cls, d):
     return cls(**kw)
 
 
+def _paper_forms(c: Config) -> Config:
+    """Where the paper is explicit, the paper (docs/FIDELITY.md); elsewhere the authors' code."""
+    m = c.model
+    m.cost_ssim_term, m.cost_l1_term = "paper", "own"  # Eq. 18; Eq. 11, 12 score each volume on its own
+    m.cost_edge_mask = "own"  # Eq. 7 needs each volume's own occluded set (a shared mask makes its cases vanish)
+    m.fusion_form = "paper"   # Eq. 7
+    c.loss.apm_form = "paper"  # Eq. 08-090
+    return c
+
+
+def _authors_forms(c: Config) -> Config:
+    """The authors' released trainer (their code has no active pyramid distillation)."""
+    c.model.flow_input_train = "authors_train"
+    c.loss.apm_form = "authors"
+    c.loss.pyramid_distillation = False
+    c.loss.flow_smoothness_form = "authors"
+    return c
+
+
 def _tiny() -> Config:
     c = Config(preset="tiny")
     c.model = ModelConfig(enc_widths=(16, 32, 64, 128), dec_widths=(8, 16, 32, 64, 128), pose_dec_width=64,
@@ -135,33 +174,32 @@ def _tiny() -> Config:
                           checkpoint_every=100, log_every=10, val_batches=4)
     c.data = DataConfig(dataset="synthetic", synthetic_sequences=6, synthetic_frames=16)
     c.loss.pose_supervision = 0.05
-    return c
+    return _paper_forms(c)
 
 
 def _paper_kitti() -> Config:
-    return Config(preset="paper-kitti", data=DataConfig(dataset="kitti"))
+    return _paper_forms(Config(preset="paper-kitti", data=DataConfig(dataset="kitti")))
 
 
 def _paper_cityscapes() -> Config:
     c = Config(preset="paper-cityscapes", data=DataConfig(dataset="cityscapes"))
     c.model.width, c.model.height = 512, 192
     c.train = TrainConfig(batch_size=8, freeze_teacher_epoch=5)
-    return c
+    return _paper_forms(c)
 
 
 def _authors_kitti() -> Config:
-    c = _paper_kitti()
-    c.preset = "authors-kitti"
+    c = Config(preset="authors-kitti", data=DataConfig(dataset="kitti"))
     c.loss.smoothness = 2e-4
-    return c
+    return _authors_forms(c)
 
 
 def _authors_cityscapes() -> Config:
-    c = _paper_cityscapes()
-    c.preset = "authors-cityscapes"
+    c = Config(preset="authors-cityscapes", data=DataConfig(dataset="cityscapes"))
+    c.model.width, c.model.height = 512, 192
+    c.train = TrainConfig(batch_size=8, freeze_teacher_epoch=5, epochs=10, lr=1e-5, lr_step_epochs=5)
     c.loss.smoothness = 2e-4
-    c.train.epochs, c.train.lr, c.train.lr_step_epochs = 10, 1e-5, 5
-    return c
+    return _authors_forms(c)
 
 
 PRESETS = {"tiny": _tiny, "paper-kitti": _paper_kitti, "paper-cityscapes": _paper_cityscapes,

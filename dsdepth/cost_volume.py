@@ -24,6 +24,10 @@ SSIM_C1, SSIM_C2 = 0.01 ** 2, 0.03 ** 2
 # the chunk intermediates costs a few hundred MB at most and saves a second forward pass per step.
 RECOMPUTE_ABOVE = 2 ** 25
 METRICS = ("photometric", "l1", "ssim")
+FUSION_FORMS = ("paper", "authors")
+# fusion_choice values: 0 static kept, 1 dynamic kept, 2 min of both (Eq. 7); 3 sum of both: the authors'
+# complementary volume where exactly one of the two volumes observes the pixel at every hypothesis
+CHOICE_STATIC, CHOICE_DYNAMIC, CHOICE_MIN, CHOICE_SUM = 0, 1, 2, 3
 
 
 @dataclass
@@ -41,9 +45,8 @@ class CostVolume:
         return self.missing.any(1)
 
     def lowest_cost_depth(self, bins: Tensor) -> Tensor:
-        """B x h x w depth of the argmin bin."""
-        return _bins_per_batch(bins, self.cost.shape[0]).gather(1, self.cost.argmin(1).flatten(1)).view(
-            self.cost.shape[0], *self.cost.shape[2:])
+        """B x h x w depth of the argmin bin (`lowest_cost_depth`)."""
+        return lowest_cost_depth(self.cost, bins)
 
 
 def depth_bins(min_depth, max_depth, n: int, spacing: str = "linear", device=None) -> Tensor:
@@ -84,9 +87,34 @@ def hypothesis_pixels(bins: Tensor, K: Tensor, T: Tensor, h: int, w: int) -> Tup
     return xy.permute(0, 1, 3, 2).reshape(b, -1, h, w, 2), in_front.reshape(b, -1, h, w)
 
 
-def _missing_mask(pix: Tensor, in_front: Tensor, h: int, w: int) -> Tensor:
+@dataclass(frozen=True)
+class CostForm:
+    """How a cost entry is computed (docs/FIDELITY.md). metric/alpha: Eq. 18's mix of a 3 x 3 SSIM term
+    and an L1 term, averaged over channels.
+
+    ssim_scale  1.0: Eq. 18's alpha (1 - SSIM); 0.5: the authors' alpha (1 - SSIM) / 2 (their layers.SSIM).
+    shared_l1   False: each volume scores its own warp (Eq. 11, 12); True (authors): the L1 term of both
+                volumes is the channel mean of the element-wise min of |F^S - F| and |F^D - F|.
+    edge_mask   "own": each volume is masked by where its own hypotheses land, x in [2, w - 3];
+                "authors": both volumes use the static hypotheses' mask, x in [2, w - 2], y in [2, h - 2]."""
+
+    metric: str = "photometric"
+    alpha: float = 0.4
+    ssim_scale: float = 1.0
+    shared_l1: bool = False
+    edge_mask: str = "own"
+
+    def __post_init__(self):
+        if self.metric not in METRICS:
+            raise ValueError(f"metric must be one of {METRICS}, got {self.metric!r}")
+        if self.edge_mask not in ("own", "authors"):
+            raise ValueError(f"edge_mask must be 'own' or 'authors', got {self.edge_mask!r}")
+
+
+def _missing_mask(pix: Tensor, in_front: Tensor, h: int, w: int, upper: int = EDGE) -> Tensor:
+    """upper: margin to the right/bottom border (EDGE for "own", 1 for the authors' x <= w - 2)."""
     x, y = pix[..., 0], pix[..., 1]
-    observed = (x >= EDGE) & (x <= w - 1 - EDGE) & (y >= EDGE) & (y <= h - 1 - EDGE) & in_front
+    observed = (x >= EDGE) & (x <= w - 1 - upper) & (y >= EDGE) & (y <= h - 1 - upper) & in_front
     border = torch.ones(h, w, dtype=torch.bool, device=pix.device)
     border[EDGE:h - EDGE, EDGE:w - EDGE] = False
     return ~observed | border
@@ -115,35 +143,46 @@ def _current_stats(cur: Tensor, metric: str, hdim: int):
     return mu_y, box3_mean(cur * cur, hdim) - mu_y * mu_y
 
 
-def _cost_terms(x: Tensor, cur: Tensor, mu_y: Tensor, sig_y: Tensor, metric: str, alpha: float,
-                hdim: int, cdim: int) -> Tensor:
-    """x: warped source, cur: current features broadcast over bins (h x w at dims hdim, hdim + 1,
-    channels at cdim); returns the cost with channels averaged, 0 on the 1-px rim for SSIM metrics."""
-    l1 = (x - cur).abs().mean(cdim) if metric != "ssim" else None
-    if metric == "l1":
-        return l1
+def _dssim(x: Tensor, cur: Tensor, mu_y: Tensor, sig_y: Tensor, hdim: int, cdim: int) -> Tensor:
+    """(1 - SSIM) clamped to [0, 2], averaged over channels; 0 on the 1-px rim."""
     mu_x = box3_mean(x, hdim)
     sig_x = box3_mean(x * x, hdim) - mu_x * mu_x
     sig_xy = box3_mean(x * cur, hdim) - mu_x * mu_y
     num = (2 * mu_x * mu_y + SSIM_C1) * (2 * sig_xy + SSIM_C2)
     den = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (sig_x + sig_y + SSIM_C2)
-    dssim = F.pad((1 - num / den).clamp(0, 2).mean(cdim), (1, 1, 1, 1))
-    return dssim if metric == "ssim" else alpha * dssim + (1 - alpha) * l1
+    return F.pad((1 - num / den).clamp(0, 2).mean(cdim), (1, 1, 1, 1))
 
 
-def _chunk_cost(warped: Tensor, cur: Tensor, mu_y: Tensor, sig_y: Tensor, metric: str, alpha: float) -> Tensor:
-    """Eager layout. warped: B x C x Dc x h x w, cur: B x C x 1 x h x w, mu_y/sig_y: B x C x 1 x h-2 x w-2;
-    returns B x Dc x h x w."""
-    return _cost_terms(warped, cur, mu_y, sig_y, metric, alpha, hdim=3, cdim=1)
+def _cost_terms(warps, cur: Tensor, mu_y: Tensor, sig_y: Tensor, metric: str, alpha: float, ssim_scale: float,
+                shared_l1: bool, hdim: int, cdim: int):
+    """warps: the warped source of each volume (h x w at dims hdim, hdim + 1, channels at cdim), cur the
+    current features broadcast over bins; returns one cost per warp, channels averaged."""
+    l1 = None
+    if metric != "ssim":
+        if shared_l1 and len(warps) == 2:  # the authors' term: element-wise min, then the channel mean
+            m = torch.minimum((warps[0] - cur).abs(), (warps[1] - cur).abs()).mean(cdim)
+            l1 = [m, m]
+        else:
+            l1 = [(x - cur).abs().mean(cdim) for x in warps]
+    if metric == "l1":
+        return l1
+    d = [ssim_scale * _dssim(x, cur, mu_y, sig_y, hdim, cdim) for x in warps]
+    if metric == "ssim":
+        return d
+    return [alpha * di + (1 - alpha) * li for di, li in zip(d, l1)]
 
 
-def _sampled_chunk_cost(src: Tensor, cur: Tensor, mu_y, sig_y, grid: Tensor, metric: str, alpha: float) -> Tensor:
-    """Eager: grid_sample Dc bins at once (src B x C x h x w, grid B x Dc x h x w x 2), then `_chunk_cost`."""
+def _sampled_chunk_costs(src: Tensor, cur: Tensor, mu_y, sig_y, grids, metric: str, alpha: float,
+                         ssim_scale: float = 1.0, shared_l1: bool = False):
+    """Eager: grid_sample Dc bins at once per volume (src B x C x h x w, grids B x Dc x h x w x 2), then
+    `_cost_terms` in the B x C x Dc x h x w layout; returns a list of B x Dc x h x w."""
     b, c, h, w = src.shape
-    dc = grid.shape[1]
-    warped = F.grid_sample(src, grid.reshape(b, dc * h, w, 2), mode="bilinear", padding_mode="zeros",
-                           align_corners=True).view(b, c, dc, h, w)
-    return _chunk_cost(warped, cur, mu_y, sig_y, metric, alpha)
+    warps = []
+    for grid in grids:
+        dc = grid.shape[1]
+        warps.append(F.grid_sample(src, grid.reshape(b, dc * h, w, 2), mode="bilinear", padding_mode="zeros",
+                                   align_corners=True).view(b, c, dc, h, w))
+    return _cost_terms(warps, cur, mu_y, sig_y, metric, alpha, ssim_scale, shared_l1, hdim=3, cdim=1)
 
 
 def bilinear_gather(src_hwc: Tensor, grid: Tensor) -> Tensor:
@@ -167,12 +206,14 @@ def bilinear_gather(src_hwc: Tensor, grid: Tensor) -> Tensor:
     return out
 
 
-def chunk_cost_hwc(src_hwc: Tensor, cur: Tensor, mu_y: Tensor, sig_y: Tensor, grid: Tensor, metric: str,
-                   alpha: float) -> Tensor:
-    """Channels-last chunk cost, the function `dsdepth.fast` compiles: samples and scores Dc bins.
-    src_hwc: B x h x w x C; cur: B x 1 x h x w x C; mu_y/sig_y: B x 1 x h-2 x w-2 x C (None for l1);
-    grid: B x Dc x h x w x 2 (normalised); returns B x Dc x h x w."""
-    return _cost_terms(bilinear_gather(src_hwc, grid), cur, mu_y, sig_y, metric, alpha, hdim=2, cdim=4)
+def chunk_costs_hwc(src_hwc: Tensor, cur: Tensor, mu_y: Tensor, sig_y: Tensor, grids, metric: str,
+                    alpha: float, ssim_scale: float = 1.0, shared_l1: bool = False):
+    """Channels-last chunk costs, the function `dsdepth.fast` compiles: samples and scores Dc bins of
+    one or two volumes (static, dynamic). src_hwc: B x h x w x C; cur: B x 1 x h x w x C; mu_y/sig_y:
+    B x 1 x h-2 x w-2 x C (None for l1); grids: tuple of B x Dc x h x w x 2 (normalised); returns a
+    tuple of B x Dc x h x w."""
+    warps = [bilinear_gather(src_hwc, g) for g in grids]
+    return tuple(_cost_terms(warps, cur, mu_y, sig_y, metric, alpha, ssim_scale, shared_l1, hdim=2, cdim=4))
 
 
 def build_cost_volume(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tensor, K: Tensor, bins: Tensor,
@@ -185,20 +226,20 @@ def build_cost_volume(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tensor
     metric: "photometric" = alpha * (1 - SSIM) + (1 - alpha) * L1 over channels (Eq. 18, alpha = 0.4),
     "l1", or "ssim" (1 - SSIM); SSIM uses 3 x 3 windows per channel, averaged over channels.
     Bins are processed in chunks of `chunk` so that peak memory stays ~chunk/D of the full warped
-    volume. `cost_fn`: a compiled `chunk_cost_hwc` (see `dsdepth.fast`), used when no gradient is needed.
+    volume. `cost_fn`: a compiled `chunk_costs_hwc` (see `dsdepth.fast`), used when no gradient is needed.
     Missing entries are set to the per-pixel max of the observed costs (0 where none is observed).
     """
-    return build_cost_volumes(cur_feats, src_feats, T_cur_to_src, K, bins, [residual_flow], metric, alpha,
-                              chunk, cost_fn)[0]
+    return build_cost_volumes(cur_feats, src_feats, T_cur_to_src, K, bins, [residual_flow],
+                              CostForm(metric, alpha), chunk, cost_fn)[0]
 
 
 def build_cost_volumes(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tensor, K: Tensor, bins: Tensor,
-                       residual_flows: Sequence[Optional[Tensor]], metric: str = "photometric", alpha: float = 0.4,
-                       chunk: int = 16, cost_fn=None) -> List[CostVolume]:
+                       residual_flows: Sequence[Optional[Tensor]], form: CostForm = CostForm(), chunk: int = 16,
+                       cost_fn=None) -> List[CostVolume]:
     """One volume per entry of residual_flows (None = static) between the same frame pair, as
-    `build_cost_volume`, sharing the hypothesis pixels and the current frame's layout and SSIM statistics."""
-    if metric not in METRICS:
-        raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
+    `build_cost_volume`, sharing the hypothesis pixels and the current frame's layout and SSIM statistics.
+    `form` (CostForm) says how entries are scored and masked; its shared L1 term and the authors' edge
+    mask need residual_flows = [None, flow] (static first)."""
     if cur_feats.shape != src_feats.shape or cur_feats.dim() != 4:
         raise ValueError(f"cur_feats and src_feats must both be B x C x h x w, got {tuple(cur_feats.shape)} "
                          f"and {tuple(src_feats.shape)}")
@@ -208,37 +249,55 @@ def build_cost_volumes(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tenso
     for flow in residual_flows:
         if flow is not None and flow.shape != (b, 2, h, w):
             raise ValueError(f"residual_flow must be {b} x 2 x {h} x {w}, got {tuple(flow.shape)}")
+    pair = len(residual_flows) == 2 and residual_flows[0] is None and residual_flows[1] is not None
+    if (form.shared_l1 or form.edge_mask == "authors") and len(residual_flows) == 2 and not pair:
+        raise ValueError("the shared L1 term and the authors' edge mask need residual_flows = [None, flow]")
     rigid, in_front = hypothesis_pixels(bins, K, T_cur_to_src, h, w)
     needs_grad = torch.is_grad_enabled() and (cur_feats.requires_grad or src_feats.requires_grad)
     fast = cost_fn is not None and not needs_grad  # compiled kernels are built for inference only
     if fast:  # channels-last: B x 1 x h x w x C
         cur = cur_feats.permute(0, 2, 3, 1).unsqueeze(1).contiguous()
         src = src_feats.permute(0, 2, 3, 1).contiguous()
-        mu_y, sig_y = _current_stats(cur, metric, hdim=2)
+        mu_y, sig_y = _current_stats(cur, form.metric, hdim=2)
     else:  # grid_sample reads a channels-last source ~1.4x faster; its output stays B x C x (Dc h) x w
         cur = cur_feats.unsqueeze(2)
         src = src_feats.contiguous(memory_format=torch.channels_last)
-        mu_y, sig_y = _current_stats(cur, metric, hdim=3)
-    recompute = needs_grad and b * c * rigid.shape[1] * h * w > RECOMPUTE_ABOVE
-    volumes = []
-    for flow in residual_flows:
-        pix = rigid if flow is None else rigid + flow.permute(0, 2, 3, 1).unsqueeze(1)
-        missing = _missing_mask(pix, in_front, h, w)
-        grid = pixels_to_grid(pix, h, w)
-        costs = []
-        for d0 in range(0, grid.shape[1], chunk):
-            g = grid[:, d0:d0 + chunk]
+        mu_y, sig_y = _current_stats(cur, form.metric, hdim=3)
+    recompute = needs_grad and len(residual_flows) * b * c * rigid.shape[1] * h * w > RECOMPUTE_ABOVE
+    pixes = [rigid if flow is None else rigid + flow.permute(0, 2, 3, 1).unsqueeze(1) for flow in residual_flows]
+    if form.edge_mask == "authors":
+        shared = _missing_mask(rigid, in_front, h, w, upper=1)
+        missings = [shared for _ in pixes]
+    else:
+        missings = [_missing_mask(p, in_front, h, w) for p in pixes]
+    grids = [pixels_to_grid(p, h, w) for p in pixes]
+    # volumes are scored together (bins in chunks): the shared L1 term needs both warps of a chunk
+    groups = [list(range(len(grids)))] if form.shared_l1 else [[i] for i in range(len(grids))]
+    costs = [[] for _ in grids]
+    for group in groups:
+        for d0 in range(0, rigid.shape[1], chunk):
+            gs = tuple(grids[i][:, d0:d0 + chunk] for i in group)
+            args = (form.metric, form.alpha, form.ssim_scale, form.shared_l1)
             if fast:
-                costs.append(cost_fn(src, cur, mu_y, sig_y, g.contiguous(), metric, alpha))
-                continue
-            if recompute:  # keep only the inputs; recompute the chunk in backward (~10x less memory)
-                costs.append(checkpoint(_sampled_chunk_cost, src, cur, mu_y, sig_y, g, metric, alpha,
-                                        use_reentrant=False))
+                out = cost_fn(src, cur, mu_y, sig_y, tuple(g.contiguous() for g in gs), *args)
+            elif recompute:  # keep only the inputs; recompute the chunk in backward (~10x less memory)
+                out = checkpoint(_sampled_chunk_costs, src, cur, mu_y, sig_y, gs, *args, use_reentrant=False)
             else:
-                costs.append(_sampled_chunk_cost(src, cur, mu_y, sig_y, g, metric, alpha))
-        cost = torch.cat(costs, 1) if len(costs) > 1 else costs[0]
+                out = _sampled_chunk_costs(src, cur, mu_y, sig_y, gs, *args)
+            for i, o in zip(group, out):
+                costs[i].append(o)
+    volumes = []
+    for cs, missing in zip(costs, missings):
+        cost = torch.cat(cs, 1) if len(cs) > 1 else cs[0]
         volumes.append(CostVolume(fill_missing_with_max(cost, missing), missing))
     return volumes
+
+
+def without_matching(volume: CostVolume, no_matching: Tensor) -> CostVolume:
+    """Samples with no cost volume (no_matching: B bool; a zeroed pose, as the authors' and ManyDepth's
+    "lookup_pose.sum() == 0 -> skip"): every entry 0 and missing."""
+    keep = (~no_matching).view(-1, 1, 1, 1)
+    return CostVolume(volume.cost * keep.to(volume.cost.dtype), volume.missing | ~keep)
 
 
 def fill_missing_with_max(cost: Tensor, missing: Tensor) -> Tensor:
@@ -280,3 +339,52 @@ def matching_probability(cost: Tensor, temperature: float = 0.1) -> Tensor:
     """B x D x h x w softmax of -cost / temperature over the depth bins: how strongly each hypothesis
     matches (the paper's Fig. 8b curves)."""
     return torch.softmax(-cost / temperature, dim=1)
+
+
+@dataclass
+class Complementary:
+    """The non-learned complementary branch of the fusion module.
+    cost: CV_com, the volume whose argmin is the lowest-cost depth (a cost: shown, and used by the
+    consistency mask); fed: what the branch passes on to the network; choice: B x h x w uint8
+    (CHOICE_*); confidence: B x h x w bool, a pixel observed at every hypothesis by either volume."""
+
+    cost: Tensor
+    fed: Tensor
+    choice: Tensor
+    confidence: Tensor
+
+
+def complementary_volume(static: CostVolume, dynamic: CostVolume, form: str = "paper") -> Complementary:
+    """CV_com in one of two forms (docs/FIDELITY.md).
+
+    "paper" (Eq. 7): per pixel, the dynamic volume where the static one is occluded and the dynamic one
+    visible, the static one in the opposite case, their min otherwise; fed as it is (the caller masks
+    it with the confidence, as ManyDepth does).
+    "authors" (their ResnetEncoderMatching.forward): with V_S, V_D = "observed at every hypothesis",
+    fed = min(CV_S, CV_D) where both, CV_S + CV_D where exactly one, 0 where neither; the lowest-cost
+    volume is min(CV_S, CV_D) + (CV_S + CV_D) where exactly one (choice 3), min elsewhere."""
+    if form not in FUSION_FORMS:
+        raise ValueError(f"fusion form must be one of {FUSION_FORMS}, got {form!r}")
+    occ_s, occ_d = static.occlusion, dynamic.occlusion
+    if form == "paper":
+        cost, choice = fuse_cost_volumes(static, dynamic, "complementary")
+        return Complementary(cost, cost, choice, ~(occ_s & occ_d))
+    s, d = static.cost, dynamic.cost
+    both = (~occ_s & ~occ_d).unsqueeze(1).to(s.dtype)
+    one = (occ_s ^ occ_d).unsqueeze(1).to(s.dtype)
+    mn, sm = torch.minimum(s, d), s + d
+    choice = torch.where(occ_s ^ occ_d, CHOICE_SUM, CHOICE_MIN).to(torch.uint8)
+    return Complementary(mn + one * sm, both * mn + one * sm, choice, ~(occ_s & occ_d))
+
+
+def lowest_cost_index(cost: Tensor) -> Tensor:
+    """B x h x w argmin bin of B x D x h x w costs. As ManyDepth and the authors, an entry of exactly 0
+    (no observation at all) never wins: it is read as 100 (costs here lie in [0, ~2])."""
+    return cost.masked_fill(cost == 0, 100.0).argmin(1)
+
+
+def lowest_cost_depth(cost: Tensor, bins: Tensor) -> Tensor:
+    """B x h x w depth of `lowest_cost_index` (bins: D or B x D)."""
+    b = cost.shape[0]
+    idx = lowest_cost_index(cost)
+    return _bins_per_batch(bins, b).gather(1, idx.flatten(1)).view(b, *cost.shape[2:])

@@ -1,7 +1,7 @@
 """Opt-in compiled cost volumes for inference.
 
 `enable_fast_cost(model)` gives the matching encoder a `torch.compile`d (inductor) version of
-`dsdepth.cost_volume.chunk_cost_hwc`: bilinear sampling, SSIM and L1 of one chunk of bins fused into
+`dsdepth.cost_volume.chunk_costs_hwc`: bilinear sampling, SSIM and L1 of one chunk of bins fused into
 two C++ loops, ~10x faster than the eager per-chunk ops on a CPU. It is used only where no gradient is
 needed (training keeps the eager path). Compilation happens at the first call for each input shape
 (~40 s on a 2-core CPU, then cached on disk by inductor), so call `warm_up(model)` before anything is
@@ -17,7 +17,7 @@ import warnings
 
 import torch
 
-from .cost_volume import build_cost_volumes, chunk_cost_hwc
+from .cost_volume import build_cost_volumes, chunk_costs_hwc
 
 _COMPILED = None
 
@@ -29,7 +29,7 @@ def compile_disabled() -> bool:
 def _compiled():
     global _COMPILED
     if _COMPILED is None:  # one compiled function per process: its shape cache is shared by all models
-        _COMPILED = torch.compile(chunk_cost_hwc, dynamic=False)
+        _COMPILED = torch.compile(chunk_costs_hwc, dynamic=False)
     return _COMPILED
 
 
@@ -50,7 +50,7 @@ class CompiledCost:
                               "using the eager cost volume", RuntimeWarning, stacklevel=2)
                 if self.encoder.cost_fn is self:
                     self.encoder.cost_fn = None
-        return chunk_cost_hwc(*args)  # the rest of the volume being built; the next one goes eager
+        return chunk_costs_hwc(*args)  # the rest of the volume being built; the next one goes eager
 
 
 def _encoder(model):
@@ -95,6 +95,6 @@ def warm_up(model, batch_size: int = 1, height: int = None, width: int = None) -
     T = torch.eye(4).expand(batch_size, 4, 4).clone().to(p)
     T[:, 2, 3] = -0.5
     bins = torch.linspace(1.0, 20.0, enc.num_depth_bins).to(p)
-    build_cost_volumes(cur, src, T, K, bins, [None, torch.zeros(batch_size, 2, h, w).to(p)], enc.cost_metric,
-                       enc.cost_alpha, cost_fn=enc.cost_fn)
+    build_cost_volumes(cur, src, T, K, bins, [None, torch.zeros(batch_size, 2, h, w).to(p)], enc.form,
+                       cost_fn=enc.cost_fn)
     return enc.cost_fn is not None

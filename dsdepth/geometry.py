@@ -125,6 +125,15 @@ def pixels_to_grid(pix: Tensor, h: int, w: int) -> Tensor:
     return pix * scale - 1.0
 
 
+def normalised_to_pixels(flow: Tensor, h: int = None, w: int = None) -> Tensor:
+    """A flow in grid_sample's normalised units (B x 2 x H' x W'; x over (w - 1) / 2, y over (h - 1) / 2)
+    -> pixels of an h x w image (default: the flow's own size). The residual-flow net predicts this
+    unit, resolution-free, as the authors' FlowNet does (its output is added to normalised grids)."""
+    h = flow.shape[2] if h is None else h
+    w = flow.shape[3] if w is None else w
+    return flow * flow.new_tensor([(w - 1) / 2.0, (h - 1) / 2.0]).view(1, 2, 1, 1)
+
+
 def sample(src: Tensor, pix: Tensor, padding_mode: str = "border") -> Tensor:
     """Bilinearly samples src (B x C x h x w) at pixel coordinates pix (B x H' x W' x 2)."""
     h, w = src.shape[-2:]
@@ -138,6 +147,17 @@ def warp_by_flow(src: Tensor, flow: Tensor, padding_mode: str = "border") -> Ten
     _check(flow, 4, "flow", "B x 2 x H x W", 2)
     grid = pixel_grid(flow.shape[2], flow.shape[3], flow.device, flow.dtype).unsqueeze(0)
     return sample(src, (grid + flow).permute(0, 2, 3, 1), padding_mode)
+
+
+def warp_by_flow_w_normalised(src: Tensor, flow: Tensor) -> Tensor:
+    """As `warp_by_flow`, with the authors' evaluation normalisation: grid = (u + flow) * 2 / w - 1
+    (not 2 / (w - 1)), border padding, align_corners=True -- so pixel x is read at x (w - 1) / w.
+    Used only where the authors' flow-net input layout asks for it (their layers.flow_warp)."""
+    _check(flow, 4, "flow", "B x 2 x H x W", 2)
+    h, w = flow.shape[2:]
+    grid = pixel_grid(h, w, flow.device, flow.dtype).unsqueeze(0) + flow
+    grid = grid * flow.new_tensor([2.0 / w, 2.0 / h]).view(1, 2, 1, 1) - 1.0
+    return F.grid_sample(src, grid.permute(0, 2, 3, 1), mode="bilinear", padding_mode="border", align_corners=True)
 
 
 def warp_by_depth(src: Tensor, depth: Tensor, K: Tensor, T: Tensor, residual_flow: Tensor = None,

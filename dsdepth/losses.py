@@ -12,7 +12,7 @@ import torch.nn.functional as F
 
 from .config import LossConfig
 from .cost_volume import box3_mean
-from .geometry import rigid_flow, warp_by_flow
+from .geometry import normalised_to_pixels, rigid_flow, warp_by_flow
 from .networks.decoders import disp_to_depth
 
 Tensor = torch.Tensor
@@ -64,6 +64,16 @@ def adaptive_photometric_error(target: Tensor, pred_static: Tensor, pred_dynamic
     return alpha / 2 * S + (1 - alpha) * torch.minimum(l_st, l_dy)
 
 
+def adaptive_photometric_error_authors(target: Tensor, pred_static: Tensor, pred_dynamic: Tensor,
+                                       alpha: float = 0.85) -> Tensor:
+    """The authors' APM (their compute_reprojection_loss1): alpha times the mean of the two views'
+    (1 - SSIM) / 2, plus (1 - alpha) times the channel mean of the element-wise min of the L1 errors."""
+    l1 = torch.minimum((pred_static - target).abs(), (pred_dynamic - target).abs()).mean(1, keepdim=True)
+    ds = ((1 - ssim_map(pred_static, target)) / 2).clamp(0, 1).mean(1, keepdim=True)
+    dd = ((1 - ssim_map(pred_dynamic, target)) / 2).clamp(0, 1).mean(1, keepdim=True)
+    return alpha * 0.5 * (ds + dd) + (1 - alpha) * l1
+
+
 def min_reprojection_with_automask(errors, identity_errors: Optional[list], mask: Optional[Tensor] = None,
                                    noise: float = 1e-5) -> Tensor:
     """Monodepth2's per-pixel min over source frames with auto-masking: a pixel counts only where
@@ -113,6 +123,20 @@ def pyramid_distillation(disps: Dict[int, Tensor], q: float = 0.4, eps: float = 
     return loss
 
 
+def pyramid_distillation_authors(disps: Dict[int, Tensor]) -> Tensor:
+    """The authors' commented-out form (their trainer.compute_losses, `if robust:`): for each coarser
+    scale, 0.001 * mean((|D_0 - up(D_s)| + 0.01)^0.4), D_0 not detached; averaged over the 4 scales
+    with the rest of the per-scale loss (so / 4 here), the photometric loss kept at every scale."""
+    target = disps[0]
+    loss = target.new_zeros(())
+    for s, d in disps.items():
+        if s == 0:
+            continue
+        up = F.interpolate(d, size=target.shape[2:], mode="bilinear", align_corners=True)
+        loss = loss + 0.001 * robust_penalty(target - up, 0.4, 0.01).mean()
+    return loss / len(disps)
+
+
 def consistency_loss(depth: Tensor, mono_depth: Tensor, consistency_mask: Tensor) -> Tensor:
     """ManyDepth: where the multi-frame depth is not trusted (mask 0), L1 to the (detached) teacher
     depth. As ManyDepth, the mean runs over *all* pixels, so the term shrinks with the untrusted area."""
@@ -120,8 +144,8 @@ def consistency_loss(depth: Tensor, mono_depth: Tensor, consistency_mask: Tensor
 
 
 def flow_smoothness(flow: Tensor, img: Tensor) -> Tensor:
-    """Edge-aware first-order smoothness of a flow (B x 2 x H x W pixels), in half-width units."""
-    f = flow / (flow.shape[3] / 2.0)
+    """Edge-aware first-order smoothness of a flow (B x 2 x H x W, normalised units)."""
+    f = flow
     fx = (f[..., :, :-1] - f[..., :, 1:]).abs().mean(1, keepdim=True)
     fy = (f[..., :-1, :] - f[..., 1:, :]).abs().mean(1, keepdim=True)
     ix = (img[..., :, :-1] - img[..., :, 1:]).abs().mean(1, keepdim=True)
@@ -145,28 +169,45 @@ def pose_supervision_loss(poses: Dict[int, Tensor], batch) -> Optional[Tensor]:
     return sum(terms) / len(terms) if terms else None
 
 
+def flow_smoothness_authors(flow: Tensor) -> Tensor:
+    """The authors' flow_smooth_loss: mean |dx| + mean |dy| of the (normalised) flow, not edge-aware."""
+    return (flow[..., :, 1:] - flow[..., :, :-1]).abs().mean() + (flow[..., 1:, :] - flow[..., :-1, :]).abs().mean()
+
+
 def _up(x: Tensor, size) -> Tensor:
-    return x if x.shape[2:] == size else F.interpolate(x, size=size, mode="bilinear", align_corners=False)
+    """Bilinear, align_corners=True: the authors' upsampling of disparities and flows to full resolution."""
+    return x if x.shape[2:] == size else F.interpolate(x, size=size, mode="bilinear", align_corners=True)
 
 
 def _up_flow(flow: Tensor, size) -> Tensor:
-    return flow if flow.shape[2:] == size else _up(flow, size) * (size[1] / flow.shape[3])
+    """Normalised flow at any scale -> pixels at `size` (units are resolution-free, so resize, then scale)."""
+    return normalised_to_pixels(_up(flow, size), size[0], size[1])
 
 
 class DSDepthLoss(nn.Module):
     """L = L_p + L_s + L_consistency + L_d (+ the teacher's own L_p + L_s, + flow smoothness).
 
-    The multi-frame view: APM of the static and dynamic synthesised views (`apm`), else the dynamic
-    view where a residual flow exists, else the static view (the ManyDepth baseline). As in ManyDepth,
-    the multi-frame reprojection loss uses the pose detached and no auto-masking: its pixels are those
-    of `multi_frame_mask`, the others get the consistency loss; auto-masking is the teacher's. With pyramid
-    distillation the multi-frame net's photometric loss is taken at full resolution only and the
-    coarser scales are distilled from it (the paper: photometric error is unreliable at low resolution).
+    The multi-frame view: APM of the static and dynamic synthesised views (`apm`, in `apm_form`), else
+    the dynamic view where a residual flow exists, else the static view (the ManyDepth baseline). As in
+    ManyDepth, the multi-frame reprojection loss uses the pose detached and no auto-masking: its pixels
+    are those of `multi_frame_mask`, the others get the consistency loss; auto-masking is the teacher's.
+    Each scale's disparity is upsampled to full resolution; the per-scale terms (photometric,
+    consistency, smoothness, flow smoothness) are averaged over the scales. With pyramid distillation in
+    the paper's form the multi-frame net's terms are taken at full resolution only and the coarser
+    scales are distilled from it (the paper: photometric error is unreliable at low resolution); the
+    authors' commented-out form keeps every scale and adds a small distillation term.
     """
 
     def __init__(self, cfg: LossConfig = None, fusion: str = "both", min_depth=0.1, max_depth=100.0):
         super().__init__()
         self.cfg = cfg or LossConfig()
+        if self.cfg.pd_form not in ("paper", "authors"):
+            raise ValueError(f"loss.pd_form must be 'paper' or 'authors', got {self.cfg.pd_form!r}")
+        if self.cfg.apm_form not in ("paper", "authors"):
+            raise ValueError(f"loss.apm_form must be 'paper' or 'authors', got {self.cfg.apm_form!r}")
+        if self.cfg.flow_smoothness_form not in ("authors", "edge_aware"):
+            raise ValueError(f"loss.flow_smoothness_form must be 'authors' or 'edge_aware', got "
+                             f"{self.cfg.flow_smoothness_form!r}")
         self.fusion = fusion
         self.min_depth, self.max_depth = min_depth, max_depth
 
@@ -184,13 +225,22 @@ class DSDepthLoss(nn.Module):
             mask = mask * outputs.consistency_mask
         return mask
 
-    def photometric(self, batch, disps, outputs, multi: bool) -> Tensor:
+    def multi_scales(self, disps) -> list:
+        c = self.cfg
+        return [0] if (c.pyramid_distillation and c.pd_form == "paper") else sorted(disps)
+
+    def _apm(self, target, st, dy):
+        if self.cfg.apm_form == "authors":
+            return adaptive_photometric_error_authors(target, st, dy, self.cfg.ssim_weight)
+        return adaptive_photometric_error(target, st, dy, self.cfg.ssim_weight)
+
+    def photometric(self, batch, disps, outputs, multi: bool, scales=None) -> Tensor:
         c = self.cfg
         target = batch["color/0"]
         size = target.shape[2:]
         K = batch["K/0"]
         frames = list(outputs.poses.keys())
-        scales = [0] if (multi and c.pyramid_distillation) else sorted(disps)
+        scales = scales if scales is not None else (self.multi_scales(disps) if multi else sorted(disps))
         # ManyDepth: the multi-frame net is masked by consistency + augmentation *instead of* auto-masking
         identity = None
         if c.automask and not multi:
@@ -210,19 +260,45 @@ class DSDepthLoss(nn.Module):
                 if flow is None:
                     errs.append(reprojection_error(st, target, c.ssim_weight))
                 elif c.apm:
-                    errs.append(adaptive_photometric_error(target, st, dy, c.ssim_weight))
+                    errs.append(self._apm(target, st, dy))
                 else:
                     errs.append(reprojection_error(dy, target, c.ssim_weight))
             total = total + min_reprojection_with_automask(errs, identity, mask)
         return total / len(scales)
 
     def smoothness(self, batch, disps, multi: bool) -> Tensor:
-        scales = [0] if (multi and self.cfg.pyramid_distillation) else sorted(disps)
+        scales = self.multi_scales(disps) if multi else sorted(disps)
         loss = 0.0
         for s in scales:
             img = F.interpolate(batch["color/0"], size=disps[s].shape[2:], mode="area") if s else batch["color/0"]
             loss = loss + edge_aware_smoothness(disps[s], img) / (2 ** s)
         return self.cfg.smoothness * loss / len(scales)
+
+    def consistency(self, batch, outputs) -> Tensor:
+        """ManyDepth's consistency loss at each multi-frame scale (depths upsampled to full resolution)."""
+        mask = self.multi_frame_mask(batch["color/0"], outputs)
+        size = batch["color/0"].shape[2:]
+        scales = self.multi_scales(outputs.disp)
+        total = 0.0
+        for s in scales:
+            _, d = disp_to_depth(_up(outputs.disp[s], size), self.min_depth, self.max_depth)
+            _, md = disp_to_depth(_up(outputs.mono_disp[s], size), self.min_depth, self.max_depth)
+            total = total + consistency_loss(d, md, mask)
+        return total / len(scales)
+
+    def flow_smooth(self, batch, outputs) -> Optional[Tensor]:
+        c = self.cfg
+        if c.flow_smoothness_form == "authors":
+            # every scale, 0.5^s, averaged over the 4 scales; the authors keep the last source frame's
+            # term only (`smooth_flow_loss =`, not `+=`), so does this form
+            f = max(outputs.residual_flow, key=lambda k: (k > 0, -abs(k)))
+            flows = outputs.residual_flow[f]
+            if not flows[0].requires_grad:
+                return None
+            return c.flow_smoothness * sum(flow_smoothness_authors(flows[s]) * 0.5 ** s for s in flows) / len(flows)
+        fs = [flow_smoothness(flows[0], batch["color/0"]) for flows in outputs.residual_flow.values()
+              if flows[0].requires_grad]
+        return c.flow_smoothness * sum(fs) if fs else None
 
     def forward(self, batch, outputs) -> Dict[str, Tensor]:
         c = self.cfg
@@ -230,20 +306,22 @@ class DSDepthLoss(nn.Module):
         L["photometric"] = self.photometric(batch, outputs.disp, outputs, multi=True)
         L["smoothness"] = self.smoothness(batch, outputs.disp, multi=True)
         if c.consistency:
-            L["consistency"] = consistency_loss(outputs.depth, outputs.mono_depth,
-                                                self.multi_frame_mask(batch["color/0"], outputs))
+            L["consistency"] = self.consistency(batch, outputs)
+        teacher = c.teacher and outputs.mono_disp[0].requires_grad
         if c.pyramid_distillation:
-            L["pyramid_distillation"] = c.pd_weight * pyramid_distillation(outputs.disp, c.pd_q, c.pd_eps)
-        if c.teacher and outputs.mono_disp[0].requires_grad:
+            if c.pd_form == "paper":
+                L["pyramid_distillation"] = c.pd_weight * pyramid_distillation(outputs.disp, c.pd_q, c.pd_eps)
+            else:  # their compute_losses is shared by both nets, so the term would reach the teacher too
+                L["pyramid_distillation"] = pyramid_distillation_authors(outputs.disp)
+                if teacher:
+                    L["teacher_pyramid_distillation"] = pyramid_distillation_authors(outputs.mono_disp)
+        if teacher:
             L["teacher_photometric"] = self.photometric(batch, outputs.mono_disp, outputs, multi=False)
             L["teacher_smoothness"] = self.smoothness(batch, outputs.mono_disp, multi=False)
         if c.flow_smoothness and outputs.residual_flow and self.fusion != "static":
-            fs = 0.0
-            for f, flows in outputs.residual_flow.items():
-                if flows[0].requires_grad:
-                    fs = fs + flow_smoothness(flows[0], batch["color/0"])
-            if torch.is_tensor(fs):
-                L["flow_smoothness"] = c.flow_smoothness * fs
+            fs = self.flow_smooth(batch, outputs)
+            if fs is not None:
+                L["flow_smoothness"] = fs
         if c.pose_supervision:
             ps = pose_supervision_loss(outputs.poses, batch)
             if ps is not None:

@@ -3,6 +3,7 @@ into one forward. It returns `Outputs` and, on request, `Diagnostics`; it never 
 
 Forward order (Fig. 4 of the paper): pose net -> teacher depth -> rigid flow of the teacher ->
 residual-flow net -> static + dynamic cost volumes at 1/4 resolution -> fusion -> depth decoder.
+Which of the paper's and the authors' variants each step follows is the config's (docs/FIDELITY.md).
 """
 from __future__ import annotations
 
@@ -13,8 +14,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .config import ModelConfig
-from .cost_volume import build_cost_volume, depth_bins
-from .geometry import rigid_flow, transformation_from_parameters, warp_by_flow
+from .cost_volume import CostForm, build_cost_volumes, depth_bins, lowest_cost_depth, without_matching
+from .geometry import normalised_to_pixels, rigid_flow, transformation_from_parameters, warp_by_flow
 from .losses import reprojection_error
 from .networks.decoders import DepthDecoder, PoseDecoder, disp_to_depth
 from .networks.flow_net import ResidualFlowNet, flow_net_input
@@ -23,6 +24,11 @@ from .networks.resnet import ResnetEncoder
 from .outputs import Diagnostics, Outputs
 
 Tensor = torch.Tensor
+
+
+def cost_form(cfg: ModelConfig) -> CostForm:
+    return CostForm(cfg.cost_metric, cfg.cost_alpha, 0.5 if cfg.cost_ssim_term == "authors" else 1.0,
+                    cfg.cost_l1_term == "shared_min", cfg.cost_edge_mask)
 
 
 class DSDepth(nn.Module):
@@ -36,13 +42,14 @@ class DSDepth(nn.Module):
             raise ValueError(f"height and width must be multiples of 32, got {cfg.width}x{cfg.height}")
         self.cfg = cfg
         w = cfg.enc_widths
-        self.encoder = MatchingEncoder(cfg.num_layers, w, cfg.num_depth_bins, cfg.fusion, cfg.cost_metric, cfg.cost_alpha)
+        self.encoder = MatchingEncoder(cfg.num_layers, w, cfg.num_depth_bins, cfg.fusion, cost_form(cfg),
+                                       cfg.fusion_form, cfg.decoder_skip, cfg.cost_volume_grad, cfg.pretrained)
         self.depth = DepthDecoder(self.encoder.num_ch_enc, cfg.dec_widths)
         self.mono_encoder = ResnetEncoder(cfg.num_layers, w, 1, cfg.pretrained)
         self.mono_depth = DepthDecoder(self.mono_encoder.num_ch_enc, cfg.dec_widths)
         self.pose_encoder = ResnetEncoder(cfg.num_layers, w, 2, cfg.pretrained)
         self.pose = PoseDecoder(self.pose_encoder.num_ch_enc, cfg.pose_dec_width)
-        self.flow = ResidualFlowNet(cfg.flow_conv, cfg.flow_up) if cfg.use_flow_net else None
+        self.flow = ResidualFlowNet(cfg.flow_conv, cfg.flow_up, cfg.flow_scale) if cfg.use_flow_net else None
         if cfg.fusion != "static" and self.flow is None:
             raise ValueError(f"fusion {cfg.fusion!r} needs the residual-flow net (use_flow_net=True)")
         # adaptive depth-bin range, saved in encoder.pth as min_depth_bin / max_depth_bin
@@ -95,22 +102,37 @@ class DSDepth(nn.Module):
     def predict_mono(self, cur: Tensor) -> Dict[int, Tensor]:
         return self.mono_depth(self.mono_encoder(cur))
 
-    def predict_residual_flow(self, cur: Tensor, src: Tensor, mono_depth: Tensor, K: Tensor, T: Tensor):
-        """Residual flow {s: B x 2 x H/2^s x W/2^s} and the rigid flow (B x 2 x H x W) of the teacher."""
-        rigid = rigid_flow(mono_depth.detach(), K, T.detach())
+    def flow_input_layout(self) -> str:
+        return self.cfg.flow_input_train if self.training else self.cfg.flow_input
+
+    def predict_residual_flow(self, cur: Tensor, src: Tensor, mono_disp: Tensor, K: Tensor, T: Tensor):
+        """Residual flow {s: B x 2 x H/2^s x W/2^s, normalised units} for the source `src`, from the
+        teacher's disparity (B x 1 x H x W) and T_cur_to_src, in the configured input layout."""
         if self.flow is None:
             b, _, h, w = cur.shape
-            return {s: cur.new_zeros(b, 2, h >> s, w >> s) for s in range(4)}, rigid
-        warped = warp_by_flow(src, rigid)
-        err = (cur - warped).norm(dim=1, keepdim=True)
-        return self.flow(flow_net_input(cur, src, warped, rigid, err)), rigid
+            return {s: cur.new_zeros(b, 2, h >> s, w >> s) for s in range(4)}
+        if not self.cfg.flow_input_grad:
+            mono_disp, T = mono_disp.detach(), T.detach()
+        x, _ = flow_net_input(self.flow_input_layout(), cur, src, mono_disp, T, K,
+                              (self.cfg.min_depth, self.cfg.max_depth),
+                              (float(self.min_depth_bin), float(self.max_depth_bin)))
+        return self.flow(x)
+
+    def volume_flow(self, flows: Dict[int, Tensor], h: int, w: int) -> Tensor:
+        """The residual flow the dynamic volume adds (B x 2 x h x w, pixels of the h x w grid): the
+        full-resolution head resized to the grid (the authors) or the 1/4 head."""
+        if self.cfg.flow_volume_source == "full_resized":
+            f = F.interpolate(flows[0], size=(h, w), mode="bilinear", align_corners=True)
+        else:
+            f = flows[2]
+        return normalised_to_pixels(f, h, w)
 
     # ----------------------------------------------------------------- forward
     def forward(self, batch: Dict[str, Tensor], diagnostics: bool = False, matching_augmentation: bool = False,
                 generator: Optional[torch.Generator] = None, source_frames=None) -> Outputs:
         """batch: the sample dict of `dsdepth.data` (batched). A known pose `pose/-1` (B x 4 x 4,
-        T_cur_to_src) replaces the pose net for frame -1. source_frames: frames that get a pose and a
-        residual flow (default: -1 and, if present, +1)."""
+        T_cur_to_src) replaces the pose net for frame -1 (all zeros: no cost volume). source_frames:
+        frames that get a pose and a residual flow (default: -1 and, if present, +1)."""
         cur = batch["color_aug/0"] if "color_aug/0" in batch else batch["color/0"]
         K, K4 = batch["K/0"], batch["K/2"]
         if source_frames is None:
@@ -125,11 +147,7 @@ class DSDepth(nn.Module):
                 poses[f] = batch[f"pose/{f}"] if f"pose/{f}" in batch else self.predict_pose(cur, srcs[f], f)
             mono_disp = self.predict_mono(cur)
             _, mono_depth = disp_to_depth(mono_disp[0], self.cfg.min_depth, self.cfg.max_depth)
-            flows, rigid = {}, {}
-            need_flow = [f for f in source_frames if self.flow is not None]
-            for f in source_frames:
-                if f in need_flow or f == -1:
-                    flows[f], rigid[f] = self.predict_residual_flow(cur, srcs[f], mono_depth, K, poses[f])
+            flows = {f: self.predict_residual_flow(cur, srcs[f], mono_disp[0], K, poses[f]) for f in source_frames}
 
         # matching augmentation (ManyDepth): static camera (source := current) or no cost volume
         src_match = srcs[-1]
@@ -139,14 +157,17 @@ class DSDepth(nn.Module):
             r = torch.rand(b, generator=generator).to(cur.device)
             static_cam = r < 0.25
             no_matching = (r >= 0.25) & (r < 0.5)
-            src_match = torch.where(static_cam.view(-1, 1, 1, 1), cur, src_match)
+            current = batch["color/0"]  # the authors replace the lookup frame with the un-augmented current one
+            src_match = torch.where(static_cam.view(-1, 1, 1, 1), current, src_match)
             aug_mask = (static_cam | no_matching).float().view(-1, 1, 1, 1)
 
         bins = self.bins()
-        m = self.encoder(cur, src_match, poses[-1], K4, bins, flows[-1][2], no_matching)
+        h, w = cur.shape[2] // 4, cur.shape[3] // 4
+        m = self.encoder(cur, src_match, poses[-1], K4, bins, self.volume_flow(flows[-1], h, w), no_matching)
         disp = self.depth(m.features)
         _, depth = disp_to_depth(disp[0], self.cfg.min_depth, self.cfg.max_depth)
-        lowest = bins[m.cost_fused.argmin(1)].unsqueeze(1)  # B x 1 x h x w
+        volume = m.cost_com if self.cfg.consistency_cost == "complementary" else m.fused_activation
+        lowest = lowest_cost_depth(volume.detach(), bins).unsqueeze(1)  # B x 1 x h x w
         consistency = self.consistency_mask(lowest, mono_depth, m.confidence)
 
         out = Outputs(disp=disp, depth=depth, mono_disp=mono_disp, mono_depth=mono_depth, residual_flow=flows,
@@ -154,7 +175,7 @@ class DSDepth(nn.Module):
                       confidence=m.confidence.unsqueeze(1).float(), augmentation_mask=aug_mask,
                       min_depth_bin=mono_depth.detach().amin(), max_depth_bin=mono_depth.detach().amax())
         if diagnostics:
-            out.diagnostics = self._diagnostics(batch, out, m, bins, rigid[-1], K, K4)
+            out.diagnostics = self._diagnostics(batch, out, m, bins, K, K4, no_matching)
         return out
 
     @staticmethod
@@ -165,49 +186,54 @@ class DSDepth(nn.Module):
         lc = F.interpolate(lowest_cost_depth, size=size, mode="nearest")
         conf = F.interpolate(confidence.unsqueeze(1).float(), size=size, mode="nearest") > 0.5
         md = mono_depth.detach()
-        ok = ((lc - md) / md < 1.0) & ((md - lc) / lc < 1.0) & conf
+        ok = ((lc - md) / md).abs() < 1.0
+        ok = ok & (((md - lc) / lc).abs() < 1.0) & conf
         return ok.float()
 
     @torch.no_grad()
-    def _diagnostics(self, batch, out: Outputs, m, bins, rigid, K, K4) -> Diagnostics:
+    def _diagnostics(self, batch, out: Outputs, m, bins, K, K4, no_matching) -> Diagnostics:
         src_color = batch["color/-1"]
         cur_color = batch["color/0"]
         static, dynamic = m.static, m.dynamic
-        kw = dict(metric=self.encoder.cost_metric, alpha=self.encoder.cost_alpha, cost_fn=self.encoder.cost_fn)
+        h, w = cur_color.shape[2] // 4, cur_color.shape[3] // 4
         # single-volume modes: build the other volume too, so every viewer can compare them
         if static is None or dynamic is None:
             # this extra feature pass is for the viewers only: in train mode it would move the BatchNorm
             # running statistics, so they are put back afterwards (observing must not change training)
             saved = [b.clone() for b in self.encoder.buffers()]
-            _, cf = self.encoder.extract(cur_color if "color_aug/0" not in batch else batch["color_aug/0"])
+            _, cf = self.encoder.extract(batch.get("color_aug/0", cur_color))
             _, sf = self.encoder.extract(batch.get("color_aug/-1", src_color))
             for b, v in zip(self.encoder.buffers(), saved):
                 b.copy_(v)
-            if static is None:
-                static = build_cost_volume(cf, sf, out.poses[-1], K4, bins, **kw)
-            if dynamic is None:
-                dynamic = build_cost_volume(cf, sf, out.poses[-1], K4, bins, residual_flow=out.residual_flow[-1][2], **kw)
+            flow4 = self.volume_flow(out.residual_flow[-1], h, w)
+            pair = build_cost_volumes(cf, sf, out.poses[-1], K4, bins, [None, flow4], self.encoder.form,
+                                      cost_fn=self.encoder.cost_fn)
+            zero = out.poses[-1].flatten(1).abs().sum(1) == 0
+            nm = zero if no_matching is None else (no_matching | zero)
+            pair = [without_matching(v, nm) for v in pair]
+            static = static if static is not None else pair[0]
+            dynamic = dynamic if dynamic is not None else pair[1]
         T = out.poses[-1]
-        res0 = out.residual_flow[-1][0]
+        H, W = cur_color.shape[2:]
+        res0 = normalised_to_pixels(out.residual_flow[-1][0], H, W)
         rigid_final = rigid_flow(out.depth, K, T)
         warped_static = warp_by_flow(src_color, rigid_final)
         warped_dynamic = warp_by_flow(src_color, rigid_final + res0)
-
-        def argmin_depth(c):
-            return bins[c.argmin(1)]
+        learned = self.cfg.fusion in ("concatenate", "both")
 
         d = Diagnostics(
             depth_bins=bins.detach(), cost_static=static.cost.detach(), cost_dynamic=dynamic.cost.detach(),
             cost_fused=m.cost_com.detach(), missing_static=static.missing, missing_dynamic=dynamic.missing,
             occlusion_static=static.occlusion, occlusion_dynamic=dynamic.occlusion, fusion_choice=m.fusion_choice,
-            lowest_cost_depth_static=argmin_depth(static.cost), lowest_cost_depth_dynamic=argmin_depth(dynamic.cost),
-            lowest_cost_depth_fused=argmin_depth(m.cost_com), residual_flow=res0.detach(), rigid_flow=rigid_final,
-            consistency_mask=out.consistency_mask[:, 0] > 0.5, mono_depth=out.mono_depth.detach(),
-            depth=out.depth.detach(), warped_static=warped_static, warped_dynamic=warped_dynamic,
-            photometric_error_static=reprojection_error(warped_static, cur_color),
+            lowest_cost_depth_static=lowest_cost_depth(static.cost, bins),
+            lowest_cost_depth_dynamic=lowest_cost_depth(dynamic.cost, bins),
+            lowest_cost_depth_fused=lowest_cost_depth(m.cost_com, bins), residual_flow=res0.detach(),
+            rigid_flow=rigid_final, consistency_mask=out.consistency_mask[:, 0] > 0.5,
+            mono_depth=out.mono_depth.detach(), depth=out.depth.detach(), warped_static=warped_static,
+            warped_dynamic=warped_dynamic, photometric_error_static=reprojection_error(warped_static, cur_color),
             photometric_error_dynamic=reprojection_error(warped_dynamic, cur_color),
             pose=T.detach(), K=K[:, :3, :3].detach(), color=cur_color, color_source=src_color,
-            fused_activation=m.cost_fused.detach() if self.cfg.fusion in ("concatenate", "both") else None,
+            fused_activation=m.fused_activation.detach() if learned else None,
         )
         for k in ("gt_depth", "gt_dynamic_mask", "gt_flow", "gt_occlusion"):
             if k in batch:

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from dsdepth import fast
-from dsdepth.cost_volume import build_cost_volumes, chunk_cost_hwc, depth_bins
+from dsdepth.cost_volume import CostForm, build_cost_volumes, chunk_costs_hwc, depth_bins
 from dsdepth.networks.matching_encoder import MatchingEncoder
 
 
@@ -25,12 +25,14 @@ def _inputs(b=2, c=4, h=12, w=20, d=8):
 def test_channels_last_chunk_cost_equals_eager_without_compiling():
     # the function fast.py compiles, run eagerly: same numbers as the grid_sample path
     cur, src, T, K, bins, flow = _inputs()
-    for metric in ("photometric", "l1", "ssim"):
-        ref = build_cost_volumes(cur, src, T, K, bins, [None, flow], metric)
-        got = build_cost_volumes(cur, src, T, K, bins, [None, flow], metric, cost_fn=chunk_cost_hwc)
+    forms = [CostForm(m) for m in ("photometric", "l1", "ssim")]
+    forms.append(CostForm(ssim_scale=0.5, shared_l1=True, edge_mask="authors"))  # the authors' scoring
+    for form in forms:
+        ref = build_cost_volumes(cur, src, T, K, bins, [None, flow], form)
+        got = build_cost_volumes(cur, src, T, K, bins, [None, flow], form, cost_fn=chunk_costs_hwc)
         for r, g in zip(ref, got):
             assert torch.equal(r.missing, g.missing)
-            assert (r.cost - g.cost).abs().max() <= 2e-6, metric
+            assert (r.cost - g.cost).abs().max() <= 2e-6, form
 
 
 @pytest.mark.slow  # one inductor compile of a tiny shape: ~25-40 s on 2 busy cores
@@ -86,7 +88,7 @@ def test_training_keeps_the_eager_path():
 
     def spy(*args):
         calls.append(1)
-        return chunk_cost_hwc(*args)
+        return chunk_costs_hwc(*args)
 
     vols = build_cost_volumes(cur, src, T, K, bins, [None, flow], cost_fn=spy)
     vols[0].cost.sum().backward()

@@ -166,10 +166,10 @@ def test_consistency_loss_uses_only_masked_out_pixels():
 def test_flow_smoothness_constant_and_ramp():
     img = torch.rand(1, 3, 4, 8, generator=torch.Generator().manual_seed(0))
     assert flow_smoothness(torch.full((1, 2, 4, 8), 3.0), img).item() == pytest.approx(0.0, abs=1e-7)
-    # x-flow = column index (px), width 8 -> half-width units x / 4: dx = 0.25 on channel 0, 0 on channel 1
+    # x-flow = column index (normalised units): dx = 1 on channel 0, 0 on channel 1 -> channel mean 0.5
     ramp = torch.zeros(1, 2, 4, 8)
     ramp[:, 0] = torch.arange(8.0)
-    assert flow_smoothness(ramp, torch.zeros(1, 3, 4, 8)).item() == pytest.approx(0.125, abs=1e-6)
+    assert flow_smoothness(ramp, torch.zeros(1, 3, 4, 8)).item() == pytest.approx(0.5, abs=1e-6)
 
 
 # ---------------------------------------------------------------------------------- DSDepthLoss

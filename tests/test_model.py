@@ -8,7 +8,7 @@ import torch
 
 from conftest import make_batch, model_config
 from dsdepth.config import LossConfig, get_preset
-from dsdepth.cost_volume import CostVolume, build_cost_volume, fuse_cost_volumes
+from dsdepth.cost_volume import CostVolume, build_cost_volumes, fuse_cost_volumes
 from dsdepth.losses import DSDepthLoss
 from dsdepth.model import DSDepth
 from dsdepth.networks.matching_encoder import FUSION_MODES
@@ -133,7 +133,7 @@ def direct_static_volume(model, cur, src, T, K4):
     enc = model.encoder
     _, cf = enc.extract(cur)
     _, sf = enc.extract(src)
-    return build_cost_volume(cf, sf, T, K4, model.bins(), metric=enc.cost_metric, alpha=enc.cost_alpha).cost
+    return build_cost_volumes(cf, sf, T, K4, model.bins(), [None], enc.form)[0].cost
 
 
 def test_known_pose_replaces_the_pose_net():
@@ -218,7 +218,8 @@ def test_matching_augmentation_seeded():
     with torch.no_grad():
         out = model(batch, diagnostics=True, matching_augmentation=True, generator=torch.Generator().manual_seed(0))
         cur, src = batch["color_aug/0"], batch["color_aug/-1"]
-        vs_self = direct_static_volume(model, cur, cur, T, batch["K/2"])
+        # the authors replace the source with the un-augmented current frame
+        vs_self = direct_static_volume(model, cur, batch["color/0"], T, batch["K/2"])
         vs_src = direct_static_volume(model, cur, src, T, batch["K/2"])
     assert torch.equal(out.augmentation_mask.view(b) > 0.5, static_cam | no_match)
     d = out.diagnostics

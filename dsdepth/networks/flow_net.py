@@ -1,7 +1,12 @@
 """Residual-flow network: a DispNet-style encoder-decoder (7 strided stages, skip connections,
-flow heads at 4 scales) on a 12-channel input: current frame, source frame, source warped by the
-teacher's rigid flow, that rigid flow, and the L2 norm of the rigid photometric error.
-It predicts the flow that the camera motion does not explain (moving objects), Eq. 15."""
+flow heads at 4 scales) on a 12-channel input built from the current frame, the source frame, a frame
+warped by the teacher's rigid flow, that rigid flow (pixels) and the L2 norm of the rigid photometric
+error. It predicts the flow that the camera motion does not explain (moving objects), Eq. 15.
+
+Units: the heads' outputs times `scale` (the authors' FlowNet(12, 0.1)) are in grid_sample's
+normalised units (x over (w - 1) / 2, y over (h - 1) / 2), the same at every scale: a flow is added to
+normalised sampling grids as it is, at whatever resolution (`geometry.normalised_to_pixels` converts).
+"""
 from __future__ import annotations
 
 from typing import Dict, Sequence
@@ -10,7 +15,18 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..geometry import invert_pose, rigid_flow, warp_by_flow_w_normalised
+from .decoders import disp_to_depth
+
 IN_CHANNELS = 12
+# flow-net input layouts (docs/FIDELITY.md)
+#   authors_eval   their evaluate_depth.py: [source, current, source warped by the rigid flow, rigid flow,
+#                  |image_similarity(current, warped)|_2]; rigid flow of the teacher depth taken in the
+#                  adaptive-bin range and the pose T_cur_to_src
+#   authors_train  their trainer.py: [current, source, current warped by the rigid flow, rigid flow,
+#                  |image_similarity(source, warped)|_2]; rigid flow of the teacher depth in
+#                  (min_depth, max_depth) and the inverted pose T_src_to_cur
+FLOW_INPUTS = ("authors_eval", "authors_train")
 
 
 def _conv(cin, cout, k):
@@ -31,15 +47,14 @@ def _crop_like(x, ref):
 
 
 class ResidualFlowNet(nn.Module):
-    """input B x 12 x H x W -> {s: B x 2 x H/2^s x W/2^s residual flow in pixels at scale s}, s = 0..3.
+    """input B x 12 x H x W -> {s: B x 2 x H/2^s x W/2^s residual flow (normalised units)}, s = 0..3.
 
-    Flows inside the network are in units of half the image width at their scale (resolution-free);
-    rigid flow in the input is normalised the same way. conv: widths of conv1..conv7; up: widths of
-    upconv7..upconv1."""
+    conv: widths of conv1..conv7; up: widths of upconv7..upconv1; scale: output scale (0.1)."""
 
     def __init__(self, conv: Sequence[int] = (32, 64, 128, 256, 512, 512, 512),
-                 up: Sequence[int] = (512, 512, 256, 128, 64, 32, 16)):
+                 up: Sequence[int] = (512, 512, 256, 128, 64, 32, 16), scale: float = 0.1):
         super().__init__()
+        self.scale = scale
         c, u = list(conv), list(up)
         ks = (7, 5, 3, 3, 3, 3, 3)
         cins = [IN_CHANNELS] + c[:-1]
@@ -67,22 +82,45 @@ class ResidualFlowNet(nn.Module):
         flow = None
         for lvl in range(7, 0, -1):
             skip = feats[lvl - 1] if lvl > 1 else None
-            y = getattr(self, f"upconv{lvl}")(y)
             ref = skip if skip is not None else x
-            y = _crop_like(y, ref)
+            y = _crop_like(getattr(self, f"upconv{lvl}")(y), ref)
             parts = [y] + ([skip] if lvl > 1 else [])
-            if lvl <= 3:
-                parts.append(F.interpolate(flow, size=ref.shape[2:], mode="bilinear", align_corners=False))
+            if lvl <= 3:  # the coarser flow, upsampled x2 then cropped (not resized to the odd size)
+                up = F.interpolate(flow, scale_factor=2, mode="bilinear", align_corners=False)
+                parts.append(_crop_like(up, ref))
             y = getattr(self, f"iconv{lvl}")(torch.cat(parts, 1))
             if lvl <= 4:
-                flow = getattr(self, f"flow{lvl}")(y)
+                flow = self.scale * getattr(self, f"flow{lvl}")(y)
                 flows[lvl - 1] = flow
-        # normalised (half-width) units -> pixels at each scale
-        return {s: f * (f.shape[3] / 2.0) for s, f in flows.items()}
+        return flows
 
 
-def flow_net_input(cur, src, warped, rigid_flow, photometric_error) -> torch.Tensor:
-    """Stacks the 12 input channels. cur, src, warped: B x 3 x H x W in [0,1]; rigid_flow B x 2 x H x W
-    pixels (normalised to half-width units here); photometric_error B x 1 x H x W (L2 norm over RGB)."""
-    w = cur.shape[3]
-    return torch.cat([cur, src, warped, rigid_flow / (w / 2.0), photometric_error], 1)
+def _image_similarity(x, y, alpha: float = 0.85):
+    """The authors' per-channel rigid error: alpha (1 - SSIM) / 2 + (1 - alpha) |x - y| (B x 3 x H x W)."""
+    from ..losses import ssim_map  # losses imports this module's users; a local import keeps one SSIM
+
+    return alpha * ((1 - ssim_map(x, y)) / 2).clamp(0, 1) + (1 - alpha) * (x - y).abs()
+
+
+def _l2(x):
+    """The authors' L2_norm: ||(|x| + 1e-10)||_2 over channels, B x 1 x H x W."""
+    return (x.abs() + 1e-10).norm(dim=1, keepdim=True)
+
+
+def flow_net_input(layout: str, cur, src, mono_disp, T_cur_to_src, K, depth_range, bins_range):
+    """The 12 input channels (B x 12 x H x W) and the rigid flow in it (B x 2 x H x W, pixels).
+
+    cur, src: B x 3 x H x W in [0, 1]; mono_disp: the teacher's sigmoid disparity at H x W (B x 1 x H x W);
+    T_cur_to_src: B x 4 x 4; K: B x 3 x 3 at H x W; depth_range: (min_depth, max_depth) of disp_to_depth;
+    bins_range: the adaptive-bin (min, max). See FLOW_INPUTS for the two layouts."""
+    if layout == "authors_eval":
+        _, depth = disp_to_depth(mono_disp, *bins_range)
+        flow = rigid_flow(depth, K, T_cur_to_src)
+        warped = warp_by_flow_w_normalised(src, flow)
+        return torch.cat([src, cur, warped, flow, _l2(_image_similarity(cur, warped))], 1), flow
+    if layout == "authors_train":
+        _, depth = disp_to_depth(mono_disp, *depth_range)
+        flow = rigid_flow(depth, K, invert_pose(T_cur_to_src))
+        warped = warp_by_flow_w_normalised(cur, flow)
+        return torch.cat([cur, src, warped, flow, _l2(_image_similarity(src, warped))], 1), flow
+    raise ValueError(f"flow-net input layout must be one of {FLOW_INPUTS}, got {layout!r}")
