@@ -1,0 +1,194 @@
+"""The paper-vs-authors switches (docs/FIDELITY.md) on hand-made inputs whose answers are known.
+Inference parity with the authors' code as a whole is tests/test_parity_authors.py."""
+from dataclasses import replace
+
+import pytest
+import torch
+
+from dsdepth.config import get_preset
+from dsdepth.cost_volume import (CHOICE_MIN, CHOICE_SUM, CostForm, CostVolume, build_cost_volumes,
+                                 complementary_volume, lowest_cost_index)
+from dsdepth.geometry import normalised_to_pixels, warp_by_flow, warp_by_flow_w_normalised
+from dsdepth.losses import (DSDepthLoss, adaptive_photometric_error, adaptive_photometric_error_authors,
+                            flow_smoothness_authors, pyramid_distillation, pyramid_distillation_authors, ssim_map)
+from dsdepth.model import DSDepth
+from tests.conftest import make_batch, make_K
+
+
+def _vol(cost, occluded_pixels):
+    """A CostVolume with the given B x D x h x w cost, missing at every bin of the listed (b, y, x)."""
+    missing = torch.zeros_like(cost, dtype=torch.bool)
+    for b, y, x in occluded_pixels:
+        missing[b, 0, y, x] = True
+    return CostVolume(cost, missing)
+
+
+def test_complementary_forms():
+    s = torch.full((1, 3, 2, 2), 0.4)
+    d = torch.full((1, 3, 2, 2), 0.1)
+    s[0, 1] = 0.2
+    static, dynamic = _vol(s, [(0, 0, 0)]), _vol(d, [(0, 0, 1), (0, 0, 0)])
+    # pixel (0,0) occluded in both, (0,1) only in the dynamic volume, (1,*) in neither
+    paper = complementary_volume(static, dynamic, "paper")
+    assert paper.choice[0].tolist() == [[2, 0], [2, 2]]
+    assert torch.equal(paper.cost[0, :, 0, 1], s[0, :, 0, 1])  # the visible static one kept (Eq. 7)
+    assert torch.equal(paper.cost[0, :, 1, 0], torch.minimum(s, d)[0, :, 1, 0])
+    authors = complementary_volume(static, dynamic, "authors")
+    assert authors.choice[0].tolist() == [[CHOICE_MIN, CHOICE_SUM], [CHOICE_MIN, CHOICE_MIN]]
+    # fed: min where both observed, the sum where exactly one, 0 where neither
+    assert torch.equal(authors.fed[0, :, 1, 0], torch.minimum(s, d)[0, :, 1, 0])
+    assert torch.allclose(authors.fed[0, :, 0, 1], (s + d)[0, :, 0, 1])
+    assert (authors.fed[0, :, 0, 0] == 0).all()
+    # the lowest-cost volume: min + sum where exactly one observes, min elsewhere
+    assert torch.allclose(authors.cost[0, :, 0, 1], (torch.minimum(s, d) + s + d)[0, :, 0, 1])
+    assert torch.equal(authors.cost[0, :, 0, 0], torch.minimum(s, d)[0, :, 0, 0])
+    assert paper.confidence[0].tolist() == authors.confidence[0].tolist() == [[False, True], [True, True]]
+
+
+def test_lowest_cost_index_never_picks_an_unobserved_zero():
+    c = torch.tensor([0.0, 0.3, 0.2, 0.5]).view(1, 4, 1, 1)
+    assert lowest_cost_index(c).item() == 2
+    assert lowest_cost_index(torch.zeros(1, 4, 1, 1)).item() == 0
+
+
+def test_authors_cost_form_shared_l1_halved_ssim_static_mask():
+    g = torch.Generator().manual_seed(0)
+    b, c, h, w = 1, 4, 10, 16
+    cur, src = torch.rand(b, c, h, w, generator=g), torch.rand(b, c, h, w, generator=g)
+    K, T = make_K(h, w), torch.eye(4).unsqueeze(0)
+    T[0, 0, 3] = 0.3
+    bins = torch.linspace(2.0, 10.0, 5)
+    flow = torch.zeros(b, 2, h, w)
+    flow[:, 0] = 3.0  # pushes some dynamic hypotheses past the right border
+    paper_l1 = build_cost_volumes(cur, src, T, K, bins, [None, flow], CostForm("l1"))
+    shared = build_cost_volumes(cur, src, T, K, bins, [None, flow], CostForm("l1", shared_l1=True))
+    observed = ~paper_l1[0].missing & ~paper_l1[1].missing
+    # the channel mean of an element-wise min is at most the min of the channel means (and below it here)
+    expect = torch.minimum(paper_l1[0].cost, paper_l1[1].cost)
+    assert (shared[0].cost[observed] <= expect[observed] + 1e-6).all()
+    assert (shared[0].cost[observed] < expect[observed] - 1e-3).any()
+    assert torch.equal(shared[0].cost[observed], shared[1].cost[observed])
+    same = build_cost_volumes(cur, src, T, K, bins, [None, torch.zeros_like(flow)], CostForm("l1", shared_l1=True))
+    assert torch.allclose(same[0].cost, paper_l1[0].cost)  # equal warps: the shared term is the own one
+    ssim1 = build_cost_volumes(cur, src, T, K, bins, [None], CostForm("ssim"))[0]
+    ssim_half = build_cost_volumes(cur, src, T, K, bins, [None], CostForm("ssim", ssim_scale=0.5))[0]
+    assert torch.allclose(ssim_half.cost, ssim1.cost / 2)
+    own = build_cost_volumes(cur, src, T, K, bins, [None, flow], CostForm("l1"))
+    authors = build_cost_volumes(cur, src, T, K, bins, [None, flow], CostForm("l1", edge_mask="authors"))
+    assert torch.equal(authors[0].missing, authors[1].missing)  # both volumes: the static locations' mask
+    assert not torch.equal(own[0].missing, own[1].missing)
+    assert authors[0].missing.sum() <= own[0].missing.sum()  # x <= w - 2 keeps one more column than w - 3
+
+
+def test_zero_pose_means_no_cost_volume():
+    cfg = replace(get_preset("authors-kitti").model, enc_widths=(8, 16, 16, 16), dec_widths=(4, 8, 8, 8, 8),
+                  pose_dec_width=8, flow_conv=(8,) * 7, flow_up=(8,) * 7, num_depth_bins=8, height=64, width=64)
+    torch.manual_seed(0)
+    model = DSDepth(cfg).eval()
+    batch = make_batch(cfg, 2)
+    batch["pose/-1"] = torch.zeros(2, 4, 4)
+    batch["pose/-1"][1] = torch.eye(4)
+    batch["pose/-1"][1, 0, 3] = 0.2
+    with torch.no_grad():
+        d = model(batch, diagnostics=True).diagnostics
+    assert (d.cost_static[0] == 0).all() and d.missing_static[0].all() and d.missing_dynamic[0].all()
+    assert (d.cost_static[1] != 0).any() and not d.missing_static[1].all()
+    # the authors' concat branch is not masked: the sample without a volume still gets ReLU(bias)
+    bias = torch.relu(model.encoder.reduce[0].bias).view(-1, 1, 1)
+    assert torch.allclose(d.fused_activation[0], bias.expand_as(d.fused_activation[0]), atol=1e-6)
+
+
+def test_decoder_skip_and_cost_volume_grad():
+    base = replace(get_preset("tiny").model, height=64, width=64)
+    batch = make_batch(base, 1)
+    grads = {}
+    for skip in ("prematching", "postmatching"):
+        for grad in (False, True):
+            torch.manual_seed(0)
+            model = DSDepth(replace(base, decoder_skip=skip, cost_volume_grad=grad)).train()
+            seen = {}
+            model.depth.register_forward_pre_hook(lambda m, i: seen.__setitem__("skip", i[0][1]))
+            model.encoder.reduce_conv.register_forward_hook(lambda m, i, o: seen.__setitem__("post", o))
+            model.encoder.layer1.register_forward_hook(
+                lambda m, i, o: None if "pre" in seen else seen.__setitem__("pre", o))
+            out = model(batch)
+            assert seen["skip"] is (seen["pre"] if skip == "prematching" else seen["post"])
+            out.depth.mean().backward()
+            grads[skip, grad] = model.encoder.layer0[0].weight.grad.clone()
+    # with cost_volume_grad the gradient also reaches layer 0 through the volume: it differs
+    assert not torch.allclose(grads["prematching", False], grads["prematching", True])
+
+
+def test_flow_units_and_the_authors_warp():
+    flow = torch.zeros(1, 2, 5, 9)
+    flow[:, 0], flow[:, 1] = 0.5, -0.25
+    px = normalised_to_pixels(flow)
+    assert px[0, 0, 0, 0].item() == pytest.approx(0.5 * 8 / 2) and px[0, 1, 0, 0].item() == pytest.approx(-0.25 * 4 / 2)
+    src = torch.arange(9.0).view(1, 1, 1, 9).expand(1, 1, 5, 9).contiguous()
+    zero = torch.zeros(1, 2, 5, 9)
+    assert torch.allclose(warp_by_flow(src, zero), src)
+    # 2 / w normalisation: pixel x reads x (w - 1) / w
+    got = warp_by_flow_w_normalised(src, zero)[0, 0, 0]
+    assert torch.allclose(got, torch.arange(9.0) * 8 / 9, atol=1e-5)
+
+
+def test_apm_forms():
+    g = torch.Generator().manual_seed(0)
+    t, a, b = (torch.rand(1, 3, 8, 8, generator=g) for _ in range(3))
+    paper = adaptive_photometric_error(t, a, b)
+    authors = adaptive_photometric_error_authors(t, a, b)
+    ds = ((1 - ssim_map(a, t)) / 2).clamp(0, 1).mean(1, keepdim=True)
+    dd = ((1 - ssim_map(b, t)) / 2).clamp(0, 1).mean(1, keepdim=True)
+    l1 = torch.minimum((a - t).abs(), (b - t).abs()).mean(1, keepdim=True)
+    assert torch.allclose(authors, 0.85 * (ds + dd) / 2 + 0.15 * l1)
+    assert not torch.allclose(paper, authors)
+    same = adaptive_photometric_error_authors(t, a, a)
+    assert torch.allclose(same, 0.85 * ds + 0.15 * (a - t).abs().mean(1, keepdim=True))
+
+
+def test_pd_forms_and_flow_smoothness():
+    disps = {0: torch.full((1, 1, 8, 8), 0.5, requires_grad=True), 1: torch.full((1, 1, 4, 4), 0.3),
+             2: torch.full((1, 1, 2, 2), 0.5), 3: torch.full((1, 1, 1, 1), 0.5)}
+    # paper: (|0.2| + 0.1)^0.4 + 2 * 0.1^0.4, target detached
+    assert pyramid_distillation(disps).item() == pytest.approx(0.3 ** 0.4 + 2 * 0.1 ** 0.4, rel=1e-5)
+    authors = pyramid_distillation_authors(disps)
+    assert authors.item() == pytest.approx(0.001 * (0.21 ** 0.4 + 2 * 0.01 ** 0.4) / 4, rel=1e-5)
+    authors.backward()
+    assert disps[0].grad is not None and disps[0].grad.abs().sum() > 0  # their D_0 is not detached
+    f = torch.zeros(1, 2, 4, 6)
+    f[:, 0] = torch.arange(6.0) * 0.1
+    assert flow_smoothness_authors(f).item() == pytest.approx(0.05, rel=1e-5)  # (0.1 + 0) / 2 channels
+
+
+def test_presets_pick_their_forms():
+    paper, authors, tiny = get_preset("paper-kitti"), get_preset("authors-kitti"), get_preset("tiny")
+    for c in (paper, tiny):
+        m = c.model
+        assert (m.cost_ssim_term, m.cost_l1_term, m.cost_edge_mask, m.fusion_form) == ("paper", "own", "own", "paper")
+        assert c.loss.apm_form == "paper" and m.flow_input_train == "authors_eval"
+    m = authors.model
+    assert (m.cost_ssim_term, m.cost_l1_term, m.cost_edge_mask, m.fusion_form) == ("authors", "shared_min",
+                                                                                  "authors", "authors")
+    assert m.flow_input == "authors_eval" and m.flow_input_train == "authors_train"
+    assert authors.loss.apm_form == "authors" and not authors.loss.pyramid_distillation
+    # the training layout is used in train mode, the evaluation layout otherwise
+    model = DSDepth(replace(m, height=64, width=64, enc_widths=(8, 16, 16, 16), dec_widths=(4, 8, 8, 8, 8),
+                            pose_dec_width=8, flow_conv=(8,) * 7, flow_up=(8,) * 7, num_depth_bins=8))
+    assert model.train().flow_input_layout() == "authors_train" and model.eval().flow_input_layout() == "authors_eval"
+
+
+def test_authors_loss_runs_every_scale_and_trains():
+    cfg = get_preset("authors-kitti")
+    model_cfg = replace(cfg.model, height=64, width=64, enc_widths=(8, 16, 16, 16), dec_widths=(4, 8, 8, 8, 8),
+                        pose_dec_width=8, flow_conv=(8,) * 7, flow_up=(8,) * 7, num_depth_bins=8)
+    torch.manual_seed(0)
+    model = DSDepth(model_cfg).train()
+    batch = make_batch(model_cfg, 2)
+    out = model(batch)
+    loss_fn = DSDepthLoss(cfg.loss, model_cfg.fusion)
+    assert loss_fn.multi_scales(out.disp) == [0, 1, 2, 3]
+    L = loss_fn(batch, out)
+    assert "pyramid_distillation" not in L and "flow_smoothness" in L
+    L["total"].backward()
+    # the authors' flow-net input keeps its gradient: the multi-frame loss reaches the pose net
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.pose.parameters())
