@@ -24,6 +24,7 @@ class ModelConfig:
     enc_widths: Tuple[int, ...] = (64, 128, 256, 512)
     dec_widths: Tuple[int, ...] = (16, 32, 64, 128, 256)
     pose_dec_width: int = 256
+    pose_translation_scale: float = 0.01  # the pose decoder's translation output scale (official: 0.01)
     flow_conv: Tuple[int, ...] = (32, 64, 128, 256, 512, 512, 512)
     flow_up: Tuple[int, ...] = (512, 512, 256, 128, 64, 32, 16)
     num_depth_bins: int = 96
@@ -78,6 +79,10 @@ class LossConfig:
     # (synthetic). The `tiny` preset uses it so a CPU budget escapes the "camera barely moves"
     # minimum the pose net falls into from random weights; the depth stays self-supervised.
     pose_supervision: float = 0.0
+    # not in the paper either: PackNet-SfM's velocity supervision, |(|t| - |t_gt|)| of the pose net's
+    # translation against the data's (synthetic) ground truth, so a model predicts metres (their
+    # default weight 0.1); 0 in the paper presets, where the scale stays self-supervised.
+    velocity_supervision: float = 0.0
 
 
 @dataclass

@@ -174,6 +174,16 @@ def flow_smoothness_authors(flow: Tensor) -> Tensor:
     return (flow[..., :, 1:] - flow[..., :, :-1]).abs().mean() + (flow[..., 1:, :] - flow[..., :-1, :]).abs().mean()
 
 
+def velocity_supervision_loss(poses: Dict[int, Tensor], batch) -> Optional[Tensor]:
+    """PackNet-SfM's velocity supervision: mean over source frames of | |t| - |t_gt| | (metres) between
+    the translation of the predicted T_cur_to_src (B x 4 x 4) and the batch's `gt_pose/<f>`; None
+    without ground truth. It gives the self-supervised depth a metric scale (the length of the camera
+    motion); the direction and the depth stay the photometric loss's."""
+    terms = [(T[:, :3, 3].norm(dim=1) - batch[f"gt_pose/{f}"][:, :3, 3].norm(dim=1)).abs().mean()
+             for f, T in poses.items() if f"gt_pose/{f}" in batch and f"pose/{f}" not in batch and T.requires_grad]
+    return sum(terms) / len(terms) if terms else None
+
+
 def _up(x: Tensor, size) -> Tensor:
     """Bilinear, align_corners=True: the authors' upsampling of disparities and flows to full resolution."""
     return x if x.shape[2:] == size else F.interpolate(x, size=size, mode="bilinear", align_corners=True)
@@ -326,5 +336,9 @@ class DSDepthLoss(nn.Module):
             ps = pose_supervision_loss(outputs.poses, batch)
             if ps is not None:
                 L["pose_supervision"] = c.pose_supervision * ps
+        if c.velocity_supervision:
+            vs = velocity_supervision_loss(outputs.poses, batch)
+            if vs is not None:
+                L["velocity_supervision"] = c.velocity_supervision * vs
         L["total"] = sum(v for k, v in L.items())
         return L

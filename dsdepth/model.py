@@ -48,7 +48,7 @@ class DSDepth(nn.Module):
         self.mono_encoder = ResnetEncoder(cfg.num_layers, w, 1, cfg.pretrained)
         self.mono_depth = DepthDecoder(self.mono_encoder.num_ch_enc, cfg.dec_widths)
         self.pose_encoder = ResnetEncoder(cfg.num_layers, w, 2, cfg.pretrained)
-        self.pose = PoseDecoder(self.pose_encoder.num_ch_enc, cfg.pose_dec_width)
+        self.pose = PoseDecoder(self.pose_encoder.num_ch_enc, cfg.pose_dec_width, translation_scale=cfg.pose_translation_scale)
         self.flow = ResidualFlowNet(cfg.flow_conv, cfg.flow_up, cfg.flow_scale) if cfg.use_flow_net else None
         if cfg.fusion != "static" and self.flow is None:
             raise ValueError(f"fusion {cfg.fusion!r} needs the residual-flow net (use_flow_net=True)")

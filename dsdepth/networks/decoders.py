@@ -65,11 +65,15 @@ class DepthDecoder(nn.Module):
 
 class PoseDecoder(nn.Module):
     """Encoder features of two stacked frames -> axis-angle, translation (B x 2 x 1 x 3 each, scaled by
-    0.01 as Monodepth2 does so the initial motion is near zero). ManyDepth/DS-Depth use index 0."""
+    0.01 as Monodepth2 does so the initial motion is near zero). ManyDepth/DS-Depth use index 0.
+    translation_scale replaces the 0.01 for the translation: a metric model whose camera moves ~1 m a
+    frame would otherwise need outputs of ~100, which Adam reaches only after ~10^5 steps."""
 
-    def __init__(self, num_ch_enc: Sequence[int], width: int = 256, num_frames_to_predict_for: int = 2):
+    def __init__(self, num_ch_enc: Sequence[int], width: int = 256, num_frames_to_predict_for: int = 2,
+                 translation_scale: float = 0.01):
         super().__init__()
         self.n = num_frames_to_predict_for
+        self.translation_scale = translation_scale
         self.net = nn.ModuleList([
             nn.Conv2d(num_ch_enc[-1], width, 1),
             nn.Conv2d(width, width, 3, 1, 1),
@@ -82,9 +86,8 @@ class PoseDecoder(nn.Module):
         x = self.relu(self.net[0](features[-1]))
         x = self.relu(self.net[1](x))
         x = self.relu(self.net[2](x))
-        x = self.net[3](x).mean(3).mean(2)
-        x = 0.01 * x.view(-1, self.n, 1, 6)
-        return x[..., :3], x[..., 3:]
+        x = self.net[3](x).mean(3).mean(2).view(-1, self.n, 1, 6)
+        return 0.01 * x[..., :3], self.translation_scale * x[..., 3:]
 
 
 def disp_to_depth(disp: torch.Tensor, min_depth: float = 0.1, max_depth: float = 100.0):
