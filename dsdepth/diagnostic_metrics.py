@@ -1,0 +1,357 @@
+"""Diagnostics that measure: each volume's accuracy against ground truth, per region (issue 13).
+
+`diagnostic_metrics(diag)` turns one `Diagnostics` that carries ground truth (synthetic data) into a
+FLAT dict `str -> float`; `format_table` prints it as one table, `to_jsonable` makes it JSON-safe.
+`volume_reliance(model, batch)` runs the model three more times (own pose / true pose / no motion)
+to say how much the final depth leans on the cost volume.
+
+Keys are `<what>/<metric>/<region>` (a few scalars are `<what>/<metric>`):
+
+| what | metric | on | meaning |
+| `pixels` | `image`, `grid` | H x W, h x w | how many pixels the region holds (0: its keys are NaN) |
+| `scale` | `ratio`, `median_scaled` | - | the depth scale applied (mean over samples), 1 / 0 |
+| `bins` | `min`, `max` | - | the model's depth bins, unscaled (model units) |
+| `depth`, `teacher` | `abs_rel`, `a1` | H x W | final / single-frame depth (a1 = share with delta < 1.25) |
+| `static`, `dynamic`, `fused`, `oracle` | `abs_rel`, `a1` | h x w | of the volume's lowest-cost (argmin) depth |
+|  | `top1`, `within2` | h x w | share of pixels whose true bin is the argmin / within +-2 bins of it |
+|  | `prob_true` | h x w | mean matching probability at the true bin (how sure the volume is of the truth) |
+|  | `in_range` | h x w | share whose true depth lies inside the (scaled) bin range |
+|  | `occ_flagged` | h x w | share flagged by the volume's occlusion mask |
+|  | `occ_precision`, `occ_recall` | h x w | of that mask against the true occlusion (`all`, `moving` only) |
+| `residual_flow` | `epe`, `magnitude`, `target_magnitude` | H x W | px: end-point error against the true residual, mean norm of the prediction, of the true residual |
+| `fusion` | `static_share`, `dynamic_share`, `min_share` | h x w | how often Eq. 7 kept CV_S / CV_D / min |
+
+Volumes: `static` = `cost_static` (CV_S), `dynamic` = `cost_dynamic` (CV_D), `fused` = `cost_fused`
+(CV_com, the non-learned complementary volume, Eq. 7; `fused_activation` is learned, not a cost, and is
+never read here), `oracle` = `dsdepth.oracle.oracle_cost_volume` on raw RGB under `gt_pose` with the
+model's own bins and grid. Lowest-cost depths come from each cost's argmin (so `top1` and `abs_rel` agree).
+
+Regions (masks from the ground truth; a pixel may be both moving and occluded):
+`all` = valid depth (min_depth < gt < max_depth, the synthetic protocol of `dsdepth.evaluate`),
+`static_visible` = valid, not moving, not occluded in the source; `moving` = valid and `gt_dynamic_mask`;
+`occluded` = valid and `gt_occlusion` (this pixel is not visible in the source frame).
+
+Ground truth on the volume grid (h x w): the volumes' K is K at H x W scaled by (w/W, h/H) (fx, cx and
+fy, cy: the DESIGN's integer-pixel convention), so grid pixel (x, y) hypothesises depths along the ray
+of full-resolution pixel (x W/w, y H/h) -- (4x, 4y) at the model's 1/4 grid. Depth and every mask are
+read at that pixel (nearest, rounded), the same rule for all of them: it is the truth on the ray the
+volume tests. Pooling a 4 x 4 cell instead would mix surfaces at depth edges and move the sample 1.5 px.
+
+Scaling: the model need not be metric. `scaling="median"` takes ONE ratio per sample,
+median(gt) / median(depth) over its valid pixels (the final depth's ratio, numpy's median as
+`dsdepth.metrics.median_scale`), and applies it to the final and teacher depths, to each model volume's
+lowest-cost depth and to the bins used to find the true bin. The oracle is metric by construction (true
+motion) and never scaled. `scaling="none"` uses ratio 1. Scaled depths are capped to
+[min_depth, max_depth] as in `dsdepth.evaluate`. The true bin of a pixel is the bin nearest (in depth)
+to its true depth, after scaling; where the truth is out of the bin range that is an end bin (`in_range`
+says how often).
+
+The occlusion masks (`occlusion_static`, `occlusion_dynamic`; the fused volume's is their AND, as the
+matching encoder's confidence; the oracle's from its own missing mask) and the true occlusion measure
+related but different things: a volume's mask flags pixels that at SOME hypothesis land outside the
+source (out of view, on its 2-px border, or on the current map's 2-px border), the truth flags pixels
+hidden in the source (occluded by nearer surfaces, or out of view). Low precision/recall is expected;
+the numbers show how far apart the two are.
+
+Batches: pixels are pooled over the batch (use `diag.sample(i)` for per-frame numbers); an empty region
+gives NaN for its keys, never an exception. Without ground truth a ValueError names the missing field.
+"""
+from __future__ import annotations
+
+import math
+from typing import Dict, Iterable, Optional, Tuple
+
+import torch
+
+from . import metrics as M
+from .cost_volume import matching_probability
+from .evaluate import MAX_DEPTH, MIN_DEPTH
+from .geometry import as_3x3, rigid_flow
+from .oracle import oracle_cost_volume
+from .outputs import Diagnostics
+
+Tensor = torch.Tensor
+
+REGIONS = ("all", "static_visible", "moving", "occluded")
+VOLUMES = ("static", "dynamic", "fused", "oracle")
+GT_FIELDS = ("gt_depth", "gt_dynamic_mask", "gt_flow", "gt_occlusion", "gt_pose")
+SCALINGS = ("median", "none")
+NEAR_BINS = 2  # `within2`: the true bin within +-2 bins of the argmin
+OCC_REGIONS = ("all", "moving")  # where precision/recall of an occlusion mask are reported
+NAN = float("nan")
+
+
+# --------------------------------------------------------------------------- small helpers
+def require_ground_truth(diag: Diagnostics, names: Iterable[str] = GT_FIELDS) -> None:
+    """Raises ValueError naming the first missing ground-truth field (callers print "no ground truth")."""
+    for name in names:
+        if getattr(diag, name, None) is None:
+            raise ValueError(f"no ground truth: Diagnostics.{name} is missing (diagnostic metrics need "
+                             f"{', '.join(names)})")
+
+
+def region_masks(gt_depth: Tensor, gt_dynamic_mask: Tensor, gt_occlusion: Tensor,
+                 min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH) -> Dict[str, Tensor]:
+    """B x 1 x H x W ground truth -> {region: B x H x W bool} for REGIONS (see the module docstring)."""
+    valid = (gt_depth[:, 0] > min_depth) & (gt_depth[:, 0] < max_depth)
+    moving = gt_dynamic_mask[:, 0] > 0.5
+    occluded = gt_occlusion[:, 0] > 0.5
+    return {"all": valid, "static_visible": valid & ~moving & ~occluded,
+            "moving": valid & moving, "occluded": valid & occluded}
+
+
+def to_grid(x: Tensor, size: Tuple[int, int]) -> Tensor:
+    """B x C x H x W -> B x C x h x w: the value at the full-resolution pixel on the same ray as grid
+    pixel (x, y), i.e. (round(x W / w), round(y H / h)) (see the module docstring)."""
+    H, W = x.shape[-2:]
+    h, w = size
+    ys = torch.round(torch.arange(h, device=x.device, dtype=torch.float64) * (H / h)).long().clamp(max=H - 1)
+    xs = torch.round(torch.arange(w, device=x.device, dtype=torch.float64) * (W / w)).long().clamp(max=W - 1)
+    return x[..., ys[:, None], xs[None, :]]
+
+
+def _mean(x: Tensor, mask: Tensor) -> float:
+    """Mean of x over mask (same shape), NaN where the mask is empty."""
+    return float(x[mask].double().mean()) if bool(mask.any()) else NAN
+
+
+def _depth_errors(gt: Tensor, pred: Tensor) -> Tuple[Tensor, Tensor]:
+    """Per-pixel |g - p| / g and (max(g/p, p/g) < 1.25) as float64 (pred already capped, > 0)."""
+    g, p = gt.double(), pred.double()
+    return (g - p).abs() / g.clamp_min(1e-12), (torch.maximum(g / p, p / g) < 1.25).double()
+
+
+def median_ratios(gt_depth: Tensor, depth: Tensor, valid: Tensor) -> Tensor:
+    """B ratios median(gt) / median(depth) over each sample's valid pixels (B x 1 x H x W, B x H x W);
+    1 for a sample without valid pixels (it then contributes to no region)."""
+    out = []
+    for b in range(depth.shape[0]):
+        m = valid[b]
+        out.append(M.median_scale(gt_depth[b, 0][m], depth[b, 0][m])[1] if bool(m.any()) else 1.0)
+    return torch.tensor(out, dtype=torch.float64, device=depth.device)
+
+
+def _put(out: Dict[str, float], what: str, metric: str, values: Tensor, regions: Dict[str, Tensor]) -> None:
+    for r in REGIONS:
+        out[f"{what}/{metric}/{r}"] = _mean(values, regions[r])
+
+
+def _precision_recall(flagged: Tensor, truth: Tensor, region: Tensor) -> Tuple[float, float]:
+    tp = float((flagged & truth & region).sum())
+    n_flag, n_true = float((flagged & region).sum()), float((truth & region).sum())
+    return (tp / n_flag if n_flag else NAN), (tp / n_true if n_true else NAN)
+
+
+# --------------------------------------------------------------------------- the metrics
+def volume_metrics(cost: Tensor, bins: Tensor, gt_grid: Tensor, regions: Dict[str, Tensor],
+                   temperature: Optional[float] = None, min_depth: float = MIN_DEPTH,
+                   max_depth: float = MAX_DEPTH) -> Dict[str, float]:
+    """The accuracy of one cost volume, keys `<metric>/<region>`.
+
+    cost: B x D x h x w (lower = better); bins: B x D depths, already scaled to gt units;
+    gt_grid: B x h x w true depth on the grid; regions: {region: B x h x w bool}."""
+    b, d, h, w = cost.shape
+    bins = bins.to(cost.device, torch.float64)
+    idx = cost.argmin(1)  # B x h x w
+    lowest = bins.gather(1, idx.flatten(1)).view(b, h, w).clamp(min_depth, max_depth)
+    g = gt_grid.double()
+    true_bin = (bins[:, :, None, None] - g[:, None]).abs().argmin(1)  # B x h x w
+    prob = matching_probability(cost.float()) if temperature is None else matching_probability(cost.float(), temperature)
+    prob_true = prob.gather(1, true_bin.unsqueeze(1))[:, 0]
+    lo, hi = bins.amin(1).view(b, 1, 1), bins.amax(1).view(b, 1, 1)
+    abs_rel, a1 = _depth_errors(g, lowest)
+    out: Dict[str, float] = {}
+    for r, m in regions.items():
+        out[f"abs_rel/{r}"] = _mean(abs_rel, m)
+        out[f"a1/{r}"] = _mean(a1, m)
+        out[f"top1/{r}"] = _mean((idx == true_bin).double(), m)
+        out[f"within2/{r}"] = _mean(((idx - true_bin).abs() <= NEAR_BINS).double(), m)
+        out[f"prob_true/{r}"] = _mean(prob_true, m)
+        out[f"in_range/{r}"] = _mean(((g >= lo) & (g <= hi)).double(), m)
+    return out
+
+
+def diagnostic_metrics(diag: Diagnostics, scaling: str = "median", temperature: Optional[float] = None,
+                       oracle: bool = True, min_depth: float = MIN_DEPTH,
+                       max_depth: float = MAX_DEPTH) -> Dict[str, float]:
+    """Per-region numbers of one `Diagnostics` with ground truth (keys and rules: module docstring).
+
+    diag: model diagnostics with gt_depth, gt_dynamic_mask, gt_flow, gt_occlusion, gt_pose (B x 4 x 4,
+    true T_cur_to_src); scaling: "median" | "none"; temperature: of `matching_probability` (None = its
+    default, 0.1); oracle: also build and score the oracle volume (cheap: RGB at h x w).
+    Returns a flat dict str -> float (NaN on empty regions)."""
+    if scaling not in SCALINGS:
+        raise ValueError(f"scaling must be one of {SCALINGS}, got {scaling!r}")
+    require_ground_truth(diag)
+    b, d, h, w = diag.cost_static.shape
+    H, W = diag.depth.shape[-2:]
+    for name in ("cost_dynamic", "cost_fused"):
+        if tuple(getattr(diag, name).shape) != (b, d, h, w):
+            raise ValueError(f"{name} must be {b} x {d} x {h} x {w} like cost_static, got {tuple(getattr(diag, name).shape)}")
+    for name, c in (("gt_depth", 1), ("gt_dynamic_mask", 1), ("gt_occlusion", 1), ("gt_flow", 2), ("residual_flow", 2)):
+        if tuple(getattr(diag, name).shape) != (b, c, H, W):
+            raise ValueError(f"{name} must be {b} x {c} x {H} x {W} like depth, got {tuple(getattr(diag, name).shape)}")
+    bins = diag.depth_bins.reshape(1, -1).expand(b, -1) if diag.depth_bins.dim() == 1 else diag.depth_bins
+    if bins.shape != (b, d):
+        raise ValueError(f"depth_bins must hold {d} bins (the volumes' D), got {tuple(diag.depth_bins.shape)}")
+    bins = bins.double()
+
+    gt = diag.gt_depth.float()
+    full = region_masks(gt, diag.gt_dynamic_mask, diag.gt_occlusion, min_depth, max_depth)
+    gt_grid = to_grid(gt, (h, w))
+    grid = region_masks(gt_grid, to_grid(diag.gt_dynamic_mask, (h, w)), to_grid(diag.gt_occlusion, (h, w)),
+                        min_depth, max_depth)
+    gt_grid = gt_grid[:, 0]
+
+    ratio = median_ratios(gt, diag.depth, full["all"]) if scaling == "median" else \
+        torch.ones(b, dtype=torch.float64, device=gt.device)
+    has_valid = full["all"].flatten(1).any(1)
+    out: Dict[str, float] = {}
+    for r in REGIONS:
+        out[f"pixels/image/{r}"] = float(full[r].sum())
+        out[f"pixels/grid/{r}"] = float(grid[r].sum())
+    out["scale/ratio"] = float(ratio[has_valid].mean()) if bool(has_valid.any()) else NAN
+    out["scale/median_scaled"] = 1.0 if scaling == "median" else 0.0
+    out["bins/min"] = float(bins.min())
+    out["bins/max"] = float(bins.max())
+
+    r4 = ratio.view(b, 1, 1, 1)
+    for what, depth in (("depth", diag.depth), ("teacher", diag.mono_depth)):
+        abs_rel, a1 = _depth_errors(gt[:, 0], (depth.double() * r4).clamp(min_depth, max_depth)[:, 0])
+        _put(out, what, "abs_rel", abs_rel, full)
+        _put(out, what, "a1", a1, full)
+
+    true_occ = to_grid(diag.gt_occlusion, (h, w))[:, 0] > 0.5
+    occlusions = {"static": diag.occlusion_static, "dynamic": diag.occlusion_dynamic,
+                  "fused": diag.occlusion_static & diag.occlusion_dynamic}
+    costs = {"static": diag.cost_static, "dynamic": diag.cost_dynamic, "fused": diag.cost_fused}
+    scaled_bins = {name: bins * ratio.view(b, 1) for name in costs}
+    if oracle:
+        ov = oracle_cost_volume(diag.color, diag.color_source, diag.gt_pose, as_3x3(diag.K), diag.depth_bins, (h, w))
+        costs["oracle"], occlusions["oracle"], scaled_bins["oracle"] = ov.cost, ov.occlusion, bins
+    for name, cost in costs.items():
+        for k, v in volume_metrics(cost, scaled_bins[name], gt_grid, grid, temperature, min_depth, max_depth).items():
+            out[f"{name}/{k}"] = v
+        flagged = occlusions[name].bool()
+        _put(out, name, "occ_flagged", flagged.double(), grid)
+        for r in OCC_REGIONS:
+            out[f"{name}/occ_precision/{r}"], out[f"{name}/occ_recall/{r}"] = _precision_recall(flagged, true_occ, grid[r])
+
+    # the true residual: what is left of the true flow once the static scene's motion is removed
+    safe = torch.where(full["all"].unsqueeze(1), gt, torch.ones_like(gt))
+    target = diag.gt_flow.float() - rigid_flow(safe, as_3x3(diag.K).float(), diag.gt_pose.float())
+    res = diag.residual_flow.float()
+    _put(out, "residual_flow", "epe", (res - target).norm(dim=1), full)
+    _put(out, "residual_flow", "magnitude", res.norm(dim=1), full)
+    _put(out, "residual_flow", "target_magnitude", target.norm(dim=1), full)
+
+    choice = diag.fusion_choice
+    for value, name in ((0, "static_share"), (1, "dynamic_share"), (2, "min_share")):
+        _put(out, "fusion", name, (choice == value).double(), grid)
+    return out
+
+
+# --------------------------------------------------------------------------- reliance on the volumes
+@torch.no_grad()
+def volume_reliance(model, batch: Dict[str, Tensor], gt_pose: Optional[Tensor] = None, scaling: str = "median",
+                    min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH) -> Dict[str, float]:
+    """How much the final depth leans on the cost volume: three forward passes (no grad, eval mode,
+    the model's train/eval mode restored afterwards) of `model(batch, diagnostics=False)`:
+
+    - `own_pose`: the pose net's pose (a `pose/-1` in the batch is dropped);
+    - `true_pose`: `pose/-1` = gt_pose (B x 4 x 4 true T_cur_to_src; default `batch["gt_pose/-1"]`). With
+      median scaling its translation is divided by the own run's ratio, so the true motion reaches the
+      volume in the model's units (a metric translation would shift a non-metric model's bins);
+    - `zero_motion`: `pose/-1` = all zeros, the matching-augmentation case: every hypothesis lands
+      behind the source camera, so the volume is missing everywhere and zeroed (no cost volume).
+      `zero_motion/volume_observed` (share of the zero run's confident pixels) should be 0.
+
+    Keys: `<run>/abs_rel/<region>` (each run median-scaled by its own ratio, capped as the evaluation),
+    `true_pose/change/<region>`, `zero_motion/change/<region>` = mean |d_run - d_own| / d_own on raw
+    depths, `true_pose/translation_scale` (factor applied to the true translation), `scale/ratio`,
+    `scale/median_scaled`, `zero_motion/volume_observed`. Regions as `diagnostic_metrics` at H x W; the
+    batch must carry gt_depth, gt_dynamic_mask, gt_occlusion."""
+    if scaling not in SCALINGS:
+        raise ValueError(f"scaling must be one of {SCALINGS}, got {scaling!r}")
+    for key in ("gt_depth", "gt_dynamic_mask", "gt_occlusion"):
+        if key not in batch:
+            raise ValueError(f"no ground truth: the batch has no {key!r} (volume reliance needs gt_depth, "
+                             "gt_dynamic_mask, gt_occlusion and a true pose)")
+    gt_pose = batch.get("gt_pose/-1") if gt_pose is None else gt_pose
+    if gt_pose is None:
+        raise ValueError("no ground truth: no true pose (pass gt_pose or put 'gt_pose/-1' in the batch)")
+    gt = batch["gt_depth"].float()
+    regions = region_masks(gt, batch["gt_dynamic_mask"], batch["gt_occlusion"], min_depth, max_depth)
+    base = {k: v for k, v in batch.items() if k != "pose/-1"}
+    was_training = model.training
+    model.eval()
+    try:
+        own = model(base, diagnostics=False)
+        b = own.depth.shape[0]
+        ratio = median_ratios(gt, own.depth, regions["all"]) if scaling == "median" else \
+            torch.ones(b, dtype=torch.float64, device=gt.device)
+        true_T = gt_pose.to(own.depth.device, own.depth.dtype).clone()
+        true_T[:, :3, 3] = true_T[:, :3, 3] / ratio.to(true_T.dtype).view(b, 1)
+        true = model({**base, "pose/-1": true_T}, diagnostics=False)
+        zero = model({**base, "pose/-1": torch.zeros_like(true_T)}, diagnostics=False)
+    finally:
+        model.train(was_training)
+
+    has_valid = regions["all"].flatten(1).any(1)
+    out: Dict[str, float] = {"scale/ratio": float(ratio[has_valid].mean()) if bool(has_valid.any()) else NAN,
+                             "scale/median_scaled": 1.0 if scaling == "median" else 0.0,
+                             "true_pose/translation_scale": float((1.0 / ratio).mean())}
+    d_own = own.depth.double()[:, 0]
+    for name, run in (("own_pose", own), ("true_pose", true), ("zero_motion", zero)):
+        r = median_ratios(gt, run.depth, regions["all"]) if scaling == "median" else ratio
+        abs_rel, _ = _depth_errors(gt[:, 0], (run.depth.double() * r.view(-1, 1, 1, 1)).clamp(min_depth, max_depth)[:, 0])
+        _put(out, name, "abs_rel", abs_rel, regions)
+        if name != "own_pose":
+            _put(out, name, "change", (run.depth.double()[:, 0] - d_own).abs() / d_own.clamp_min(1e-12), regions)
+    out["zero_motion/volume_observed"] = float(zero.confidence.float().mean()) if zero.confidence is not None else NAN
+    return out
+
+
+# --------------------------------------------------------------------------- printing
+def _split(key: str) -> Tuple[str, Optional[str]]:
+    head, _, tail = key.rpartition("/")
+    return (head, tail) if head and tail in REGIONS else (key, None)
+
+
+def format_table(metrics: Dict[str, float], digits: int = 3) -> str:
+    """The flat dict as one plain-text table: rows = `<what>/<metric>`, columns = regions; keys without a
+    region are listed above it as `key: value`. NaN (empty region) prints as `n/a`, absent cells blank."""
+    scalars, rows = [], {}
+    for k, v in metrics.items():
+        row, region = _split(k)
+        if region is None:
+            scalars.append((k, v))
+        else:
+            rows.setdefault(row, {})[region] = v
+    cols = [r for r in REGIONS if any(r in cells for cells in rows.values())]
+
+    def cell(row: str, v) -> str:
+        if v is None:
+            return ""
+        v = float(v)
+        if math.isnan(v):
+            return "n/a"
+        return f"{v:.0f}" if row.startswith("pixels/") else f"{v:.{digits}f}"
+
+    lines = [f"{k}: {cell(k, v)}" for k, v in scalars]
+    if rows:
+        table = [["quantity"] + cols] + [[row] + [cell(row, cells.get(c)) for c in cols] for row, cells in rows.items()]
+        widths = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
+        fmt = [r[0].ljust(widths[0]) + "  " + "  ".join(x.rjust(wd) for x, wd in zip(r[1:], widths[1:]))
+               for r in table]
+        lines += [fmt[0], "-" * len(fmt[0])] + fmt[1:]
+    return "\n".join(lines)
+
+
+def to_jsonable(metrics: Dict[str, float]) -> Dict[str, Optional[float]]:
+    """str -> float, with NaN / inf as None (strict JSON has no NaN): `json.dumps(..., allow_nan=False)` works."""
+    out = {}
+    for k, v in metrics.items():
+        v = float(v)
+        out[str(k)] = v if math.isfinite(v) else None
+    return out

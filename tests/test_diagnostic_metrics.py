@@ -1,0 +1,295 @@
+"""Diagnostic metrics on hand-made Diagnostics whose answers are known, plus one real tiny-model pass."""
+import dataclasses
+import json
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from dsdepth.diagnostic_metrics import (REGIONS, diagnostic_metrics, format_table, to_grid, to_jsonable,
+                                        volume_reliance)
+from dsdepth.geometry import rigid_flow
+from dsdepth.outputs import Diagnostics
+
+# hand-made scene: B=1, D=8 bins 2, 4, ..., 16 m, grid 6 x 8, image 24 x 32 (factor 4)
+B, D, h, w, H, W = 1, 8, 6, 8, 24, 32
+OFFSET = 0.4  # true depth = its bin + 0.4 m (nearest bin unchanged: the step is 2 m)
+MOVING_COLS = (0, 1)  # grid columns of the moving object (full-res columns 0..7)
+OCCLUDED = ((1, 4), (1, 5), (2, 4), (2, 5))  # grid cells occluded in the source
+RES_ERR = (1.5, 0.0)  # residual-flow error on moving pixels, px
+STATIC_RES = (0.3, 0.4)  # residual flow predicted on static pixels: |.| = 0.5 px
+TRUE_RES = (3.0, -2.0)  # true residual motion of the moving object, px
+
+
+def up(grid: torch.Tensor, k: int = 4) -> torch.Tensor:
+    """B x C x h x w -> nearest upsampled x k (each grid cell a k x k block of the image)."""
+    return grid.repeat_interleave(k, -2).repeat_interleave(k, -1)
+
+
+def one_hot_cost(idx: torch.Tensor, d: int = D) -> torch.Tensor:
+    """B x h x w bin indices -> B x D x h x w cost: 0 at the index, 1 elsewhere."""
+    return 1.0 - F.one_hot(idx, d).permute(0, 3, 1, 2).float()
+
+
+def cells(coords, shape=(B, h, w)) -> torch.Tensor:
+    m = torch.zeros(shape, dtype=torch.bool)
+    for y, x in coords:
+        m[:, y, x] = True
+    return m
+
+
+def make_diag(**over) -> Diagnostics:
+    bins = torch.linspace(2.0, 16.0, D)
+    ys, xs = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    true_idx = ((xs + ys) % D).unsqueeze(0)  # B x h x w
+    gt = up((bins[true_idx] + OFFSET).unsqueeze(1))  # B x 1 x H x W
+    moving_grid = torch.zeros(B, 1, h, w)
+    moving_grid[..., list(MOVING_COLS)] = 1.0
+    moving = up(moving_grid)
+    occluded = up(cells(OCCLUDED).float().unsqueeze(1))
+    K = torch.tensor([[[20.0, 0, 16], [0, 20.0, 12], [0, 0, 1]]])
+    T = torch.eye(4).unsqueeze(0)
+    T[0, 0, 3] = 0.5
+    on_moving = moving > 0.5
+    gt_flow = rigid_flow(gt, K, T) + torch.tensor(TRUE_RES).view(1, 2, 1, 1) * moving
+    target = gt_flow - rigid_flow(gt, K, T)
+    res = torch.where(on_moving, target + torch.tensor(RES_ERR).view(1, 2, 1, 1),
+                      torch.tensor(STATIC_RES).view(1, 2, 1, 1).expand(B, 2, H, W))
+    choice = torch.full((B, h, w), 2, dtype=torch.uint8)
+    choice[:, 0:4, list(MOVING_COLS)] = 1  # 8 of the 12 moving cells kept CV_D, 4 took the min
+    choice[:, :, 7] = 0  # the 6 cells of the last column kept CV_S (all static-visible)
+    g = torch.Generator().manual_seed(0)
+    color = torch.rand(B, 3, H, W, generator=g)
+    cost_s, cost_d = one_hot_cost(true_idx), one_hot_cost((true_idx + 3) % D)
+    zeros3, zeros1 = torch.zeros(B, 3, H, W), torch.zeros(B, 1, H, W)
+    kw = dict(
+        depth_bins=bins, cost_static=cost_s, cost_dynamic=cost_d, cost_fused=0.5 * cost_s,
+        missing_static=torch.zeros(B, D, h, w, dtype=torch.bool), missing_dynamic=torch.zeros(B, D, h, w, dtype=torch.bool),
+        # static mask: 3 of the 4 occluded cells + 1 false positive; dynamic: 2 of 4 + 1 false positive on the object
+        occlusion_static=cells(OCCLUDED[:3] + ((4, 6),)), occlusion_dynamic=cells(OCCLUDED[:2] + ((0, 0),)),
+        fusion_choice=choice, lowest_cost_depth_static=bins[cost_s.argmin(1)],
+        lowest_cost_depth_dynamic=bins[cost_d.argmin(1)], lowest_cost_depth_fused=bins[cost_s.argmin(1)],
+        residual_flow=res, rigid_flow=rigid_flow(gt, K, T), consistency_mask=torch.ones(B, H, W, dtype=torch.bool),
+        mono_depth=gt.clone(), depth=gt.clone(), warped_static=zeros3, warped_dynamic=zeros3,
+        photometric_error_static=zeros1, photometric_error_dynamic=zeros1, pose=T, K=K, color=color,
+        color_source=color.roll(2, -1), gt_depth=gt, gt_dynamic_mask=moving, gt_flow=gt_flow,
+        gt_occlusion=occluded, gt_pose=T,
+    )
+    kw.update(over)
+    return Diagnostics(**kw)
+
+
+def true_idx_grid():
+    ys, xs = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    return (xs + ys) % D
+
+
+def region_cells():
+    """Grid cells of each region, by hand from the constants above."""
+    moving = torch.zeros(h, w, dtype=torch.bool)
+    moving[:, list(MOVING_COLS)] = True
+    occ = cells(OCCLUDED)[0]
+    return {"all": torch.ones(h, w, dtype=torch.bool), "static_visible": ~moving & ~occ, "moving": moving,
+            "occluded": occ}
+
+
+def test_argmin_at_true_bin_everywhere():
+    m = diagnostic_metrics(make_diag(), scaling="none")
+    bins = torch.linspace(2.0, 16.0, D).double()
+    idx = true_idx_grid()
+    p_true = 1.0 / (1.0 + (D - 1) * math.exp(-1.0 / 0.1))  # softmax(-cost / 0.1): cost 0 vs 7 x cost 1
+    for r, sel in region_cells().items():
+        g = bins[idx][sel] + OFFSET
+        assert m[f"static/top1/{r}"] == 1.0 and m[f"static/within2/{r}"] == 1.0
+        assert m[f"static/abs_rel/{r}"] == pytest.approx(float((OFFSET / g).mean()), rel=1e-6)  # bin quantisation
+        assert m[f"static/a1/{r}"] == 1.0  # worst ratio 2.4 / 2 = 1.2 < 1.25
+        assert m[f"static/prob_true/{r}"] == pytest.approx(p_true, rel=1e-5)
+        # the last bin's truth (16.4 m) lies beyond the bins (16 m): out of range, yet its nearest bin
+        assert m[f"static/in_range/{r}"] == pytest.approx(float((idx[sel] != D - 1).double().mean()))
+        # the dynamic volume's argmin is 3 bins off (mod 8: 3 or 5 away): never top-1, never within 2
+        assert m[f"dynamic/top1/{r}"] == 0.0 and m[f"dynamic/within2/{r}"] == 0.0
+        assert m[f"pixels/grid/{r}"] == float(sel.sum()) and m[f"pixels/image/{r}"] == 16.0 * float(sel.sum())
+        assert m[f"depth/abs_rel/{r}"] == 0.0 and m[f"depth/a1/{r}"] == 1.0
+    assert m["scale/ratio"] == 1.0 and m["scale/median_scaled"] == 0.0
+    # the fused volume is the static one at half contrast: still right, less sure (cost 0 vs 0.5)
+    assert m["fused/top1/all"] == 1.0
+    assert m["fused/prob_true/all"] == pytest.approx(1.0 / (1.0 + (D - 1) * math.exp(-0.5 / 0.1)), rel=1e-5)
+    assert (m["bins/min"], m["bins/max"]) == (2.0, 16.0)
+
+
+def test_residual_flow_off_by_a_known_vector():
+    m = diagnostic_metrics(make_diag(), oracle=False)
+    assert m["residual_flow/epe/moving"] == pytest.approx(1.5, abs=1e-4)
+    assert m["residual_flow/magnitude/static_visible"] == pytest.approx(0.5, abs=1e-5)
+    assert m["residual_flow/epe/static_visible"] == pytest.approx(0.5, abs=1e-4)  # the true residual is ~0 there
+    assert m["residual_flow/target_magnitude/static_visible"] == pytest.approx(0.0, abs=1e-4)
+    assert m["residual_flow/target_magnitude/moving"] == pytest.approx(math.sqrt(13.0), abs=1e-4)
+    assert m["residual_flow/magnitude/moving"] == pytest.approx(math.hypot(4.5, -2.0), abs=1e-4)
+
+
+def test_occlusion_precision_recall():
+    m = diagnostic_metrics(make_diag(), oracle=False)
+    assert m["static/occ_precision/all"] == pytest.approx(3 / 4)  # 3 of 4 flagged are occluded
+    assert m["static/occ_recall/all"] == pytest.approx(3 / 4)  # 3 of the 4 occluded found
+    assert m["dynamic/occ_precision/all"] == pytest.approx(2 / 3)
+    assert m["dynamic/occ_recall/all"] == pytest.approx(2 / 4)
+    assert m["fused/occ_precision/all"] == 1.0 and m["fused/occ_recall/all"] == pytest.approx(0.5)  # S and D
+    assert m["dynamic/occ_precision/moving"] == 0.0  # its false positive sits on the object
+    assert math.isnan(m["dynamic/occ_recall/moving"]) and math.isnan(m["static/occ_precision/moving"])
+    assert m["static/occ_flagged/occluded"] == pytest.approx(3 / 4)
+    assert m["static/occ_flagged/static_visible"] == pytest.approx(1 / 32)
+
+
+def test_fusion_choice_shares():
+    m = diagnostic_metrics(make_diag(), oracle=False)
+    assert m["fusion/dynamic_share/moving"] == pytest.approx(8 / 12)
+    assert m["fusion/min_share/moving"] == pytest.approx(4 / 12)
+    assert m["fusion/static_share/moving"] == 0.0
+    assert m["fusion/static_share/static_visible"] == pytest.approx(6 / 32)
+    assert m["fusion/min_share/static_visible"] == pytest.approx(26 / 32)
+    assert m["fusion/dynamic_share/static_visible"] == 0.0
+    assert m["fusion/min_share/occluded"] == 1.0
+
+
+def test_swapped_field_changes_exactly_the_dynamic_keys():
+    d = make_diag()
+    before = diagnostic_metrics(d, oracle=False)
+    after = diagnostic_metrics(dataclasses.replace(d, cost_dynamic=d.cost_static.clone()), oracle=False)
+    changed = {k for k in before if not (before[k] == after[k] or (math.isnan(before[k]) and math.isnan(after[k])))}
+    assert changed and all(k.startswith("dynamic/") for k in changed), sorted(changed)
+    for r in REGIONS:
+        for metric in ("abs_rel", "a1", "top1", "within2", "prob_true"):
+            assert after[f"dynamic/{metric}/{r}"] == after[f"static/{metric}/{r}"]
+        assert f"dynamic/top1/{r}" in changed
+
+
+def test_fused_activation_is_never_read_as_a_cost():
+    d = make_diag()
+    a = diagnostic_metrics(d)
+    b = diagnostic_metrics(dataclasses.replace(d, fused_activation=torch.full_like(d.cost_fused, float("nan"))))
+    assert json.dumps(to_jsonable(a)) == json.dumps(to_jsonable(b))
+
+
+def test_median_scaling_removes_a_global_scale():
+    d = make_diag()
+    T3 = d.gt_pose.clone()
+    T3[:, :3, 3] *= 3.0  # the same world, 3x larger: depth and translation scale, flows do not
+    d3 = dataclasses.replace(d, gt_depth=d.gt_depth * 3.0, gt_pose=T3)
+    a, b = diagnostic_metrics(d, scaling="median"), diagnostic_metrics(d3, scaling="median")
+    assert a["scale/ratio"] == 1.0 and b["scale/ratio"] == pytest.approx(3.0)
+    skip = {"scale/ratio"}
+    for k in a:
+        if k in skip or k.startswith("oracle/"):  # the oracle is metric: never scaled
+            continue
+        if math.isnan(a[k]):
+            assert math.isnan(b[k]), k
+        else:
+            assert b[k] == pytest.approx(a[k], rel=1e-5, abs=1e-5), k
+    none = diagnostic_metrics(d3, scaling="none", oracle=False)
+    assert none["depth/abs_rel/all"] == pytest.approx(2 / 3, rel=1e-6)  # |3g - g| / 3g
+    assert none["static/top1/all"] < 1.0
+
+
+def test_oracle_matches_a_textured_translation():
+    # fronto-parallel plane at 8 m, camera moved 2 m along x: every pixel shifts 16 px (4 grid px) in the
+    # source; bins 2, 4, ..., 32 m (the truth is bin 3). Texture: noise at grid resolution, 4x4 blocks.
+    HH, WW, DD = 64, 96, 16
+    hh, ww = HH // 4, WW // 4
+    g = torch.Generator().manual_seed(1)
+    noise = up(torch.rand(1, 3, hh, ww + 4, generator=g))
+    cur, src = noise[..., 16:16 + WW].contiguous(), noise[..., :WW].contiguous()  # src(x + 16) = cur(x)
+    K = torch.tensor([[[64.0, 0, 48], [0, 64.0, 32], [0, 0, 1]]])
+    T = torch.eye(4).unsqueeze(0)
+    T[0, 0, 3] = 2.0
+    gt = torch.zeros(1, 1, HH, WW)
+    gt[..., 8:-8, 8:-8] = 8.0  # the volume's 2-px grid border is unobserved by construction
+    occ = torch.zeros(1, 1, HH, WW)
+    occ[..., 72:] = 1.0  # these pixels land beyond the source's usable view
+    bins = torch.linspace(2.0, 32.0, DD)
+    filler = torch.rand(1, DD, hh, ww, generator=g)
+    d = make_diag(
+        depth_bins=bins, cost_static=filler, cost_dynamic=filler, cost_fused=filler,
+        missing_static=torch.zeros(1, DD, hh, ww, dtype=torch.bool), missing_dynamic=torch.zeros(1, DD, hh, ww, dtype=torch.bool),
+        occlusion_static=torch.zeros(1, hh, ww, dtype=torch.bool), occlusion_dynamic=torch.zeros(1, hh, ww, dtype=torch.bool),
+        fusion_choice=torch.zeros(1, hh, ww, dtype=torch.uint8), lowest_cost_depth_static=torch.ones(1, hh, ww),
+        lowest_cost_depth_dynamic=torch.ones(1, hh, ww), lowest_cost_depth_fused=torch.ones(1, hh, ww),
+        residual_flow=torch.zeros(1, 2, HH, WW), rigid_flow=torch.zeros(1, 2, HH, WW),
+        consistency_mask=torch.ones(1, HH, WW, dtype=torch.bool), mono_depth=torch.full((1, 1, HH, WW), 8.0),
+        depth=torch.full((1, 1, HH, WW), 8.0), warped_static=torch.zeros(1, 3, HH, WW),
+        warped_dynamic=torch.zeros(1, 3, HH, WW), photometric_error_static=torch.zeros(1, 1, HH, WW),
+        photometric_error_dynamic=torch.zeros(1, 1, HH, WW), pose=T, K=K, color=cur, color_source=src,
+        gt_depth=gt, gt_dynamic_mask=torch.zeros(1, 1, HH, WW), gt_flow=rigid_flow(torch.full_like(gt, 8.0), K, T),
+        gt_occlusion=occ, gt_pose=T)
+    m = diagnostic_metrics(d)
+    assert m["pixels/grid/static_visible"] == 12 * 16
+    assert m["oracle/top1/static_visible"] >= 0.95
+    assert m["oracle/abs_rel/static_visible"] <= 0.05
+    assert m["oracle/prob_true/static_visible"] > m["static/prob_true/static_visible"]
+    assert m["static/top1/static_visible"] < 0.5  # the random filler volume knows nothing
+    assert m["oracle/occ_recall/all"] == 1.0  # its missing mask covers the pixels beyond the view
+    assert math.isnan(m["oracle/top1/moving"])
+
+
+def test_empty_region_is_nan_and_missing_truth_raises():
+    d = make_diag(gt_dynamic_mask=torch.zeros(B, 1, H, W))
+    m = diagnostic_metrics(d)
+    assert m["pixels/grid/moving"] == 0.0
+    assert all(math.isnan(v) for k, v in m.items() if k.endswith("/moving") and not k.startswith("pixels/"))
+    assert all(math.isfinite(m[k]) for k in ("static/abs_rel/all", "oracle/top1/all", "residual_flow/epe/all"))
+    for name in ("gt_depth", "gt_pose", "gt_flow"):
+        with pytest.raises(ValueError, match=f"no ground truth: Diagnostics.{name}"):
+            diagnostic_metrics(dataclasses.replace(d, **{name: None}))
+    with pytest.raises(ValueError, match="scaling"):
+        diagnostic_metrics(d, scaling="mean")
+
+
+def test_to_grid_reads_the_pixel_on_the_grid_ray():
+    x = torch.arange(H * W, dtype=torch.float32).view(1, 1, H, W)
+    gx = to_grid(x, (h, w))
+    assert gx.shape == (1, 1, h, w)
+    assert gx[0, 0, 2, 3] == x[0, 0, 8, 12]  # grid (x=3, y=2) <- full-res (12, 8)
+
+
+def test_format_table_and_json():
+    m = diagnostic_metrics(make_diag(gt_dynamic_mask=torch.zeros(B, 1, H, W)), oracle=False)
+    text = format_table(m)
+    header = next(line for line in text.splitlines() if line.startswith("quantity"))
+    assert header.split() == ["quantity", *REGIONS]
+    assert "scale/median_scaled: 1.000" in text
+    row = next(line for line in text.splitlines() if line.startswith("static/top1 "))
+    assert row.split()[1:] == ["1.000", "1.000", "n/a", "1.000"]
+    js = json.loads(json.dumps(to_jsonable(m), allow_nan=False))
+    assert js["static/top1/moving"] is None and js["static/top1/all"] == 1.0
+
+
+def test_real_tiny_model_forward():
+    from conftest import make_batch, model_config
+    from dsdepth.model import DSDepth
+
+    torch.manual_seed(0)
+    cfg = model_config("tiny", height=64, width=64)
+    model = DSDepth(cfg)
+    batch = make_batch(cfg, batch_size=1, gt=True)
+    with torch.no_grad():
+        diag = model.eval()(batch, diagnostics=True).diagnostics
+    assert diag.gt_pose is not None
+    m = diagnostic_metrics(diag)
+    assert len(m) > 100 and all(isinstance(v, float) for v in m.values())
+    assert all(math.isfinite(v) or math.isnan(v) for v in m.values())
+    # the batch's truth has no moving and no occluded pixel: those regions are empty, the others not
+    for k, v in m.items():
+        if k.endswith(("/moving", "/occluded")) and not k.startswith("pixels/"):
+            assert math.isnan(v), k
+        if k.endswith("/all") and "occ_" not in k:
+            assert math.isfinite(v), k
+    model.train()
+    rel = volume_reliance(model, batch)
+    assert model.training  # the mode is put back
+    assert rel["zero_motion/volume_observed"] == 0.0  # an all-zero pose leaves no cost volume
+    for k in ("own_pose/abs_rel/all", "true_pose/abs_rel/all", "zero_motion/abs_rel/all",
+              "true_pose/change/all", "zero_motion/change/all", "scale/ratio"):
+        assert math.isfinite(rel[k]), k
+    assert math.isnan(rel["true_pose/change/moving"])
+    with pytest.raises(ValueError, match="no ground truth"):
+        volume_reliance(model, {k: v for k, v in batch.items() if k != "gt_depth"})
