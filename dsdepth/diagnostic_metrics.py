@@ -18,13 +18,15 @@ Keys are `<what>/<metric>/<region>` (a few scalars are `<what>/<metric>`):
 |  | `in_range` | h x w | share whose true depth lies inside the (scaled) bin range |
 |  | `occ_flagged` | h x w | share flagged by the volume's occlusion mask |
 |  | `occ_precision`, `occ_recall` | h x w | of that mask against the true occlusion (`all`, `moving` only) |
-| `residual_flow` | `epe`, `magnitude`, `target_magnitude` | H x W | px: end-point error against the true residual, mean norm of the prediction, of the true residual |
+| `residual_flow` | `epe`, `magnitude`, `target_magnitude` | H x W | px: end-point error against the true |
+|  |  |  | residual (gt_flow - rigid flow of gt_depth, gt_pose, K), mean norm of the prediction, of the truth |
 | `fusion` | `static_share`, `dynamic_share`, `min_share` | h x w | how often Eq. 7 kept CV_S / CV_D / min |
 
 Volumes: `static` = `cost_static` (CV_S), `dynamic` = `cost_dynamic` (CV_D), `fused` = `cost_fused`
 (CV_com, the non-learned complementary volume, Eq. 7; `fused_activation` is learned, not a cost, and is
 never read here), `oracle` = `dsdepth.oracle.oracle_cost_volume` on raw RGB under `gt_pose` with the
-model's own bins and grid. Lowest-cost depths come from each cost's argmin (so `top1` and `abs_rel` agree).
+model's own bins (converted to metres by the scale below) and grid. Lowest-cost depths come from each
+cost's argmin (so `top1` and `abs_rel` agree), not from the `lowest_cost_depth_*` fields.
 
 Regions (masks from the ground truth; a pixel may be both moving and occluded):
 `all` = valid depth (min_depth < gt < max_depth, the synthetic protocol of `dsdepth.evaluate`),
@@ -35,14 +37,17 @@ Ground truth on the volume grid (h x w): the volumes' K is K at H x W scaled by 
 fy, cy: the DESIGN's integer-pixel convention), so grid pixel (x, y) hypothesises depths along the ray
 of full-resolution pixel (x W/w, y H/h) -- (4x, 4y) at the model's 1/4 grid. Depth and every mask are
 read at that pixel (nearest, rounded), the same rule for all of them: it is the truth on the ray the
-volume tests. Pooling a 4 x 4 cell instead would mix surfaces at depth edges and move the sample 1.5 px.
+volume tests (the strided encoder's features are centred there too). Pooling a 4 x 4 cell instead
+would mix surfaces at depth edges and centre the sample 1.5 px away.
 
 Scaling: the model need not be metric. `scaling="median"` takes ONE ratio per sample,
 median(gt) / median(depth) over its valid pixels (the final depth's ratio, numpy's median as
 `dsdepth.metrics.median_scale`), and applies it to the final and teacher depths, to each model volume's
 lowest-cost depth and to the bins used to find the true bin. The oracle is metric by construction (true
-motion) and never scaled. `scaling="none"` uses ratio 1. Scaled depths are capped to
-[min_depth, max_depth] as in `dsdepth.evaluate`. The true bin of a pixel is the bin nearest (in depth)
+motion): it is BUILT on the scaled bins -- the model's hypotheses in metres, so that a non-metric model's
+bins (e.g. 0.1 - 0.8 units for 5 - 50 m) are tested where they mean something -- and its lowest-cost
+depth is then not scaled again. `scaling="none"` uses ratio 1 (a metric model). Scaled depths are
+capped to [min_depth, max_depth] as in `dsdepth.evaluate`. The true bin of a pixel is the bin nearest (in depth)
 to its true depth, after scaling; where the truth is out of the bin range that is an end bin (`in_range`
 says how often).
 
@@ -52,6 +57,8 @@ related but different things: a volume's mask flags pixels that at SOME hypothes
 source (out of view, on its 2-px border, or on the current map's 2-px border), the truth flags pixels
 hidden in the source (occluded by nearer surfaces, or out of view). Low precision/recall is expected;
 the numbers show how far apart the two are.
+
+Devices: computed where the tensors are (float64 statistics); on `mps`, which has no float64, on the CPU.
 
 Batches: pixels are pooled over the batch (use `diag.sample(i)` for per-frame numbers); an empty region
 gives NaN for its keys, never an exception. Without ground truth a ValueError names the missing field.
@@ -123,12 +130,12 @@ def _depth_errors(gt: Tensor, pred: Tensor) -> Tuple[Tensor, Tensor]:
 
 def median_ratios(gt_depth: Tensor, depth: Tensor, valid: Tensor) -> Tensor:
     """B ratios median(gt) / median(depth) over each sample's valid pixels (B x 1 x H x W, B x H x W);
-    1 for a sample without valid pixels (it then contributes to no region)."""
+    1 for a sample without valid pixels (it then contributes to no region). A float64 CPU tensor."""
     out = []
     for b in range(depth.shape[0]):
         m = valid[b]
         out.append(M.median_scale(gt_depth[b, 0][m], depth[b, 0][m])[1] if bool(m.any()) else 1.0)
-    return torch.tensor(out, dtype=torch.float64, device=depth.device)
+    return torch.tensor(out, dtype=torch.float64)
 
 
 def _put(out: Dict[str, float], what: str, metric: str, values: Tensor, regions: Dict[str, Tensor]) -> None:
@@ -156,7 +163,7 @@ def volume_metrics(cost: Tensor, bins: Tensor, gt_grid: Tensor, regions: Dict[st
     lowest = bins.gather(1, idx.flatten(1)).view(b, h, w).clamp(min_depth, max_depth)
     g = gt_grid.double()
     true_bin = (bins[:, :, None, None] - g[:, None]).abs().argmin(1)  # B x h x w
-    prob = matching_probability(cost.float()) if temperature is None else matching_probability(cost.float(), temperature)
+    prob = matching_probability(cost.float(), *(() if temperature is None else (temperature,)))
     prob_true = prob.gather(1, true_bin.unsqueeze(1))[:, 0]
     lo, hi = bins.amin(1).view(b, 1, 1), bins.amax(1).view(b, 1, 1)
     abs_rel, a1 = _depth_errors(g, lowest)
@@ -171,6 +178,7 @@ def volume_metrics(cost: Tensor, bins: Tensor, gt_grid: Tensor, regions: Dict[st
     return out
 
 
+@torch.no_grad()
 def diagnostic_metrics(diag: Diagnostics, scaling: str = "median", temperature: Optional[float] = None,
                        oracle: bool = True, min_depth: float = MIN_DEPTH,
                        max_depth: float = MAX_DEPTH) -> Dict[str, float]:
@@ -183,14 +191,19 @@ def diagnostic_metrics(diag: Diagnostics, scaling: str = "median", temperature: 
     if scaling not in SCALINGS:
         raise ValueError(f"scaling must be one of {SCALINGS}, got {scaling!r}")
     require_ground_truth(diag)
+    if diag.depth.device.type == "mps":
+        diag = diag.to("cpu")
     b, d, h, w = diag.cost_static.shape
     H, W = diag.depth.shape[-2:]
-    for name in ("cost_dynamic", "cost_fused"):
-        if tuple(getattr(diag, name).shape) != (b, d, h, w):
-            raise ValueError(f"{name} must be {b} x {d} x {h} x {w} like cost_static, got {tuple(getattr(diag, name).shape)}")
-    for name, c in (("gt_depth", 1), ("gt_dynamic_mask", 1), ("gt_occlusion", 1), ("gt_flow", 2), ("residual_flow", 2)):
-        if tuple(getattr(diag, name).shape) != (b, c, H, W):
-            raise ValueError(f"{name} must be {b} x {c} x {H} x {W} like depth, got {tuple(getattr(diag, name).shape)}")
+    expected = {"cost_dynamic": (b, d, h, w), "cost_fused": (b, d, h, w), "occlusion_static": (b, h, w),
+                "occlusion_dynamic": (b, h, w), "fusion_choice": (b, h, w), "gt_depth": (b, 1, H, W),
+                "gt_dynamic_mask": (b, 1, H, W), "gt_occlusion": (b, 1, H, W), "gt_flow": (b, 2, H, W),
+                "residual_flow": (b, 2, H, W)}
+    for name, shape in expected.items():
+        got = tuple(getattr(diag, name).shape)
+        if got != shape:
+            raise ValueError(f"{name} must be {' x '.join(map(str, shape))} (cost_static is B x D x h x w = "
+                             f"{b} x {d} x {h} x {w}, depth B x 1 x {H} x {W}), got {got}")
     bins = diag.depth_bins.reshape(1, -1).expand(b, -1) if diag.depth_bins.dim() == 1 else diag.depth_bins
     if bins.shape != (b, d):
         raise ValueError(f"depth_bins must hold {d} bins (the volumes' D), got {tuple(diag.depth_bins.shape)}")
@@ -203,8 +216,8 @@ def diagnostic_metrics(diag: Diagnostics, scaling: str = "median", temperature: 
                         min_depth, max_depth)
     gt_grid = gt_grid[:, 0]
 
-    ratio = median_ratios(gt, diag.depth, full["all"]) if scaling == "median" else \
-        torch.ones(b, dtype=torch.float64, device=gt.device)
+    ratio = (median_ratios(gt, diag.depth, full["all"]) if scaling == "median" else
+             torch.ones(b, dtype=torch.float64)).to(gt.device)
     has_valid = full["all"].flatten(1).any(1)
     out: Dict[str, float] = {}
     for r in REGIONS:
@@ -226,16 +239,18 @@ def diagnostic_metrics(diag: Diagnostics, scaling: str = "median", temperature: 
                   "fused": diag.occlusion_static & diag.occlusion_dynamic}
     costs = {"static": diag.cost_static, "dynamic": diag.cost_dynamic, "fused": diag.cost_fused}
     scaled_bins = {name: bins * ratio.view(b, 1) for name in costs}
-    if oracle:
-        ov = oracle_cost_volume(diag.color, diag.color_source, diag.gt_pose, as_3x3(diag.K), diag.depth_bins, (h, w))
-        costs["oracle"], occlusions["oracle"], scaled_bins["oracle"] = ov.cost, ov.occlusion, bins
+    if oracle:  # the model's hypotheses in metres (bins x ratio) under the true, metric motion
+        metric_bins = (bins * ratio.view(b, 1)).float()
+        ov = oracle_cost_volume(diag.color, diag.color_source, diag.gt_pose, as_3x3(diag.K), metric_bins, (h, w))
+        costs["oracle"], occlusions["oracle"], scaled_bins["oracle"] = ov.cost, ov.occlusion, metric_bins.double()
     for name, cost in costs.items():
         for k, v in volume_metrics(cost, scaled_bins[name], gt_grid, grid, temperature, min_depth, max_depth).items():
             out[f"{name}/{k}"] = v
         flagged = occlusions[name].bool()
         _put(out, name, "occ_flagged", flagged.double(), grid)
         for r in OCC_REGIONS:
-            out[f"{name}/occ_precision/{r}"], out[f"{name}/occ_recall/{r}"] = _precision_recall(flagged, true_occ, grid[r])
+            precision, recall = _precision_recall(flagged, true_occ, grid[r])
+            out[f"{name}/occ_precision/{r}"], out[f"{name}/occ_recall/{r}"] = precision, recall
 
     # the true residual: what is left of the true flow once the static scene's motion is removed
     safe = torch.where(full["all"].unsqueeze(1), gt, torch.ones_like(gt))
@@ -289,25 +304,27 @@ def volume_reliance(model, batch: Dict[str, Tensor], gt_pose: Optional[Tensor] =
         own = model(base, diagnostics=False)
         b = own.depth.shape[0]
         ratio = median_ratios(gt, own.depth, regions["all"]) if scaling == "median" else \
-            torch.ones(b, dtype=torch.float64, device=gt.device)
+            torch.ones(b, dtype=torch.float64)
         true_T = gt_pose.to(own.depth.device, own.depth.dtype).clone()
-        true_T[:, :3, 3] = true_T[:, :3, 3] / ratio.to(true_T.dtype).view(b, 1)
+        true_T[:, :3, 3] = true_T[:, :3, 3] / ratio.to(true_T.device, true_T.dtype).view(b, 1)
         true = model({**base, "pose/-1": true_T}, diagnostics=False)
         zero = model({**base, "pose/-1": torch.zeros_like(true_T)}, diagnostics=False)
     finally:
         model.train(was_training)
-
+    # the scoring is on H x W depth maps only: the CPU does it on any device's outputs (mps has no float64)
+    gt, regions = gt.cpu(), {k: v.cpu() for k, v in regions.items()}
+    depths = {"own_pose": own.depth.cpu(), "true_pose": true.depth.cpu(), "zero_motion": zero.depth.cpu()}
     has_valid = regions["all"].flatten(1).any(1)
     out: Dict[str, float] = {"scale/ratio": float(ratio[has_valid].mean()) if bool(has_valid.any()) else NAN,
                              "scale/median_scaled": 1.0 if scaling == "median" else 0.0,
                              "true_pose/translation_scale": float((1.0 / ratio).mean())}
-    d_own = own.depth.double()[:, 0]
-    for name, run in (("own_pose", own), ("true_pose", true), ("zero_motion", zero)):
-        r = median_ratios(gt, run.depth, regions["all"]) if scaling == "median" else ratio
-        abs_rel, _ = _depth_errors(gt[:, 0], (run.depth.double() * r.view(-1, 1, 1, 1)).clamp(min_depth, max_depth)[:, 0])
+    d_own = depths["own_pose"].double()[:, 0]
+    for name, depth in depths.items():
+        r = median_ratios(gt, depth, regions["all"]) if scaling == "median" else ratio
+        abs_rel, _ = _depth_errors(gt[:, 0], (depth.double() * r.view(-1, 1, 1, 1)).clamp(min_depth, max_depth)[:, 0])
         _put(out, name, "abs_rel", abs_rel, regions)
         if name != "own_pose":
-            _put(out, name, "change", (run.depth.double()[:, 0] - d_own).abs() / d_own.clamp_min(1e-12), regions)
+            _put(out, name, "change", (depth.double()[:, 0] - d_own).abs() / d_own.clamp_min(1e-12), regions)
     out["zero_motion/volume_observed"] = float(zero.confidence.float().mean()) if zero.confidence is not None else NAN
     return out
 

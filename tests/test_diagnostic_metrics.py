@@ -180,7 +180,7 @@ def test_median_scaling_removes_a_global_scale():
     assert a["scale/ratio"] == 1.0 and b["scale/ratio"] == pytest.approx(3.0)
     skip = {"scale/ratio"}
     for k in a:
-        if k in skip or k.startswith("oracle/"):  # the oracle is metric: never scaled
+        if k in skip:  # the oracle too: built on the bins in metres, it tests the same hypotheses
             continue
         if math.isnan(a[k]):
             assert math.isnan(b[k]), k
@@ -229,6 +229,13 @@ def test_oracle_matches_a_textured_translation():
     assert m["static/top1/static_visible"] < 0.5  # the random filler volume knows nothing
     assert m["oracle/occ_recall/all"] == 1.0  # its missing mask covers the pixels beyond the view
     assert math.isnan(m["oracle/top1/moving"])
+    # a non-metric model (depths and bins in units of 50 m): the oracle tests its bins in metres
+    units = dataclasses.replace(d, depth=d.depth / 50, mono_depth=d.mono_depth / 50, depth_bins=bins / 50)
+    mu = diagnostic_metrics(units)
+    assert mu["scale/ratio"] == pytest.approx(50.0)
+    assert mu["oracle/top1/static_visible"] == m["oracle/top1/static_visible"]
+    assert mu["oracle/abs_rel/static_visible"] == pytest.approx(m["oracle/abs_rel/static_visible"], abs=1e-6)
+    assert diagnostic_metrics(units, scaling="none")["oracle/in_range/static_visible"] == 0.0
 
 
 def test_empty_region_is_nan_and_missing_truth_raises():
@@ -242,6 +249,8 @@ def test_empty_region_is_nan_and_missing_truth_raises():
             diagnostic_metrics(dataclasses.replace(d, **{name: None}))
     with pytest.raises(ValueError, match="scaling"):
         diagnostic_metrics(d, scaling="mean")
+    with pytest.raises(ValueError, match="occlusion_static must be 1 x 6 x 8"):
+        diagnostic_metrics(dataclasses.replace(d, occlusion_static=torch.zeros(1, H, W, dtype=torch.bool)))
 
 
 def test_to_grid_reads_the_pixel_on_the_grid_ray():
@@ -291,5 +300,13 @@ def test_real_tiny_model_forward():
               "true_pose/change/all", "zero_motion/change/all", "scale/ratio"):
         assert math.isfinite(rel[k]), k
     assert math.isnan(rel["true_pose/change/moving"])
+    assert rel["zero_motion/change/all"] > 0.0  # removing the volume moves the depth
+    # given the model's own pose as the "true" one (unscaled), the true-pose run is the own run; had the
+    # batch's zero pose/-1 been used for the own run, the two would differ
+    with torch.no_grad():
+        own_pose = model.eval()(batch).poses[-1]
+    same = volume_reliance(model, {**batch, "pose/-1": torch.eye(4).expand(1, 4, 4) * 0}, gt_pose=own_pose,
+                           scaling="none")
+    assert same["true_pose/change/all"] == pytest.approx(0.0, abs=1e-6)
     with pytest.raises(ValueError, match="no ground truth"):
         volume_reliance(model, {k: v for k, v in batch.items() if k != "gt_depth"})
