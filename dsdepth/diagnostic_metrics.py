@@ -20,7 +20,8 @@ Keys are `<what>/<metric>/<region>` (a few scalars are `<what>/<metric>`):
 |  | `occ_precision`, `occ_recall` | h x w | of that mask against the true occlusion (`all`, `moving` only) |
 | `residual_flow` | `epe`, `magnitude`, `target_magnitude` | H x W | px: end-point error against the true |
 |  |  |  | residual (gt_flow - rigid flow of gt_depth, gt_pose, K), mean norm of the prediction, of the truth |
-| `fusion` | `static_share`, `dynamic_share`, `min_share` | h x w | how often Eq. 7 kept CV_S / CV_D / min |
+| `fusion` | `static_share`, `dynamic_share`, `min_share`, `sum_share` | h x w | how often CV_com kept CV_S / CV_D / |
+|  |  |  | their min / their sum (the authors' form where exactly one volume observes the pixel) |
 
 Volumes: `static` = `cost_static` (CV_S), `dynamic` = `cost_dynamic` (CV_D), `fused` = `cost_fused`
 (CV_com, the non-learned complementary volume, Eq. 7; `fused_activation` is learned, not a cost, and is
@@ -71,7 +72,7 @@ from typing import Dict, Iterable, Optional, Tuple
 import torch
 
 from . import metrics as M
-from .cost_volume import matching_probability
+from .cost_volume import lowest_cost_index, matching_probability
 from .evaluate import MAX_DEPTH, MIN_DEPTH
 from .geometry import as_3x3, rigid_flow
 from .oracle import oracle_cost_volume
@@ -159,7 +160,7 @@ def volume_metrics(cost: Tensor, bins: Tensor, gt_grid: Tensor, regions: Dict[st
     gt_grid: B x h x w true depth on the grid; regions: {region: B x h x w bool}."""
     b, d, h, w = cost.shape
     bins = bins.to(cost.device, torch.float64)
-    idx = cost.argmin(1)  # B x h x w
+    idx = lowest_cost_index(cost)  # B x h x w (an unobserved 0 never wins, as the model's own)
     lowest = bins.gather(1, idx.flatten(1)).view(b, h, w).clamp(min_depth, max_depth)
     g = gt_grid.double()
     true_bin = (bins[:, :, None, None] - g[:, None]).abs().argmin(1)  # B x h x w
@@ -261,7 +262,7 @@ def diagnostic_metrics(diag: Diagnostics, scaling: str = "median", temperature: 
     _put(out, "residual_flow", "target_magnitude", target.norm(dim=1), full)
 
     choice = diag.fusion_choice
-    for value, name in ((0, "static_share"), (1, "dynamic_share"), (2, "min_share")):
+    for value, name in ((0, "static_share"), (1, "dynamic_share"), (2, "min_share"), (3, "sum_share")):
         _put(out, "fusion", name, (choice == value).double(), grid)
     return out
 
