@@ -153,14 +153,16 @@ def _precision_recall(flagged: Tensor, truth: Tensor, region: Tensor) -> Tuple[f
 # --------------------------------------------------------------------------- the metrics
 def volume_metrics(cost: Tensor, bins: Tensor, gt_grid: Tensor, regions: Dict[str, Tensor],
                    temperature: Optional[float] = None, min_depth: float = MIN_DEPTH,
-                   max_depth: float = MAX_DEPTH) -> Dict[str, float]:
+                   max_depth: float = MAX_DEPTH, zero_is_unobserved: bool = True) -> Dict[str, float]:
     """The accuracy of one cost volume, keys `<metric>/<region>`.
 
     cost: B x D x h x w (lower = better); bins: B x D depths, already scaled to gt units;
-    gt_grid: B x h x w true depth on the grid; regions: {region: B x h x w bool}."""
+    gt_grid: B x h x w true depth on the grid; regions: {region: B x h x w bool}. zero_is_unobserved:
+    the model's rule that an exact-zero cost never wins (`lowest_cost_index`); off for the oracle, whose
+    noise-free RGB can match exactly."""
     b, d, h, w = cost.shape
     bins = bins.to(cost.device, torch.float64)
-    idx = lowest_cost_index(cost)  # B x h x w (an unobserved 0 never wins, as the model's own)
+    idx = lowest_cost_index(cost) if zero_is_unobserved else cost.argmin(1)  # B x h x w
     lowest = bins.gather(1, idx.flatten(1)).view(b, h, w).clamp(min_depth, max_depth)
     g = gt_grid.double()
     true_bin = (bins[:, :, None, None] - g[:, None]).abs().argmin(1)  # B x h x w
@@ -245,7 +247,8 @@ def diagnostic_metrics(diag: Diagnostics, scaling: str = "median", temperature: 
         ov = oracle_cost_volume(diag.color, diag.color_source, diag.gt_pose, as_3x3(diag.K), metric_bins, (h, w))
         costs["oracle"], occlusions["oracle"], scaled_bins["oracle"] = ov.cost, ov.occlusion, metric_bins.double()
     for name, cost in costs.items():
-        for k, v in volume_metrics(cost, scaled_bins[name], gt_grid, grid, temperature, min_depth, max_depth).items():
+        for k, v in volume_metrics(cost, scaled_bins[name], gt_grid, grid, temperature, min_depth, max_depth,
+                                   zero_is_unobserved=name != "oracle").items():
             out[f"{name}/{k}"] = v
         flagged = occlusions[name].bool()
         _put(out, name, "occ_flagged", flagged.double(), grid)

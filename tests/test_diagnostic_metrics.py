@@ -28,8 +28,9 @@ def up(grid: torch.Tensor, k: int = 4) -> torch.Tensor:
 
 
 def one_hot_cost(idx: torch.Tensor, d: int = D) -> torch.Tensor:
-    """B x h x w bin indices -> B x D x h x w cost: 0 at the index, 1 elsewhere."""
-    return 1.0 - F.one_hot(idx, d).permute(0, 3, 1, 2).float()
+    """B x h x w bin indices -> B x D x h x w cost: 0.1 at the index, 1 elsewhere (an exact 0 would
+    read as unobserved, as in the model)."""
+    return 1.0 - 0.9 * F.one_hot(idx, d).permute(0, 3, 1, 2).float()
 
 
 def cells(coords, shape=(B, h, w)) -> torch.Tensor:
@@ -98,7 +99,7 @@ def test_argmin_at_true_bin_everywhere():
     m = diagnostic_metrics(make_diag(), scaling="none")
     bins = torch.linspace(2.0, 16.0, D).double()
     idx = true_idx_grid()
-    p_true = 1.0 / (1.0 + (D - 1) * math.exp(-1.0 / 0.1))  # softmax(-cost / 0.1): cost 0 vs 7 x cost 1
+    p_true = 1.0 / (1.0 + (D - 1) * math.exp(-0.9 / 0.1))  # softmax(-cost / 0.1): cost 0.1 vs 7 x cost 1
     for r, sel in region_cells().items():
         g = bins[idx][sel] + OFFSET
         assert m[f"static/top1/{r}"] == 1.0 and m[f"static/within2/{r}"] == 1.0
