@@ -113,9 +113,9 @@ def test_argmin_at_true_bin_everywhere():
         assert m[f"pixels/grid/{r}"] == float(sel.sum()) and m[f"pixels/image/{r}"] == 16.0 * float(sel.sum())
         assert m[f"depth/abs_rel/{r}"] == 0.0 and m[f"depth/a1/{r}"] == 1.0
     assert m["scale/ratio"] == 1.0 and m["scale/median_scaled"] == 0.0
-    # the fused volume is the static one at half contrast: still right, less sure (cost 0 vs 0.5)
+    # the fused volume is the static one at half contrast: still right, less sure (cost 0.05 vs 0.5)
     assert m["fused/top1/all"] == 1.0
-    assert m["fused/prob_true/all"] == pytest.approx(1.0 / (1.0 + (D - 1) * math.exp(-0.5 / 0.1)), rel=1e-5)
+    assert m["fused/prob_true/all"] == pytest.approx(1.0 / (1.0 + (D - 1) * math.exp(-0.45 / 0.1)), rel=1e-5)
     assert (m["bins/min"], m["bins/max"]) == (2.0, 16.0)
 
 
