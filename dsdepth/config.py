@@ -105,6 +105,7 @@ class TrainConfig:
     log_every: int = 50
     val_every: Optional[int] = None      # steps; None = each epoch end
     val_batches: int = 8
+    val_diagnostics: bool = True         # per-volume diagnostic metrics at each validation (synthetic data)
 
 
 @dataclass

@@ -376,3 +376,37 @@ def to_jsonable(metrics: Dict[str, float]) -> Dict[str, Optional[float]]:
         v = float(v)
         out[str(k)] = v if math.isfinite(v) else None
     return out
+
+
+IMAGE_LEVEL = ("depth", "teacher", "residual_flow")  # quantities measured at H x W (the rest on the grid)
+
+
+def aggregate(per_batch) -> Dict[str, float]:
+    """Pools `diagnostic_metrics` (and `volume_reliance`) dicts of several batches: each
+    `<what>/<metric>/<region>` is averaged with the batch's pixel count of that region as its weight
+    (image pixels for depth, teacher and residual flow, grid pixels otherwise; NaN where a batch's region
+    was empty), pixel counts are summed, scalars averaged."""
+    per_batch = [m for m in per_batch if m]
+    if not per_batch:
+        return {}
+    keys = list(dict.fromkeys(k for m in per_batch for k in m))
+    out: Dict[str, float] = {}
+    for k in keys:
+        what, region = _split(k)
+        vals = [(m[k], m) for m in per_batch if k in m]
+        if k.startswith("pixels/"):
+            out[k] = float(sum(v for v, _ in vals))
+            continue
+        num = den = 0.0
+        for v, m in vals:
+            if region is None:
+                wgt = 1.0
+            else:
+                level = "image" if what.split("/")[0] in IMAGE_LEVEL or k.split("/")[0] in (
+                    "own_pose", "true_pose", "zero_motion") else "grid"
+                wgt = float(m.get(f"pixels/{level}/{region}", 1.0))
+            if v is None or not math.isfinite(float(v)) or wgt <= 0:
+                continue
+            num, den = num + wgt * float(v), den + wgt
+        out[k] = num / den if den > 0 else float("nan")
+    return out

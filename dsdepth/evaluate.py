@@ -202,7 +202,7 @@ def format_table(rows: Dict[str, Dict[str, float]], extra_header: Sequence[str] 
 def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = None, masks: Optional[Sequence] = None,
                    dynamic_only: bool = False, median_scaling: bool = True, teacher: bool = True,
                    batch_size: int = 1, device="cpu", max_batches: Optional[int] = None,
-                   progress: Optional[Callable[[int, int], None]] = None) -> Dict:
+                   progress: Optional[Callable[[int, int], None]] = None, diagnostics: bool = False) -> Dict:
     """The paper's evaluation of a DSDepth model on one data set.
 
     Ground truth: `gt_list` (real protocols) or each batch's `gt_depth` (synthetic); dynamic-only:
@@ -210,13 +210,16 @@ def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = 
     Returns {"multi": metrics, "teacher": metrics, "abs_rel_histogram": (counts, edges) over all
     evaluated pixels of the multi-frame depth (Fig. 6), "consistency_error": mean |d_cv - d_teacher|/d_teacher
     (Fig. 8a), "parameters": count, "seconds_per_batch": median inference time (Table 6)}.
+    diagnostics: where batches carry ground truth (synthetic), also "diagnostics": the per-volume,
+    per-region numbers of `dsdepth.diagnostic_metrics` and the reliance on the volumes, pooled over the
+    data set (one more forward with diagnostics and three for the reliance per batch, not timed).
     """
     import time
 
     model = model.to(device).eval()
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     preds, mono, gts, msk = [], [], [], []
-    times, cons = [], []
+    times, cons, per_batch = [], [], []
     with torch.no_grad():
         for bi, batch in enumerate(loader):
             if max_batches is not None and bi >= max_batches:
@@ -227,6 +230,12 @@ def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = 
             if device != "cpu" and torch.cuda.is_available():
                 torch.cuda.synchronize()
             times.append(time.perf_counter() - t0)
+            if diagnostics and "gt_depth" in batch and "gt_pose/-1" in batch:
+                from .diagnostic_metrics import diagnostic_metrics, volume_reliance
+
+                d = model(batch, diagnostics=True, source_frames=[-1]).diagnostics
+                scaling = "median" if median_scaling else "none"
+                per_batch.append({**diagnostic_metrics(d, scaling=scaling), **volume_reliance(model, batch, scaling=scaling)})
             lc = torch.nn.functional.interpolate(out.lowest_cost_depth, size=out.mono_depth.shape[2:], mode="nearest")
             cons.append(M.consistency_error(out.mono_depth.cpu(), lc.cpu()))
             for j, idx in enumerate(batch["index"].tolist()):
@@ -271,4 +280,8 @@ def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = 
     res["parameters"] = int(sum(p.numel() for p in model.parameters()))
     res["seconds_per_batch"] = float(np.median(times[1:] if len(times) > 1 else times))
     res["batch_size"] = batch_size
+    if diagnostics:
+        from .diagnostic_metrics import aggregate
+
+        res["diagnostics"] = aggregate(per_batch)
     return res

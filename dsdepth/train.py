@@ -267,9 +267,10 @@ class Trainer:
         if not self.main or self.val_loader is None:
             return {}
         self.metrics = validate(self.model, self.loss_fn, self.val_loader, self.device,
-                                self.cfg.train.val_batches, self._to_device)
+                                self.cfg.train.val_batches, self._to_device, self.cfg.train.val_diagnostics)
         if self.metrics:
-            R.append_jsonl(self.run_dir / R.VALIDATION, {"step": self.step, "epoch": self.epoch, "metrics": self.metrics})
+            finite = {k: (v if v == v and abs(v) != float("inf") else None) for k, v in self.metrics.items()}
+            R.append_jsonl(self.run_dir / R.VALIDATION, {"step": self.step, "epoch": self.epoch, "metrics": finite})
             for o in self.observers:
                 _call(o, "on_validation", self.step, self.epoch, dict(self.metrics))
         return self.metrics

@@ -24,6 +24,9 @@ def add_arguments(p):
     p.add_argument("--synthetic-frames", type=int, default=12)
     p.add_argument("--device", default="cpu")
     p.add_argument("--json", help="write every number to this JSON file")
+    p.add_argument("--no-diagnostics", action="store_true",
+                   help="skip the per-volume diagnostics table (synthetic data: accuracy of each cost volume, "
+                        "the oracle volume, residual flow, occlusion masks, fusion choice, reliance on the volumes)")
 
 
 def _load_masks(mask_dir, n):
@@ -69,7 +72,7 @@ def run(args) -> int:
             masks = _load_masks(args.mask_dir, len(ds))
     res = evaluate_model(model, ds, split, gt_list=gt_list, masks=masks, dynamic_only=args.dynamic_only,
                          median_scaling=not args.no_median_scaling, batch_size=args.batch_size, device=args.device,
-                         max_batches=args.max_batches)
+                         max_batches=args.max_batches, diagnostics=split == "synthetic" and not args.no_diagnostics)
     region = "dynamic regions" if args.dynamic_only else "whole image"
     size = f"{cfg.model.width}x{cfg.model.height}"
     rows = {f"DS-Depth ({cfg.model.fusion}, 2 frames)": dict(res["multi"], extra=[size]),
@@ -84,7 +87,16 @@ def run(args) -> int:
         print("per-pixel AbsRel histogram (Fig. 6), % per 0.05 bin: " + " ".join(f"{v:.1f}" for v in 100 * c / c.sum()))
     print(f"parameters {res['parameters'] / 1e6:.2f} M, inference {res['seconds_per_batch']:.3f} s/batch "
           f"(batch {args.batch_size}, {args.device}) (Table 6)")
+    if res.get("diagnostics"):
+        from dsdepth.diagnostic_metrics import format_table as diag_table, to_jsonable
+
+        print("\ndiagnostics (per cost volume and region, against the synthetic ground truth):")
+        print(diag_table(res["diagnostics"]))
+        res["diagnostics"] = to_jsonable(res["diagnostics"])
+    elif not args.no_diagnostics:
+        print("diagnostics: not available -- this data set carries no ground-truth flow, pose and occlusion "
+              "(the per-volume numbers need the synthetic data)")
     if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2))
+        Path(args.json).write_text(json.dumps(res, indent=2, allow_nan=False))
         print(f"wrote {args.json}")
     return 0
