@@ -106,6 +106,10 @@ class TrainConfig:
     val_every: Optional[int] = None      # steps; None = each epoch end
     val_batches: int = 8
     val_diagnostics: bool = True         # per-volume diagnostic metrics at each validation (synthetic data)
+    # random (W, H) windows of the full-size training frames (multiples of 32); the focal length in
+    # pixels stays the full frame's, so the volumes keep its parallax at a fraction of the CPU cost.
+    # Validation, inference and the saved weights stay at model.width x model.height.
+    crop: Optional[Tuple[int, ...]] = None
 
 
 @dataclass

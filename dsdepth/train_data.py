@@ -37,7 +37,21 @@ def _check_size(ds, cfg: Config, what: str):
 
 
 def build_datasets(cfg: Config) -> Tuple[torch.utils.data.Dataset, Optional[torch.utils.data.Dataset]]:
-    """(train set with augmentation, validation set or None)."""
+    """(train set with augmentation -- random crops if `train.crop` --, validation set or None)."""
+    train, val = _build(cfg)
+    crop = cfg.train.crop
+    if crop:
+        from .data.transforms import RandomCrop
+
+        w, h = (int(v) for v in crop)
+        if w % 32 or h % 32 or w > cfg.model.width or h > cfg.model.height:
+            raise ValueError(f"train.crop must be multiples of 32 no larger than the model's "
+                             f"{cfg.model.width}x{cfg.model.height}, got {w}x{h}")
+        train = RandomCrop(train, (w, h))
+    return train, val
+
+
+def _build(cfg: Config):
     d, m = cfg.data, cfg.model
     if d.dataset == "synthetic":
         from .data.synthetic import SyntheticDataset

@@ -101,3 +101,46 @@ def load_rgb(path, size=None) -> np.ndarray:
         interp = cv2.INTER_AREA if size[0] < img.shape[1] else cv2.INTER_LINEAR
         img = cv2.resize(img, tuple(size), interpolation=interp)
     return img
+
+
+IMAGE_KEYS = ("color/", "color_aug/", "gt_depth", "gt_dynamic_mask", "gt_flow", "gt_occlusion")
+
+
+def crop_sample(sample: Dict[str, torch.Tensor], x0: int, y0: int, w: int, h: int) -> Dict[str, torch.Tensor]:
+    """The same w x h window (left/top x0, y0 in pixels) of every image of a sample dict, with the
+    intrinsics pyramid's principal point shifted by (x0, y0): the focal length in pixels, and so the
+    parallax a cost volume sees, stays that of the full frame. Flows and poses are unchanged (flows are
+    pixel displacements, which a crop does not change)."""
+    out = {}
+    for k, v in sample.items():
+        if torch.is_tensor(v) and k.startswith(IMAGE_KEYS):
+            out[k] = v[..., y0:y0 + h, x0:x0 + w].contiguous()
+        else:
+            out[k] = v
+    K = sample["K/0"].numpy().astype(np.float64).copy()
+    K[0, 2] -= x0
+    K[1, 2] -= y0
+    out.update(intrinsics_pyramid(K.astype(np.float32)))
+    return out
+
+
+class RandomCrop(torch.utils.data.Dataset):
+    """Random w x h windows of a data set's full-resolution samples (see `crop_sample`). The offset is
+    drawn from numpy's global RNG, which the trainer's `SeededDataset` seeds per sample, so a resumed run
+    draws the same crops. Offsets are multiples of `align` (8: the network's /8 pyramid sees the same
+    pixel phase as in the full frame at 1/4, 1/8)."""
+
+    def __init__(self, dataset, size, align: int = 8):
+        self.dataset, (self.w, self.h), self.align = dataset, (int(size[0]), int(size[1])), int(align)
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, i):
+        s = self.dataset[i]
+        H, W = s["color/0"].shape[1:]
+        if self.w > W or self.h > H:
+            raise ValueError(f"crop {self.w}x{self.h} is larger than the frames ({W}x{H})")
+        x0 = self.align * np.random.randint(0, (W - self.w) // self.align + 1)
+        y0 = self.align * np.random.randint(0, (H - self.h) // self.align + 1)
+        return crop_sample(s, x0, y0, self.w, self.h)
