@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import copy
 import json
-from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
-from typing import Optional, Tuple
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from typing import Optional, Tuple, Union, get_args, get_origin, get_type_hints
 
 
 @dataclass
@@ -110,19 +110,176 @@ class Config:
         return _from_dict(cls, d)
 
 
-def _from_dict(cls, d):
-    kw = {}
-    for f in fields(cls):
-        if f.name not in d:
+class ConfigError(ValueError):
+    """A config key or value that does not fit the dataclasses; the message names the key."""
+
+
+def _hints(cls) -> dict:
+    """Field name -> resolved type of a config dataclass (the annotations are strings here)."""
+    return get_type_hints(cls)
+
+
+def _type_name(tp) -> str:
+    if is_dataclass(tp):
+        return f"a {tp.__name__} section"
+    origin, args = get_origin(tp), get_args(tp)
+    if origin is Union:
+        inner = [a for a in args if a is not type(None)]
+        return " or ".join(_type_name(a) for a in inner) + " or null"
+    if origin in (tuple, list):
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"a list of {_type_name(args[0])}"
+        return f"a list of {len(args)} ({', '.join(_type_name(a) for a in args)})"
+    if tp is bool:
+        return "bool (true/false)"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value, tp, key: str):
+    """`value` (as JSON gives it) checked against the field type `tp`: bool, int, float (an int is
+    accepted), str, Optional[X], Tuple[X, ...] / Tuple[X, Y] (from a list), nested dataclasses."""
+    if is_dataclass(tp):
+        return _from_dict(tp, value, key + ".")
+    origin, args = get_origin(tp), get_args(tp)
+    if origin is Union:
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        for a in inner:
+            try:
+                return _coerce(value, a, key)
+            except ConfigError:
+                if len(inner) == 1:
+                    raise
+        raise ConfigError(f"{key} must be {_type_name(tp)}, got {value!r}")
+    if origin in (tuple, list):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key} must be {_type_name(tp)}, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            items = [_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value)]
+        elif args:
+            if len(value) != len(args):
+                raise ConfigError(f"{key} must be {_type_name(tp)}, got {len(value)} values")
+            items = [_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args))]
+        else:
+            items = list(value)
+        return tuple(items) if origin is tuple else items
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+    elif tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif tp is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+    elif tp is str:
+        if isinstance(value, str):
+            return value
+    else:
+        raise ConfigError(f"{key}: fields of type {tp!r} are not supported by the config loader")
+    raise ConfigError(f"{key} must be {_type_name(tp)}, got {type(value).__name__} {value!r}")
+
+
+def _from_dict(cls, d, prefix: str = ""):
+    """A `cls` from a dict as `asdict` writes it. Unknown keys and wrong types raise ConfigError naming
+    the key; missing keys keep their defaults (an older config.json still loads)."""
+    if not isinstance(d, dict):
+        where = prefix.rstrip(".") or "the config"
+        raise ConfigError(f"{where} must be an object of {cls.__name__} fields, got {type(d).__name__}")
+    hints = _hints(cls)
+    names = [f.name for f in fields(cls)]
+    unknown = [k for k in d if k not in names]
+    if unknown:
+        raise ConfigError(f"unknown config key {prefix + str(unknown[0])!r} ({cls.__name__} has {', '.join(names)})")
+    return cls(**{k: _coerce(v, hints[k], prefix + k) for k, v in d.items()})
+
+
+_TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
+
+
+def _parse_text(text: str, tp, key: str):
+    """A command-line value for a field of type `tp`: JSON (`false`, `3`, `1e-4`, `[16, 32]`, `null`,
+    `"static"`) or the plain spellings `yes`/`off`, `none`, `16,32,64` and unquoted strings."""
+    t = text.strip()
+    origin, args = get_origin(tp), get_args(tp)
+    optional = origin is Union and type(None) in args
+    if optional:
+        if t.lower() in ("none", "null", ""):
+            return None
+        inner = [a for a in args if a is not type(None)]
+        if len(inner) == 1:
+            return _parse_text(t, inner[0], key)
+    if tp is str:
+        if t.startswith('"'):
+            try:
+                return _coerce(json.loads(t), str, key)
+            except json.JSONDecodeError:
+                pass
+        return t
+    if tp is bool and t.lower() in _TRUE + _FALSE:
+        return t.lower() in _TRUE
+    try:
+        value = json.loads(t)
+    except json.JSONDecodeError:
+        if origin in (tuple, list):
+            value = [json.loads(v) if _is_json(v) else v.strip() for v in t.split(",") if v.strip()]
+        else:
+            raise ConfigError(f"{key} must be {_type_name(tp)}, got {text!r}") from None
+    if origin in (tuple, list) and not isinstance(value, list):
+        value = [value]  # one element: `--set model.enc_widths=16`
+    return _coerce(value, tp, key)
+
+
+def _is_json(text: str) -> bool:
+    try:
+        json.loads(text)
+        return True
+    except json.JSONDecodeError:
+        return False
+
+
+def parse_override(item: str) -> Tuple[str, str]:
+    """`section.field=value` -> (key, value text); ConfigError when there is no `=`."""
+    if "=" not in item:
+        raise ConfigError(f"--set expects KEY=VALUE (e.g. loss.apm=false), got {item!r}")
+    key, value = item.split("=", 1)
+    return key.strip(), value
+
+
+def set_field(cfg, key: str, text: str):
+    """Sets the field `key` (dotted, e.g. `loss.apm`) of the dataclass `cfg` from its command-line
+    text, strictly: the key must exist and the value must fit the field's type."""
+    parts = key.split(".")
+    obj = cfg
+    for i, name in enumerate(parts):
+        names = [f.name for f in fields(obj)]
+        where = ".".join(parts[:i + 1])
+        if name not in names:
+            raise ConfigError(f"--set {key}: unknown config key {where!r} ({type(obj).__name__} has {', '.join(names)})")
+        tp = _hints(type(obj))[name]
+        if i < len(parts) - 1:
+            if not is_dataclass(tp):
+                raise ConfigError(f"--set {key}: {where!r} is a value, not a config section")
+            obj = getattr(obj, name)
             continue
-        v = d[f.name]
-        default = f.default_factory() if f.default_factory is not MISSING else f.default  # type: ignore
-        if is_dataclass(default):
-            v = _from_dict(type(default), v)
-        elif isinstance(default, tuple):
-            v = tuple(v)
-        kw[f.name] = v
-    return cls(**kw)
+        if is_dataclass(tp):
+            sub = ", ".join(f.name for f in fields(tp))
+            raise ConfigError(f"--set {key}: {where!r} is a config section; set one of its fields ({sub})")
+        try:
+            value = _parse_text(text, tp, key)
+        except ConfigError as e:
+            raise ConfigError(f"--set {e}") from None
+        setattr(obj, name, value)
+    return cfg
+
+
+def apply_overrides(cfg, items):
+    """`section.field=value` strings (the `--set` flag) applied to a Config in place; returns it.
+    Unknown keys and values of the wrong type raise ConfigError naming the key."""
+    for item in items:
+        set_field(cfg, *parse_override(item))
+    return cfg
 
 
 def _tiny() -> Config:

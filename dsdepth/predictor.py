@@ -12,6 +12,7 @@ pose: a known 4x4 T_cur_to_src (metres) replaces the pose net, e.g. a stereo bas
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from importlib.resources import files
 from pathlib import Path
 from typing import List, Optional
 
@@ -23,7 +24,8 @@ from .checkpoint import load_weights_folder
 from .outputs import Diagnostics
 
 MIN_SIDE = 64
-DEMO_WEIGHTS = Path(__file__).resolve().parent.parent / "assets" / "demo_weights"
+# package data (pyproject.toml), so a wheel carries it; a plain folder in every supported install
+DEMO_WEIGHTS = Path(str(files("dsdepth") / "assets" / "demo_weights"))
 
 
 @dataclass
@@ -37,12 +39,18 @@ class Prediction:
     notes: List[str] = field(default_factory=list)
 
 
+def demo_weights() -> Path:
+    """The shipped tiny checkpoint (package data); FileNotFoundError with one line when it is missing."""
+    if not (DEMO_WEIGHTS / "encoder.pth").is_file():
+        raise FileNotFoundError(f"the demo checkpoint is not in {DEMO_WEIGHTS} (an install without package "
+                                f"data?); train one with `dsviz train --preset tiny` and pass --weights RUN_DIR/last")
+    return DEMO_WEIGHTS
+
+
 def resolve_weights(path_or_name) -> Path:
+    """'demo' (the shipped checkpoint), a weights folder, or a run folder (its newest checkpoint)."""
     if str(path_or_name) == "demo":
-        if not (DEMO_WEIGHTS / "encoder.pth").is_file():
-            raise FileNotFoundError(f"the demo checkpoint is not in {DEMO_WEIGHTS}; train one with "
-                                    f"`dsviz train --preset tiny` and pass --weights RUN_DIR/last")
-        return DEMO_WEIGHTS
+        return demo_weights()
     p = Path(path_or_name)
     if p.is_dir() and not (p / "encoder.pth").exists() and (p / "last").exists():
         p = p / "last"  # a run folder: its newest checkpoint

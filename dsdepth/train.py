@@ -90,7 +90,10 @@ def _float_outputs(x):
 
 
 def resolve_weights(path) -> Path:
-    """A weights folder, or a run folder (its newest checkpoint)."""
+    """'demo' (the shipped checkpoint), a weights folder, or a run folder (its newest checkpoint)."""
+    if str(path) == "demo":
+        from .predictor import demo_weights
+        return demo_weights()
     p = Path(path)
     if p.is_dir() and not (p / "encoder.pth").exists():
         ck = (p / "last") if (p / "last").exists() else R.newest_checkpoint(p)

@@ -57,6 +57,9 @@ def main(argv=None) -> int:
         print(f"dsviz {args.command}: not available in this build", file=sys.stderr)
         return 2
     try:
+        if getattr(args, "device", None) is not None:  # every command's --device, checked in one place
+            from dsdepth.device import resolve_device
+            args.device = resolve_device(args.device)
         return int(mod.run(args) or 0)
     except (UserError, FileNotFoundError, NotADirectoryError, ValueError) as e:
         if os.environ.get("DSVIZ_DEBUG"):

@@ -16,7 +16,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-EXAMPLES_DIR = Path(__file__).resolve().parent.parent / "assets" / "examples"
+from dsviz.examples import EXAMPLES_DIR  # noqa: E402  (package data, so a wheel has them)
 MAX_UPLOAD = "10mb"          # the server refuses bigger uploads (gradio's max_file_size)
 MAX_PIXELS = 40_000_000      # decoded-size guard (a small file can still decode to a huge image)
 MAX_SIDE = 1280              # frames above this are downscaled first: the model runs at 256x96 anyway

@@ -11,13 +11,12 @@ from dsdepth.config import get_preset
 from dsdepth.model import DSDepth
 from tests.conftest import make_batch
 
-MANIFEST = Path(__file__).resolve().parents[2] / "shared" / "reference" / "official_checkpoint_manifest.json"
+# every key and tensor shape of the authors' published weights folder (640x192, 96 bins): data, in the repo
+MANIFEST = Path(__file__).resolve().parent / "data" / "official_checkpoint_manifest.json"
 
 
 def write_manifest_folder(folder: Path, seed=0, drop=None, reshape=None):
     """A folder shaped like the authors' published one: random tensors of the manifest's shapes."""
-    if not MANIFEST.is_file():
-        pytest.skip(f"{MANIFEST} not available")
     man = json.loads(MANIFEST.read_text())
     g = torch.Generator().manual_seed(seed)
     folder.mkdir(parents=True, exist_ok=True)

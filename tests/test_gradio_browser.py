@@ -8,8 +8,10 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("gradio")
-sync_api = pytest.importorskip("playwright.sync_api")
+from dsviz.examples import EXAMPLES_DIR
+
+import gradio  # noqa: F401,E402  (a hard dependency: an import error fails, never skips)
+from playwright import sync_api  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
@@ -17,10 +19,9 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-net
         # software WebGL, so gr.Model3D draws the cloud instead of an empty box
         "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
 ROOT = Path(__file__).resolve().parent.parent
-EX = ROOT / "assets" / "examples" / "scene0"
+EX = EXAMPLES_DIR / "scene0"
 
-pytestmark = [pytest.mark.browser,
-              pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian chromium not installed")]
+pytestmark = [pytest.mark.browser]
 
 
 @pytest.fixture(scope="module")
@@ -53,6 +54,7 @@ def url():
 
 
 def test_upload_run_click_curve(url, tmp_path):
+    assert Path(CHROMIUM).exists(), f"{CHROMIUM} missing: `make apt` installs Debian's chromium"
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
         try:

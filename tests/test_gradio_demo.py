@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("gradio")
-gradio_client = pytest.importorskip("gradio_client")
+import gradio  # noqa: F401,E402  (hard/dev dependencies: an import error fails, never skips)
+import gradio_client  # noqa: E402
 from PIL import Image  # noqa: E402
 
 from dsviz import gradio_io as io  # noqa: E402

@@ -11,8 +11,6 @@ from dsdepth.data.splits import parse_kitti_lines, read_split, split_path
 from dsdepth.data.transforms import load_rgb, to_tensor_rgb
 from tests import real_fixtures as F
 
-# shared/ lies beside the checkout (CI copies it there); the splits are read from it, never copied
-SPLITS = Path(__file__).resolve().parents[2] / "shared" / "reference" / "splits"
 
 
 def _img(root, frame, cam="image_02"):
@@ -116,14 +114,29 @@ def test_export_gt_depths_both_sources(tmp_path):
         export_gt_depths_kitti(root, bench, tmp_path / "c.npz")
 
 
-@pytest.mark.skipif(not SPLITS.is_dir(), reason="reference splits not present")
-def test_reference_split_line_counts():
-    counts = {("eigen", "test"): 697, ("eigen_benchmark", "test"): 652, ("cityscapes", "test"): 1525,
-              ("eigen_zhou", "train"): 39810, ("eigen_zhou", "val"): 4424}
-    for (split, which), n in counts.items():
-        assert len(read_split(split_path(SPLITS, split, which))) == n, split
-    items = parse_kitti_lines(read_split(split_path(SPLITS, "eigen", "test")))
-    assert items[0].frame == 69 and items[0].side == "l" and items[0].date == "2011_09_26"
+def test_split_files_in_the_standard_formats(tmp_path):
+    """Split lists as the standard files write them (zero-padded or plain frame numbers, CRLF, a
+    trailing blank line), read from files this test writes: tests never read outside the repo."""
+    from dsdepth.data.splits import parse_cityscapes_lines
+
+    splits = tmp_path / "splits"
+    files = {("eigen", "test"): "2011_09_26/2011_09_26_drive_0002_sync 0000000069 l\n"
+                                "2011_09_26/2011_09_26_drive_0002_sync 0000000054 r\n\n",
+             ("eigen_zhou", "train"): "2011_09_26/2011_09_26_drive_0022_sync 473 r\r\n2011_09_29/2011_09_29_drive_0026_sync 1 l\r\n",
+             ("cityscapes", "test"): "leverkusen leverkusen_000039_000019\n"}
+    for (split, which), text in files.items():
+        split_path(splits, split, which).parent.mkdir(parents=True, exist_ok=True)
+        split_path(splits, split, which).write_text(text)
+    items = parse_kitti_lines(read_split(split_path(splits, "eigen", "test")))
+    assert [(i.date, i.frame, i.side) for i in items] == [("2011_09_26", 69, "l"), ("2011_09_26", 54, "r")]
+    items = parse_kitti_lines(read_split(split_path(splits, "eigen_zhou", "train")))
+    assert [(i.frame, i.side) for i in items] == [(473, "r"), (1, "l")]
+    city = parse_cityscapes_lines(read_split(split_path(splits, "cityscapes", "test")))
+    assert len(city) == 1 and city[0].city == "leverkusen"
+    with pytest.raises(FileNotFoundError, match="val_files.txt"):
+        read_split(split_path(splits, "eigen_zhou", "val"))
+    with pytest.raises(ValueError, match="line 1"):
+        parse_kitti_lines(["2011_09_26/2011_09_26_drive_0002_sync 69"])
 
 
 def test_eval_wiring_end_to_end(tmp_path):

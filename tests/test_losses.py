@@ -199,7 +199,7 @@ def fake_outputs(batch, seed=0, flow_px=1.5):
 
 @pytest.fixture
 def batch():
-    from conftest import make_batch, model_config
+    from tests.conftest import make_batch, model_config
     return make_batch(model_config("tiny", height=H, width=W), 2)
 
 

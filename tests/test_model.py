@@ -6,7 +6,7 @@ from dataclasses import replace
 import pytest
 import torch
 
-from conftest import make_batch, model_config
+from tests.conftest import make_batch, model_config
 from dsdepth.config import LossConfig, get_preset
 from dsdepth.cost_volume import CostVolume, build_cost_volume, fuse_cost_volumes
 from dsdepth.losses import DSDepthLoss

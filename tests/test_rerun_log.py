@@ -15,7 +15,7 @@ import pytest
 import torch
 
 os.environ["RERUN_TELEMETRY_ENABLED"] = "false"
-rr = pytest.importorskip("rerun")
+import rerun as rr  # noqa: E402
 
 from dsviz import rerun_log as RL  # noqa: E402
 

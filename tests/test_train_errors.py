@@ -66,8 +66,9 @@ def test_bad_paths_corrupt_image_and_wrong_weights(tmp_path, synth_cache):
 
 
 @pytest.mark.parametrize("argv, words", [
-    (["--set", "loss.nope=1"], "unknown field"),
-    (["--set", "loss.apm=maybe"], "true/false"),
+    (["--set", "loss.nope=1"], "unknown config key 'loss.nope'"),
+    (["--set", "loss.apm=maybe"], "loss.apm must be bool (true/false)"),
+    (["--set", "model.height=96.5"], "model.height must be int"),
     (["--size", "100x64"], "multiple of 32"),
     (["--resume"], "--resume needs --out"),
     (["--data", "kitti", "--data-path", "."], "--splits-dir"),

@@ -223,7 +223,6 @@ def test_view_frames_folder_chains_predicted_poses(tmp_path):
 @pytest.mark.slow  # three real training steps: seconds on an idle CPU, minutes on a shared one
 def test_training_with_viser_shows_each_logging_step(tmp_path):
     """A few `tiny` steps through the real Trainer: after each logging step the browser has one more."""
-    pytest.importorskip("dsdepth.train")
     from dsdepth.config import get_preset
     from dsdepth.data.synthetic import SyntheticDataset
     from dsdepth.train import Trainer

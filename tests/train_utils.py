@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parent.parent
 def micro_config(steps: int = 4, samples: int = 1, **train):
     """Config of the micro model on `samples` synthetic samples (one sequence), no validation set."""
     from dsdepth.config import get_preset
-    from dsviz.commands.train import apply_overrides
+    from dsdepth.config import apply_overrides
 
     cfg = apply_overrides(get_preset("tiny"), [f"{k}={v}" for k, v in MICRO.items()])
     cfg.model.height = cfg.model.width = 64

@@ -3,12 +3,13 @@ from __future__ import annotations
 
 
 def add_arguments(p):
-    p.add_argument("--weights", default="demo", help="weights folder (official layout), a run folder, or 'demo' "
-                                                     "(the tiny model shipped in assets/demo_weights)")
+    from dsviz.commands import WEIGHTS_HELP, add_device_argument
+
+    p.add_argument("--weights", default="demo", help=f"{WEIGHTS_HELP} (default demo)")
     p.add_argument("--host", default="127.0.0.1", help="interface to serve on (0.0.0.0 exposes it to the network)")
-    p.add_argument("--port", type=int, default=7860)
+    p.add_argument("--port", type=int, default=7860, help="port to serve on (default 7860)")
     p.add_argument("--share", action="store_true", help="also open a public gradio.live link (off unless asked)")
-    p.add_argument("--device", default="cpu")
+    add_device_argument(p, "cpu")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: on a shared/loaded CPU more threads made a request ~10x slower)")
 

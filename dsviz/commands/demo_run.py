@@ -1,9 +1,11 @@
 """`dsviz demo-run` (what `make demo` runs): trains the tiny preset on the synthetic driving scenes for
 a small CPU budget into runs/demo, streaming to a Rerun recording, then says what to open next.
 
-By default it continues from the shipped checkpoint (assets/demo_weights), so the recording shows
+By default it continues from the shipped checkpoint (dsdepth/assets/demo_weights), so the recording shows
 cost volumes, flows and masks of a model that has learnt something; `--from-scratch` starts from
-random weights instead (a few minutes of CPU then shows an untrained model).
+random weights instead (a few minutes of CPU then shows an untrained model). Without the shipped
+checkpoint (an install that lost its package data) it stops with one line instead of training from
+random weights unasked.
 
 It always resumes: a second `make demo` continues an interrupted run, or finishes at once when the
 budget is spent (`--steps` larger than before extends it).
@@ -19,14 +21,16 @@ DEMO_STEPS = 100
 
 
 def add_arguments(p):
+    from dsviz.commands import add_device_argument
+
     p.add_argument("--out", default="runs/demo", help="run folder (default runs/demo)")
     p.add_argument("--steps", type=int, default=DEMO_STEPS, help=f"training budget (default {DEMO_STEPS})")
-    p.add_argument("--device", default="auto")
+    add_device_argument(p, "auto")
     p.add_argument("--num-workers", type=int, default=1, help="data workers (rendering overlaps training)")
     p.add_argument("--threads", type=int, help="torch CPU threads")
     p.add_argument("--no-rerun", action="store_true", help="do not write the Rerun recording")
     p.add_argument("--from-scratch", action="store_true",
-                   help="random initial weights instead of the shipped checkpoint (assets/demo_weights)")
+                   help="random initial weights instead of the shipped checkpoint (dsdepth/assets/demo_weights)")
 
 
 def _rerun_available() -> bool:
@@ -46,19 +50,26 @@ def run(args) -> int:
             "--checkpoint-every", "50", "--val-every", "50"]
     if args.threads:
         argv += ["--threads", str(args.threads)]
-    from dsdepth.predictor import DEMO_WEIGHTS
-
-    if not args.from_scratch and (DEMO_WEIGHTS / "encoder.pth").is_file():
+    if not args.from_scratch:
         # continue with the loss the checkpoint was trained with (it has no pyramid distillation: README)
         import json
 
         from dataclasses import asdict
 
         from dsdepth.config import get_preset
+        from dsdepth.predictor import demo_weights
+        from dsviz.cli import UserError
 
-        trained = json.loads((DEMO_WEIGHTS / "dsviz_config.json").read_text()).get("loss", {})
+        try:
+            weights = demo_weights()
+        except FileNotFoundError as e:  # never fall back to random weights silently
+            raise UserError(f"{e}; or pass --from-scratch to train from random weights") from None
+        trained = json.loads((weights / "dsviz_config.json").read_text()).get("loss", {})
         preset = asdict(get_preset("tiny").loss)
-        argv += ["--weights", str(DEMO_WEIGHTS)]
+        from dsdepth import run_dir as R
+
+        if not R.newest_checkpoint(out):  # a resumed demo continues its own checkpoint
+            argv += ["--weights", "demo"]
         for k, v in trained.items():
             if k in preset and preset[k] != v:
                 argv += ["--set", f"loss.{k}={json.dumps(v)}"]

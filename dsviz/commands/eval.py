@@ -9,20 +9,24 @@ import numpy as np
 
 
 def add_arguments(p):
-    p.add_argument("--weights", required=True, help="weights folder (official layout), run folder, or 'demo'")
-    p.add_argument("--data", default="synthetic", choices=["synthetic", "kitti", "cityscapes"])
+    from dsviz.commands import WEIGHTS_HELP, add_device_argument
+
+    p.add_argument("--weights", required=True, help=WEIGHTS_HELP)
+    p.add_argument("--data", default="synthetic", choices=["synthetic", "kitti", "cityscapes"],
+                   help="test data (default synthetic: its test split, rendered on the fly)")
     p.add_argument("--data-path", help="data root (KITTI raw / Cityscapes / a `dsviz synth` folder)")
     p.add_argument("--splits-dir", help="folder holding eigen/, eigen_benchmark/, cityscapes/ split lists")
-    p.add_argument("--split", choices=["eigen", "eigen_benchmark", "cityscapes", "synthetic"])
+    p.add_argument("--split", choices=["eigen", "eigen_benchmark", "cityscapes", "synthetic"],
+                   help="test split (default: eigen for kitti, cityscapes for cityscapes)")
     p.add_argument("--gt-path", help="ground truth file/folder (default: inside --splits-dir)")
     p.add_argument("--dynamic-only", action="store_true", help="evaluate only dynamic-object pixels (Table 7)")
     p.add_argument("--mask-dir", help="object masks for --dynamic-only on real data: <i:03d>.png|.npy in split order")
-    p.add_argument("--no-median-scaling", action="store_true")
-    p.add_argument("--batch-size", type=int, default=1)
+    p.add_argument("--no-median-scaling", action="store_true", help="report unscaled depth (metric models)")
+    p.add_argument("--batch-size", type=int, default=1, help="images per forward pass (default 1)")
     p.add_argument("--max-batches", type=int, help="evaluate only the first N batches (quick look)")
-    p.add_argument("--synthetic-sequences", type=int, default=2)
-    p.add_argument("--synthetic-frames", type=int, default=12)
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--synthetic-sequences", type=int, default=2, help="synthetic test sequences (default 2)")
+    p.add_argument("--synthetic-frames", type=int, default=12, help="frames per synthetic test sequence (default 12)")
+    add_device_argument(p, "cpu")
     p.add_argument("--json", help="write every number to this JSON file")
 
 

@@ -8,13 +8,15 @@ import numpy as np
 
 
 def add_arguments(p):
-    p.add_argument("--weights", default="demo", help="weights folder (official layout), a run folder, or 'demo'")
+    from dsviz.commands import WEIGHTS_HELP, add_device_argument
+
+    p.add_argument("--weights", default="demo", help=f"{WEIGHTS_HELP} (default demo)")
     p.add_argument("--prev", required=True, help="previous frame (t-1)")
     p.add_argument("--cur", required=True, help="current frame (t)")
     p.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels of the given images (default: the model's)")
     p.add_argument("--pose", help="known T_cur_to_src as a text file with a 4x4 matrix (replaces the pose net)")
     p.add_argument("--out", default="prediction.npz", help="output .npz (depth + every diagnostic)")
-    p.add_argument("--device", default="cpu")
+    add_device_argument(p, "cpu")
     p.add_argument("--fast", action="store_true", help="torch.compile the cost volumes (warm-up first)")
     from dsviz.rerun_args import add_rerun_arguments
     add_rerun_arguments(p)
@@ -49,8 +51,11 @@ def run(args) -> int:
     predictor = Predictor.from_pretrained(args.weights, device=args.device)
     if args.fast:
         from dsdepth.fast import enable_fast_cost, warm_up
-        enable_fast_cost(predictor.model)
-        warm_up(predictor)
+        enabled = enable_fast_cost(predictor.model)
+        active = warm_up(predictor.model)  # the model, not the Predictor around it
+        print("fast: compiled cost volumes ready" if active else
+              "fast: eager cost volumes (" + ("DSVIZ_NO_COMPILE is set)" if not enabled else "compiling failed)"),
+              flush=True)
     t0 = time.perf_counter()
     pred = predictor.predict(prev, cur, K=K, pose=pose)
     dt = time.perf_counter() - t0

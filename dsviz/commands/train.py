@@ -6,16 +6,18 @@
     torchrun --nproc_per_node 2 --no-python dsviz train ...              # DDP (gloo on CPU, nccl on CUDA)
 
 `--set SECTION.FIELD=VALUE` (repeatable) overrides any Config field, e.g. `--set loss.apm=false`
-for the ablations. With `--resume` the run's own config.json is used (only --steps/--epochs and
---num-workers may change), so the loss curve continues as it would have.
+for the ablations (`dsdepth.config.apply_overrides`: unknown keys and wrong types are refused).
+With `--resume` the run's own config.json is used, so the loss curve continues as it would have:
+only --steps/--epochs, --num-workers and how the process runs (device, threads, viewers) may
+change; any other flag must equal the saved value or the command stops with one line naming it.
 """
 from __future__ import annotations
 
+import copy
 import json
 import sys
 import time
 import warnings
-from dataclasses import fields, is_dataclass
 from pathlib import Path
 
 DATA_PRESET = {"synthetic": "tiny", "kitti": "paper-kitti", "cityscapes": "paper-cityscapes"}
@@ -23,8 +25,10 @@ DATA_PRESET = {"synthetic": "tiny", "kitti": "paper-kitti", "cityscapes": "paper
 
 def add_arguments(p):
     from dsdepth.config import PRESETS
+    from dsviz.commands import WEIGHTS_HELP, add_device_argument
 
-    p.add_argument("--data", choices=("synthetic", "kitti", "cityscapes"), default="synthetic")
+    p.add_argument("--data", choices=("synthetic", "kitti", "cityscapes"),
+                   help="training data (default synthetic: rendered on the fly)")
     p.add_argument("--data-path", metavar="DIR", help="data root (synthetic: a `dsviz synth` folder; default: render)")
     p.add_argument("--splits-dir", metavar="DIR", help="folder of split lists (eigen_zhou/, cityscapes_preprocessed/)")
     p.add_argument("--split", help="split name under --splits-dir (default eigen_zhou / cityscapes_preprocessed)")
@@ -36,16 +40,16 @@ def add_arguments(p):
     p.add_argument("--size", metavar="WxH", help="network input size, multiples of 32, each side >= 64")
     p.add_argument("--out", metavar="RUN_DIR", help="run folder (default runs/<preset>-<time>)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint of --out")
-    p.add_argument("--device", default="auto", help="cpu | cuda | auto (cuda when available)")
-    p.add_argument("--weights", metavar="DIR", help="start from a weights folder (official layout) or run folder")
+    add_device_argument(p, "auto")
+    p.add_argument("--weights", metavar="DIR", help=f"start from this: {WEIGHTS_HELP}")
     p.add_argument("--log-every", type=int, help="steps between viewer/snapshot logs")
     p.add_argument("--checkpoint-every", type=int, help="steps between checkpoints (plus one each epoch)")
     p.add_argument("--val-every", type=int, help="steps between validations (default: each epoch end)")
     p.add_argument("--val-batches", type=int, help="validation batches per validation")
     p.add_argument("--num-workers", type=int, help="DataLoader worker processes")
     p.add_argument("--threads", type=int, help="torch CPU threads per process (on a busy CPU fewer can be faster)")
-    p.add_argument("--seed", type=int)
-    p.add_argument("--lr", type=float)
+    p.add_argument("--seed", type=int, help="seed of the initial weights, the sampling order and the synthetic scenes")
+    p.add_argument("--lr", type=float, help="Adam learning rate (default: the preset's)")
     p.add_argument("--fusion", choices=("static", "dynamic", "complementary", "concatenate", "both"),
                    help="cost-volume fusion (ablation)")
     p.add_argument("--pretrained", action="store_true", help="ImageNet ResNet weights from the local torchvision cache")
@@ -58,58 +62,10 @@ def add_arguments(p):
     from dsviz.rerun_args import add_rerun_arguments
     add_rerun_arguments(p)
     p.add_argument("--log-viser", action="store_true", help="show training in a Viser point-cloud browser")
-    p.add_argument("--viser-port", type=int, default=8080)
+    p.add_argument("--viser-port", type=int, default=8080, help="port of --log-viser's browser (default 8080)")
 
 
 # ---------------------------------------------------------------------------- config
-
-def _parse_value(text: str, default, key: str):
-    t = text.strip()
-    if isinstance(default, bool):
-        if t.lower() in ("1", "true", "yes", "on"):
-            return True
-        if t.lower() in ("0", "false", "no", "off"):
-            return False
-        raise ValueError(f"--set {key}: expected true/false, got {text!r}")
-    if t.lower() in ("none", "null") and not isinstance(default, (int, float, tuple)):
-        return None
-    try:
-        if isinstance(default, tuple):
-            kind = type(default[0]) if default else float
-            return tuple(kind(v) for v in t.split(",") if v.strip())
-        if isinstance(default, int):
-            return int(t)
-        if isinstance(default, float):
-            return float(t)
-        if default is None:
-            for kind in (int, float):
-                try:
-                    return kind(t)
-                except ValueError:
-                    pass
-        return t
-    except ValueError:
-        raise ValueError(f"--set {key}: cannot read {text!r} as {type(default).__name__}") from None
-
-
-def apply_overrides(cfg, items):
-    """`section.field=value` strings applied to a Config (types follow the current values)."""
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"--set expects KEY=VALUE (e.g. loss.apm=false), got {item!r}")
-        key, value = item.split("=", 1)
-        parts = key.strip().split(".")
-        obj = cfg
-        for name in parts[:-1]:
-            if not is_dataclass(obj) or not hasattr(obj, name):
-                raise ValueError(f"--set {key}: no config section {name!r}")
-            obj = getattr(obj, name)
-        names = {f.name for f in fields(obj)} if is_dataclass(obj) else set()
-        if parts[-1] not in names or is_dataclass(getattr(obj, parts[-1])):
-            raise ValueError(f"--set {key}: unknown field; {type(obj).__name__} has {', '.join(sorted(names))}")
-        setattr(obj, parts[-1], _parse_value(value, getattr(obj, parts[-1]), key))
-    return cfg
-
 
 def _size(text):
     try:
@@ -125,9 +81,78 @@ def check_model_size(m):
                          f"(the encoders downsample 32x)")
 
 
+# flag -> the Config fields it sets (dotted); a flag left out (None) sets nothing
+FLAG_FIELDS = {
+    "data": ("data.dataset",), "data_path": ("data.path",), "splits_dir": ("data.splits_dir",),
+    "split": ("data.split",), "batch_size": ("train.batch_size",), "checkpoint_every": ("train.checkpoint_every",),
+    "val_every": ("train.val_every",), "val_batches": ("train.val_batches",), "lr": ("train.lr",),
+    "log_every": ("train.log_every",), "seed": ("train.seed", "data.seed"), "fusion": ("model.fusion",),
+    "synthetic_sequences": ("data.synthetic_sequences",), "synthetic_frames": ("data.synthetic_frames",),
+    "pretrained": ("model.pretrained",), "size": ("model.width", "model.height"),
+}
+# what a resumed run may change: the budget and how this process runs (not what it computes)
+RESUME_MAY_CHANGE = "--steps, --epochs, --num-workers, --device, --threads and the viewer flags"
+
+
+def _get(cfg, key):
+    for name in key.split("."):
+        cfg = getattr(cfg, name)
+    return cfg
+
+
+def _set(cfg, key, value):
+    *path, name = key.split(".")
+    for part in path:
+        cfg = getattr(cfg, part)
+    setattr(cfg, name, value)
+
+
+def _flag_values(args):
+    """(flag, {field: value}) for every Config-setting flag the user gave (None = not given)."""
+    for flag, keys in FLAG_FIELDS.items():
+        v = getattr(args, flag, None)
+        if v is None or v is False:
+            continue
+        if flag == "size":
+            v = _size(v)
+        yield flag, dict(zip(keys, v if flag == "size" else [v] * len(keys)))
+
+
+def _option(flag: str) -> str:
+    return "--" + flag.replace("_", "-")
+
+
+def check_resume_flags(args, cfg, saved: Path, run_dir: Path):
+    """Refuses (one line, naming the flag) a flag that would change the resumed run's config.json;
+    one that equals the saved value is accepted."""
+    from dsdepth import run_dir as R
+    from dsdepth.config import apply_overrides, parse_override
+    from dsviz.cli import UserError
+
+    def refuse(what, key, value):
+        raise UserError(f"--resume: {what} differs from {saved} ({key} = {json.dumps(value)}); a resumed run keeps "
+                        f"its config, only {RESUME_MAY_CHANGE} may change (or choose another --out)")
+
+    if args.preset and args.preset != cfg.preset:
+        refuse(f"--preset {args.preset}", "preset", cfg.preset)
+    for flag, values in _flag_values(args):
+        for key, v in values.items():
+            if _get(cfg, key) != v:
+                refuse(f"{_option(flag)} {getattr(args, flag)}", key, _get(cfg, key))
+    for item in args.overrides:
+        key, _ = parse_override(item)
+        probe = apply_overrides(copy.deepcopy(cfg), [item])
+        if _get(probe, key) != _get(cfg, key):
+            refuse(f"--set {item}", key, _get(cfg, key))
+    if args.weights and R.newest_checkpoint(run_dir):
+        raise UserError(f"--resume: --weights {args.weights} would be ignored, {run_dir} continues from its own "
+                        f"checkpoint {R.newest_checkpoint(run_dir).name}; drop --weights (it starts a new run)")
+
+
 def build_config(args, run_dir: Path):
-    """The resolved Config: the run's config.json when resuming, else preset + flags."""
-    from dsdepth.config import Config, get_preset
+    """The resolved Config: the run's config.json when resuming (flags that would change it are
+    refused), else preset + flags + `--set` overrides."""
+    from dsdepth.config import Config, apply_overrides, get_preset
 
     saved = run_dir / "config.json"
     if args.resume and saved.is_file():
@@ -135,37 +160,26 @@ def build_config(args, run_dir: Path):
             cfg = Config.from_dict(json.loads(saved.read_text()))
         except (ValueError, TypeError) as e:
             raise ValueError(f"{saved}: not a dsviz config ({e})") from None
+        check_resume_flags(args, cfg, saved, run_dir)
         cfg.train.steps = args.steps if args.steps is not None else cfg.train.steps
         if args.epochs is not None:
             cfg.train.epochs, cfg.train.steps = args.epochs, None
         if args.num_workers is not None:
             cfg.train.num_workers = args.num_workers
         return cfg
-    cfg = get_preset(args.preset or DATA_PRESET[args.data])
-    d, t, m = cfg.data, cfg.train, cfg.model
-    d.dataset = args.data
-    d.path, d.splits_dir = args.data_path, args.splits_dir
-    d.split = args.split or d.split
+    cfg = get_preset(args.preset or DATA_PRESET[args.data or "synthetic"])
+    cfg.data.dataset = args.data or "synthetic"
+    cfg.data.split = args.split or cfg.data.split
     if args.steps is not None:
-        t.steps = args.steps
+        cfg.train.steps = args.steps
     if args.epochs is not None:
-        t.epochs, t.steps = args.epochs, None
-    for flag, obj, name in (("batch_size", t, "batch_size"), ("checkpoint_every", t, "checkpoint_every"),
-                            ("val_every", t, "val_every"), ("val_batches", t, "val_batches"),
-                            ("num_workers", t, "num_workers"), ("seed", t, "seed"), ("lr", t, "lr"),
-                            ("log_every", t, "log_every"), ("fusion", m, "fusion"),
-                            ("synthetic_sequences", d, "synthetic_sequences"),
-                            ("synthetic_frames", d, "synthetic_frames")):
-        v = getattr(args, flag)
-        if v is not None:
-            setattr(obj, name, v)
-    if args.seed is not None:
-        d.seed = args.seed
-    if args.pretrained:
-        m.pretrained = True
-    if args.size:
-        m.width, m.height = _size(args.size)
-    apply_overrides(cfg, args.overrides)
+        cfg.train.epochs, cfg.train.steps = args.epochs, None
+    if args.num_workers is not None:
+        cfg.train.num_workers = args.num_workers
+    for _, values in _flag_values(args):
+        for key, v in values.items():
+            _set(cfg, key, v)
+    apply_overrides(cfg, args.overrides)  # ConfigError (a ValueError) names the key
     check_model_size(cfg.model)
     return cfg
 

@@ -9,18 +9,20 @@ import time
 
 
 def add_arguments(p):
+    from dsviz.commands import WEIGHTS_HELP, add_device_argument
+
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--run", help="run folder with snapshots/step_*.npz (written during training), "
                                    "or one .npz (a snapshot or `dsviz infer --out`)")
     src.add_argument("--frames", help="folder of frames in name order (or a `dsviz synth` sequence folder)")
-    p.add_argument("--weights", help="weights folder, run folder or 'demo' (with --frames)")
+    p.add_argument("--weights", help=f"with --frames: {WEIGHTS_HELP}")
     p.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels of the frames (default: K.txt in the folder)")
     p.add_argument("--poses", choices=("predicted", "gt"), default="predicted",
                    help="place the cameras by the predicted or (synth folders) the true poses")
     p.add_argument("--max-frames", type=int, help="use only the first N frames")
-    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--host", default="127.0.0.1", help="interface to serve on (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080, help="0 = any free port")
-    p.add_argument("--device", default="cpu")
+    add_device_argument(p, "cpu")
     p.add_argument("--max-depth", type=float, default=80.0, help="initial depth cap in metres")
     p.add_argument("--no-watch", action="store_true", help="with --run: do not pick up new snapshots")
 
