@@ -115,7 +115,7 @@ def config_from_folder(folder) -> Config:
     if (folder / CONFIG_FILE).is_file():
         try:
             return Config.from_dict(json.loads((folder / CONFIG_FILE).read_text()))
-        except (json.JSONDecodeError, TypeError) as e:
+        except (ValueError, TypeError) as e:  # JSONDecodeError and ConfigError (a key or type) are ValueErrors
             raise CheckpointError(f"{folder / CONFIG_FILE}: not a dsviz config ({e})")
     enc = _load(folder / "encoder.pth")
     if any(k.startswith("prematching_conv.") for k in enc):

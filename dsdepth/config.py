@@ -12,7 +12,7 @@ from __future__ import annotations
 import copy
 import json
 from dataclasses import asdict, dataclass, field, fields, is_dataclass
-from typing import Optional, Tuple, Union, get_args, get_origin, get_type_hints
+from typing import Literal, Optional, Tuple, Union, get_args, get_origin, get_type_hints
 
 
 @dataclass
@@ -107,16 +107,17 @@ class Config:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Config":
-        return _from_dict(cls, d)
+        return dataclass_from_dict(cls, d)
 
 
 class ConfigError(ValueError):
     """A config key or value that does not fit the dataclasses; the message names the key."""
 
 
-def _hints(cls) -> dict:
-    """Field name -> resolved type of a config dataclass (the annotations are strings here)."""
-    return get_type_hints(cls)
+def _homogeneous(tp) -> bool:
+    """Tuple[X, ...] or List[X] (any length), as opposed to a fixed Tuple[X, Y]."""
+    args = get_args(tp)
+    return bool(args) and (get_origin(tp) is list or (len(args) == 2 and args[1] is Ellipsis))
 
 
 def _type_name(tp) -> str:
@@ -127,9 +128,11 @@ def _type_name(tp) -> str:
         inner = [a for a in args if a is not type(None)]
         return " or ".join(_type_name(a) for a in inner) + " or null"
     if origin in (tuple, list):
-        if len(args) == 2 and args[1] is Ellipsis:
+        if _homogeneous(tp):
             return f"a list of {_type_name(args[0])}"
         return f"a list of {len(args)} ({', '.join(_type_name(a) for a in args)})"
+    if origin is Literal:
+        return "one of " + ", ".join(json.dumps(a) for a in args)
     if tp is bool:
         return "bool (true/false)"
     return getattr(tp, "__name__", str(tp))
@@ -137,25 +140,29 @@ def _type_name(tp) -> str:
 
 def _coerce(value, tp, key: str):
     """`value` (as JSON gives it) checked against the field type `tp`: bool, int, float (an int is
-    accepted), str, Optional[X], Tuple[X, ...] / Tuple[X, Y] (from a list), nested dataclasses."""
+    accepted), str, Optional[X], Literal[...], Tuple[X, ...] / Tuple[X, Y] / List[X] (from a list),
+    nested dataclasses."""
     if is_dataclass(tp):
-        return _from_dict(tp, value, key + ".")
+        return dataclass_from_dict(tp, value, key + ".")
     origin, args = get_origin(tp), get_args(tp)
+    if origin is Literal:
+        if any(value == a and type(value) is type(a) for a in args):
+            return value
+        raise ConfigError(f"{key} must be {_type_name(tp)}, got {value!r}")
     if origin is Union:
         if value is None and type(None) in args:
             return None
-        inner = [a for a in args if a is not type(None)]
-        for a in inner:
+        for a in (a for a in args if a is not type(None)):
             try:
                 return _coerce(value, a, key)
-            except ConfigError:
-                if len(inner) == 1:
+            except ConfigError as e:
+                if not str(e).startswith(f"{key} must be "):  # a nested key's error says more
                     raise
-        raise ConfigError(f"{key} must be {_type_name(tp)}, got {value!r}")
+        raise ConfigError(f"{key} must be {_type_name(tp)}, got {type(value).__name__} {value!r}")
     if origin in (tuple, list):
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{key} must be {_type_name(tp)}, got {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
+        if _homogeneous(tp):
             items = [_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value)]
         elif args:
             if len(value) != len(args):
@@ -181,13 +188,13 @@ def _coerce(value, tp, key: str):
     raise ConfigError(f"{key} must be {_type_name(tp)}, got {type(value).__name__} {value!r}")
 
 
-def _from_dict(cls, d, prefix: str = ""):
+def dataclass_from_dict(cls, d, prefix: str = ""):
     """A `cls` from a dict as `asdict` writes it. Unknown keys and wrong types raise ConfigError naming
     the key; missing keys keep their defaults (an older config.json still loads)."""
     if not isinstance(d, dict):
         where = prefix.rstrip(".") or "the config"
         raise ConfigError(f"{where} must be an object of {cls.__name__} fields, got {type(d).__name__}")
-    hints = _hints(cls)
+    hints = get_type_hints(cls)
     names = [f.name for f in fields(cls)]
     unknown = [k for k in d if k not in names]
     if unknown:
@@ -209,7 +216,14 @@ def _parse_text(text: str, tp, key: str):
             return None
         inner = [a for a in args if a is not type(None)]
         if len(inner) == 1:
-            return _parse_text(t, inner[0], key)
+            try:
+                return _parse_text(t, inner[0], key)
+            except ConfigError as e:
+                if not str(e).startswith(f"{key} must be "):
+                    raise
+                raise ConfigError(f"{key} must be {_type_name(tp)}, got {text!r}") from None
+    if origin is Literal and not _is_json(t):
+        return _coerce(t, tp, key)  # an unquoted string choice
     if tp is str:
         if t.startswith('"'):
             try:
@@ -257,7 +271,7 @@ def set_field(cfg, key: str, text: str):
         where = ".".join(parts[:i + 1])
         if name not in names:
             raise ConfigError(f"--set {key}: unknown config key {where!r} ({type(obj).__name__} has {', '.join(names)})")
-        tp = _hints(type(obj))[name]
+        tp = get_type_hints(type(obj))[name]
         if i < len(parts) - 1:
             if not is_dataclass(tp):
                 raise ConfigError(f"--set {key}: {where!r} is a value, not a config section")

@@ -1,0 +1,172 @@
+"""Config loading and `--set` overrides are strict: unknown keys and wrong types are one-line errors
+naming the key; what `asdict` wrote (run folders, the shipped checkpoint) loads back unchanged."""
+import json
+import re
+from dataclasses import asdict, fields, is_dataclass
+
+import pytest
+
+from dsdepth.config import PRESETS, Config, ConfigError, apply_overrides, get_preset
+from dsdepth.predictor import DEMO_WEIGHTS
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_every_preset_round_trips_through_json(name):
+    # every field type the dataclasses use (new fields included) must be readable back
+    cfg = get_preset(name)
+    back = Config.from_dict(json.loads(cfg.to_json()))
+    assert back == cfg
+    assert isinstance(back.model.enc_widths, tuple) and isinstance(back.model.default_intrinsics, tuple)
+
+
+def test_shipped_checkpoint_config_loads():
+    d = json.loads((DEMO_WEIGHTS / "dsviz_config.json").read_text())
+    cfg = Config.from_dict(d)
+    assert cfg.preset == "tiny" and (cfg.model.width, cfg.model.height) == (256, 96)
+    assert cfg.loss.pyramid_distillation is False and cfg.train.steps == 500
+    assert json.loads(cfg.to_json()) == d  # nothing dropped, nothing added
+
+
+def test_missing_keys_keep_their_defaults():
+    # a config.json written before a field existed still loads
+    cfg = Config.from_dict({"preset": "tiny", "model": {"height": 64}})
+    assert cfg.model.height == 64 and cfg.model.width == Config().model.width
+
+
+@pytest.mark.parametrize("d, words", [
+    ({"model": {"height": "96"}}, "model.height must be int, got str '96'"),
+    ({"model": {"height": 96.0}}, "model.height must be int"),
+    ({"model": {"hieght": 96}}, "unknown config key 'model.hieght'"),
+    ({"colour": 1}, "unknown config key 'colour'"),
+    ({"model": [96]}, "model must be an object of ModelConfig fields"),
+    ({"model": {"pretrained": 1}}, "model.pretrained must be bool"),
+    ({"train": {"lr": "1e-4"}}, "train.lr must be float"),
+    ({"train": {"lr": True}}, "train.lr must be float"),
+    ({"train": {"steps": "none"}}, "train.steps must be int or null"),
+    ({"model": {"enc_widths": 16}}, "model.enc_widths must be a list of int"),
+    ({"model": {"enc_widths": [16, "32"]}}, "model.enc_widths[1] must be int"),
+    ({"data": {"path": 3}}, "data.path must be str or null"),
+    ({"preset": None}, "preset must be str"),
+])
+def test_from_dict_refuses_unknown_keys_and_wrong_types(d, words):
+    with pytest.raises(ConfigError) as e:
+        Config.from_dict(d)
+    msg = str(e.value)
+    assert words in msg and "\n" not in msg
+
+
+def test_from_dict_accepts_what_json_gives():
+    cfg = Config.from_dict({"train": {"lr": 1, "steps": None, "val_every": 5}, "data": {"path": "/x"},
+                            "model": {"default_intrinsics": [1, 2, 0.5, 0.5]}})
+    assert cfg.train.lr == 1.0 and isinstance(cfg.train.lr, float) and cfg.train.steps is None
+    assert cfg.train.val_every == 5 and cfg.data.path == "/x"
+    assert cfg.model.default_intrinsics == (1.0, 2.0, 0.5, 0.5)
+
+
+def test_checkpoint_config_with_a_wrong_type_names_the_file(tmp_path):
+    from dsdepth.checkpoint import CheckpointError, config_from_folder
+
+    folder = tmp_path / "w"
+    folder.mkdir()
+    for f in DEMO_WEIGHTS.iterdir():
+        (folder / f.name).write_bytes(f.read_bytes())
+    d = json.loads((folder / "dsviz_config.json").read_text())
+    d["model"]["height"] = "96"
+    (folder / "dsviz_config.json").write_text(json.dumps(d))
+    with pytest.raises((CheckpointError, ConfigError), match=r"dsviz_config.json.*model.height must be int"):
+        config_from_folder(folder)
+
+
+def test_overrides_follow_the_field_types():
+    cfg = apply_overrides(get_preset("tiny"), [
+        "loss.apm=false", "loss.automask=yes", "model.enc_widths=8,8,16,16", "model.dec_widths=[4, 4, 8, 8, 16]",
+        "train.steps=none", "train.val_every=7", "train.lr=1e-3", "model.max_depth=80", 'model.fusion="static"',
+        "model.cost_metric=l1", "data.path=/data/x", "model.default_intrinsics=0.5,1,0.5,0.5", "preset=mine"])
+    assert cfg.loss.apm is False and cfg.loss.automask is True
+    assert cfg.model.enc_widths == (8, 8, 16, 16) and cfg.model.dec_widths == (4, 4, 8, 8, 16)
+    assert cfg.train.steps is None and cfg.train.val_every == 7 and cfg.train.lr == 1e-3
+    assert cfg.model.max_depth == 80.0 and isinstance(cfg.model.max_depth, float)
+    assert cfg.model.fusion == "static" and cfg.model.cost_metric == "l1" and cfg.data.path == "/data/x"
+    assert cfg.model.default_intrinsics == (0.5, 1.0, 0.5, 0.5) and cfg.preset == "mine"
+
+
+@pytest.mark.parametrize("item, words", [
+    ("loss.nope=1", "unknown config key 'loss.nope'"),
+    ("nope.apm=1", "unknown config key 'nope'"),
+    ("loss.apm=maybe", "loss.apm must be bool (true/false)"),
+    ("model.height=96.5", "model.height must be int"),
+    ("model.height=abc", "model.height must be int"),
+    ("train.lr=fast", "train.lr must be float"),
+    ("train.steps=1.5", "train.steps must be int or null"),
+    ("model.enc_widths=8,x", "model.enc_widths[1] must be int"),
+    ("model=3", "'model' is a config section"),
+    ("model.height.x=3", "'model.height' is a value"),
+    ("loss.apm", "expects KEY=VALUE"),
+])
+def test_overrides_refuse_unknown_keys_and_wrong_types(item, words):
+    cfg = get_preset("tiny")
+    before = asdict(cfg)
+    with pytest.raises(ConfigError) as e:
+        apply_overrides(cfg, [item])
+    msg = str(e.value)
+    assert words in msg and "\n" not in msg, msg
+    assert asdict(cfg) == before
+
+
+def test_every_field_can_be_set_from_its_own_text():
+    """Generic over the dataclasses: each field's current value, written as `--set` text, sets it back."""
+    cfg = get_preset("tiny")
+
+    def walk(obj, prefix):
+        for f in fields(obj):
+            v = getattr(obj, f.name)
+            if is_dataclass(v):
+                yield from walk(v, prefix + f.name + ".")
+            else:
+                yield prefix + f.name, v
+
+    items = list(walk(cfg, ""))
+    assert len(items) > 40
+    for key, v in items:
+        text = "none" if v is None else (",".join(map(str, v)) if isinstance(v, tuple) else str(v).lower()
+                                         if isinstance(v, bool) else str(v))
+        probe = apply_overrides(get_preset("paper-kitti"), [f"{key}={text}"])
+        got = probe
+        for name in key.split("."):
+            got = getattr(got, name)
+        assert got == v and type(got) is type(v), (key, text, got)
+
+
+def test_the_parsers_follow_any_dataclass_field_types():
+    """The loader and `--set` are driven by the field types, so fields added later need no code."""
+    from dataclasses import dataclass, field
+    from typing import List, Literal, Optional, Tuple
+
+    from dsdepth.config import dataclass_from_dict, set_field
+
+    @dataclass
+    class Sub:
+        mode: Literal["a", "b"] = "a"
+        pair: Tuple[int, float] = (1, 2.0)
+        xs: List[int] = field(default_factory=list)
+        o: Optional[float] = None
+
+    @dataclass
+    class Top:
+        sub: Sub = field(default_factory=Sub)
+        n: Optional[Tuple[int, ...]] = None
+
+    t = dataclass_from_dict(Top, {"sub": {"mode": "b", "pair": [3, 4], "xs": [1], "o": 2}, "n": [1, 2]})
+    assert t == Top(Sub("b", (3, 4.0), [1], 2.0), (1, 2))
+    for key, text in (("sub.mode", "a"), ("sub.pair", "5,6"), ("n", "none"), ("sub.o", "0.5"), ("sub.xs", "[7,8]")):
+        set_field(t, key, text)
+    assert t == Top(Sub("a", (5, 6.0), [7, 8], 0.5), None)
+    for key, text, words in (("sub.mode", "c", 'sub.mode must be one of "a", "b"'),
+                             ("sub.pair", "1", "sub.pair must be a list of 2 (int, float)"),
+                             ("n", "1,x", "n[1] must be int"), ("sub.o", "abc", "sub.o must be float or null")):
+        with pytest.raises(ConfigError, match=re.escape(words)):
+            set_field(t, key, text)
+    for d, words in (({"sub": {"mode": "c"}}, "sub.mode must be one of"), ({"n": "a"}, "n must be a list of int or null"),
+                     ({"sub": {"pair": [1, 2, 3]}}, "got 3 values"), ({"sub": {"zz": 1}}, "unknown config key 'sub.zz'")):
+        with pytest.raises(ConfigError, match=re.escape(words)):
+            dataclass_from_dict(Top, d)
