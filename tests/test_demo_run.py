@@ -10,6 +10,7 @@ def test_demo_run_continues_the_shipped_checkpoint(tmp_path, synth_cache):
                                  "--out", run), cwd=REPO, env=env(synth_cache), capture_output=True, text=True,
                        timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
+    assert "--weights demo" in r.stdout  # `dsviz train --weights demo`, the shipped checkpoint by name
     assert "starting from the weights in" in r.stdout and "demo_weights" in r.stdout, r.stdout[-2000:]
     assert "done: step 1" in r.stdout
     assert "--set loss.pyramid_distillation=false" in r.stdout  # the loss the checkpoint was trained with

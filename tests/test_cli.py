@@ -1,0 +1,188 @@
+"""One command-line convention for every `dsviz` command: each flag documented, `--device` checked
+in one place (one line, exit 2), `--weights demo` wherever a weights folder goes, `--resume` refusing
+flags that would change the run, and `infer --fast` working."""
+import argparse
+
+import numpy as np
+import pytest
+import torch
+
+from dsviz.cli import build_parser, main
+from tests.train_utils import synth_cache  # noqa: F401  (fixture)
+
+def _examples():
+    from dsviz.examples import EXAMPLES_DIR
+
+    return EXAMPLES_DIR / "scene0"
+
+
+def _subparsers():
+    p = build_parser()
+    (sub,) = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+    return sub.choices
+
+
+def _one_error_line(err: str) -> str:
+    assert "Traceback" not in err, err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def _minimal_argv(name, sp):
+    """The command with a placeholder for each required flag (the first of a required group)."""
+    argv = [name]
+    grouped = set()
+    for g in sp._mutually_exclusive_groups:
+        grouped.update(id(a) for a in g._group_actions)
+        if g.required:
+            argv += [g._group_actions[0].option_strings[0], "placeholder"]
+    for a in sp._actions:
+        if a.required and id(a) not in grouped:
+            argv += [a.option_strings[0], "1" if a.type in (int, float) else "placeholder"]
+    return argv
+
+
+def test_every_command_and_flag_has_help():
+    commands = _subparsers()
+    assert {"train", "eval", "infer", "view", "demo", "synth", "demo-run"} <= set(commands)
+    missing = [f"{name} {'/'.join(a.option_strings) or a.dest}" for name, sp in commands.items() for a in sp._actions
+               if not isinstance(a, argparse._HelpAction) and not (a.help or "").strip()]
+    assert missing == [], f"flags without help text: {missing}"
+
+
+def _bad_devices():
+    bad = ["cuda:99", "tpu"]  # never available / unknown on any machine
+    if not torch.cuda.is_available():
+        bad.append("cuda")
+    return bad
+
+
+@pytest.mark.parametrize("device", _bad_devices())
+def test_bad_device_is_one_line_in_every_command(device, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # nothing may be written anywhere before the check
+    with_device = {name: sp for name, sp in _subparsers().items()
+                   if any("--device" in a.option_strings for a in sp._actions)}
+    assert {"train", "eval", "infer", "view", "demo", "demo-run"} <= set(with_device)
+    for name, sp in with_device.items():
+        argv = _minimal_argv(name, sp) + ["--device", device]
+        assert main(argv) == 2, argv
+        line = _one_error_line(capsys.readouterr().err)
+        assert line.startswith(f"dsviz {name}: error: --device") and device in line, line
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_device_names():
+    from dsdepth.device import resolve_device
+
+    assert resolve_device("cpu") == "cpu" and resolve_device(" CPU ") == "cpu"
+    assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+    for bad in ("", "gpu", "cuda:x", "xla"):
+        with pytest.raises(ValueError, match="--device"):
+            resolve_device(bad)
+
+
+def test_weights_demo_everywhere_a_weights_folder_goes():
+    from dsdepth.predictor import demo_weights, resolve_weights
+    from dsdepth.train import resolve_weights as train_resolve_weights
+
+    for name, sp in _subparsers().items():
+        for a in sp._actions:
+            if "--weights" in a.option_strings:
+                assert "'demo'" in a.help, (name, a.help)
+    assert resolve_weights("demo") == train_resolve_weights("demo") == demo_weights()
+
+
+def test_demo_weights_missing_is_one_line(monkeypatch, tmp_path, capsys):
+    from dsdepth import predictor
+
+    monkeypatch.setattr(predictor, "DEMO_WEIGHTS", tmp_path / "gone")
+    ex = _examples()
+    assert main(["infer", "--prev", str(ex / "prev.png"), "--cur", str(ex / "cur.png"), "--out",
+                 str(tmp_path / "p.npz")]) == 2
+    assert "demo checkpoint is not in" in _one_error_line(capsys.readouterr().err)
+    # demo-run refuses instead of training from random weights
+    assert main(["demo-run", "--steps", "1", "--no-rerun", "--out", str(tmp_path / "demo")]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "demo checkpoint is not in" in line and "--from-scratch" in line
+    assert not (tmp_path / "demo").exists()
+
+
+def test_eval_takes_weights_demo(capsys, synth_cache):
+    assert main(["eval", "--weights", "demo", "--data", "synthetic", "--synthetic-sequences", "1",
+                 "--synthetic-frames", "3", "--max-batches", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "synthetic, whole image, 1 images" in out and "DS-Depth" in out
+
+
+# ---------------------------------------------------------------- --resume
+
+def _saved_run(tmp_path, checkpoint=True):
+    from dsdepth.config import get_preset
+
+    run = tmp_path / "run"
+    run.mkdir()
+    cfg = get_preset("tiny")
+    cfg.train.steps, cfg.train.checkpoint_every = 10, 50
+    cfg.loss.pyramid_distillation = False
+    (run / "config.json").write_text(cfg.to_json())
+    if checkpoint:
+        (run / "weights_5").mkdir()
+        (run / "weights_5" / "trainer_state.pth").write_bytes(b"")
+    return run, cfg
+
+
+def _build(run, *flags):
+    from dsviz.commands.train import build_config
+
+    args = build_parser().parse_args(["train", "--out", str(run), "--resume", *flags])
+    return build_config(args, run)
+
+
+@pytest.mark.parametrize("flags, named", [
+    (["--lr", "0.5"], "--lr 0.5"),
+    (["--batch-size", "7"], "--batch-size 7"),
+    (["--set", "loss.apm=false"], "--set loss.apm=false"),
+    (["--preset", "paper-kitti"], "--preset paper-kitti"),
+    (["--size", "128x64"], "--size 128x64"),
+    (["--fusion", "static"], "--fusion static"),
+    (["--data", "kitti"], "--data kitti"),
+    (["--seed", "3"], "--seed 3"),
+    (["--pretrained"], "--pretrained"),
+    (["--checkpoint-every", "7"], "--checkpoint-every 7"),
+    (["--weights", "demo"], "--weights demo"),
+])
+def test_resume_refuses_a_flag_that_changes_the_run(flags, named, tmp_path, capsys):
+    run, _ = _saved_run(tmp_path)
+    assert main(["train", "--out", str(run), "--resume", *flags]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith("dsviz train: error: --resume: ") and named in line, line
+    assert sorted(p.name for p in run.iterdir()) == ["config.json", "weights_5"]
+
+
+def test_resume_accepts_flags_equal_to_the_saved_config(tmp_path):
+    run, saved = _saved_run(tmp_path)
+    cfg = _build(run, "--preset", "tiny", "--data", "synthetic", "--size", "256x96", "--checkpoint-every", "50",
+                 "--set", "loss.pyramid_distillation=false", "--set", "train.steps=10", "--lr", "3e-4",
+                 "--steps", "20", "--num-workers", "2", "--device", "cpu", "--threads", "1")
+    assert cfg.train.steps == 20 and cfg.train.num_workers == 2  # what may change
+    cfg.train.steps, cfg.train.num_workers = saved.train.steps, saved.train.num_workers
+    assert cfg == saved
+
+
+def test_resume_without_a_checkpoint_is_a_fresh_start_with_weights(tmp_path):
+    run, saved = _saved_run(tmp_path, checkpoint=False)
+    assert _build(run, "--weights", "demo") == saved  # nothing to continue yet: --weights starts the run
+
+
+# ---------------------------------------------------------------- infer --fast
+
+def test_infer_fast_warms_up_the_model(tmp_path, capsys, monkeypatch):
+    # eager here (the compiled path itself: tests/test_fast.py); it used to hand warm_up the Predictor
+    monkeypatch.setenv("DSVIZ_NO_COMPILE", "1")
+    ex, out = _examples(), tmp_path / "p.npz"
+    assert main(["infer", "--fast", "--prev", str(ex / "prev.png"), "--cur", str(ex / "cur.png"),
+                 "--out", str(out)]) == 0
+    with np.load(out) as z:
+        assert z["depth_full"].shape == (192, 640)
+    assert "fast: eager cost volumes (DSVIZ_NO_COMPILE is set)" in capsys.readouterr().out
