@@ -21,6 +21,7 @@ import torch
 import torch.nn.functional as F
 
 from .checkpoint import load_weights_folder
+from .device import resolve_device
 from .outputs import Diagnostics
 
 MIN_SIDE = 64
@@ -111,6 +112,8 @@ class Predictor:
 
     @classmethod
     def from_pretrained(cls, path_or_name="demo", device="cpu") -> "Predictor":
+        """path_or_name: 'demo', a weights folder or a run folder; device: see dsdepth.device (auto too)."""
+        device = resolve_device(device)
         model, cfg = load_weights_folder(resolve_weights(path_or_name), device=device)
         return cls(model, cfg, device)
 
