@@ -16,3 +16,11 @@ def test_demo_run_continues_the_shipped_checkpoint(tmp_path, synth_cache):
     assert "--set loss.pyramid_distillation=false" in r.stdout  # the loss the checkpoint was trained with
     assert f"dsviz demo --weights {run / 'last'}" in r.stdout
     assert (run / "last" / "encoder.pth").is_file()
+
+    # a second `make demo` continues its own checkpoint: no --weights, and the same flags pass --resume's check
+    r = subprocess.run(dsviz_cmd("demo-run", "--steps", "2", "--no-rerun", "--threads", "1", "--num-workers", "0",
+                                 "--out", run), cwd=REPO, env=env(synth_cache), capture_output=True, text=True,
+                       timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "--weights" not in r.stdout.splitlines()[0] and "resuming from" in r.stdout, r.stdout[-2000:]
+    assert "done: step 2" in r.stdout
