@@ -81,7 +81,7 @@ def check_model_size(m):
                          f"(the encoders downsample 32x)")
 
 
-# flag -> the Config fields it sets (dotted); a flag left out (None) sets nothing
+# flag -> the Config fields it sets (dotted); a flag not given (None, or False for a switch) sets nothing
 FLAG_FIELDS = {
     "data": ("data.dataset",), "data_path": ("data.path",), "splits_dir": ("data.splits_dir",),
     "split": ("data.split",), "batch_size": ("train.batch_size",), "checkpoint_every": ("train.checkpoint_every",),
@@ -113,9 +113,7 @@ def _flag_values(args):
         v = getattr(args, flag, None)
         if v is None or v is False:
             continue
-        if flag == "size":
-            v = _size(v)
-        yield flag, dict(zip(keys, v if flag == "size" else [v] * len(keys)))
+        yield flag, dict(zip(keys, _size(v) if flag == "size" else (v,) * len(keys)))
 
 
 def _option(flag: str) -> str:
