@@ -63,8 +63,11 @@ def installed(tmp_path_factory):
 PROBE = """
 import json, dsdepth, dsviz
 from dsdepth.predictor import DEMO_WEIGHTS
-from dsviz.gradio_io import list_examples  # what the Gradio page lists
-ex = list_examples()
+try:  # what the Gradio page lists (dsviz/gradio/ once the viewers are subpackages)
+    from dsviz.gradio import io
+except ImportError:
+    from dsviz import gradio_io as io
+ex = io.list_examples()
 print(json.dumps({"dsdepth": dsdepth.__file__, "dsviz": dsviz.__file__, "weights": str(DEMO_WEIGHTS),
                   "examples": [[e["name"], e["prev"], e["cur"], e["depth"], e["K"] is not None] for e in ex]}))
 """
