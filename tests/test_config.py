@@ -24,7 +24,12 @@ def test_shipped_checkpoint_config_loads():
     cfg = Config.from_dict(d)
     assert cfg.preset == "tiny" and (cfg.model.width, cfg.model.height) == (256, 96)
     assert cfg.loss.pyramid_distillation is False and cfg.train.steps == 500
-    assert json.loads(cfg.to_json()) == d  # nothing dropped, nothing added
+    back = json.loads(cfg.to_json())
+
+    def subset(a, b):  # every saved key kept with its value; fields added since then take defaults
+        return all(k in b and (subset(v, b[k]) if isinstance(v, dict) else v == b[k]) for k, v in a.items())
+
+    assert subset(d, back)
 
 
 def test_missing_keys_keep_their_defaults():

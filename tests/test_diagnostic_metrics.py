@@ -274,7 +274,7 @@ def test_format_table_and_json():
 
 
 def test_real_tiny_model_forward():
-    from conftest import make_batch, model_config
+    from tests.conftest import make_batch, model_config
     from dsdepth.model import DSDepth
 
     torch.manual_seed(0)
