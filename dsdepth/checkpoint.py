@@ -110,18 +110,19 @@ def check_folder(folder) -> Path:
 
 def config_from_folder(folder) -> Config:
     """The folder's Config: dsviz's own `dsviz_config.json`, else inferred from the official files
-    (paper-kitti preset; size and depth-bin range from encoder.pth; fusion from which tensors exist)."""
+    (the authors-kitti preset, since such folders come from the authors' code; size and depth-bin
+    range from encoder.pth; fusion from which tensors exist)."""
     folder = check_folder(folder)
     if (folder / CONFIG_FILE).is_file():
         try:
             return Config.from_dict(json.loads((folder / CONFIG_FILE).read_text()))
-        except (json.JSONDecodeError, TypeError) as e:
+        except (ValueError, TypeError) as e:  # JSONDecodeError and ConfigError (a key or type) are ValueErrors
             raise CheckpointError(f"{folder / CONFIG_FILE}: not a dsviz config ({e})")
     enc = _load(folder / "encoder.pth")
     if any(k.startswith("prematching_conv.") for k in enc):
         raise CheckpointError(f"weights folder {folder}: this is a ManyDepth folder (encoder has prematching_conv.*, "
                               f"no reduce.*); dsviz runs DS-Depth folders")
-    cfg = get_preset("paper-kitti")
+    cfg = get_preset("authors-kitti")
     m = cfg.model
     for k in ENCODER_SCALARS:
         if k not in enc:

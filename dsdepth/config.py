@@ -4,15 +4,18 @@ Presets:
   tiny              narrow networks, 256x96, synthetic data: trains on a laptop CPU in minutes
   paper-kitti       the paper: ResNet18, 640x192, Adam 1e-4, 30 epochs, batch 12, lr/10 every 10, freeze at 25
   paper-cityscapes  the paper: 512x192, batch 8, freeze at epoch 5
-  authors-kitti     the authors' released defaults for KITTI (same as the paper's, smoothness 2e-4)
-  authors-cityscapes the authors' released defaults: 10 epochs, lr 1e-5, step 5, smoothness 2e-4
+  authors-kitti     the authors' released code and defaults for KITTI (smoothness 2e-4, their trainer's
+                    flow-net input, APM and flow smoothness, no pyramid distillation)
+  authors-cityscapes the same for Cityscapes: 10 epochs, lr 1e-5, step 5, smoothness 2e-4
+The paper-* and tiny presets follow the paper where it is explicit, the authors' code elsewhere
+(docs/FIDELITY.md lists every switch and what each preset picks).
 """
 from __future__ import annotations
 
 import copy
 import json
-from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
-from typing import Optional, Tuple
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from typing import Literal, Optional, Tuple, Union, get_args, get_origin, get_type_hints
 
 
 @dataclass
@@ -21,6 +24,7 @@ class ModelConfig:
     enc_widths: Tuple[int, ...] = (64, 128, 256, 512)
     dec_widths: Tuple[int, ...] = (16, 32, 64, 128, 256)
     pose_dec_width: int = 256
+    pose_translation_scale: float = 0.01  # the pose decoder's translation output scale (official: 0.01)
     flow_conv: Tuple[int, ...] = (32, 64, 128, 256, 512, 512, 512)
     flow_up: Tuple[int, ...] = (512, 512, 256, 128, 64, 32, 16)
     num_depth_bins: int = 96
@@ -36,6 +40,20 @@ class ModelConfig:
     width: int = 640
     pretrained: bool = False             # torchvision ImageNet weights from the local cache only
     use_flow_net: bool = True
+    # --- fidelity switches (docs/FIDELITY.md). Defaults: the authors' released code, which produced
+    # their published weights and numbers; the paper-* presets switch to the paper where it is explicit.
+    decoder_skip: str = "prematching"    # 1/4-res decoder skip: prematching (authors, ManyDepth) | postmatching
+    flow_scale: float = 0.1              # residual-flow output scale; the flow is in normalised grid units
+    flow_input: str = "authors_eval"     # flow-net input layout at inference: authors_eval | authors_train
+    flow_input_train: str = "authors_eval"  # ... in training (their trainer.py differs: authors_train)
+    flow_input_grad: bool = True         # the flow-net input (teacher depth, pose) keeps its gradient (authors)
+    flow_volume_source: str = "full_resized"  # dynamic volume's flow: full-res head resized (authors) | quarter head
+    cost_ssim_term: str = "authors"      # authors: alpha (1-SSIM)/2 | paper: alpha (1-SSIM) (Eq. 18)
+    cost_l1_term: str = "shared_min"     # shared_min: min(|F^S-F|, |F^D-F|) for both (authors) | own (Eq. 11, 12)
+    cost_edge_mask: str = "authors"      # authors: the static hypotheses' mask for both | own: each volume's
+    fusion_form: str = "authors"         # CV_com: authors (min / sum / 0, concat unmasked) | paper (Eq. 7)
+    consistency_cost: str = "complementary"  # lowest-cost depth of the consistency mask: complementary | fused
+    cost_volume_grad: bool = False       # backprop through the cost volume into layers 0-1 (authors: no)
     # intrinsics used when a user gives none: (fx/W, fy/H, cx/W, cy/H) of the image as uploaded.
     # KITTI's normalised K (Monodepth2); the synthetic presets store their renderer's.
     default_intrinsics: Tuple[float, ...] = (0.58, 1.92, 0.5, 0.5)
@@ -48,9 +66,12 @@ class LossConfig:
     automask: bool = True
     smoothness: float = 1e-3             # Monodepth2's; the authors' released code uses 2e-4
     pyramid_distillation: bool = True    # Eq. 10
-    pd_weight: float = 1.0
+    pd_form: str = "paper"               # paper: Eq. 10 as printed | authors: their commented-out form
+    pd_weight: float = 1.0               # paper form: weight, q, eps of F(x) = (|x| + eps)^q
     pd_q: float = 0.4
     pd_eps: float = 0.1
+    apm_form: str = "paper"              # paper: 1 - max(SSIM) (Eq. 09) | authors: mean of both (1-SSIM)/2
+    flow_smoothness_form: str = "authors"  # authors: |grad| of the normalised flow, every scale | edge_aware
     consistency: bool = True             # ManyDepth's consistency loss
     flow_smoothness: float = 1e-4
     teacher: bool = True                 # train the single-frame teacher jointly
@@ -58,6 +79,10 @@ class LossConfig:
     # (synthetic). The `tiny` preset uses it so a CPU budget escapes the "camera barely moves"
     # minimum the pose net falls into from random weights; the depth stays self-supervised.
     pose_supervision: float = 0.0
+    # not in the paper either: PackNet-SfM's velocity supervision, |(|t| - |t_gt|)| of the pose net's
+    # translation against the data's (synthetic) ground truth, so a model predicts metres (their
+    # default weight 0.1); 0 in the paper presets, where the scale stays self-supervised.
+    velocity_supervision: float = 0.0
 
 
 @dataclass
@@ -80,6 +105,11 @@ class TrainConfig:
     log_every: int = 50
     val_every: Optional[int] = None      # steps; None = each epoch end
     val_batches: int = 8
+    val_diagnostics: bool = True         # per-volume diagnostic metrics at each validation (synthetic data)
+    # random (W, H) windows of the full-size training frames (multiples of 32); the focal length in
+    # pixels stays the full frame's, so the volumes keep its parallax at a fraction of the CPU cost.
+    # Validation, inference and the saved weights stay at model.width x model.height.
+    crop: Optional[Tuple[int, ...]] = None
 
 
 @dataclass
@@ -107,22 +137,212 @@ class Config:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Config":
-        return _from_dict(cls, d)
+        return dataclass_from_dict(cls, d)
 
 
-def _from_dict(cls, d):
-    kw = {}
-    for f in fields(cls):
-        if f.name not in d:
+class ConfigError(ValueError):
+    """A config key or value that does not fit the dataclasses; the message names the key."""
+
+
+def _homogeneous(tp) -> bool:
+    """Tuple[X, ...] or List[X] (any length), as opposed to a fixed Tuple[X, Y]."""
+    args = get_args(tp)
+    return bool(args) and (get_origin(tp) is list or (len(args) == 2 and args[1] is Ellipsis))
+
+
+def _type_name(tp) -> str:
+    if is_dataclass(tp):
+        return f"a {tp.__name__} section"
+    origin, args = get_origin(tp), get_args(tp)
+    if origin is Union:
+        inner = [a for a in args if a is not type(None)]
+        return " or ".join(_type_name(a) for a in inner) + " or null"
+    if origin in (tuple, list):
+        if _homogeneous(tp):
+            return f"a list of {_type_name(args[0])}"
+        return f"a list of {len(args)} ({', '.join(_type_name(a) for a in args)})"
+    if origin is Literal:
+        return "one of " + ", ".join(json.dumps(a) for a in args)
+    if tp is bool:
+        return "bool (true/false)"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value, tp, key: str):
+    """`value` (as JSON gives it) checked against the field type `tp`: bool, int, float (an int is
+    accepted), str, Optional[X], Literal[...], Tuple[X, ...] / Tuple[X, Y] / List[X] (from a list),
+    nested dataclasses."""
+    if is_dataclass(tp):
+        return dataclass_from_dict(tp, value, key + ".")
+    origin, args = get_origin(tp), get_args(tp)
+    if origin is Literal:
+        if any(value == a and type(value) is type(a) for a in args):
+            return value
+        raise ConfigError(f"{key} must be {_type_name(tp)}, got {value!r}")
+    if origin is Union:
+        if value is None and type(None) in args:
+            return None
+        for a in (a for a in args if a is not type(None)):
+            try:
+                return _coerce(value, a, key)
+            except ConfigError as e:
+                if not str(e).startswith(f"{key} must be "):  # a nested key's error says more
+                    raise
+        raise ConfigError(f"{key} must be {_type_name(tp)}, got {type(value).__name__} {value!r}")
+    if origin in (tuple, list):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key} must be {_type_name(tp)}, got {value!r}")
+        if _homogeneous(tp):
+            items = [_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value)]
+        elif args:
+            if len(value) != len(args):
+                raise ConfigError(f"{key} must be {_type_name(tp)}, got {len(value)} values")
+            items = [_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args))]
+        else:
+            items = list(value)
+        return tuple(items) if origin is tuple else items
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+    elif tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif tp is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+    elif tp is str:
+        if isinstance(value, str):
+            return value
+    else:
+        raise ConfigError(f"{key}: fields of type {tp!r} are not supported by the config loader")
+    raise ConfigError(f"{key} must be {_type_name(tp)}, got {type(value).__name__} {value!r}")
+
+
+def dataclass_from_dict(cls, d, prefix: str = ""):
+    """A `cls` from a dict as `asdict` writes it. Unknown keys and wrong types raise ConfigError naming
+    the key; missing keys keep their defaults (an older config.json still loads)."""
+    if not isinstance(d, dict):
+        where = prefix.rstrip(".") or "the config"
+        raise ConfigError(f"{where} must be an object of {cls.__name__} fields, got {type(d).__name__}")
+    hints = get_type_hints(cls)
+    names = [f.name for f in fields(cls)]
+    unknown = [k for k in d if k not in names]
+    if unknown:
+        raise ConfigError(f"unknown config key {prefix + str(unknown[0])!r} ({cls.__name__} has {', '.join(names)})")
+    return cls(**{k: _coerce(v, hints[k], prefix + k) for k, v in d.items()})
+
+
+_TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
+
+
+def _parse_text(text: str, tp, key: str):
+    """A command-line value for a field of type `tp`: JSON (`false`, `3`, `1e-4`, `[16, 32]`, `null`,
+    `"static"`) or the plain spellings `yes`/`off`, `none`, `16,32,64` and unquoted strings."""
+    t = text.strip()
+    origin, args = get_origin(tp), get_args(tp)
+    optional = origin is Union and type(None) in args
+    if optional:
+        if t.lower() in ("none", "null", ""):
+            return None
+        inner = [a for a in args if a is not type(None)]
+        if len(inner) == 1:
+            try:
+                return _parse_text(t, inner[0], key)
+            except ConfigError as e:
+                if not str(e).startswith(f"{key} must be "):
+                    raise
+                raise ConfigError(f"{key} must be {_type_name(tp)}, got {text!r}") from None
+    if origin is Literal and not _is_json(t):
+        return _coerce(t, tp, key)  # an unquoted string choice
+    if tp is str:
+        if t.startswith('"'):
+            try:
+                return _coerce(json.loads(t), str, key)
+            except json.JSONDecodeError:
+                pass
+        return t
+    if tp is bool and t.lower() in _TRUE + _FALSE:
+        return t.lower() in _TRUE
+    try:
+        value = json.loads(t)
+    except json.JSONDecodeError:
+        if origin in (tuple, list):
+            value = [json.loads(v) if _is_json(v) else v.strip() for v in t.split(",") if v.strip()]
+        else:
+            raise ConfigError(f"{key} must be {_type_name(tp)}, got {text!r}") from None
+    if origin in (tuple, list) and not isinstance(value, list):
+        value = [value]  # one element: `--set model.enc_widths=16`
+    return _coerce(value, tp, key)
+
+
+def _is_json(text: str) -> bool:
+    try:
+        json.loads(text)
+        return True
+    except json.JSONDecodeError:
+        return False
+
+
+def parse_override(item: str) -> Tuple[str, str]:
+    """`section.field=value` -> (key, value text); ConfigError when there is no `=`."""
+    if "=" not in item:
+        raise ConfigError(f"--set expects KEY=VALUE (e.g. loss.apm=false), got {item!r}")
+    key, value = item.split("=", 1)
+    return key.strip(), value
+
+
+def set_field(cfg, key: str, text: str):
+    """Sets the field `key` (dotted, e.g. `loss.apm`) of the dataclass `cfg` from its command-line
+    text, strictly: the key must exist and the value must fit the field's type."""
+    parts = key.split(".")
+    obj = cfg
+    for i, name in enumerate(parts):
+        names = [f.name for f in fields(obj)]
+        where = ".".join(parts[:i + 1])
+        if name not in names:
+            raise ConfigError(f"--set {key}: unknown config key {where!r} ({type(obj).__name__} has {', '.join(names)})")
+        tp = get_type_hints(type(obj))[name]
+        if i < len(parts) - 1:
+            if not is_dataclass(tp):
+                raise ConfigError(f"--set {key}: {where!r} is a value, not a config section")
+            obj = getattr(obj, name)
             continue
-        v = d[f.name]
-        default = f.default_factory() if f.default_factory is not MISSING else f.default  # type: ignore
-        if is_dataclass(default):
-            v = _from_dict(type(default), v)
-        elif isinstance(default, tuple):
-            v = tuple(v)
-        kw[f.name] = v
-    return cls(**kw)
+        if is_dataclass(tp):
+            sub = ", ".join(f.name for f in fields(tp))
+            raise ConfigError(f"--set {key}: {where!r} is a config section; set one of its fields ({sub})")
+        try:
+            value = _parse_text(text, tp, key)
+        except ConfigError as e:
+            raise ConfigError(f"--set {e}") from None
+        setattr(obj, name, value)
+    return cfg
+
+
+def apply_overrides(cfg, items):
+    """`section.field=value` strings (the `--set` flag) applied to a Config in place; returns it.
+    Unknown keys and values of the wrong type raise ConfigError naming the key."""
+    for item in items:
+        set_field(cfg, *parse_override(item))
+    return cfg
+
+
+def _paper_forms(c: Config) -> Config:
+    """Where the paper is explicit, the paper (docs/FIDELITY.md); elsewhere the authors' code."""
+    m = c.model
+    m.cost_ssim_term, m.cost_l1_term = "paper", "own"  # Eq. 18; Eq. 11, 12 score each volume on its own
+    m.cost_edge_mask = "own"  # Eq. 7 needs each volume's own occluded set (a shared mask makes its cases vanish)
+    m.fusion_form = "paper"   # Eq. 7
+    c.loss.apm_form = "paper"  # Eq. 08-090
+    return c
+
+
+def _authors_forms(c: Config) -> Config:
+    """The authors' released trainer (their code has no active pyramid distillation)."""
+    c.model.flow_input_train = "authors_train"
+    c.loss.apm_form = "authors"
+    c.loss.pyramid_distillation = False
+    c.loss.flow_smoothness_form = "authors"
+    return c
 
 
 def _tiny() -> Config:
@@ -135,33 +355,32 @@ def _tiny() -> Config:
                           checkpoint_every=100, log_every=10, val_batches=4)
     c.data = DataConfig(dataset="synthetic", synthetic_sequences=6, synthetic_frames=16)
     c.loss.pose_supervision = 0.05
-    return c
+    return _paper_forms(c)
 
 
 def _paper_kitti() -> Config:
-    return Config(preset="paper-kitti", data=DataConfig(dataset="kitti"))
+    return _paper_forms(Config(preset="paper-kitti", data=DataConfig(dataset="kitti")))
 
 
 def _paper_cityscapes() -> Config:
     c = Config(preset="paper-cityscapes", data=DataConfig(dataset="cityscapes"))
     c.model.width, c.model.height = 512, 192
     c.train = TrainConfig(batch_size=8, freeze_teacher_epoch=5)
-    return c
+    return _paper_forms(c)
 
 
 def _authors_kitti() -> Config:
-    c = _paper_kitti()
-    c.preset = "authors-kitti"
+    c = Config(preset="authors-kitti", data=DataConfig(dataset="kitti"))
     c.loss.smoothness = 2e-4
-    return c
+    return _authors_forms(c)
 
 
 def _authors_cityscapes() -> Config:
-    c = _paper_cityscapes()
-    c.preset = "authors-cityscapes"
+    c = Config(preset="authors-cityscapes", data=DataConfig(dataset="cityscapes"))
+    c.model.width, c.model.height = 512, 192
+    c.train = TrainConfig(batch_size=8, freeze_teacher_epoch=5, epochs=10, lr=1e-5, lr_step_epochs=5)
     c.loss.smoothness = 2e-4
-    c.train.epochs, c.train.lr, c.train.lr_step_epochs = 10, 1e-5, 5
-    return c
+    return _authors_forms(c)
 
 
 PRESETS = {"tiny": _tiny, "paper-kitti": _paper_kitti, "paper-cityscapes": _paper_cityscapes,

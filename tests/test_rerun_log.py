@@ -16,7 +16,7 @@ import pytest
 import torch
 
 os.environ["RERUN_TELEMETRY_ENABLED"] = "false"
-rr = pytest.importorskip("rerun")
+import rerun as rr  # noqa: E402
 
 from dsviz import products as P  # noqa: E402
 from dsviz.rerun import args as RA  # noqa: E402
