@@ -1,0 +1,87 @@
+"""Swapped-field mutations of the viewers (issue 14): applies one at a time, runs the tests that must
+catch it, restores the file, and prints one tab-separated line per (mutation, test): FAILS is good.
+
+    .venv/bin/python tests/viewer_mutations.py [N ...]     # all, or only mutations N
+
+Not collected by pytest (it edits source files while it runs; it restores each one in `finally`).
+"""
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+M = [
+ ("Rerun logs mono_depth as the depth entity", "dsviz/rerun/entities.py",
+  '''        rec.log(f"{cam}/{k}", rr.DepthImage(s[k].astype(np.float16)''',
+  '''        rec.log(f"{cam}/{k}", rr.DepthImage(s["mono_depth" if k == "depth" else k].astype(np.float16)  # MUTATION
+                ''',
+  ["tests/test_rerun_log.py::test_recording_values_are_the_products_of_the_right_fields"]),
+ ("all three matching curves from cost_static", "dsviz/products/curves.py",
+  '''        cost = np.asarray(s[f"cost_{v}"][:, i, j], np.float32)''',
+  '''        cost = np.asarray(s["cost_static"][:, i, j], np.float32)  # MUTATION''',
+  ["tests/test_products.py::test_matching_curves_are_each_costs_own_softmax",
+   "tests/test_rerun_log.py::test_recording_curves_are_each_volumes_matching_probability",
+   "tests/test_viser_browser.py::test_curve_panel_plots_each_volumes_matching_probability",
+   "tests/test_gradio_demo.py::test_analyse_shows_the_products_of_the_right_fields"]),
+ ("Gradio shows the static volume in the dynamic and fused slots", "dsviz/gradio/page.py",
+  '''        out = {k: P.resize_nearest(v, (H, W)) for k, v in imgs.items()}''',
+  '''        out = {k: P.resize_nearest(imgs["lowest_cost_depth_static"] if k.startswith("lowest_cost_depth") else v, (H, W))
+               for k, v in imgs.items()}  # MUTATION''',
+  ["tests/test_gradio_demo.py::test_analyse_shows_the_products_of_the_right_fields",
+   "tests/test_gradio_demo.py::test_page_serves_the_products_of_the_right_fields"]),
+ ("Viser draws the static lowest-cost depth in the dynamic layer", "dsviz/viser/clouds.py",
+  '''    "lowest-cost dynamic": "lowest_cost_depth_dynamic",''',
+  '''    "lowest-cost dynamic": "lowest_cost_depth_static",  # MUTATION''',
+  ["tests/test_viser_browser.py::test_layers_draw_the_products_of_their_own_field"]),
+ ("Rerun swaps the occlusion masks", "dsviz/rerun/entities.py",
+  '''            rec.log(f"{root}/occlusion_{v}", rr.SegmentationImage(s[f"occlusion_{v}"].astype(np.uint8)))''',
+  '''            o = {"static": "dynamic", "dynamic": "static"}[v]  # MUTATION
+            rec.log(f"{root}/occlusion_{v}", rr.SegmentationImage(s[f"occlusion_{o}"].astype(np.uint8)))''',
+  ["tests/test_rerun_log.py::test_recording_values_are_the_products_of_the_right_fields"]),
+ ("Viser colour modes swap the occlusion masks", "dsviz/viser/clouds.py",
+  '''        return P.overlay(rgb, d[f"occlusion_{mode.split()[1]}"], P.OCCLUSION_COLOR)''',
+  '''        return P.overlay(rgb, d[f"occlusion_{ {'static': 'dynamic', 'dynamic': 'static'}[mode.split()[1]] }"], P.OCCLUSION_COLOR)  # MUTATION''',
+  ["tests/test_viser_browser.py::test_colour_modes_paint_the_products_of_their_own_field"]),
+ ("products (Gradio's images) swap the occlusion masks", "dsviz/products/maps.py",
+  '''            out[f"occlusion_{v}"] = overlay(frame, s[f"occlusion_{v}"], C.OCCLUSION_COLOR)''',
+  '''            out[f"occlusion_{v}"] = overlay(frame, s[f"occlusion_{'dynamic' if v == 'static' else 'static'}"], C.OCCLUSION_COLOR)  # MUTATION''',
+  ["tests/test_products.py::test_masks_are_tinted_on_the_frame",
+   "tests/test_gradio_demo.py::test_analyse_shows_the_products_of_the_right_fields"]),
+ ("Rerun logs the rigid flow image as the residual flow", "dsviz/rerun/entities.py",
+  '''        rec.log(f"{p}/flows/{name}", jpeg(imgs[name]))''',
+  '''        rec.log(f"{p}/flows/{name}", jpeg(imgs["rigid_flow"]))  # MUTATION''',
+  ["tests/test_rerun_log.py::test_recording_values_are_the_products_of_the_right_fields"]),
+ ("Rerun logs cost_fused as fused_activation", "dsviz/rerun/entities.py",
+  '''rr.Tensor(s["fused_activation"].astype(np.float16),''',
+  '''rr.Tensor(s["cost_fused"].astype(np.float16),  # MUTATION
+                                                                 ''',
+  ["tests/test_rerun_log.py::test_recording_values_are_the_products_of_the_right_fields"]),
+ ("the chart labels the dynamic curve as the complementary one", "dsviz/products/chart.py",
+  '''    out = [{"key": v, "kind": "curve", "label": C.VOLUME_LABELS[v],''',
+  '''    out = [{"key": v, "kind": "curve", "label": C.VOLUME_LABELS[{"dynamic": "fused", "fused": "dynamic"}.get(v, v)],  # MUTATION''',
+  ["tests/test_viser_browser.py::test_curve_panel_plots_each_volumes_matching_probability",
+   "tests/test_gradio_demo.py::test_analyse_shows_the_products_of_the_right_fields"]),
+ ("the matching curve of the fused volume from fused_activation", "dsviz/products/curves.py",
+  '''        cost = np.asarray(s[f"cost_{v}"][:, i, j], np.float32)''',
+  '''        cost = np.asarray(s["fused_activation" if v == "fused" and "fused_activation" in s else f"cost_{v}"][:, i, j], np.float32)  # MUTATION''',
+  ["tests/test_products.py::test_matching_curves_are_each_costs_own_softmax",
+   "tests/test_rerun_log.py::test_recording_curves_are_each_volumes_matching_probability"]),
+]
+only = set(sys.argv[1:])
+for n, (name, path, a, b, tests) in enumerate(M):
+    if only and str(n) not in only:
+        continue
+    full = os.path.join(ROOT, path)
+    src = open(full).read()
+    assert src.count(a) == 1, (name, src.count(a))
+    line = src[:src.index(a)].count("\n") + 1
+    open(full, "w").write(src.replace(a, b))
+    try:
+        for t in tests:
+            r = subprocess.run([sys.executable, "-m", "pytest", t, "-x", "-p", "no:cacheprovider", "-o", "addopts=--timeout=900"],
+                               cwd=ROOT, capture_output=True, text=True, env=dict(os.environ, OMP_NUM_THREADS="1"))
+            last = next((l for l in r.stdout.splitlines() if l.startswith("FAILED") or l.startswith("ERROR")), r.stdout.strip().splitlines()[-1])[:200]
+            print(f"{n}\t{name}\t{path}:{line}\t{t}\t{'FAILS' if r.returncode else 'PASSES'}\t{last}", flush=True)
+    finally:
+        open(full, "w").write(src)
+subprocess.run(["git", "status", "--short"], cwd=ROOT)
