@@ -117,7 +117,7 @@ def overlay(rgb: np.ndarray, mask: np.ndarray, color, alpha: float = C.OVERLAY_A
 
 
 def fusion_choice_colors(choice: np.ndarray) -> np.ndarray:
-    """h x w fusion_choice (0/1/2) -> h x w x 3 uint8 in FUSION_LEGEND colours."""
+    """h x w fusion_choice (0/1/2/3) -> h x w x 3 uint8 in FUSION_LEGEND colours."""
     lut = np.zeros((256, 3), np.uint8)
     for k, (_, rgb) in C.FUSION_LEGEND.items():
         lut[k] = rgb

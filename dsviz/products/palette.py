@@ -12,9 +12,10 @@ VOLUME_LABELS = {"static": "static (CV_S)", "dynamic": "dynamic (CV_D)", "fused"
 VOLUME_COLORS = {"static": (66, 135, 245), "dynamic": (245, 93, 66), "fused": (60, 180, 75)}
 FUSED_ACTIVATION_LABEL = "learned fused activations (not a cost)"
 
-# fusion_choice values (Eq. 7) -> (label, RGB)
+# fusion_choice values (dsdepth.cost_volume.CHOICE_*) -> (label, RGB): Eq. 7's three cases, and the
+# authors' form's sum where exactly one volume observes the pixel at every hypothesis
 FUSION_LEGEND = {0: ("static", VOLUME_COLORS["static"]), 1: ("dynamic", VOLUME_COLORS["dynamic"]),
-                 2: ("min of both", (140, 140, 140))}
+                 2: ("min of both", (140, 140, 140)), 3: ("sum of both (authors' form)", (120, 60, 160))}
 
 OCCLUSION_COLOR = (230, 25, 75)      # the occluded set O of a volume
 DYNAMIC_COLOR = (255, 200, 0)        # true moving objects (gt_dynamic_mask)
