@@ -21,6 +21,7 @@ from .networks.decoders import DepthDecoder, PoseDecoder, disp_to_depth
 from .networks.flow_net import ResidualFlowNet, flow_net_input
 from .networks.matching_encoder import MatchingEncoder
 from .networks.resnet import ResnetEncoder
+from .oracle import oracle_cost_volume
 from .outputs import Diagnostics, Outputs
 
 Tensor = torch.Tensor
@@ -240,7 +241,25 @@ class DSDepth(nn.Module):
                 setattr(d, k, batch[k])
         if "gt_pose/-1" in batch:
             d.gt_pose = batch["gt_pose/-1"]
+            d.cost_oracle, d.lowest_cost_depth_oracle = self._oracle(batch, out.depth, bins, K, (h, w))
         return d
+
+    @staticmethod
+    def _oracle(batch, depth: Tensor, bins: Tensor, K: Tensor, size):
+        """The oracle volume in the model's units: the true pose's translation divided by the sample's
+        median ratio gt/depth (1 for a metric model; without gt_depth, 1)."""
+        T = batch["gt_pose/-1"].clone()
+        gt = batch.get("gt_depth")
+        if gt is not None:
+            ratios = []
+            for g, p in zip(gt.flatten(1), depth.detach().flatten(1)):
+                v = g > 0
+                ratios.append((g[v].median() / p[v].median()) if v.any() else g.new_tensor(1.0))
+            T[:, :3, 3] = T[:, :3, 3] / torch.stack(ratios).view(-1, 1).to(T.dtype)
+        ov = oracle_cost_volume(batch["color/0"], batch["color/-1"], T, K, bins, size)
+        b = ov.cost.shape[0]
+        idx = ov.cost.argmin(1)  # noise-free RGB can match exactly: a 0 here is a match, not "unobserved"
+        return ov.cost, bins.reshape(1, -1).expand(b, -1).gather(1, idx.flatten(1)).view(b, *size)
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())

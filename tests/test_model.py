@@ -86,6 +86,7 @@ EXPECTED = {  # name: (shape with B=2, D=32, h=w=16, H=W=64, dtype)
     "gt_depth": ((2, 1, 64, 64), torch.float32), "gt_dynamic_mask": ((2, 1, 64, 64), torch.float32),
     "gt_flow": ((2, 2, 64, 64), torch.float32), "gt_occlusion": ((2, 1, 64, 64), torch.float32),
     "gt_pose": ((2, 4, 4), torch.float32), "fused_activation": ((2, 32, 16, 16), torch.float32),
+    "cost_oracle": ((2, 32, 16, 16), torch.float32), "lowest_cost_depth_oracle": ((2, 16, 16), torch.float32),
 }
 
 
@@ -245,3 +246,25 @@ def test_diagnostics_do_not_change_training_state(fusion="static"):
         model2(batch, diagnostics=True)
     for k, v in model2.encoder.named_buffers():
         assert torch.equal(v, plain[k]), k
+
+
+def test_oracle_volume_in_the_models_units():
+    from dsdepth.oracle import oracle_cost_volume
+
+    model = build("tiny", height=64, width=64).eval()
+    batch = make_batch(model.cfg, 2, gt=True)
+    T = torch.eye(4).repeat(2, 1, 1)
+    T[:, 2, 3] = 2.0
+    batch["gt_pose/-1"] = T
+    with torch.no_grad():
+        d = model(batch, diagnostics=True).diagnostics
+    ratio = batch["gt_depth"].flatten(1).median(1).values / d.depth.flatten(1).median(1).values
+    Ts = T.clone()
+    Ts[:, :3, 3] /= ratio.view(-1, 1)
+    ref = oracle_cost_volume(batch["color/0"], batch["color/-1"], Ts, batch["K/0"], d.depth_bins, (16, 16))
+    assert torch.allclose(d.cost_oracle, ref.cost, atol=1e-6)
+    assert torch.equal(d.lowest_cost_depth_oracle, d.depth_bins[ref.cost.argmin(1)])
+    del batch["gt_pose/-1"]
+    with torch.no_grad():
+        d = model(batch, diagnostics=True).diagnostics
+    assert d.cost_oracle is None and d.lowest_cost_depth_oracle is None  # no truth, no oracle
