@@ -38,3 +38,48 @@ def oracle_cost_volume(color: Tensor, color_source: Tensor, T_cur_to_src: Tensor
     Kg = scale_K(as_3x3(K).float(), w / W, h / H)
     return build_cost_volume(resize_to_grid(color.float(), size), resize_to_grid(color_source.float(), size),
                              T_cur_to_src.float(), Kg, bins, metric=metric, alpha=alpha)
+
+
+def truth_on_grid(depth: Tensor, valid: Tensor, size: Tuple[int, int]) -> Tuple[Tensor, Tensor]:
+    """The true depth and its mask on a volume grid, the way `resize_to_grid` sees the frames.
+
+    depth: B x 1 x H x W metres; valid: B x 1 x H x W bool (e.g. static, visible, depth > 0).
+    Returns depth B x h x w, the area mean over each grid pixel's input pixels, and valid B x h x w,
+    true where *all* of those input pixels are valid (no grid pixel straddles sky, a moving object or
+    an occlusion, so the mean is a depth of one surface patch)."""
+    if depth.dim() != 4 or depth.shape[1] != 1 or valid.shape != depth.shape:
+        raise ValueError(f"depth and valid must both be B x 1 x H x W, got {tuple(depth.shape)} and "
+                         f"{tuple(valid.shape)}")
+    v = valid.float()
+    d = resize_to_grid(depth.float() * v, size)[:, 0]
+    frac = resize_to_grid(v, size)[:, 0]
+    ok = frac > 1 - 1e-4
+    return torch.where(ok, d / frac.clamp_min(1e-6), torch.zeros_like(d)), ok
+
+
+def oracle_scores(volume: CostVolume, bins: Tensor, depth: Tensor, valid: Tensor, observed: str = "true_bin"):
+    """How well a volume's lowest-cost depth matches the true depth, on a grid.
+
+    volume: B x D x h x w; bins: D (ascending, metres); depth, valid: B x h x w (`truth_on_grid`).
+    observed: "true_bin" keeps pixels whose bin nearest the true depth is observed in the source,
+    "all" only pixels observed at every bin (the paper's non-occluded set). Pixels whose true depth lies
+    outside [bins[0], bins[-1]] are left out (no bin can be right there).
+    Returns a dict of floats: delta (δ < 1.25), absrel, top1 (argmin = the true depth's nearest bin),
+    within2 (|argmin - true bin| <= 2), n (pixels scored)."""
+    if bins.dim() != 1 or bins.shape[0] != volume.cost.shape[1]:
+        raise ValueError(f"bins must be a D = {volume.cost.shape[1]} vector, got {tuple(bins.shape)}")
+    if observed not in ("true_bin", "all"):
+        raise ValueError(f"observed must be 'true_bin' or 'all', got {observed!r}")
+    bins = bins.to(depth)
+    true_bin = (depth.unsqueeze(1) - bins.view(1, -1, 1, 1)).abs().argmin(1)  # B x h x w
+    seen = ~volume.missing.gather(1, true_bin.unsqueeze(1))[:, 0] if observed == "true_bin" else ~volume.occlusion
+    keep = valid & seen & (depth >= bins[0]) & (depth <= bins[-1])
+    arg = volume.cost.argmin(1)
+    pred, gt = bins[arg][keep], depth[keep]
+    n = int(keep.sum())
+    if n == 0:
+        return dict(delta=float("nan"), absrel=float("nan"), top1=float("nan"), within2=float("nan"), n=0)
+    ratio = torch.maximum(pred / gt, gt / pred)
+    off = (arg[keep] - true_bin[keep]).abs()
+    return dict(delta=float((ratio < 1.25).float().mean()), absrel=float(((pred - gt).abs() / gt).mean()),
+                top1=float((off == 0).float().mean()), within2=float((off <= 2).float().mean()), n=n)

@@ -1,0 +1,112 @@
+"""Could anything match in these frames? The oracle cost volume (raw RGB, the true motion, the true
+intrinsics, `dsdepth.oracle`) on synthetic frames, at several volume grids and on full-focal crops.
+
+Protocol (issue 12): 96 linear bins over 1-80 m, photometric cost (0.4 SSIM + 0.6 L1), source =
+the previous frame. Scored pixels: static (not dynamic), visible in the source (GT occlusion 0),
+depth > 0 -- on the grid, all input pixels under a grid pixel must be such (`truth_on_grid`, true
+depth = their area mean) -- with the true depth inside 1-80 m and its nearest bin observed in the
+source (`--observed all`: observed at every bin). Scores of the lowest-cost depth against it: δ<1.25,
+AbsRel, top-1 bin, within ±2 bins, pooled over all frames' pixels.
+
+Grids: the 640x192 frame area-resized to each grid (the model's case: K scaled with the frame), and
+crops of the full frame (full focal length, principal point shifted) area-resized by 4, as random
+full-resolution training crops would be (and one at 1/2): each crop is scored at 3 x 3 positions tiling
+the frame.
+
+    .venv/bin/python benchmarks/oracle_volume.py                   # fresh render, current renderer
+    .venv/bin/python benchmarks/oracle_volume.py --data before=DIR1 --data after=DIR2
+DIRs are folders written by `dsviz synth --size 640x192 --split test --sequences 10 --frames 3`
+(10 target frames, one per sequence), e.g. by an older checkout's renderer.
+"""
+import argparse
+import time
+
+import torch
+
+from dsdepth.cost_volume import depth_bins
+from dsdepth.data.synthetic import SyntheticDataset
+from dsdepth.oracle import oracle_cost_volume, oracle_scores, truth_on_grid
+
+GRIDS = ((640, 192), (320, 96), (160, 48), (80, 24), (64, 24))
+CROPS = ((256, 96, 4), (320, 96, 4), (256, 96, 2))  # W x H at full resolution, volume at 1/factor
+
+
+def frames(ds, n):
+    """The first n samples of ds as (cur, src, T, K, depth, valid) at full resolution (B = 1)."""
+    for i in range(min(n, len(ds))):
+        s = ds[i]
+        valid = (s["gt_depth"] > 0) & (s["gt_dynamic_mask"] < 0.5) & (s["gt_occlusion"] < 0.5)
+        yield (s["color/0"][None], s["color/-1"][None], s["gt_pose/-1"][None], s["K/0"][None],
+               s["gt_depth"][None], valid[None])
+
+
+def crop(x, x0, y0, w, h):
+    return x[..., y0:y0 + h, x0:x0 + w]
+
+
+def score_cases(samples, bins, observed):
+    """{case name: pooled scores} over all samples."""
+    acc = {}
+
+    def add(name, vol, depth, valid):
+        sc = oracle_scores(vol, bins, depth, valid, observed)
+        a = acc.setdefault(name, dict(delta=0.0, absrel=0.0, top1=0.0, within2=0.0, n=0))
+        for k in ("delta", "absrel", "top1", "within2"):
+            a[k] += sc[k] * sc["n"] if sc["n"] else 0.0
+        a["n"] += sc["n"]
+
+    for cur, src, T, K, depth, valid in samples:
+        H, W = cur.shape[2:]
+        for gw, gh in GRIDS:
+            vol = oracle_cost_volume(cur, src, T, K, bins, (gh, gw))
+            add(f"{W}x{H} -> {gw}x{gh}", vol, *truth_on_grid(depth, valid, (gh, gw)))
+        for cw, ch, f in CROPS:
+            for x0 in (0, (W - cw) // 2, W - cw):
+                for y0 in (0, (H - ch) // 2, H - ch):
+                    Kc = K.clone()
+                    Kc[:, 0, 2] -= x0
+                    Kc[:, 1, 2] -= y0
+                    g = (ch // f, cw // f)
+                    c = lambda x: crop(x, x0, y0, cw, ch)
+                    vol = oracle_cost_volume(c(cur), c(src), T, Kc, bins, g)
+                    add(f"crop {cw}x{ch} -> {g[1]}x{g[0]}", vol, *truth_on_grid(c(depth), c(valid), g))
+    return {k: {**{m: v[m] / max(v["n"], 1) for m in ("delta", "absrel", "top1", "within2")}, "n": v["n"]}
+            for k, v in acc.items()}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", action="append", default=[], metavar="LABEL=DIR",
+                    help="a `dsviz synth` folder (repeatable); default: render fresh with this checkout")
+    ap.add_argument("--frames", type=int, default=10, help="target frames scored per data set (default 10)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the fresh render (test split)")
+    ap.add_argument("--observed", default="true_bin", choices=("true_bin", "all"))
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    sets = []
+    for item in args.data:
+        label, _, path = item.partition("=")
+        if not path:
+            ap.error(f"--data must be LABEL=DIR, got {item!r}")
+        sets.append((label, SyntheticDataset(root=path)))
+    if not sets:
+        sets.append(("this renderer", SyntheticDataset(split="test", num_sequences=args.frames, frames_per_sequence=3,
+                                                       size=(640, 192), seed=args.seed, cache_dir=False)))
+    bins = depth_bins(1.0, 80.0, 96)
+    results = []
+    for label, ds in sets:
+        t0 = time.perf_counter()
+        results.append(score_cases(frames(ds, args.frames), bins, args.observed))
+        print(f"{label}: {min(args.frames, len(ds))} frames scored in {time.perf_counter() - t0:.0f} s")
+    print(f"\nOracle volume, static visible pixels (observed: {args.observed}), 96 bins 1-80 m\n")
+    head = " | ".join(f"{lab}: δ<1.25 | AbsRel | top-1 bin | ±2 bins | pixels" for lab, _ in sets)
+    print(f"| grid | {head} |")
+    print("|---" * (1 + 5 * len(sets)) + "|")
+    for case in results[0]:
+        cells = " | ".join(f"{r[case]['delta']:.3f} | {r[case]['absrel']:.3f} | {r[case]['top1']:.3f} | "
+                           f"{r[case]['within2']:.3f} | {r[case]['n']}" for r in results)
+        print(f"| {case} | {cells} |")
+
+
+if __name__ == "__main__":
+    main()
