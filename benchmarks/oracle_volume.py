@@ -44,8 +44,8 @@ def crop(x, x0, y0, w, h):
     return x[..., y0:y0 + h, x0:x0 + w]
 
 
-def score_cases(samples, bins, observed):
-    """{case name: pooled scores} over all samples."""
+def score_cases(samples, bins, observed, full_only=False):
+    """{case name: pooled scores} over all samples; full_only: only the frame's own size -> 1/4 grid."""
     acc = {}
 
     def add(name, vol, depth, valid):
@@ -57,6 +57,11 @@ def score_cases(samples, bins, observed):
 
     for cur, src, T, K, depth, valid in samples:
         H, W = cur.shape[2:]
+        if full_only:
+            g = (H // 4, W // 4)
+            add(f"native {W}x{H} render -> {g[1]}x{g[0]}", oracle_cost_volume(cur, src, T, K, bins, g),
+                *truth_on_grid(depth, valid, g))
+            continue
         for gw, gh in GRIDS:
             vol = oracle_cost_volume(cur, src, T, K, bins, (gh, gw))
             add(f"{W}x{H} -> {gw}x{gh}", vol, *truth_on_grid(depth, valid, (gh, gw)))
@@ -81,6 +86,9 @@ def main():
     ap.add_argument("--frames", type=int, default=10, help="target frames scored per data set (default 10)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the fresh render (test split)")
     ap.add_argument("--observed", default="true_bin", choices=("true_bin", "all"))
+    ap.add_argument("--bins", type=int, default=96, help="number of linear bins over 1-80 m (tiny uses 32)")
+    ap.add_argument("--native", default="256x96", help="fresh render only: also render the same scenes at this "
+                    "size (the tiny preset's own frames) and score them at 1/4 ('' = skip)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     sets = []
@@ -89,20 +97,27 @@ def main():
         if not path:
             ap.error(f"--data must be LABEL=DIR, got {item!r}")
         sets.append((label, SyntheticDataset(root=path)))
+    native = None
     if not sets:
-        sets.append(("this renderer", SyntheticDataset(split="test", num_sequences=args.frames, frames_per_sequence=3,
-                                                       size=(640, 192), seed=args.seed, cache_dir=False)))
-    bins = depth_bins(1.0, 80.0, 96)
+        fresh = lambda size: SyntheticDataset(split="test", num_sequences=args.frames, frames_per_sequence=3,
+                                              size=size, seed=args.seed, cache_dir=False)
+        sets.append(("this renderer", fresh((640, 192))))
+        native = fresh(args.native) if args.native else None
+    bins = depth_bins(1.0, 80.0, args.bins)
     results = []
     for label, ds in sets:
         t0 = time.perf_counter()
         results.append(score_cases(frames(ds, args.frames), bins, args.observed))
+        if native is not None:
+            results[-1].update(score_cases(frames(native, args.frames), bins, args.observed, full_only=True))
         print(f"{label}: {min(args.frames, len(ds))} frames scored in {time.perf_counter() - t0:.0f} s")
-    print(f"\nOracle volume, static visible pixels (observed: {args.observed}), 96 bins 1-80 m\n")
+    print(f"\nOracle volume, static visible pixels (observed: {args.observed}), {args.bins} bins 1-80 m\n")
     head = " | ".join(f"{lab}: δ<1.25 | AbsRel | top-1 bin | ±2 bins | pixels" for lab, _ in sets)
     print(f"| grid | {head} |")
     print("|---" * (1 + 5 * len(sets)) + "|")
     for case in results[0]:
+        if any(case not in r for r in results):
+            continue
         cells = " | ".join(f"{r[case]['delta']:.3f} | {r[case]['absrel']:.3f} | {r[case]['top1']:.3f} | "
                            f"{r[case]['within2']:.3f} | {r[case]['n']}" for r in results)
         print(f"| {case} | {cells} |")

@@ -6,10 +6,14 @@ direction has camera-z 1, so open3d's `t_hit` (in multiples of the direction) *i
 Sky (rays that hit nothing): depth 0 = invalid, object id 0, colour from the ray direction only
 (so it is consistent with a point at infinity).
 
-Textures are functions of the hit point in the object's local frame (they move with it), box
-filtered analytically over the pixel footprint (lines, bricks, windows) or faded per octave
-(noise), so one ray per pixel barely aliases and bilinear warping stays close to brightness
-constancy. Shading: fixed Lambertian sun + ambient, no view-dependent term.
+Textures are functions of the hit point in the object's local frame (they move with it, and only
+their filtering follows the pixel footprint, as a camera's integration does, so GT depth, flow and
+occlusion describe the image motion), box filtered analytically over the pixel footprint (lines, bricks, windows) or faded per
+octave (noise), so one ray per pixel barely aliases and bilinear warping stays close to brightness
+constancy. Every surface carries strong broadband texture (a shared grain plus its material:
+weathered brick or plaster, asphalt with patches and cracks, slabs, foliage), because the cost
+volume can only match what is textured at its own grid (benchmarks/oracle_volume.py).
+Shading: fixed Lambertian sun + ambient, no view-dependent term.
 """
 from __future__ import annotations
 
@@ -54,44 +58,50 @@ def _hash01(ix, iy, iz, seed):
 
 
 def value_noise(p, seed):
-    """Smooth 3-D value noise; p (N, 3) lattice units, seed (N,) or int -> (N,) in [0, 1].
+    """Smooth 3-D value noise; p (N, 3) lattice units, seed (N,) or int -> (N,) float32 in [0, 1].
     uint32 hashing of the 8 lattice corners (corner offsets added to the pre-multiplied
     coordinates, so each corner costs one xor chain), trilinear with smoothstep weights."""
-    i = np.floor(p)
-    f = (p - i).astype(np.float32)
-    s = f * f * (3 - 2 * f)
-    hx, hy, hz = (_lattice(i[:, k]) * P for k, P in enumerate((_PX, _PY, _PZ)))
     hs = _lattice(np.atleast_1d(seed)) * _PS
+    h, s = [], []
+    for k, P in enumerate((_PX, _PY, _PZ)):
+        i = np.floor(p[:, k])
+        f = (p[:, k] - i).astype(np.float32)
+        s.append(f * f * (np.float32(3) - np.float32(2) * f))
+        h.append(_lattice(i) * P)
+    hx, hy, hz = h
+    hz1 = hz + _PZ
     c = {}
     for dx in (0, 1):
-        ax = hx + _PX if dx else hx
+        ax = (hx + _PX if dx else hx) ^ hs
         for dy in (0, 1):
-            axy = ax ^ (hy + _PY if dy else hy) ^ hs
-            for dz in (0, 1):
-                c[dx, dy, dz] = _mix32(axy ^ (hz + _PZ if dz else hz))
-    sx, sy, sz = s[:, 0], s[:, 1], s[:, 2]
-    lz = {k: c[k + (0,)] + sz * (c[k + (1,)] - c[k + (0,)]) for k in ((0, 0), (0, 1), (1, 0), (1, 1))}
-    y0 = lz[0, 0] + sy * (lz[0, 1] - lz[0, 0])
-    y1 = lz[1, 0] + sy * (lz[1, 1] - lz[1, 0])
-    return (y0 + sx * (y1 - y0)).astype(np.float64)
+            axy = ax ^ (hy + _PY if dy else hy)
+            c0, c1 = _mix32(axy ^ hz), _mix32(axy ^ hz1)
+            c[dx, dy] = c0 + s[2] * (c1 - c0)
+    y0 = c[0, 0] + s[1] * (c[0, 1] - c[0, 0])
+    y1 = c[1, 0] + s[1] * (c[1, 1] - c[1, 0])
+    return y0 + s[0] * (y1 - y0)
 
 
-def fbm(p, seed, freq, octaves, fp):
-    """Zero-mean fractal noise (about [-0.5, 0.5]); octaves whose wavelength approaches the
-    pixel footprint fp (N,) metres fade to their mean instead of aliasing."""
-    tot, norm, amp = np.zeros(len(p)), 0.0, 1.0
+def fbm(p, seed, freq, octaves, fp, gain=0.5):
+    """Zero-mean fractal noise (std ~0.18, about [-0.5, 0.5]), (N,) float32; octave k has frequency
+    freq * 2^k cycles per unit of p and amplitude gain^k; octaves whose wavelength approaches the
+    pixel footprint fp (N,) fade to their mean instead of aliasing (and are only evaluated where
+    they have not faded out: most far pixels skip the fine octaves)."""
+    tot = np.zeros(len(p), np.float32)
+    seed = np.broadcast_to(np.asarray(seed, np.int64), (len(p),))
+    amp = 1.0
     for k in range(octaves):
         f = freq * 2.0 ** k
-        w = np.clip(2.0 - 4.0 * fp * f, 0.0, 1.0)
-        on = w > 0  # evaluate only where the octave is not faded out (most far pixels)
-        if on.any():
-            sd = seed[on] if np.ndim(seed) else seed
-            n = np.zeros(len(p))
-            n[on] = w[on] * (value_noise(p[on] * f, sd + 101 * k) - 0.5)
-            tot = tot + amp * n
-        norm += amp
-        amp *= 0.5
-    return tot / norm * 1.6
+        w = np.clip(2.0 - 4.0 * fp * f, 0.0, 1.0).astype(np.float32)
+        on = np.flatnonzero(w)
+        if len(on) == len(p):
+            tot += np.float32(amp) * w * (value_noise(p * f, seed + 101 * k) - np.float32(0.5))
+        elif len(on):
+            tot[on] += np.float32(amp) * w[on] * (value_noise(p[on] * f, seed[on] + 101 * k) - np.float32(0.5))
+        else:
+            break  # finer octaves fade out wherever this one does
+        amp *= gain
+    return tot * np.float32(1.6 / sum(gain ** k for k in range(octaves)))
 
 
 def band(x, a, b, fp):
@@ -112,11 +122,11 @@ def _mix(a, b, t):
     return a + (b - a) * t[:, None]
 
 
-def _gray(v):
-    return np.repeat(np.asarray(v, np.float64)[:, None], 3, 1)
-
-
 # ---------------------------------------------------------------- one shader per object kind
+# Every shader gets `g`, the object's broadband grain (`fbm` from 1 to 16 cycles/m, flatter than 1/f
+# so that each volume grid, 1/1 to 1/10 of the frame, sees texture at its own scale), and builds its
+# material on it: a street's surfaces are rarely flat colour, and matching needs that texture.
+# Contrast is multiplicative (`_tone`: albedo * 2^n) so it never goes negative and dark paint keeps it.
 def _face_uv(pl, nl):
     """Face coordinates (metres): u along the face, v up the face (height for side faces)."""
     ax = np.argmax(np.abs(nl), 1)
@@ -125,99 +135,136 @@ def _face_uv(pl, nl):
     return u, v, ax
 
 
-def _road(pl, nl, fp, o, sp):
+def _tone(c, n):
+    """Albedo c (N, 3) or (3,) brightened / darkened by n (N,) stops."""
+    return c * np.exp2(n)[:, None]
+
+
+def _fade(fp, size):
+    """Weight of a feature of `size` metres seen with footprint fp: 1 when resolved, 0 below ~2 px."""
+    return np.clip(2.0 - 4.0 * fp / size, 0.0, 1.0)
+
+
+def _cell(i, j, seed, k=0):
+    """Per-cell random numbers in [0, 1) for integer cell coordinates (bricks, tiles, windows)."""
+    return _hash01(i.astype(np.int64), j.astype(np.int64), np.full(len(i), k, np.int64), seed)
+
+
+def _road(pl, nl, fp, o, sp, g):
+    """Asphalt: grain, darker repair patches, wheel tracks, cracks, worn markings."""
     c, seed, prm = sp.color[o], sp.tex_seed[o], sp.params[o]
-    a = c * (1 + 0.45 * fbm(pl, seed, 2.0, 5, fp) + 0.25 * fbm(pl, seed + 7, 0.2, 2, fp))[:, None]
-    x, z, lw = pl[:, 0], pl[:, 2], 0.15
+    x, z = pl[:, 0], pl[:, 2]
     er, ctr, el, dash = prm[:, 0], prm[:, 1], prm[:, 2], prm[:, 3]
+    wear = fbm(pl * [1.0, 1.0, 0.4], seed + 7, 0.25, 2, fp)  # worn patches, long along the road
+    patch = np.clip((wear - 0.06) / 0.04, 0, 1)
+    track = sum(band(np.abs(x - xc), 0.55, 1.05, fp) for xc in (0.5 * (er + ctr), 0.5 * (ctr + el)))
+    # cracks: a thin level set of a noise (its footprint in noise units ~ its slope, ~0.6 / m, times fp)
+    crack = band(fbm(pl, seed + 13, 0.6, 2, fp), -0.012, 0.012, fp * 0.6) * _fade(fp, 0.03)
+    a = _tone(c, 3.0 * g + 0.9 * wear - 0.5 * patch - 0.25 * track - 0.9 * crack)
+    lw = 0.15
     m = band(x, er - 0.1 - lw, er - 0.1, fp) + band(x, el + 0.1, el + 0.1 + lw, fp)
     m = m + band(x, ctr - lw / 2, ctr + lw / 2, fp) * pulse(z, 2 * dash, dash, fp)
-    return _mix(a, _gray(0.85 + 0.1 * fbm(pl, seed + 3, 6.0, 2, fp)), np.clip(m, 0, 1))
+    paint = _tone(np.array([0.8, 0.8, 0.78]), 1.2 * g - 0.6 * np.clip(wear + 0.1, 0, 1))
+    return _mix(a, paint, np.clip(m, 0, 1))
 
 
-def _ground(pl, nl, fp, o, sp):
-    t = np.clip(0.5 + 1.5 * fbm(pl, sp.tex_seed[o], 0.3, 3, fp), 0, 1)
-    a = _mix(sp.color[o], sp.color2[o], t)
-    return a * (1 + 0.5 * fbm(pl, sp.tex_seed[o] + 5, 3.0, 4, fp))[:, None]
-
-
-def _pavement(pl, nl, fp, o, sp):
-    u, v, ax = _face_uv(pl, nl)
-    tile = sp.params[o, 0]
+def _ground(pl, nl, fp, o, sp, g):
+    """Verge: grass and low foliage, patches of dry grass and soil."""
     seed = sp.tex_seed[o]
+    t = np.clip(0.5 + 2.5 * fbm(pl, seed, 0.3, 3, fp), 0, 1)
+    a = _mix(sp.color[o], sp.color2[o], t)
+    soil = np.clip((fbm(pl, seed + 5, 0.5, 2, fp) - 0.12) / 0.06, 0, 1)
+    a = _mix(a, np.array([[0.36, 0.28, 0.2]]) * np.ones_like(a), 0.7 * soil)
+    return _tone(a, 3.0 * g)  # foliage: dark gaps between bright blades and leaves
+
+
+def _pavement(pl, nl, fp, o, sp, g):
+    """Paving slabs with joints, per-slab shade, stains; darker kerb faces."""
+    u, v, ax = _face_uv(pl, nl)
+    tile, seed = sp.params[o, 0], sp.tex_seed[o]
     joint = 1 - (1 - pulse(u, tile, 0.03, fp)) * (1 - pulse(v, tile, 0.03, fp))
-    iu, iv = np.floor(u / tile).astype(np.int64), np.floor(v / tile).astype(np.int64)
-    var = (_hash01(iu, iv, iu * 0, seed) - 0.5) * 0.25 * np.clip(2 - 4 * fp / tile, 0, 1)
-    a = sp.color[o] * (1 + var + 0.3 * fbm(pl, seed, 4.0, 4, fp))[:, None]
-    a = _mix(a, sp.color[o] * 0.55, joint)
-    return np.where((ax == 1)[:, None], a, a * 0.8)  # kerb faces darker
+    iu, iv = np.floor(u / tile), np.floor(v / tile)
+    var = (_cell(iu, iv, seed) - 0.5) * 1.0 * _fade(fp, tile)
+    stain = fbm(pl, seed + 3, 0.4, 2, fp)
+    a = _tone(sp.color[o], var + 2.5 * g + 1.0 * stain - 0.8 * joint)
+    return np.where((ax == 1)[:, None], a, a * 0.75)
 
 
-def _facade(pl, nl, fp, o, sp):
+def _facade(pl, nl, fp, o, sp, g):
+    """A building: brick or plaster (by its seed) with streaks and stains, a plinth, a shop band, and
+    windows whose glass (reflections, curtains) differs from window to window."""
     u, v, ax = _face_uv(pl, nl)
     c, c2, seed = sp.color[o], sp.color2[o], sp.tex_seed[o]
     bl, bh, wp, fh = (sp.params[o, k] for k in range(4))
+    front = (ax != 1).astype(np.float64)
+    stain = fbm(pl * [1.0, 0.3, 1.0], seed + 3, 0.3, 2, fp)  # streaks run down the wall
+    brick = (seed % 3) != 0
     row = np.floor(v / bh)
     uo = u + 0.5 * bl * (row % 2)
-    mortar = 1 - (1 - pulse(v, bh, 0.012, fp)) * (1 - pulse(uo, bl, 0.012, fp))
-    brick = (_hash01(row.astype(np.int64), np.floor(uo / bl).astype(np.int64), ax, seed) - 0.5) \
-        * 0.3 * np.clip(2 - 4 * fp / bh, 0, 1)
-    a = c * (1 + brick + 0.35 * fbm(pl, seed, 1.5, 5, fp))[:, None]
-    a = _mix(a, np.full_like(a, 0.75), mortar)
-    # windows on the upper floors (frame + glass), a darker plinth and shop band below
+    mortar = (1 - (1 - pulse(v, bh, 0.012, fp)) * (1 - pulse(uo, bl, 0.012, fp))) * brick
+    var = (_cell(row, np.floor(uo / bl), seed, 1) - 0.5) * 0.9 * _fade(fp, bh) * brick
+    a = _tone(c, var + np.where(brick, 2.4, 3.0) * g + 1.1 * stain)
+    a = _mix(a, _tone(np.full(3, 0.7), 1.0 * g), mortar)
+    # windows on the upper floors: frame + glass; each window its own glass brightness and tint
     ww, wh = 0.45 * wp, 0.5 * fh
-    upper = (v > fh).astype(np.float64)
+    upper = (v > fh) * front
     fu = pulse(u + 0.5 * (ww + 0.2), wp, ww + 0.2, fp) * pulse(v - 0.3 * fh + 0.1, fh, wh + 0.2, fp)
     gu = pulse(u + 0.5 * ww, wp, ww, fp) * pulse(v - 0.3 * fh, fh, wh, fp)
-    glass = c2 * (1 + 1.2 * fbm(pl, seed + 11, 0.4, 3, fp))[:, None]
-    a = _mix(a, np.full_like(a, 0.85), fu * upper * (ax != 1))
-    a = _mix(a, glass, gu * upper * (ax != 1))
-    shop = band(v, 0.6, 0.75 * fh, fp) * pulse(u, 2 * wp, 1.4 * wp, fp) * (ax != 1)
-    a = _mix(a, glass * 0.8, shop)
-    a = _mix(a, c * 0.45, band(v, -1.0, 0.6, fp) * (ax != 1))
-    return np.where((ax == 1)[:, None], c * 0.6 * (1 + 0.3 * fbm(pl, seed, 1.0, 3, fp))[:, None], a)
+    shop = band(v, 0.6, 0.75 * fh, fp) * pulse(u, 2 * wp, 1.4 * wp, fp) * front
+    frame = np.where((seed % 2 == 0)[:, None], 0.85, 0.2) * np.ones_like(a)
+    a = _mix(a, _tone(frame, 1.0 * g), fu * upper)
+    gw = np.flatnonzero((gu * upper > 0) | (shop > 0))  # glass (its own noise) only where it shows
+    iw, jw = np.floor((u[gw] + 0.5 * ww[gw]) / wp[gw]), np.floor((v[gw] - 0.3 * fh[gw]) / fh[gw])
+    lit, tint = _cell(iw, jw, seed[gw], 2), _cell(iw, jw, seed[gw], 3)
+    glass = _tone(_mix(c2[gw], np.array([[0.75, 0.65, 0.5]]), (lit > 0.7) * tint),
+                  2.0 * (lit - 0.5) + 1.6 * fbm(pl[gw], seed[gw] + 11, 0.8, 3, fp[gw]) + 1.5 * g[gw])
+    a[gw] = _mix(a[gw], glass, (gu * upper)[gw])
+    a[gw] = _mix(a[gw], glass * 0.8, shop[gw])
+    a = _mix(a, _tone(c * 0.45, 3.0 * g + 0.8 * stain), band(v, -1.0, 0.6, fp) * front)
+    return np.where((ax == 1)[:, None], _tone(c * 0.6, 2.5 * g + stain), a)
 
 
-def _pole(pl, nl, fp, o, sp):
-    return sp.color[o] * (1 + 0.4 * fbm(pl * [1, 0.3, 1], sp.tex_seed[o], 6.0, 3, fp))[:, None]
+def _pole(pl, nl, fp, o, sp, g):
+    return _tone(sp.color[o], 1.5 * g + 0.6 * fbm(pl * [1, 0.3, 1], sp.tex_seed[o], 6.0, 2, fp))
 
 
-def _car(pl, nl, fp, o, sp):
+def _car(pl, nl, fp, o, sp, g):
     u, h, ax = _face_uv(pl, nl)
     c, c2, seed = sp.color[o], sp.color2[o], sp.tex_seed[o]
     W, hb, hc, L = (sp.params[o, k] for k in range(4))
     x, z = pl[:, 0], pl[:, 2]
-    a = c * (1 + 0.4 * fbm(pl, seed, 3.0, 4, fp))[:, None]
+    a = _tone(c, 1.5 * g - 0.5 * band(h, -1, 0.5, fp) * np.clip(0.5 - g, 0, 1))  # paint, dirtier low down
     dark = np.full_like(a, 0.06)
     a = _mix(a, dark, band(h, 0.5, 0.57, fp) * (ax != 1))                      # trim line
     side = (ax == 0).astype(np.float64)
     wheel = (band(z, -L / 2 + 0.5, -L / 2 + 1.2, fp) + band(z, L / 2 - 1.2, L / 2 - 0.5, fp)) * band(h, -1, 0.62, fp)
-    a = _mix(a, dark * (1 + 3 * band(h, 0.22, 0.4, fp))[:, None], side * wheel)
+    a = _mix(a, _tone(dark * (1 + 3 * band(h, 0.22, 0.4, fp))[:, None], g), side * wheel)
     end = (ax == 2).astype(np.float64)
     lamp = band(np.abs(x), W / 2 - 0.45, W / 2 - 0.1, fp) * band(h, hb - 0.35, hb - 0.15, fp) * end
     lamp_c = np.where((z > 0)[:, None], [[0.95, 0.9, 0.7]], [[0.8, 0.08, 0.05]])
     a = _mix(a, lamp_c, lamp)
     a = _mix(a, np.full_like(a, 0.92), band(x, -0.26, 0.26, fp) * band(h, 0.3, 0.42, fp) * end)
-    # cabin: glass with pillars; its roof is paint
-    glass = c2 * (1 + 1.5 * fbm(pl, seed + 9, 0.8, 3, fp))[:, None]
+    # cabin: glass (reflections) with pillars; its roof is paint
+    glass = _tone(c2, 2.0 * fbm(pl, seed + 9, 0.8, 3, fp) + 0.8 * g)
     pillar = np.where(ax == 0, pulse(u + 0.08, 1.1, 0.16, fp), band(np.abs(x), W * 0.43 - 0.12, 9, fp))
     cabin = ((h > hb + 1e-3) & (ax != 1)).astype(np.float64)
-    a = _mix(a, _mix(glass, a, pillar), cabin)
-    return a
+    return _mix(a, _mix(glass, a, pillar), cabin)
 
 
-def _ped(pl, nl, fp, o, sp):
+def _ped(pl, nl, fp, o, sp, g):
     _, v, ax = _face_uv(pl, nl)
     H, r = sp.params[o, 0], sp.params[o, 1]
-    c, c2, seed = sp.color[o], sp.color2[o], sp.tex_seed[o]
+    c, c2 = sp.color[o], sp.color2[o]
     torso = c * (1 - 0.4 * (r > 0.5) * pulse(v, 0.14, 0.06, fp))[:, None]
     a = _mix(c2, torso, band(v, 0.47 * H, 9, fp))
     a = _mix(a, np.array([[0.78, 0.58, 0.45]]) * np.ones_like(a), band(v, 0.85 * H, 9, fp))
-    return a * (1 + 0.4 * fbm(pl, seed, 5.0, 3, fp))[:, None]
+    return _tone(a, 1.5 * g)
 
 
 _SHADERS = {S.ROAD: _road, S.GROUND: _ground, S.PAVEMENT: _pavement, S.FACADE: _facade,
             S.POLE: _pole, S.CAR: _car, S.PED: _ped}
+GRAIN = dict(freq=1.0, octaves=5, gain=0.7)  # the common grain `g` (see above)
+GROUND_STRETCH = 0.5
 
 
 def _sky(d, fpa):
@@ -286,10 +333,18 @@ def render_frame(spec: S.SceneSpec, t: int) -> Dict[str, np.ndarray]:
         cos = np.abs(ndd)
         fp = z / spec.K[0, 0] / np.maximum(cos, 0.2)
         alb = np.zeros((len(z), 3))
+        # on horizontal faces (road, verge, pavement) the grain is stretched along local z by
+        # 1/GROUND_STRETCH, so that seen at a grazing angle it stays fine in both image directions;
+        # its footprint in stretched coordinates is then the larger of the across-view one (z / f) and
+        # the foreshortened one times the stretch
+        flat = np.abs(nl[:, 1]) > 0.5
+        pg = np.where(flat[:, None], pl * [1.0, 1.0, GROUND_STRETCH], pl)
+        fpg = np.where(flat, np.maximum(z / spec.K[0, 0], fp * GROUND_STRETCH), fp)
+        g = fbm(pg, spec.tex_seed[o] + 977, GRAIN["freq"], GRAIN["octaves"], fpg, GRAIN["gain"])
         for kind, shader in _SHADERS.items():
             sel = spec.kind[o] == kind
             if sel.any():
-                alb[sel] = shader(pl[sel], nl[sel], fp[sel], o[sel], spec)
+                alb[sel] = shader(pl[sel], nl[sel], fp[sel], o[sel], spec, g[sel])
         shade = AMBIENT + DIFFUSE * np.clip(n @ SUN, 0, None)
         rgb[hi] = alb * shade[:, None]
     depth = np.where(hit, t_hit, 0).astype(np.float32)
