@@ -79,8 +79,8 @@ def score_cases(samples, bins, observed, extra=False):
             vol = oracle_cost_volume(cur, src, T, K, bins, (gh, gw))
             add(f"{W}x{H} -> {gw}x{gh}", vol, *truth_on_grid(depth, valid, (gh, gw)))
         for cw, ch, f in crops:
-            for x0, y0 in zip(rng.integers(0, W - cw + 1, CROPS_PER_FRAME), rng.integers(0, H - ch + 1, CROPS_PER_FRAME)):
-                x0, y0 = int(x0), int(y0)
+            xs, ys = rng.integers(0, W - cw + 1, CROPS_PER_FRAME), rng.integers(0, H - ch + 1, CROPS_PER_FRAME)
+            for x0, y0 in zip(xs.tolist(), ys.tolist()):
                 Kc = K.clone()
                 Kc[:, 0, 2] -= x0
                 Kc[:, 1, 2] -= y0

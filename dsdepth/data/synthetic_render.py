@@ -8,11 +8,12 @@ Sky (rays that hit nothing): depth 0 = invalid, object id 0, colour from the ray
 
 Textures are functions of the hit point in the object's local frame (they move with it, and only
 their filtering follows the pixel footprint, as a camera's integration does, so GT depth, flow and
-occlusion describe the image motion), box filtered analytically over the pixel footprint (lines, bricks, windows) or faded per
-octave (noise), so one ray per pixel barely aliases and bilinear warping stays close to brightness
-constancy. Every surface carries strong broadband texture (a shared grain plus its material:
-weathered brick or plaster, asphalt with patches and cracks, slabs, foliage), because the cost
-volume can only match what is textured at its own grid (benchmarks/oracle_volume.py).
+occlusion describe the image motion), box filtered analytically over the pixel footprint (lines,
+bricks, windows) or faded per octave (noise), so one ray per pixel barely aliases and bilinear
+warping stays close to brightness constancy. Every surface carries strong broadband texture (a
+shared grain plus its material: weathered brick or plaster, asphalt with patches and cracks, slabs,
+foliage), because the cost volume can only match what is textured at its own grid
+(benchmarks/oracle_volume.py).
 Shading: fixed Lambertian sun + ambient, no view-dependent term.
 """
 from __future__ import annotations
