@@ -100,6 +100,8 @@ def main():
     ap.add_argument("--seed", type=int, default=0, help="seed of the fresh render (test split)")
     ap.add_argument("--observed", default="true_bin", choices=("true_bin", "all"))
     ap.add_argument("--bins", type=int, default=96, help="number of linear bins over 1-80 m (tiny uses 32)")
+    ap.add_argument("--sensor", default=None, help="fresh render only: see every sequence through a window of a "
+                    "WxH camera (data.synthetic_sensor, e.g. 1280x384 for the tiny preset); --extra then names window sizes")
     ap.add_argument("--extra", default="256x96,1280x384", help="fresh render only: also render the same scenes at "
                     "these sizes (256x96: the tiny preset's own frames) and score them and their 1/4 crops at 1/4 "
                     "('' = none)")
@@ -113,9 +115,10 @@ def main():
         sets.append((label, SyntheticDataset(root=path)))
     extra = []
     if not sets:
+        sensor = tuple(int(v) for v in args.sensor.split("x")) if args.sensor else None
         fresh = lambda size: SyntheticDataset(split="test", num_sequences=args.frames, frames_per_sequence=3,
-                                              size=size, seed=args.seed, cache_dir=False)
-        sets.append(("this renderer", fresh((640, 192))))
+                                              size=size, seed=args.seed, cache_dir=False, sensor=sensor)
+        sets.append(("this renderer" + (f", windows of {args.sensor}" if sensor else ""), fresh((640, 192))))
         extra = [fresh(size) for size in args.extra.split(",") if size]
     bins = depth_bins(1.0, 80.0, args.bins)
     results = []

@@ -37,16 +37,19 @@ def _check_size(ds, cfg: Config, what: str):
 
 
 def build_datasets(cfg: Config) -> Tuple[torch.utils.data.Dataset, Optional[torch.utils.data.Dataset]]:
-    """(train set with augmentation -- random crops if `train.crop` --, validation set or None)."""
-    train, val = _build(cfg)
+    """(train set with augmentation -- `train.crop`-sized windows if set --, validation set or None).
+    Synthetic data seen through a sensor (`data.synthetic_sensor`) renders the training windows
+    directly; other data are cropped at random from full-size frames."""
     crop = cfg.train.crop
     if crop:
-        from .data.transforms import RandomCrop
-
         w, h = (int(v) for v in crop)
         if w % 32 or h % 32 or w > cfg.model.width or h > cfg.model.height:
             raise ValueError(f"train.crop must be multiples of 32 no larger than the model's "
                              f"{cfg.model.width}x{cfg.model.height}, got {w}x{h}")
+    train, val = _build(cfg)
+    if crop and not (cfg.data.dataset == "synthetic" and cfg.data.synthetic_sensor and not cfg.data.path):
+        from .data.transforms import RandomCrop
+
         train = RandomCrop(train, (w, h))
     return train, val
 
@@ -57,16 +60,19 @@ def _build(cfg: Config):
         from .data.synthetic import SyntheticDataset
 
         size = (m.width, m.height)
+        windows = tuple(cfg.train.crop) if (cfg.train.crop and d.synthetic_sensor) else size
         if d.path:
             train = SyntheticDataset(root=d.path, augment=True)
             _check_size(train, cfg, f"synthetic data in {d.path}:")
         else:
             train = SyntheticDataset(split="train", num_sequences=d.synthetic_sequences,
-                                     frames_per_sequence=d.synthetic_frames, size=size, seed=d.seed, augment=True)
+                                     frames_per_sequence=d.synthetic_frames, size=windows, seed=d.seed, augment=True,
+                                     sensor=d.synthetic_sensor)
         val = None
         if d.synthetic_val_sequences > 0:
             val = SyntheticDataset(split="val", num_sequences=d.synthetic_val_sequences,
-                                   frames_per_sequence=d.synthetic_frames, size=size, seed=d.seed)
+                                   frames_per_sequence=d.synthetic_frames, size=size, seed=d.seed,
+                                   sensor=d.synthetic_sensor)
         return train, val
     if d.dataset in ("kitti", "cityscapes"):
         from .data.splits import split_path

@@ -21,6 +21,7 @@ def micro_config(steps: int = 4, samples: int = 1, **train):
 
     cfg = apply_overrides(get_preset("tiny"), [f"{k}={v}" for k, v in MICRO.items()])
     cfg.model.height = cfg.model.width = 64
+    cfg.train.crop, cfg.data.synthetic_sensor = None, None
     cfg.data.synthetic_sequences, cfg.data.synthetic_frames, cfg.data.synthetic_val_sequences = 1, samples + 2, 0
     cfg.train.batch_size, cfg.train.steps = 1, steps
     for k, v in train.items():
@@ -47,7 +48,8 @@ def popen(args, cache_dir, **extra) -> subprocess.Popen:
 
 
 TRAIN_MICRO = ["train", "--size", "64x64", "--synthetic-sequences", "1", "--batch-size", "1", "--threads", "1",
-               "--no-snapshots", "--set", "data.synthetic_val_sequences=0", *MICRO_FLAGS]
+               "--no-snapshots", "--set", "data.synthetic_val_sequences=0", "--set", "train.crop=null",
+               "--set", "data.synthetic_sensor=null", "--set", "train.val_every=null", *MICRO_FLAGS]
 
 
 def _cache_fixture():

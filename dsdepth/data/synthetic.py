@@ -87,10 +87,12 @@ class SequenceRenderer:
     optional disk cache. Picklable (the open3d scene is built inside each render call)."""
 
     def __init__(self, seed: int, size=(256, 96), num_frames: int = 20, cache_dir: Optional[Path] = None,
-                 lru: int = 8):
+                 lru: int = 8, sensor=None):
         self.seed, self.size, self.num_frames = int(seed), tuple(size), int(num_frames)
-        self.spec = S.make_scene(self.seed, self.size[0], self.size[1], self.num_frames)
-        key = json.dumps([VERSION, self.seed, list(self.size), self.num_frames])
+        self.sensor = tuple(int(v) for v in sensor) if sensor else None
+        self.spec = S.make_scene(self.seed, self.size[0], self.size[1], self.num_frames, self.sensor)
+        key = json.dumps([VERSION, self.seed, list(self.size), self.num_frames]
+                         + ([list(self.sensor)] if self.sensor else []))
         self.cache_dir = Path(cache_dir) / hashlib.sha1(key.encode()).hexdigest()[:16] if cache_dir else None
         self._lru: "OrderedDict[int, dict]" = OrderedDict()
         self._lru_size = lru
@@ -192,11 +194,13 @@ class SyntheticDataset(torch.utils.data.Dataset):
     root: a folder written by `dsviz synth` (then split/num_sequences/seed/size are ignored);
       None renders on the fly. split: train | val | test (disjoint seeds). size: (W, H) or 'WxH'.
     cache_dir: None = `default_cache_dir()`, False = no disk cache, else a folder.
+    sensor: None = each frame shows the camera's whole field of view; (W_s, H_s) = each sequence is seen
+    through its own size-d window of a W_s x H_s camera (`synthetic_scene.window_intrinsics`).
     Each sequence of `frames_per_sequence` frames gives frames_per_sequence - 2 samples.
     """
 
     def __init__(self, root=None, split: str = "train", num_sequences: int = 8, frames_per_sequence: int = 20,
-                 size=(256, 96), seed: int = 0, augment: bool = False, cache_dir=None):
+                 size=(256, 96), seed: int = 0, augment: bool = False, cache_dir=None, sensor=None):
         self.augment = augment
         if root is not None:
             root = Path(root)
@@ -213,8 +217,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
                 raise ValueError(f"num_sequences must be >= 1, got {num_sequences}")
             size = parse_size(size)
             cache = None if cache_dir is False else Path(cache_dir) if cache_dir else default_cache_dir()
-            self.sequences = [SequenceRenderer(sequence_seed(seed, split, i), size, frames_per_sequence, cache)
-                              for i in range(num_sequences)]
+            self.sequences = [SequenceRenderer(sequence_seed(seed, split, i), size, frames_per_sequence, cache,
+                                               sensor=sensor) for i in range(num_sequences)]
         self.index = [(s, t) for s, seq in enumerate(self.sequences) for t in range(1, seq.num_frames - 1)]
 
     def __len__(self) -> int:
@@ -270,9 +274,9 @@ def _check_out_dir(out_dir) -> Path:
 
 
 def write_sequences(out_dir, sequences: int = 2, frames: int = 20, size=(256, 96), seed: int = 0,
-                    split: str = "train", log=print) -> Path:
+                    split: str = "train", log=print, sensor=None) -> Path:
     """Renders `sequences` sequences of `frames` frames into the folder layout of the module doc;
-    the same scenes as `SyntheticDataset(split=split, seed=seed, size=size, ...)`."""
+    the same scenes as `SyntheticDataset(split=split, seed=seed, size=size, sensor=sensor, ...)`."""
     size = parse_size(size)
     if sequences < 1 or frames < 1:
         raise ValueError(f"need at least 1 sequence and 1 frame, got {sequences} and {frames}")
@@ -280,7 +284,7 @@ def write_sequences(out_dir, sequences: int = 2, frames: int = 20, size=(256, 96
     (out / "README").write_text("Synthetic driving data written by `dsviz synth` "
                                 f"(size {size[0]}x{size[1]}, seed {seed}, split {split}).\n\n" + README)
     for i in range(sequences):
-        seq = SequenceRenderer(sequence_seed(seed, split, i), size, frames, cache_dir=None)
+        seq = SequenceRenderer(sequence_seed(seed, split, i), size, frames, cache_dir=None, sensor=sensor)
         d = out / f"{i:02d}"
         for sub in ("image", "depth", "dynamic_mask", "object_id", "flow", "occlusion"):
             (d / sub).mkdir(parents=True, exist_ok=True)

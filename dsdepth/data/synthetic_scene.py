@@ -31,6 +31,24 @@ def default_intrinsics(width: int, height: int) -> np.ndarray:
     return np.array([[f, 0, 0.5 * width], [0, f, 0.5 * height], [0, 0, 1]], dtype=np.float64)
 
 
+def window_intrinsics(seed: int, width: int, height: int, sensor) -> np.ndarray:
+    """K of a width x height window of a larger sensor (W_s, H_s) camera (`default_intrinsics` of the
+    sensor): the focal length in pixels is the sensor's, the principal point moves with the window.
+    The window's top-left corner is drawn uniformly (multiples of 8 px) from its own stream of `seed`,
+    so the scene itself does not depend on it. A wide sensor seen through small windows keeps a long
+    focal length in pixels, i.e. the parallax a cost volume needs, at the pixel cost of the window."""
+    sw, sh = (int(v) for v in sensor)
+    if sw < width or sh < height:
+        raise ValueError(f"sensor {sw}x{sh} must be at least the window size {width}x{height}")
+    rng = np.random.default_rng([int(seed), 7])
+    x0 = 8 * int(rng.integers(0, (sw - width) // 8 + 1))
+    y0 = 8 * int(rng.integers(0, (sh - height) // 8 + 1))
+    K = default_intrinsics(sw, sh)
+    K[0, 2] -= x0
+    K[1, 2] -= y0
+    return K
+
+
 def rot_y(a: float) -> np.ndarray:
     """Rotation about the (down-pointing) y axis; positive a turns z (forward) towards +x (right)."""
     c, s = np.cos(a), np.sin(a)
@@ -130,8 +148,10 @@ def _car_colors(rng):
     return np.clip(c, 0.03, 0.97), np.clip(rng.uniform(0.05, 0.2, 3), 0, 1)
 
 
-def make_scene(seed: int, width: int = 256, height: int = 96, num_frames: int = 20) -> SceneSpec:
-    """A deterministic scene for a sequence of `num_frames` frames (frame ids 0..num_frames-1)."""
+def make_scene(seed: int, width: int = 256, height: int = 96, num_frames: int = 20, sensor=None) -> SceneSpec:
+    """A deterministic scene for a sequence of `num_frames` frames (frame ids 0..num_frames-1).
+    sensor: None renders the whole field of view at width x height; (W_s, H_s) renders a width x height
+    window of a W_s x H_s camera (`window_intrinsics`)."""
     if width < 8 or height < 8:
         raise ValueError(f"image size must be at least 8x8, got {width}x{height}")
     if num_frames < 1:
@@ -246,4 +266,5 @@ def make_scene(seed: int, width: int = 256, height: int = 96, num_frames: int = 
         mover(PED, (0.5 * (x_edge + xout), G - ph, z_cam(rng.uniform(0, num_frames)) + rng.uniform(5, 40)),
               boxes, (0, 0, vz), dims=dims)
 
-    return b.spec(width, height, num_frames, default_intrinsics(width, height), cam)
+    K = default_intrinsics(width, height) if sensor is None else window_intrinsics(seed, width, height, sensor)
+    return b.spec(width, height, num_frames, K, cam)

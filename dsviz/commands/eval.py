@@ -64,7 +64,7 @@ def run(args) -> int:
 
         ds = SyntheticDataset(root=args.data_path, split="test", num_sequences=args.synthetic_sequences,
                               frames_per_sequence=args.synthetic_frames, size=(cfg.model.width, cfg.model.height),
-                              seed=cfg.data.seed)
+                              seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor)
     else:
         if not args.data_path or not args.splits_dir:
             raise ValueError(f"--split {split} needs --data-path and --splits-dir")
