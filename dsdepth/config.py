@@ -26,6 +26,7 @@ class ModelConfig:
     dec_widths: Tuple[int, ...] = (16, 32, 64, 128, 256)
     pose_dec_width: int = 256
     pose_translation_scale: float = 0.01  # the pose decoder's translation output scale (official: 0.01)
+    init_depth: Optional[float] = None   # metres the depth decoders start at (None: Monodepth2's init, ~0.2)
     flow_conv: Tuple[int, ...] = (32, 64, 128, 256, 512, 512, 512)
     flow_up: Tuple[int, ...] = (512, 512, 256, 128, 64, 32, 16)
     num_depth_bins: int = 96
@@ -360,7 +361,7 @@ def _tiny() -> Config:
     c.model = ModelConfig(enc_widths=(16, 32, 64, 128), dec_widths=(8, 16, 32, 64, 128), pose_dec_width=64,
                           flow_conv=(16, 32, 48, 64, 96, 96, 96), flow_up=(96, 96, 64, 48, 32, 16, 8),
                           num_depth_bins=32, height=192, width=640, min_depth_bin=1.0, max_depth_bin=60.0,
-                          pose_translation_scale=1.0,
+                          pose_translation_scale=1.0, init_depth=10.0,
                           default_intrinsics=(742.4 / 640, 742.4 / 192, 0.5, 0.5))
     c.train = TrainConfig(epochs=30, batch_size=4, lr=3e-4, lr_step_epochs=20, freeze_teacher_epoch=24,
                           checkpoint_every=250, log_every=10, val_batches=4, val_every=250, crop=(256, 96))

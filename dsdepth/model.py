@@ -51,6 +51,9 @@ class DSDepth(nn.Module):
         self.pose_encoder = ResnetEncoder(cfg.num_layers, w, 2, cfg.pretrained)
         self.pose = PoseDecoder(self.pose_encoder.num_ch_enc, cfg.pose_dec_width, translation_scale=cfg.pose_translation_scale)
         self.flow = ResidualFlowNet(cfg.flow_conv, cfg.flow_up, cfg.flow_scale) if cfg.use_flow_net else None
+        if cfg.init_depth:
+            for dec in (self.depth, self.mono_depth):
+                dec.init_depth(cfg.init_depth, cfg.min_depth, cfg.max_depth)
         if cfg.fusion != "static" and self.flow is None:
             raise ValueError(f"fusion {cfg.fusion!r} needs the residual-flow net (use_flow_net=True)")
         # adaptive depth-bin range, saved in encoder.pth as min_depth_bin / max_depth_bin

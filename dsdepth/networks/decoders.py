@@ -49,6 +49,18 @@ class DepthDecoder(nn.Module):
             layers.append(Conv3x3(dec[s], 1))
         self.decoder = nn.ModuleList(layers)
 
+    def init_depth(self, depth: float, min_depth: float = 0.1, max_depth: float = 100.0) -> None:
+        """Sets the disparity heads' biases so that a zero input starts at `depth` (metres): the sigmoid's
+        logit of the disparity `disp_to_depth` maps to it. A metric model whose pose is supervised in
+        metres would otherwise start at ~0.2 m, where no warp is right and auto-masking drops every pixel."""
+        min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
+        p = (1.0 / depth - min_disp) / (max_disp - min_disp)
+        if not 0 < p < 1:
+            raise ValueError(f"init_depth must lie inside ({min_depth}, {max_depth}), got {depth}")
+        with torch.no_grad():
+            for s in range(4):
+                self.decoder[10 + s].conv.bias.fill_(float(torch.logit(torch.tensor(p))))
+
     def forward(self, features) -> Dict[int, torch.Tensor]:
         out = {}
         x = features[-1]
