@@ -1,8 +1,8 @@
 """Dataclass configs and presets. A run's `config.json` is `asdict(Config)`.
 
 Presets:
-  tiny              narrow networks on synthetic data, 256x96 training windows of a 1280x384 camera,
-                    640x192 for inference: trains on a laptop CPU
+  tiny              narrow networks on synthetic data: 256x96 windows of a 1280x384 camera, metric;
+                    trains on a laptop CPU
   paper-kitti       the paper: ResNet18, 640x192, Adam 1e-4, 30 epochs, batch 12, lr/10 every 10, freeze at 25
   paper-cityscapes  the paper: 512x192, batch 8, freeze at epoch 5
   authors-kitti     the authors' released code and defaults for KITTI (smoothness 2e-4, their trainer's
@@ -352,19 +352,21 @@ def _authors_forms(c: Config) -> Config:
 
 def _tiny() -> Config:
     """The CPU preset (issue 12): a narrow DS-Depth that learns to match on the synthetic scenes.
-    The camera is a 1280x384 sensor (KITTI's field of view, fx = 742 px) seen through windows: 256x96
-    for training (the CPU cost of a small frame), 640x192 for validation, inference and the examples.
-    At the 1/4 volume grid the oracle RGB volume reaches delta < 1.25 of ~0.8 there, against ~0.5 on
-    256x96 frames of the whole field of view (benchmarks/oracle_volume.py). Velocity supervision gives
+    The camera is a 1280x384 sensor (KITTI's field of view, fx = 742 px) seen through 256x96 windows
+    (one per sequence): the CPU cost of a small frame with the focal length in pixels -- the parallax
+    the 64x24 volume sees -- of a large one. There the oracle RGB volume reaches delta < 1.25 of 0.84,
+    against 0.53 on 256x96 frames of the whole field of view (benchmarks/oracle_volume.py --sensor).
+    Training, validation and inference use the same window size: the residual flow is predicted in
+    units of the image size, so a larger window at test time would scale it. Velocity supervision gives
     the pose, and so the depth, metres; the depth itself stays self-supervised."""
     c = Config(preset="tiny")
     c.model = ModelConfig(enc_widths=(16, 32, 64, 128), dec_widths=(8, 16, 32, 64, 128), pose_dec_width=64,
                           flow_conv=(16, 32, 48, 64, 96, 96, 96), flow_up=(96, 96, 64, 48, 32, 16, 8),
-                          num_depth_bins=32, height=192, width=640, min_depth_bin=1.0, max_depth_bin=60.0,
+                          num_depth_bins=32, height=96, width=256, min_depth_bin=1.0, max_depth_bin=60.0,
                           pose_translation_scale=1.0, init_depth=10.0,
-                          default_intrinsics=(742.4 / 640, 742.4 / 192, 0.5, 0.5))
+                          default_intrinsics=(742.4 / 256, 742.4 / 96, 0.5, 0.5))
     c.train = TrainConfig(epochs=30, batch_size=4, lr=3e-4, lr_step_epochs=20, freeze_teacher_epoch=24,
-                          checkpoint_every=250, log_every=10, val_batches=4, val_every=250, crop=(256, 96))
+                          checkpoint_every=250, log_every=10, val_batches=4, val_every=250)
     c.data = DataConfig(dataset="synthetic", synthetic_sequences=60, synthetic_frames=20, synthetic_val_sequences=4,
                         synthetic_sensor=(1280, 384))
     c.loss.pose_supervision = 0.05
