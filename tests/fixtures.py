@@ -2,8 +2,9 @@
 
 `distinct_diagnostics`: no model, milliseconds, and every field different from every other, so a
 viewer that shows one field in another's place fails a test:
-- the three cost volumes have different argmins at every cell: bin (i + j + OFFSET[v] + b) % D,
-  and different sharpness, so each pixel's matching curve is known in closed form (`known_curve`);
+- the three cost volumes and, with ground truth, the oracle volume (`cost_oracle`) have different
+  argmins at every cell: bin (i + j + OFFSET[v] + b) % D, and different sharpness, so each pixel's
+  matching curve is known in closed form (`known_curve`);
 - `lowest_cost_depth_<v>` = bins[that argmin]; `fused_activation` (not a cost) differs from cost_fused;
 - occlusions: the static volume misses its far bins in a left stripe, the dynamic one its near bins
   in the lower-right quadrant; `fusion_choice` follows Eq. 7 from them (0, 1 and 2 all occur);
@@ -19,8 +20,9 @@ import torch
 
 from dsdepth.outputs import Diagnostics
 
-OFFSET = {"static": 0, "dynamic": 2, "fused": 5}
-SHARPNESS = {"static": 1.0, "dynamic": 0.5, "fused": 0.25}
+OFFSET = {"static": 0, "dynamic": 2, "fused": 5, "oracle": 7}
+SHARPNESS = {"static": 1.0, "dynamic": 0.5, "fused": 0.25, "oracle": 2.0}
+MODEL_VOLUMES = ("static", "dynamic", "fused")
 
 
 def best_bin(v, i, j, b=0, D=8):
@@ -35,14 +37,17 @@ def known_curve(v, i, j, b=0, D=8, temperature=0.1):
     return e / e.sum()
 
 
-def distinct_diagnostics(B=2, H=32, W=64, D=8, gt=True, fused_activation=True):
+def distinct_diagnostics(B=2, H=32, W=64, D=8, gt=True, fused_activation=True, oracle=None):
+    """oracle: whether cost_oracle / lowest_cost_depth_oracle are set (default: with the ground truth,
+    as the model sets them wherever the batch has the true pose)."""
+    oracle = gt if oracle is None else oracle
     h, w = H // 4, W // 4
     bins = np.linspace(2.0, 16.0, D).astype(np.float32)
     ii, jj = np.mgrid[0:h, 0:w]
     yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
     k = np.arange(D)[:, None, None]
     cost, low = {}, {}
-    for v in OFFSET:
+    for v in OFFSET:  # the oracle's too (set below only where asked for)
         best = np.stack([best_bin(v, ii, jj, b, D) for b in range(B)])
         cost[v] = (SHARPNESS[v] * np.abs(k[None] - best[:, None]) / D).astype(np.float32)
         low[v] = bins[best]
@@ -89,6 +94,8 @@ def distinct_diagnostics(B=2, H=32, W=64, D=8, gt=True, fused_activation=True):
                   gt_flow=t(np.stack([np.stack([1.0 + 0 * u, 0.5 + 0 * u])] * B)),
                   gt_occlusion=t(np.stack([xx < 6] * B)[:, None].astype(np.float32)),
                   gt_pose=t(np.stack([gt_pose] * B)))
+    if oracle:
+        kw.update(cost_oracle=t(cost["oracle"]), lowest_cost_depth_oracle=t(low["oracle"]))
     return Diagnostics(**kw)
 
 

@@ -1,12 +1,16 @@
 """The products layer itself, against values known independently of it: the fixture's closed-form
 matching curves, its argmins, the one depth range rule, torchvision's flow colours, the PLY
-round trip, one probe pixel per kind, and that the learned fused activations never become a curve."""
+round trip, one probe pixel per kind, that the learned fused activations never become a curve, the
+oracle volume as a fourth curve and map only where the data had the true pose, and the diagnostic
+numbers' table against `dsdepth.diagnostic_metrics` of the right sample."""
 import numpy as np
 import pytest
 import torch
 
 from dsviz import products as P
 from tests.fixtures import best_bin, distinct_diagnostics, known_curve
+
+ALL = ("static", "dynamic", "fused", "oracle")  # named here, not taken from the palette
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +39,8 @@ def test_matching_curves_are_each_costs_own_softmax(samples):
             c = P.matching_curves(s, x, y)
             j, i = c["cell"]
             assert (j, i) == (x // 4, y // 4)
-            for v in P.VOLUMES:
+            assert c["volumes"] == ALL  # the fixture has the true pose: the oracle is the fourth
+            for v in ALL:
                 np.testing.assert_allclose(c[v], known_curve(v, i, j, b), atol=1e-6, err_msg=(b, x, y, v))
                 assert int(np.argmax(c[v])) == best_bin(v, i, j, b)
                 assert c[f"lowest_cost_depth_{v}"] == s["depth_bins"][best_bin(v, i, j, b)]
@@ -143,7 +148,7 @@ def test_chart_series_and_figure_share_the_palette(samples):
     s = samples[0]
     c = P.matching_curves(s, 30, 20)
     series = P.chart_series(c)
-    assert [x["key"] for x in series] == ["static", "dynamic", "fused", "mono_depth", "depth", "gt_depth"]
+    assert [x["key"] for x in series] == ["static", "dynamic", "fused", "oracle", "mono_depth", "depth", "gt_depth"]
     fig = P.figure_series(P.curve_figure(c))
     for x in series:
         name = x["label"]
@@ -152,3 +157,83 @@ def test_chart_series_and_figure_share_the_palette(samples):
             np.testing.assert_allclose(fig[name]["y"], c[x["key"]], rtol=1e-6)
     assert "complementary" in P.VOLUME_LABELS["fused"]
     assert P.curve_figure(c).layout.xaxis.title.text == P.DEPTH_AXIS
+
+
+def test_oracle_is_a_fourth_volume_only_with_the_true_pose():
+    """With the true pose: its own curve (the fixture's closed form, its own argmin), its own map on the
+    bins' range, its own colour and label. Without: no curve, no map, no legend entry (no empty views)."""
+    s = P.sample_of(distinct_diagnostics(), 1)
+    img = P.images(s)
+    np.testing.assert_array_equal(img["lowest_cost_depth_oracle"],
+                                  P.colorize_depth(s["lowest_cost_depth_oracle"], (2.0, 16.0)))
+    assert not np.array_equal(img["lowest_cost_depth_oracle"], img["lowest_cost_depth_static"])
+    c = P.matching_curves(s, 22, 13)
+    np.testing.assert_allclose(c["oracle"], known_curve("oracle", 3, 5, 1), atol=1e-6)
+    assert int(np.argmax(c["oracle"])) == best_bin("oracle", 3, 5, 1) != best_bin("static", 3, 5, 1)
+    assert c["lowest_cost_depth_oracle"] == s["depth_bins"][best_bin("oracle", 3, 5, 1)]
+    (o,) = [x for x in P.chart_series(c) if x["key"] == "oracle"]
+    assert o["label"] == "oracle (RGB, true motion)" and o["color"] not in [P.VOLUME_COLORS[v] for v in P.VOLUMES]
+    np.testing.assert_allclose(P.figure_series(P.curve_figure(c))[o["label"]]["y"], c["oracle"], rtol=1e-6)
+    assert P.y_max(c) == pytest.approx(1.08 * max(float(np.max(c[v])) for v in ALL))
+
+    bare = P.sample_of(distinct_diagnostics(gt=False), 0)
+    assert P.volumes_of(bare) == ("static", "dynamic", "fused") and "cost_oracle" not in bare
+    c = P.matching_curves(bare, 22, 13)
+    assert "oracle" not in c and [x["key"] for x in P.chart_series(c) if x["kind"] == "curve"] == list(ALL[:3])
+    assert "oracle (RGB, true motion)" not in P.figure_series(P.curve_figure(c))
+    assert "lowest_cost_depth_oracle" not in P.images(bare)
+
+
+# the main numbers a viewer shows, named here independently of products.MAIN_ROWS
+SHOWN = [("depth", "abs_rel"), ("teacher", "abs_rel"), ("residual_flow", "epe"), ("residual_flow", "magnitude"),
+         ("fusion", "static_share"), ("fusion", "dynamic_share"), ("fusion", "min_share")] + \
+        [(v, m) for v in ALL for m in ("top1", "abs_rel", "prob_true")]
+REGIONS = ("all", "static_visible", "moving", "occluded")
+
+
+def cell(v):
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.3f}"
+
+
+def markdown_cells(md):
+    """A products.metrics_markdown table -> {row label: [cells]}."""
+    rows = [l.strip("|").split("|") for l in md.splitlines() if l.startswith("| ") and "---" not in l]
+    return {r[0].strip(): [x.strip() for x in r[1:]] for r in rows[1:]}
+
+
+def expected_cells(m):
+    """(what, metric) -> the four regions' cells, formatted from a diagnostic_metrics dict."""
+    return {(w, k): [cell(m[f"{w}/{k}/{r}"]) for r in REGIONS] for w, k in SHOWN}
+
+
+def test_metrics_of_each_sample_are_diagnostic_metrics_of_that_sample():
+    from dsdepth.diagnostic_metrics import GT_FIELDS, REGIONS as DM_REGIONS, diagnostic_metrics
+
+    assert P.metrics.REGIONS == DM_REGIONS and P.metrics.GT_FIELDS == GT_FIELDS
+    d = distinct_diagnostics()
+    tables = []
+    for b in range(2):
+        want = diagnostic_metrics(d.sample(b))
+        got = P.sample_metrics(d, b)
+        assert got.keys() == want.keys()
+        np.testing.assert_allclose([got[k] for k in want], [want[k] for k in want], equal_nan=True)
+        shown = markdown_cells(P.metrics_markdown(got))
+        labels = {(w, k): lab for w, k, lab in P.MAIN_ROWS}
+        assert len(shown) == len(SHOWN)
+        for key, cells in expected_cells(want).items():
+            assert shown[labels[key]] == cells, (b, key)
+        tables.append(shown)
+        assert f"x{want['scale/ratio']:.3g}" in P.metrics_markdown(got).splitlines()[0]
+    assert tables[0] != tables[1]  # the samples' numbers differ: a viewer that shows the wrong one fails
+    assert "oracle (RGB, true motion): top-1 (true bin = argmin)" in tables[0]
+
+
+def test_no_metrics_without_ground_truth():
+    d = distinct_diagnostics(gt=False)
+    assert P.sample_metrics(d, 0) is None
+    assert P.missing_ground_truth(d).startswith("no ground truth")
+    assert P.metrics_markdown(None, "no ground truth for an uploaded pair") == "_no ground truth for an uploaded pair_"
+    half = distinct_diagnostics()
+    half.gt_flow = None
+    assert P.sample_metrics(half, 0) is None and "gt_flow missing" in P.missing_ground_truth(half)
+    assert P.missing_ground_truth(distinct_diagnostics()) is None

@@ -17,14 +17,14 @@ from .curves import marks
 
 def chart_series(c: Dict[str, object]) -> List[Dict[str, object]]:
     """`matching_curves` output -> the chart's series, in drawing order:
-    {"key": "static"|"dynamic"|"fused", "kind": "curve", "label", "color", "x": bins, "y": probabilities}
+    {"key": "static"|"dynamic"|"fused"[|"oracle" where the sample has it], "kind": "curve", "label", "color", "x": bins, "y": probabilities}
     then {"key": "depth"|"mono_depth"|"gt_depth", "kind": "mark", "label", "color", "dashed", "x": depth,
     "inside": on the bins' axis} (markers only where known; one outside the bins' range -- e.g. the
     truth in metres beside a model in network units -- is named in the legend, not drawn)."""
     bins = np.asarray(c["bins"], np.float32)
     lo, hi = x_range(c)
     out = [{"key": v, "kind": "curve", "label": C.VOLUME_LABELS[v], "color": C.VOLUME_COLORS[v],
-            "x": bins, "y": np.asarray(c[v], np.float32)} for v in C.VOLUMES]
+            "x": bins, "y": np.asarray(c[v], np.float32)} for v in volumes(c)]
     for key, label, depth, rgb, dashed in marks(c):
         inside = lo <= depth <= hi
         out.append({"key": key, "kind": "mark", "label": f"{label} {depth:.3g}" + ("" if inside else " (off the bins)"),
@@ -41,7 +41,12 @@ def x_range(c: Dict[str, object]):
 
 def y_max(c: Dict[str, object]) -> float:
     """Top of the chart: a little above the highest probability."""
-    return max(float(max(np.max(c[v]) for v in C.VOLUMES)) * 1.08, 1e-3)
+    return max(float(max(np.max(c[v]) for v in volumes(c))) * 1.08, 1e-3)
+
+
+def volumes(c: Dict[str, object]):
+    """The curves of a `matching_curves` dict, in drawing order."""
+    return tuple(c.get("volumes", C.VOLUMES))
 
 
 def title(c: Dict[str, object], prefix: str = "") -> str:
@@ -65,7 +70,8 @@ def curve_figure(c: Dict[str, object], prefix: str = "", height: int = 320):
         if s["kind"] == "curve":
             fig.add_trace(go.Scatter(x=s["x"].tolist(), y=s["y"].tolist(), name=s["label"], mode="lines+markers",
                                      # static widest: where the volumes agree it rims the others
-                                     line=dict(color=_rgb(s["color"]), width=5 if s["key"] == "static" else 2),
+                                     line=dict(color=_rgb(s["color"]), width=5 if s["key"] == "static" else 2,
+                                               dash="dot" if s["key"] == C.ORACLE else "solid"),  # not the model's
                                      marker=dict(size=4),
                                      hovertemplate="%{x:.3g}: p %{y:.3f}<extra>" + s["key"] + "</extra>"))
         else:

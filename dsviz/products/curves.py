@@ -2,8 +2,10 @@
 
     c = matching_curves(s, x, y)    # s = sample_of(diag, i); (x, y) at the network resolution H x W
     c["bins"]            D depths of the hypotheses
-    c["static"|"dynamic"|"fused"]   D matching probabilities, `dsdepth.cost_volume.matching_probability`
-                         of cost_static, cost_dynamic and cost_fused (CV_com of Eq. 7, a cost)
+    c["volumes"]         the volumes the sample has (`volumes_of`): static, dynamic, fused [, oracle]
+    c["static"|"dynamic"|"fused"|"oracle"]   D matching probabilities, `dsdepth.cost_volume.matching_probability`
+                         of cost_static, cost_dynamic, cost_fused (CV_com of Eq. 7, a cost) and, where the
+                         data had the true pose, cost_oracle (raw RGB under the true motion)
     c["cost_<v>"]        D costs;  c["lowest_cost_depth_<v>"]  the Diagnostics field at the cell
     c["depth"|"mono_depth"|"gt_depth"]  the final / teacher / true depth at the pixel (gt None if unknown)
     c["occluded_static"|"occluded_dynamic"], c["fusion_choice"] (label), c["pixel"], c["cell"]
@@ -19,6 +21,7 @@ import numpy as np
 
 from . import palette as C
 from .maps import resize_nearest
+from .sample import volumes_of
 
 TEMPERATURE = 0.1  # of the softmax over -cost: the paper's curves are peaked, a cost of 0.1 apart is e-fold
 
@@ -47,8 +50,8 @@ def matching_curves(s, x: int, y: int, temperature: float = TEMPERATURE) -> Dict
     x, y = int(x), int(y)
     j, i = cell_of(s, x, y)
     out: Dict[str, object] = {"bins": np.asarray(s["depth_bins"], np.float32), "pixel": (x, y), "cell": (j, i),
-                              "temperature": float(temperature)}
-    for v in C.VOLUMES:
+                              "temperature": float(temperature), "volumes": volumes_of(s)}
+    for v in out["volumes"]:
         cost = np.asarray(s[f"cost_{v}"][:, i, j], np.float32)
         out[v] = probabilities(cost, temperature)
         out[f"cost_{v}"] = cost

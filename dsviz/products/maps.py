@@ -175,7 +175,7 @@ def images(s, keys: Optional[Sequence[str]] = None) -> Dict[str, np.ndarray]:
         if on(k):
             out[k] = colorize_depth(s[k], rng)
     brng = bins_range(s["depth_bins"])
-    for v in C.VOLUMES:
+    for v in C.ALL_VOLUMES:  # the oracle's only where the sample has it (`on` checks)
         k = f"lowest_cost_depth_{v}"
         if on(k):
             out[k] = colorize_depth(s[k], brng)

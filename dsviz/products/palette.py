@@ -5,11 +5,17 @@ learns one viewer reads the others.
 """
 from __future__ import annotations
 
-VOLUMES = ("static", "dynamic", "fused")
+VOLUMES = ("static", "dynamic", "fused")  # the model's three cost volumes: in every Diagnostics
+# the oracle volume (`Diagnostics.cost_oracle`: raw RGB under the true motion, on the model's bins and grid)
+# exists only where the data had the true pose (synthetic); `products.volumes_of(s)` says which a sample has
+ORACLE = "oracle"
+ALL_VOLUMES = VOLUMES + (ORACLE,)
 
-# the matching curves and the lowest-cost depths come from costs only: CV_S, CV_D and CV_com (Eq. 7)
-VOLUME_LABELS = {"static": "static (CV_S)", "dynamic": "dynamic (CV_D)", "fused": "complementary (CV_com, Eq. 7)"}
-VOLUME_COLORS = {"static": (66, 135, 245), "dynamic": (245, 93, 66), "fused": (60, 180, 75)}
+# the matching curves and the lowest-cost depths come from costs only: CV_S, CV_D, CV_com (Eq. 7), the oracle's
+VOLUME_LABELS = {"static": "static (CV_S)", "dynamic": "dynamic (CV_D)", "fused": "complementary (CV_com, Eq. 7)",
+                 "oracle": "oracle (RGB, true motion)"}
+VOLUME_COLORS = {"static": (66, 135, 245), "dynamic": (245, 93, 66), "fused": (60, 180, 75), "oracle": (0, 160, 170)}
+VOLUME_COLOR_NAMES = {"static": "blue", "dynamic": "red", "fused": "green", "oracle": "teal"}
 FUSED_ACTIVATION_LABEL = "learned fused activations (not a cost)"
 
 # fusion_choice values (dsdepth.cost_volume.CHOICE_*) -> (label, RGB): Eq. 7's three cases, and the
@@ -36,6 +42,10 @@ ERROR_CMAP = "inferno"               # photometric errors: 0 .. 99th percentile 
 ERROR_PERCENTILE = 99.0
 ABS_REL_MAX = 0.3                    # AbsRel colour scale 0 .. 0.3
 
+# where a view needs ground truth that the data lacks (an upload, real data): said, never left blank
+NO_GROUND_TRUTH = "no ground truth"
+NO_GROUND_TRUTH_UPLOAD = "no ground truth for an uploaded pair (only the shipped examples carry their truth)"
+
 DEPTH_UNIT = "m"
 DEPTH_AXIS = "depth (m; network units without a metric scale)"
 PROBABILITY_AXIS = "matching probability"
@@ -49,9 +59,11 @@ LABELS = {
     "lowest_cost_depth_static": "lowest-cost depth: static volume (colours span the depth bins)",
     "lowest_cost_depth_dynamic": "lowest-cost depth: dynamic volume",
     "lowest_cost_depth_fused": "lowest-cost depth: complementary volume (Eq. 7)",
+    "lowest_cost_depth_oracle": "lowest-cost depth: oracle volume (RGB, true motion)",
     "cost_static": "cost volume: static (CV_S)",
     "cost_dynamic": "cost volume: dynamic (CV_D)",
     "cost_fused": "cost volume: complementary (CV_com, Eq. 7)",
+    "cost_oracle": "cost volume: oracle (RGB, true motion)",
     "fused_activation": FUSED_ACTIVATION_LABEL,
     "residual_flow": "residual flow (colour wheel: hue = direction, saturation = magnitude)",
     "rigid_flow": "rigid flow (colour wheel)",

@@ -4,7 +4,7 @@
 
 Shapes of a sample (h, w = H/4, W/4):
     depth_bins D · cost_*, missing_*, fused_activation D x h x w · occlusion_*, fusion_choice,
-    lowest_cost_depth_* h x w · residual_flow, rigid_flow, gt_flow 2 x H x W · depth, mono_depth,
+    lowest_cost_depth_* h x w (cost_oracle / lowest_cost_depth_oracle only with the true pose) · residual_flow, rigid_flow, gt_flow 2 x H x W · depth, mono_depth,
     gt_depth, photometric_error_*, gt_dynamic_mask, gt_occlusion, consistency_mask H x W ·
     color, color_source, warped_* 3 x H x W in [0, 1] · pose, gt_pose 4 x 4 · K 3 x 3.
 Floats are float32 (AMP's float16/bfloat16 are widened), masks bool, fusion_choice uint8.
@@ -12,7 +12,7 @@ Floats are float32 (AMP's float16/bfloat16 are widened), masks bool, fusion_choi
 from __future__ import annotations
 
 from dataclasses import fields
-from typing import Dict
+from typing import Dict, Tuple
 
 import numpy as np
 
@@ -21,6 +21,14 @@ Sample = Dict[str, np.ndarray]
 SINGLE_CHANNEL = ("depth", "mono_depth", "gt_depth", "photometric_error_static", "photometric_error_dynamic",
                   "gt_dynamic_mask", "gt_occlusion")
 SHARED = ("depth_bins",)  # not batched
+
+
+def volumes_of(s) -> Tuple[str, ...]:
+    """The cost volumes a sample (or a `matching_curves` dict) has, in drawing order: the model's three
+    (palette.VOLUMES), then the oracle where `cost_oracle` exists (data with the true pose)."""
+    from .palette import ORACLE, VOLUMES
+
+    return VOLUMES + ((ORACLE,) if f"cost_{ORACLE}" in s else ())
 
 
 def to_numpy(x) -> np.ndarray:
