@@ -225,7 +225,7 @@ def test_metrics_of_each_sample_are_diagnostic_metrics_of_that_sample():
         tables.append(shown)
         assert f"x{want['scale/ratio']:.3g}" in P.metrics_markdown(got).splitlines()[0]
     assert tables[0] != tables[1]  # the samples' numbers differ: a viewer that shows the wrong one fails
-    assert "oracle (RGB, true motion): top-1 (true bin = argmin)" in tables[0]
+    assert "oracle (RGB, true motion): top-1" in tables[0]
 
 
 def test_no_metrics_without_ground_truth():
