@@ -64,13 +64,13 @@ def diag():
     return tiny_diagnostics()
 
 
-def drive(obs, diag, steps=3):
+def drive(obs, diag, steps=3, validation=None):
     """What the trainer does: wants_diagnostics -> forward -> on_step; one validation; close."""
     for step in range(1, steps + 1):
         out = SimpleNamespace(diagnostics=diag if obs.wants_diagnostics(step) else None)
         obs.on_step(step, {}, out, {"total": 1.0 / step, "photometric": 0.5},
                     dict(epoch=0, lr=1e-4, it_per_s=2.0, min_depth_bin=1.0, max_depth_bin=40.0, rank=0))
-    obs.on_validation(steps, 0, {"abs_rel": 0.3, "a1": 0.5})
+    obs.on_validation(steps, 0, {"abs_rel": 0.3, "a1": 0.5} if validation is None else validation)
     obs.close()
 
 
@@ -92,8 +92,9 @@ def check_recording(path, steps, samples=2, gt=True, val=True):
         "{p}/volumes/static/cost_static": (D, h, w), "{p}/volumes/dynamic/cost_dynamic": (D, h, w),
         "{p}/volumes/fused/cost_fused": (D, h, w),
     }
-    if gt:
-        shapes.update({"world/{p}/camera/gt_depth": (H, W), "world/{p}/camera/gt_dynamic_mask": (H, W)})
+    if gt:  # synthetic data: the truth, and the oracle volume (its true pose)
+        shapes.update({"world/{p}/camera/gt_depth": (H, W), "world/{p}/camera/gt_dynamic_mask": (H, W),
+                       "{p}/volumes/oracle/lowest_cost_depth_oracle": (h, w), "{p}/volumes/oracle/cost_oracle": (D, h, w)})
     present = ["world/{p}/camera/color", "world/{p}/source_camera/color_source", "{p}/warps/warped_static",
                "{p}/warps/warped_dynamic", "{p}/warps/photometric_error_static", "{p}/warps/photometric_error_dynamic",
                "{p}/flows/residual_flow", "{p}/flows/rigid_flow", "{p}/flows/residual_flow/arrows",
@@ -115,7 +116,7 @@ def check_recording(path, steps, samples=2, gt=True, val=True):
     assert "AnnotationContext:context" in ents["/s0/volumes/fused/fusion_choice"]["components"]
     assert "/world" in ents and "/readme" in ents
     for kind in P.PROBE_KINDS:  # matching curves: one bar chart per volume, every kind (markers: by value below)
-        for v in P.VOLUMES:
+        for v in P.VOLUMES + (("oracle",) if gt else ()):
             assert "BarChart:values" in ents[f"/s0/curves/{kind}/{v}"]["components"], (kind, v)
     for name in ("total", "photometric"):
         e = ents[f"/train/loss/{name}"]
@@ -266,6 +267,8 @@ def test_log_prediction_frame_timeline(tmp_path, diag):
 from tests.fixtures import distinct_diagnostics, known_curve  # noqa: E402
 from tests.rrd_values import last, read_values  # noqa: E402
 
+ALL_VOLUMES = ("static", "dynamic", "fused", "oracle")  # named here, not taken from the palette
+
 
 @pytest.fixture(scope="module")
 def distinct(tmp_path_factory):
@@ -298,7 +301,7 @@ def test_recording_values_are_the_products_of_the_right_fields(distinct):
             np.testing.assert_allclose(last(vals, f"{cam}/{k}", "DepthImage:buffer").astype(np.float32), s[k],
                                        rtol=1e-3, err_msg=k)
             np.testing.assert_allclose(last(vals, f"{cam}/{k}", "DepthImage:depth_range")[0], rng[k], rtol=1e-6)
-        for v in P.VOLUMES:
+        for v in ("static", "dynamic", "fused", "oracle"):  # the fixture has the true pose: the oracle too
             vol = f"/{p}/volumes/{v}"
             np.testing.assert_array_equal(last(vals, f"{vol}/lowest_cost_depth_{v}", "DepthImage:buffer"),
                                           s[f"lowest_cost_depth_{v}"], err_msg=v)
@@ -348,7 +351,7 @@ def test_recording_curves_are_each_volumes_matching_probability(distinct):
     probability -- the products' value and the fixture's closed form -- over the depth bins, and
     the markers sit at the pixel's final, teacher and true depth."""
     diag, vals = distinct
-    from dsviz.rerun.entities import BAR_OFFSET, bin_spacing
+    from dsviz.rerun.entities import bin_spacing
 
     for b in range(2):
         s, p = P.sample_of(diag, b), f"s{b}"
@@ -360,11 +363,11 @@ def test_recording_curves_are_each_volumes_matching_probability(distinct):
         for kind, x, y, _ in probes:
             c, (j, i) = P.matching_curves(s, x, y), P.cell_of(s, x, y)
             root = f"/{p}/curves/{kind}"
-            for v in P.VOLUMES:
+            for v, offset in zip(ALL_VOLUMES, (-0.3, -0.1, 0.1, 0.3)):  # four bars side by side at each bin
                 got = last(vals, f"{root}/{v}", "BarChart:values")
                 np.testing.assert_allclose(got, c[v], atol=1e-6, err_msg=(kind, v))
                 np.testing.assert_allclose(got, known_curve(v, i, j, b), atol=1e-5, err_msg=(kind, v))
-                np.testing.assert_allclose(last(vals, f"{root}/{v}", "BarChart:abscissa") - BAR_OFFSET[v] * sp, bins,
+                np.testing.assert_allclose(last(vals, f"{root}/{v}", "BarChart:abscissa") - offset * sp, bins,
                                            atol=1e-4)
                 assert tuple(last(vals, f"{root}/{v}", "BarChart:color")[0, :3]) == P.VOLUME_COLORS[v]
             half_bin = 0.5 * (bins.max() - bins.min()) / (len(bins) - 1)
@@ -413,3 +416,114 @@ def test_blueprint_views_show_only_their_own_entity(distinct):
                           "mono_depth"):
                 if field in leaves:
                     assert leaves == [field], (view.name, leaves)
+
+
+# ------------------------------------------------------------------------------ validation: the diagnostic numbers
+def validation_metrics():
+    """What `dsdepth.validation.validate` hands the observers on synthetic data: the headline numbers and
+    every diagnostic number under `diag/` (here diagnostic_metrics of the fixture, both samples pooled)."""
+    from dsdepth.diagnostic_metrics import diagnostic_metrics
+
+    diag = diagnostic_metrics(distinct_diagnostics())
+    assert any(v != v for v in diag.values())  # some region is empty (NaN): it must be skipped, not logged
+    return {"loss": 0.25, "abs_rel": 0.3, **{f"diag/{k}": v for k, v in diag.items()}}
+
+
+@pytest.fixture(scope="module")
+def validated(tmp_path_factory):
+    metrics = validation_metrics()
+    path = tmp_path_factory.mktemp("rrd") / "val.rrd"
+    obs = RO.RerunObserver(RS.Sink("save", str(path)), every=1, num_samples=1, announce=False, max_pending=8)
+    drive(obs, distinct_diagnostics(B=1), steps=2, validation=metrics)
+    return metrics, read_values(path), path
+
+
+def test_validation_logs_every_diagnostic_number_under_one_tree(validated):
+    metrics, vals, path = validated
+    logged = {e for e in vals if e.startswith("/val/diag/") and any("Scalars:scalars" in r for r in vals[e])}
+    want = {f"/val/{k}" for k, v in metrics.items() if k.startswith("diag/") and np.isfinite(v)}
+    assert logged == want and len(want) > 150
+    for k, v in metrics.items():
+        e = f"/val/{k}"
+        if not np.isfinite(v):
+            assert e not in logged, k
+            continue
+        rows = [r for r in vals[e] if "Scalars:scalars" in r]
+        assert len(rows) == 1 and rows[0]["step"] == 2, (k, rows)
+        assert rows[0]["Scalars:scalars"] == [pytest.approx(v, rel=1e-12)], k
+    assert not any(e.startswith("/validation") or e.startswith("/diag") for e in vals)  # one tree only
+    assert path.stat().st_size < 2e6  # a validation's ~180 numbers cost next to nothing
+
+
+def test_validation_views_plot_their_own_series(validated):
+    """The scalars tab's diagnostic views resolve to logged series, each named and coloured as the
+    palette's volume (top-1 of static, dynamic, complementary, oracle) or the flow's region."""
+    import rerun.blueprint as rrb
+
+    from dsviz.rerun.blueprint import scalars_tab
+
+    metrics, vals, _ = validated
+    views = [v for h in scalars_tab(has_gt=True).contents if isinstance(h, rrb.Container) for v in h.contents]
+    diag_views = [v for v in views if str(v.origin).strip("/") == "val/diag"]
+    assert [v.name for v in diag_views] == ["top-1 on static visible pixels (validation)",
+                                            "top-1 on moving pixels (validation)",
+                                            "residual-flow end-point error, px (validation)"]
+    expected = [[f"{v}/top1/static_visible" for v in ALL_VOLUMES], [f"{v}/top1/moving" for v in ALL_VOLUMES],
+                ["residual_flow/epe/moving", "residual_flow/epe/static_visible"]]
+    names = {"static": "static (CV_S)", "dynamic": "dynamic (CV_D)", "fused": "complementary (CV_com, Eq. 7)",
+             "oracle": "oracle (RGB, true motion)"}
+    for view, keys in zip(diag_views, expected):
+        assert [c.replace("$origin/", "") for c in view.contents] == keys
+        for k in keys:
+            e = f"/val/diag/{k}"
+            style = last(vals, e, "SeriesLines:names")
+            v = k.split("/")[0]
+            assert style == [names.get(v, "moving pixels" if k.endswith("moving") else "static visible pixels")], k
+            if v in P.VOLUME_COLORS:
+                assert tuple(last(vals, e, "SeriesLines:colors")[0, :3]) == P.VOLUME_COLORS[v]
+            if np.isfinite(metrics[f"diag/{k}"]):
+                assert last(vals, e, "Scalars:scalars") == [pytest.approx(metrics[f"diag/{k}"])]
+    main = next(v for v in views if v.name == "validation metrics")
+    assert list(main.contents) == ["$origin/**", "- $origin/diag/**"]  # the headline chart is not drowned
+    assert not any(str(v.origin).startswith("val/diag") for h in scalars_tab(has_gt=False).contents
+                   if isinstance(h, rrb.Container) for v in h.contents)
+
+
+def test_no_oracle_without_the_true_pose(tmp_path):
+    """Data without ground truth (an upload, KITTI): no oracle entity, bar or view -- nothing empty."""
+    import rerun.blueprint as rrb
+
+    from dsviz.rerun.blueprint import default_blueprint
+
+    d = distinct_diagnostics(B=1, gt=False)
+    path = RO.log_prediction(SimpleNamespace(diagnostics=d), RS.Sink("save", str(tmp_path / "p.rrd")))
+    vals = read_values(path)
+    assert not [e for e in vals if "/volumes/oracle" in e]
+    for kind in P.PROBE_KINDS:
+        assert not any("BarChart:values" in r for r in vals.get(f"/s0/curves/{kind}/oracle", []))
+        assert "BarChart:values" in vals[f"/s0/curves/{kind}/fused"][-1]
+    from dsviz.rerun.blueprint import sample_tab
+
+    views = views_of(sample_tab("s0", "sample 0", has_gt=False, oracle=False))
+    said = [" ".join([str(v.origin), str(v.name), *([v.contents] if isinstance(v.contents, str) else v.contents)])
+            for v in views]
+    assert not [t for t in said if "oracle" in t] and any("lowest_cost_depth_fused" in t for t in said)
+    assert any("oracle" in " ".join(map(str, v.contents)) for v in views_of(sample_tab("s0", "s", has_gt=True))
+               if not isinstance(v.contents, str))
+    default_blueprint(1, has_gt=False, training=False, oracle=False)  # builds
+
+
+def views_of(container):
+    import rerun.blueprint as rrb
+
+    out = []
+
+    def walk(x):
+        if isinstance(x, rrb.Container):
+            for c in x.contents:
+                walk(c)
+        else:
+            out.append(x)
+
+    walk(container)
+    return out

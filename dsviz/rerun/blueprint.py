@@ -11,18 +11,24 @@ Entity tree (p = `s0`, `s1`, ... one per logged sample of the batch; leaf names 
     world/{p}/source_camera/color_source
     world/{p}/points/rgb|abs_rel            back-projected final depth, coloured by RGB / by AbsRel error
     {p}/volumes/{static,dynamic,fused}/     lowest_cost_depth_*, occlusion_*, cost_* (tensor), fusion_choice
+    {p}/volumes/oracle/                     lowest_cost_depth_oracle, cost_oracle: the oracle volume (raw RGB,
+                                            true motion), only where the data had the true pose (synthetic)
     {p}/warps/                              warped_static|dynamic, photometric_error_static|dynamic
     {p}/flows/{residual_flow,rigid_flow}    colour wheel image + /arrows
     world/{p}/true_source_camera            the source camera placed by the true pose (gt_pose), where known
     {p}/volumes/fused/fused_activation      the learned fused volume: learned activations, not a cost (tensor)
-    {p}/curves/{moving,occluded,static}/    bar charts over depth: static|dynamic|fused (matching probability
-                                            of each cost) + depth|mono_depth|gt_depth (thin marker bars)
+    {p}/curves/{moving,occluded,static}/    bar charts over depth: static|dynamic|fused[|oracle] (matching
+                                            probability of each cost) + depth|mono_depth|gt_depth (thin marker bars)
     train/..., val/...                      scalars
+    val/diag/<what>/<metric>/<region>       every diagnostic number of the validation (dsdepth.diagnostic_metrics
+                                            + volume_reliance, pooled over the validation batches)
     readme                                  this explanation
 """
 from __future__ import annotations
 
-from dsviz.products.palette import FUSED_ACTIVATION_LABEL, PROBE_KINDS, VOLUME_LABELS, VOLUMES
+from dsviz.products.metrics import VALIDATION_VIEWS
+from dsviz.products.palette import (ALL_VOLUMES, FUSED_ACTIVATION_LABEL, ORACLE, PROBE_KINDS, VOLUME_COLOR_NAMES,
+                                    VOLUME_LABELS, VOLUMES)
 
 README = """\
 # DS-Depth, live
@@ -44,7 +50,10 @@ as a tensor ("learned fused activations (not a cost)").
 **Curves** — matching probability (softmax of -cost) over the depth bins (x: depth in metres, or
 network units without a metric scale) at one pixel: on a *moving* object, in an *occluded* region
 (the static volume's set O; where it is empty, the pixel with the most missing hypotheses) and on
-*static* background; blue static, red dynamic, green complementary, side by side at each bin. Thin
+*static* background; blue static, red dynamic, green complementary, side by side at each bin, and on
+synthetic data the teal **oracle**: the same matching on raw RGB under the *true* motion (where the
+oracle peaks at the truth and a learned volume does not, the model failed; where neither does, the
+data could not be matched). Thin
 bars mark the teacher (purple), final (black) and, where known, true (magenta) depth (Fig. 8b).
 The dots on the current frame are those pixels; hover them for why each was picked.
 
@@ -57,13 +66,20 @@ photometric errors, residual and rigid flow (colour wheel + arrows), and the ful
 **3-D** — the final depth back-projected and coloured by RGB, by AbsRel error (where ground truth
 exists), and the two camera frusta (current at the origin, source placed by the predicted pose).
 
-**Scalars** — every loss term, learning rate, adaptive depth-bin range, it/s, validation metrics.
+**Scalars** — every loss term, learning rate, adaptive depth-bin range, it/s, validation metrics; on
+synthetic data also the validation's diagnostic numbers (`val/diag/<what>/<metric>/<region>`, e.g.
+each volume's top-1 share on static-visible and moving pixels and the residual-flow end-point error).
 """
 
 
-def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = True):
-    """The tab for one sample (entity prefix p)."""
+def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = True, oracle: bool = None):
+    """The tab for one sample (entity prefix p). oracle: whether the data has the oracle volume (default:
+    with ground truth, which on synthetic data includes the true pose)."""
     import rerun.blueprint as rrb
+
+    oracle = has_gt if oracle is None else oracle
+    vols = ALL_VOLUMES if oracle else VOLUMES
+    colours = ", ".join(f"{VOLUME_COLOR_NAMES[v]} {v if v != 'fused' else 'complementary'}" for v in vols)
 
     cam = f"world/{p}/camera"
     frames = rrb.Grid(
@@ -75,12 +91,12 @@ def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = 
     )
     volumes = rrb.Horizontal(
         *[rrb.Spatial2DView(origin=f"{p}/volumes/{v}", contents=[f"$origin/lowest_cost_depth_{v}"],
-                            name=f"lowest-cost depth, {VOLUME_LABELS[v]}") for v in VOLUMES],
-        name="the three cost volumes",
+                            name=f"lowest-cost depth, {VOLUME_LABELS[v]}") for v in vols],
+        name="the cost volumes",
     )
     curves = rrb.Vertical(
         *[rrb.BarChartView(origin=f"{p}/curves/{kind}", name=f"matching probability over depth: {kind} pixel "
-                                                              "(blue static, red dynamic, green complementary)",
+                                                              f"({colours})",
                            plot_legend=rrb.PlotLegend(visible=True))
           for kind in PROBE_KINDS],
         rrb.TextDocumentView(origin=f"{cam}/probes/why", name="why these pixels"),
@@ -114,7 +130,7 @@ def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = 
                              # dims: 0 depth_bin (slider), 1 height, 2 width
                              slice_selection=rrb.TensorSliceSelection(width=2, height=1, slider=[0]),
                              scalar_mapping=rrb.TensorScalarMapping(colormap="viridis"))
-              for v in VOLUMES],
+              for v in vols],
             *([rrb.TensorView(origin=f"{p}/volumes/fused/fused_activation", name=FUSED_ACTIVATION_LABEL,
                               slice_selection=rrb.TensorSliceSelection(width=2, height=1, slider=[0]),
                               scalar_mapping=rrb.TensorScalarMapping(colormap="viridis"))] if fused_activation else []),
@@ -139,14 +155,27 @@ def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = 
     return rrb.Horizontal(left, right, column_shares=[1.5, 1], name=name)
 
 
-def scalars_tab():
+def validation_views():
+    """The validation's diagnostic numbers over training (`products.VALIDATION_VIEWS`): a few series
+    of the `val/diag` tree each (every number is in the recording; these are the ones to watch)."""
+    import rerun.blueprint as rrb
+
+    return [rrb.TimeSeriesView(origin="val/diag", contents=[f"$origin/{key}" for key, _, _ in series], name=title,
+                               plot_legend=rrb.PlotLegend(visible=True))
+            for title, series in VALIDATION_VIEWS.items()]
+
+
+def scalars_tab(has_gt: bool = True):
+    """Losses, validation metrics (the `val/diag` tree apart: with ground truth it has its own views),
+    depth-bin range, learning rate, it/s."""
     import rerun.blueprint as rrb
 
     return rrb.Vertical(
         rrb.Horizontal(
             rrb.TimeSeriesView(origin="train/loss", name="losses"),
-            rrb.TimeSeriesView(origin="val", name="validation metrics"),
+            rrb.TimeSeriesView(origin="val", contents=["$origin/**", "- $origin/diag/**"], name="validation metrics"),
         ),
+        *([rrb.Horizontal(*validation_views(), name="diagnostics at validation")] if has_gt else []),
         rrb.Horizontal(
             rrb.TimeSeriesView(origin="train/depth_bins", name="adaptive depth-bin range"),
             rrb.TimeSeriesView(origin="train", contents=["$origin/lr"], name="learning rate"),
@@ -157,14 +186,15 @@ def scalars_tab():
 
 
 def default_blueprint(num_samples: int = 2, has_gt: bool = True, training: bool = True,
-                      fused_activation: bool = True):
+                      fused_activation: bool = True, oracle: bool = None):
     """Tabs: one per sample, then the scalars (training only), then the readme. fused_activation:
-    whether the model has a learned fused volume to show (a tensor view)."""
+    whether the model has a learned fused volume to show (a tensor view); oracle: whether the data has
+    the oracle volume (default: has_gt)."""
     import rerun.blueprint as rrb
 
-    tabs = [sample_tab(f"s{i}", f"sample {i}", has_gt, fused_activation) for i in range(max(1, num_samples))]
+    tabs = [sample_tab(f"s{i}", f"sample {i}", has_gt, fused_activation, oracle) for i in range(max(1, num_samples))]
     if training:
-        tabs.append(scalars_tab())
+        tabs.append(scalars_tab(has_gt))
     tabs.append(rrb.TextDocumentView(origin="readme", name="what am I looking at?"))
     return rrb.Blueprint(
         rrb.Tabs(*tabs, active_tab=0),

@@ -4,6 +4,10 @@
 current time. Values come from `dsviz.products`: raw depths, masks and volumes are logged as they
 are (hover shows metres; Rerun colours depths with the products' colour map and range), flows
 and errors as the products' images, curves as native bar charts of the products' chart series.
+The oracle volume (`cost_oracle`, where the data had the true pose) is logged beside the model's
+three under `{p}/volumes/oracle/`; without it nothing is logged there (and its curve is cleared).
+Validation numbers (`log_scalars(rec, "val", metrics)`) land under `val/`, the diagnostic ones
+(`diag/<what>/<metric>/<region>`, `dsdepth.diagnostic_metrics`) as one tree `val/diag/...`.
 """
 from __future__ import annotations
 
@@ -16,11 +20,19 @@ from dsviz import products as P
 JPEG_QUALITY = 85
 MAX_POINTS = 20000
 MAX_ARROWS = 300
-# the matching-curve bars: the three volumes side by side around each bin (offset, width as
-# fractions of the local bin spacing); markers are thin bars at their depth
-BAR_OFFSET = {"static": -0.3, "dynamic": 0.0, "fused": 0.3}
-BAR_WIDTH = 0.28
+# the matching-curve bars: the volumes side by side around each bin, spread over +-BAR_SPREAD of the
+# local bin spacing (three: -0.3, 0, 0.3, width 0.28; with the oracle four, width 0.21); markers are
+# thin bars at their depth
+BAR_SPREAD = 0.3
+BAR_FILL = 0.84
 MARK_WIDTH = 0.15
+
+
+def bar_layout(volumes):
+    """({volume: offset}, width) of the bars, as fractions of the local bin spacing."""
+    n = len(volumes)
+    offsets = np.linspace(-BAR_SPREAD, BAR_SPREAD, n) if n > 1 else np.zeros(1)
+    return {v: float(o) for v, o in zip(volumes, offsets)}, BAR_FILL / max(n, 1)
 
 
 def _legend(*entries):
@@ -29,8 +41,9 @@ def _legend(*entries):
     return rr.AnnotationContext([rr.AnnotationInfo(id=i, label=l, color=c) for i, l, c in entries])
 
 
-def log_static(rec, num_samples: int) -> None:
-    """Logged once per recording: world axes, the readme, the mask legends (palette colours)."""
+def log_static(rec, num_samples: int, validation_diagnostics: bool = False) -> None:
+    """Logged once per recording: world axes, the readme, the mask legends (palette colours) and,
+    with validation_diagnostics, the names and colours of the validation views' series."""
     import rerun as rr
 
     from dsviz.rerun.blueprint import README
@@ -49,13 +62,22 @@ def log_static(rec, num_samples: int) -> None:
                                                    (1, "multi-frame depth trusted", P.TRUSTED_COLOR)), static=True)
         rec.log(f"{cam}/gt_dynamic_mask", _legend((0, "static", (0, 0, 0, 0)), (1, "moving object", P.DYNAMIC_COLOR)),
                 static=True)
+    if validation_diagnostics:
+        for series in P.VALIDATION_VIEWS.values():
+            for key, name, rgb in series:
+                rec.log(f"{VALIDATION_DIAG}/{key}", rr.SeriesLines(colors=[rgb], names=[name], widths=[2.0]), static=True)
+
+
+VALIDATION_DIAG = "val/diag"  # where `on_validation`'s diag/<what>/<metric>/<region> numbers land
 
 
 def log_scalars(rec, prefix: str, values: Dict[str, float]) -> None:
+    """Each finite value as a scalar at `prefix/key` (None and NaN -- an empty region -- are skipped:
+    the series shows a gap)."""
     import rerun as rr
 
     for k, v in values.items():
-        if v is not None:
+        if v is not None and np.isfinite(float(v)):
             rec.log(f"{prefix}/{k}", rr.Scalars(float(v)))
 
 
@@ -78,8 +100,9 @@ def bin_spacing(bins: np.ndarray) -> np.ndarray:
 
 def log_curves(rec, root: str, c: Dict[str, object]) -> None:
     """The products' chart series of one pixel as bar charts under `root`: `static`, `dynamic`,
-    `fused` (abscissa = depth bin + BAR_OFFSET x spacing, values = matching probability) and one
-    thin bar per known depth (`depth`, `mono_depth`, `gt_depth`) as high as the chart."""
+    `fused` and, where the sample has it, `oracle` (abscissa = depth bin + offset x spacing, `bar_layout`;
+    values = matching probability) and one thin bar per known depth (`depth`, `mono_depth`, `gt_depth`)
+    as high as the chart."""
     import rerun as rr
 
     bins = np.asarray(c["bins"], np.float64)
@@ -87,13 +110,14 @@ def log_curves(rec, root: str, c: Dict[str, object]) -> None:
     top = P.y_max(c)
     series = P.chart_series(c)
     drawn = {s["key"] for s in series if s["kind"] == "curve" or s["inside"]}
-    for k in set(P.MARKS) - drawn:  # a depth unknown (or off the bins' axis) at this pixel must not linger
-        rec.log(f"{root}/{k}", rr.Clear(recursive=False))
+    offset, width = bar_layout([s["key"] for s in series if s["kind"] == "curve"])
+    for k in (set(P.MARKS) | set(P.ALL_VOLUMES)) - drawn:  # a depth unknown (or off the bins' axis) or a volume
+        rec.log(f"{root}/{k}", rr.Clear(recursive=False))  # absent at this pixel must not linger
     for s in (s for s in series if s["key"] in drawn):
         if s["kind"] == "curve":
             rec.log(f"{root}/{s['key']}", rr.BarChart(np.asarray(s["y"], np.float32), color=s["color"],
-                                                      abscissa=(bins + BAR_OFFSET[s["key"]] * sp).astype(np.float32),
-                                                      widths=(BAR_WIDTH * sp).astype(np.float32)))
+                                                      abscissa=(bins + offset[s["key"]] * sp).astype(np.float32),
+                                                      widths=(width * sp).astype(np.float32)))
         else:
             rec.log(f"{root}/{s['key']}", rr.BarChart(np.array([top], np.float32), color=s["color"],
                                                       abscissa=np.array([s["x"]], np.float32),
@@ -144,13 +168,14 @@ def log_sample(rec, s: P.Sample, prefix: str = "s0", cost_volumes: bool = True,
         org, vec = grid_arrows(s[name])
         rec.log(f"{p}/flows/{name}/arrows", rr.Arrows2D(origins=org, vectors=vec, colors=(20, 20, 20), radii=0.6))
 
-    # the three cost volumes: lowest-cost depth on the bins' range, occluded set O, fusion choice, tensors
+    # the cost volumes (the oracle too, where the data had the true pose): lowest-cost depth on the bins'
+    # range, occluded set O, fusion choice, tensors
     brng = P.bins_range(s["depth_bins"])
-    for v in P.VOLUMES:
+    for v in P.volumes_of(s):
         root = f"{p}/volumes/{v}"
         rec.log(f"{root}/lowest_cost_depth_{v}", rr.DepthImage(s[f"lowest_cost_depth_{v}"].astype(np.float32), meter=1.0,
                                                                colormap=P.DEPTH_CMAP, depth_range=brng))
-        if v != "fused":
+        if v in ("static", "dynamic"):
             rec.log(f"{root}/occlusion_{v}", rr.SegmentationImage(s[f"occlusion_{v}"].astype(np.uint8)))
         if cost_volumes:
             rec.log(f"{root}/cost_{v}", rr.Tensor(s[f"cost_{v}"].astype(np.float16),

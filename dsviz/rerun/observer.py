@@ -83,6 +83,8 @@ class RerunObserver:
             self._put(("diagnostics", step, info.get("epoch", 0), diag, n), heavy=True)
 
     def on_validation(self, step: int, epoch: int, metrics: Dict[str, float]) -> None:
+        """Every number as a scalar under `val/`: the diagnostic ones (`diag/<what>/<metric>/<region>`)
+        form the one tree `val/diag/...`; NaN (an empty region) and None are skipped."""
         if self.enabled:
             self._put(("scalars", step, epoch, "val", dict(metrics)), heavy=False)
 
@@ -135,7 +137,7 @@ class RerunObserver:
             self._rec = open_recording(self.sink, default_blueprint(self.num_samples, self.has_gt,
                                                                  fused_activation=self.fused_activation),
                                        recording_id=self.recording_id)
-            log_static(self._rec, self.num_samples)
+            log_static(self._rec, self.num_samples, validation_diagnostics=self.has_gt)
         except Exception as e:  # noqa: BLE001 -- any failure of the sink turns logging off, never training
             self._disable(str(e).splitlines()[0] if str(e) else type(e).__name__)
         while True:
@@ -197,7 +199,8 @@ def log_prediction(pred, sink: Sink, rec=None, frame: int = 0) -> Optional[Path]
             from dsviz.rerun.blueprint import default_blueprint
 
             rec = open_recording(sink, default_blueprint(1, diag.gt_depth is not None, training=False,
-                                                         fused_activation=diag.fused_activation is not None))
+                                                         fused_activation=diag.fused_activation is not None,
+                                                         oracle=diag.cost_oracle is not None))
             log_static(rec, 1)
         rec.set_time("frame", sequence=int(frame))
         log_sample(rec, P.sample_of(diag, 0), prefix="s0")
