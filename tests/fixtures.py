@@ -14,6 +14,8 @@ viewer that shows one field in another's place fails a test:
 Sample b shifts the argmins by b and the occlusion stripe by b columns.
 
 `tiny_model_outputs`: a random-weight tiny model on synthetic data (real shapes, ground truth).
+`SHOWN`, `expected_cells`, `markdown_cells`: the diagnostic numbers a viewer's table must show, formatted
+from a `dsdepth.diagnostic_metrics` dict, and a shown Markdown table read back.
 """
 import numpy as np
 import torch
@@ -122,3 +124,33 @@ def tiny_model_outputs(batch_size=2, seed=0, size=(128, 64)):
     with torch.no_grad():
         out = model(batch, diagnostics=True)
     return batch, out
+
+
+# the main diagnostic numbers a viewer shows, named here independently of products.MAIN_ROWS
+SHOWN = [("depth", "abs_rel"), ("teacher", "abs_rel"), ("residual_flow", "epe"), ("residual_flow", "magnitude"),
+         ("fusion", "static_share"), ("fusion", "dynamic_share"), ("fusion", "min_share")] + \
+        [(v, m) for v in ("static", "dynamic", "fused", "oracle") for m in ("top1", "abs_rel", "prob_true")]
+REGIONS = ("all", "static_visible", "moving", "occluded")
+
+
+def cell(v):
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.3f}"
+
+
+def expected_cells(m, regions=REGIONS):
+    """(what, metric) -> the regions' cells, formatted from a diagnostic_metrics dict."""
+    return {(w, k): [cell(m[f"{w}/{k}/{r}"]) for r in regions] for w, k in SHOWN}
+
+
+def markdown_cells(md):
+    """A Markdown table (products.metrics_markdown) -> {row label: [cells]} (header row left out)."""
+    rows = [l.strip().strip("|").split("|") for l in md.splitlines() if l.strip().startswith("|") and "---" not in l]
+    return {r[0].strip(): [x.strip() for x in r[1:]] for r in rows[1:]}
+
+
+def shown_numbers(md):
+    """A shown table -> {(what, metric): [cells]} through the products' row labels."""
+    from dsviz.products import MAIN_ROWS
+
+    cells = markdown_cells(md)
+    return {(w, k): cells[label] for w, k, label in MAIN_ROWS if label in cells}

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from dsviz import products as P
-from tests.fixtures import best_bin, distinct_diagnostics, known_curve
+from tests.fixtures import SHOWN, best_bin, distinct_diagnostics, expected_cells, known_curve, markdown_cells
 
 ALL = ("static", "dynamic", "fused", "oracle")  # named here, not taken from the palette
 
@@ -182,28 +182,6 @@ def test_oracle_is_a_fourth_volume_only_with_the_true_pose():
     assert "oracle" not in c and [x["key"] for x in P.chart_series(c) if x["kind"] == "curve"] == list(ALL[:3])
     assert "oracle (RGB, true motion)" not in P.figure_series(P.curve_figure(c))
     assert "lowest_cost_depth_oracle" not in P.images(bare)
-
-
-# the main numbers a viewer shows, named here independently of products.MAIN_ROWS
-SHOWN = [("depth", "abs_rel"), ("teacher", "abs_rel"), ("residual_flow", "epe"), ("residual_flow", "magnitude"),
-         ("fusion", "static_share"), ("fusion", "dynamic_share"), ("fusion", "min_share")] + \
-        [(v, m) for v in ALL for m in ("top1", "abs_rel", "prob_true")]
-REGIONS = ("all", "static_visible", "moving", "occluded")
-
-
-def cell(v):
-    return "n/a" if v is None or not np.isfinite(v) else f"{v:.3f}"
-
-
-def markdown_cells(md):
-    """A products.metrics_markdown table -> {row label: [cells]}."""
-    rows = [l.strip("|").split("|") for l in md.splitlines() if l.startswith("| ") and "---" not in l]
-    return {r[0].strip(): [x.strip() for x in r[1:]] for r in rows[1:]}
-
-
-def expected_cells(m):
-    """(what, metric) -> the four regions' cells, formatted from a diagnostic_metrics dict."""
-    return {(w, k): [cell(m[f"{w}/{k}/{r}"]) for r in REGIONS] for w, k in SHOWN}
 
 
 def test_metrics_of_each_sample_are_diagnostic_metrics_of_that_sample():

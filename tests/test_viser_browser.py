@@ -11,7 +11,9 @@ from dsviz import products as P
 from dsviz.viser import clouds as C
 from dsviz.viser.live import ViserObserver
 from dsviz.viser.server import Browser, entries_from_snapshot
-from tests.fixtures import distinct_diagnostics, fake_snapshot, known_curve
+from tests.fixtures import distinct_diagnostics, expected_cells, fake_snapshot, known_curve, shown_numbers
+
+ALL_VOLUMES = ("static", "dynamic", "fused", "oracle")  # named here, not taken from the palette
 
 
 @pytest.fixture
@@ -118,9 +120,9 @@ def test_live_observer_grows_the_slider(tmp_path):
             obs.flush()
             assert len(obs.browser.entries) == step // 2 + 1
             assert obs.browser.index == step // 2  # following the newest step
-        obs.on_validation(6, 0, {"abs_rel": 0.2})
+        obs.on_validation(6, 0, {"diag/static/top1/all": 0.5, "abs_rel": 0.2})
         obs.flush()
-        assert "abs_rel 0.2" in obs.browser.playback.note.content
+        assert "abs_rel 0.2" in obs.browser.playback.note.content and "diag" not in obs.browser.playback.note.content
         assert obs.browser.entries[-1].label == "step 6"
     finally:
         obs.close()
@@ -269,7 +271,8 @@ def test_view_one_infer_npz(tmp_path):
 LAYER_FIELDS = {"final depth": ("depth", 1), "teacher depth": ("mono_depth", 1),
                 "lowest-cost static": ("lowest_cost_depth_static", 4),
                 "lowest-cost dynamic": ("lowest_cost_depth_dynamic", 4),
-                "lowest-cost complementary": ("lowest_cost_depth_fused", 4), "ground truth": ("gt_depth", 1)}
+                "lowest-cost complementary": ("lowest_cost_depth_fused", 4),
+                "lowest-cost oracle": ("lowest_cost_depth_oracle", 4), "ground truth": ("gt_depth", 1)}
 
 
 def expected_colors(s, mode, depth):
@@ -340,7 +343,7 @@ def test_curve_panel_plots_each_volumes_matching_probability(browser):
         c = browser.probe(0, x, y)
         j, i = P.cell_of(s, x, y)
         series = P.figure_series(browser.probe_panel.plot.figure)
-        for v in P.VOLUMES:
+        for v in ALL_VOLUMES:
             got = series[P.VOLUME_LABELS[v]]
             np.testing.assert_allclose(got["x"], s["depth_bins"], rtol=1e-6)
             np.testing.assert_allclose(got["y"], known_curve(v, i, j, b), atol=1e-5, err_msg=v)
@@ -352,5 +355,45 @@ def test_curve_panel_plots_each_volumes_matching_probability(browser):
             else:
                 np.testing.assert_allclose(series[name]["x"], [s[k][y, x]] * 2 if k != "gt_depth" else
                                            [P.resize_nearest(s["gt_depth"], s["depth"].shape)[y, x]] * 2, rtol=1e-6)
-        for v in P.VOLUMES:
+        for v in ALL_VOLUMES:
             assert f"{s[f'lowest_cost_depth_{v}'][i, j]:.2f}" in browser.probe_panel.text.content
+
+
+def test_metrics_panel_shows_each_frames_diagnostic_numbers(browser):
+    """Per entry and sample: the panel's table is diagnostic_metrics of THAT sample, by value."""
+    from dsdepth.diagnostic_metrics import diagnostic_metrics
+
+    browser.add_snapshot(fake_snapshot(step=1))
+    browser.add_snapshot(fake_snapshot(step=2, gt=False))  # e.g. KITTI: no ground truth
+    d = distinct_diagnostics()
+    browser.show(0)
+    seen = []
+    for b in range(2):
+        browser.set_sample(b)
+        text = browser.metrics_panel.text.content
+        want = expected_cells(diagnostic_metrics(d.sample(b)), regions=("all", "static_visible", "moving"))
+        got = shown_numbers(text)
+        assert got == want, b
+        seen.append(got)
+    assert seen[0] != seen[1]
+    browser.show(1)
+    assert browser.metrics_panel.text.content.startswith("_no ground truth")
+    assert browser.layers.boxes["lowest-cost oracle"].disabled  # the shown entry has none
+    browser.show(0)
+    assert not browser.layers.boxes["lowest-cost oracle"].disabled
+    browser.show(0)
+    assert shown_numbers(browser.metrics_panel.text.content) == seen[1]  # sample 1 still selected
+
+
+def test_without_ground_truth_no_oracle_layer_curve_or_numbers():
+    b = Browser(port=0)
+    try:
+        b.add_snapshot(fake_snapshot(gt=False))
+        assert b.layers.boxes["lowest-cost oracle"].disabled and b.layers.boxes["ground truth"].disabled
+        c = b.probe(0, 41, 22)
+        assert c["volumes"] == ALL_VOLUMES[:3]
+        assert "oracle (RGB, true motion)" not in P.figure_series(b.probe_panel.plot.figure)
+        assert "oracle" not in b.probe_panel.text.content
+        assert b.metrics_panel.text.content == "_no ground truth (no true depth, motion, flow or occlusion)_"
+    finally:
+        b.stop()

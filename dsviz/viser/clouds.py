@@ -21,6 +21,7 @@ LAYERS = {
     "lowest-cost static": "lowest_cost_depth_static",
     "lowest-cost dynamic": "lowest_cost_depth_dynamic",
     "lowest-cost complementary": "lowest_cost_depth_fused",
+    "lowest-cost oracle": "lowest_cost_depth_oracle",  # where the data had the true pose (synthetic)
     "ground truth": "gt_depth",
 }
 COLOR_MODES = ("RGB", "depth", "AbsRel error", "residual flow", "occlusion static", "occlusion dynamic",

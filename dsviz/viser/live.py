@@ -63,7 +63,9 @@ class ViserObserver:
         self._queue.put(snap)  # bounded: a stalled viewer slows training a little, never fills memory
 
     def on_validation(self, step, epoch, metrics) -> None:
-        text = ", ".join(f"{k} {float(v):.4g}" for k, v in list((metrics or {}).items())[:7])
+        # the headline numbers; the diagnostic ones (diag/...) are per frame in the metrics panel
+        head = [(k, v) for k, v in (metrics or {}).items() if not k.startswith("diag/") and v is not None]
+        text = ", ".join(f"{k} {float(v):.4g}" for k, v in head[:7])
         self._queue.put(("validation", f"validation at step {step} (epoch {epoch}): {text}"))
 
     def flush(self) -> None:

@@ -108,8 +108,9 @@ class StylePanel:
 
 
 class ProbePanel:
-    """Click a point: the matching-probability curves of its pixel for the three cost volumes
-    (`products.curve_figure`, the chart Gradio shows too) and the numbers."""
+    """Click a point: the matching-probability curves of its pixel for the three cost volumes and,
+    where the data had the true pose, the oracle volume (`products.curve_figure`, the chart Gradio
+    shows too) and the numbers."""
 
     def __init__(self, viewer: "Browser"):
         import plotly.graph_objects as go
@@ -127,11 +128,26 @@ class ProbePanel:
                 "", "| | depth |", "|---|---|",
                 f"| final | {c['depth']:.2f} |", f"| teacher | {c['mono_depth']:.2f} |",
                 f"| true | {'—' if gt is None else f'{gt:.2f}'} |"]
-        for v in P.VOLUMES:
+        for v in c["volumes"]:
             occ = " (occluded)" if c.get(f"occluded_{v}") else ""
             rows.append(f"| lowest cost, {P.VOLUME_LABELS[v]}{occ} | {c[f'lowest_cost_depth_{v}']:.2f}, "
                         f"p={float(np.max(c[v])):.2f} |")
         self.text.content = "\n".join(rows)
+
+
+class MetricsPanel:
+    """The shown frame's diagnostic numbers (`products.metrics_markdown` of `dsdepth.diagnostic_metrics`
+    for that sample), or one line saying why there are none (no ground truth)."""
+
+    REGIONS = ("all", "static_visible", "moving")
+
+    def __init__(self, viewer: "Browser"):
+        gui = viewer.server.gui
+        with gui.add_folder("Diagnostic numbers (this frame)"):
+            self.text = gui.add_markdown("_waiting for the first snapshot_")
+
+    def show(self, metrics, why: str) -> None:
+        self.text.content = P.metrics_markdown(metrics, why, regions=self.REGIONS)
 
 
 class ExportPanel:

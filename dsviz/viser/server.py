@@ -28,11 +28,12 @@ import numpy as np
 
 from dsviz import products as P
 from dsviz.viser import clouds as C
-from dsviz.viser.panels import ExportPanel, LayersPanel, PlaybackPanel, ProbePanel, StylePanel
+from dsviz.viser.panels import ExportPanel, LayersPanel, MetricsPanel, PlaybackPanel, ProbePanel, StylePanel
 
 # fields the browser keeps in memory per sample (the rest of a snapshot is for other viewers)
-KEEP_FIELDS = ("depth_bins", "cost_static", "cost_dynamic", "cost_fused", "occlusion_static", "occlusion_dynamic",
-               "fusion_choice", "lowest_cost_depth_static", "lowest_cost_depth_dynamic", "lowest_cost_depth_fused",
+KEEP_FIELDS = ("depth_bins", "cost_static", "cost_dynamic", "cost_fused", "cost_oracle", "occlusion_static",
+               "occlusion_dynamic", "fusion_choice", "lowest_cost_depth_static", "lowest_cost_depth_dynamic",
+               "lowest_cost_depth_fused", "lowest_cost_depth_oracle",
                "residual_flow", "mono_depth", "depth", "pose", "gt_pose", "K", "color", "gt_depth", "gt_dynamic_mask")
 THUMB_WIDTH = 160
 
@@ -79,12 +80,15 @@ class Entry:
     true_source_to_world: Optional[List[np.ndarray]] = None  # per sample, where the batch had the true pose
     info: str = ""
     step: int = 0
+    metrics: Optional[List[Optional[Dict[str, float]]]] = None  # per sample: diagnostic_metrics, None without truth
+    no_metrics: str = P.NO_GROUND_TRUTH                          # why there are none
     uid: int = field(default_factory=count().__next__)
 
 
 def entries_from_snapshot(snap, camera_to_world=None) -> Entry:
     """A Snapshot (batch of samples) -> an Entry; the source camera placed by the predicted pose
-    and, where the snapshot has it, by the true one."""
+    and, where the snapshot has it, by the true one; each sample's diagnostic numbers
+    (`products.sample_metrics`) where the snapshot carries the ground truth."""
     diag = snap.diagnostics
     samples, c2w, s2w, true = [], [], [], []
     for i in range(diag.batch_size):
@@ -97,7 +101,9 @@ def entries_from_snapshot(snap, camera_to_world=None) -> Entry:
             true.append(c2w[-1] @ np.linalg.inv(np.asarray(gt_pose, np.float64)))
     losses = ", ".join(f"{k} {v:.4g}" for k, v in list(snap.losses.items())[:6])
     info = f"**{snap.label}** · epoch {snap.epoch}" + (f"  \n{losses}" if losses else "")
-    return Entry(snap.label, samples, c2w, s2w, true or None, info, snap.step)
+    why = P.missing_ground_truth(diag)
+    metrics = [P.sample_metrics(diag, i) for i in range(diag.batch_size)] if why is None else None
+    return Entry(snap.label, samples, c2w, s2w, true or None, info, snap.step, metrics, why or P.NO_GROUND_TRUTH)
 
 
 class Browser:
@@ -125,6 +131,7 @@ class Browser:
         self.playback = PlaybackPanel(self, unit)
         self.probe_panel = ProbePanel(self)  # high up: a click's answer must be in sight
         self.layers = LayersPanel(self)
+        self.metrics_panel = MetricsPanel(self)
         self.style = StylePanel(self, max_depth, self.sequence if accumulate is None else accumulate)
         self.export = ExportPanel(self, str(out_dir))
         srv.scene.on_click()(self._on_click)
@@ -137,7 +144,6 @@ class Browser:
             if self.keep and len(self.entries) > self.keep:
                 self._thin()
             n = len(self.entries)
-            self.layers.set_available(set().union(*(C.available_layers(d) for d in entry.samples)))
             self.playback.set_count(n, max(len(e.samples) for e in self.entries))
             if show if show is not None else (self.playback.follow.value or n == 1):
                 self.show(n - 1)
@@ -238,6 +244,8 @@ class Browser:
                 return
             i = int(np.clip(i, 0, len(self.entries) - 1))
             self.index = i
+            # the layers the shown entry has (e.g. the oracle and the truth only on synthetic data)
+            self.layers.set_available(set().union(*(C.available_layers(d) for d in self.entries[i].samples)))
             if int(self.playback.slider.value) != i and not self._syncing:
                 self._syncing = True
                 try:
@@ -259,6 +267,8 @@ class Browser:
                 if uid not in uids:
                     n["frame"].visible = False
             e = self.entries[i]
+            s = min(self.sample, len(e.samples) - 1)
+            self.metrics_panel.show(e.metrics[s] if e.metrics else None, e.no_metrics)
             pts = sum(len(c["points"]) for j in vis for _, c in self.nodes[self.entries[j].uid]["clouds"].values())
             self.playback.info.content = f"{e.info}  \n{pts:,} points drawn"
 
