@@ -8,6 +8,18 @@
 Intrinsics K (3x3, pixels of the given images): None uses the model's documented default
 (`ModelConfig.default_intrinsics`, normalised fx/W, fy/H, cx/W, cy/H; KITTI's for official weights).
 pose: a known 4x4 T_cur_to_src (metres) replaces the pose net, e.g. a stereo baseline.
+ground_truth: where the pair's truth is known (a synthetic example), a dict of any of
+    "depth"         H x W metres, z-depth of the current frame, 0 = invalid
+    "dynamic_mask"  H x W bool / 0-1: pixels of the current frame on a moving object
+    "flow"          H x W x 2 pixels of the given frames: pixel u of cur sits at u + flow in prev
+    "occlusion"     H x W bool / 0-1: pixels of cur not visible in prev
+    "pose"          4 x 4 true T_cur_to_src (metres)
+at the given frames' size H x W. They reach the batch (and so `Prediction.diagnostics`) at the network
+size as gt_depth, gt_dynamic_mask, gt_occlusion (B x 1 x H' x W'), gt_flow (B x 2 x H' x W', pixels of the
+network size) and gt_pose/-1; with the true pose the model also builds the oracle volume (cost_oracle).
+Resizing is nearest, on the rays of the network's K: network pixel (x, y) reads the given pixel
+(round(x W / W'), round(y H / H')), the point that K (scaled by W'/W, H'/H) casts its ray through; the
+flow is then scaled by (W'/W, H'/H). The truth only describes; it changes no prediction.
 """
 from __future__ import annotations
 
@@ -104,6 +116,49 @@ def intrinsics_from_string(s: str, w: int, h: int) -> np.ndarray:
     return check_intrinsics(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]]), w, h)
 
 
+GROUND_TRUTH_KEYS = ("depth", "dynamic_mask", "flow", "occlusion", "pose")
+
+
+def _nearest_on_rays(a: np.ndarray, size_in, size_net) -> np.ndarray:
+    """H x W (x C) at size_in = (W, H) -> H' x W' (x C) at size_net = (W', H'): network pixel (x, y)
+    reads (round(x W / W'), round(y H / H')) (the ray of the scaled K)."""
+    (w, h), (W, H) = size_in, size_net
+    ys = np.minimum(np.round(np.arange(H) * (h / H)).astype(int), h - 1)
+    xs = np.minimum(np.round(np.arange(W) * (w / W)).astype(int), w - 1)
+    return a[ys][:, xs]
+
+
+def ground_truth_batch(gt, size_in, size_net) -> dict:
+    """The truth of one pair (module docstring: keys, shapes, units at size_in = (W, H) of the given
+    frames) -> batch entries at size_net (W', H'), batch of 1, float32 CPU tensors. ValueError with one
+    line for an unknown key or a wrong shape."""
+    (w, h), (W, H) = size_in, size_net
+    unknown = set(gt) - set(GROUND_TRUTH_KEYS)
+    if unknown:
+        raise ValueError(f"unknown ground-truth entries {sorted(unknown)}; expected some of {list(GROUND_TRUTH_KEYS)}")
+    out = {}
+    for key, name in (("depth", "gt_depth"), ("dynamic_mask", "gt_dynamic_mask"), ("occlusion", "gt_occlusion")):
+        if gt.get(key) is None:
+            continue
+        a = np.asarray(gt[key])
+        if a.shape != (h, w):
+            raise ValueError(f"ground-truth {key} must be {h} x {w} (the frames' size), got {a.shape}")
+        a = a.astype(np.float32) if key == "depth" else (a > 0.5).astype(np.float32)
+        out[name] = torch.from_numpy(np.ascontiguousarray(_nearest_on_rays(a, size_in, size_net)))[None, None]
+    if gt.get("flow") is not None:
+        f = np.asarray(gt["flow"], np.float32)
+        if f.shape != (h, w, 2):
+            raise ValueError(f"ground-truth flow must be {h} x {w} x 2 (pixels), got {f.shape}")
+        f = _nearest_on_rays(f, size_in, size_net) * np.array([W / w, H / h], np.float32)
+        out["gt_flow"] = torch.from_numpy(np.ascontiguousarray(f.transpose(2, 0, 1)))[None]
+    if gt.get("pose") is not None:
+        T = np.asarray(gt["pose"], np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError(f"the true pose must be a finite 4x4 T_cur_to_src matrix, got shape {T.shape}")
+        out["gt_pose/-1"] = torch.from_numpy(T).float()[None]
+    return out
+
+
 class Predictor:
     def __init__(self, model, config, device="cpu"):
         self.model = model.to(device).eval()
@@ -125,7 +180,7 @@ class Predictor:
         fx, fy, cx, cy = self.model.cfg.default_intrinsics
         return np.array([[fx * w, 0, cx * w], [0, fy * h, cy * h], [0, 0, 1]], dtype=np.float64)
 
-    def make_batch(self, prev_rgb, cur_rgb, K=None, pose=None):
+    def make_batch(self, prev_rgb, cur_rgb, K=None, pose=None, ground_truth=None):
         prev = validate_frame(prev_rgb, "previous")
         cur = validate_frame(cur_rgb, "current")
         if prev.shape != cur.shape:
@@ -156,11 +211,14 @@ class Predictor:
             if T.shape != (4, 4) or not np.all(np.isfinite(T)):
                 raise ValueError(f"a known pose must be a finite 4x4 T_cur_to_src matrix, got shape {T.shape}")
             batch["pose/-1"] = torch.from_numpy(T).float().unsqueeze(0).to(self.device)
+        if ground_truth:
+            batch.update({k: v.to(self.device) for k, v in ground_truth_batch(ground_truth, (w, h), (W, H)).items()})
         return batch, Kn, (w, h), notes
 
     @torch.no_grad()
-    def predict(self, prev_rgb, cur_rgb, K=None, pose=None) -> Prediction:
-        batch, Kn, (w, h), notes = self.make_batch(prev_rgb, cur_rgb, K, pose)
+    def predict(self, prev_rgb, cur_rgb, K=None, pose=None, ground_truth=None) -> Prediction:
+        """See the module docstring; ground_truth (optional) only fills the Diagnostics' truth fields."""
+        batch, Kn, (w, h), notes = self.make_batch(prev_rgb, cur_rgb, K, pose, ground_truth)
         out = self.model(batch, diagnostics=True, source_frames=[-1])
         d = out.diagnostics.to("cpu")
 

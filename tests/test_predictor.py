@@ -36,13 +36,15 @@ def test_predict_shapes_at_input_resolution(predictor):
     prev, cur = frames()
     p = predictor.predict(prev, cur)
     assert p.depth.shape == (80, 200) and p.mono_depth.shape == (80, 200)
-    assert p.network_size == (256, 96) and p.input_size == (200, 80)
+    m = get_preset("tiny").model
+    assert p.network_size == (m.width, m.height) and p.input_size == (200, 80)
     assert any("resized" in n for n in p.notes)
-    assert p.diagnostics.cost_static.shape == (1, 32, 24, 64)
+    assert p.diagnostics.cost_static.shape == (1, m.num_depth_bins, m.height // 4, m.width // 4)
     assert np.isfinite(p.depth).all() and (p.depth > 0).all()
     # the default K is the model's normalised one, scaled to the network resolution
     fx, fy, cx, cy = get_preset("tiny").model.default_intrinsics
-    assert p.K[0, 0] == pytest.approx(fx * 256) and p.K[1, 2] == pytest.approx(cy * 96)
+    assert p.K[0, 0] == pytest.approx(fx * m.width) and p.K[1, 2] == pytest.approx(cy * m.height)
+    assert p.diagnostics.gt_depth is None and p.diagnostics.cost_oracle is None  # no truth given, none made up
 
 
 def test_known_pose_replaces_pose_net(predictor):
@@ -95,10 +97,43 @@ def test_infer_cli_writes_every_diagnostic(weights, tmp_path):
                         "--cur", str(tmp_path / "b.png"), "--out", str(out)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     z = np.load(out)
-    missing = [f for f in DIAGNOSTIC_FIELDS if not f.startswith("gt_") and f not in z]
+    # ground truth and the oracle volume (built from the true pose) exist only where the data has them
+    missing = [f for f in DIAGNOSTIC_FIELDS if not f.startswith("gt_") and "oracle" not in f and f not in z]
     assert not missing
     assert z["depth_full"].shape == (96, 256)
     Diagnostics.from_numpy(z)  # readable back as the viewers' contract
     r = subprocess.run([sys.executable, "-m", "dsviz.cli", "infer", "--weights", str(weights), "--prev", str(tmp_path / "nope.png"),
                         "--cur", str(tmp_path / "b.png")], capture_output=True, text=True)
     assert r.returncode == 2 and "nope.png" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_ground_truth_reaches_the_diagnostics_at_the_network_size(predictor):
+    """Known values through `ground_truth=`: each network pixel reads the given pixel on its ray (nearest,
+    round(x W / W')), the flow is rescaled to network pixels, the true pose is kept and the model builds
+    the oracle volume from it; a wrong shape or key is one line."""
+    w, h = 200, 80
+    W, H = predictor.network_size
+    prev, cur = frames(w, h)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    gt = {"depth": 5.0 + xx / 10 + yy / 100, "dynamic_mask": xx > 150, "occlusion": (yy < 10).astype(np.uint8),
+          "flow": np.stack([xx / 20, -yy / 40], -1), "pose": np.array([[1, 0, 0, 0.1], [0, 1, 0, 0], [0, 0, 1, -1.2],
+                                                                      [0, 0, 0, 1.0]])}
+    d = predictor.predict(prev, cur, ground_truth=gt).diagnostics
+    X = np.minimum(np.round(np.arange(W) * w / W).astype(int), w - 1)  # named here, not the predictor's helper
+    Y = np.minimum(np.round(np.arange(H) * h / H).astype(int), h - 1)
+    gx, gy = np.meshgrid(X, Y)
+    np.testing.assert_allclose(d.gt_depth[0, 0].numpy(), 5.0 + gx / 10 + gy / 100, rtol=1e-6)
+    np.testing.assert_array_equal(d.gt_dynamic_mask[0, 0].numpy(), (gx > 150).astype(np.float32))
+    np.testing.assert_array_equal(d.gt_occlusion[0, 0].numpy(), (gy < 10).astype(np.float32))
+    np.testing.assert_allclose(d.gt_flow[0, 0].numpy(), gx / 20 * W / w, rtol=1e-6)
+    np.testing.assert_allclose(d.gt_flow[0, 1].numpy(), -gy / 40 * H / h, rtol=1e-6)
+    np.testing.assert_allclose(d.gt_pose[0].numpy(), gt["pose"], atol=1e-7)
+    D = predictor.model.cfg.num_depth_bins
+    assert d.cost_oracle.shape == (1, D, H // 4, W // 4) and d.lowest_cost_depth_oracle.shape == (1, H // 4, W // 4)
+    plain = predictor.predict(prev, cur)
+    np.testing.assert_array_equal(plain.depth, predictor.predict(prev, cur, ground_truth=gt).depth)  # describes only
+    for bad, msg in (({"depth": np.ones((10, 10))}, "must be 80 x 200"), ({"flow": np.ones((h, w))}, "x 2"),
+                     ({"deph": np.ones((h, w))}, "unknown ground-truth"), ({"pose": np.eye(3)}, "4x4")):
+        with pytest.raises(ValueError) as e:
+            predictor.predict(prev, cur, ground_truth=bad)
+        assert msg in str(e.value) and "\n" not in str(e.value)

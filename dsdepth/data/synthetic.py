@@ -307,18 +307,36 @@ def write_sequences(out_dir, sequences: int = 2, frames: int = 20, size=(256, 96
     return out
 
 
-def write_example_pair(out_dir, seed: int = 0, size=(640, 192), frame: int = 5) -> Dict[str, Path]:
-    """Exports one (previous, current) pair of test-split sequence 0 for demos:
-    prev.png, cur.png, K.txt (3x3), pose.txt (4x4 T_cur_to_src), depth.npy (GT of cur, metres)."""
+EXAMPLE_FILES = ("prev.png", "cur.png", "K.txt", "pose.txt", "depth.npz", "dynamic_mask.png", "flow.npy",
+                 "occlusion.png")
+
+
+def write_example_pair(out_dir, seed: int = 0, size=(640, 192), frame: int = 5, sensor=None) -> Dict[str, Path]:
+    """Exports one (previous, current) pair of test-split sequence 0 with its full ground truth, for demos
+    (the Gradio page's examples, `dsviz/assets/examples/scene<seed>`):
+
+        prev.png, cur.png     frames t-1 and t, RGB
+        K.txt                 3x3 intrinsics in pixels of these frames (pixel centres at integers)
+        pose.txt              4x4 T_cur_to_src: X_prev = T @ X_cur (metres)
+        depth.npz             "depth": H x W float16 z-depth of cur in metres, 0 = sky (invalid)
+        dynamic_mask.png      H x W 0/255: pixels of cur on a moving object
+        flow.npy              H x W x 2 float16 pixels: pixel u of cur sits at u + flow in prev
+        occlusion.png         H x W 0/255: pixels of cur not visible in prev
+    Float16 keeps the package small: depth to ~0.1 %, flow to 1/64 px below 32 px. sensor: None = the
+    frames show the camera's whole field of view; (W_s, H_s) = a size window of that camera (as the
+    `tiny` preset's data, `SyntheticDataset(sensor=...)`). Returns {name without extension: path}."""
     size = parse_size(size)
     out = _check_out_dir(out_dir)
-    seq = SequenceRenderer(sequence_seed(seed, "test", 0), size, frame + 1, cache_dir=None)
-    paths = {k: out / n for k, n in (("prev", "prev.png"), ("cur", "cur.png"), ("K", "K.txt"),
-                                     ("pose", "pose.txt"), ("depth", "depth.npy"))}
+    seq = SequenceRenderer(sequence_seed(seed, "test", 0), size, frame + 1, cache_dir=None, sensor=sensor)
+    paths = {n.split(".")[0]: out / n for n in EXAMPLE_FILES}
     _write_png(paths["prev"], seq.frame(frame - 1)["rgb"])
     cur = seq.frame(frame)
     _write_png(paths["cur"], cur["rgb"])
     np.savetxt(paths["K"], seq.K, fmt="%.9f")
     np.savetxt(paths["pose"], relative_pose(seq.pose(frame), seq.pose(frame - 1)), fmt="%.9e")
-    np.save(paths["depth"], cur["depth"])
+    np.savez_compressed(paths["depth"], depth=cur["depth"].astype(np.float16))
+    dyn = cur["dynamic"] if "dynamic" in cur else seq.dynamic_mask(cur["obj_id"])
+    _write_png(paths["dynamic_mask"], dyn.astype(np.uint8) * 255)
+    np.save(paths["flow"], cur["flow"].astype(np.float16))
+    _write_png(paths["occlusion"], cur["occlusion"].astype(np.uint8) * 255)
     return paths
