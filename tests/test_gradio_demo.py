@@ -1,6 +1,8 @@
 """The Gradio page through gradio_client against the launched app: an example pair returns every
-output at the right size, each bad input returns its message and the next good request still
-works, a click gives the curve, and every file lives in the app's temporary folder."""
+output at the right size, with its ground truth (the oracle volume, the diagnostic numbers of the
+pair by value), each bad input returns its message and the next good request still works, a click
+gives the curve, an upload says it has no ground truth, and every file lives in the app's temporary
+folder."""
 import os
 import socket
 from pathlib import Path
@@ -14,9 +16,11 @@ from PIL import Image  # noqa: E402
 
 from dsviz import products as P  # noqa: E402
 from dsviz.gradio import io  # noqa: E402
-from tests.fixtures import distinct_diagnostics, known_curve  # noqa: E402
+from tests.fixtures import distinct_diagnostics, expected_cells, known_curve, shown_numbers  # noqa: E402
 
 EX = io.EXAMPLES_DIR / "scene0"
+MODEL_VOLUMES = ("static", "dynamic", "fused")  # named here, not taken from the palette
+ORACLE_LABEL = "oracle (RGB, true motion)"
 
 
 def free_port() -> int:
@@ -87,7 +91,19 @@ def size_of(v):
         return im.size
 
 
-def check_good(app, result, wh=(640, 192)):
+def update_of(v):
+    """(value, label) of a slot returned as a component update (the oracle's)."""
+    assert isinstance(v, dict) and v.get("__type__") == "update", v
+    return v.get("value"), v.get("label")
+
+
+def check_good(app, result, wh=(640, 192), truth=False):
+    """Every output at its size; with truth (a shipped example): the oracle's map and curve, and the
+    diagnostic numbers equal to diagnostic_metrics of the Diagnostics the page wrote (its .npz);
+    truth="depth" (an example's current frame after another frame): the true depth alone."""
+    from dsdepth.diagnostic_metrics import diagnostic_metrics
+    from dsdepth.outputs import Diagnostics
+
     out = as_dict(result)
     W, H = app.predictor.network_size
     for k in ("depth", "mono_depth", "probe"):
@@ -96,8 +112,24 @@ def check_good(app, result, wh=(640, 192)):
               "consistency_mask", "occlusion_static", "occlusion_dynamic", "fusion_choice", "warped_static",
               "warped_dynamic", "photometric_error_static", "photometric_error_dynamic"):
         assert size_of(out[k]) == (W, H), k
-    assert set(P.VOLUME_LABELS.values()) <= set(plot_series(out["curve"]))
+    series = plot_series(out["curve"])
+    assert {P.VOLUME_LABELS[v] for v in MODEL_VOLUMES} <= set(series)
+    assert (ORACLE_LABEL in series) == (truth is True)
+    value, label = update_of(out["lowest_cost_depth_oracle"])
     z = np.load(path_of(out["npz"]))
+    if truth == "depth":
+        assert value is None and label.endswith("no ground truth (gt_dynamic_mask, gt_flow, gt_occlusion, gt_pose "
+                                                "missing)") and "gt_pose missing" in out["metrics"]
+        assert "gt_depth" in z.files and "cost_oracle" not in z.files
+    elif truth:
+        assert size_of(value) == (W, H) and "no ground truth" not in label
+        assert z["cost_oracle"].shape == z["cost_static"].shape
+        want = diagnostic_metrics(Diagnostics.from_numpy(z))
+        assert shown_numbers(out["metrics"]) == expected_cells(want)
+    else:
+        assert value is None and "no ground truth for an uploaded pair" in label
+        assert "_no ground truth for an uploaded pair" in out["metrics"] and "|" not in out["metrics"]
+        assert "cost_oracle" not in z.files and "gt_depth" not in z.files
     assert z["cost_static"].shape[1:] == (app.predictor.model.cfg.num_depth_bins, H // 4, W // 4)
     assert z["depth_full"].shape == wh[::-1]
     assert path_of(out["cloud_glb"]).read_bytes()[:4] == b"glTF"
@@ -116,8 +148,9 @@ def expect_error(client, match, *args, **kw):
 
 def test_example_pair_every_output_and_click(served):
     app, client = served
-    out = check_good(app, run(client, EX / "prev.png", EX / "cur.png", K_fields()))
-    assert "true depth known" in out["status"] and "pose net" in out["status"]
+    out = check_good(app, run(client, EX / "prev.png", EX / "cur.png", K_fields()), truth=True)
+    assert "ground truth known (example: depth, dynamic_mask, flow, occlusion, pose)" in out["status"]
+    assert "pose net" in out["status"]
     curve, probe = client.predict(100, 150, api_name="/curve")
     assert set(P.VOLUME_LABELS.values()) <= set(plot_series(curve)) and size_of(probe) == (640, 192)
     with pytest.raises(Exception, match="outside"):
@@ -125,8 +158,12 @@ def test_example_pair_every_output_and_click(served):
     if app.log_rerun is not None:
         assert path_of(client.predict(api_name="/rrd")).stat().st_size > 1000
     # known motion instead of the pose net
-    out = check_good(app, run(client, EX / "prev.png", EX / "cur.png", K_fields(), (0.0, 0.0, 1.16)))
+    out = check_good(app, run(client, EX / "prev.png", EX / "cur.png", K_fields(), (0.0, 0.0, 1.16)), truth=True)
     assert "given translation" in out["status"]
+    other = io.EXAMPLES_DIR / "scene1" / "prev.png"  # the example's current frame after another frame: depth only
+    out = as_dict(run(client, other, EX / "cur.png", K_fields()))
+    assert "ground truth known (example: depth)" in out["status"] and "gt_flow" in out["metrics"]
+    assert ORACLE_LABEL not in plot_series(out["curve"]) and "gt_pose" in update_of(out["lowest_cost_depth_oracle"])[1]
 
 
 def test_bad_inputs_answer_and_server_keeps_serving(served, tmp_path):
@@ -154,7 +191,7 @@ def test_bad_inputs_answer_and_server_keeps_serving(served, tmp_path):
     big.write_bytes(os.urandom(11 * 1024 * 1024))  # over the upload limit: refused before our code runs
     with pytest.raises(Exception):
         run(client, big, EX / "cur.png")
-    check_good(app, run(client, EX / "prev.png", EX / "cur.png"))  # still serving
+    check_good(app, run(client, EX / "prev.png", EX / "cur.png"), truth=True)  # still serving
 
 
 def test_conversions_warn_and_large_frames_are_downscaled(served, tmp_path):
@@ -163,7 +200,7 @@ def test_conversions_warn_and_large_frames_are_downscaled(served, tmp_path):
     gray, rgba = tmp_path / "gray.png", tmp_path / "rgba.png"
     Image.fromarray(rgb).convert("L").save(gray)
     Image.fromarray(rgb).convert("RGBA").save(rgba)
-    out = check_good(app, run(client, gray, rgba))
+    out = check_good(app, run(client, gray, rgba), truth="depth")  # the RGBA frame is the example's, once converted
     assert "previous frame is grayscale" in out["status"] and "current frame has an alpha channel" in out["status"]
     prev_big, cur_big = tmp_path / "pb.png", tmp_path / "cb.png"
     for src, dst in ((EX / "prev.png", prev_big), (EX / "cur.png", cur_big)):
@@ -212,7 +249,7 @@ def expected_images(s, pred):
            "residual_flow": P.flow_colors(s["residual_flow"]),
            "consistency_mask": P.consistency_colors(frame, s["consistency_mask"]),
            "fusion_choice": up(P.fusion_choice_colors(s["fusion_choice"]))}
-    for v in P.VOLUMES:
+    for v in MODEL_VOLUMES + (("oracle",) if "cost_oracle" in s else ()):
         out[f"lowest_cost_depth_{v}"] = up(P.colorize_depth(s[f"lowest_cost_depth_{v}"], P.bins_range(s["depth_bins"])))
     for v in ("static", "dynamic"):
         out[f"occlusion_{v}"] = P.overlay(frame, s[f"occlusion_{v}"], P.OCCLUSION_COLOR)
@@ -224,7 +261,8 @@ def expected_images(s, pred):
 def check_curves(series, s, x, y):
     """The plotted curves at network pixel (x, y) are each volume's own matching probability."""
     j, i = P.cell_of(s, x, y)
-    for v in P.VOLUMES:
+    assert (ORACLE_LABEL in series) == ("cost_oracle" in s)
+    for v in MODEL_VOLUMES + (("oracle",) if "cost_oracle" in s else ()):
         got = series[P.VOLUME_LABELS[v]]
         np.testing.assert_allclose(got["x"], s["depth_bins"], rtol=1e-6)
         np.testing.assert_allclose(got["y"], known_curve(v, i, j), atol=1e-5, err_msg=v)
@@ -235,8 +273,20 @@ def check_curves(series, s, x, y):
 
 @pytest.fixture
 def fake_pred(served, monkeypatch):
+    """The fixture's prediction, with its ground truth, as if the frames were a shipped example."""
     app, client = served
     pred = fake_prediction()
+    monkeypatch.setattr(app.predictor, "predict", lambda *a, **k: pred)
+    monkeypatch.setattr(app.gt_index, "lookup", lambda prev, cur: {"depth": np.ones(cur.shape[:2], np.float32)})
+    return app, client, pred
+
+
+@pytest.fixture
+def fake_upload(served, monkeypatch):
+    """The fixture's prediction of an upload: no ground truth, so no oracle volume."""
+    app, client = served
+    pred = fake_prediction()
+    pred.diagnostics = distinct_diagnostics(B=1, gt=False)
     monkeypatch.setattr(app.predictor, "predict", lambda *a, **k: pred)
     return app, client, pred
 
@@ -251,6 +301,9 @@ def test_analyse_shows_the_products_of_the_right_fields(fake_pred):
         np.testing.assert_array_equal(r["images"][k], img, err_msg=k)
     x, y = r["probe_xy"]  # frame pixels: twice the network's here
     check_curves(P.figure_series(r["curve"]), s, x // 2, y // 2)
+    from dsdepth.diagnostic_metrics import diagnostic_metrics
+
+    assert shown_numbers(r["metrics_md"]) == expected_cells(diagnostic_metrics(pred.diagnostics))
     pts, cols = P.read_ply(r["files"]["ply"])
     cap = float(np.percentile(s["depth"], 97))
     pc = P.point_cloud(pred.depth, app.predictor.default_K(128, 64), frame, max_depth=cap)
@@ -272,3 +325,51 @@ def test_page_serves_the_products_of_the_right_fields(fake_pred, tmp_path):
     check_curves(plot_series(out["curve"]), s, int(x) // 2, int(y) // 2)
     curve, _ = client.predict(90, 40, api_name="/curve")
     check_curves(plot_series(curve), s, 45, 20)
+    from dsdepth.diagnostic_metrics import diagnostic_metrics
+
+    assert shown_numbers(out["metrics"]) == expected_cells(diagnostic_metrics(pred.diagnostics))
+
+
+def test_upload_without_truth_says_so_in_every_slot_that_needs_it(fake_upload, tmp_path):
+    """No oracle map (an empty slot whose label says why), no oracle curve, and one line instead of the
+    table -- never a blank; every other slot as with truth."""
+    app, client, pred = fake_upload
+    frame = tmp_path / "frame.png"
+    Image.fromarray(np.random.default_rng(1).integers(0, 255, (64, 128, 3), dtype=np.uint8)).save(frame)
+    result = run(client, frame, frame)
+    out, (x, y) = as_dict(result), result[-2:]
+    s = P.sample_of(pred.diagnostics, 0)
+    for k, img in expected_images(s, pred).items():
+        np.testing.assert_array_equal(np.asarray(Image.open(path_of(out[k])).convert("RGB")), img, err_msg=k)
+    value, label = update_of(out["lowest_cost_depth_oracle"])
+    assert value is None and label.endswith("no ground truth for an uploaded pair (only the shipped examples carry "
+                                            "their truth)")
+    assert out["metrics"].splitlines()[-1] == "_no ground truth for an uploaded pair (only the shipped examples " \
+                                              "carry their truth)_"
+    check_curves(plot_series(out["curve"]), s, int(x) // 2, int(y) // 2)
+    r = app.analyse(np.asarray(Image.open(frame)), np.asarray(Image.open(frame)))
+    assert r["metrics"] is None and "lowest_cost_depth_oracle" not in r["images"]
+
+
+def test_examples_carry_their_full_ground_truth(tmp_path):
+    """The shipped examples hold every truth file at 640x192, and `write_example_pair` writes what the
+    renderer gives for that frame (read back through the page's own loader)."""
+    from dsdepth.data.synthetic import SequenceRenderer, relative_pose, sequence_seed, write_example_pair
+
+    names = [e["name"] for e in io.list_examples()]
+    assert names == ["scene0", "scene1", "scene2"]
+    for e in io.list_examples():
+        gt = io.load_ground_truth(e["dir"])
+        assert sorted(gt) == ["depth", "dynamic_mask", "flow", "occlusion", "pose"], e["name"]
+        assert gt["depth"].shape == gt["dynamic_mask"].shape == gt["occlusion"].shape == (192, 640)
+        assert gt["flow"].shape == (192, 640, 2) and gt["dynamic_mask"].any() and (gt["depth"] > 0).any()
+    write_example_pair(tmp_path / "ex", seed=4, size=(128, 64), frame=2, sensor=(256, 128))
+    gt = io.load_ground_truth(tmp_path / "ex")
+    seq = SequenceRenderer(sequence_seed(4, "test", 0), (128, 64), 3, sensor=(256, 128))
+    fr = seq.frame(2)
+    np.testing.assert_allclose(gt["depth"], fr["depth"], rtol=1e-3)
+    np.testing.assert_allclose(gt["flow"], fr["flow"], rtol=1e-3, atol=1e-3)
+    np.testing.assert_array_equal(gt["occlusion"], fr["occlusion"])
+    np.testing.assert_array_equal(gt["dynamic_mask"], seq.dynamic_mask(fr["obj_id"]))
+    np.testing.assert_allclose(gt["pose"], relative_pose(seq.pose(2), seq.pose(1)), atol=1e-8)
+    np.testing.assert_allclose(np.loadtxt(tmp_path / "ex" / "K.txt"), seq.K, atol=1e-6)

@@ -322,7 +322,7 @@ def write_example_pair(out_dir, seed: int = 0, size=(640, 192), frame: int = 5, 
         dynamic_mask.png      H x W 0/255: pixels of cur on a moving object
         flow.npy              H x W x 2 float16 pixels: pixel u of cur sits at u + flow in prev
         occlusion.png         H x W 0/255: pixels of cur not visible in prev
-    Float16 keeps the package small: depth to ~0.1 %, flow to 1/64 px below 32 px. sensor: None = the
+    Float16 keeps the package small: a relative step of 0.05 % (0.06 px at a 128 px flow). sensor: None = the
     frames show the camera's whole field of view; (W_s, H_s) = a size window of that camera (as the
     `tiny` preset's data, `SyntheticDataset(sensor=...)`). Returns {name without extension: path}."""
     size = parse_size(size)

@@ -1,6 +1,6 @@
 """Helpers of the Gradio page that need no Gradio: reading uploads with one-line reasons, parsing
-the intrinsics / known-motion fields, the app's temporary workspace, the shipped example pairs,
-and the .glb surface (gr.Model3D's format) through the products' back-projected points.
+the intrinsics / known-motion fields, the app's temporary workspace, the shipped example pairs and
+their ground truth, and the .glb surface (gr.Model3D's format) through the products' back-projected points.
 
 Every function that rejects input raises ValueError with a message meant for the page as is.
 """
@@ -192,33 +192,71 @@ def _digest(rgb: np.ndarray) -> str:
 
 
 def list_examples(root: Path = EXAMPLES_DIR) -> List[Dict[str, object]]:
-    """Example pairs under assets/examples/<name>/ (prev.png, cur.png, K.txt, optional pose.txt,
-    depth.npz with the true depth of cur as float16 metres)."""
+    """Example pairs under assets/examples/<name>/, as `dsdepth.data.synthetic.write_example_pair` writes
+    them: prev.png, cur.png, K.txt, optional pose.txt (true T_cur_to_src), depth.npz (true depth of cur,
+    float16 metres), dynamic_mask.png, flow.npy, occlusion.png (`load_ground_truth`)."""
     out = []
     for d in sorted(p for p in Path(root).glob("*") if (p / "cur.png").is_file() and (p / "prev.png").is_file()):
         K = np.loadtxt(d / "K.txt") if (d / "K.txt").is_file() else None
         pose = np.loadtxt(d / "pose.txt") if (d / "pose.txt").is_file() else None
-        out.append({"name": d.name, "prev": str(d / "prev.png"), "cur": str(d / "cur.png"), "K": K, "pose": pose,
-                    "depth": str(d / "depth.npz") if (d / "depth.npz").is_file() else None})
+        out.append({"name": d.name, "dir": str(d), "prev": str(d / "prev.png"), "cur": str(d / "cur.png"), "K": K,
+                    "pose": pose, "depth": str(d / "depth.npz") if (d / "depth.npz").is_file() else None})
+    return out
+
+
+GROUND_TRUTH_FILES = {"depth": "depth.npz", "dynamic_mask": "dynamic_mask.png", "flow": "flow.npy",
+                      "occlusion": "occlusion.png", "pose": "pose.txt"}
+
+
+def load_ground_truth(folder) -> Dict[str, np.ndarray]:
+    """An example folder's truth as `Predictor.predict(ground_truth=...)` takes it, for the files that
+    exist: depth H x W float32 metres (0 = invalid), dynamic_mask / occlusion H x W bool, flow H x W x 2
+    float32 pixels (cur -> prev), pose 4 x 4 true T_cur_to_src."""
+    import cv2
+
+    d = Path(folder)
+    out: Dict[str, np.ndarray] = {}
+    if (d / "depth.npz").is_file():
+        with np.load(d / "depth.npz") as z:
+            out["depth"] = z["depth"].astype(np.float32)
+    for key in ("dynamic_mask", "occlusion"):
+        p = d / GROUND_TRUTH_FILES[key]
+        if p.is_file():
+            m = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+            if m is None:
+                raise ValueError(f"cannot read {p}")
+            out[key] = m > 127
+    if (d / "flow.npy").is_file():
+        out["flow"] = np.load(d / "flow.npy").astype(np.float32)
+    if (d / "pose.txt").is_file():
+        out["pose"] = np.loadtxt(d / "pose.txt").reshape(4, 4)
     return out
 
 
 class GroundTruthIndex:
-    """Recognises an example's current frame by its pixels (whatever path gradio copied it to)
-    and returns its true depth, so the curves of the examples can mark the true depth."""
+    """Recognises an example by its pixels (whatever path gradio copied the frames to): the pair of
+    frames gives the example's full truth (`load_ground_truth`); its current frame alone (with another
+    previous frame) only the true depth, since flow, occlusion and motion belong to the pair."""
 
     def __init__(self, examples: List[Dict[str, object]]):
         from PIL import Image
 
-        self._by_digest = {}
+        self._pairs, self._depths = {}, {}
         for e in examples:
+            rgb = lambda k: np.asarray(Image.open(e[k]).convert("RGB"))
+            cur = _digest(rgb("cur"))
+            self._pairs[(_digest(rgb("prev")), cur)] = e["dir"]
             if e["depth"]:
-                rgb = np.asarray(Image.open(e["cur"]).convert("RGB"))
-                self._by_digest[_digest(rgb)] = e["depth"]
+                self._depths[cur] = e["dir"]
 
-    def lookup(self, cur_rgb: np.ndarray) -> Optional[np.ndarray]:
-        p = self._by_digest.get(_digest(cur_rgb))
-        return None if p is None else np.load(p)["depth"].astype(np.float32)
+    def lookup(self, prev_rgb: Optional[np.ndarray], cur_rgb: np.ndarray) -> Optional[Dict[str, np.ndarray]]:
+        """The truth known for this pair (a dict as `load_ground_truth`), or None."""
+        cur = _digest(cur_rgb)
+        d = self._pairs.get((_digest(prev_rgb), cur)) if prev_rgb is not None else None
+        if d is not None:
+            return load_ground_truth(d) or None
+        d = self._depths.get(cur)
+        return None if d is None else {"depth": load_ground_truth(d)["depth"]}
 
 
 # ---------------------------------------------------------------- renderings

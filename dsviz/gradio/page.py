@@ -10,6 +10,9 @@ for conversions, a progress bar). Every image, the curve chart, the clouds and t
 `dsviz.products`, so the page shows what Rerun and Viser show; the page only lays them out.
 Sizes: final/teacher depth, the click view and the cloud are at the (possibly downscaled) input
 resolution; every other map is at the network resolution (cost-volume maps upsampled nearest).
+The shipped examples carry their ground truth (`io.load_ground_truth`): for them the prediction's
+Diagnostics hold it, the oracle volume (raw RGB under the true motion) gets its map and curve, and a
+table shows `dsdepth.diagnostic_metrics` of the pair; for an upload those slots say there is no truth.
 """
 from __future__ import annotations
 
@@ -29,12 +32,16 @@ log = logging.getLogger("dsviz.demo")
 
 # (key, label) of the image outputs in page/API order; OUTPUT_KEYS is what tests iterate over
 IMAGE_KEYS = ["depth", "mono_depth", "lowest_cost_depth_static", "lowest_cost_depth_dynamic", "lowest_cost_depth_fused",
-              "residual_flow", "consistency_mask", "occlusion_static", "occlusion_dynamic", "fusion_choice",
+              "lowest_cost_depth_oracle", "residual_flow", "consistency_mask", "occlusion_static", "occlusion_dynamic", "fusion_choice",
               "warped_static", "warped_dynamic", "photometric_error_static", "photometric_error_dynamic"]
 IMAGE_OUTPUTS = [(k, P.LABELS[k]) for k in IMAGE_KEYS]
 FULL_RES = {"depth", "mono_depth"}
+# slots that need the ground truth: empty (their label says why) for an upload
+NEEDS_TRUTH = ("lowest_cost_depth_oracle",)
 # the .rrd slot is cleared by each run and filled by the "rrd" endpoint (written on demand)
-OUTPUT_KEYS = ["status"] + [k for k, _ in IMAGE_OUTPUTS] + ["cloud_glb", "probe", "curve", "npz", "ply", "rrd"]
+OUTPUT_KEYS = ["status"] + [k for k, _ in IMAGE_OUTPUTS] + ["cloud_glb", "probe", "curve", "metrics", "npz", "ply", "rrd"]
+METRICS_TITLE = ("**diagnostic numbers** of this pair against its ground truth (`dsdepth.diagnostic_metrics`: "
+                 "the same numbers as `dsviz eval` and the training's validation)")
 
 
 def _rerun_logger():
@@ -90,7 +97,9 @@ class DemoApp:
                 progress=None) -> Dict[str, object]:
         """Uploads (gradio FileData dicts, paths or H x W x C arrays) and the optional fields ->
         {"images": {key: H x W x 3 uint8}, "files": {...}, "status": markdown, "warnings": [...],
-        "state": what a click needs}. Raises ValueError with a one-line message for bad input."""
+        "metrics": the diagnostic numbers (dict, None without ground truth), "metrics_md": their table or the
+        line saying why there is none, "no_truth": that line, "state": what a click needs}. Raises
+        ValueError with a one-line message for bad input."""
         t0 = time.perf_counter()
         step = progress or (lambda *a, **k: None)
         step(0.02, desc="reading the frames")
@@ -102,23 +111,23 @@ class DemoApp:
         orig_hw = cur_rgb.shape[:2]
         K = io.parse_intrinsics(fx, fy, cx, cy, cur_rgb.shape[1], cur_rgb.shape[0])
         pose = io.parse_translation(tx, ty, tz)
-        gt = self.gt_index.lookup(cur_rgb)
+        gt = self.gt_index.lookup(prev_rgb, cur_rgb)  # an example's truth, recognised by its pixels
         prev_rgb, cur_rgb, scale, notes = io.fit_frames(prev_rgb, cur_rgb)
         h, w = cur_rgb.shape[:2]
         if K is not None and scale != 1.0:
             K = K.copy()
             K[:2] *= scale
-        if gt is not None and gt.shape != (h, w):
+        if gt is not None and scale != 1.0:  # the truth is of the frames as given (examples are never scaled)
             gt = None
         step(0.15, desc="running DS-Depth")
         t1 = time.perf_counter()
-        pred = self.predictor.predict(prev_rgb, cur_rgb, K=K, pose=pose)
+        # the truth goes in at the network resolution, like every other Diagnostics field (the predictor's rule)
+        pred = self.predictor.predict(prev_rgb, cur_rgb, K=K, pose=pose, ground_truth=gt)
         t_model = time.perf_counter() - t1
         W, H = pred.network_size
-        if gt is not None:  # the truth at the network resolution, like every other Diagnostics field
-            import torch
-            pred.diagnostics.gt_depth = torch.from_numpy(P.resize_nearest(gt, (H, W)))[None, None]
         notes += pred.notes
+        why = P.NO_GROUND_TRUTH_UPLOAD if gt is None else P.missing_ground_truth(pred.diagnostics)
+        metrics = P.sample_metrics(pred.diagnostics, 0) if why is None else None
         step(0.55, desc="rendering the diagnostics")
         s = P.sample_of(pred.diagnostics, 0)
         images = self._images(s, pred)
@@ -138,12 +147,13 @@ class DemoApp:
                  f"intrinsics {'given' if K is not None else 'default'} fx={fxv:.1f} fy={fyv:.1f} cx={cxv:.1f} cy={cyv:.1f} px; "
                  f"depth colours {lo:.3g}-{hi:.3g} (the {P.DEPTH_PERCENTILES[0]:g}-{P.DEPTH_PERCENTILES[1]:g}th percentile "
                  f"of final and teacher)"
-                 + ("; true depth known (example)" if gt is not None else "")
+                 + (f"; ground truth known (example: {', '.join(sorted(gt))})" if gt is not None else "")
                  + f"; model {t_model:.2f} s, total {time.perf_counter() - t0:.2f} s."]
         lines += [f"- note: {n}" for n in notes] + [f"- warning: {m}" for m in warnings]
         step(1.0, desc="done")
         return {"images": images, "curve": figure, "files": files, "status": "\n".join(lines), "warnings": warnings,
-                "notes": notes, "state": state, "probe_xy": probe}
+                "notes": notes, "state": state, "probe_xy": probe, "metrics": metrics, "no_truth": why,
+                "metrics_md": METRICS_TITLE + "\n\n" + P.metrics_markdown(metrics, why)}
 
     @staticmethod
     def _images(s, pred) -> Dict[str, np.ndarray]:
@@ -240,8 +250,11 @@ class DemoApp:
         f, req = r["files"], Path(r["state"]["dir"])
         # PNGs written by us at zlib level 1: gradio's own encoder (level 6) took ~0.4 s per request here
         im = {k: str(io.write_png(req / f"{k}.png", v)) for k, v in r["images"].items()}
-        vals = [r["status"]] + [im[k] for k, _ in IMAGE_OUTPUTS] + [f["cloud_glb"], im["probe"], r["curve"],
-                                                                    f["npz"], f["ply"], gr.File(value=None, visible=False)]
+        slots = [im[k] if k not in NEEDS_TRUTH else  # an image, or an empty slot whose label says why
+                 gr.Image(value=im.get(k), label=P.LABELS[k] if k in im else f"{P.LABELS[k]}: {r['no_truth']}")
+                 for k, _ in IMAGE_OUTPUTS]
+        vals = [r["status"]] + slots + [f["cloud_glb"], im["probe"], r["curve"], r["metrics_md"],
+                                        f["npz"], f["ply"], gr.File(value=None, visible=False)]
         x, y = r["probe_xy"]
         return vals + [x, y, r["state"]]
 
@@ -316,8 +329,9 @@ class DemoApp:
                 image("depth", lab["depth"])
                 image("mono_depth", lab["mono_depth"])
             with gr.Row():
-                for v in P.VOLUMES:
+                for v in P.ALL_VOLUMES:
                     image(f"lowest_cost_depth_{v}", lab[f"lowest_cost_depth_{v}"])
+            metrics = gr.Markdown(METRICS_TITLE, elem_id="diag_metrics")
             with gr.Row():
                 with gr.Column():
                     probe_img = gr.Image(label="current frame: click a pixel", type="numpy", format="png",
@@ -349,7 +363,7 @@ class DemoApp:
                     rrd = gr.File(label="Rerun recording (.rrd)", visible=False, height=90)  # shown once written
             # a request's state (~5 MB: Diagnostics incl. cost volumes) lives 30 min, for the clicks
             state = gr.State(None, time_to_live=1800)
-            outputs = ([status] + [img[k] for k, _ in IMAGE_OUTPUTS] + [cloud, probe_img, curve, npz, ply, rrd]
+            outputs = ([status] + [img[k] for k, _ in IMAGE_OUTPUTS] + [cloud, probe_img, curve, metrics, npz, ply, rrd]
                        + [px, py, state])
 
             def run(prev, cur, fx, fy, cx, cy, tx, ty, tz, progress=gr.Progress()):
