@@ -8,7 +8,7 @@ thins out evenly while the first and newest stay.
 
 File format (one `np.savez_compressed` archive; `dsviz infer`'s .npz reads the same way):
   every `Diagnostics` field for the first `samples` samples of the batch, keyed by field name;
-  cost volumes, flows and photometric errors as float16, colour images (`color`, `color_source`,
+  cost volumes (the oracle's too, where the data had the true pose), flows and photometric errors as float16, colour images (`color`, `color_source`,
   `warped_*`) as uint8 (listed in `_uint8_fields`), depths, bins, K and pose float32, masks bool;
   `_format` ("dsviz-snapshot-1"), `step`, `epoch`, `_losses` / `_info` (JSON text),
   optionally `gt_pose` (S x 4 x 4 T_cur_to_src, the Diagnostics field or the batch's) and `index`
@@ -35,7 +35,7 @@ from dsdepth.outputs import DIAGNOSTIC_FIELDS, Diagnostics
 from dsviz.products.sample import head
 
 FORMAT = "dsviz-snapshot-1"
-HALF_FIELDS = ("cost_static", "cost_dynamic", "cost_fused", "fused_activation", "residual_flow", "rigid_flow",
+HALF_FIELDS = ("cost_static", "cost_dynamic", "cost_fused", "cost_oracle", "fused_activation", "residual_flow", "rigid_flow",
                "photometric_error_static", "photometric_error_dynamic", "gt_flow")
 # fields a snapshot may lack: those with a default (None) in Diagnostics (ground truth, fused_activation)
 OPTIONAL_FIELDS = tuple(f.name for f in fields(Diagnostics) if f.default is not MISSING)

@@ -1,5 +1,6 @@
 """The Gradio page in headless Chromium (Playwright from PyPI driving Debian's /usr/bin/chromium):
-upload two frames, run, wait for the outputs, click a pixel, the curve changes; the page is
+upload two frames (a shipped example: its truth gives the oracle and the diagnostic numbers' table),
+run, wait for the outputs, click a pixel, the curve changes; the page is
 screenshotted (to the test's tmp folder; `DSVIZ_SCREENSHOT=docs/gradio.png` refreshes the README's)."""
 import os
 import socket
@@ -69,9 +70,15 @@ def test_upload_run_click_curve(url, tmp_path):
             page.wait_for_selector("#prev img", timeout=30_000)
             page.click("#run")
             page.wait_for_selector("#curve .js-plotly-plot .gtitle", timeout=90_000)  # products.curve_figure
-            for k in ("depth", "mono_depth", "lowest_cost_depth_static", "fusion_choice", "residual_flow", "probe"):
+            for k in ("depth", "mono_depth", "lowest_cost_depth_static", "lowest_cost_depth_oracle", "fusion_choice",
+                      "residual_flow", "probe"):
                 page.wait_for_selector(f"#{k} img", timeout=30_000)
             assert "frames -> network" in page.inner_text("#status")
+            # the example's truth: the diagnostic numbers as a table, the oracle in the chart's legend
+            page.wait_for_selector("#diag_metrics table", timeout=30_000)
+            table = page.inner_text("#diag_metrics table")
+            assert "oracle (RGB, true motion): top-1" in table and "moving" in table
+            assert "oracle (RGB, true motion)" in page.inner_text("#curve")
             before = page.text_content("#curve .gtitle")  # an SVG text node
             probe = page.locator("#probe img")
             probe.scroll_into_view_if_needed()

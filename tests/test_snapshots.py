@@ -25,6 +25,9 @@ def test_roundtrip_keeps_values_and_meta(tmp_path):
     np.testing.assert_array_equal(snap.gt_pose, d.gt_pose[:2].numpy())
     for name in ("occlusion_static", "occlusion_dynamic", "lowest_cost_depth_dynamic", "mono_depth"):
         np.testing.assert_array_equal(getattr(g, name).numpy(), getattr(d, name)[:2].numpy(), err_msg=name)
+    assert arrays["cost_oracle"].dtype == np.float16  # the oracle volume (true pose) travels like the others
+    np.testing.assert_allclose(g.cost_oracle.numpy(), d.cost_oracle[:2].numpy(), atol=1e-3)
+    np.testing.assert_array_equal(g.lowest_cost_depth_oracle.numpy(), d.lowest_cost_depth_oracle[:2].numpy())
     assert not list(tmp_path.glob(".*"))  # no temp file left behind
 
 
@@ -35,6 +38,7 @@ def test_optional_fields_may_be_absent(tmp_path):
     snap = S.load_snapshot(S.write_npz(tmp_path / "s.npz", S.encode(d, samples=1)))
     g = snap.diagnostics
     assert g.fused_activation is None and g.gt_depth is None and g.gt_pose is None and snap.gt_pose is None
+    assert g.cost_oracle is None and g.lowest_cost_depth_oracle is None
     np.testing.assert_allclose(g.cost_fused.numpy(), d.cost_fused.numpy(), atol=1e-3)
 
 

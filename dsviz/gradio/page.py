@@ -331,7 +331,6 @@ class DemoApp:
             with gr.Row():
                 for v in P.ALL_VOLUMES:
                     image(f"lowest_cost_depth_{v}", lab[f"lowest_cost_depth_{v}"])
-            metrics = gr.Markdown(METRICS_TITLE, elem_id="diag_metrics")
             with gr.Row():
                 with gr.Column():
                     probe_img = gr.Image(label="current frame: click a pixel", type="numpy", format="png",
@@ -341,6 +340,8 @@ class DemoApp:
                         py = gr.Number(label="y (px)", precision=0, elem_id="probe_y")
                         show = gr.Button("curve at (x, y)")
                 curve = gr.Plot(label="matching probability at the pixel", elem_id="curve", show_label=False)
+            with gr.Accordion("diagnostic numbers (the examples' ground truth)", open=True):
+                metrics = gr.Markdown(METRICS_TITLE, elem_id="diag_metrics")
             with gr.Row():
                 for k in ("occlusion_static", "occlusion_dynamic", "fusion_choice"):
                     image(k, lab[k])
