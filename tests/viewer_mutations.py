@@ -1,4 +1,4 @@
-"""Swapped-field mutations of the viewers (issue 14): applies one at a time, runs the tests that must
+"""Swapped-field mutations of the viewers (issues 14 and 13): applies one at a time, runs the tests that must
 catch it, restores the file, and prints one tab-separated line per (mutation, test): FAILS is good.
 
     .venv/bin/python tests/viewer_mutations.py [N ...]     # all, or only mutations N
@@ -66,6 +66,34 @@ M = [
   '''        cost = np.asarray(s["fused_activation" if v == "fused" and "fused_activation" in s else f"cost_{v}"][:, i, j], np.float32)  # MUTATION''',
   ["tests/test_products.py::test_matching_curves_are_each_costs_own_softmax",
    "tests/test_rerun_log.py::test_recording_curves_are_each_volumes_matching_probability"]),
+ # issue 13: the oracle volume and the diagnostic numbers
+ ("the oracle's matching curve from cost_static", "dsviz/products/curves.py",
+  '''        cost = np.asarray(s[f"cost_{v}"][:, i, j], np.float32)''',
+  '''        cost = np.asarray(s["cost_static" if v == "oracle" else f"cost_{v}"][:, i, j], np.float32)  # MUTATION''',
+  ["tests/test_products.py::test_oracle_is_a_fourth_volume_only_with_the_true_pose",
+   "tests/test_rerun_log.py::test_recording_curves_are_each_volumes_matching_probability",
+   "tests/test_viser_browser.py::test_curve_panel_plots_each_volumes_matching_probability",
+   "tests/test_gradio_demo.py::test_analyse_shows_the_products_of_the_right_fields"]),
+ ("Rerun logs the static lowest-cost depth as the oracle's", "dsviz/rerun/entities.py",
+  '''rr.DepthImage(s[f"lowest_cost_depth_{v}"].astype(np.float32), meter=1.0,''',
+  '''rr.DepthImage(s["lowest_cost_depth_static" if v == "oracle" else f"lowest_cost_depth_{v}"].astype(np.float32), meter=1.0,  # MUTATION
+                                                               ''',
+  ["tests/test_rerun_log.py::test_recording_values_are_the_products_of_the_right_fields"]),
+ ("the numbers' table shows within2 in the top-1 rows", "dsviz/products/metrics.py",
+  '''      for m, label in (("top1", "top-1"),''',
+  '''      for m, label in (("within2", "top-1"),  # MUTATION
+                       ''',
+  ["tests/test_products.py::test_metrics_of_each_sample_are_diagnostic_metrics_of_that_sample",
+   "tests/test_viser_browser.py::test_metrics_panel_shows_each_frames_diagnostic_numbers",
+   "tests/test_gradio_demo.py::test_page_serves_the_products_of_the_right_fields"]),
+ ("Viser's numbers panel shows sample 0's numbers for every sample", "dsviz/viser/server.py",
+  '''            self.metrics_panel.show(e.metrics[s] if e.metrics else None, e.no_metrics)''',
+  '''            self.metrics_panel.show(e.metrics[0] if e.metrics else None, e.no_metrics)  # MUTATION''',
+  ["tests/test_viser_browser.py::test_metrics_panel_shows_each_frames_diagnostic_numbers"]),
+ ("Rerun logs the validation's diag/ numbers outside the val/diag tree", "dsviz/rerun/observer.py",
+  '''            self._put(("scalars", step, epoch, "val", dict(metrics)), heavy=False)''',
+  '''            self._put(("scalars", step, epoch, "val", {k.replace("diag/", ""): v for k, v in metrics.items()}), heavy=False)  # MUTATION''',
+  ["tests/test_rerun_log.py::test_validation_logs_every_diagnostic_number_under_one_tree"]),
 ]
 only = set(sys.argv[1:])
 for n, (name, path, a, b, tests) in enumerate(M):
