@@ -397,3 +397,54 @@ def test_without_ground_truth_no_oracle_layer_curve_or_numbers():
         assert b.metrics_panel.text.content == "_no ground truth (no true depth, motion, flow or occlusion)_"
     finally:
         b.stop()
+
+
+def test_synth_folder_frames_carry_their_truth(tmp_path):
+    """A `dsviz synth` folder: each pair's truth goes through the predictor, so the panel shows
+    diagnostic_metrics of that pair (by value, recomputed here from the folder's files) and frame 0's
+    reversed pair says which truth it lacks."""
+    import cv2
+    import torch
+
+    from dsdepth.checkpoint import save_weights_folder
+    from dsdepth.config import get_preset
+    from dsdepth.data.synthetic import write_sequences
+    from dsdepth.data.transforms import load_rgb
+    from dsdepth.diagnostic_metrics import diagnostic_metrics
+    from dsdepth.model import DSDepth
+    from dsdepth.predictor import Predictor
+    from dsviz.commands.view import open_browser
+    from tests.conftest import model_config
+
+    cfg = get_preset("tiny")
+    cfg.model = model_config("tiny", height=64, width=128)
+    torch.manual_seed(0)
+    save_weights_folder(DSDepth(cfg.model), tmp_path / "w", cfg)
+    write_sequences(tmp_path / "synth", sequences=1, frames=3, size=(128, 64), seed=5, log=lambda *a: None)
+    seq = tmp_path / "synth" / "00"
+    args = types.SimpleNamespace(run=None, frames=str(seq), weights=str(tmp_path / "w"), intrinsics=None,
+                                 poses="predicted", max_frames=None, host="127.0.0.1", port=0, device="cpu",
+                                 max_depth=80.0, no_watch=True)
+    b, th = open_browser(args)
+    try:
+        th.join(timeout=180)
+        assert len(b.entries) == 3
+        P_ = np.loadtxt(seq / "poses.txt").reshape(-1, 3, 4)
+        c2w = [np.vstack([p, [0, 0, 0, 1]]) for p in P_]
+        read = lambda sub, t, ext: (np.load(seq / sub / f"{t:06d}.npy") if ext == "npy" else
+                                    cv2.imread(str(seq / sub / f"{t:06d}.png"), cv2.IMREAD_GRAYSCALE) > 127)
+        t = 2
+        gt = {"depth": read("depth", t, "npy"), "dynamic_mask": read("dynamic_mask", t, "png"),
+              "flow": read("flow", t, "npy"), "occlusion": read("occlusion", t, "png"),
+              "pose": np.linalg.inv(c2w[t - 1]) @ c2w[t]}
+        pred = Predictor.from_pretrained(tmp_path / "w").predict(load_rgb(seq / "image" / f"{t - 1:06d}.png"),
+                                                                  load_rgb(seq / "image" / f"{t:06d}.png"),
+                                                                  K=np.loadtxt(seq / "K.txt"), ground_truth=gt)
+        want = expected_cells(diagnostic_metrics(pred.diagnostics), regions=("all", "static_visible", "moving"))
+        b.show(t)
+        assert shown_numbers(b.metrics_panel.text.content) == want
+        assert "cost_oracle" in b.entries[t].samples[0] and not b.layers.boxes["lowest-cost oracle"].disabled
+        b.show(0)
+        assert b.metrics_panel.text.content == "_no ground truth (gt_flow, gt_occlusion missing)_"
+    finally:
+        b.stop()

@@ -2,8 +2,9 @@
 by the predicted poses (or placed by a `dsviz synth` folder's true ones).
 
 Folder layouts: images (*.png, *.jpg, *.jpeg) in name order, or a `dsviz synth` sequence folder
-(`image/%06d.png`, `depth/`, `dynamic_mask/`, `poses.txt`, `K.txt`) whose ground truth joins the
-diagnostics. Intrinsics: `--intrinsics fx,fy,cx,cy`, else `K.txt` in the folder, else the model's
+(`image/%06d.png`, `depth/`, `dynamic_mask/`, `flow/`, `occlusion/`, `poses.txt`, `K.txt`) whose ground
+truth joins the diagnostics through `Predictor.predict(ground_truth=...)` (so the oracle volume and the
+diagnostic numbers appear; frame 0's reversed pair has no flow or occlusion truth). Intrinsics: `--intrinsics fx,fy,cx,cy`, else `K.txt` in the folder, else the model's
 default. Frame 0 has no previous frame: its depth comes from the pair (frame 1 -> frame 0).
 """
 from __future__ import annotations
@@ -75,22 +76,28 @@ def scan_frames(folder, intrinsics: Optional[str] = None, max_frames: Optional[i
     return ff
 
 
-def _attach_gt(diag, root: Path, name: str):
-    """Adds a synth folder's depth and dynamic mask (resized nearest to the network size)."""
+def folder_ground_truth(ff: FrameFolder, t: int) -> Optional[dict]:
+    """The truth of frame t's pair in a synth folder, as `Predictor.predict(ground_truth=...)` takes it:
+    depth and moving mask of frame t, the true pose of the pair; flow and occlusion (to frame t-1) only
+    for t >= 1 (frame 0 is paired with frame 1 the other way round). None outside a synth folder."""
     import cv2
-    import torch
 
-    from dsviz.products import resize_nearest
-
-    H, W = diag.depth.shape[-2:]
-    dp = root / "depth" / f"{Path(name).stem}.npy"
-    if dp.is_file():
-        diag.gt_depth = torch.from_numpy(resize_nearest(np.load(dp).astype(np.float32), (H, W)))[None, None]
-    mp = root / "dynamic_mask" / name
-    if mp.is_file():
-        m = cv2.imread(str(mp), cv2.IMREAD_GRAYSCALE)
-        diag.gt_dynamic_mask = torch.from_numpy(resize_nearest((m > 127).astype(np.float32), (H, W)))[None, None]
-    return diag
+    if ff.gt_root is None:
+        return None
+    root, stem = ff.gt_root, ff.paths[t].stem
+    gt = {}
+    if (root / "depth" / f"{stem}.npy").is_file():
+        gt["depth"] = np.load(root / "depth" / f"{stem}.npy").astype(np.float32)
+    reads = [("dynamic_mask", "dynamic_mask")] + ([("occlusion", "occlusion")] if t >= 1 else [])
+    for key, sub in reads:
+        p = root / sub / f"{stem}.png"
+        if p.is_file():
+            gt[key] = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) > 127
+    if t >= 1 and (root / "flow" / f"{stem}.npy").is_file():
+        gt["flow"] = np.load(root / "flow" / f"{stem}.npy").astype(np.float32)
+    src = t - 1 if t >= 1 else 1
+    gt["pose"] = np.linalg.inv(ff.gt_poses[src]) @ ff.gt_poses[t]  # T_cur_to_src (X_src = T X_cur)
+    return gt
 
 
 def predict_sequence(predictor, ff: FrameFolder, use_gt_poses: bool = False) -> Iterator[tuple]:
@@ -102,14 +109,13 @@ def predict_sequence(predictor, ff: FrameFolder, use_gt_poses: bool = False) -> 
     prev = None
     for t, path in enumerate(ff.paths):
         cur = load_rgb(path)
+        gt = folder_ground_truth(ff, t)
         if t == 0:
-            pred = predictor.predict(load_rgb(ff.paths[1]), cur, K=ff.K)
+            pred = predictor.predict(load_rgb(ff.paths[1]), cur, K=ff.K, ground_truth=gt)
         else:
-            pred = predictor.predict(prev, cur, K=ff.K)
+            pred = predictor.predict(prev, cur, K=ff.K, ground_truth=gt)
             C = C @ pred.diagnostics.pose[0].numpy().astype(np.float64)  # X_{t-1} = T X_t: C_t = C_{t-1} T
         diag = pred.diagnostics
-        if ff.gt_root is not None:
-            diag = _attach_gt(diag, ff.gt_root, path.name)
         place = ff.gt_poses[t] if (use_gt_poses and ff.gt_poses) else C
         yield Snapshot(diagnostics=diag, step=t, label=path.name), place
         prev = cur
