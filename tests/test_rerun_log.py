@@ -78,11 +78,23 @@ def rerun_warnings(caplog):
     return [r for r in caplog.records if r.name == "dsviz.rerun" and r.levelno >= logging.WARNING]
 
 
-D, h, w, H, W = 32, 24, 64, 96, 256  # tiny preset
+def _tiny_sizes():
+    from dsdepth.config import get_preset
+
+    m = get_preset("tiny").model
+    return m.num_depth_bins, m.height // 4, m.width // 4, m.height, m.width
 
 
-def check_recording(path, steps, samples=2, gt=True, val=True):
+D, h, w, H, W = _tiny_sizes()  # the tiny preset's (the model tiny_diagnostics runs)
+
+
+def check_recording(path, steps, samples=2, gt=True, val=True, size=None):
+    """size: (W, H) of the logged samples (default: the tiny model's own)."""
     ents = read_rrd(path)
+    D, h, w, H, W = _tiny_sizes()
+    if size is not None:
+        W, H = size
+        h, w = H // 4, W // 4
     shapes = {
         "world/{p}/camera/depth": (H, W), "world/{p}/camera/mono_depth": (H, W),
         "{p}/volumes/static/lowest_cost_depth_static": (h, w), "{p}/volumes/dynamic/lowest_cost_depth_dynamic": (h, w),
@@ -155,7 +167,10 @@ def test_dsviz_train_rerun_save_reads_back(tmp_path):
     r = dsviz_train(tmp_path, "--rerun-save", str(rrd))
     assert r.returncode == 0, r.stderr[-2000:]
     assert "warning" not in (r.stdout + r.stderr).lower(), r.stderr[-2000:]
-    ents = check_recording(rrd, steps=3, samples=1, val=False)
+    from dsdepth.config import get_preset
+
+    crop = get_preset("tiny").train.crop  # the tiny preset trains on windows of this size
+    ents = check_recording(rrd, steps=3, samples=1, val=False, size=tuple(crop) if crop else None)
     assert ents["/world/s0/camera/depth"]["rows"] == 3 and "/s1/volumes/fused/lowest_cost_depth_fused" not in ents
 
 
