@@ -126,10 +126,18 @@ def tiny_model_outputs(batch_size=2, seed=0, size=(128, 64)):
     return batch, out
 
 
-# the main diagnostic numbers a viewer shows, named here independently of products.MAIN_ROWS
-SHOWN = [("depth", "abs_rel"), ("teacher", "abs_rel"), ("residual_flow", "epe"), ("residual_flow", "magnitude"),
-         ("fusion", "static_share"), ("fusion", "dynamic_share"), ("fusion", "min_share")] + \
-        [(v, m) for v in ("static", "dynamic", "fused", "oracle") for m in ("top1", "abs_rel", "prob_true")]
+# the main diagnostic numbers a viewer shows and their row labels, named here independently of
+# products.MAIN_ROWS (a table that shows one number under another's label fails)
+_VOLUME_NAMES = {"static": "static (CV_S)", "dynamic": "dynamic (CV_D)", "fused": "complementary (CV_com, Eq. 7)",
+                 "oracle": "oracle (RGB, true motion)"}
+SHOWN_LABELS = {("depth", "abs_rel"): "final depth: AbsRel", ("teacher", "abs_rel"): "teacher depth: AbsRel",
+                ("residual_flow", "epe"): "residual flow: EPE (px)",
+                ("residual_flow", "magnitude"): "residual flow: magnitude (px)",
+                ("fusion", "static_share"): "fusion kept static", ("fusion", "dynamic_share"): "fusion kept dynamic",
+                ("fusion", "min_share"): "fusion took the min of both",
+                **{(v, m): f"{name}: {label}" for v, name in _VOLUME_NAMES.items()
+                   for m, label in (("top1", "top-1"), ("abs_rel", "AbsRel"), ("prob_true", "p(true bin)"))}}
+SHOWN = list(SHOWN_LABELS)
 REGIONS = ("all", "static_visible", "moving", "occluded")
 
 
@@ -149,8 +157,6 @@ def markdown_cells(md):
 
 
 def shown_numbers(md):
-    """A shown table -> {(what, metric): [cells]} through the products' row labels."""
-    from dsviz.products import MAIN_ROWS
-
+    """A shown table -> {(what, metric): [cells]} through the labels named above (rows it lacks are absent)."""
     cells = markdown_cells(md)
-    return {(w, k): cells[label] for w, k, label in MAIN_ROWS if label in cells}
+    return {key: cells[label] for key, label in SHOWN_LABELS.items() if label in cells}

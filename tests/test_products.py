@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from dsviz import products as P
-from tests.fixtures import SHOWN, best_bin, distinct_diagnostics, expected_cells, known_curve, markdown_cells
+from tests.fixtures import (SHOWN, best_bin, distinct_diagnostics, expected_cells, known_curve, markdown_cells,
+                            shown_numbers)
 
 ALL = ("static", "dynamic", "fused", "oracle")  # named here, not taken from the palette
 
@@ -196,10 +197,10 @@ def test_metrics_of_each_sample_are_diagnostic_metrics_of_that_sample():
         assert got.keys() == want.keys()
         np.testing.assert_allclose([got[k] for k in want], [want[k] for k in want], equal_nan=True)
         shown = markdown_cells(P.metrics_markdown(got))
-        labels = {(w, k): lab for w, k, lab in P.MAIN_ROWS}
         assert len(shown) == len(SHOWN)
+        numbers = shown_numbers(P.metrics_markdown(got))
         for key, cells in expected_cells(want).items():
-            assert shown[labels[key]] == cells, (b, key)
+            assert numbers[key] == cells, (b, key)
         tables.append(shown)
         assert f"x{want['scale/ratio']:.3g}" in P.metrics_markdown(got).splitlines()[0]
     assert tables[0] != tables[1]  # the samples' numbers differ: a viewer that shows the wrong one fails
