@@ -2,8 +2,9 @@
 
 `distinct_diagnostics`: no model, milliseconds, and every field different from every other, so a
 viewer that shows one field in another's place fails a test:
-- the three cost volumes have different argmins at every cell: bin (i + j + OFFSET[v] + b) % D,
-  and different sharpness, so each pixel's matching curve is known in closed form (`known_curve`);
+- the three cost volumes and, with ground truth, the oracle volume (`cost_oracle`) have different
+  argmins at every cell: bin (i + j + OFFSET[v] + b) % D, and different sharpness, so each pixel's
+  matching curve is known in closed form (`known_curve`);
 - `lowest_cost_depth_<v>` = bins[that argmin]; `fused_activation` (not a cost) differs from cost_fused;
 - occlusions: the static volume misses its far bins in a left stripe, the dynamic one its near bins
   in the lower-right quadrant; `fusion_choice` follows Eq. 7 from them (0, 1 and 2 all occur);
@@ -13,14 +14,17 @@ viewer that shows one field in another's place fails a test:
 Sample b shifts the argmins by b and the occlusion stripe by b columns.
 
 `tiny_model_outputs`: a random-weight tiny model on synthetic data (real shapes, ground truth).
+`SHOWN`, `expected_cells`, `markdown_cells`: the diagnostic numbers a viewer's table must show, formatted
+from a `dsdepth.diagnostic_metrics` dict, and a shown Markdown table read back.
 """
 import numpy as np
 import torch
 
 from dsdepth.outputs import Diagnostics
 
-OFFSET = {"static": 0, "dynamic": 2, "fused": 5}
-SHARPNESS = {"static": 1.0, "dynamic": 0.5, "fused": 0.25}
+OFFSET = {"static": 0, "dynamic": 2, "fused": 5, "oracle": 7}
+SHARPNESS = {"static": 1.0, "dynamic": 0.5, "fused": 0.25, "oracle": 2.0}
+MODEL_VOLUMES = ("static", "dynamic", "fused")
 
 
 def best_bin(v, i, j, b=0, D=8):
@@ -35,14 +39,17 @@ def known_curve(v, i, j, b=0, D=8, temperature=0.1):
     return e / e.sum()
 
 
-def distinct_diagnostics(B=2, H=32, W=64, D=8, gt=True, fused_activation=True):
+def distinct_diagnostics(B=2, H=32, W=64, D=8, gt=True, fused_activation=True, oracle=None):
+    """oracle: whether cost_oracle / lowest_cost_depth_oracle are set (default: with the ground truth,
+    as the model sets them wherever the batch has the true pose)."""
+    oracle = gt if oracle is None else oracle
     h, w = H // 4, W // 4
     bins = np.linspace(2.0, 16.0, D).astype(np.float32)
     ii, jj = np.mgrid[0:h, 0:w]
     yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
     k = np.arange(D)[:, None, None]
     cost, low = {}, {}
-    for v in OFFSET:
+    for v in OFFSET:  # the oracle's too (set below only where asked for)
         best = np.stack([best_bin(v, ii, jj, b, D) for b in range(B)])
         cost[v] = (SHARPNESS[v] * np.abs(k[None] - best[:, None]) / D).astype(np.float32)
         low[v] = bins[best]
@@ -89,6 +96,8 @@ def distinct_diagnostics(B=2, H=32, W=64, D=8, gt=True, fused_activation=True):
                   gt_flow=t(np.stack([np.stack([1.0 + 0 * u, 0.5 + 0 * u])] * B)),
                   gt_occlusion=t(np.stack([xx < 6] * B)[:, None].astype(np.float32)),
                   gt_pose=t(np.stack([gt_pose] * B)))
+    if oracle:
+        kw.update(cost_oracle=t(cost["oracle"]), lowest_cost_depth_oracle=t(low["oracle"]))
     return Diagnostics(**kw)
 
 
@@ -115,3 +124,39 @@ def tiny_model_outputs(batch_size=2, seed=0, size=(128, 64)):
     with torch.no_grad():
         out = model(batch, diagnostics=True)
     return batch, out
+
+
+# the main diagnostic numbers a viewer shows and their row labels, named here independently of
+# products.MAIN_ROWS (a table that shows one number under another's label fails)
+_VOLUME_NAMES = {"static": "static (CV_S)", "dynamic": "dynamic (CV_D)", "fused": "complementary (CV_com, Eq. 7)",
+                 "oracle": "oracle (RGB, true motion)"}
+SHOWN_LABELS = {("depth", "abs_rel"): "final depth: AbsRel", ("teacher", "abs_rel"): "teacher depth: AbsRel",
+                ("residual_flow", "epe"): "residual flow: EPE (px)",
+                ("residual_flow", "magnitude"): "residual flow: magnitude (px)",
+                ("fusion", "static_share"): "fusion kept static", ("fusion", "dynamic_share"): "fusion kept dynamic",
+                ("fusion", "min_share"): "fusion took the min of both",
+                **{(v, m): f"{name}: {label}" for v, name in _VOLUME_NAMES.items()
+                   for m, label in (("top1", "top-1"), ("abs_rel", "AbsRel"), ("prob_true", "p(true bin)"))}}
+SHOWN = list(SHOWN_LABELS)
+REGIONS = ("all", "static_visible", "moving", "occluded")
+
+
+def cell(v):
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.3f}"
+
+
+def expected_cells(m, regions=REGIONS):
+    """(what, metric) -> the regions' cells, formatted from a diagnostic_metrics dict."""
+    return {(w, k): [cell(m[f"{w}/{k}/{r}"]) for r in regions] for w, k in SHOWN}
+
+
+def markdown_cells(md):
+    """A Markdown table (products.metrics_markdown) -> {row label: [cells]} (header row left out)."""
+    rows = [l.strip().strip("|").split("|") for l in md.splitlines() if l.strip().startswith("|") and "---" not in l]
+    return {r[0].strip(): [x.strip() for x in r[1:]] for r in rows[1:]}
+
+
+def shown_numbers(md):
+    """A shown table -> {(what, metric): [cells]} through the labels named above (rows it lacks are absent)."""
+    cells = markdown_cells(md)
+    return {key: cells[label] for key, label in SHOWN_LABELS.items() if label in cells}

@@ -11,7 +11,9 @@ from dsviz import products as P
 from dsviz.viser import clouds as C
 from dsviz.viser.live import ViserObserver
 from dsviz.viser.server import Browser, entries_from_snapshot
-from tests.fixtures import distinct_diagnostics, fake_snapshot, known_curve
+from tests.fixtures import distinct_diagnostics, expected_cells, fake_snapshot, known_curve, shown_numbers
+
+ALL_VOLUMES = ("static", "dynamic", "fused", "oracle")  # named here, not taken from the palette
 
 
 @pytest.fixture
@@ -118,9 +120,9 @@ def test_live_observer_grows_the_slider(tmp_path):
             obs.flush()
             assert len(obs.browser.entries) == step // 2 + 1
             assert obs.browser.index == step // 2  # following the newest step
-        obs.on_validation(6, 0, {"abs_rel": 0.2})
+        obs.on_validation(6, 0, {"diag/static/top1/all": 0.5, "abs_rel": 0.2})
         obs.flush()
-        assert "abs_rel 0.2" in obs.browser.playback.note.content
+        assert "abs_rel 0.2" in obs.browser.playback.note.content and "diag" not in obs.browser.playback.note.content
         assert obs.browser.entries[-1].label == "step 6"
     finally:
         obs.close()
@@ -269,7 +271,8 @@ def test_view_one_infer_npz(tmp_path):
 LAYER_FIELDS = {"final depth": ("depth", 1), "teacher depth": ("mono_depth", 1),
                 "lowest-cost static": ("lowest_cost_depth_static", 4),
                 "lowest-cost dynamic": ("lowest_cost_depth_dynamic", 4),
-                "lowest-cost complementary": ("lowest_cost_depth_fused", 4), "ground truth": ("gt_depth", 1)}
+                "lowest-cost complementary": ("lowest_cost_depth_fused", 4),
+                "lowest-cost oracle": ("lowest_cost_depth_oracle", 4), "ground truth": ("gt_depth", 1)}
 
 
 def expected_colors(s, mode, depth):
@@ -340,7 +343,7 @@ def test_curve_panel_plots_each_volumes_matching_probability(browser):
         c = browser.probe(0, x, y)
         j, i = P.cell_of(s, x, y)
         series = P.figure_series(browser.probe_panel.plot.figure)
-        for v in P.VOLUMES:
+        for v in ALL_VOLUMES:
             got = series[P.VOLUME_LABELS[v]]
             np.testing.assert_allclose(got["x"], s["depth_bins"], rtol=1e-6)
             np.testing.assert_allclose(got["y"], known_curve(v, i, j, b), atol=1e-5, err_msg=v)
@@ -352,5 +355,96 @@ def test_curve_panel_plots_each_volumes_matching_probability(browser):
             else:
                 np.testing.assert_allclose(series[name]["x"], [s[k][y, x]] * 2 if k != "gt_depth" else
                                            [P.resize_nearest(s["gt_depth"], s["depth"].shape)[y, x]] * 2, rtol=1e-6)
-        for v in P.VOLUMES:
+        for v in ALL_VOLUMES:
             assert f"{s[f'lowest_cost_depth_{v}'][i, j]:.2f}" in browser.probe_panel.text.content
+
+
+def test_metrics_panel_shows_each_frames_diagnostic_numbers(browser):
+    """Per entry and sample: the panel's table is diagnostic_metrics of THAT sample, by value."""
+    from dsdepth.diagnostic_metrics import diagnostic_metrics
+
+    browser.add_snapshot(fake_snapshot(step=1))
+    browser.add_snapshot(fake_snapshot(step=2, gt=False))  # e.g. KITTI: no ground truth
+    d = distinct_diagnostics()
+    browser.show(0)
+    seen = []
+    for b in range(2):
+        browser.set_sample(b)
+        text = browser.metrics_panel.text.content
+        want = expected_cells(diagnostic_metrics(d.sample(b)), regions=("all", "static_visible", "moving"))
+        got = shown_numbers(text)
+        assert got == want, b
+        seen.append(got)
+    assert seen[0] != seen[1]
+    browser.show(1)
+    assert browser.metrics_panel.text.content.startswith("_no ground truth")
+    assert browser.layers.boxes["lowest-cost oracle"].disabled  # the shown entry has none
+    browser.show(0)
+    assert not browser.layers.boxes["lowest-cost oracle"].disabled
+    browser.show(0)
+    assert shown_numbers(browser.metrics_panel.text.content) == seen[1]  # sample 1 still selected
+
+
+def test_without_ground_truth_no_oracle_layer_curve_or_numbers():
+    b = Browser(port=0)
+    try:
+        b.add_snapshot(fake_snapshot(gt=False))
+        assert b.layers.boxes["lowest-cost oracle"].disabled and b.layers.boxes["ground truth"].disabled
+        c = b.probe(0, 41, 22)
+        assert c["volumes"] == ALL_VOLUMES[:3]
+        assert "oracle (RGB, true motion)" not in P.figure_series(b.probe_panel.plot.figure)
+        assert "oracle" not in b.probe_panel.text.content
+        assert b.metrics_panel.text.content == "_no ground truth (no true depth, motion, flow or occlusion)_"
+    finally:
+        b.stop()
+
+
+def test_synth_folder_frames_carry_their_truth(tmp_path):
+    """A `dsviz synth` folder: each pair's truth goes through the predictor, so the panel shows
+    diagnostic_metrics of that pair (by value, recomputed here from the folder's files) and frame 0's
+    reversed pair says which truth it lacks."""
+    import cv2
+    import torch
+
+    from dsdepth.checkpoint import save_weights_folder
+    from dsdepth.config import get_preset
+    from dsdepth.data.synthetic import write_sequences
+    from dsdepth.data.transforms import load_rgb
+    from dsdepth.diagnostic_metrics import diagnostic_metrics
+    from dsdepth.model import DSDepth
+    from dsdepth.predictor import Predictor
+    from dsviz.commands.view import open_browser
+    from tests.conftest import model_config
+
+    cfg = get_preset("tiny")
+    cfg.model = model_config("tiny", height=64, width=128)
+    torch.manual_seed(0)
+    save_weights_folder(DSDepth(cfg.model), tmp_path / "w", cfg)
+    write_sequences(tmp_path / "synth", sequences=1, frames=3, size=(128, 64), seed=5, log=lambda *a: None)
+    seq = tmp_path / "synth" / "00"
+    args = types.SimpleNamespace(run=None, frames=str(seq), weights=str(tmp_path / "w"), intrinsics=None,
+                                 poses="predicted", max_frames=None, host="127.0.0.1", port=0, device="cpu",
+                                 max_depth=80.0, no_watch=True)
+    b, th = open_browser(args)
+    try:
+        th.join(timeout=180)
+        assert len(b.entries) == 3
+        P_ = np.loadtxt(seq / "poses.txt").reshape(-1, 3, 4)
+        c2w = [np.vstack([p, [0, 0, 0, 1]]) for p in P_]
+        read = lambda sub, t, ext: (np.load(seq / sub / f"{t:06d}.npy") if ext == "npy" else
+                                    cv2.imread(str(seq / sub / f"{t:06d}.png"), cv2.IMREAD_GRAYSCALE) > 127)
+        t = 2
+        gt = {"depth": read("depth", t, "npy"), "dynamic_mask": read("dynamic_mask", t, "png"),
+              "flow": read("flow", t, "npy"), "occlusion": read("occlusion", t, "png"),
+              "pose": np.linalg.inv(c2w[t - 1]) @ c2w[t]}
+        pred = Predictor.from_pretrained(tmp_path / "w").predict(load_rgb(seq / "image" / f"{t - 1:06d}.png"),
+                                                                  load_rgb(seq / "image" / f"{t:06d}.png"),
+                                                                  K=np.loadtxt(seq / "K.txt"), ground_truth=gt)
+        want = expected_cells(diagnostic_metrics(pred.diagnostics), regions=("all", "static_visible", "moving"))
+        b.show(t)
+        assert shown_numbers(b.metrics_panel.text.content) == want
+        assert "cost_oracle" in b.entries[t].samples[0] and not b.layers.boxes["lowest-cost oracle"].disabled
+        b.show(0)
+        assert b.metrics_panel.text.content == "_no ground truth (gt_flow, gt_occlusion missing)_"
+    finally:
+        b.stop()
