@@ -37,7 +37,7 @@ from . import synthetic_render as R
 from . import synthetic_scene as S
 from .transforms import ColorAug, intrinsics_pyramid, to_tensor_rgb
 
-VERSION = "synthetic-v3"  # bump when the renderer changes: it keys the cache (v3: textured surfaces)
+VERSION = "synthetic-v4"  # bump when the renderer changes: it keys the cache (v3: textured surfaces)
 SPLITS = {"train": 0, "val": 1, "test": 2}
 README = __doc__[__doc__.index("Folder layout"):]
 

@@ -35,14 +35,17 @@ def window_intrinsics(seed: int, width: int, height: int, sensor) -> np.ndarray:
     """K of a width x height window of a larger sensor (W_s, H_s) camera (`default_intrinsics` of the
     sensor): the focal length in pixels is the sensor's, the principal point moves with the window.
     The window's top-left corner is drawn uniformly (multiples of 8 px) from its own stream of `seed`,
-    so the scene itself does not depend on it. A wide sensor seen through small windows keeps a long
-    focal length in pixels, i.e. the parallax a cost volume needs, at the pixel cost of the window."""
+    so the scene itself does not depend on it: anywhere across, and at a height that keeps the horizon
+    (the sensor's middle row) in view, where the road, the façades and the cars meet. A wide sensor
+    seen through small windows keeps a long focal length in pixels, i.e. the parallax a cost volume
+    needs, at the pixel cost of the window."""
     sw, sh = (int(v) for v in sensor)
     if sw < width or sh < height:
         raise ValueError(f"sensor {sw}x{sh} must be at least the window size {width}x{height}")
     rng = np.random.default_rng([int(seed), 7])
     x0 = 8 * int(rng.integers(0, (sw - width) // 8 + 1))
-    y0 = 8 * int(rng.integers(0, (sh - height) // 8 + 1))
+    lo, hi = max(0, sh // 2 - height), min(sh - height, sh // 2)  # rows y0 .. y0 + height hold sh / 2
+    y0 = lo + 8 * int(rng.integers(0, (hi - lo) // 8 + 1))
     K = default_intrinsics(sw, sh)
     K[0, 2] -= x0
     K[1, 2] -= y0
