@@ -184,5 +184,5 @@ def test_infer_fast_warms_up_the_model(tmp_path, capsys, monkeypatch):
     assert main(["infer", "--fast", "--prev", str(ex / "prev.png"), "--cur", str(ex / "cur.png"),
                  "--out", str(out)]) == 0
     with np.load(out) as z:
-        assert z["depth_full"].shape == (192, 640)
+        assert z["depth_full"].shape == (96, 256)  # the example's own size
     assert "fast: eager cost volumes (DSVIZ_NO_COMPILE is set)" in capsys.readouterr().out

@@ -88,7 +88,7 @@ def test_upload_run_click_curve(url, tmp_path):
                                    "return t && t.textContent !== s; }", arg=before, timeout=60_000)
             assert "complementary" in page.inner_text("#curve")  # the legend of the one chart
             x = float(page.input_value("#probe_x input"))
-            assert abs(x - 0.3 * 640) < 6, x  # the clicked pixel, in pixels of the 640 px frame
+            assert abs(x - 0.3 * 256) < 4, x  # the clicked pixel, in pixels of the 256 px frame
             assert not errors, errors
             page.locator("#cloud").scroll_into_view_if_needed()
             time.sleep(6)  # the software-rendered 3-D view needs a few seconds

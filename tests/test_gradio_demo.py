@@ -97,7 +97,7 @@ def update_of(v):
     return v.get("value"), v.get("label")
 
 
-def check_good(app, result, wh=(640, 192), truth=False):
+def check_good(app, result, wh=(256, 96), truth=False):
     """Every output at its size; with truth (a shipped example): the oracle's map and curve, and the
     diagnostic numbers equal to diagnostic_metrics of the Diagnostics the page wrote (its .npz);
     truth="depth" (an example's current frame after another frame): the true depth alone."""
@@ -152,7 +152,7 @@ def test_example_pair_every_output_and_click(served):
     assert "ground truth known (example: depth, dynamic_mask, flow, occlusion, pose)" in out["status"]
     assert "pose net" in out["status"]
     curve, probe = client.predict(100, 150, api_name="/curve")
-    assert set(P.VOLUME_LABELS.values()) <= set(plot_series(curve)) and size_of(probe) == (640, 192)
+    assert set(P.VOLUME_LABELS.values()) <= set(plot_series(curve)) and size_of(probe) == (256, 96)
     with pytest.raises(Exception, match="outside"):
         client.predict(5000, 1, api_name="/curve")
     if app.log_rerun is not None:
@@ -184,7 +184,7 @@ def test_bad_inputs_answer_and_server_keeps_serving(served, tmp_path):
     expect_error(client, "previous frame is missing", None, EX / "cur.png")
     expect_error(client, "both frames are missing", None, None)
     expect_error(client, "positive focal", EX / "prev.png", EX / "cur.png", (-5, 300, 320, 96))
-    expect_error(client, "outside the 640x192", EX / "prev.png", EX / "cur.png", (371, 371, 900, 96))
+    expect_error(client, "outside the 256x96", EX / "prev.png", EX / "cur.png", (371, 371, 900, 96))
     expect_error(client, "all four", EX / "prev.png", EX / "cur.png", (371, None, None, None))
     expect_error(client, "translation is zero", EX / "prev.png", EX / "cur.png", t=(0, 0, 0))
     big = tmp_path / "big.png"
@@ -352,7 +352,7 @@ def test_upload_without_truth_says_so_in_every_slot_that_needs_it(fake_upload, t
 
 
 def test_examples_carry_their_full_ground_truth(tmp_path):
-    """The shipped examples hold every truth file at 640x192, and `write_example_pair` writes what the
+    """The shipped examples hold every truth file at 256x96 (the tiny camera's window), and `write_example_pair` writes what the
     renderer gives for that frame (read back through the page's own loader)."""
     from dsdepth.data.synthetic import SequenceRenderer, relative_pose, sequence_seed, write_example_pair
 
@@ -361,8 +361,8 @@ def test_examples_carry_their_full_ground_truth(tmp_path):
     for e in io.list_examples():
         gt = io.load_ground_truth(e["dir"])
         assert sorted(gt) == ["depth", "dynamic_mask", "flow", "occlusion", "pose"], e["name"]
-        assert gt["depth"].shape == gt["dynamic_mask"].shape == gt["occlusion"].shape == (192, 640)
-        assert gt["flow"].shape == (192, 640, 2) and gt["dynamic_mask"].any() and (gt["depth"] > 0).any()
+        assert gt["depth"].shape == gt["dynamic_mask"].shape == gt["occlusion"].shape == (96, 256)
+        assert gt["flow"].shape == (96, 256, 2) and gt["dynamic_mask"].any() and (gt["depth"] > 0).any()
     write_example_pair(tmp_path / "ex", seed=4, size=(128, 64), frame=2, sensor=(256, 128))
     gt = io.load_ground_truth(tmp_path / "ex")
     seq = SequenceRenderer(sequence_seed(4, "test", 0), (128, 64), 3, sensor=(256, 128))
