@@ -369,7 +369,10 @@ def _tiny() -> Config:
                           checkpoint_every=250, log_every=10, val_batches=4, val_every=250)
     c.data = DataConfig(dataset="synthetic", synthetic_sequences=60, synthetic_frames=20, synthetic_val_sequences=4,
                         synthetic_sensor=(1280, 384))
-    c.loss.pose_supervision = 0.05
+    # weight 1 (0.05 before the windows): through 20-degree windows the photometric loss alone let the
+    # pose net settle on the backward motion (t_z -1.0 m for +0.6..+1.4 m) with 2-6x too far a depth --
+    # a local minimum: with the true pose and depth the same loss is 3-20x lower (measured at step 400)
+    c.loss.pose_supervision = 1.0
     c.loss.velocity_supervision = 0.1
     return _paper_forms(c)
 
