@@ -151,7 +151,7 @@ def test_example_pair_every_output_and_click(served):
     out = check_good(app, run(client, EX / "prev.png", EX / "cur.png", K_fields()), truth=True)
     assert "ground truth known (example: depth, dynamic_mask, flow, occlusion, pose)" in out["status"]
     assert "pose net" in out["status"]
-    curve, probe = client.predict(100, 150, api_name="/curve")
+    curve, probe = client.predict(100, 50, api_name="/curve")
     assert set(P.VOLUME_LABELS.values()) <= set(plot_series(curve)) and size_of(probe) == (256, 96)
     with pytest.raises(Exception, match="outside"):
         client.predict(5000, 1, api_name="/curve")
@@ -176,7 +176,7 @@ def test_bad_inputs_answer_and_server_keeps_serving(served, tmp_path):
     small = tmp_path / "small.png"
     Image.fromarray(rgb[:40, :60]).save(small)
     other = tmp_path / "other.png"
-    Image.fromarray(rgb[:128, :320]).save(other)
+    Image.fromarray(rgb[:64, :128]).save(other)
     expect_error(client, "not an image", txt, EX / "cur.png")
     expect_error(client, "corrupt or truncated", EX / "prev.png", broken)
     expect_error(client, "at least 64 px", small, small)
