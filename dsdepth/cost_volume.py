@@ -23,6 +23,9 @@ SSIM_C1, SSIM_C2 = 0.01 ** 2, 0.03 ** 2
 # volume B x C x D x h x w exceeds this many elements (the paper's KITTI batch: ~570M). Below it, keeping
 # the chunk intermediates costs a few hundred MB at most and saves a second forward pass per step.
 RECOMPUTE_ABOVE = 2 ** 25
+# The compiled chunk cost is memory-bound: its loops pass over the warped chunk B x Dc x h x w x C a few
+# times, so chunks of about this many elements (8 MB) stay in cache (~20% faster than 16 bins at 640x192).
+FAST_CHUNK_ELEMENTS = 2 ** 21
 METRICS = ("photometric", "l1", "ssim")
 FUSION_FORMS = ("paper", "authors")
 # fusion_choice values: 0 static kept, 1 dynamic kept, 2 min of both (Eq. 7); 3 sum of both: the authors'
@@ -218,7 +221,7 @@ def chunk_costs_hwc(src_hwc: Tensor, cur: Tensor, mu_y: Tensor, sig_y: Tensor, g
 
 def build_cost_volume(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tensor, K: Tensor, bins: Tensor,
                       residual_flow: Optional[Tensor] = None, metric: str = "photometric", alpha: float = 0.4,
-                      chunk: int = 16, cost_fn=None) -> CostVolume:
+                      chunk: Optional[int] = None, cost_fn=None) -> CostVolume:
     """Static (residual_flow=None) or dynamic cost volume between the current and a source frame.
 
     cur_feats, src_feats: B x C x h x w; T_cur_to_src: B x 4 x 4; K: B x 3 x 3 at h x w;
@@ -226,7 +229,9 @@ def build_cost_volume(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tensor
     metric: "photometric" = alpha * (1 - SSIM) + (1 - alpha) * L1 over channels (Eq. 18, alpha = 0.4),
     "l1", or "ssim" (1 - SSIM); SSIM uses 3 x 3 windows per channel, averaged over channels.
     Bins are processed in chunks of `chunk` so that peak memory stays ~chunk/D of the full warped
-    volume. `cost_fn`: a compiled `chunk_costs_hwc` (see `dsdepth.fast`), used when no gradient is needed.
+    volume (default: 16, or about FAST_CHUNK_ELEMENTS warped entries on the compiled path; the numbers do
+    not depend on it). `cost_fn`: a compiled `chunk_costs_hwc` (see `dsdepth.fast`), used when no
+    gradient is needed.
     Missing entries are set to the per-pixel max of the observed costs (0 where none is observed).
     """
     return build_cost_volumes(cur_feats, src_feats, T_cur_to_src, K, bins, [residual_flow],
@@ -234,8 +239,8 @@ def build_cost_volume(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tensor
 
 
 def build_cost_volumes(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tensor, K: Tensor, bins: Tensor,
-                       residual_flows: Sequence[Optional[Tensor]], form: CostForm = CostForm(), chunk: int = 16,
-                       cost_fn=None) -> List[CostVolume]:
+                       residual_flows: Sequence[Optional[Tensor]], form: CostForm = CostForm(),
+                       chunk: Optional[int] = None, cost_fn=None) -> List[CostVolume]:
     """One volume per entry of residual_flows (None = static) between the same frame pair, as
     `build_cost_volume`, sharing the hypothesis pixels and the current frame's layout and SSIM statistics.
     `form` (CostForm) says how entries are scored and masked; its shared L1 term and the authors' edge
@@ -264,6 +269,8 @@ def build_cost_volumes(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tenso
         src = src_feats.contiguous(memory_format=torch.channels_last)
         mu_y, sig_y = _current_stats(cur, form.metric, hdim=3)
     recompute = needs_grad and len(residual_flows) * b * c * rigid.shape[1] * h * w > RECOMPUTE_ABOVE
+    if chunk is None:
+        chunk = min(16, max(1, FAST_CHUNK_ELEMENTS // (b * c * h * w))) if fast else 16
     pixes = [rigid if flow is None else rigid + flow.permute(0, 2, 3, 1).unsqueeze(1) for flow in residual_flows]
     if form.edge_mask == "authors":
         shared = _missing_mask(rigid, in_front, h, w, upper=1)

@@ -1,56 +1,121 @@
-"""Opt-in compiled cost volumes for inference.
+"""Compiled kernels (torch.compile / inductor) for the hot spots, with an eager fallback.
 
-`enable_fast_cost(model)` gives the matching encoder a `torch.compile`d (inductor) version of
-`dsdepth.cost_volume.chunk_costs_hwc`: bilinear sampling, SSIM and L1 of one chunk of bins fused into
-two C++ loops, ~10x faster than the eager per-chunk ops on a CPU. It is used only where no gradient is
-needed (training keeps the eager path). Compilation happens at the first call for each input shape
-(~40 s on a 2-core CPU, then cached on disk by inductor), so call `warm_up(model)` before anything is
-timed or served. `DSVIZ_NO_COMPILE=1` forces the eager path. If compiling fails, one warning is given
-and the model goes on eagerly.
+What is compiled, and where it is switched on by default:
+  cost volume   `enable_fast_cost(model)`: the matching encoder's per-chunk cost
+                (`dsdepth.cost_volume.chunk_costs_hwc`: bilinear sampling, SSIM and L1 of a chunk of
+                bins fused into two C++ loops, ~10x the eager ops). Used wherever the volume needs no
+                gradient: inference, validation, the diagnostics forward, and training with
+                `ModelConfig.cost_volume_grad=False` (the default; True keeps the eager volume).
+  losses        `enable_fast_losses(loss_fn)`: the per-pixel photometric errors of `DSDepthLoss`
+                (SSIM + L1, forward and backward fused), same numbers to float noise.
+`enable_fast(model, loss_fn)` does both (the Trainer calls it); `prepare_inference(model)` is the
+cost-volume part plus channels-last weights (the Predictor, hence `dsviz infer/view/demo`, and `dsviz eval`). `DSVIZ_NO_COMPILE=1` forces the eager path everywhere. If compiling fails (inductor needs a
+C++ compiler), one warning is given and everything goes on eagerly.
 
-    model = DSDepth(cfg).eval(); enable_fast_cost(model); warm_up(model)
+Cost: inductor compiles at the first call for each input shape (and once more for a backward): tens
+of seconds on a 2-core CPU. The result is cached on disk, so a second process loads it in a few
+seconds. The cache lives in `TORCHINDUCTOR_CACHE_DIR` if set, else `$XDG_CACHE_HOME/dsviz/inductor`
+(`~/.cache/dsviz/inductor`), which survives reboots (inductor's own default is /tmp/torchinductor_<user>).
 """
 from __future__ import annotations
 
 import os
 import warnings
+from pathlib import Path
 
 import torch
 
 from .cost_volume import build_cost_volumes, chunk_costs_hwc
-
-_COMPILED = None
 
 
 def compile_disabled() -> bool:
     return os.environ.get("DSVIZ_NO_COMPILE", "").strip() not in ("", "0")
 
 
-def _compiled():
-    global _COMPILED
-    if _COMPILED is None:  # one compiled function per process: its shape cache is shared by all models
-        _COMPILED = torch.compile(chunk_costs_hwc, dynamic=False)
-    return _COMPILED
+def default_cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "dsviz" / "inductor"
 
 
-class CompiledCost:
-    """The encoder's `cost_fn`: calls the compiled chunk cost; on a compile/run failure warns once,
-    answers that chunk with the eager function and detaches itself from the encoder (eager from then on)."""
+def _use_persistent_cache() -> None:
+    """Points inductor's on-disk cache at a folder that persists, unless the user chose one. (Importing
+    torch._dynamo writes inductor's /tmp default into the variable: that value is replaced too.)"""
+    current = os.environ.get("TORCHINDUCTOR_CACHE_DIR")
+    if current:
+        from torch._inductor.runtime.cache_dir_utils import default_cache_dir as inductor_default
+
+        if os.path.abspath(current) != os.path.abspath(inductor_default()):
+            return
+    os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(default_cache_dir())
+
+
+_use_persistent_cache()  # before anything compiles
+RECOMPILE_LIMIT = 64
+_FAILED = False  # one failure (no compiler, an inductor bug) sends every compiled function eager
+_WARNED = False
+
+
+def _fail(what: str, e: Exception) -> None:
+    global _FAILED, _WARNED
+    _FAILED = True
+    if not _WARNED:
+        _WARNED = True
+        warnings.warn(f"dsdepth.fast: compiling {what} failed ({type(e).__name__}: {str(e)[:200]}); "
+                      "using the eager code from now on", RuntimeWarning, stacklevel=3)
+
+
+def compiled_failed() -> bool:
+    return _FAILED
+
+
+class CompiledFn:
+    """`fn` compiled by inductor (static shapes) at its first call; on any compile or run failure:
+    one warning (process-wide), then `fn` eagerly. `fn` must draw no random numbers (inductor's differ)."""
+
+    _cache = {}  # fn -> its compiled version, shared by every model in the process (one shape cache)
+
+    def __init__(self, fn, name: str = None):
+        self.fn, self.name = fn, name or fn.__name__
+
+    @property
+    def compiled(self):
+        c = CompiledFn._cache.get(self.fn)
+        if c is None:
+            _use_persistent_cache()
+            import torch._dynamo.config as dynamo_config
+
+            # one graph per input shape (batch sizes, partial bin chunks, train/eval): dynamo's default of
+            # 8 per function would silently send the rest eager
+            dynamo_config.recompile_limit = max(dynamo_config.recompile_limit, RECOMPILE_LIMIT)
+            c = CompiledFn._cache[self.fn] = torch.compile(self.fn, dynamic=False)
+        return c
+
+    def __call__(self, *args, **kwargs):
+        if not _FAILED:
+            try:
+                return self.compiled(*args, **kwargs)
+            except Exception as e:  # a failure must not stop inference or training
+                _fail(self.name, e)
+        return self.fn(*args, **kwargs)
+
+
+class CompiledCost(CompiledFn):
+    """The encoder's `cost_fn`: the compiled chunk cost; after a failure it also detaches itself from
+    the encoder (eager from then on, `encoder.cost_fn is None`)."""
 
     def __init__(self, encoder):
-        self.encoder, self.fn, self.failed = encoder, _compiled(), False
+        super().__init__(chunk_costs_hwc, "the cost volume")
+        self.encoder = encoder
+
+    @property
+    def failed(self) -> bool:
+        return _FAILED
 
     def __call__(self, *args):
-        if not self.failed:
-            try:
-                return self.fn(*args)
-            except Exception as e:  # inductor needs a working C++ compiler; a failure must not stop inference
-                self.failed = True
-                warnings.warn(f"dsdepth.fast: compiled cost volume failed ({type(e).__name__}: {str(e)[:200]}); "
-                              "using the eager cost volume", RuntimeWarning, stacklevel=2)
-                if self.encoder.cost_fn is self:
-                    self.encoder.cost_fn = None
-        return chunk_costs_hwc(*args)  # the rest of the volume being built; the next one goes eager
+        out = super().__call__(*args)
+        if _FAILED and self.encoder.cost_fn is self:
+            self.encoder.cost_fn = None
+        return out
 
 
 def _encoder(model):
@@ -61,18 +126,64 @@ def _encoder(model):
 
 
 def enable_fast_cost(model) -> bool:
-    """Sets `model.encoder.cost_fn` (model: DSDepth or MatchingEncoder) to the compiled chunk cost.
-    Returns False (and leaves the eager path) when DSVIZ_NO_COMPILE=1."""
+    """Sets `model.encoder.cost_fn` (model: DSDepth or MatchingEncoder) to the compiled chunk cost,
+    and a DSDepth's `rigid_error_fn` (the flow-net input's SSIM + L1 error) to its compiled version.
+    Returns False (and leaves the eager path) when DSVIZ_NO_COMPILE=1 or compiling failed before."""
+    from .networks.flow_net import rigid_error_norm
+
     enc = _encoder(model)
-    if compile_disabled():
-        enc.cost_fn = None
+    if compile_disabled() or _FAILED:
+        disable_fast_cost(model)
         return False
     enc.cost_fn = CompiledCost(enc)
+    if hasattr(model, "rigid_error_fn"):
+        model.rigid_error_fn = CompiledFn(rigid_error_norm, "the flow-net input")
     return True
 
 
 def disable_fast_cost(model) -> None:
+    from .networks.flow_net import rigid_error_norm
+
     _encoder(model).cost_fn = None
+    if hasattr(model, "rigid_error_fn"):
+        model.rigid_error_fn = rigid_error_norm
+
+
+def enable_fast_losses(loss_fn) -> bool:
+    """Gives a `DSDepthLoss` compiled photometric errors (its `kernels`); False when disabled."""
+    from . import losses
+
+    if compile_disabled() or _FAILED:
+        loss_fn.kernels = losses.EAGER_KERNELS
+        return False
+    loss_fn.kernels = losses.PhotometricKernels(*(CompiledFn(f) for f in losses.EAGER_KERNELS))
+    return True
+
+
+def disable_fast_losses(loss_fn) -> None:
+    from . import losses
+
+    loss_fn.kernels = losses.EAGER_KERNELS
+
+
+def prepare_inference(model) -> bool:
+    """The default inference set-up (Predictor, `dsviz eval`): the compiled cost volume and flow-net
+    input error (unless DSVIZ_NO_COMPILE=1), and channels-last weights on CPU/CUDA (oneDNN's and cuDNN's
+    faster convolution layout; the numbers agree to float noise). Returns whether compiling is on."""
+    p = next(model.parameters(), None)
+    if p is not None and p.device.type in ("cpu", "cuda"):
+        model.to(memory_format=torch.channels_last)
+    return enable_fast_cost(model)
+
+
+def enable_fast(model=None, loss_fn=None) -> bool:
+    """The default set-up of every command: compiled cost volume (model) and losses (loss_fn)."""
+    ok = True
+    if model is not None:
+        ok = enable_fast_cost(model) and ok
+    if loss_fn is not None:
+        ok = enable_fast_losses(loss_fn) and ok
+    return ok
 
 
 @torch.no_grad()
@@ -80,6 +191,7 @@ def warm_up(model, batch_size: int = 1, height: int = None, width: int = None) -
     """Runs the encoder's cost volumes (static and dynamic) once on random features at the model's
     input size (cfg.height x cfg.width, or the given one), so that compilation happens now.
     Returns True if the compiled path is (still) active afterwards."""
+    model = getattr(model, "model", model)  # a Predictor
     enc = _encoder(model)
     if enc.cost_fn is None:
         return False
@@ -95,6 +207,10 @@ def warm_up(model, batch_size: int = 1, height: int = None, width: int = None) -
     T = torch.eye(4).expand(batch_size, 4, 4).clone().to(p)
     T[:, 2, 3] = -0.5
     bins = torch.linspace(1.0, 20.0, enc.num_depth_bins).to(p)
-    build_cost_volumes(cur, src, T, K, bins, [None, torch.zeros(batch_size, 2, h, w).to(p)], enc.form,
-                       cost_fn=enc.cost_fn)
+    flows = [None, torch.zeros(batch_size, 2, h, w).to(p)] if enc.fusion not in ("static", "dynamic") else [None]
+    build_cost_volumes(cur, src, T, K, bins, flows, enc.form, cost_fn=enc.cost_fn)
+    err = getattr(model, "rigid_error_fn", None)
+    if isinstance(err, CompiledFn):  # the flow-net input's error, at the input size
+        x = torch.rand(batch_size, 3, height, width, generator=g).to(p)
+        err(x, x.flip(-1))
     return enc.cost_fn is not None

@@ -4,7 +4,7 @@ Images are B x 3 x H x W in [0, 1]; per-pixel errors B x 1 x H x W.
 """
 from __future__ import annotations
 
-from typing import Dict, Optional
+from typing import Callable, Dict, NamedTuple, Optional
 
 import torch
 import torch.nn as nn
@@ -184,6 +184,18 @@ def _up_flow(flow: Tensor, size) -> Tensor:
     return normalised_to_pixels(_up(flow, size), size[0], size[1])
 
 
+class PhotometricKernels(NamedTuple):
+    """The per-pixel photometric errors `DSDepthLoss` calls: the eager functions above, or their
+    compiled versions (`dsdepth.fast.enable_fast_losses`), same numbers to float noise."""
+
+    reprojection: Callable = reprojection_error
+    apm: Callable = adaptive_photometric_error
+    apm_authors: Callable = adaptive_photometric_error_authors
+
+
+EAGER_KERNELS = PhotometricKernels()
+
+
 class DSDepthLoss(nn.Module):
     """L = L_p + L_s + L_consistency + L_d (+ the teacher's own L_p + L_s, + flow smoothness).
 
@@ -210,6 +222,7 @@ class DSDepthLoss(nn.Module):
                              f"{self.cfg.flow_smoothness_form!r}")
         self.fusion = fusion
         self.min_depth, self.max_depth = min_depth, max_depth
+        self.kernels = EAGER_KERNELS
 
     def _views(self, src, depth, K, T, flow):
         rigid = rigid_flow(depth, K, T)
@@ -231,8 +244,8 @@ class DSDepthLoss(nn.Module):
 
     def _apm(self, target, st, dy):
         if self.cfg.apm_form == "authors":
-            return adaptive_photometric_error_authors(target, st, dy, self.cfg.ssim_weight)
-        return adaptive_photometric_error(target, st, dy, self.cfg.ssim_weight)
+            return self.kernels.apm_authors(target, st, dy, self.cfg.ssim_weight)
+        return self.kernels.apm(target, st, dy, self.cfg.ssim_weight)
 
     def photometric(self, batch, disps, outputs, multi: bool, scales=None) -> Tensor:
         c = self.cfg
@@ -244,7 +257,7 @@ class DSDepthLoss(nn.Module):
         # ManyDepth: the multi-frame net is masked by consistency + augmentation *instead of* auto-masking
         identity = None
         if c.automask and not multi:
-            identity = [reprojection_error(batch[f"color/{f}"], target, c.ssim_weight) for f in frames]
+            identity = [self.kernels.reprojection(batch[f"color/{f}"], target, c.ssim_weight) for f in frames]
         mask = self.multi_frame_mask(target, outputs) if multi else None
         total = target.new_zeros(())
         for s in scales:
@@ -258,11 +271,11 @@ class DSDepthLoss(nn.Module):
                 T = outputs.poses[f].detach() if multi else outputs.poses[f]
                 st, dy = self._views(src, depth, K, T, flow)
                 if flow is None:
-                    errs.append(reprojection_error(st, target, c.ssim_weight))
+                    errs.append(self.kernels.reprojection(st, target, c.ssim_weight))
                 elif c.apm:
                     errs.append(self._apm(target, st, dy))
                 else:
-                    errs.append(reprojection_error(dy, target, c.ssim_weight))
+                    errs.append(self.kernels.reprojection(dy, target, c.ssim_weight))
             total = total + min_reprojection_with_automask(errs, identity, mask)
         return total / len(scales)
 

@@ -18,7 +18,7 @@ from .cost_volume import CostForm, build_cost_volumes, depth_bins, lowest_cost_d
 from .geometry import normalised_to_pixels, rigid_flow, transformation_from_parameters, warp_by_flow
 from .losses import reprojection_error
 from .networks.decoders import DepthDecoder, PoseDecoder, disp_to_depth
-from .networks.flow_net import ResidualFlowNet, flow_net_input
+from .networks.flow_net import ResidualFlowNet, flow_net_input, rigid_error_norm
 from .networks.matching_encoder import MatchingEncoder
 from .networks.resnet import ResnetEncoder
 from .outputs import Diagnostics, Outputs
@@ -56,6 +56,7 @@ class DSDepth(nn.Module):
         self.register_buffer("min_depth_bin", torch.tensor(float(cfg.min_depth_bin)))
         self.register_buffer("max_depth_bin", torch.tensor(float(cfg.max_depth_bin)))
         self.teacher_frozen = False
+        self.rigid_error_fn = rigid_error_norm  # or its compiled version (dsdepth.fast)
 
     # ----------------------------------------------------------------- parts
     @property
@@ -115,7 +116,7 @@ class DSDepth(nn.Module):
             mono_disp, T = mono_disp.detach(), T.detach()
         x, _ = flow_net_input(self.flow_input_layout(), cur, src, mono_disp, T, K,
                               (self.cfg.min_depth, self.cfg.max_depth),
-                              (float(self.min_depth_bin), float(self.max_depth_bin)))
+                              (float(self.min_depth_bin), float(self.max_depth_bin)), self.rigid_error_fn)
         return self.flow(x)
 
     def volume_flow(self, flows: Dict[int, Tensor], h: int, w: int) -> Tensor:

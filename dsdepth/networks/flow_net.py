@@ -107,20 +107,27 @@ def _l2(x):
     return (x.abs() + 1e-10).norm(dim=1, keepdim=True)
 
 
-def flow_net_input(layout: str, cur, src, mono_disp, T_cur_to_src, K, depth_range, bins_range):
+def rigid_error_norm(x, y):
+    """The flow-net input's last channel: `_l2` of `_image_similarity(x, y)`, B x 1 x H x W."""
+    return _l2(_image_similarity(x, y))
+
+
+def flow_net_input(layout: str, cur, src, mono_disp, T_cur_to_src, K, depth_range, bins_range,
+                   error_fn=rigid_error_norm):
     """The 12 input channels (B x 12 x H x W) and the rigid flow in it (B x 2 x H x W, pixels).
 
     cur, src: B x 3 x H x W in [0, 1]; mono_disp: the teacher's sigmoid disparity at H x W (B x 1 x H x W);
     T_cur_to_src: B x 4 x 4; K: B x 3 x 3 at H x W; depth_range: (min_depth, max_depth) of disp_to_depth;
-    bins_range: the adaptive-bin (min, max). See FLOW_INPUTS for the two layouts."""
+    bins_range: the adaptive-bin (min, max). See FLOW_INPUTS for the two layouts. error_fn:
+    `rigid_error_norm` or its compiled version (dsdepth.fast)."""
     if layout == "authors_eval":
         _, depth = disp_to_depth(mono_disp, *bins_range)
         flow = rigid_flow(depth, K, T_cur_to_src)
         warped = warp_by_flow_w_normalised(src, flow)
-        return torch.cat([src, cur, warped, flow, _l2(_image_similarity(cur, warped))], 1), flow
+        return torch.cat([src, cur, warped, flow, error_fn(cur, warped)], 1), flow
     if layout == "authors_train":
         _, depth = disp_to_depth(mono_disp, *depth_range)
         flow = rigid_flow(depth, K, invert_pose(T_cur_to_src))
         warped = warp_by_flow_w_normalised(cur, flow)
-        return torch.cat([cur, src, warped, flow, _l2(_image_similarity(src, warped))], 1), flow
+        return torch.cat([cur, src, warped, flow, error_fn(src, warped)], 1), flow
     raise ValueError(f"flow-net input layout must be one of {FLOW_INPUTS}, got {layout!r}")
