@@ -96,15 +96,33 @@ def intrinsics_from_string(s: str, w: int, h: int) -> np.ndarray:
 
 
 class Predictor:
-    def __init__(self, model, config, device="cpu"):
+    """compile: the compiled cost volume (`dsdepth.fast.prepare_inference`; None = on unless
+    DSVIZ_NO_COMPILE=1). The first `predict` at a new size compiles (or loads inductor's disk cache);
+    `warm_up()` does that ahead of time."""
+
+    def __init__(self, model, config, device="cpu", compile: Optional[bool] = None):
         self.model = model.to(device).eval()
         self.config = config
         self.device = torch.device(device)
+        from . import fast
+
+        self.compiled = fast.prepare_inference(self.model) if compile is not False else False
+        if compile is False:
+            fast.disable_fast_cost(self.model)
 
     @classmethod
-    def from_pretrained(cls, path_or_name="demo", device="cpu") -> "Predictor":
+    def from_pretrained(cls, path_or_name="demo", device="cpu", compile: Optional[bool] = None) -> "Predictor":
         model, cfg = load_weights_folder(resolve_weights(path_or_name), device=device)
-        return cls(model, cfg, device)
+        return cls(model, cfg, device, compile)
+
+    def warm_up(self) -> bool:
+        """One prediction on random frames at the network size, so that compiling happens now (~1 min
+        on a 2-core CPU the first time, seconds from inductor's cache). True if the compiled path is on."""
+        W, H = self.network_size
+        g = np.random.default_rng(0)
+        frames = [g.integers(0, 256, (H, W, 3), dtype=np.uint8) for _ in range(2)]
+        self.predict(*frames)
+        return self.model.encoder.cost_fn is not None
 
     @property
     def network_size(self):

@@ -50,6 +50,8 @@ def run(args) -> int:
     from dsdepth.predictor import resolve_weights
 
     model, cfg = load_weights_folder(resolve_weights(args.weights), device=args.device)
+    from dsdepth.fast import prepare_inference
+    prepare_inference(model)  # compiled cost volume (DSVIZ_NO_COMPILE=1: eager), channels-last weights
     split = args.split or {"synthetic": "synthetic", "kitti": "eigen", "cityscapes": "cityscapes"}[args.data]
     gt_list = masks = None
     if split == "synthetic":

@@ -15,7 +15,8 @@ def add_arguments(p):
     p.add_argument("--pose", help="known T_cur_to_src as a text file with a 4x4 matrix (replaces the pose net)")
     p.add_argument("--out", default="prediction.npz", help="output .npz (depth + every diagnostic)")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--fast", action="store_true", help="torch.compile the cost volumes (warm-up first)")
+    p.add_argument("--fast", action="store_true", help="no-op: the compiled cost volume is the default now "
+                   "(DSVIZ_NO_COMPILE=1 turns it off)")
     from dsviz.rerun_args import add_rerun_arguments
     add_rerun_arguments(p)
 
@@ -47,10 +48,8 @@ def run(args) -> int:
         except (OSError, ValueError) as e:
             raise ValueError(f"--pose {args.pose}: expected a text file with a 4x4 matrix ({e})")
     predictor = Predictor.from_pretrained(args.weights, device=args.device)
-    if args.fast:
-        from dsdepth.fast import enable_fast_cost, warm_up
-        enable_fast_cost(predictor.model)
-        warm_up(predictor)
+    from dsdepth.fast import warm_up
+    warm_up(predictor.model)  # compiles (or loads the inductor cache) now, so the time below is the model's
     t0 = time.perf_counter()
     pred = predictor.predict(prev, cur, K=K, pose=pose)
     dt = time.perf_counter() - t0
