@@ -96,7 +96,7 @@ class TrainConfig:
     num_workers: int = 0
     seed: int = 0
     amp: bool = True                     # CUDA only
-    channels_last: bool = True           # CUDA only
+    channels_last: bool = True           # model and 4-D batch tensors channels-last (CPU and CUDA)
     log_every: int = 50
     val_every: Optional[int] = None      # steps; None = each epoch end
     val_batches: int = 8

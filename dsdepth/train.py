@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from . import distributed as D
+from . import fast
 from . import run_dir as R
 from .checkpoint import load_state_into, load_trainer_state, save_weights_folder
 from .config import Config
@@ -125,9 +126,13 @@ class Trainer:
             load_state_into(self.model, folder)
             self.log(f"starting from the weights in {folder}")
         self.model.to(self.device)
-        if self.cuda and t.channels_last:
+        if t.channels_last:  # oneDNN's convolutions (CPU) and cuDNN's are faster channels-last, backward most
             self.model.to(memory_format=torch.channels_last)
         self.loss_fn = DSDepthLoss(cfg.loss, cfg.model.fusion, cfg.model.min_depth, cfg.model.max_depth)
+        # compiled cost volume (wherever it needs no gradient: with cost_volume_grad=False that is the
+        # training forward too, plus validation and the diagnostics) and compiled photometric errors;
+        # DSVIZ_NO_COMPILE=1 keeps everything eager
+        self.compiled = fast.enable_fast(self.model, self.loss_fn)
 
         train_set, val_set = datasets if datasets is not None else build_datasets(cfg)
         self.n_train = len(train_set)
@@ -223,7 +228,7 @@ class Trainer:
         for k, v in batch.items():
             if torch.is_tensor(v):
                 v = v.to(self.device, non_blocking=True)
-                if self.cuda and self.cfg.train.channels_last and v.dim() == 4:
+                if self.cfg.train.channels_last and v.dim() == 4:
                     v = v.contiguous(memory_format=torch.channels_last)
             out[k] = v
         return out
