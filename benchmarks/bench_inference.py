@@ -29,14 +29,15 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 MD_VENV = HERE / ".venv-manydepth"
-MD_PACKAGES = ["torch==2.14.1", "torchvision==0.29.1", "manydepth==1.0.0", "matplotlib", "six"]
+MD_PACKAGES = ["manydepth==1.0.0", "six"]  # torch/torchvision: this interpreter's, through a .pth file
+MD_DEPS = ["matplotlib"]  # manydepth/__init__.py imports it
 
 # Runs inside ManyDepth's venv. torchvision >= 0.13 takes `weights=` only, ManyDepth passes `pretrained`
 # positionally: the shim below adapts the call, ManyDepth's own code is untouched.
 MANYDEPTH_RUNNER = r"""
 import json, statistics, sys, time
 import torch, torchvision.models as tvm
-torch.set_num_threads(2)
+torch.set_num_threads(int(sys.argv[5]))
 _r18 = tvm.resnet18
 tvm.resnet18 = lambda pretrained=False, **kw: _r18(weights=None, **kw)
 from manydepth import networks
@@ -103,7 +104,8 @@ def load() -> str:
 
 
 def ensure_manydepth_venv() -> str:
-    """Returns '' when ManyDepth's venv works, else why not."""
+    """Returns '' when ManyDepth's venv works, else why not. The venv sees this interpreter's torch and
+    torchvision through a .pth file (the same build, no multi-GB download) and gets its own manydepth."""
     py = MD_VENV / "bin" / "python"
     check = [str(py), "-c", "import torch, torchvision, manydepth.networks"]
     if py.exists() and subprocess.run(check, capture_output=True).returncode == 0:
@@ -113,10 +115,17 @@ def ensure_manydepth_venv() -> str:
                                 "manydepth==1.0.0"], capture_output=True, text=True)
     if probe.returncode:
         return "pip cannot fetch manydepth==1.0.0: " + probe.stderr.strip().splitlines()[-1]
-    print(f"creating {MD_VENV} (torch from this machine's disk, a few minutes)...", file=sys.stderr)
+    print(f"creating {MD_VENV} (torch from this interpreter, manydepth from PyPI)...", file=sys.stderr)
     subprocess.run(["python3", "-m", "venv", str(MD_VENV)], check=True)
     (MD_VENV / ".gitignore").write_text("*\n")  # keep the venv out of `git status`
-    r = subprocess.run([str(MD_VENV / "bin" / "pip"), "install", "-q", *MD_PACKAGES], capture_output=True, text=True)
+    import torch
+    site = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    Path(site, "project_torch.pth").write_text(str(Path(torch.__file__).resolve().parents[1]) + "\n")
+    pip = [str(MD_VENV / "bin" / "pip"), "install", "-q"]
+    r = subprocess.run(pip + ["--no-deps", *MD_PACKAGES], capture_output=True, text=True)
+    if not r.returncode:
+        r = subprocess.run(pip + MD_DEPS, capture_output=True, text=True)
     if r.returncode or subprocess.run(check, capture_output=True).returncode:
         return "installing manydepth failed: " + (r.stderr.strip().splitlines() or ["?"])[-1]
     return ""
@@ -125,11 +134,12 @@ def ensure_manydepth_venv() -> str:
 class ManyDepth:
     """ManyDepth's multi-frame path in its own venv, as a subprocess that times one run per request."""
 
-    def __init__(self, h, w):
+    def __init__(self, h, w, threads=2):
         self.proc, self.why = None, ensure_manydepth_venv()
         if self.why:
             return
-        self.proc = subprocess.Popen([str(MD_VENV / "bin" / "python"), "-c", MANYDEPTH_RUNNER, str(h), str(w), "0", "1"],
+        self.proc = subprocess.Popen([str(MD_VENV / "bin" / "python"), "-c", MANYDEPTH_RUNNER, str(h), str(w), "0", "1",
+                                      str(threads)],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True, cwd=str(HERE))
         if self.proc.stdout.readline().strip() != "ready":
@@ -165,6 +175,7 @@ def main():
     ap.add_argument("--runs", type=int, default=None, help="timed runs per row (default 5, --quick 3)")
     ap.add_argument("--no-manydepth", action="store_true", help="skip ManyDepth (no venv is created)")
     ap.add_argument("--no-memory", action="store_true", help="skip the training-step memory row")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads of both (default 2)")
     args = ap.parse_args()
     H, W = (96, 320) if args.quick else (192, 640)
     runs = args.runs or (3 if args.quick else 5)
@@ -177,7 +188,7 @@ def main():
     from dsdepth.config import get_preset
     from dsdepth.model import DSDepth
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     load0 = load()
     cfg = replace(get_preset("paper-kitti").model, height=H, width=W)
@@ -201,21 +212,29 @@ def main():
 
     with torch.no_grad():
         t0 = time.perf_counter()
-        compiled = fast.enable_fast_cost(model) and fast.warm_up(model)
+        # what the Predictor and `dsviz eval` do: compiled cost volume + channels-last weights
+        compiled = fast.prepare_inference(model) and fast.warm_up(model)
         compile_s = time.perf_counter() - t0
-        cost_fn = model.encoder.cost_fn
+        kernels = model.encoder.cost_fn, model.rigid_error_fn
+
+        def use(mode):  # eager = DSVIZ_NO_COMPILE=1 (same weights, same layout)
+            if mode:
+                model.encoder.cost_fn, model.rigid_error_fn = kernels
+            else:
+                fast.disable_fast_cost(model)
+
         rows = {("multi", False): [], ("multi", True): [], ("whole", False): [], ("whole", True): []}
         modes = [False, True] if compiled else [False]
         for fn in (multi_frame, whole):  # warm-up, both modes
             for mode in modes:
-                model.encoder.cost_fn = cost_fn if mode else None
+                use(mode)
                 fn()
-        md = None if args.no_manydepth else ManyDepth(H, W)
+        md = None if args.no_manydepth else ManyDepth(H, W, args.threads)
         md_times = []
         for _ in range(runs):
             for name, fn in (("multi", multi_frame), ("whole", whole)):
                 for mode in modes:
-                    model.encoder.cost_fn = cost_fn if mode else None
+                    use(mode)
                     t = time.perf_counter()
                     fn()
                     rows[(name, mode)].append(time.perf_counter() - t)
@@ -236,7 +255,7 @@ def main():
     def sec(x):
         return f"{x:.3f}" if x is not None else "n/a"
 
-    print(f"\n{W}x{H}, batch 1, eval, no_grad, torch threads 2, median of {runs} runs (ManyDepth: {len(md_times)}, "
+    print(f"\n{W}x{H}, batch 1, eval, no_grad, torch threads {args.threads}, median of {runs} runs (ManyDepth: {len(md_times)}, "
           f"interleaved) "
           f"(load avg {load0} -> {load1} -> {load2}); torch {torch.__version__}\n")
     print("| pipeline | eager (s) | compiled (s) | eager / ManyDepth | compiled / ManyDepth |")
@@ -253,8 +272,9 @@ def main():
     else:
         print(f"| (d) training-step memory | {mem_why} | | | |")
     if compiled:
-        print(f"\nCompiled = `dsdepth.fast.enable_fast_cost` + `warm_up` (took {compile_s:.1f} s, inductor cache "
-              f"included). Ratios divide by ManyDepth's median from the same invocation.")
+        print(f"\nCompiled = the default (`dsdepth.fast.prepare_inference` + `warm_up`: took {compile_s:.1f} s, "
+              f"inductor cache included); eager = DSVIZ_NO_COMPILE=1. Both channels-last. Ratios divide by "
+              f"ManyDepth's median from the same invocation.")
     else:
         print("\nCompiled rows missing: DSVIZ_NO_COMPILE is set or compilation failed (see the warning).")
 
