@@ -52,7 +52,10 @@ torch.set_num_threads(int(sys.argv[5]))
 import dsdepth
 from dsdepth.config import get_preset
 from dsdepth.train import Trainer
-from dsviz.commands.train import apply_overrides
+try:
+    from dsdepth.config import apply_overrides
+except ImportError:  # older trees (--ref)
+    from dsviz.commands.train import apply_overrides
 preset, batch_file, bsz, overrides = sys.argv[1], sys.argv[2], int(sys.argv[3]), json.loads(sys.argv[4])
 samples = torch.load(batch_file, weights_only=True)
 cfg = get_preset(preset)

@@ -91,7 +91,10 @@ def _float_outputs(x):
 
 
 def resolve_weights(path) -> Path:
-    """A weights folder, or a run folder (its newest checkpoint)."""
+    """'demo' (the shipped checkpoint), a weights folder, or a run folder (its newest checkpoint)."""
+    if str(path) == "demo":
+        from .predictor import demo_weights
+        return demo_weights()
     p = Path(path)
     if p.is_dir() and not (p / "encoder.pth").exists():
         ck = (p / "last") if (p / "last").exists() else R.newest_checkpoint(p)
@@ -126,7 +129,8 @@ class Trainer:
             load_state_into(self.model, folder)
             self.log(f"starting from the weights in {folder}")
         self.model.to(self.device)
-        if t.channels_last:  # oneDNN's convolutions (CPU) and cuDNN's are faster channels-last, backward most
+        self.channels_last = t.channels_last and self.device.type in ("cpu", "cuda")
+        if self.channels_last:  # oneDNN's convolutions (CPU) and cuDNN's are faster channels-last, backward most
             self.model.to(memory_format=torch.channels_last)
         self.loss_fn = DSDepthLoss(cfg.loss, cfg.model.fusion, cfg.model.min_depth, cfg.model.max_depth)
         # compiled cost volume (wherever it needs no gradient: with cost_volume_grad=False that is the
@@ -228,7 +232,7 @@ class Trainer:
         for k, v in batch.items():
             if torch.is_tensor(v):
                 v = v.to(self.device, non_blocking=True)
-                if self.cfg.train.channels_last and v.dim() == 4:
+                if self.channels_last and v.dim() == 4:
                     v = v.contiguous(memory_format=torch.channels_last)
             out[k] = v
         return out
@@ -272,9 +276,10 @@ class Trainer:
         if not self.main or self.val_loader is None:
             return {}
         self.metrics = validate(self.model, self.loss_fn, self.val_loader, self.device,
-                                self.cfg.train.val_batches, self._to_device)
+                                self.cfg.train.val_batches, self._to_device, self.cfg.train.val_diagnostics)
         if self.metrics:
-            R.append_jsonl(self.run_dir / R.VALIDATION, {"step": self.step, "epoch": self.epoch, "metrics": self.metrics})
+            finite = {k: (v if v == v and abs(v) != float("inf") else None) for k, v in self.metrics.items()}
+            R.append_jsonl(self.run_dir / R.VALIDATION, {"step": self.step, "epoch": self.epoch, "metrics": finite})
             for o in self.observers:
                 _call(o, "on_validation", self.step, self.epoch, dict(self.metrics))
         return self.metrics

@@ -36,11 +36,11 @@ def _inputs(b=2, c=4, h=12, w=20, d=8):
 
 
 def _micro_cfg():
-    from dsdepth.config import get_preset
-    from dsviz.commands.train import apply_overrides
+    from dsdepth.config import apply_overrides, get_preset
 
     cfg = apply_overrides(get_preset("tiny"), [f"{k}={v}" for k, v in MICRO.items()])
     cfg.model.height, cfg.model.width = 64, 128
+    cfg.train.crop, cfg.data.synthetic_sensor = None, None
     return cfg
 
 

@@ -8,8 +8,10 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("gradio")
-sync_api = pytest.importorskip("playwright.sync_api")
+from dsviz.examples import EXAMPLES_DIR
+
+import gradio  # noqa: F401,E402  (a hard dependency: an import error fails, never skips)
+from playwright import sync_api  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
@@ -17,16 +19,15 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-net
         # software WebGL, so gr.Model3D draws the cloud instead of an empty box
         "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
 ROOT = Path(__file__).resolve().parent.parent
-EX = ROOT / "assets" / "examples" / "scene0"
+EX = EXAMPLES_DIR / "scene0"
 
-pytestmark = [pytest.mark.browser,
-              pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian chromium not installed")]
+pytestmark = [pytest.mark.browser]
 
 
 @pytest.fixture(scope="module")
 def url():
     from dsdepth.predictor import DEMO_WEIGHTS
-    from dsviz.gradio_demo import DemoApp
+    from dsviz.gradio.page import DemoApp
 
     weights = "demo" if (DEMO_WEIGHTS / "encoder.pth").is_file() else None
     if weights is None:  # before the checkpoint is shipped: a random tiny model
@@ -53,6 +54,7 @@ def url():
 
 
 def test_upload_run_click_curve(url, tmp_path):
+    assert Path(CHROMIUM).exists(), f"{CHROMIUM} missing: `make apt` installs Debian's chromium"
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
         try:
@@ -66,17 +68,18 @@ def test_upload_run_click_curve(url, tmp_path):
             page.wait_for_selector("#cur img", timeout=30_000)
             page.wait_for_selector("#prev img", timeout=30_000)
             page.click("#run")
-            page.wait_for_selector("#curve img", timeout=90_000)
+            page.wait_for_selector("#curve .js-plotly-plot .gtitle", timeout=90_000)  # products.curve_figure
             for k in ("depth", "mono_depth", "lowest_cost_depth_static", "fusion_choice", "residual_flow", "probe"):
                 page.wait_for_selector(f"#{k} img", timeout=30_000)
             assert "frames -> network" in page.inner_text("#status")
-            before = page.get_attribute("#curve img", "src")
+            before = page.text_content("#curve .gtitle")  # an SVG text node
             probe = page.locator("#probe img")
             probe.scroll_into_view_if_needed()
             box = probe.bounding_box()
             probe.click(position={"x": box["width"] * 0.3, "y": box["height"] * 0.6})
-            page.wait_for_function("s => { const i = document.querySelector('#curve img'); return i && i.src !== s; }",
-                                   arg=before, timeout=60_000)
+            page.wait_for_function("s => { const t = document.querySelector('#curve .gtitle'); "
+                                   "return t && t.textContent !== s; }", arg=before, timeout=60_000)
+            assert "complementary" in page.inner_text("#curve")  # the legend of the one chart
             x = float(page.input_value("#probe_x input"))
             assert abs(x - 0.3 * 640) < 6, x  # the clicked pixel, in pixels of the 640 px frame
             assert not errors, errors

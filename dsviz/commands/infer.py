@@ -8,16 +8,18 @@ import numpy as np
 
 
 def add_arguments(p):
-    p.add_argument("--weights", default="demo", help="weights folder (official layout), a run folder, or 'demo'")
+    from dsviz.commands import WEIGHTS_HELP, add_device_argument
+
+    p.add_argument("--weights", default="demo", help=f"{WEIGHTS_HELP} (default demo)")
     p.add_argument("--prev", required=True, help="previous frame (t-1)")
     p.add_argument("--cur", required=True, help="current frame (t)")
     p.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels of the given images (default: the model's)")
     p.add_argument("--pose", help="known T_cur_to_src as a text file with a 4x4 matrix (replaces the pose net)")
     p.add_argument("--out", default="prediction.npz", help="output .npz (depth + every diagnostic)")
-    p.add_argument("--device", default="cpu")
+    add_device_argument(p, "cpu")
     p.add_argument("--fast", action="store_true", help="no-op: the compiled cost volume is the default now "
                    "(DSVIZ_NO_COMPILE=1 turns it off)")
-    from dsviz.rerun_args import add_rerun_arguments
+    from dsviz.rerun.args import add_rerun_arguments
     add_rerun_arguments(p)
 
 
@@ -48,8 +50,11 @@ def run(args) -> int:
         except (OSError, ValueError) as e:
             raise ValueError(f"--pose {args.pose}: expected a text file with a 4x4 matrix ({e})")
     predictor = Predictor.from_pretrained(args.weights, device=args.device)
-    from dsdepth.fast import warm_up
-    warm_up(predictor.model)  # compiles (or loads the inductor cache) now, so the time below is the model's
+    from dsdepth.fast import compile_disabled, warm_up
+    # compiles now (seconds from inductor's disk cache after the first run), so the time below is the model's
+    if not warm_up(predictor.model):
+        print("eager cost volumes (" + ("DSVIZ_NO_COMPILE is set)" if compile_disabled() else "compiling failed)"),
+              flush=True)
     t0 = time.perf_counter()
     pred = predictor.predict(prev, cur, K=K, pose=pose)
     dt = time.perf_counter() - t0
@@ -59,8 +64,8 @@ def run(args) -> int:
     d = pred.depth
     print(f"depth {d.shape[1]}x{d.shape[0]}: min {d.min():.2f} median {np.median(d):.2f} max {d.max():.2f} "
           f"({dt:.2f} s on {args.device}) -> {out}")
-    from dsviz.rerun_args import rerun_requested
+    from dsviz.rerun.args import prediction_sink, rerun_requested
     if rerun_requested(args):
-        from dsviz.rerun_log import log_prediction
-        log_prediction(pred, args)
+        from dsviz.rerun.observer import log_prediction
+        log_prediction(pred, prediction_sink(args))
     return 0

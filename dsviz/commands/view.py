@@ -9,18 +9,20 @@ import time
 
 
 def add_arguments(p):
+    from dsviz.commands import WEIGHTS_HELP, add_device_argument
+
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--run", help="run folder with snapshots/step_*.npz (written during training), "
                                    "or one .npz (a snapshot or `dsviz infer --out`)")
     src.add_argument("--frames", help="folder of frames in name order (or a `dsviz synth` sequence folder)")
-    p.add_argument("--weights", help="weights folder, run folder or 'demo' (with --frames)")
+    p.add_argument("--weights", help=f"with --frames: {WEIGHTS_HELP}")
     p.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels of the frames (default: K.txt in the folder)")
     p.add_argument("--poses", choices=("predicted", "gt"), default="predicted",
                    help="place the cameras by the predicted or (synth folders) the true poses")
     p.add_argument("--max-frames", type=int, help="use only the first N frames")
-    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--host", default="127.0.0.1", help="interface to serve on (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080, help="0 = any free port")
-    p.add_argument("--device", default="cpu")
+    add_device_argument(p, "cpu")
     p.add_argument("--max-depth", type=float, default=80.0, help="initial depth cap in metres")
     p.add_argument("--no-watch", action="store_true", help="with --run: do not pick up new snapshots")
 
@@ -29,7 +31,7 @@ def open_browser(args):
     """Validates the input, starts the browser and loads it; returns (browser, loader thread or None).
     All input errors are raised before the server binds its port."""
     from dsviz.snapshots import list_snapshots, load_snapshot
-    from dsviz.viser_browser import Browser
+    from dsviz.viser.server import Browser
 
     if args.run:
         from pathlib import Path
@@ -48,7 +50,7 @@ def open_browser(args):
     if not args.weights:
         raise ValueError("--frames needs --weights DIR (a weights folder, a run folder or 'demo')")
     from dsdepth.predictor import Predictor
-    from dsviz.viser_frames import predict_sequence, scan_frames
+    from dsviz.viser.frames import predict_sequence, scan_frames
 
     ff = scan_frames(args.frames, args.intrinsics, args.max_frames)
     predictor = Predictor.from_pretrained(args.weights, device=args.device)
