@@ -1,17 +1,20 @@
-"""Inference speed of the paper-kitti DS-Depth (eager and with dsdepth.fast), against ManyDepth's own
-multi-frame path, plus the peak memory of one training step. Prints one Markdown table.
+"""Inference speed of the paper-kitti DS-Depth (default = compiled cost volume, and eager with
+DSVIZ_NO_COMPILE=1), against ManyDepth's own multi-frame path, plus the peak memory of one training step.
+Prints one Markdown table.
 
-    .venv/bin/python benchmarks/bench_inference.py [--quick] [--runs 5] [--no-manydepth]
+    .venv/bin/python benchmarks/bench_inference.py [--quick] [--runs 5] [--threads 2] [--no-manydepth]
+    OMP_NUM_THREADS=1 taskset -c 1 .venv/bin/python benchmarks/bench_inference.py --threads 1  # steadier
 
 Rows: (a) multi-frame path = matching encoder with the static and the dynamic cost volume, fusion,
 depth decoder; (b) whole inference = pose net + teacher + residual-flow net + (a); (c) ManyDepth 1.0.0
 (PyPI) matching encoder with its one static L1 volume + depth decoder, run from its own venv
-(benchmarks/.venv-manydepth, created on first use: torch/torchvision from this machine's disk,
-manydepth and the modules its package imports: matplotlib, six) in a subprocess whose timed runs
-interleave with ours; (d) peak RSS growth
-of one training step (forward + DSDepthLoss + backward) in a fresh subprocess.
-Same random inputs for all, batch 1, eval, no_grad, 2 torch threads, median of --runs after warm-up;
-eager and compiled runs alternate, so a change in machine load hits both alike.
+(benchmarks/.venv-manydepth, created on first use: this interpreter's torch/torchvision through a .pth
+file, manydepth and the modules its package imports: matplotlib, six) in a subprocess whose timed runs
+interleave with ours; (d) peak RSS growth of one training step (forward + DSDepthLoss + backward) in a
+fresh subprocess. Same random inputs for all, batch 1, eval, no_grad, --threads torch threads (both
+sides), median of --runs after warm-up; eager and compiled runs alternate, so a change in machine load
+hits both alike. "Compiled" is what the Predictor and `dsviz eval` run (dsdepth.fast.prepare_inference:
+compiled kernels + channels-last weights); "eager" is the same model with the kernels switched off.
 """
 from __future__ import annotations
 
