@@ -29,6 +29,11 @@ import tempfile
 import time
 from pathlib import Path
 
+# The two processes take turns; with OpenMP's default (active) wait policy the idle one's worker threads
+# keep spinning after each parallel region and steal the cores from the one being timed (2 threads:
+# both sides ran 4x slower than at 1 thread). Passive waiting removes that artefact; set it before
+# torch (and its OpenMP runtime) loads, here and in the subprocesses.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 MD_VENV = HERE / ".venv-manydepth"
@@ -179,6 +184,7 @@ def main():
     ap.add_argument("--no-manydepth", action="store_true", help="skip ManyDepth (no venv is created)")
     ap.add_argument("--no-memory", action="store_true", help="skip the training-step memory row")
     ap.add_argument("--threads", type=int, default=2, help="torch threads of both (default 2)")
+    ap.add_argument("--no-eager", action="store_true", help="skip the eager runs (DSVIZ_NO_COMPILE=1's path)")
     args = ap.parse_args()
     H, W = (96, 320) if args.quick else (192, 640)
     runs = args.runs or (3 if args.quick else 5)
@@ -227,7 +233,7 @@ def main():
                 fast.disable_fast_cost(model)
 
         rows = {("multi", False): [], ("multi", True): [], ("whole", False): [], ("whole", True): []}
-        modes = [False, True] if compiled else [False]
+        modes = ([True] if args.no_eager else [False, True]) if compiled else [False]
         for fn in (multi_frame, whole):  # warm-up, both modes
             for mode in modes:
                 use(mode)
@@ -258,7 +264,8 @@ def main():
     def sec(x):
         return f"{x:.3f}" if x is not None else "n/a"
 
-    print(f"\n{W}x{H}, batch 1, eval, no_grad, torch threads {args.threads}, median of {runs} runs (ManyDepth: {len(md_times)}, "
+    print(f"\n{W}x{H}, batch 1, eval, no_grad, torch threads {args.threads} (OMP_WAIT_POLICY="
+          f"{os.environ.get('OMP_WAIT_POLICY')}), median of {runs} runs (ManyDepth: {len(md_times)}, "
           f"interleaved) "
           f"(load avg {load0} -> {load1} -> {load2}); torch {torch.__version__}\n")
     print("| pipeline | eager (s) | compiled (s) | eager / ManyDepth | compiled / ManyDepth |")
