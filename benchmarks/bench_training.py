@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -298,6 +299,7 @@ def main():
     load1 = os.getloadavg()[0]
     for s in rows:
         s.close()
+    shutil.rmtree(tmp, ignore_errors=True)
 
     import torch
 

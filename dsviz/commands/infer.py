@@ -52,9 +52,10 @@ def run(args) -> int:
     predictor = Predictor.from_pretrained(args.weights, device=args.device)
     from dsdepth.fast import compile_disabled, warm_up
     # compiles now (seconds from inductor's disk cache after the first run), so the time below is the model's
-    if not warm_up(predictor.model):
-        print("eager cost volumes (" + ("DSVIZ_NO_COMPILE is set)" if compile_disabled() else "compiling failed)"),
-              flush=True)
+    active = warm_up(predictor.model)
+    print("fast: compiled cost volumes ready" if active else
+          "fast: eager cost volumes (" + ("DSVIZ_NO_COMPILE is set)" if compile_disabled() else "compiling failed)"),
+          flush=True)
     t0 = time.perf_counter()
     pred = predictor.predict(prev, cur, K=K, pose=pose)
     dt = time.perf_counter() - t0
