@@ -17,7 +17,8 @@ def add_arguments(p):
     p.add_argument("--pose", help="known T_cur_to_src as a text file with a 4x4 matrix (replaces the pose net)")
     p.add_argument("--out", default="prediction.npz", help="output .npz (depth + every diagnostic)")
     add_device_argument(p, "cpu")
-    p.add_argument("--fast", action="store_true", help="torch.compile the cost volumes (warm-up first)")
+    p.add_argument("--fast", action="store_true", help="no-op: the compiled cost volume is the default now "
+                   "(DSVIZ_NO_COMPILE=1 turns it off)")
     from dsviz.rerun.args import add_rerun_arguments
     add_rerun_arguments(p)
 
@@ -49,13 +50,12 @@ def run(args) -> int:
         except (OSError, ValueError) as e:
             raise ValueError(f"--pose {args.pose}: expected a text file with a 4x4 matrix ({e})")
     predictor = Predictor.from_pretrained(args.weights, device=args.device)
-    if args.fast:
-        from dsdepth.fast import enable_fast_cost, warm_up
-        enabled = enable_fast_cost(predictor.model)
-        active = warm_up(predictor.model)  # the model, not the Predictor around it
-        print("fast: compiled cost volumes ready" if active else
-              "fast: eager cost volumes (" + ("DSVIZ_NO_COMPILE is set)" if not enabled else "compiling failed)"),
-              flush=True)
+    from dsdepth.fast import compile_disabled, warm_up
+    # compiles now (seconds from inductor's disk cache after the first run), so the time below is the model's
+    active = warm_up(predictor.model)
+    print("fast: compiled cost volumes ready" if active else
+          "fast: eager cost volumes (" + ("DSVIZ_NO_COMPILE is set)" if compile_disabled() else "compiling failed)"),
+          flush=True)
     t0 = time.perf_counter()
     pred = predictor.predict(prev, cur, K=K, pose=pose)
     dt = time.perf_counter() - t0
