@@ -81,6 +81,7 @@ class LossConfig:
     # (synthetic). The `tiny` preset uses it so a CPU budget escapes the "camera barely moves"
     # minimum the pose net falls into from random weights; the depth stays self-supervised.
     pose_supervision: float = 0.0
+    pose_supervision_translation: str = "direction"  # direction | metres (see losses.pose_supervision_loss)
     # not in the paper either: PackNet-SfM's velocity supervision, |(|t| - |t_gt|)| of the pose net's
     # translation against the data's (synthetic) ground truth, so a model predicts metres (their
     # default weight 0.1); 0 in the paper presets, where the scale stays self-supervised.
@@ -369,10 +370,12 @@ def _tiny() -> Config:
                           checkpoint_every=250, log_every=10, val_batches=4, val_every=250)
     c.data = DataConfig(dataset="synthetic", synthetic_sequences=60, synthetic_frames=20, synthetic_val_sequences=4,
                         synthetic_sensor=(1280, 384))
-    # weight 1 (0.05 before the windows): through 20-degree windows the photometric loss alone let the
-    # pose net settle on the backward motion (t_z -1.0 m for +0.6..+1.4 m) with 2-6x too far a depth --
-    # a local minimum: with the true pose and depth the same loss is 3-20x lower (measured at step 400)
-    c.loss.pose_supervision = 1.0
+    # the translation in metres: through 20-degree windows the pose net settled on the backward motion
+    # (t_z -1.0 m for +0.6..+1.4 m) with 2-6x too far a depth -- a local minimum (with the true pose and
+    # depth the same photometric loss is 3-20x lower, measured at step 400) that the direction-only
+    # term cannot leave: it has no gradient at the antiparallel solution
+    c.loss.pose_supervision = 0.1
+    c.loss.pose_supervision_translation = "metres"
     c.loss.velocity_supervision = 0.1
     return _paper_forms(c)
 

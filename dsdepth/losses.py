@@ -153,17 +153,24 @@ def flow_smoothness(flow: Tensor, img: Tensor) -> Tensor:
     return (fx * torch.exp(-ix)).mean() + (fy * torch.exp(-iy)).mean()
 
 
-def pose_supervision_loss(poses: Dict[int, Tensor], batch) -> Optional[Tensor]:
-    """Mean over source frames of |t/|t| - t_gt/|t_gt||_1 + |R - R_gt|_1 between the predicted
-    T_cur_to_src (B x 4 x 4) and the batch's `gt_pose/<f>`; None without ground truth.
+def pose_supervision_loss(poses: Dict[int, Tensor], batch, translation: str = "direction") -> Optional[Tensor]:
+    """Mean over source frames of a translation term + |R - R_gt|_1 between the predicted T_cur_to_src
+    (B x 4 x 4) and the batch's `gt_pose/<f>`; None without ground truth.
 
-    Only the direction of the translation is supervised: a self-supervised model's scale is its own
-    (the depth starts near 0.2 m, the pose decoder's outputs near 1 cm), and pulling it to metres
-    would fight the photometric loss; the direction is what the random start gets wrong."""
+    translation "direction": |t/|t| - t_gt/|t_gt||_1 -- a self-supervised model's scale is its own, so
+    only the direction is pulled; it has no gradient at the antiparallel solution (the normalisation
+    projects the pull out), so it cannot turn a pose net that settled on backward motion round.
+    "metres": |t - t_gt|_1, for a model meant to be metric (the tiny preset), which also flips it."""
+    if translation not in ("direction", "metres"):
+        raise ValueError(f"pose supervision translation must be 'direction' or 'metres', got {translation!r}")
+
     def unit(t):
         return t / t.norm(dim=1, keepdim=True).clamp_min(1e-6)
 
-    terms = [(unit(T[:, :3, 3]) - unit(batch[f"gt_pose/{f}"][:, :3, 3])).abs().sum(1).mean()
+    def trans(t, g):
+        return (unit(t) - unit(g)).abs().sum(1).mean() if translation == "direction" else (t - g).abs().sum(1).mean()
+
+    terms = [trans(T[:, :3, 3], batch[f"gt_pose/{f}"][:, :3, 3])
              + (T[:, :3, :3] - batch[f"gt_pose/{f}"][:, :3, :3]).abs().sum((1, 2)).mean()
              for f, T in poses.items() if f"gt_pose/{f}" in batch and f"pose/{f}" not in batch and T.requires_grad]
     return sum(terms) / len(terms) if terms else None
@@ -346,7 +353,7 @@ class DSDepthLoss(nn.Module):
             if fs is not None:
                 L["flow_smoothness"] = fs
         if c.pose_supervision:
-            ps = pose_supervision_loss(outputs.poses, batch)
+            ps = pose_supervision_loss(outputs.poses, batch, c.pose_supervision_translation)
             if ps is not None:
                 L["pose_supervision"] = c.pose_supervision * ps
         if c.velocity_supervision:

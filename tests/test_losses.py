@@ -316,3 +316,21 @@ def test_pose_supervision_loss():
     assert off.grad[:, 0, 3].abs().sum() > 0
     assert pose_supervision_loss({-1: off}, {}) is None  # no ground truth: no term
     assert pose_supervision_loss({-1: off}, {**batch, "pose/-1": gt}) is None  # a given pose is not learnt
+
+
+def test_pose_supervision_in_metres_turns_a_backward_pose_round():
+    # the direction-only term has no gradient at the antiparallel pose; the metric one pulls it through
+    from dsdepth.losses import pose_supervision_loss
+
+    T = torch.eye(4).unsqueeze(0)
+    T[0, 2, 3] = -1.0
+    gt = torch.eye(4).unsqueeze(0)
+    gt[0, 2, 3] = 1.0
+    grads = {}
+    for mode in ("direction", "metres"):
+        t = T.clone().requires_grad_(True)
+        pose_supervision_loss({-1: t}, {"gt_pose/-1": gt}, mode).backward()
+        grads[mode] = t.grad[0, 2, 3].item()
+    assert grads["direction"] == 0.0 and grads["metres"] < 0  # descent moves t_z up, towards +1
+    with pytest.raises(ValueError, match="direction"):
+        pose_supervision_loss({-1: T.clone().requires_grad_(True)}, {"gt_pose/-1": gt}, "sideways")
