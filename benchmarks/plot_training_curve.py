@@ -1,0 +1,56 @@
+"""Learning curves of a run: validation AbsRel of the multi-frame depth and of its teacher over steps
+(median-scaled and unscaled), and the static volume's and the oracle's top-1 on static visible pixels.
+
+    .venv/bin/python benchmarks/plot_training_curve.py runs/tiny_ship --out docs/training_curve.png
+
+Reads RUN/validation.jsonl (written at each validation by `dsviz train`); several runs may be given
+(one colour each, e.g. the rows of an ablation).
+"""
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def load(run):
+    rows = [json.loads(line) for line in (Path(run) / "validation.jsonl").read_text().splitlines() if line.strip()]
+    return [r["step"] for r in rows], [r["metrics"] for r in rows]
+
+
+def series(ms, key):
+    return [m.get(key) if m.get(key) is not None else float("nan") for m in ms]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("runs", nargs="+", help="run folders")
+    ap.add_argument("--out", default="docs/training_curve.png", help="PNG to write")
+    ap.add_argument("--labels", help="comma-separated labels, one per run (default: folder names)")
+    args = ap.parse_args()
+    labels = args.labels.split(",") if args.labels else [Path(r).name for r in args.runs]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
+    for i, (run, lab) in enumerate(zip(args.runs, labels)):
+        steps, ms = load(run)
+        c = f"C{i}"
+        a.plot(steps, series(ms, "abs_rel_ms"), c, lw=2, label=f"{lab}: multi-frame (median-scaled)")
+        a.plot(steps, series(ms, "teacher_abs_rel_ms"), c, ls="--", label=f"{lab}: teacher (median-scaled)")
+        a.plot(steps, series(ms, "abs_rel"), c, ls=":", label=f"{lab}: multi-frame (unscaled)")
+        b.plot(steps, series(ms, "diag/static/top1/static_visible"), c, lw=2, label=f"{lab}: static volume")
+        b.plot(steps, series(ms, "diag/oracle/top1/static_visible"), c, ls="--", label=f"{lab}: oracle volume")
+    a.set(xlabel="step", ylabel="AbsRel (validation)", title="depth error")
+    b.set(xlabel="step", ylabel="share of pixels", title="true bin = lowest cost (static visible pixels)")
+    for ax in (a, b):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
