@@ -37,6 +37,7 @@ class ModelConfig:
     min_depth: float = 0.1               # disp_to_depth range
     max_depth: float = 100.0
     min_depth_bin: float = 0.1           # initial adaptive-bin range (ManyDepth's start values)
+    adaptive_bins: bool = True           # follow the teacher's depth range (ManyDepth); False: fixed bins
     max_depth_bin: float = 10.0
     height: int = 192
     width: int = 640
@@ -359,11 +360,14 @@ def _tiny() -> Config:
     against 0.53 on 256x96 frames of the whole field of view (benchmarks/oracle_volume.py --sensor).
     Training, validation and inference use the same window size: the residual flow is predicted in
     units of the image size, so a larger window at test time would scale it. Velocity supervision gives
-    the pose, and so the depth, metres; the depth itself stays self-supervised."""
+    the pose, and so the depth, metres; the depth itself stays self-supervised. A metric model needs no
+    adaptive bins: they stay at 1-80 m, the scenes' range (the adaptive ones follow the teacher, which
+    early on spans 18-32 m: half the true depths fell outside and the net learned to ignore its volume)."""
     c = Config(preset="tiny")
     c.model = ModelConfig(enc_widths=(16, 32, 64, 128), dec_widths=(8, 16, 32, 64, 128), pose_dec_width=64,
                           flow_conv=(16, 32, 48, 64, 96, 96, 96), flow_up=(96, 96, 64, 48, 32, 16, 8),
-                          num_depth_bins=32, height=96, width=256, min_depth_bin=1.0, max_depth_bin=60.0,
+                          num_depth_bins=32, height=96, width=256, min_depth_bin=1.0, max_depth_bin=80.0,
+                          adaptive_bins=False,
                           pose_translation_scale=1.0, init_depth=10.0,
                           default_intrinsics=(742.4 / 256, 742.4 / 96, 0.5, 0.5))
     c.train = TrainConfig(epochs=30, batch_size=4, lr=3e-4, lr_step_epochs=20, freeze_teacher_epoch=24,

@@ -263,7 +263,8 @@ class Trainer:
         self.scaler.step(self.optimizer)
         self.scaler.update()
         if not self.model.teacher_frozen:
-            self.model.update_depth_bins(out.mono_depth, t.depth_bin_ema)
+            if self.cfg.model.adaptive_bins:
+                self.model.update_depth_bins(out.mono_depth, t.depth_bin_ema)
         self.scheduler.step()
         names = list(losses)
         values = torch.stack([losses[k].detach().float() for k in names]).cpu().tolist()
