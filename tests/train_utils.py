@@ -22,6 +22,7 @@ def micro_config(steps: int = 4, samples: int = 1, **train):
     cfg = apply_overrides(get_preset("tiny"), [f"{k}={v}" for k, v in MICRO.items()])
     cfg.model.height = cfg.model.width = 64
     cfg.train.crop, cfg.data.synthetic_sensor = None, None
+    cfg.model.adaptive_bins = True  # the trainer tests follow ManyDepth's teacher-following bins
     cfg.data.synthetic_sequences, cfg.data.synthetic_frames, cfg.data.synthetic_val_sequences = 1, samples + 2, 0
     cfg.train.batch_size, cfg.train.steps = 1, steps
     for k, v in train.items():
