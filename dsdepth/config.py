@@ -76,6 +76,7 @@ class LossConfig:
     apm_form: str = "paper"              # paper: 1 - max(SSIM) (Eq. 09) | authors: mean of both (1-SSIM)/2
     flow_smoothness_form: str = "authors"  # authors: |grad| of the normalised flow, every scale | edge_aware
     consistency: bool = True             # ManyDepth's consistency loss
+    consistency_weight: float = 1.0      # its weight (an L1 of depths: its size follows the depth's units)
     flow_smoothness: float = 1e-4
     teacher: bool = True                 # train the single-frame teacher jointly
     # not in the paper: L1 of the pose net's output to ground-truth poses where the data have them

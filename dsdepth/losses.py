@@ -314,7 +314,7 @@ class DSDepthLoss(nn.Module):
             _, d = disp_to_depth(_up(outputs.disp[s], size), self.min_depth, self.max_depth)
             _, md = disp_to_depth(_up(outputs.mono_disp[s], size), self.min_depth, self.max_depth)
             total = total + consistency_loss(d, md, mask)
-        return total / len(scales)
+        return self.cfg.consistency_weight * total / len(scales)
 
     def flow_smooth(self, batch, outputs) -> Optional[Tensor]:
         c = self.cfg
