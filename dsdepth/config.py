@@ -366,7 +366,9 @@ def _tiny() -> Config:
     early on spans 18-32 m: half the true depths fell outside and the net learned to ignore its volume)."""
     c = Config(preset="tiny")
     c.model = ModelConfig(enc_widths=(16, 32, 64, 128), dec_widths=(8, 16, 32, 64, 128), pose_dec_width=64,
-                          flow_conv=(16, 32, 48, 64, 96, 96, 96), flow_up=(96, 96, 64, 48, 32, 16, 8),
+                          # the flow net at half width: 1.9 instead of 5.6 GFLOP of a 31 GFLOP step (it was the
+                          # largest part); a tiny step 0.69 s instead of 0.78 (benchmarks/bench_training.py)
+                          flow_conv=(8, 16, 24, 32, 48, 48, 48), flow_up=(48, 48, 32, 24, 16, 8, 8),
                           num_depth_bins=32, height=96, width=256, min_depth_bin=1.0, max_depth_bin=80.0,
                           adaptive_bins=False,
                           pose_translation_scale=1.0, init_depth=10.0,
