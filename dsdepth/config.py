@@ -111,6 +111,11 @@ class TrainConfig:
     val_every: Optional[int] = None      # steps; None = each epoch end
     val_batches: int = 8
     val_diagnostics: bool = True         # per-volume diagnostic metrics at each validation (synthetic data)
+    # train to convergence: stop once `early_stop_metric` (lower = better) has not improved by more than
+    # `early_stop_min_delta` (relative) for this many validations; RUN_DIR/best holds the best weights
+    early_stop_patience: Optional[int] = None
+    early_stop_metric: str = "abs_rel_ms"
+    early_stop_min_delta: float = 0.01
     # random (W, H) windows of the full-size training frames (multiples of 32); the focal length in
     # pixels stays the full frame's, so the volumes keep its parallax at a fraction of the CPU cost.
     # Validation, inference and the saved weights stay at model.width x model.height.

@@ -167,6 +167,7 @@ class Trainer:
         self.last_saved: Optional[int] = None
         self.last_validated: Optional[int] = None
         self.metrics: Dict[str, float] = {}
+        self.early = {"best": None, "best_step": None, "bad": 0, "stopped": False}
         self.resumed_from: Optional[Path] = None
         if resume:
             self._resume()
@@ -182,7 +183,7 @@ class Trainer:
                 "batch_in_epoch": self.batch_in_epoch, "world_size": self.dist.world_size,
                 "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
                 "scaler": self.scaler.state_dict(), "rng": per_rank,
-                "teacher_frozen": bool(self.model.teacher_frozen)}
+                "teacher_frozen": bool(self.model.teacher_frozen), "early_stop": dict(self.early)}
 
     def _resume(self) -> None:
         ck = R.newest_checkpoint(self.run_dir)
@@ -198,6 +199,7 @@ class Trainer:
         if state.get("scaler"):
             self.scaler.load_state_dict(state["scaler"])
         self.step, self.epoch, self.batch_in_epoch = state["step"], state["epoch"], state["batch_in_epoch"]
+        self.early.update(state.get("early_stop") or {})
         if self.batch_in_epoch >= self.sampler.batches_per_epoch:  # data set changed size
             self.epoch, self.batch_in_epoch = self.epoch + 1, 0
         rngs = state["rng"]
@@ -281,9 +283,34 @@ class Trainer:
         if self.metrics:
             finite = {k: (v if v == v and abs(v) != float("inf") else None) for k, v in self.metrics.items()}
             R.append_jsonl(self.run_dir / R.VALIDATION, {"step": self.step, "epoch": self.epoch, "metrics": finite})
+            self._track_convergence()
             for o in self.observers:
                 _call(o, "on_validation", self.step, self.epoch, dict(self.metrics))
         return self.metrics
+
+    def _track_convergence(self) -> None:
+        """Early stopping on the validation metric (rank 0): RUN_DIR/best follows the best weights."""
+        t = self.cfg.train
+        if not t.early_stop_patience:
+            return
+        v = self.metrics.get(t.early_stop_metric)
+        if v is None or v != v:
+            return
+        e = self.early
+        if e["best"] is None or v < e["best"] * (1 - t.early_stop_min_delta):
+            e.update(best=float(v), best_step=self.step, bad=0)
+            save_weights_folder(self.model, self.run_dir / "best", self.cfg)
+        else:
+            e["bad"] += 1
+            if e["bad"] >= t.early_stop_patience:
+                e["stopped"] = True
+                self.log(f"converged: {t.early_stop_metric} {e['best']:.4f} at step {e['best_step']}, no better "
+                         f"by {t.early_stop_min_delta:.0%} in {e['bad']} validations since (RUN_DIR/best)")
+
+    def _share_stop(self) -> None:
+        """Rank 0 alone validates: every rank must learn that it decided to stop (or none would)."""
+        if self.dist.enabled and self.cfg.train.early_stop_patience:
+            self.early["stopped"] = bool(D.all_gather_objects(self.early["stopped"], self.dist)[0])
 
     # ------------------------------------------------------------------ loop
     def describe(self) -> str:
@@ -303,8 +330,9 @@ class Trainer:
                 R.write_text_atomic(self.run_dir / R.CONFIG, self.cfg.to_json())
                 for log in (R.LOSSES, R.VALIDATION):  # steps after the checkpoint are run (and logged) again
                     R.truncate_jsonl(self.run_dir / log, self.step)
-            if self.step >= s.total_steps:
-                self.log(f"{self.run_dir}: already trained for {self.step} steps (budget {s.total_steps})")
+            if self.step >= s.total_steps or self.early["stopped"]:
+                self.log(f"{self.run_dir}: already trained for {self.step} steps (budget {s.total_steps}"
+                         + (", converged)" if self.early["stopped"] else ")"))
                 return self.summary()
             self.model.train()
             last_t, rate = time.perf_counter(), None
@@ -324,14 +352,20 @@ class Trainer:
                     end_of_epoch = self.batch_in_epoch >= s.batches_per_epoch
                     if t.val_every and self.step % t.val_every == 0:
                         self.validate()
+                        self._share_stop()
+                    if self.early["stopped"]:
+                        break
                     if t.checkpoint_every and self.step % t.checkpoint_every == 0 and not end_of_epoch:
                         self.checkpoint()
                     if self.step >= s.total_steps:
                         break
+                if self.early["stopped"]:
+                    break
                 if self.batch_in_epoch >= s.batches_per_epoch:
                     self.epoch, self.batch_in_epoch = self.epoch + 1, 0
                     if not t.val_every:  # val_every replaces the per-epoch validation
                         self.validate()
+                        self._share_stop()
                     self.checkpoint()
             self.validate()
             self.checkpoint()
@@ -361,7 +395,8 @@ class Trainer:
     def summary(self) -> dict:
         last = self.run_dir / "last"
         return {"step": self.step, "epoch": self.epoch, "metrics": dict(self.metrics),
-                "checkpoint": last.resolve() if last.exists() else None}
+                "checkpoint": last.resolve() if last.exists() else None,
+                "converged": bool(self.early["stopped"]), "best_step": self.early["best_step"]}
 
     def _debug_hash(self) -> None:
         """Test hook: DSVIZ_DEBUG_PARAM_HASH=DIR makes every rank write DIR/rank<r>.sha256 of its

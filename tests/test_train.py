@@ -116,3 +116,24 @@ def test_loss_falls_official_layout_freeze_and_bitwise_resume(tmp_path, synth_ca
         for name, v in la[step].items():
             assert abs(lb[step][name] - v) <= 1e-6, (step, name, v, lb[step][name])
     assert R.checkpoints(b)[-1].name == "weights_6"
+
+
+def test_early_stop_at_convergence_keeps_the_best(tmp_path, monkeypatch, synth_cache):
+    """A validation metric that stops improving ends training after `patience` validations; RUN_DIR/best
+    holds the weights of the best one, and a resumed run does not train on."""
+    from dsdepth import train as T
+    from dsdepth.checkpoint import load_trainer_state
+
+    cfg = micro_config(steps=40, samples=2, val_every=2, early_stop_patience=2, early_stop_min_delta=0.0)
+    cfg.data.synthetic_val_sequences = 1
+    scores = iter([0.5, 0.4, 0.45, 0.41, 0.3, 0.2, 0.1, 0.05] + [0.01] * 20)
+    monkeypatch.setattr(T, "validate", lambda *a, **k: {"loss": 1.0, "abs_rel_ms": next(scores)})
+    tr = T.Trainer(cfg, tmp_path / "run", log=lambda *a, **k: None)
+    res = tr.fit()
+    tr.close()
+    assert res["converged"] and res["best_step"] == 4 and res["step"] == 8  # 0.4 at step 4, then 2 worse
+    assert (tmp_path / "run" / "best" / "encoder.pth").is_file()
+    assert load_trainer_state(tmp_path / "run" / "last")["early_stop"]["stopped"]
+    tr = T.Trainer(cfg, tmp_path / "run", resume=True, log=lambda *a, **k: None)
+    assert tr.fit()["step"] == 8  # converged runs stay converged
+    tr.close()
