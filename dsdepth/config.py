@@ -368,7 +368,10 @@ def _tiny() -> Config:
     units of the image size, so a larger window at test time would scale it. Velocity supervision gives
     the pose, and so the depth, metres; the depth itself stays self-supervised. A metric model needs no
     adaptive bins: they stay at 1-80 m, the scenes' range (the adaptive ones follow the teacher, which
-    early on spans 18-32 m: half the true depths fell outside and the net learned to ignore its volume)."""
+    early on spans 18-32 m: half the true depths fell outside and the net learned to ignore its volume).
+    The disparity's range is 1-1000 m (not 0.1-100): metric depths of 5-80 m then sit at sigmoid outputs
+    of 0.2-0.01 instead of 0.02-0.001, where the sigmoid's slope (and so the teacher's learning) is ~10x
+    steeper (measured: 0.1-100 left the teacher at AbsRel 0.65 for 750 steps)."""
     c = Config(preset="tiny")
     c.model = ModelConfig(enc_widths=(16, 32, 64, 128), dec_widths=(8, 16, 32, 64, 128), pose_dec_width=64,
                           # the flow net at half width: 1.9 instead of 5.6 GFLOP of a 31 GFLOP step (it was the
@@ -376,7 +379,7 @@ def _tiny() -> Config:
                           flow_conv=(8, 16, 24, 32, 48, 48, 48), flow_up=(48, 48, 32, 24, 16, 8, 8),
                           num_depth_bins=32, height=96, width=256, min_depth_bin=1.0, max_depth_bin=80.0,
                           adaptive_bins=False,
-                          pose_translation_scale=1.0, init_depth=10.0,
+                          pose_translation_scale=1.0, init_depth=10.0, min_depth=1.0, max_depth=1000.0,
                           default_intrinsics=(742.4 / 256, 742.4 / 96, 0.5, 0.5))
     c.train = TrainConfig(epochs=30, batch_size=4, lr=3e-4, lr_step_epochs=20, freeze_teacher_epoch=24,
                           checkpoint_every=250, log_every=10, val_batches=4, val_every=250)
