@@ -352,12 +352,13 @@ class DSDepthLoss(nn.Module):
             fs = self.flow_smooth(batch, outputs)
             if fs is not None:
                 L["flow_smoothness"] = fs
+        net_poses = outputs.pose_net if outputs.pose_net is not None else outputs.poses
         if c.pose_supervision:
-            ps = pose_supervision_loss(outputs.poses, batch, c.pose_supervision_translation)
+            ps = pose_supervision_loss(net_poses, batch, c.pose_supervision_translation)
             if ps is not None:
                 L["pose_supervision"] = c.pose_supervision * ps
         if c.velocity_supervision:
-            vs = velocity_supervision_loss(outputs.poses, batch)
+            vs = velocity_supervision_loss(net_poses, batch)
             if vs is not None:
                 L["velocity_supervision"] = c.velocity_supervision * vs
         L["total"] = sum(v for k, v in L.items())

@@ -134,10 +134,13 @@ class DSDepth(nn.Module):
 
     # ----------------------------------------------------------------- forward
     def forward(self, batch: Dict[str, Tensor], diagnostics: bool = False, matching_augmentation: bool = False,
-                generator: Optional[torch.Generator] = None, source_frames=None) -> Outputs:
+                generator: Optional[torch.Generator] = None, source_frames=None, true_pose_warps: bool = False) -> Outputs:
         """batch: the sample dict of `dsdepth.data` (batched). A known pose `pose/-1` (B x 4 x 4,
         T_cur_to_src) replaces the pose net for frame -1 (all zeros: no cost volume). source_frames:
-        frames that get a pose and a residual flow (default: -1 and, if present, +1)."""
+        frames that get a pose and a residual flow (default: -1 and, if present, +1). true_pose_warps
+        (training on data with `gt_pose/<f>`, `train.warp_pose="ground_truth"`): everything downstream of
+        the pose (warps, residual-flow input, cost volume, losses) uses the true pose; the pose net still
+        runs, and its own estimate goes to `Outputs.pose_net` for the pose supervision."""
         cur = batch["color_aug/0"] if "color_aug/0" in batch else batch["color/0"]
         K, K4 = batch["K/0"], batch["K/2"]
         if source_frames is None:
@@ -150,6 +153,10 @@ class DSDepth(nn.Module):
             poses = {}
             for f in source_frames:
                 poses[f] = batch[f"pose/{f}"] if f"pose/{f}" in batch else self.predict_pose(cur, srcs[f], f)
+            pose_net = None
+            if true_pose_warps:
+                pose_net = {f: T for f, T in poses.items() if f"pose/{f}" not in batch}
+                poses = {f: batch[f"gt_pose/{f}"] if f"gt_pose/{f}" in batch else T for f, T in poses.items()}
             mono_disp = self.predict_mono(cur)
             _, mono_depth = disp_to_depth(mono_disp[0], self.cfg.min_depth, self.cfg.max_depth)
             flows = {f: self.predict_residual_flow(cur, srcs[f], mono_disp[0], K, poses[f]) for f in source_frames}
@@ -176,7 +183,7 @@ class DSDepth(nn.Module):
         consistency = self.consistency_mask(lowest, mono_depth, m.confidence)
 
         out = Outputs(disp=disp, depth=depth, mono_disp=mono_disp, mono_depth=mono_depth, residual_flow=flows,
-                      poses=poses, lowest_cost_depth=lowest, consistency_mask=consistency,
+                      poses=poses, pose_net=pose_net, lowest_cost_depth=lowest, consistency_mask=consistency,
                       confidence=m.confidence.unsqueeze(1).float(), augmentation_mask=aug_mask,
                       min_depth_bin=mono_depth.detach().amin(), max_depth_bin=mono_depth.detach().amax())
         if diagnostics:

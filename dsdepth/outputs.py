@@ -122,7 +122,9 @@ class Outputs:
     - `disp[s]`, `mono_disp[s]`: B x 1 x H/2^s x W/2^s sigmoid disparity of the multi-frame / teacher net
     - `depth`, `mono_depth`: B x 1 x H x W depth at scale 0 (from disp via `disp_to_depth`)
     - `residual_flow[f][s]`: B x 2 x H/2^s x W/2^s, pixels at that scale, for source frame f
-    - `poses[f]`: B x 4 x 4 T_cur_to_src for source frame f (-1, +1)
+    - `poses[f]`: B x 4 x 4 T_cur_to_src for source frame f (-1, +1), the one every warp used
+    - `pose_net[f]`: the pose net's own estimate where the warps used the true pose instead
+      (`train.warp_pose="ground_truth"`), else None
     - `lowest_cost_depth`: B x 1 x h x w argmin depth of the fused volume
     - `confidence`: B x 1 x h x w float, 1 where the fused volume observed every hypothesis
     - `consistency_mask`: B x 1 x H x W float, 1 where the multi-frame depth is trusted
@@ -137,6 +139,7 @@ class Outputs:
     mono_depth: Tensor
     residual_flow: Dict[int, Dict[int, Tensor]]
     poses: Dict[int, Tensor]
+    pose_net: Optional[Dict[int, Tensor]] = None
     lowest_cost_depth: Optional[Tensor] = None
     consistency_mask: Optional[Tensor] = None
     confidence: Optional[Tensor] = None

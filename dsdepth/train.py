@@ -122,6 +122,11 @@ class Trainer:
         self.observers = list(observers) if self.main else []
         self.cuda = self.device.type == "cuda"
 
+        if t.warp_pose not in ("net", "ground_truth"):
+            raise ValueError(f"train.warp_pose must be 'net' or 'ground_truth', got {t.warp_pose!r}")
+        if t.warp_pose == "ground_truth" and cfg.data.dataset != "synthetic":
+            raise ValueError(f"train.warp_pose='ground_truth' needs true poses, which only synthetic data have "
+                             f"(data.dataset is {cfg.data.dataset!r})")
         seed_everything(t.seed)  # the same initial weights on every rank
         self.model = DSDepth(cfg.model)
         if weights and not (resume and R.newest_checkpoint(self.run_dir)):
@@ -253,6 +258,7 @@ class Trainer:
         with torch.autocast(device_type=self.device.type, dtype=self.amp_dtype or torch.float32,
                             enabled=self.amp_dtype is not None):
             out = self.ddp(batch, diagnostics=diag, matching_augmentation=t.matching_augmentation,
+                           true_pose_warps=t.warp_pose == "ground_truth",
                            generator=self.generator)
         if self.amp_dtype is not None:
             out = _float_outputs(out)
