@@ -120,6 +120,11 @@ class TrainConfig:
     # pixels stays the full frame's, so the volumes keep its parallax at a fraction of the CPU cost.
     # Validation, inference and the saved weights stay at model.width x model.height.
     crop: Optional[Tuple[int, ...]] = None
+    # "net": the pose net's pose drives every warp (the paper). "ground_truth" (synthetic data): the
+    # renderer's pose drives the warps and the volumes in training, and the pose net learns from the
+    # pose supervision alone -- a depth learnt under a pose 20% off has no photometric signal left
+    # (see the tiny preset). Validation and inference always use the pose net.
+    warp_pose: str = "net"
 
 
 @dataclass
@@ -381,17 +386,32 @@ def _tiny() -> Config:
                           adaptive_bins=False,
                           pose_translation_scale=1.0, init_depth=10.0, min_depth=1.0, max_depth=1000.0,
                           default_intrinsics=(742.4 / 256, 742.4 / 96, 0.5, 0.5))
-    c.train = TrainConfig(epochs=30, batch_size=4, lr=3e-4, lr_step_epochs=20, freeze_teacher_epoch=24,
-                          checkpoint_every=250, log_every=10, val_batches=4, val_every=250)
+    # 14 epochs of 270 steps: what a 2-core CPU trains in under an hour (0.75 s a step); stops early
+    # once validation has not improved for 8 validations (2000 steps)
+    c.train = TrainConfig(epochs=14, batch_size=4, lr=3e-4, lr_step_epochs=11, freeze_teacher_epoch=12,
+                          checkpoint_every=250, log_every=10, val_batches=4, val_every=250,
+                          early_stop_patience=8)
     c.data = DataConfig(dataset="synthetic", synthetic_sequences=60, synthetic_frames=20, synthetic_val_sequences=4,
                         synthetic_sensor=(1280, 384))
     # the translation in metres: through 20-degree windows the pose net settled on the backward motion
     # (t_z -1.0 m for +0.6..+1.4 m) with 2-6x too far a depth -- a local minimum (with the true pose and
     # depth the same photometric loss is 3-20x lower, measured at step 400) that the direction-only
     # term cannot leave: it has no gradient at the antiparallel solution
-    c.loss.pose_supervision = 0.1
+    # Weight 1, not 0.1: at 0.1 the pose net's translation stayed 20-30% off (0.66 vs 0.50 m) after 650
+    # steps, and with that pose the photometric loss no longer told the true depth from the predicted one
+    # (0.034 vs 0.036; 0.014 vs 0.048 under the true pose) -- the teacher sat at AbsRel 0.63
+    c.loss.pose_supervision = 1.0
     c.loss.pose_supervision_translation = "metres"
+    # ... and even at weight 1 it stayed ~20% off (a two-frame net cannot tell speed without depth, nor
+    # learn depth without a speed): the renderer's pose drives the training warps, the pose net learns
+    # from the supervision alone and is what validation and inference use
+    c.train.warp_pose = "ground_truth"
     c.loss.velocity_supervision = 0.1
+    # PD in the authors' form: Eq. 10 as printed flattens the multi-frame depth (docs/FIDELITY.md)
+    c.loss.pd_form = "authors"
+    # the consistency loss is an L1 of depths; in metres it is ~30x a scale-free ManyDepth model's
+    # (their depths sit at ~1/30 of metric), so 1/20 keeps ManyDepth's balance against the photometric term
+    c.loss.consistency_weight = 0.05
     return _paper_forms(c)
 
 

@@ -13,7 +13,7 @@ def test_demo_run_continues_the_shipped_checkpoint(tmp_path, synth_cache):
     assert "--weights demo" in r.stdout  # `dsviz train --weights demo`, the shipped checkpoint by name
     assert "starting from the weights in" in r.stdout and "demo_weights" in r.stdout, r.stdout[-2000:]
     assert "done: step 1" in r.stdout
-    assert "--set loss.pyramid_distillation=false" in r.stdout  # the loss the checkpoint was trained with
+    assert "--set" not in r.stdout.splitlines()[0]  # the checkpoint was trained with the preset's own loss
     assert f"dsviz demo --weights {run / 'last'}" in r.stdout
     assert (run / "last" / "encoder.pth").is_file()
 
