@@ -1,11 +1,11 @@
 """Pyramid distillation that trains (issue 11): PD off, the paper's form, the authors' form, at one budget.
 
-    .venv/bin/python benchmarks/pd_table.py --base runs/explore_nopd --steps 300 --out runs/pd_table
+    .venv/bin/python benchmarks/pd_table.py --base dsdepth/assets/demo_weights --steps 100 --out runs/pd_table
 
 Each arm continues the same base checkpoint (`--base`: a run folder or weights folder of the `tiny`
-preset, trained without PD) for `--steps` steps with the same data order, seed and schedule, differing
+preset) for `--steps` steps with the same data order, seed and schedule, differing
 only in `loss.pyramid_distillation` / `loss.pd_form`. Then each is evaluated on the synthetic test
-split (median scaling, the tiny camera's 640x192 windows). Prints one table: median-scaled AbsRel
+split (median scaling, the model's own frame size). Prints one table: median-scaled AbsRel
 of the multi-frame depth and of its teacher, and the depth's std/mean (the mean over images of
 std(depth) / mean(depth)) beside the teacher's and the ground truth's -- a flattened depth shows as a
 small std/mean. Resumable: a finished arm is evaluated from its checkpoint, not retrained.
@@ -59,7 +59,7 @@ def predictions(model, ds):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--base", required=True, help="run folder or weights folder to continue (tiny, no PD)")
+    ap.add_argument("--base", required=True, help="run folder or weights folder to continue (tiny)")
     ap.add_argument("--steps", type=int, default=300, help="steps per arm (default 300)")
     ap.add_argument("--out", default="runs/pd_table", help="folder for the arms' runs and pd_table.json")
     ap.add_argument("--test-sequences", type=int, default=4, help="synthetic test sequences (default 4)")

@@ -80,6 +80,7 @@ def test_every_stage_matches_the_authors(run):
         "final disparity": (cap["disp"], g["disp"]),
     }
     errors = {k: stage_error(a, b) for k, (a, b) in stages.items()}
+    print("\nstage errors (max abs / max magnitude):", {k: f"{v:.1e}" for k, v in errors.items()})  # -s shows them
     bad = {k: v for k, v in errors.items() if not v <= 1e-4}
     assert not bad, f"stages off the authors' values (max abs / max magnitude): {bad}"
     np.testing.assert_array_equal(d.missing_static[0].numpy(), g["missing_static"])
@@ -90,6 +91,7 @@ def test_every_stage_matches_the_authors(run):
 def test_final_depth_matches_the_authors(run):
     g, pred, _, _ = run
     rel = np.abs(pred.depth - g["depth"]) / g["depth"]
+    print(f"\nfinal depth: max relative error {rel.max():.1e}")
     assert rel.max() <= 1e-3, rel.max()
     assert g["depth"].std() / g["depth"].mean() > 0.05  # a depth map with structure, not a constant
 
