@@ -80,7 +80,8 @@ def test_every_stage_matches_the_authors(run):
         "final disparity": (cap["disp"], g["disp"]),
     }
     errors = {k: stage_error(a, b) for k, (a, b) in stages.items()}
-    print("\nstage errors (max abs / max magnitude):", {k: f"{v:.1e}" for k, v in errors.items()})  # -s shows them
+    for k, (a, b) in stages.items():  # -s shows them
+        print(f"\n{k:28s} max abs {np.abs(np.asarray(a) - b).max():.1e}  / max magnitude {errors[k]:.1e}", end="")
     bad = {k: v for k, v in errors.items() if not v <= 1e-4}
     assert not bad, f"stages off the authors' values (max abs / max magnitude): {bad}"
     np.testing.assert_array_equal(d.missing_static[0].numpy(), g["missing_static"])
