@@ -1,16 +1,20 @@
-"""The paper's ablation (Tables 2 and 5) on the embedded synthetic data, at one fixed budget.
+"""The paper's ablation (Tables 2 and 5) on the embedded synthetic data, each row trained to convergence.
 
-Each row is trained from the same seed, with the same data, steps and schedule (the `tiny` preset),
-then evaluated on the synthetic *test* split on whole images and on the ground-truth dynamic
-regions only (median scaling, as for monocular models). Prints one Markdown table in the paper's
-format and writes every number to a JSON file.
+Each (row, seed) is the `tiny` preset with the row's fusion / APM / PD switches and `train.seed`, trained
+with the preset's own schedule and early stopping (validation every 250 steps; it stops once
+`abs_rel_ms` has not improved for `train.early_stop_patience` validations, and `RUN/best` holds the
+weights of the best one). The best weights are then evaluated on the synthetic *test* split (the
+preset's camera and frame size, median scaling) on whole images and on the ground-truth moving
+objects, with the per-volume numbers of `dsdepth.diagnostic_metrics`. Rows with several seeds print
+mean ± std. Runs are resumable: a finished run is evaluated again from its `best`, not retrained.
 
-    .venv/bin/python benchmarks/ablation_synthetic.py --steps 400 --out runs/ablation
+    .venv/bin/python benchmarks/ablation_synthetic.py --rows 0,6 --seeds 0 --out runs/ablation
+    .venv/bin/python benchmarks/ablation_synthetic.py --rows 0,6 --seeds 0 --out runs/ablation --plot docs/ablation.png
 
-Rows: static only (the ManyDepth baseline), dynamic only, complementary, concatenate,
-both (fusion module), + APM loss, + PD loss (the full DS-Depth), and the single-frame teacher
-(of the static-only run; the teacher's training does not depend on the multi-frame variant).
-Runs are resumable: a finished row is evaluated again from its checkpoint, not retrained.
+Rows (indices for --rows): 0 static only (the ManyDepth baseline), 1 dynamic only, 2 complementary,
+3 concatenate, 4 both (fusion module), 5 + APM, 6 + PD (the full DS-Depth, the preset itself).
+`--reuse-full RUN` counts an existing `dsviz train --preset tiny` run folder as row 6, seed 0 (the same
+config: the shipped checkpoint's run).
 """
 from __future__ import annotations
 
@@ -24,12 +28,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
 
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from dsdepth.checkpoint import load_weights_folder  # noqa: E402
 from dsdepth.config import get_preset  # noqa: E402
 from dsdepth.data.synthetic import SyntheticDataset  # noqa: E402
-from dsdepth.evaluate import evaluate_model, format_table  # noqa: E402
+from dsdepth.evaluate import evaluate_model  # noqa: E402
 from dsdepth.train import Trainer  # noqa: E402
 
 ROWS = [  # name, fusion, apm, pyramid distillation
@@ -41,76 +46,140 @@ ROWS = [  # name, fusion, apm, pyramid distillation
     ("both + APM", "both", True, False),
     ("both + APM + PD (DS-Depth)", "both", True, True),
 ]
+# (label, key in the evaluation's numbers): the paper's metrics, then the per-volume ones
+COLUMNS = [("AbsRel", "whole/abs_rel"), ("δ<1.25", "whole/a1"), ("AbsRel moving", "dynamic/abs_rel"),
+           ("δ<1.25 moving", "dynamic/a1"), ("teacher AbsRel moving", "dynamic/teacher_abs_rel"),
+           ("static top-1 (static visible)", "diag/static/top1/static_visible"),
+           ("static top-1 (moving)", "diag/static/top1/moving"),
+           ("dynamic top-1 (moving)", "diag/dynamic/top1/moving"),
+           ("fused top-1 (moving)", "diag/fused/top1/moving"),
+           ("residual-flow EPE moving (px)", "diag/residual_flow/epe/moving"),
+           ("best step", "best_step")]
 
 
-def config_for(fusion, apm, pd, args):
+def config_for(fusion, apm, pd, seed):
     cfg = get_preset("tiny")
     cfg.model.fusion = fusion
     cfg.model.use_flow_net = fusion != "static"
     cfg.loss.apm, cfg.loss.pyramid_distillation = apm, pd
-    cfg.train.steps = args.steps
-    cfg.train.seed = args.seed
-    cfg.train.checkpoint_every = max(args.steps // 2, 1)
-    cfg.train.batch_size = args.batch_size
-    cfg.data.synthetic_sequences, cfg.data.synthetic_frames = args.sequences, args.frames
-    cfg.data.synthetic_val_sequences = 1
-    cfg.train.val_batches = 2
+    cfg.train.seed = seed
     return cfg
+
+
+def best_step(run: Path, metric: str) -> tuple:
+    """(step of the best validation, its value, last validated step, the curve) from validation.jsonl."""
+    rows = [json.loads(l) for l in (run / "validation.jsonl").read_text().splitlines() if l.strip()]
+    curve = [(r["step"], r["metrics"].get(metric), r["metrics"].get("teacher_" + metric)) for r in rows]
+    best = min((c for c in curve if c[1] is not None), key=lambda c: c[1])
+    return best[0], best[1], curve[-1][0], curve
+
+
+def evaluate(run: Path, test) -> dict:
+    model, _ = load_weights_folder(run / "best" if (run / "best").exists() else run / "last")
+    r_all = evaluate_model(model, test, "synthetic", teacher=True, diagnostics=True)
+    r_dyn = evaluate_model(model, test, "synthetic", dynamic_only=True, teacher=True)
+    out = {f"whole/{k}": v for k, v in r_all["multi"].items()}
+    out.update({f"dynamic/{k}": v for k, v in r_dyn["multi"].items()})
+    out.update({f"whole/teacher_{k}": v for k, v in r_all["teacher"].items()})
+    out.update({f"dynamic/teacher_{k}": v for k, v in r_dyn["teacher"].items()})
+    out.update({f"diag/{k}": v for k, v in r_all.get("diagnostics", {}).items()})
+    return out
+
+
+def mean_std(vals) -> str:
+    v = np.asarray([x for x in vals if x is not None and np.isfinite(x)], np.float64)
+    if not v.size:
+        return "--"
+    return f"{v.mean():.3f}" if v.size == 1 else f"{v.mean():.3f} ± {v.std(ddof=1):.3f}"
+
+
+def plot(results: dict, path: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.2))
+    names = list(results)
+    for i, name in enumerate(names):
+        for seed, r in results[name].items():
+            s = [c[0] for c in r["curve"]]
+            a.plot(s, [c[1] for c in r["curve"]], color=f"C{i}", alpha=0.9, label=f"{name}" if seed == min(results[name]) else None)
+    a.set_xlabel("step"), a.set_ylabel("validation AbsRel (median-scaled)"), a.set_title("learning curves (multi-frame)")
+    a.legend(fontsize=8), a.grid(alpha=0.3)
+    for i, name in enumerate(names):
+        v = [r["eval"]["dynamic/abs_rel"] for r in results[name].values()]
+        b.bar(i, np.mean(v), color=f"C{i}", alpha=0.7)
+        b.scatter([i] * len(v), v, color="k", s=12, zorder=3)
+        if len(v) > 1:
+            b.errorbar(i, np.mean(v), yerr=np.std(v, ddof=1), color="k", capsize=4)
+    b.set_xticks(range(len(names)), [n.replace(" (", "\n(") for n in names], fontsize=8)
+    b.set_ylabel("test AbsRel on moving objects"), b.set_title("dynamic regions (dots: seeds)"), b.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=400)
-    ap.add_argument("--batch-size", type=int, default=4)
-    ap.add_argument("--sequences", type=int, default=8, help="synthetic training sequences")
-    ap.add_argument("--frames", type=int, default=16, help="frames per sequence")
-    ap.add_argument("--test-sequences", type=int, default=3)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rows", default="0,6", help="comma-separated row indices (0-based) or 'all' (default 0,6)")
+    ap.add_argument("--seeds", default="0", help="comma-separated train.seed values (default 0)")
     ap.add_argument("--out", default="runs/ablation")
-    ap.add_argument("--rows", default="all", help="comma-separated row indices (0-based) or 'all'")
+    ap.add_argument("--test-sequences", type=int, default=6, help="synthetic test sequences (default 6)")
+    ap.add_argument("--test-frames", type=int, default=12, help="frames per test sequence (default 12)")
+    ap.add_argument("--reuse-full", help="a finished `dsviz train --preset tiny` run folder to count as row 6, seed 0")
+    ap.add_argument("--plot", help="PNG of the learning curves and the moving-object AbsRel per row")
+    ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
-    torch.set_num_threads(max(torch.get_num_threads(), 1))
+    torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = ROWS if args.rows == "all" else [ROWS[int(i)] for i in args.rows.split(",")]
-    size = (256, 96)
-    test = SyntheticDataset(split="test", num_sequences=args.test_sequences, frames_per_sequence=args.frames,
-                            size=size, seed=args.seed)
-    results, whole, dynamic = {}, {}, {}
-    t_all = time.perf_counter()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    preset = get_preset("tiny")
+    test = SyntheticDataset(split="test", num_sequences=args.test_sequences, frames_per_sequence=args.test_frames,
+                            size=(preset.model.width, preset.model.height), seed=preset.data.seed,
+                            sensor=preset.data.synthetic_sensor)
+    results: dict = {}
     for name, fusion, apm, pd in rows:
-        run_dir = out / fusion / (("apm" if apm else "noapm") + ("_pd" if pd else ""))
-        cfg = config_for(fusion, apm, pd, args)
-        t0 = time.perf_counter()
-        tr = Trainer(cfg, run_dir, resume=True, log=lambda *a, **k: None)
-        try:
-            tr.fit()
-        finally:
-            tr.close()
-        train_s = time.perf_counter() - t0
-        model, _ = load_weights_folder(run_dir / "last")
-        r_all = evaluate_model(model, test, "synthetic", teacher=True)
-        r_dyn = evaluate_model(model, test, "synthetic", dynamic_only=True, teacher=True)
-        results[name] = {"fusion": fusion, "apm": apm, "pd": pd, "train_seconds": train_s,
-                         "whole": r_all, "dynamic": r_dyn}
-        whole[name], dynamic[name] = r_all["multi"], r_dyn["multi"]
-        if fusion == "static":
-            whole["single-frame teacher"], dynamic["single-frame teacher"] = r_all["teacher"], r_dyn["teacher"]
-        print(f"{name}: AbsRel whole {r_all['multi']['abs_rel']:.3f}, dynamic {r_dyn['multi']['abs_rel']:.3f} "
-              f"(train {train_s:.0f} s)", flush=True)
-        (out / "ablation.json").write_text(json.dumps(results, indent=2, default=float))
-    total = time.perf_counter() - t_all
-    print(f"\nSynthetic test split ({args.test_sequences} sequences x {args.frames} frames, {size[0]}x{size[1]}), "
-          f"tiny preset, {args.steps} steps x batch {args.batch_size}, seed {args.seed}; {total / 60:.1f} min in all\n")
-    print("Whole image:\n")
-    print(format_table(whole))
-    print("\nDynamic regions only (ground-truth moving-object masks):\n")
-    print(format_table(dynamic))
-    base, full = "static only (ManyDepth baseline)", "both + APM + PD (DS-Depth)"
-    if base in dynamic and full in dynamic:
-        b, f = dynamic[base]["abs_rel"], dynamic[full]["abs_rel"]
-        print(f"\nDynamic-region AbsRel: DS-Depth {f:.3f} vs static-only {b:.3f}: {100 * (b - f) / b:+.1f}% "
-              f"(claim to check: >= 15% lower)")
+        results[name] = {}
+        for seed in seeds:
+            run = out / fusion / (("apm" if apm else "noapm") + ("_pd" if pd else "")) / f"seed{seed}"
+            if args.reuse_full and (fusion, apm, pd) == ("both", True, True) and seed == 0:
+                run = Path(args.reuse_full)
+            cfg = config_for(fusion, apm, pd, seed)
+            t0 = time.perf_counter()
+            tr = Trainer(cfg, run, resume=True, log=lambda *a, **k: None)
+            try:
+                tr.fit()
+            finally:
+                tr.close()
+            bs, bv, last, curve = best_step(run, cfg.train.early_stop_metric)
+            ev = evaluate(run, test)
+            ev["best_step"] = bs
+            results[name][seed] = {"run": str(run), "best_step": bs, "best_val": bv, "last_step": last,
+                                   "curve": curve, "eval": ev, "seconds": time.perf_counter() - t0}
+            print(f"{name}, seed {seed}: best validation {bv:.3f} at step {bs} (validated to {last}); test AbsRel "
+                  f"{ev['whole/abs_rel']:.3f}, moving {ev['dynamic/abs_rel']:.3f}", flush=True)
+            (out / "ablation.json").write_text(json.dumps(results, indent=2, default=float))
+    print(f"\nSynthetic test split ({args.test_sequences} sequences x {args.test_frames} frames, "
+          f"{preset.model.width}x{preset.model.height}), tiny preset to convergence, seeds {seeds}; "
+          "median scaling; best validation weights\n")
+    print("| row | " + " | ".join(c for c, _ in COLUMNS) + " |")
+    print("|---|" + "---|" * len(COLUMNS))
+    for name, by_seed in results.items():
+        cells = [mean_std([r["eval"].get(k) for r in by_seed.values()]) if k != "best_step"
+                 else ", ".join(str(r["best_step"]) for r in by_seed.values()) for _, k in COLUMNS]
+        print(f"| {name} ({len(by_seed)} seed{'s' if len(by_seed) > 1 else ''}) | " + " | ".join(cells) + " |")
+    base, full = ROWS[0][0], ROWS[6][0]
+    if base in results and full in results:
+        b = np.mean([r["eval"]["dynamic/abs_rel"] for r in results[base].values()])
+        f = np.mean([r["eval"]["dynamic/abs_rel"] for r in results[full].values()])
+        print(f"\nMoving-object AbsRel: DS-Depth {f:.3f} vs static-only {b:.3f}: {100 * (b - f) / b:+.1f}% lower "
+              "(claim to check: >= 15% lower)")
+    if args.plot:
+        plot(results, Path(args.plot))
+        print(f"plot: {args.plot}")
 
 
 if __name__ == "__main__":
