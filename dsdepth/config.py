@@ -351,6 +351,9 @@ def _paper_forms(c: Config) -> Config:
     m.cost_edge_mask = "own"  # Eq. 7 needs each volume's own occluded set (a shared mask makes its cases vanish)
     m.fusion_form = "paper"   # Eq. 7
     c.loss.apm_form = "paper"  # Eq. 08-090
+    # Eq. 10 as printed flattens the multi-frame depth (docs/FIDELITY.md, the PD table); the authors'
+    # commented-out form is the pyramid distillation that trains
+    c.loss.pd_form = "authors"
     return c
 
 
@@ -407,8 +410,6 @@ def _tiny() -> Config:
     # from the supervision alone and is what validation and inference use
     c.train.warp_pose = "ground_truth"
     c.loss.velocity_supervision = 0.1
-    # PD in the authors' form: Eq. 10 as printed flattens the multi-frame depth (docs/FIDELITY.md)
-    c.loss.pd_form = "authors"
     # the consistency loss is an L1 of depths; in metres it is ~30x a scale-free ManyDepth model's
     # (their depths sit at ~1/30 of metric), so 1/20 keeps ManyDepth's balance against the photometric term
     c.loss.consistency_weight = 0.05
