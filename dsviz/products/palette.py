@@ -47,7 +47,7 @@ NO_GROUND_TRUTH = "no ground truth"
 NO_GROUND_TRUTH_UPLOAD = "no ground truth for an uploaded pair (only the shipped examples carry their truth)"
 
 DEPTH_UNIT = "m"
-DEPTH_AXIS = "depth (m; network units without a metric scale)"
+DEPTH_AXIS = "depth (network units: metres for a metric model)"
 PROBABILITY_AXIS = "matching probability"
 
 LABELS = {
