@@ -13,6 +13,8 @@ mean ± std. Runs are resumable: a finished run is evaluated again from its `bes
 
 Rows (indices for --rows): 0 static only (the ManyDepth baseline), 1 dynamic only, 2 complementary,
 3 concatenate, 4 both (fusion module), 5 + APM, 6 + PD (the full DS-Depth, the preset itself).
+`--eval-only` trains nothing and evaluates each run's best weights so far (a run that has not
+converged is marked with the step it reached); `--run ROW:SEED=DIR` names one run's folder.
 `--reuse-full RUN` counts an existing `dsviz train --preset tiny` run folder as row 6, seed 0 (the same
 config: the shipped checkpoint's run).
 """
@@ -130,6 +132,10 @@ def main():
     ap.add_argument("--reuse-full", help="a finished `dsviz train --preset tiny` run folder to count as row 6, seed 0")
     ap.add_argument("--plot", help="PNG of the learning curves and the moving-object AbsRel per row")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--eval-only", action="store_true",
+                    help="train nothing: evaluate each run's best weights so far (an unfinished run is marked)")
+    ap.add_argument("--run", action="append", default=[], metavar="ROW:SEED=DIR",
+                    help="the run folder of one (row index, seed) instead of OUT/..., e.g. 6:0=runs/ship")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     out = Path(args.out)
@@ -147,17 +153,29 @@ def main():
             run = out / fusion / (("apm" if apm else "noapm") + ("_pd" if pd else "")) / f"seed{seed}"
             if args.reuse_full and (fusion, apm, pd) == ("both", True, True) and seed == 0:
                 run = Path(args.reuse_full)
+            for spec in args.run:
+                key, folder = spec.split("=", 1)
+                r, sd = (int(v) for v in key.split(":"))
+                if ROWS[r][0] == name and sd == seed:
+                    run = Path(folder)
             cfg = config_for(fusion, apm, pd, seed)
             t0 = time.perf_counter()
-            tr = Trainer(cfg, run, resume=True, log=lambda *a, **k: None)
-            try:
-                tr.fit()
-            finally:
-                tr.close()
+            converged = True
+            if args.eval_only:  # whatever the run has reached; a run that is not finished says so
+                state = run / "last" / "trainer_state.pth"
+                converged = bool(state.exists() and torch.load(state, map_location="cpu", weights_only=False)
+                                 .get("early_stop", {}).get("stopped"))
+            else:
+                tr = Trainer(cfg, run, resume=True, log=lambda *a, **k: None)
+                try:
+                    tr.fit()
+                finally:
+                    tr.close()
             bs, bv, last, curve = best_step(run, cfg.train.early_stop_metric)
             ev = evaluate(run, test)
-            ev["best_step"] = bs
-            results[name][seed] = {"run": str(run), "best_step": bs, "best_val": bv, "last_step": last,
+            ev["best_step"] = f"{bs}" + ("" if converged else f" (not converged: stopped at {last})")
+            results[name][seed] = {"run": str(run), "best_step": ev["best_step"], "best_val": bv, "last_step": last,
+                                   "converged": converged,
                                    "curve": curve, "eval": ev, "seconds": time.perf_counter() - t0}
             print(f"{name}, seed {seed}: best validation {bv:.3f} at step {bs} (validated to {last}); test AbsRel "
                   f"{ev['whole/abs_rel']:.3f}, moving {ev['dynamic/abs_rel']:.3f}", flush=True)
