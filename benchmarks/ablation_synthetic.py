@@ -160,22 +160,23 @@ def main():
                     run = Path(folder)
             cfg = config_for(fusion, apm, pd, seed)
             t0 = time.perf_counter()
-            converged = True
             if args.eval_only:  # whatever the run has reached; a run that is not finished says so
                 state = run / "last" / "trainer_state.pth"
-                converged = bool(state.exists() and torch.load(state, map_location="cpu", weights_only=False)
-                                 .get("early_stop", {}).get("stopped"))
+                st = torch.load(state, map_location="cpu", weights_only=False) if state.exists() else {}
+                stopped = (st.get("early_stop") or {}).get("stopped")
+                note = "" if stopped else f" (not early-stopped: at step {st.get('step', 0)})"
             else:
                 tr = Trainer(cfg, run, resume=True, log=lambda *a, **k: None)
                 try:
-                    tr.fit()
+                    summary = tr.fit()
                 finally:
                     tr.close()
+                note = "" if summary.get("converged") else " (schedule ended before it converged)"
             bs, bv, last, curve = best_step(run, cfg.train.early_stop_metric)
             ev = evaluate(run, test)
-            ev["best_step"] = f"{bs}" + ("" if converged else f" (not converged: stopped at {last})")
+            ev["best_step"] = f"{bs}{note}"
             results[name][seed] = {"run": str(run), "best_step": ev["best_step"], "best_val": bv, "last_step": last,
-                                   "converged": converged,
+                                   "note": note,
                                    "curve": curve, "eval": ev, "seconds": time.perf_counter() - t0}
             print(f"{name}, seed {seed}: best validation {bv:.3f} at step {bs} (validated to {last}); test AbsRel "
                   f"{ev['whole/abs_rel']:.3f}, moving {ev['dynamic/abs_rel']:.3f}", flush=True)
