@@ -194,8 +194,9 @@ def main():
     if base in results and full in results:
         b = np.mean([r["eval"]["dynamic/abs_rel"] for r in results[base].values()])
         f = np.mean([r["eval"]["dynamic/abs_rel"] for r in results[full].values()])
-        print(f"\nMoving-object AbsRel: DS-Depth {f:.3f} vs static-only {b:.3f}: {100 * (b - f) / b:+.1f}% lower "
-              "(claim to check: >= 15% lower)")
+        d = 100 * (b - f) / b
+        print(f"\nMoving-object AbsRel: DS-Depth {f:.3f} vs static-only {b:.3f}: {abs(d):.1f}% "
+              f"{'lower' if d >= 0 else 'higher'} (claim to check: >= 15% lower)")
     if args.plot:
         plot(results, Path(args.plot))
         print(f"plot: {args.plot}")
