@@ -311,17 +311,24 @@ def test_analyse_shows_the_products_of_the_right_fields(fake_pred):
     np.testing.assert_array_equal(cols, pc["colors"])
 
 
-def test_page_serves_the_products_of_the_right_fields(fake_pred, tmp_path):
-    """The same through the server and gradio_client: every PNG slot by value (lossless), the
-    curve plot's data, and a click's curve."""
-    app, client, pred = fake_pred
+def run_and_check_images(client, pred, tmp_path, seed):
+    """Runs the page on a random frame pair through gradio_client and checks every PNG slot by value
+    (lossless) against the products of the right field; returns (outputs by slot, x, y, sample 0)."""
     frame = tmp_path / "frame.png"
-    Image.fromarray(np.random.default_rng(0).integers(0, 255, (64, 128, 3), dtype=np.uint8)).save(frame)
+    Image.fromarray(np.random.default_rng(seed).integers(0, 255, (64, 128, 3), dtype=np.uint8)).save(frame)
     result = run(client, frame, frame)
     out, (x, y) = as_dict(result), result[-2:]
     s = P.sample_of(pred.diagnostics, 0)
     for k, img in expected_images(s, pred).items():
         np.testing.assert_array_equal(np.asarray(Image.open(path_of(out[k])).convert("RGB")), img, err_msg=k)
+    return out, x, y, s
+
+
+def test_page_serves_the_products_of_the_right_fields(fake_pred, tmp_path):
+    """The same through the server and gradio_client: every PNG slot by value (lossless), the
+    curve plot's data, and a click's curve."""
+    app, client, pred = fake_pred
+    out, x, y, s = run_and_check_images(client, pred, tmp_path, seed=0)
     check_curves(plot_series(out["curve"]), s, int(x) // 2, int(y) // 2)
     curve, _ = client.predict(90, 40, api_name="/curve")
     check_curves(plot_series(curve), s, 45, 20)
@@ -334,20 +341,15 @@ def test_upload_without_truth_says_so_in_every_slot_that_needs_it(fake_upload, t
     """No oracle map (an empty slot whose label says why), no oracle curve, and one line instead of the
     table -- never a blank; every other slot as with truth."""
     app, client, pred = fake_upload
-    frame = tmp_path / "frame.png"
-    Image.fromarray(np.random.default_rng(1).integers(0, 255, (64, 128, 3), dtype=np.uint8)).save(frame)
-    result = run(client, frame, frame)
-    out, (x, y) = as_dict(result), result[-2:]
-    s = P.sample_of(pred.diagnostics, 0)
-    for k, img in expected_images(s, pred).items():
-        np.testing.assert_array_equal(np.asarray(Image.open(path_of(out[k])).convert("RGB")), img, err_msg=k)
+    out, x, y, s = run_and_check_images(client, pred, tmp_path, seed=1)
     value, label = update_of(out["lowest_cost_depth_oracle"])
     assert value is None and label.endswith("no ground truth for an uploaded pair (only the shipped examples carry "
                                             "their truth)")
     assert out["metrics"].splitlines()[-1] == "_no ground truth for an uploaded pair (only the shipped examples " \
                                               "carry their truth)_"
     check_curves(plot_series(out["curve"]), s, int(x) // 2, int(y) // 2)
-    r = app.analyse(np.asarray(Image.open(frame)), np.asarray(Image.open(frame)))
+    frame = np.asarray(Image.open(tmp_path / "frame.png"))  # the pair the helper uploaded
+    r = app.analyse(frame, frame)
     assert r["metrics"] is None and "lowest_cost_depth_oracle" not in r["images"]
 
 

@@ -405,16 +405,7 @@ def test_blueprint_views_show_only_their_own_entity(distinct):
 
     _, vals = distinct
     ents = set(vals)
-    views = []
-
-    def walk(x):
-        if isinstance(x, rrb.Container):
-            for c in x.contents:
-                walk(c)
-        else:
-            views.append(x)
-
-    walk(sample_tab("s0", "sample 0", has_gt=True, fused_activation=True))
+    views = views_of(sample_tab("s0", "sample 0", has_gt=True, fused_activation=True))
     for view in views:
         origin = "/" + str(view.origin).strip("/")
         exprs = [view.contents] if isinstance(view.contents, str) else list(view.contents)

@@ -207,9 +207,7 @@ def test_view_frames_folder_chains_predicted_poses(tmp_path):
     for k, f in enumerate((-1, 0, 1)):
         cv2.imwrite(str(frames / f"{k:03d}.png"), (imgs[f"color/{f}"][0].permute(1, 2, 0).numpy() * 255).astype(np.uint8))
     np.savetxt(frames / "K.txt", [[74.0, 0, 64], [0, 123, 32], [0, 0, 1]])
-    args = types.SimpleNamespace(run=None, frames=str(frames), weights=str(tmp_path / "w"), intrinsics=None,
-                                 poses="predicted", max_frames=None, host="127.0.0.1", port=0, device="cpu",
-                                 max_depth=80.0, no_watch=True)
+    args = frame_folder_args(frames, tmp_path / "w")
     b, th = open_browser(args)
     try:
         th.join(timeout=120)
@@ -422,9 +420,7 @@ def test_synth_folder_frames_carry_their_truth(tmp_path):
     save_weights_folder(DSDepth(cfg.model), tmp_path / "w", cfg)
     write_sequences(tmp_path / "synth", sequences=1, frames=3, size=(128, 64), seed=5, log=lambda *a: None)
     seq = tmp_path / "synth" / "00"
-    args = types.SimpleNamespace(run=None, frames=str(seq), weights=str(tmp_path / "w"), intrinsics=None,
-                                 poses="predicted", max_frames=None, host="127.0.0.1", port=0, device="cpu",
-                                 max_depth=80.0, no_watch=True)
+    args = frame_folder_args(seq, tmp_path / "w")
     b, th = open_browser(args)
     try:
         th.join(timeout=180)
@@ -448,3 +444,10 @@ def test_synth_folder_frames_carry_their_truth(tmp_path):
         assert b.metrics_panel.text.content == "_no ground truth (gt_flow, gt_occlusion missing)_"
     finally:
         b.stop()
+
+
+def frame_folder_args(frames, weights):
+    """`dsviz view --frames FRAMES --weights WEIGHTS` on loopback, any port, no watching."""
+    return types.SimpleNamespace(run=None, frames=str(frames), weights=str(weights), intrinsics=None,
+                                 poses="predicted", max_frames=None, host="127.0.0.1", port=0, device="cpu",
+                                 max_depth=80.0, no_watch=True)
