@@ -19,7 +19,7 @@ from typing import Dict, Optional, Tuple
 
 import torch
 
-from .config import Config, ModelConfig, get_preset
+from dsdepth.config import Config, ModelConfig, get_preset
 
 PARTS = ("encoder", "depth", "mono_encoder", "mono_depth", "pose_encoder", "pose", "flow")
 ENCODER_SCALARS = ("height", "width", "min_depth_bin", "max_depth_bin")
@@ -180,7 +180,7 @@ def load_state_into(model, folder) -> Tuple[float, float]:
 
 def load_weights_folder(folder, device="cpu", model_cfg: Optional[ModelConfig] = None):
     """Builds the model a folder describes and loads it strictly. Returns (model, config)."""
-    from .model import DSDepth
+    from dsdepth.model import DSDepth
 
     cfg = config_from_folder(folder)
     if model_cfg is not None:

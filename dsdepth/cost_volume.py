@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.checkpoint import checkpoint
 
-from .geometry import as_3x3, pixel_grid, pixels_to_grid
+from dsdepth.geometry import as_3x3, pixel_grid, pixels_to_grid
 
 Tensor = torch.Tensor
 EDGE = 2  # px: hypotheses landing this close to the source border, and this border of the current map, are missing

@@ -71,12 +71,12 @@ from typing import Dict, Iterable, Optional, Tuple
 
 import torch
 
-from . import metrics as M
-from .cost_volume import lowest_cost_index, matching_probability
-from .evaluate import MAX_DEPTH, MIN_DEPTH
-from .geometry import as_3x3, rigid_flow
-from .oracle import oracle_cost_volume
-from .outputs import Diagnostics
+from dsdepth import metrics as M
+from dsdepth.cost_volume import lowest_cost_index, matching_probability
+from dsdepth.evaluate import MAX_DEPTH, MIN_DEPTH
+from dsdepth.geometry import as_3x3, rigid_flow
+from dsdepth.oracle import oracle_cost_volume
+from dsdepth.outputs import Diagnostics
 
 Tensor = torch.Tensor
 

@@ -22,7 +22,7 @@ from typing import Callable, Dict, Optional, Sequence
 import numpy as np
 import torch
 
-from . import metrics as M
+from dsdepth import metrics as M
 
 PROTOCOLS = ("eigen", "eigen_benchmark", "cityscapes", "synthetic")
 MIN_DEPTH, MAX_DEPTH = 1e-3, 80.0
@@ -159,14 +159,14 @@ def load_ground_truth(protocol: str, splits_dir, gt_path=None) -> Sequence:
     from pathlib import Path
 
     if protocol in ("eigen", "eigen_benchmark"):
-        from .data.kitti import load_gt_depths
+        from dsdepth.data.kitti import load_gt_depths
 
         p = Path(gt_path) if gt_path else Path(splits_dir) / protocol / "gt_depths.npz"
         if not p.is_file():
             raise FileNotFoundError(f"ground truth not found: {p} (write it with export_gt_depths_kitti)")
         return load_gt_depths(p)
     if protocol == "cityscapes":
-        from .data.cityscapes import CityscapesGtDepths
+        from dsdepth.data.cityscapes import CityscapesGtDepths
 
         return CityscapesGtDepths(Path(gt_path) if gt_path else Path(splits_dir) / "cityscapes" / "gt_depths")
     raise ValueError(f"no stored ground truth for protocol {protocol!r} (synthetic samples carry gt_depth)")
@@ -175,14 +175,14 @@ def load_ground_truth(protocol: str, splits_dir, gt_path=None) -> Sequence:
 def eval_dataset(protocol: str, data_path, splits_dir, height: Optional[int] = None, width: Optional[int] = None):
     """The test data set of a real protocol: KITTI `<splits_dir>/<eigen|eigen_benchmark>/test_files.txt`
     at 640 x 192 by default, Cityscapes `<splits_dir>/cityscapes/test_files.txt` (raw images) at 416 x 128."""
-    from .data.splits import split_path
+    from dsdepth.data.splits import split_path
 
     if protocol in ("eigen", "eigen_benchmark"):
-        from .data.kitti import KittiRawDataset
+        from dsdepth.data.kitti import KittiRawDataset
 
         return KittiRawDataset(data_path, split_path(splits_dir, protocol, "test"), height or 192, width or 640)
     if protocol == "cityscapes":
-        from .data.cityscapes import CityscapesEvalDataset
+        from dsdepth.data.cityscapes import CityscapesEvalDataset
 
         return CityscapesEvalDataset(data_path, split_path(splits_dir, "cityscapes", "test"), height or 128, width or 416)
     raise ValueError(f"unknown real protocol {protocol!r}; choose eigen, eigen_benchmark or cityscapes")
@@ -231,7 +231,7 @@ def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = 
                 torch.cuda.synchronize()
             times.append(time.perf_counter() - t0)
             if diagnostics and "gt_depth" in batch and "gt_pose/-1" in batch:
-                from .diagnostic_metrics import diagnostic_metrics, volume_reliance
+                from dsdepth.diagnostic_metrics import diagnostic_metrics, volume_reliance
 
                 d = model(batch, diagnostics=True, source_frames=[-1]).diagnostics
                 scaling = "median" if median_scaling else "none"
@@ -281,7 +281,7 @@ def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = 
     res["seconds_per_batch"] = float(np.median(times[1:] if len(times) > 1 else times))
     res["batch_size"] = batch_size
     if diagnostics:
-        from .diagnostic_metrics import aggregate
+        from dsdepth.diagnostic_metrics import aggregate
 
         res["diagnostics"] = aggregate(per_batch)
     return res

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import torch
 
-from .cost_volume import build_cost_volumes, chunk_costs_hwc
+from dsdepth.cost_volume import build_cost_volumes, chunk_costs_hwc
 
 
 def compile_disabled() -> bool:
@@ -129,7 +129,7 @@ def enable_fast_cost(model) -> bool:
     """Sets `model.encoder.cost_fn` (model: DSDepth or MatchingEncoder) to the compiled chunk cost,
     and a DSDepth's `rigid_error_fn` (the flow-net input's SSIM + L1 error) to its compiled version.
     Returns False (and leaves the eager path) when DSVIZ_NO_COMPILE=1 or compiling failed before."""
-    from .networks.flow_net import rigid_error_norm
+    from dsdepth.networks.flow_net import rigid_error_norm
 
     enc = _encoder(model)
     if compile_disabled() or _FAILED:
@@ -142,7 +142,7 @@ def enable_fast_cost(model) -> bool:
 
 
 def disable_fast_cost(model) -> None:
-    from .networks.flow_net import rigid_error_norm
+    from dsdepth.networks.flow_net import rigid_error_norm
 
     _encoder(model).cost_fn = None
     if hasattr(model, "rigid_error_fn"):
@@ -151,7 +151,7 @@ def disable_fast_cost(model) -> None:
 
 def enable_fast_losses(loss_fn) -> bool:
     """Gives a `DSDepthLoss` compiled photometric errors (its `kernels`); False when disabled."""
-    from . import losses
+    from dsdepth import losses
 
     if compile_disabled() or _FAILED:
         loss_fn.kernels = losses.EAGER_KERNELS
@@ -161,7 +161,7 @@ def enable_fast_losses(loss_fn) -> bool:
 
 
 def disable_fast_losses(loss_fn) -> None:
-    from . import losses
+    from dsdepth import losses
 
     loss_fn.kernels = losses.EAGER_KERNELS
 

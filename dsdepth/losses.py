@@ -10,10 +10,10 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .config import LossConfig
-from .cost_volume import box3_mean
-from .geometry import normalised_to_pixels, rigid_flow, warp_by_flow
-from .networks.decoders import disp_to_depth
+from dsdepth.config import LossConfig
+from dsdepth.cost_volume import box3_mean
+from dsdepth.geometry import normalised_to_pixels, rigid_flow, warp_by_flow
+from dsdepth.networks.decoders import disp_to_depth
 
 Tensor = torch.Tensor
 C1, C2 = 0.01 ** 2, 0.03 ** 2

@@ -13,16 +13,16 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .config import ModelConfig
-from .cost_volume import CostForm, build_cost_volumes, depth_bins, lowest_cost_depth, without_matching
-from .geometry import normalised_to_pixels, rigid_flow, transformation_from_parameters, warp_by_flow
-from .losses import reprojection_error
-from .networks.decoders import DepthDecoder, PoseDecoder, disp_to_depth
-from .networks.flow_net import ResidualFlowNet, flow_net_input, rigid_error_norm
-from .networks.matching_encoder import MatchingEncoder
-from .networks.resnet import ResnetEncoder
-from .oracle import oracle_cost_volume
-from .outputs import Diagnostics, Outputs
+from dsdepth.config import ModelConfig
+from dsdepth.cost_volume import CostForm, build_cost_volumes, depth_bins, lowest_cost_depth, without_matching
+from dsdepth.geometry import normalised_to_pixels, rigid_flow, transformation_from_parameters, warp_by_flow
+from dsdepth.losses import reprojection_error
+from dsdepth.networks.decoders import DepthDecoder, PoseDecoder, disp_to_depth
+from dsdepth.networks.flow_net import ResidualFlowNet, flow_net_input, rigid_error_norm
+from dsdepth.networks.matching_encoder import MatchingEncoder
+from dsdepth.networks.resnet import ResnetEncoder
+from dsdepth.oracle import oracle_cost_volume
+from dsdepth.outputs import Diagnostics, Outputs
 
 Tensor = torch.Tensor
 

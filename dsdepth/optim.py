@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .config import TrainConfig
+from dsdepth.config import TrainConfig
 
 
 @dataclass

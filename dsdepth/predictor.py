@@ -32,9 +32,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .checkpoint import load_weights_folder
-from .device import resolve_device
-from .outputs import Diagnostics
+from dsdepth.checkpoint import load_weights_folder
+from dsdepth.device import resolve_device
+from dsdepth.outputs import Diagnostics
 
 MIN_SIDE = 64
 # package data (pyproject.toml), so a wheel carries it; a plain folder in every supported install
@@ -168,7 +168,7 @@ class Predictor:
         self.model = model.to(device).eval()
         self.config = config
         self.device = torch.device(device)
-        from . import fast
+        from dsdepth import fast
 
         self.compiled = fast.prepare_inference(self.model) if compile is not False else False
         if compile is False:

@@ -19,7 +19,7 @@ import shutil
 from pathlib import Path
 from typing import List, Optional
 
-from .checkpoint import PARTS, STATE_FILE
+from dsdepth.checkpoint import PARTS, STATE_FILE
 
 WEIGHTS_RE = re.compile(r"^weights_(\d+)$")
 LOSSES, VALIDATION, CONFIG = "losses.jsonl", "validation.jsonl", "config.json"

@@ -28,17 +28,17 @@ from typing import Dict, Optional, Protocol, Sequence, runtime_checkable
 import numpy as np
 import torch
 
-from . import distributed as D
-from . import fast
-from . import run_dir as R
-from .checkpoint import load_state_into, load_trainer_state, save_weights_folder
-from .config import Config
-from .losses import DSDepthLoss
-from .model import DSDepth
-from .optim import make_optimizer, make_schedule
-from .sampling import ResumableBatchSampler, SeededDataset, WorkerInit, capture_rng, restore_rng, sample_seed
-from .train_data import build_datasets
-from .validation import validate
+from dsdepth import distributed as D
+from dsdepth import fast
+from dsdepth import run_dir as R
+from dsdepth.checkpoint import load_state_into, load_trainer_state, save_weights_folder
+from dsdepth.config import Config
+from dsdepth.losses import DSDepthLoss
+from dsdepth.model import DSDepth
+from dsdepth.optim import make_optimizer, make_schedule
+from dsdepth.sampling import ResumableBatchSampler, SeededDataset, WorkerInit, capture_rng, restore_rng, sample_seed
+from dsdepth.train_data import build_datasets
+from dsdepth.validation import validate
 
 STATE_VERSION = 1
 
@@ -93,7 +93,7 @@ def _float_outputs(x):
 def resolve_weights(path) -> Path:
     """'demo' (the shipped checkpoint), a weights folder, or a run folder (its newest checkpoint)."""
     if str(path) == "demo":
-        from .predictor import demo_weights
+        from dsdepth.predictor import demo_weights
         return demo_weights()
     p = Path(path)
     if p.is_dir() and not (p / "encoder.pth").exists():

@@ -17,7 +17,7 @@ from typing import Optional, Tuple
 
 import torch
 
-from .config import Config
+from dsdepth.config import Config
 
 DEFAULT_SPLITS = {"kitti": "eigen_zhou", "cityscapes": "cityscapes_preprocessed"}
 
@@ -48,7 +48,7 @@ def build_datasets(cfg: Config) -> Tuple[torch.utils.data.Dataset, Optional[torc
                              f"{cfg.model.width}x{cfg.model.height}, got {w}x{h}")
     train, val = _build(cfg)
     if crop and not (cfg.data.dataset == "synthetic" and cfg.data.synthetic_sensor and not cfg.data.path):
-        from .data.transforms import RandomCrop
+        from dsdepth.data.transforms import RandomCrop
 
         train = RandomCrop(train, (w, h))
     return train, val
@@ -57,7 +57,7 @@ def build_datasets(cfg: Config) -> Tuple[torch.utils.data.Dataset, Optional[torc
 def _build(cfg: Config):
     d, m = cfg.data, cfg.model
     if d.dataset == "synthetic":
-        from .data.synthetic import SyntheticDataset
+        from dsdepth.data.synthetic import SyntheticDataset
 
         size = (m.width, m.height)
         windows = tuple(cfg.train.crop) if (cfg.train.crop and d.synthetic_sensor) else size
@@ -75,7 +75,7 @@ def _build(cfg: Config):
                                    sensor=d.synthetic_sensor)
         return train, val
     if d.dataset in ("kitti", "cityscapes"):
-        from .data.splits import split_path
+        from dsdepth.data.splits import split_path
 
         root = _need(d.path, "--data-path (the data root)", d.dataset)
         splits = _need(d.splits_dir, "--splits-dir (the folder holding e.g. "
@@ -86,9 +86,9 @@ def _build(cfg: Config):
         train_file = split_path(splits, split, "train")
         val_file = split_path(splits, split, "val")
         if d.dataset == "kitti":
-            from .data.kitti import KittiRawDataset as DS
+            from dsdepth.data.kitti import KittiRawDataset as DS
         else:
-            from .data.cityscapes import CityscapesPreprocessedDataset as DS
+            from dsdepth.data.cityscapes import CityscapesPreprocessedDataset as DS
         train = DS(root, train_file, height=m.height, width=m.width, is_train=True)
         val = None
         if val_file.is_file():

@@ -12,7 +12,7 @@ from typing import Dict
 
 import torch
 
-from .evaluate import evaluate_depths
+from dsdepth.evaluate import evaluate_depths
 
 
 DIAG_PREFIX = "diag/"
@@ -40,7 +40,7 @@ def validate(model, loss_fn, loader, device, max_batches: int, to_device, diagno
                 out = model(batch, diagnostics=with_gt)
                 losses.append(float(loss_fn(batch, out)["total"]))
                 if with_gt:
-                    from .diagnostic_metrics import diagnostic_metrics, volume_reliance
+                    from dsdepth.diagnostic_metrics import diagnostic_metrics, volume_reliance
 
                     per_batch.append({**diagnostic_metrics(out.diagnostics), **volume_reliance(model, batch)})
                 if "gt_depth" in batch:
@@ -64,7 +64,7 @@ def validate(model, loss_fn, loader, device, max_batches: int, to_device, diagno
         metrics.update(abs_rel_ms=ms["abs_rel"], a1_ms=ms["a1"], scale_ratio=ms.get("ratio_median", 1.0),
                        teacher_abs_rel=teacher["abs_rel"], teacher_abs_rel_ms=teacher_ms["abs_rel"])
     if per_batch:
-        from .diagnostic_metrics import aggregate
+        from dsdepth.diagnostic_metrics import aggregate
 
         metrics.update({DIAG_PREFIX + k: v for k, v in aggregate(per_batch).items()})
     return metrics

@@ -29,10 +29,10 @@ from typing import List, Optional, Sequence, Union
 
 import numpy as np
 
-from . import FRAME_IDS, NUM_SCALES
-from .kitti import RealFramesDataset, UnreadableSample, check_root, read_rgb_or_skip, resize_rgb
-from .splits import CityscapesItem, load_items, parse_cityscapes_lines
-from .transforms import scale_intrinsics
+from dsdepth.data import FRAME_IDS, NUM_SCALES
+from dsdepth.data.kitti import RealFramesDataset, UnreadableSample, check_root, read_rgb_or_skip, resize_rgb
+from dsdepth.data.splits import CityscapesItem, load_items, parse_cityscapes_lines
+from dsdepth.data.transforms import scale_intrinsics
 
 PathLike = Union[str, Path]
 

@@ -32,9 +32,9 @@ from typing import Dict, List, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 
-from . import FRAME_IDS, NUM_SCALES
-from .splits import KittiItem, load_items, parse_kitti_lines
-from .transforms import ColorAug, intrinsics_pyramid, load_rgb, scale_intrinsics, to_tensor_rgb
+from dsdepth.data import FRAME_IDS, NUM_SCALES
+from dsdepth.data.splits import KittiItem, load_items, parse_kitti_lines
+from dsdepth.data.transforms import ColorAug, intrinsics_pyramid, load_rgb, scale_intrinsics, to_tensor_rgb
 
 PathLike = Union[str, Path]
 SIDE_TO_CAM = {"l": 2, "r": 3}

@@ -32,10 +32,10 @@ from typing import Dict, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 
-from . import NUM_SCALES
-from . import synthetic_render as R
-from . import synthetic_scene as S
-from .transforms import ColorAug, intrinsics_pyramid, to_tensor_rgb
+from dsdepth.data import NUM_SCALES
+from dsdepth.data import synthetic_render as R
+from dsdepth.data import synthetic_scene as S
+from dsdepth.data.transforms import ColorAug, intrinsics_pyramid, to_tensor_rgb
 
 VERSION = "synthetic-v4"  # bump when the renderer changes: it keys the cache (v3: textured surfaces)
 SPLITS = {"train": 0, "val": 1, "test": 2}

@@ -22,7 +22,7 @@ from typing import Dict
 
 import numpy as np
 
-from . import synthetic_scene as S
+from dsdepth.data import synthetic_scene as S
 
 SUN = np.array([0.45, -1.0, 0.3]) / np.linalg.norm([0.45, -1.0, 0.3])  # towards the sun (y down)
 AMBIENT, DIFFUSE = 0.5, 0.5

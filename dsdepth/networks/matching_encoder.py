@@ -20,9 +20,9 @@ from typing import List, Optional
 import torch
 import torch.nn as nn
 
-from ..cost_volume import (CHOICE_DYNAMIC, CHOICE_STATIC, CostForm, CostVolume, build_cost_volumes,
+from dsdepth.cost_volume import (CHOICE_DYNAMIC, CHOICE_STATIC, CostForm, CostVolume, build_cost_volumes,
                            complementary_volume, without_matching)
-from .resnet import BLOCKS, IMAGENET_MEAN, IMAGENET_STD, load_torchvision_pretrained, make_layer, ResNet
+from dsdepth.networks.resnet import BLOCKS, IMAGENET_MEAN, IMAGENET_STD, load_torchvision_pretrained, make_layer, ResNet
 
 FUSION_MODES = ("static", "dynamic", "complementary", "concatenate", "both")
 DECODER_SKIPS = ("prematching", "postmatching")
