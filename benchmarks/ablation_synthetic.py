@@ -5,7 +5,7 @@ with the preset's own schedule and early stopping (validation every 250 steps; i
 `abs_rel_ms` has not improved for `train.early_stop_patience` validations, and `RUN/best` holds the
 weights of the best one). The best weights are then evaluated on the synthetic *test* split (the
 preset's camera and frame size, median scaling) on whole images and on the ground-truth moving
-objects, with the per-volume numbers of `dsdepth.diagnostic_metrics`. Rows with several seeds print
+objects, with the per-volume numbers of `dsdepth.evaluation.diagnostic_metrics`. Rows with several seeds print
 mean ± std. Runs are resumable: a finished run is evaluated again from its `best`, not retrained.
 
     .venv/bin/python benchmarks/ablation_synthetic.py --rows 0,6 --seeds 0 --out runs/ablation
@@ -36,8 +36,8 @@ import torch  # noqa: E402
 from dsdepth.checkpoint import load_weights_folder  # noqa: E402
 from dsdepth.config import get_preset  # noqa: E402
 from dsdepth.data.synthetic import SyntheticDataset  # noqa: E402
-from dsdepth.evaluate import evaluate_model  # noqa: E402
-from dsdepth.train import Trainer  # noqa: E402
+from dsdepth.evaluation.evaluate import evaluate_model  # noqa: E402
+from dsdepth.training.trainer import Trainer  # noqa: E402
 
 ROWS = [  # name, fusion, apm, pyramid distillation
     ("static only (ManyDepth baseline)", "static", False, False),

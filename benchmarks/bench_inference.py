@@ -13,7 +13,7 @@ file, manydepth and the modules its package imports: matplotlib, six) in a subpr
 interleave with ours; (d) peak RSS growth of one training step (forward + DSDepthLoss + backward) in a
 fresh subprocess. Same random inputs for all, batch 1, eval, no_grad, --threads torch threads (both
 sides), median of --runs after warm-up; eager and compiled runs alternate, so a change in machine load
-hits both alike. "Compiled" is what the Predictor and `dsviz eval` run (dsdepth.fast.prepare_inference:
+hits both alike. "Compiled" is what the Predictor and `dsviz eval` run (dsdepth.model.compiled.prepare_inference:
 compiled kernels + channels-last weights); "eager" is the same model with the kernels switched off.
 """
 from __future__ import annotations
@@ -80,8 +80,8 @@ import torch
 torch.set_num_threads(2)
 from dataclasses import replace
 from dsdepth.config import get_preset
-from dsdepth.losses import DSDepthLoss
-from dsdepth.model import DSDepth
+from dsdepth.training.losses import DSDepthLoss
+from dsdepth.model.model import DSDepth
 H, W, B = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
 cfg = get_preset("paper-kitti")
 cfg.model = replace(cfg.model, height=H, width=W)
@@ -193,9 +193,9 @@ def main():
     import torch
     from dataclasses import replace
 
-    from dsdepth import fast
+    from dsdepth.model import compiled as fast
     from dsdepth.config import get_preset
-    from dsdepth.model import DSDepth
+    from dsdepth.model.model import DSDepth
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -282,7 +282,7 @@ def main():
     else:
         print(f"| (d) training-step memory | {mem_why} | | | |")
     if compiled:
-        print(f"\nCompiled = the default (`dsdepth.fast.prepare_inference` + `warm_up`: took {compile_s:.1f} s, "
+        print(f"\nCompiled = the default (`dsdepth.model.compiled.prepare_inference` + `warm_up`: took {compile_s:.1f} s, "
               f"inductor cache included); eager = DSVIZ_NO_COMPILE=1. Both channels-last. Ratios divide by "
               f"ManyDepth's median from the same invocation.")
     else:

@@ -60,7 +60,7 @@ class ViserClient:
 
 def run_once(cfg, datasets, device, arm="none", rrd=None, every=None):
     """One training run; returns (seconds, stats) where stats = (logged steps, dropped, bytes written or sent)."""
-    from dsdepth.train import Trainer
+    from dsdepth.training.trainer import Trainer
 
     observers, obs, client = [], None, None
     with tempfile.TemporaryDirectory() as run_dir:

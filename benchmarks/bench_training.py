@@ -12,7 +12,7 @@ all: rendered synthetic frames, saved once.
 
 Rows:
   tiny, default        the `tiny` preset, batch 4, 256x96: cost volumes under no_grad, compiled
-                       cost volume and photometric errors (dsdepth.fast)
+                       cost volume and photometric errors (dsdepth.model.compiled)
   tiny, before         the same with `--set model.cost_volume_grad=true --set train.channels_last=false`
                        and DSVIZ_NO_COMPILE=1: what main trained before the refactor (gradient through
                        the volume, all eager, contiguous)
@@ -52,7 +52,7 @@ import torch
 torch.set_num_threads(int(sys.argv[5]))
 import dsdepth
 from dsdepth.config import get_preset
-from dsdepth.train import Trainer
+from dsdepth.training.trainer import Trainer
 try:
     from dsdepth.config import apply_overrides
 except ImportError:  # older trees (--ref)

@@ -42,7 +42,7 @@ def diagnostics_like(rgb, depth, K, D=96, seed=0):
     """A Diagnostics batch of 1 with the shapes of a real one at rgb's size (true depth as depth)."""
     import torch
 
-    from dsdepth.outputs import Diagnostics
+    from dsdepth.model.outputs import Diagnostics
 
     g = np.random.default_rng(seed)
     H, W = depth.shape
@@ -131,7 +131,7 @@ def bench_training(a):
 
     from dsdepth.config import get_preset
     from dsdepth.data.synthetic import SyntheticDataset
-    from dsdepth.train import Trainer
+    from dsdepth.training.trainer import Trainer
     from dsviz.viser.live import ViserObserver
 
     torch.set_num_threads(int(os.environ.get("BENCH_THREADS", "2")))
@@ -174,8 +174,8 @@ def bench_costs(a):
     import torch
 
     from dsdepth.config import get_preset
-    from dsdepth.losses import DSDepthLoss
-    from dsdepth.model import DSDepth
+    from dsdepth.training.losses import DSDepthLoss
+    from dsdepth.model.model import DSDepth
     from dsviz.viser.live import ViserObserver
     from tests.conftest import make_batch
 
@@ -218,7 +218,7 @@ def bench_size(a):
     import torch
 
     from dsdepth.config import get_preset
-    from dsdepth.model import DSDepth
+    from dsdepth.model.model import DSDepth
     from dsviz.snapshots import encode, write_npz
     from tests.conftest import make_batch
 

@@ -17,7 +17,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from dsdepth.checkpoint import load_state_into  # noqa: E402
-from dsdepth.model import DSDepth  # noqa: E402
+from dsdepth.model.model import DSDepth  # noqa: E402
 from dsdepth.predictor import Predictor  # noqa: E402
 from tests.parity_weights import write_parity_folder  # noqa: E402
 

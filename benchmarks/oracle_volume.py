@@ -1,5 +1,5 @@
 """Could anything match in these frames? The oracle cost volume (raw RGB, the true motion, the true
-intrinsics, `dsdepth.oracle`) on synthetic frames, at several volume grids and on full-focal crops.
+intrinsics, `dsdepth.model.oracle`) on synthetic frames, at several volume grids and on full-focal crops.
 
 Protocol (issue 12): 96 linear bins over 1-80 m, photometric cost (0.4 SSIM + 0.6 L1), source =
 the previous frame. Scored pixels: static (not dynamic), visible in the source (GT occlusion 0),
@@ -26,10 +26,10 @@ import time
 import numpy as np
 import torch
 
-from dsdepth.cost_volume import depth_bins
+from dsdepth.model.cost_volume import depth_bins
 from dsdepth.data.synthetic import SyntheticDataset, relative_pose
 from dsdepth.data.transforms import to_tensor_rgb
-from dsdepth.oracle import oracle_cost_volume, oracle_scores, truth_on_grid
+from dsdepth.model.oracle import oracle_cost_volume, oracle_scores, truth_on_grid
 
 GRIDS = ((640, 192), (320, 96), (160, 48), (80, 24), (64, 24))
 CROPS = ((256, 96, 4), (320, 96, 4), (256, 96, 2))  # W x H at full resolution, volume at 1/factor

@@ -1,6 +1,6 @@
 """Pyramid distillation that trains (issue 11): PD off, the paper's form, the authors' form, at one budget.
 
-    .venv/bin/python benchmarks/pd_table.py --base dsdepth/assets/demo_weights --steps 100 --out runs/pd_table
+    .venv/bin/python benchmarks/pd_table.py --base assets/demo_weights --steps 100 --out runs/pd_table
 
 Each arm continues the same base checkpoint (`--base`: a run folder or weights folder of the `tiny`
 preset) for `--steps` steps with the same data order, seed and schedule, differing
@@ -26,8 +26,8 @@ import torch  # noqa: E402
 
 from dsdepth.checkpoint import config_from_folder, load_weights_folder  # noqa: E402
 from dsdepth.data.synthetic import SyntheticDataset  # noqa: E402
-from dsdepth.evaluate import evaluate_model  # noqa: E402
-from dsdepth.train import Trainer, resolve_weights  # noqa: E402
+from dsdepth.evaluation.evaluate import evaluate_model  # noqa: E402
+from dsdepth.training.trainer import Trainer, resolve_weights  # noqa: E402
 
 ARMS = [("PD off", False, "paper"), ("paper's form (Eq. 10: weight 1, q 0.4, eps 0.1)", True, "paper"),
         ("authors' form (commented out: 0.001/scale, eps 0.01)", True, "authors")]

@@ -29,7 +29,7 @@ def random_weights(folder: Path) -> str:
 
     from dsdepth.checkpoint import save_weights_folder
     from dsdepth.config import get_preset
-    from dsdepth.model import DSDepth
+    from dsdepth.model.model import DSDepth
 
     cfg = get_preset("tiny")
     torch.manual_seed(0)

@@ -180,7 +180,7 @@ def load_state_into(model, folder) -> Tuple[float, float]:
 
 def load_weights_folder(folder, device="cpu", model_cfg: Optional[ModelConfig] = None):
     """Builds the model a folder describes and loads it strictly. Returns (model, config)."""
-    from dsdepth.model import DSDepth
+    from dsdepth.model.model import DSDepth
 
     cfg = config_from_folder(folder)
     if model_cfg is not None:

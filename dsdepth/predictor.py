@@ -24,7 +24,6 @@ flow is then scaled by (W'/W, H'/H). The truth only describes; it changes no pre
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from importlib.resources import files
 from pathlib import Path
 from typing import List, Optional
 
@@ -32,13 +31,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from dsdepth.assets import asset_dir
 from dsdepth.checkpoint import load_weights_folder
 from dsdepth.device import resolve_device
-from dsdepth.outputs import Diagnostics
+from dsdepth.model.outputs import Diagnostics
 
 MIN_SIDE = 64
-# package data (pyproject.toml), so a wheel carries it; a plain folder in every supported install
-DEMO_WEIGHTS = Path(str(files("dsdepth") / "assets" / "demo_weights"))
+DEMO_WEIGHTS = asset_dir("demo_weights")
 
 
 @dataclass
@@ -160,7 +159,7 @@ def ground_truth_batch(gt, size_in, size_net) -> dict:
 
 
 class Predictor:
-    """compile: the compiled cost volume (`dsdepth.fast.prepare_inference`; None = on unless
+    """compile: the compiled cost volume (`dsdepth.model.compiled.prepare_inference`; None = on unless
     DSVIZ_NO_COMPILE=1). The first `predict` at a new size compiles (or loads inductor's disk cache);
     `warm_up()` does that ahead of time."""
 
@@ -168,7 +167,7 @@ class Predictor:
         self.model = model.to(device).eval()
         self.config = config
         self.device = torch.device(device)
-        from dsdepth import fast
+        from dsdepth.model import compiled as fast
 
         self.compiled = fast.prepare_inference(self.model) if compile is not False else False
         if compile is False:

@@ -31,7 +31,7 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from dsdepth.outputs import DIAGNOSTIC_FIELDS, Diagnostics
+from dsdepth.model.outputs import DIAGNOSTIC_FIELDS, Diagnostics
 from dsviz.products.sample import head
 
 FORMAT = "dsviz-snapshot-1"

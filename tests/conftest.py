@@ -3,7 +3,7 @@ import os
 
 os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
 os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")
-# inductor's compiled kernels (dsdepth.fast) are cached on disk: pin the folder before any test moves
+# inductor's compiled kernels (dsdepth.model.compiled) are cached on disk: pin the folder before any test moves
 # XDG_CACHE_HOME to a temporary one, so this session and its `dsviz` subprocesses reuse earlier compiles
 os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", os.path.join(
     os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "dsviz", "inductor"))

@@ -15,12 +15,12 @@ Sample b shifts the argmins by b and the occlusion stripe by b columns.
 
 `tiny_model_outputs`: a random-weight tiny model on synthetic data (real shapes, ground truth).
 `SHOWN`, `expected_cells`, `markdown_cells`: the diagnostic numbers a viewer's table must show, formatted
-from a `dsdepth.diagnostic_metrics` dict, and a shown Markdown table read back.
+from a `dsdepth.evaluation.diagnostic_metrics` dict, and a shown Markdown table read back.
 """
 import numpy as np
 import torch
 
-from dsdepth.outputs import Diagnostics
+from dsdepth.model.outputs import Diagnostics
 
 OFFSET = {"static": 0, "dynamic": 2, "fused": 5, "oracle": 7}
 SHARPNESS = {"static": 1.0, "dynamic": 0.5, "fused": 0.25, "oracle": 2.0}
@@ -115,7 +115,7 @@ def tiny_model_outputs(batch_size=2, seed=0, size=(128, 64)):
 
     from dsdepth.config import get_preset
     from dsdepth.data.synthetic import SyntheticDataset
-    from dsdepth.model import DSDepth
+    from dsdepth.model.model import DSDepth
 
     ds = SyntheticDataset(num_sequences=1, frames_per_sequence=batch_size + 2, seed=seed, size=size)
     batch = torch.utils.data.default_collate([ds[i] for i in range(batch_size)])

@@ -21,7 +21,7 @@ import torch
 
 from dsdepth.checkpoint import save_weights_folder
 from dsdepth.config import get_preset
-from dsdepth.model import DSDepth
+from dsdepth.model.model import DSDepth
 
 MIN_DEPTH_BIN, MAX_DEPTH_BIN = 2.0, 30.0
 

@@ -8,7 +8,7 @@ import torch
 from dsdepth.checkpoint import (CheckpointError, PARTS, config_from_folder, load_weights_folder,
                                 save_weights_folder)
 from dsdepth.config import get_preset
-from dsdepth.model import DSDepth
+from dsdepth.model.model import DSDepth
 from tests.conftest import make_batch
 
 # every key and tensor shape of the authors' published weights folder (640x192, 96 bins): data, in the repo

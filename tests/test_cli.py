@@ -84,7 +84,7 @@ def test_device_names():
 
 def test_weights_demo_everywhere_a_weights_folder_goes():
     from dsdepth.predictor import demo_weights, resolve_weights
-    from dsdepth.train import resolve_weights as train_resolve_weights
+    from dsdepth.training.trainer import resolve_weights as train_resolve_weights
 
     for name, sp in _subparsers().items():
         for a in sp._actions:

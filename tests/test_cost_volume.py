@@ -7,7 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from dsdepth.cost_volume import (EDGE, CostVolume, build_cost_volume, build_cost_volumes, depth_bins,
+from dsdepth.model.cost_volume import (EDGE, CostVolume, build_cost_volume, build_cost_volumes, depth_bins,
                                  fuse_cost_volumes, matching_probability)
 
 H, W = 48, 160  # the paper's 1/4-resolution feature map
@@ -242,7 +242,7 @@ def test_shared_volumes_equal_separate_calls():
 def test_gradient_equals_reference_loop(recompute, monkeypatch):
     # large volumes recompute each chunk in backward (checkpointing), small ones keep the chunk
     # intermediates: either way the gradient must be the plain one
-    import dsdepth.cost_volume as cv
+    import dsdepth.model.cost_volume as cv
     monkeypatch.setattr(cv, "RECOMPUTE_ABOVE", 0 if recompute else 2 ** 40)
     g = torch.Generator().manual_seed(4)
     cur = torch.rand(2, 4, 12, 20, generator=g).requires_grad_()

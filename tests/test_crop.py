@@ -5,7 +5,7 @@ import torch
 
 from dsdepth.data.synthetic import SyntheticDataset
 from dsdepth.data.transforms import RandomCrop, crop_sample
-from dsdepth.geometry import rigid_flow
+from dsdepth.model.geometry import rigid_flow
 
 
 def test_crop_keeps_the_geometry():

@@ -3,7 +3,7 @@ and rank 0 alone writes, one folder per checkpoint step."""
 import subprocess
 import sys
 
-from dsdepth import run_dir as R
+from dsdepth.training import run_dir as R
 from tests.train_utils import REPO, TRAIN_MICRO, Poller, env, synth_cache  # noqa: F401  (fixture)
 
 

@@ -7,10 +7,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from dsdepth.diagnostic_metrics import (REGIONS, diagnostic_metrics, format_table, to_grid, to_jsonable,
+from dsdepth.evaluation.diagnostic_metrics import (REGIONS, diagnostic_metrics, format_table, to_grid, to_jsonable,
                                         volume_reliance)
-from dsdepth.geometry import rigid_flow
-from dsdepth.outputs import Diagnostics
+from dsdepth.model.geometry import rigid_flow
+from dsdepth.model.outputs import Diagnostics
 
 # hand-made scene: B=1, D=8 bins 2, 4, ..., 16 m, grid 6 x 8, image 24 x 32 (factor 4)
 B, D, h, w, H, W = 1, 8, 6, 8, 24, 32
@@ -275,7 +275,7 @@ def test_format_table_and_json():
 
 def test_real_tiny_model_forward():
     from tests.conftest import make_batch, model_config
-    from dsdepth.model import DSDepth
+    from dsdepth.model.model import DSDepth
 
     torch.manual_seed(0)
     cfg = model_config("tiny", height=64, width=64)

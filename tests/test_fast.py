@@ -1,4 +1,4 @@
-"""dsdepth.fast: the compiled chunk cost, flow-net input error and photometric errors agree with the
+"""dsdepth.model.compiled: the compiled chunk cost, flow-net input error and photometric errors agree with the
 eager code (values and gradients); the Predictor, `dsviz eval` and the Trainer compile by default;
 DSVIZ_NO_COMPILE and the compile-failure fallback leave a working eager model; inductor's disk cache
 is where it persists and a second process reuses it.
@@ -17,9 +17,11 @@ import numpy as np
 import pytest
 import torch
 
-from dsdepth import fast, losses
-from dsdepth.cost_volume import CostForm, build_cost_volumes, chunk_costs_hwc, depth_bins
-from dsdepth.networks.matching_encoder import MatchingEncoder
+from dsdepth.model import compiled as fast
+
+from dsdepth.training import losses
+from dsdepth.model.cost_volume import CostForm, build_cost_volumes, chunk_costs_hwc, depth_bins
+from dsdepth.model.networks.matching_encoder import MatchingEncoder
 from tests.train_utils import MICRO
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -81,7 +83,7 @@ def test_channels_last_chunk_cost_equals_eager_without_compiling():
 
 
 def test_no_compile_env_forces_eager(monkeypatch, fresh_state):
-    from dsdepth.model import DSDepth
+    from dsdepth.model.model import DSDepth
     from dsdepth.predictor import Predictor
 
     monkeypatch.setenv("DSVIZ_NO_COMPILE", "1")
@@ -99,9 +101,9 @@ def test_no_compile_env_forces_eager(monkeypatch, fresh_state):
 
 def test_defaults_compile_predictor_eval_and_trainer(fresh_state):
     # what each entry point sets up, without running (and so without compiling) anything
-    from dsdepth.model import DSDepth
+    from dsdepth.model.model import DSDepth
     from dsdepth.predictor import Predictor
-    from dsdepth.train import Trainer
+    from dsdepth.training.trainer import Trainer
     from tests.conftest import make_batch
 
     cfg = _micro_cfg()
@@ -206,7 +208,7 @@ def test_compiled_photometric_errors_equal_eager_value_and_gradient(fresh_state)
     fns = {"reprojection": lambda k, x, y: k.reprojection(y, target),
            "apm": lambda k, x, y: k.apm(target, x, y), "apm_authors": lambda k, x, y: k.apm_authors(target, x, y)}
     compiled = losses.PhotometricKernels(*(fast.CompiledFn(f) for f in losses.EAGER_KERNELS))
-    from dsdepth.networks.flow_net import rigid_error_norm
+    from dsdepth.model.networks.flow_net import rigid_error_norm
     fns["flow-net input error"] = lambda k, x, y: (fast.CompiledFn(rigid_error_norm) if k is compiled
                                                   else rigid_error_norm)(target, y)
     with warnings.catch_warnings():
@@ -234,7 +236,7 @@ def _frames(w=160, h=72, seed=0):
 
 @pytest.mark.slow
 def test_predictor_compiled_equals_eager(fresh_state):
-    from dsdepth.model import DSDepth
+    from dsdepth.model.model import DSDepth
     from dsdepth.predictor import Predictor
 
     cfg = _micro_cfg()
@@ -267,7 +269,7 @@ def test_predictor_compiled_equals_eager(fresh_state):
 def test_trainer_step_compiled_equals_eager(monkeypatch, fresh_state):
     # the default training step (compiled cost, losses, flow-net input) against DSVIZ_NO_COMPILE=1:
     # the same losses after two steps, to float noise
-    from dsdepth.train import Trainer
+    from dsdepth.training.trainer import Trainer
     from tests.conftest import make_batch
 
     cfg = _micro_cfg()
@@ -298,9 +300,9 @@ import json, sys, time, torch
 from torch._dynamo.utils import counters
 sys.path.insert(0, {repo!r})
 from tests.test_fast import _inputs
-from dsdepth import fast
-from dsdepth.cost_volume import build_cost_volumes
-from dsdepth.networks.matching_encoder import MatchingEncoder
+from dsdepth.model import compiled as fast
+from dsdepth.model.cost_volume import build_cost_volumes
+from dsdepth.model.networks.matching_encoder import MatchingEncoder
 enc = MatchingEncoder(widths=(4, 8, 8, 8), num_depth_bins=8)
 fast.enable_fast_cost(enc)
 cur, src, T, K, bins, flow = _inputs(c=6)

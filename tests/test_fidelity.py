@@ -6,12 +6,12 @@ import pytest
 import torch
 
 from dsdepth.config import get_preset
-from dsdepth.cost_volume import (CHOICE_MIN, CHOICE_SUM, CostForm, CostVolume, build_cost_volumes,
+from dsdepth.model.cost_volume import (CHOICE_MIN, CHOICE_SUM, CostForm, CostVolume, build_cost_volumes,
                                  complementary_volume, lowest_cost_index)
-from dsdepth.geometry import normalised_to_pixels, warp_by_flow, warp_by_flow_w_normalised
-from dsdepth.losses import (DSDepthLoss, adaptive_photometric_error, adaptive_photometric_error_authors,
+from dsdepth.model.geometry import normalised_to_pixels, warp_by_flow, warp_by_flow_w_normalised
+from dsdepth.training.losses import (DSDepthLoss, adaptive_photometric_error, adaptive_photometric_error_authors,
                             flow_smoothness_authors, pyramid_distillation, pyramid_distillation_authors, ssim_map)
-from dsdepth.model import DSDepth
+from dsdepth.model.model import DSDepth
 from tests.conftest import make_batch, make_K
 
 

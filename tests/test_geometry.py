@@ -1,10 +1,10 @@
-"""Pinhole geometry against hand-computed cases (dsdepth/geometry.py)."""
+"""Pinhole geometry against hand-computed cases (dsdepth/model/geometry.py)."""
 import math
 
 import pytest
 import torch
 
-from dsdepth.geometry import (axis_angle_to_matrix, backproject, invert_pose, project, rigid_flow,
+from dsdepth.model.geometry import (axis_angle_to_matrix, backproject, invert_pose, project, rigid_flow,
                               transformation_from_parameters, warp_by_flow)
 
 # fx = fy = 100, principal point (50, 40)

@@ -36,7 +36,7 @@ def url():
 
         from dsdepth.checkpoint import save_weights_folder
         from dsdepth.config import get_preset
-        from dsdepth.model import DSDepth
+        from dsdepth.model.model import DSDepth
 
         cfg = get_preset("tiny")
         cfg.model.pretrained = False

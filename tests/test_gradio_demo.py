@@ -35,7 +35,7 @@ def served(tmp_path_factory):
 
     from dsdepth.checkpoint import save_weights_folder
     from dsdepth.config import get_preset
-    from dsdepth.model import DSDepth
+    from dsdepth.model.model import DSDepth
     from dsviz.gradio.page import DemoApp
 
     threads = torch.get_num_threads()
@@ -101,8 +101,8 @@ def check_good(app, result, wh=(256, 96), truth=False):
     """Every output at its size; with truth (a shipped example): the oracle's map and curve, and the
     diagnostic numbers equal to diagnostic_metrics of the Diagnostics the page wrote (its .npz);
     truth="depth" (an example's current frame after another frame): the true depth alone."""
-    from dsdepth.diagnostic_metrics import diagnostic_metrics
-    from dsdepth.outputs import Diagnostics
+    from dsdepth.evaluation.diagnostic_metrics import diagnostic_metrics
+    from dsdepth.model.outputs import Diagnostics
 
     out = as_dict(result)
     W, H = app.predictor.network_size
@@ -301,7 +301,7 @@ def test_analyse_shows_the_products_of_the_right_fields(fake_pred):
         np.testing.assert_array_equal(r["images"][k], img, err_msg=k)
     x, y = r["probe_xy"]  # frame pixels: twice the network's here
     check_curves(P.figure_series(r["curve"]), s, x // 2, y // 2)
-    from dsdepth.diagnostic_metrics import diagnostic_metrics
+    from dsdepth.evaluation.diagnostic_metrics import diagnostic_metrics
 
     assert shown_numbers(r["metrics_md"]) == expected_cells(diagnostic_metrics(pred.diagnostics))
     pts, cols = P.read_ply(r["files"]["ply"])
@@ -332,7 +332,7 @@ def test_page_serves_the_products_of_the_right_fields(fake_pred, tmp_path):
     check_curves(plot_series(out["curve"]), s, int(x) // 2, int(y) // 2)
     curve, _ = client.predict(90, 40, api_name="/curve")
     check_curves(plot_series(curve), s, 45, 20)
-    from dsdepth.diagnostic_metrics import diagnostic_metrics
+    from dsdepth.evaluation.diagnostic_metrics import diagnostic_metrics
 
     assert shown_numbers(out["metrics"]) == expected_cells(diagnostic_metrics(pred.diagnostics))
 

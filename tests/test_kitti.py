@@ -142,7 +142,7 @@ def test_split_files_in_the_standard_formats(tmp_path):
 def test_eval_wiring_end_to_end(tmp_path):
     """eval_dataset + load_ground_truth + run_evaluation on the fixture: a predictor returning the
     ground truth itself (resized) scores AbsRel 0 at the two velodyne pixels."""
-    from dsdepth.evaluate import eval_dataset, load_ground_truth, run_evaluation
+    from dsdepth.evaluation.evaluate import eval_dataset, load_ground_truth, run_evaluation
 
     root = F.write_kitti(tmp_path / "kitti")
     splits = tmp_path / "splits"

@@ -1,4 +1,4 @@
-"""Losses of the paper's Sec. Loss Function against small hand-computed cases (dsdepth/losses.py)."""
+"""Losses of the paper's Sec. Loss Function against small hand-computed cases (dsdepth/training/losses.py)."""
 import math
 from dataclasses import replace
 
@@ -6,11 +6,11 @@ import pytest
 import torch
 
 from dsdepth.config import LossConfig
-from dsdepth.losses import (DSDepthLoss, adaptive_photometric_error, consistency_loss, edge_aware_smoothness,
+from dsdepth.training.losses import (DSDepthLoss, adaptive_photometric_error, consistency_loss, edge_aware_smoothness,
                             flow_smoothness, min_reprojection_with_automask, pyramid_distillation,
                             reprojection_error, robust_penalty, ssim_map)
-from dsdepth.networks.decoders import disp_to_depth
-from dsdepth.outputs import Outputs
+from dsdepth.model.networks.decoders import disp_to_depth
+from dsdepth.model.outputs import Outputs
 
 C1 = 0.01 ** 2
 
@@ -297,7 +297,7 @@ def test_augmentation_and_consistency_masks_remove_pixels(batch):
 
 
 def test_pose_supervision_loss():
-    from dsdepth.losses import pose_supervision_loss
+    from dsdepth.training.losses import pose_supervision_loss
 
     gt = torch.eye(4).repeat(2, 1, 1)
     gt[:, 2, 3] = 1.5  # 1.5 m forward
@@ -320,7 +320,7 @@ def test_pose_supervision_loss():
 
 def test_pose_supervision_in_metres_turns_a_backward_pose_round():
     # the direction-only term has no gradient at the antiparallel pose; the metric one pulls it through
-    from dsdepth.losses import pose_supervision_loss
+    from dsdepth.training.losses import pose_supervision_loss
 
     T = torch.eye(4).unsqueeze(0)
     T[0, 2, 3] = -1.0

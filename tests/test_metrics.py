@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from dsdepth import metrics as M
-from dsdepth.evaluate import evaluate_depths, format_table, resize_depth_as_disparity, run_evaluation
+from dsdepth.evaluation import metrics as M
+from dsdepth.evaluation.evaluate import evaluate_depths, format_table, resize_depth_as_disparity, run_evaluation
 
 
 def test_metrics_hand_computed():

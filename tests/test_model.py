@@ -1,5 +1,5 @@
 """DSDepth forward/backward, Diagnostics contract, pose injection, freezing, adaptive bins and
-matching augmentation (dsdepth/model.py). Small inputs (64 x 64 / 64 x 128) keep the CPU time low;
+matching augmentation (dsdepth/model/model.py). Small inputs (64 x 64 / 64 x 128) keep the CPU time low;
 the networks are the same as at full size."""
 from dataclasses import replace
 
@@ -8,11 +8,11 @@ import torch
 
 from tests.conftest import make_batch, model_config
 from dsdepth.config import LossConfig, get_preset
-from dsdepth.cost_volume import CostVolume, build_cost_volumes, fuse_cost_volumes
-from dsdepth.losses import DSDepthLoss
-from dsdepth.model import DSDepth
-from dsdepth.networks.matching_encoder import FUSION_MODES
-from dsdepth.outputs import DIAGNOSTIC_FIELDS
+from dsdepth.model.cost_volume import CostVolume, build_cost_volumes, fuse_cost_volumes
+from dsdepth.training.losses import DSDepthLoss
+from dsdepth.model.model import DSDepth
+from dsdepth.model.networks.matching_encoder import FUSION_MODES
+from dsdepth.model.outputs import DIAGNOSTIC_FIELDS
 
 UNUSED = (".fc.",)  # torchvision's classifier, kept only so that ImageNet/official files load strictly
 
@@ -249,7 +249,7 @@ def test_diagnostics_do_not_change_training_state(fusion="static"):
 
 
 def test_oracle_volume_in_the_models_units():
-    from dsdepth.oracle import oracle_cost_volume
+    from dsdepth.model.oracle import oracle_cost_volume
 
     model = build("tiny", height=64, width=64).eval()
     batch = make_batch(model.cfg, 2, gt=True)

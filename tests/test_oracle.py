@@ -4,9 +4,9 @@ source frame whose pixels were shuffled."""
 import pytest
 import torch
 
-from dsdepth.cost_volume import CostVolume, depth_bins
+from dsdepth.model.cost_volume import CostVolume, depth_bins
 from dsdepth.data.synthetic import SyntheticDataset
-from dsdepth.oracle import oracle_cost_volume, oracle_scores, truth_on_grid
+from dsdepth.model.oracle import oracle_cost_volume, oracle_scores, truth_on_grid
 
 BINS = depth_bins(1.0, 80.0, 96)
 GRID = (96, 320)  # 640x192 frames at 1/2: the benchmark's oracle reaches δ<1.25 ~0.83 here

@@ -5,7 +5,7 @@ code is in this repo):
   1. `python tests/parity_weights.py /tmp/parity/weights` (seeded random weights in the official layout,
      paper-kitti architecture at 256x96, bins 2-30 m).
   2. The authors' repository (github xingy038/DS-Depth, HEAD a3e876c) copied to /tmp/authors. A driver
-     outside this repo imported their `dsdepth.networks` and `dsdepth.layers` and ran the body of their
+     outside this repo imported their `dsdepth.model.networks` and `dsdepth.layers` and ran the body of their
      `evaluate_depth.py` inference loop for one sample (batch 1, frames [0, -1], not eval_teacher),
      with three run-time patches: `.cuda()` made a no-op (CPU), torchvision's `resnet18(pretrained)`
      given `weights=None`, and the residual flow resized to this input's 1/4 grid ([24, 64]; their

@@ -8,8 +8,8 @@ import torch
 
 from dsdepth.checkpoint import save_weights_folder
 from dsdepth.config import get_preset
-from dsdepth.model import DSDepth
-from dsdepth.outputs import DIAGNOSTIC_FIELDS, Diagnostics
+from dsdepth.model.model import DSDepth
+from dsdepth.model.outputs import DIAGNOSTIC_FIELDS, Diagnostics
 from dsdepth.predictor import Predictor
 
 

@@ -2,7 +2,7 @@
 matching curves, its argmins, the one depth range rule, torchvision's flow colours, the PLY
 round trip, one probe pixel per kind, that the learned fused activations never become a curve, the
 oracle volume as a fourth curve and map only where the data had the true pose, and the diagnostic
-numbers' table against `dsdepth.diagnostic_metrics` of the right sample."""
+numbers' table against `dsdepth.evaluation.diagnostic_metrics` of the right sample."""
 import numpy as np
 import pytest
 import torch
@@ -186,7 +186,7 @@ def test_oracle_is_a_fourth_volume_only_with_the_true_pose():
 
 
 def test_metrics_of_each_sample_are_diagnostic_metrics_of_that_sample():
-    from dsdepth.diagnostic_metrics import GT_FIELDS, REGIONS as DM_REGIONS, diagnostic_metrics
+    from dsdepth.evaluation.diagnostic_metrics import GT_FIELDS, REGIONS as DM_REGIONS, diagnostic_metrics
 
     assert P.metrics.REGIONS == DM_REGIONS and P.metrics.GT_FIELDS == GT_FIELDS
     d = distinct_diagnostics()

@@ -49,7 +49,7 @@ def tiny_diagnostics(batch_size=2):
     """Diagnostics of a random-weight tiny model on real synthetic samples (with ground truth)."""
     from dsdepth.config import get_preset
     from dsdepth.data.synthetic import SyntheticDataset
-    from dsdepth.model import DSDepth
+    from dsdepth.model.model import DSDepth
 
     cfg = get_preset("tiny").model
     torch.manual_seed(0)
@@ -426,9 +426,9 @@ def test_blueprint_views_show_only_their_own_entity(distinct):
 
 # ------------------------------------------------------------------------------ validation: the diagnostic numbers
 def validation_metrics():
-    """What `dsdepth.validation.validate` hands the observers on synthetic data: the headline numbers and
+    """What `dsdepth.training.validation.validate` hands the observers on synthetic data: the headline numbers and
     every diagnostic number under `diag/` (here diagnostic_metrics of the fixture, both samples pooled)."""
-    from dsdepth.diagnostic_metrics import diagnostic_metrics
+    from dsdepth.evaluation.diagnostic_metrics import diagnostic_metrics
 
     diag = diagnostic_metrics(distinct_diagnostics())
     assert any(v != v for v in diag.values())  # some region is empty (NaN): it must be skipped, not logged

@@ -4,7 +4,7 @@ import os
 import signal
 import time
 
-from dsdepth import run_dir as R
+from dsdepth.training import run_dir as R
 from tests.train_utils import TRAIN_MICRO, Poller, popen, synth_cache  # noqa: F401  (fixture)
 
 

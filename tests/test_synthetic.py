@@ -110,7 +110,7 @@ def test_static_ground_truth_matches_projection(samples):
 
 
 def test_geometry_module_agrees(samples):
-    from dsdepth import geometry
+    from dsdepth.model import geometry
     s = samples[4]
     K, T = s["K/0"][None], s["gt_pose/-1"][None]
     pix = geometry.project(geometry.backproject(s["gt_depth"][None], torch.linalg.inv(K)), K, T)[0]

@@ -5,11 +5,11 @@ import shutil
 import pytest
 import torch
 
-from dsdepth import run_dir as R
+from dsdepth.training import run_dir as R
 from dsdepth.checkpoint import PARTS, load_trainer_state
-from dsdepth.optim import make_schedule
-from dsdepth.sampling import ResumableBatchSampler, SeededDataset
-from dsdepth.train import Trainer
+from dsdepth.training.optim import make_schedule
+from dsdepth.training.sampling import ResumableBatchSampler, SeededDataset
+from dsdepth.training.trainer import Trainer
 from tests.train_utils import micro_config, synth_cache  # noqa: F401  (fixture)
 
 
@@ -121,7 +121,7 @@ def test_loss_falls_official_layout_freeze_and_bitwise_resume(tmp_path, synth_ca
 def test_early_stop_at_convergence_keeps_the_best(tmp_path, monkeypatch, synth_cache):
     """A validation metric that stops improving ends training after `patience` validations; RUN_DIR/best
     holds the weights of the best one, and a resumed run does not train on."""
-    from dsdepth import train as T
+    from dsdepth.training import trainer as T
     from dsdepth.checkpoint import load_trainer_state
 
     cfg = micro_config(steps=40, samples=2, val_every=2, early_stop_patience=2, early_stop_min_delta=0.0)

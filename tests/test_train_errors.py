@@ -24,7 +24,7 @@ def _kitti(tmp_path):
 
 def _wrong_shape_weights(tmp_path):
     from dsdepth.checkpoint import save_weights_folder
-    from dsdepth.model import DSDepth
+    from dsdepth.model.model import DSDepth
     from tests.train_utils import micro_config
 
     cfg = micro_config()

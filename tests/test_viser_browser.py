@@ -193,7 +193,7 @@ def test_view_frames_folder_chains_predicted_poses(tmp_path):
 
     from dsdepth.checkpoint import save_weights_folder
     from dsdepth.config import get_preset
-    from dsdepth.model import DSDepth
+    from dsdepth.model.model import DSDepth
     from dsviz.commands.view import open_browser
     from tests.conftest import make_batch, model_config
 
@@ -227,7 +227,7 @@ def test_training_with_viser_shows_each_logging_step(tmp_path):
     """A few `tiny` steps through the real Trainer: after each logging step the browser has one more."""
     from dsdepth.config import get_preset
     from dsdepth.data.synthetic import SyntheticDataset
-    from dsdepth.train import Trainer
+    from dsdepth.training.trainer import Trainer
 
     cfg = get_preset("tiny")
     cfg.model.height, cfg.model.width = 64, 128
@@ -359,7 +359,7 @@ def test_curve_panel_plots_each_volumes_matching_probability(browser):
 
 def test_metrics_panel_shows_each_frames_diagnostic_numbers(browser):
     """Per entry and sample: the panel's table is diagnostic_metrics of THAT sample, by value."""
-    from dsdepth.diagnostic_metrics import diagnostic_metrics
+    from dsdepth.evaluation.diagnostic_metrics import diagnostic_metrics
 
     browser.add_snapshot(fake_snapshot(step=1))
     browser.add_snapshot(fake_snapshot(step=2, gt=False))  # e.g. KITTI: no ground truth
@@ -408,8 +408,8 @@ def test_synth_folder_frames_carry_their_truth(tmp_path):
     from dsdepth.config import get_preset
     from dsdepth.data.synthetic import write_sequences
     from dsdepth.data.transforms import load_rgb
-    from dsdepth.diagnostic_metrics import diagnostic_metrics
-    from dsdepth.model import DSDepth
+    from dsdepth.evaluation.diagnostic_metrics import diagnostic_metrics
+    from dsdepth.model.model import DSDepth
     from dsdepth.predictor import Predictor
     from dsviz.commands.view import open_browser
     from tests.conftest import model_config

@@ -4,8 +4,8 @@ import pytest
 import torch
 
 from dsdepth.data.synthetic import SyntheticDataset
-from dsdepth.losses import DSDepthLoss
-from dsdepth.model import DSDepth
+from dsdepth.training.losses import DSDepthLoss
+from dsdepth.model.model import DSDepth
 from tests.train_utils import micro_config
 
 
@@ -44,7 +44,7 @@ def test_true_pose_warps_use_the_renderers_pose_and_train_the_pose_net_by_superv
 
 
 def test_warp_pose_needs_true_poses(tmp_path):
-    from dsdepth.train import Trainer
+    from dsdepth.training.trainer import Trainer
 
     cfg = micro_config()
     cfg.train.warp_pose = "truth"

@@ -50,7 +50,7 @@ def installed(tmp_path_factory):
     _run([sys.executable, "-m", "pip", "--python", py, "install", "--no-deps", "--no-index",
           "--disable-pip-version-check", "-q", wheels[0]], cwd=tmp)
     site = Path(_run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], cwd=tmp).stdout.strip())
-    assert (site / "dsdepth" / "assets" / "demo_weights" / "encoder.pth").is_file()
+    assert (site / "dsdepth" / "_assets" / "demo_weights" / "encoder.pth").is_file()
     (site / "dsviz_test_deps.pth").write_text("\n".join(_dependency_dirs()) + "\n")
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "DSVIZ_DEBUG")}
     env.update(OMP_NUM_THREADS="1", RERUN_TELEMETRY_ENABLED="false", GRADIO_ANALYTICS_ENABLED="False",
@@ -63,10 +63,7 @@ def installed(tmp_path_factory):
 PROBE = """
 import json, dsdepth, dsviz
 from dsdepth.predictor import DEMO_WEIGHTS
-try:  # what the Gradio page lists (dsviz/gradio/ once the viewers are subpackages)
-    from dsviz.gradio import io
-except ImportError:
-    from dsviz import gradio_io as io
+from dsviz.gradio import io  # what the Gradio page lists
 ex = io.list_examples()
 print(json.dumps({"dsdepth": dsdepth.__file__, "dsviz": dsviz.__file__, "weights": str(DEMO_WEIGHTS),
                   "examples": [[e["name"], e["prev"], e["cur"], e["depth"], e["K"] is not None] for e in ex]}))
@@ -102,7 +99,7 @@ def test_installed_demo_run_refuses_without_the_shipped_weights(installed):
     """An install that lost its package data stops with one line instead of training from random weights."""
     py, dsviz, env, env_dir, outside = installed
     site = Path(_run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], cwd=outside).stdout.strip())
-    weights = site / "dsdepth" / "assets" / "demo_weights"
+    weights = site / "dsdepth" / "_assets" / "demo_weights"
     moved = weights.with_name("demo_weights.away")
     weights.rename(moved)
     try:

@@ -17,7 +17,7 @@ the raw images, not triplets:
   (`<root>/camera/test/...`, as the zip unpacks, is accepted too). Every image is cut to its top
   h * 3 // 4 rows (the ego car's bonnet removed) and resized to 416 x 128; t+1 is the frame 2
   ahead when present. Ground truth: ManyDepth's `gt_depths/<i:03d>_depth.npy` (i = line index,
-  1024 x 2048 metres) — see `CityscapesGtDepths` and `dsdepth.metrics.cityscapes_crop`.
+  1024 x 2048 metres) — see `CityscapesGtDepths` and `dsdepth.evaluation.metrics.cityscapes_crop`.
 Missing neighbour frames repeat the centre frame (the KITTI rule); unreadable files skip the
 sample with one warning.
 """

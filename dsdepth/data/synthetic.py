@@ -313,7 +313,7 @@ EXAMPLE_FILES = ("prev.png", "cur.png", "K.txt", "pose.txt", "depth.npz", "dynam
 
 def write_example_pair(out_dir, seed: int = 0, size=(640, 192), frame: int = 5, sensor=None) -> Dict[str, Path]:
     """Exports one (previous, current) pair of test-split sequence 0 with its full ground truth, for demos
-    (the Gradio page's examples, `dsviz/assets/examples/scene<seed>`):
+    (the Gradio page's examples, `assets/examples/scene<seed>`):
 
         prev.png, cur.png     frames t-1 and t, RGB
         K.txt                 3x3 intrinsics in pixels of these frames (pixel centres at integers)

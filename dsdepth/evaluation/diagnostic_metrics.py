@@ -25,12 +25,12 @@ Keys are `<what>/<metric>/<region>` (a few scalars are `<what>/<metric>`):
 
 Volumes: `static` = `cost_static` (CV_S), `dynamic` = `cost_dynamic` (CV_D), `fused` = `cost_fused`
 (CV_com, the non-learned complementary volume, Eq. 7; `fused_activation` is learned, not a cost, and is
-never read here), `oracle` = `dsdepth.oracle.oracle_cost_volume` on raw RGB under `gt_pose` with the
+never read here), `oracle` = `dsdepth.model.oracle.oracle_cost_volume` on raw RGB under `gt_pose` with the
 model's own bins (converted to metres by the scale below) and grid. Lowest-cost depths come from each
 cost's argmin (so `top1` and `abs_rel` agree), not from the `lowest_cost_depth_*` fields.
 
 Regions (masks from the ground truth; a pixel may be both moving and occluded):
-`all` = valid depth (min_depth < gt < max_depth, the synthetic protocol of `dsdepth.evaluate`),
+`all` = valid depth (min_depth < gt < max_depth, the synthetic protocol of `dsdepth.evaluation.evaluate`),
 `static_visible` = valid, not moving, not occluded in the source; `moving` = valid and `gt_dynamic_mask`;
 `occluded` = valid and `gt_occlusion` (this pixel is not visible in the source frame).
 
@@ -43,12 +43,12 @@ would mix surfaces at depth edges and centre the sample 1.5 px away.
 
 Scaling: the model need not be metric. `scaling="median"` takes ONE ratio per sample,
 median(gt) / median(depth) over its valid pixels (the final depth's ratio, numpy's median as
-`dsdepth.metrics.median_scale`), and applies it to the final and teacher depths, to each model volume's
+`dsdepth.evaluation.metrics.median_scale`), and applies it to the final and teacher depths, to each model volume's
 lowest-cost depth and to the bins used to find the true bin. The oracle is metric by construction (true
 motion): it is BUILT on the scaled bins -- the model's hypotheses in metres, so that a non-metric model's
 bins (e.g. 0.1 - 0.8 units for 5 - 50 m) are tested where they mean something -- and its lowest-cost
 depth is then not scaled again. `scaling="none"` uses ratio 1 (a metric model). Scaled depths are
-capped to [min_depth, max_depth] as in `dsdepth.evaluate`. The true bin of a pixel is the bin nearest (in depth)
+capped to [min_depth, max_depth] as in `dsdepth.evaluation.evaluate`. The true bin of a pixel is the bin nearest (in depth)
 to its true depth, after scaling; where the truth is out of the bin range that is an end bin (`in_range`
 says how often).
 
@@ -71,12 +71,12 @@ from typing import Dict, Iterable, Optional, Tuple
 
 import torch
 
-from dsdepth import metrics as M
-from dsdepth.cost_volume import lowest_cost_index, matching_probability
-from dsdepth.evaluate import MAX_DEPTH, MIN_DEPTH
-from dsdepth.geometry import as_3x3, rigid_flow
-from dsdepth.oracle import oracle_cost_volume
-from dsdepth.outputs import Diagnostics
+from dsdepth.evaluation import metrics as M
+from dsdepth.model.cost_volume import lowest_cost_index, matching_probability
+from dsdepth.evaluation.evaluate import MAX_DEPTH, MIN_DEPTH
+from dsdepth.model.geometry import as_3x3, rigid_flow
+from dsdepth.model.oracle import oracle_cost_volume
+from dsdepth.model.outputs import Diagnostics
 
 Tensor = torch.Tensor
 

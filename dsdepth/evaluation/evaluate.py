@@ -22,7 +22,7 @@ from typing import Callable, Dict, Optional, Sequence
 import numpy as np
 import torch
 
-from dsdepth import metrics as M
+from dsdepth.evaluation import metrics as M
 
 PROTOCOLS = ("eigen", "eigen_benchmark", "cityscapes", "synthetic")
 MIN_DEPTH, MAX_DEPTH = 1e-3, 80.0
@@ -211,7 +211,7 @@ def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = 
     evaluated pixels of the multi-frame depth (Fig. 6), "consistency_error": mean |d_cv - d_teacher|/d_teacher
     (Fig. 8a), "parameters": count, "seconds_per_batch": median inference time (Table 6)}.
     diagnostics: where batches carry ground truth (synthetic), also "diagnostics": the per-volume,
-    per-region numbers of `dsdepth.diagnostic_metrics` and the reliance on the volumes, pooled over the
+    per-region numbers of `dsdepth.evaluation.diagnostic_metrics` and the reliance on the volumes, pooled over the
     data set (one more forward with diagnostics and three for the reliance per batch, not timed).
     """
     import time
@@ -231,7 +231,7 @@ def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = 
                 torch.cuda.synchronize()
             times.append(time.perf_counter() - t0)
             if diagnostics and "gt_depth" in batch and "gt_pose/-1" in batch:
-                from dsdepth.diagnostic_metrics import diagnostic_metrics, volume_reliance
+                from dsdepth.evaluation.diagnostic_metrics import diagnostic_metrics, volume_reliance
 
                 d = model(batch, diagnostics=True, source_frames=[-1]).diagnostics
                 scaling = "median" if median_scaling else "none"
@@ -281,7 +281,7 @@ def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = 
     res["seconds_per_batch"] = float(np.median(times[1:] if len(times) > 1 else times))
     res["batch_size"] = batch_size
     if diagnostics:
-        from dsdepth.diagnostic_metrics import aggregate
+        from dsdepth.evaluation.diagnostic_metrics import aggregate
 
         res["diagnostics"] = aggregate(per_batch)
     return res

@@ -4,7 +4,7 @@ The seven metrics are the ones of Eigen et al. as computed by Monodepth2/ManyDep
 (`compute_errors`): AbsRel, SqRel, RMSE, RMSElog, and the threshold accuracies
 delta < 1.25, 1.25^2, 1.25^3. Everything here works on *valid pixels already selected*;
 crops, caps, median scaling and region masks are separate helpers so a protocol is a short
-composition of them (see `dsdepth.evaluate`).
+composition of them (see `dsdepth.evaluation.evaluate`).
 
 Inputs may be numpy arrays or torch tensors (any device); results are python floats.
 Arithmetic is done in float64 so small-set tests are exact to ~1e-12.

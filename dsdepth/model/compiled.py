@@ -2,7 +2,7 @@
 
 What is compiled, and where it is switched on by default:
   cost volume   `enable_fast_cost(model)`: the matching encoder's per-chunk cost
-                (`dsdepth.cost_volume.chunk_costs_hwc`: bilinear sampling, SSIM and L1 of a chunk of
+                (`dsdepth.model.cost_volume.chunk_costs_hwc`: bilinear sampling, SSIM and L1 of a chunk of
                 bins fused into two C++ loops, ~10x the eager ops). Used wherever the volume needs no
                 gradient: inference, validation, the diagnostics forward, and training with
                 `ModelConfig.cost_volume_grad=False` (the default; True keeps the eager volume).
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import torch
 
-from dsdepth.cost_volume import build_cost_volumes, chunk_costs_hwc
+from dsdepth.model.cost_volume import build_cost_volumes, chunk_costs_hwc
 
 
 def compile_disabled() -> bool:
@@ -60,7 +60,7 @@ def _fail(what: str, e: Exception) -> None:
     _FAILED = True
     if not _WARNED:
         _WARNED = True
-        warnings.warn(f"dsdepth.fast: compiling {what} failed ({type(e).__name__}: {str(e)[:200]}); "
+        warnings.warn(f"dsdepth.model.compiled: compiling {what} failed ({type(e).__name__}: {str(e)[:200]}); "
                       "using the eager code from now on", RuntimeWarning, stacklevel=3)
 
 
@@ -129,7 +129,7 @@ def enable_fast_cost(model) -> bool:
     """Sets `model.encoder.cost_fn` (model: DSDepth or MatchingEncoder) to the compiled chunk cost,
     and a DSDepth's `rigid_error_fn` (the flow-net input's SSIM + L1 error) to its compiled version.
     Returns False (and leaves the eager path) when DSVIZ_NO_COMPILE=1 or compiling failed before."""
-    from dsdepth.networks.flow_net import rigid_error_norm
+    from dsdepth.model.networks.flow_net import rigid_error_norm
 
     enc = _encoder(model)
     if compile_disabled() or _FAILED:
@@ -142,7 +142,7 @@ def enable_fast_cost(model) -> bool:
 
 
 def disable_fast_cost(model) -> None:
-    from dsdepth.networks.flow_net import rigid_error_norm
+    from dsdepth.model.networks.flow_net import rigid_error_norm
 
     _encoder(model).cost_fn = None
     if hasattr(model, "rigid_error_fn"):
@@ -151,7 +151,7 @@ def disable_fast_cost(model) -> None:
 
 def enable_fast_losses(loss_fn) -> bool:
     """Gives a `DSDepthLoss` compiled photometric errors (its `kernels`); False when disabled."""
-    from dsdepth import losses
+    from dsdepth.training import losses
 
     if compile_disabled() or _FAILED:
         loss_fn.kernels = losses.EAGER_KERNELS
@@ -161,7 +161,7 @@ def enable_fast_losses(loss_fn) -> bool:
 
 
 def disable_fast_losses(loss_fn) -> None:
-    from dsdepth import losses
+    from dsdepth.training import losses
 
     loss_fn.kernels = losses.EAGER_KERNELS
 

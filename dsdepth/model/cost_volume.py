@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.checkpoint import checkpoint
 
-from dsdepth.geometry import as_3x3, pixel_grid, pixels_to_grid
+from dsdepth.model.geometry import as_3x3, pixel_grid, pixels_to_grid
 
 Tensor = torch.Tensor
 EDGE = 2  # px: hypotheses landing this close to the source border, and this border of the current map, are missing
@@ -125,7 +125,7 @@ def _missing_mask(pix: Tensor, in_front: Tensor, h: int, w: int, upper: int = ED
 
 # --------------------------------------------------------------------------- per-chunk costs
 # Both layouts compute the same numbers: the eager path keeps grid_sample's B x C x D x h x w output,
-# the compiled path (dsdepth.fast) gathers into B x D x h x w x C, where the bilinear taps and the
+# the compiled path (dsdepth.model.compiled) gathers into B x D x h x w x C, where the bilinear taps and the
 # channel mean are contiguous and inductor fuses sampling, SSIM and L1 into two loops.
 # SSIM windows are only evaluated where all 9 taps lie inside the map ("valid" 3 x 3 sums): the 1-px
 # rim that reflection (or zero) padding would change lies inside the 2-px border that is missing by
@@ -211,7 +211,7 @@ def bilinear_gather(src_hwc: Tensor, grid: Tensor) -> Tensor:
 
 def chunk_costs_hwc(src_hwc: Tensor, cur: Tensor, mu_y: Tensor, sig_y: Tensor, grids, metric: str,
                     alpha: float, ssim_scale: float = 1.0, shared_l1: bool = False):
-    """Channels-last chunk costs, the function `dsdepth.fast` compiles: samples and scores Dc bins of
+    """Channels-last chunk costs, the function `dsdepth.model.compiled` compiles: samples and scores Dc bins of
     one or two volumes (static, dynamic). src_hwc: B x h x w x C; cur: B x 1 x h x w x C; mu_y/sig_y:
     B x 1 x h-2 x w-2 x C (None for l1); grids: tuple of B x Dc x h x w x 2 (normalised); returns a
     tuple of B x Dc x h x w."""
@@ -230,7 +230,7 @@ def build_cost_volume(cur_feats: Tensor, src_feats: Tensor, T_cur_to_src: Tensor
     "l1", or "ssim" (1 - SSIM); SSIM uses 3 x 3 windows per channel, averaged over channels.
     Bins are processed in chunks of `chunk` so that peak memory stays ~chunk/D of the full warped
     volume (default: 16, or about FAST_CHUNK_ELEMENTS warped entries on the compiled path; the numbers do
-    not depend on it). `cost_fn`: a compiled `chunk_costs_hwc` (see `dsdepth.fast`), used when no
+    not depend on it). `cost_fn`: a compiled `chunk_costs_hwc` (see `dsdepth.model.compiled`), used when no
     gradient is needed.
     Missing entries are set to the per-pixel max of the observed costs (0 where none is observed).
     """

@@ -14,15 +14,15 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from dsdepth.config import ModelConfig
-from dsdepth.cost_volume import CostForm, build_cost_volumes, depth_bins, lowest_cost_depth, without_matching
-from dsdepth.geometry import normalised_to_pixels, rigid_flow, transformation_from_parameters, warp_by_flow
-from dsdepth.losses import reprojection_error
-from dsdepth.networks.decoders import DepthDecoder, PoseDecoder, disp_to_depth
-from dsdepth.networks.flow_net import ResidualFlowNet, flow_net_input, rigid_error_norm
-from dsdepth.networks.matching_encoder import MatchingEncoder
-from dsdepth.networks.resnet import ResnetEncoder
-from dsdepth.oracle import oracle_cost_volume
-from dsdepth.outputs import Diagnostics, Outputs
+from dsdepth.model.cost_volume import CostForm, build_cost_volumes, depth_bins, lowest_cost_depth, without_matching
+from dsdepth.model.geometry import normalised_to_pixels, rigid_flow, transformation_from_parameters, warp_by_flow
+from dsdepth.training.losses import reprojection_error
+from dsdepth.model.networks.decoders import DepthDecoder, PoseDecoder, disp_to_depth
+from dsdepth.model.networks.flow_net import ResidualFlowNet, flow_net_input, rigid_error_norm
+from dsdepth.model.networks.matching_encoder import MatchingEncoder
+from dsdepth.model.networks.resnet import ResnetEncoder
+from dsdepth.model.oracle import oracle_cost_volume
+from dsdepth.model.outputs import Diagnostics, Outputs
 
 Tensor = torch.Tensor
 
@@ -60,7 +60,7 @@ class DSDepth(nn.Module):
         self.register_buffer("min_depth_bin", torch.tensor(float(cfg.min_depth_bin)))
         self.register_buffer("max_depth_bin", torch.tensor(float(cfg.max_depth_bin)))
         self.teacher_frozen = False
-        self.rigid_error_fn = rigid_error_norm  # or its compiled version (dsdepth.fast)
+        self.rigid_error_fn = rigid_error_norm  # or its compiled version (dsdepth.model.compiled)
 
     # ----------------------------------------------------------------- parts
     @property

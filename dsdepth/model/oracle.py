@@ -11,8 +11,8 @@ from typing import Tuple
 import torch
 import torch.nn.functional as F
 
-from dsdepth.cost_volume import CostVolume, build_cost_volume
-from dsdepth.geometry import as_3x3, scale_K
+from dsdepth.model.cost_volume import CostVolume, build_cost_volume
+from dsdepth.model.geometry import as_3x3, scale_K
 
 Tensor = torch.Tensor
 

@@ -38,7 +38,7 @@ class Diagnostics:
     Ground truth, where the batch has it (synthetic): `gt_depth` B x 1 x H x W (0 = invalid),
     `gt_dynamic_mask` B x 1 x H x W, `gt_flow` B x 2 x H x W, `gt_occlusion` B x 1 x H x W,
     `gt_pose` B x 4 x 4 (the true T_cur_to_src); and from them `cost_oracle` B x D x h x w (the oracle
-    volume: raw RGB under the true motion on the model's bins and grid, `dsdepth.oracle`; the true
+    volume: raw RGB under the true motion on the model's bins and grid, `dsdepth.model.oracle`; the true
     translation divided by the sample's median depth ratio gt/depth, so a model without a metric scale
     is tested in its own units) and `lowest_cost_depth_oracle` B x h x w (its argmin depth).
     """

@@ -11,9 +11,9 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from dsdepth.config import LossConfig
-from dsdepth.cost_volume import box3_mean
-from dsdepth.geometry import normalised_to_pixels, rigid_flow, warp_by_flow
-from dsdepth.networks.decoders import disp_to_depth
+from dsdepth.model.cost_volume import box3_mean
+from dsdepth.model.geometry import normalised_to_pixels, rigid_flow, warp_by_flow
+from dsdepth.model.networks.decoders import disp_to_depth
 
 Tensor = torch.Tensor
 C1, C2 = 0.01 ** 2, 0.03 ** 2
@@ -203,7 +203,7 @@ def _up_flow(flow: Tensor, size) -> Tensor:
 
 class PhotometricKernels(NamedTuple):
     """The per-pixel photometric errors `DSDepthLoss` calls: the eager functions above, or their
-    compiled versions (`dsdepth.fast.enable_fast_losses`), same numbers to float noise."""
+    compiled versions (`dsdepth.model.compiled.enable_fast_losses`), same numbers to float noise."""
 
     reprojection: Callable = reprojection_error
     apm: Callable = adaptive_photometric_error

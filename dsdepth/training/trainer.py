@@ -1,11 +1,11 @@
 """The DS-Depth trainer: a loop over parts that live elsewhere.
 
-    model      dsdepth.model.DSDepth (teacher, pose, flow and multi-frame nets, trained jointly)
-    losses     dsdepth.losses.DSDepthLoss (every switch of the ablations via LossConfig)
-    data       dsdepth.train_data (which sets), dsdepth.sampling (resumable order + seeded samples)
-    schedule   dsdepth.optim (Adam, step decay, the freeze step)
-    run folder dsdepth.run_dir (atomic checkpoints, `last`, jsonl logs)
-    scale-out  dsdepth.distributed (torchrun / DDP; rank 0 alone validates, logs, checkpoints)
+    model      dsdepth.model.model.DSDepth (teacher, pose, flow and multi-frame nets, trained jointly)
+    losses     dsdepth.training.losses.DSDepthLoss (every switch of the ablations via LossConfig)
+    data       dsdepth.training.train_data (which sets), dsdepth.training.sampling (resumable order + seeded samples)
+    schedule   dsdepth.training.optim (Adam, step decay, the freeze step)
+    run folder dsdepth.training.run_dir (atomic checkpoints, `last`, jsonl logs)
+    scale-out  dsdepth.training.distributed (torchrun / DDP; rank 0 alone validates, logs, checkpoints)
     viewing    observers (below): the trainer calls them and never imports a viewer
 
 Per step: [freeze teacher/pose/flow at the freeze step] -> forward with matching augmentation
@@ -28,17 +28,17 @@ from typing import Dict, Optional, Protocol, Sequence, runtime_checkable
 import numpy as np
 import torch
 
-from dsdepth import distributed as D
-from dsdepth import fast
-from dsdepth import run_dir as R
+from dsdepth.training import distributed as D
+from dsdepth.model import compiled as fast
+from dsdepth.training import run_dir as R
 from dsdepth.checkpoint import load_state_into, load_trainer_state, save_weights_folder
 from dsdepth.config import Config
-from dsdepth.losses import DSDepthLoss
-from dsdepth.model import DSDepth
-from dsdepth.optim import make_optimizer, make_schedule
-from dsdepth.sampling import ResumableBatchSampler, SeededDataset, WorkerInit, capture_rng, restore_rng, sample_seed
-from dsdepth.train_data import build_datasets
-from dsdepth.validation import validate
+from dsdepth.training.losses import DSDepthLoss
+from dsdepth.model.model import DSDepth
+from dsdepth.training.optim import make_optimizer, make_schedule
+from dsdepth.training.sampling import ResumableBatchSampler, SeededDataset, WorkerInit, capture_rng, restore_rng, sample_seed
+from dsdepth.training.train_data import build_datasets
+from dsdepth.training.validation import validate
 
 STATE_VERSION = 1
 
@@ -53,9 +53,9 @@ class Observer(Protocol):
                                         diagnostics=True, so `outputs.diagnostics` is filled
       on_step(step, batch, outputs, losses, info)
                                         after the step. batch: the sample dict on the device;
-                                        outputs: dsdepth.outputs.Outputs; losses: {name: float};
+                                        outputs: dsdepth.model.outputs.Outputs; losses: {name: float};
                                         info: {epoch, lr, it_per_s, min_depth_bin, max_depth_bin, rank}
-      on_validation(step, epoch, metrics)  metrics: {name: float} (dsdepth.validation)
+      on_validation(step, epoch, metrics)  metrics: {name: float} (dsdepth.training.validation)
       close()                           at the end of training (also after an error)
     """
 

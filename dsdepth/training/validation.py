@@ -12,7 +12,7 @@ from typing import Dict
 
 import torch
 
-from dsdepth.evaluate import evaluate_depths
+from dsdepth.evaluation.evaluate import evaluate_depths
 
 
 DIAG_PREFIX = "diag/"
@@ -24,7 +24,7 @@ def validate(model, loss_fn, loader, device, max_batches: int, to_device, diagno
     Returns {'loss', and with ground truth 'abs_rel', 'sq_rel', 'rmse', 'rmse_log', 'a1', 'a2',
     'a3', 'abs_rel_ms', 'a1_ms', 'scale_ratio', 'teacher_abs_rel', 'teacher_abs_rel_ms'} (floats).
     diagnostics: where the batches carry the full ground truth (synthetic), also every number of
-    `dsdepth.diagnostic_metrics` (median-scaled) and the reliance on the volumes, pooled over the
+    `dsdepth.evaluation.diagnostic_metrics` (median-scaled) and the reliance on the volumes, pooled over the
     batches, under `diag/<what>/<metric>/<region>`."""
     was_training = model.training
     model.eval()
@@ -40,7 +40,7 @@ def validate(model, loss_fn, loader, device, max_batches: int, to_device, diagno
                 out = model(batch, diagnostics=with_gt)
                 losses.append(float(loss_fn(batch, out)["total"]))
                 if with_gt:
-                    from dsdepth.diagnostic_metrics import diagnostic_metrics, volume_reliance
+                    from dsdepth.evaluation.diagnostic_metrics import diagnostic_metrics, volume_reliance
 
                     per_batch.append({**diagnostic_metrics(out.diagnostics), **volume_reliance(model, batch)})
                 if "gt_depth" in batch:
@@ -64,7 +64,7 @@ def validate(model, loss_fn, loader, device, max_batches: int, to_device, diagno
         metrics.update(abs_rel_ms=ms["abs_rel"], a1_ms=ms["a1"], scale_ratio=ms.get("ratio_median", 1.0),
                        teacher_abs_rel=teacher["abs_rel"], teacher_abs_rel_ms=teacher_ms["abs_rel"])
     if per_batch:
-        from dsdepth.diagnostic_metrics import aggregate
+        from dsdepth.evaluation.diagnostic_metrics import aggregate
 
         metrics.update({DIAG_PREFIX + k: v for k, v in aggregate(per_batch).items()})
     return metrics

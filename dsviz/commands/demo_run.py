@@ -1,7 +1,7 @@
 """`dsviz demo-run` (what `make demo` runs): trains the tiny preset on the synthetic driving scenes for
 a small CPU budget into runs/demo, streaming to a Rerun recording, then says what to open next.
 
-By default it continues from the shipped checkpoint (dsdepth/assets/demo_weights), so the recording shows
+By default it continues from the shipped checkpoint (assets/demo_weights), so the recording shows
 cost volumes, flows and masks of a model that has learnt something; `--from-scratch` starts from
 random weights instead (a few minutes of CPU then shows an untrained model). Without the shipped
 checkpoint (an install that lost its package data) it stops with one line instead of training from
@@ -30,7 +30,7 @@ def add_arguments(p):
     p.add_argument("--threads", type=int, help="torch CPU threads")
     p.add_argument("--no-rerun", action="store_true", help="do not write the Rerun recording")
     p.add_argument("--from-scratch", action="store_true",
-                   help="random initial weights instead of the shipped checkpoint (dsdepth/assets/demo_weights)")
+                   help="random initial weights instead of the shipped checkpoint (assets/demo_weights)")
 
 
 def _rerun_available() -> bool:
@@ -66,7 +66,7 @@ def run(args) -> int:
             raise UserError(f"{e}; or pass --from-scratch to train from random weights") from None
         trained = json.loads((weights / "dsviz_config.json").read_text()).get("loss", {})
         preset = asdict(get_preset("tiny").loss)
-        from dsdepth import run_dir as R
+        from dsdepth.training import run_dir as R
 
         if not R.newest_checkpoint(out):  # a resumed demo continues its own checkpoint
             argv += ["--weights", "demo"]

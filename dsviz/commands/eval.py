@@ -53,11 +53,11 @@ def _load_masks(mask_dir, n):
 
 def run(args) -> int:
     from dsdepth.checkpoint import load_weights_folder
-    from dsdepth.evaluate import eval_dataset, evaluate_model, format_table, load_ground_truth
+    from dsdepth.evaluation.evaluate import eval_dataset, evaluate_model, format_table, load_ground_truth
     from dsdepth.predictor import resolve_weights
 
     model, cfg = load_weights_folder(resolve_weights(args.weights), device=args.device)
-    from dsdepth.fast import prepare_inference
+    from dsdepth.model.compiled import prepare_inference
     prepare_inference(model)  # compiled cost volume (DSVIZ_NO_COMPILE=1: eager), channels-last weights
     split = args.split or {"synthetic": "synthetic", "kitti": "eigen", "cityscapes": "cityscapes"}[args.data]
     gt_list = masks = None
@@ -94,7 +94,7 @@ def run(args) -> int:
     print(f"parameters {res['parameters'] / 1e6:.2f} M, inference {res['seconds_per_batch']:.3f} s/batch "
           f"(batch {args.batch_size}, {args.device}) (Table 6)")
     if res.get("diagnostics"):
-        from dsdepth.diagnostic_metrics import format_table as diag_table, to_jsonable
+        from dsdepth.evaluation.diagnostic_metrics import format_table as diag_table, to_jsonable
 
         print("\ndiagnostics (per cost volume and region, against the synthetic ground truth):")
         print(diag_table(res["diagnostics"]))

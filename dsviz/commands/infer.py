@@ -50,7 +50,7 @@ def run(args) -> int:
         except (OSError, ValueError) as e:
             raise ValueError(f"--pose {args.pose}: expected a text file with a 4x4 matrix ({e})")
     predictor = Predictor.from_pretrained(args.weights, device=args.device)
-    from dsdepth.fast import compile_disabled, warm_up
+    from dsdepth.model.compiled import compile_disabled, warm_up
     # compiles now (seconds from inductor's disk cache after the first run), so the time below is the model's
     active = warm_up(predictor.model)
     print("fast: compiled cost volumes ready" if active else

@@ -123,7 +123,7 @@ def _option(flag: str) -> str:
 def check_resume_flags(args, cfg, saved: Path, run_dir: Path):
     """Refuses (one line, naming the flag) a flag that would change the resumed run's config.json;
     one that equals the saved value is accepted."""
-    from dsdepth import run_dir as R
+    from dsdepth.training import run_dir as R
     from dsdepth.config import apply_overrides, parse_override
     from dsviz.cli import UserError
 
@@ -278,9 +278,9 @@ def default_run_dir(cfg) -> Path:
 def run(args) -> int:
     import torch
 
-    from dsdepth import distributed as D
-    from dsdepth import run_dir as R
-    from dsdepth.train import Trainer
+    from dsdepth.training import distributed as D
+    from dsdepth.training import run_dir as R
+    from dsdepth.training.trainer import Trainer
     from dsviz.cli import UserError
 
     _one_line_warnings()

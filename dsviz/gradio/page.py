@@ -12,7 +12,7 @@ Sizes: final/teacher depth, the click view and the cloud are at the (possibly do
 resolution; every other map is at the network resolution (cost-volume maps upsampled nearest).
 The shipped examples carry their ground truth (`io.load_ground_truth`): for them the prediction's
 Diagnostics hold it, the oracle volume (raw RGB under the true motion) gets its map and curve, and a
-table shows `dsdepth.diagnostic_metrics` of the pair; for an upload those slots say there is no truth.
+table shows `dsdepth.evaluation.diagnostic_metrics` of the pair; for an upload those slots say there is no truth.
 """
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ FULL_RES = {"depth", "mono_depth"}
 NEEDS_TRUTH = ("lowest_cost_depth_oracle",)
 # the .rrd slot is cleared by each run and filled by the "rrd" endpoint (written on demand)
 OUTPUT_KEYS = ["status"] + [k for k, _ in IMAGE_OUTPUTS] + ["cloud_glb", "probe", "curve", "metrics", "npz", "ply", "rrd"]
-METRICS_TITLE = ("**diagnostic numbers** of this pair against its ground truth (`dsdepth.diagnostic_metrics`: "
+METRICS_TITLE = ("**diagnostic numbers** of this pair against its ground truth (`dsdepth.evaluation.diagnostic_metrics`: "
                  "the same numbers as `dsviz eval` and the training's validation)")
 
 

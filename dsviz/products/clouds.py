@@ -23,10 +23,10 @@ def intrinsics_at(K: np.ndarray, factor: int) -> np.ndarray:
 
 def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     """H x W depth, 3 x 3 K at that resolution -> H x W x 3 camera-frame points
-    (`dsdepth.geometry.backproject`, the model's own)."""
+    (`dsdepth.model.geometry.backproject`, the model's own)."""
     import torch
 
-    from dsdepth.geometry import backproject as bp
+    from dsdepth.model.geometry import backproject as bp
 
     d = np.asarray(depth, np.float32)
     if d.ndim != 2:

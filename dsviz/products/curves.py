@@ -3,7 +3,7 @@
     c = matching_curves(s, x, y)    # s = sample_of(diag, i); (x, y) at the network resolution H x W
     c["bins"]            D depths of the hypotheses
     c["volumes"]         the volumes the sample has (`volumes_of`): static, dynamic, fused [, oracle]
-    c["static"|"dynamic"|"fused"|"oracle"]   D matching probabilities, `dsdepth.cost_volume.matching_probability`
+    c["static"|"dynamic"|"fused"|"oracle"]   D matching probabilities, `dsdepth.model.cost_volume.matching_probability`
                          of cost_static, cost_dynamic, cost_fused (CV_com of Eq. 7, a cost) and, where the
                          data had the true pose, cost_oracle (raw RGB under the true motion)
     c["cost_<v>"]        D costs;  c["lowest_cost_depth_<v>"]  the Diagnostics field at the cell
@@ -39,7 +39,7 @@ def probabilities(cost_column: np.ndarray, temperature: float = TEMPERATURE) -> 
     """D costs of one pixel -> D matching probabilities (dsdepth's matching_probability)."""
     import torch
 
-    from dsdepth.cost_volume import matching_probability
+    from dsdepth.model.cost_volume import matching_probability
 
     c = torch.from_numpy(np.asarray(cost_column, np.float32).reshape(1, -1, 1, 1))
     return matching_probability(c, temperature=temperature)[0, :, 0, 0].numpy()

@@ -1,4 +1,4 @@
-"""The diagnostic numbers a viewer shows (issue 13): `dsdepth.diagnostic_metrics` of ONE sample,
+"""The diagnostic numbers a viewer shows (issue 13): `dsdepth.evaluation.diagnostic_metrics` of ONE sample,
 computed here once, and the small table of its main numbers that Viser and Gradio show alike (Rerun
 plots the validation's pooled numbers over training: `VALIDATION_VIEWS`).
 
@@ -18,7 +18,7 @@ from typing import Dict, List, Optional, Tuple
 
 from . import palette as C
 
-REGIONS = ("all", "static_visible", "moving", "occluded")  # dsdepth.diagnostic_metrics.REGIONS
+REGIONS = ("all", "static_visible", "moving", "occluded")  # dsdepth.evaluation.diagnostic_metrics.REGIONS
 REGION_LABELS = {"all": "all", "static_visible": "static visible", "moving": "moving", "occluded": "occluded"}
 GT_FIELDS = ("gt_depth", "gt_dynamic_mask", "gt_flow", "gt_occlusion", "gt_pose")  # diagnostic_metrics.GT_FIELDS
 DIGITS = 3
@@ -63,9 +63,9 @@ def missing_ground_truth(diag) -> Optional[str]:
 
 
 def sample_metrics(diag, i: int = 0) -> Optional[Dict[str, float]]:
-    """`dsdepth.diagnostic_metrics` of sample i of a Diagnostics batch (any device; pixels of that sample
+    """`dsdepth.evaluation.diagnostic_metrics` of sample i of a Diagnostics batch (any device; pixels of that sample
     only), or None where the ground truth is incomplete (`missing_ground_truth` says why)."""
-    from dsdepth.diagnostic_metrics import diagnostic_metrics
+    from dsdepth.evaluation.diagnostic_metrics import diagnostic_metrics
 
     if missing_ground_truth(diag) is not None:
         return None

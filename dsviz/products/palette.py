@@ -18,7 +18,7 @@ VOLUME_COLORS = {"static": (66, 135, 245), "dynamic": (245, 93, 66), "fused": (6
 VOLUME_COLOR_NAMES = {"static": "blue", "dynamic": "red", "fused": "green", "oracle": "teal"}
 FUSED_ACTIVATION_LABEL = "learned fused activations (not a cost)"
 
-# fusion_choice values (dsdepth.cost_volume.CHOICE_*) -> (label, RGB): Eq. 7's three cases, and the
+# fusion_choice values (dsdepth.model.cost_volume.CHOICE_*) -> (label, RGB): Eq. 7's three cases, and the
 # authors' form's sum where exactly one volume observes the pixel at every hypothesis
 FUSION_LEGEND = {0: ("static", VOLUME_COLORS["static"]), 1: ("dynamic", VOLUME_COLORS["dynamic"]),
                  2: ("min of both", (140, 140, 140)), 3: ("sum of both (authors' form)", (120, 60, 160))}

@@ -20,7 +20,7 @@ Entity tree (p = `s0`, `s1`, ... one per logged sample of the batch; leaf names 
     {p}/curves/{moving,occluded,static}/    bar charts over depth: static|dynamic|fused[|oracle] (matching
                                             probability of each cost) + depth|mono_depth|gt_depth (thin marker bars)
     train/..., val/...                      scalars
-    val/diag/<what>/<metric>/<region>       every diagnostic number of the validation (dsdepth.diagnostic_metrics
+    val/diag/<what>/<metric>/<region>       every diagnostic number of the validation (dsdepth.evaluation.diagnostic_metrics
                                             + volume_reliance, pooled over the validation batches)
     readme                                  this explanation
 """

@@ -7,7 +7,7 @@ and errors as the products' images, curves as native bar charts of the products'
 The oracle volume (`cost_oracle`, where the data had the true pose) is logged beside the model's
 three under `{p}/volumes/oracle/`; without it nothing is logged there (and its curve is cleared).
 Validation numbers (`log_scalars(rec, "val", metrics)`) land under `val/`, the diagnostic ones
-(`diag/<what>/<metric>/<region>`, `dsdepth.diagnostic_metrics`) as one tree `val/diag/...`.
+(`diag/<what>/<metric>/<region>`, `dsdepth.evaluation.diagnostic_metrics`) as one tree `val/diag/...`.
 """
 from __future__ import annotations
 

@@ -23,7 +23,7 @@ log = logging.getLogger("dsviz.rerun")
 
 
 class RerunObserver:
-    """Trainer observer (see `dsdepth.train`): `wants_diagnostics(step)`, `on_step(...)`,
+    """Trainer observer (see `dsdepth.training.trainer`): `wants_diagnostics(step)`, `on_step(...)`,
     `on_validation(...)`, `close()`. Logs scalars every step and the diagnostics of the first
     `num_samples` samples every `every` steps, all on one worker thread.
 

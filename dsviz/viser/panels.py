@@ -136,7 +136,7 @@ class ProbePanel:
 
 
 class MetricsPanel:
-    """The shown frame's diagnostic numbers (`products.metrics_markdown` of `dsdepth.diagnostic_metrics`
+    """The shown frame's diagnostic numbers (`products.metrics_markdown` of `dsdepth.evaluation.diagnostic_metrics`
     for that sample), or one line saying why there are none (no ground truth)."""
 
     REGIONS = ("all", "static_visible", "moving")

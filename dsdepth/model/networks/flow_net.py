@@ -15,8 +15,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from dsdepth.geometry import invert_pose, rigid_flow, warp_by_flow_w_normalised
-from dsdepth.networks.decoders import disp_to_depth
+from dsdepth.model.geometry import invert_pose, rigid_flow, warp_by_flow_w_normalised
+from dsdepth.model.networks.decoders import disp_to_depth
 
 IN_CHANNELS = 12
 # flow-net input layouts (docs/FIDELITY.md)
@@ -97,7 +97,7 @@ class ResidualFlowNet(nn.Module):
 
 def _image_similarity(x, y, alpha: float = 0.85):
     """The authors' per-channel rigid error: alpha (1 - SSIM) / 2 + (1 - alpha) |x - y| (B x 3 x H x W)."""
-    from dsdepth.losses import ssim_map  # losses imports this module's users; a local import keeps one SSIM
+    from dsdepth.training.losses import ssim_map  # losses imports this module's users; a local import keeps one SSIM
 
     return alpha * ((1 - ssim_map(x, y)) / 2).clamp(0, 1) + (1 - alpha) * (x - y).abs()
 
@@ -119,7 +119,7 @@ def flow_net_input(layout: str, cur, src, mono_disp, T_cur_to_src, K, depth_rang
     cur, src: B x 3 x H x W in [0, 1]; mono_disp: the teacher's sigmoid disparity at H x W (B x 1 x H x W);
     T_cur_to_src: B x 4 x 4; K: B x 3 x 3 at H x W; depth_range: (min_depth, max_depth) of disp_to_depth;
     bins_range: the adaptive-bin (min, max). See FLOW_INPUTS for the two layouts. error_fn:
-    `rigid_error_norm` or its compiled version (dsdepth.fast)."""
+    `rigid_error_norm` or its compiled version (dsdepth.model.compiled)."""
     if layout == "authors_eval":
         _, depth = disp_to_depth(mono_disp, *bins_range)
         flow = rigid_flow(depth, K, T_cur_to_src)

@@ -20,9 +20,9 @@ from typing import List, Optional
 import torch
 import torch.nn as nn
 
-from dsdepth.cost_volume import (CHOICE_DYNAMIC, CHOICE_STATIC, CostForm, CostVolume, build_cost_volumes,
+from dsdepth.model.cost_volume import (CHOICE_DYNAMIC, CHOICE_STATIC, CostForm, CostVolume, build_cost_volumes,
                            complementary_volume, without_matching)
-from dsdepth.networks.resnet import BLOCKS, IMAGENET_MEAN, IMAGENET_STD, load_torchvision_pretrained, make_layer, ResNet
+from dsdepth.model.networks.resnet import BLOCKS, IMAGENET_MEAN, IMAGENET_STD, load_torchvision_pretrained, make_layer, ResNet
 
 FUSION_MODES = ("static", "dynamic", "complementary", "concatenate", "both")
 DECODER_SKIPS = ("prematching", "postmatching")
@@ -37,7 +37,7 @@ class MatchingResult:
     confidence: Tensor              # B x h x w bool: pixel observed at every hypothesis of the used volume(s)
     static: Optional[CostVolume]
     dynamic: Optional[CostVolume]
-    fusion_choice: Tensor           # B x h x w uint8 (dsdepth.cost_volume.CHOICE_*)
+    fusion_choice: Tensor           # B x h x w uint8 (dsdepth.model.cost_volume.CHOICE_*)
 
 
 class MatchingEncoder(nn.Module):
@@ -71,7 +71,7 @@ class MatchingEncoder(nn.Module):
         self.reduce_conv = nn.Sequential(nn.Conv2d(w[0] + num_depth_bins, w[0], 3, 1, 1), nn.ReLU(inplace=True))
         if fusion in ("concatenate", "both"):
             self.reduce = nn.Sequential(nn.Conv2d(2 * num_depth_bins, num_depth_bins, 3, 1, 1), nn.ReLU(inplace=True))
-        self.cost_fn = None  # optional compiled per-chunk cost (dsdepth.fast)
+        self.cost_fn = None  # optional compiled per-chunk cost (dsdepth.model.compiled)
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
