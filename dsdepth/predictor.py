@@ -5,8 +5,11 @@
     pred.depth                                       # H x W metres/network units, input resolution
     pred.diagnostics                                 # Diagnostics at the network resolution (batch of 1)
 
-Intrinsics K (3x3, pixels of the given images): None uses the model's documented default
-(`ModelConfig.default_intrinsics`, normalised fx/W, fy/H, cx/W, cy/H; KITTI's for official weights).
+Intrinsics K (3x3, pixels of the given images; a principal point outside them is valid, e.g. a window
+of a larger sensor): None uses the model's documented default (`ModelConfig.default_intrinsics`,
+normalised fx/W, fy/H, cx/W, cy/H; KITTI's for official weights). K follows the resize to the network
+size by the pixel-centre rule (`dsdepth.model.geometry.resize_intrinsics`).
+Prediction.warnings: e.g. identical or blank frames (`motion_warnings`: no parallax for the volumes).
 pose: a known 4x4 T_cur_to_src (metres) replaces the pose net, e.g. a stereo baseline.
 ground_truth: where the pair's truth is known (a synthetic example), a dict of any of
     "depth"         H x W metres, z-depth of the current frame, 0 = invalid
@@ -17,9 +20,9 @@ ground_truth: where the pair's truth is known (a synthetic example), a dict of a
 at the given frames' size H x W. They reach the batch (and so `Prediction.diagnostics`) at the network
 size as gt_depth, gt_dynamic_mask, gt_occlusion (B x 1 x H' x W'), gt_flow (B x 2 x H' x W', pixels of the
 network size) and gt_pose/-1; with the true pose the model also builds the oracle volume (cost_oracle).
-Resizing is nearest, on the rays of the network's K: network pixel (x, y) reads the given pixel
-(round(x W / W'), round(y H / H')), the point that K (scaled by W'/W, H'/H) casts its ray through; the
-flow is then scaled by (W'/W, H'/H). The truth only describes; it changes no prediction.
+Resizing is nearest, on the rays of the network's K: network pixel (x, y) reads the given pixel nearest
+((x + 0.5) W / W' - 0.5, (y + 0.5) H / H' - 0.5), the point that K (resized by the pixel-centre rule)
+casts its ray through; the flow is then scaled by (W'/W, H'/H). The truth only describes; it changes no prediction.
 """
 from __future__ import annotations
 
@@ -34,6 +37,7 @@ import torch.nn.functional as F
 from dsdepth.assets import asset_dir
 from dsdepth.checkpoint import load_weights_folder
 from dsdepth.device import resolve_device
+from dsdepth.model.geometry import resize_intrinsics
 from dsdepth.model.outputs import Diagnostics
 
 MIN_SIDE = 64
@@ -49,6 +53,7 @@ class Prediction:
     input_size: tuple                    # (W, H) of the given frames
     network_size: tuple                  # (W, H) the model ran at
     notes: List[str] = field(default_factory=list)
+    warnings: List[str] = field(default_factory=list)  # input the model cannot use well (`motion_warnings`)
 
 
 def demo_weights() -> Path:
@@ -91,7 +96,15 @@ def validate_frame(img, name: str) -> np.ndarray:
     return a
 
 
+# how far outside the frame a principal point may lie, in frame widths/heights: a window of a larger
+# sensor (the synthetic examples, a crop) has its principal point where the sensor's is, often outside
+PRINCIPAL_POINT_MARGIN = 10.0
+
+
 def check_intrinsics(K: np.ndarray, w: int, h: int) -> np.ndarray:
+    """3x3 (or 4x4) K in pixels of a w x h frame -> 3x3 float64 K; ValueError with one line unless it is
+    finite with positive, plausible focal lengths and a principal point within PRINCIPAL_POINT_MARGIN
+    frame sizes of the frame (outside the frame is valid: sensor windows and crops)."""
     K = np.asarray(K, dtype=np.float64)
     if K.shape == (4, 4):
         K = K[:3, :3]
@@ -100,11 +113,41 @@ def check_intrinsics(K: np.ndarray, w: int, h: int) -> np.ndarray:
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     if fx <= 0 or fy <= 0:
         raise ValueError(f"intrinsics need positive focal lengths, got fx={fx:g}, fy={fy:g}")
-    if not (0 <= cx <= w and 0 <= cy <= h):
-        raise ValueError(f"principal point ({cx:g}, {cy:g}) lies outside the {w}x{h} image")
+    m = PRINCIPAL_POINT_MARGIN
+    if not (-m * w <= cx <= (1 + m) * w and -m * h <= cy <= (1 + m) * h):
+        raise ValueError(f"principal point ({cx:g}, {cy:g}) lies more than {m:g} frame sizes outside the "
+                         f"{w}x{h} image: are the intrinsics for these frames?")
     if not (0.05 * w <= fx <= 20 * w):
         raise ValueError(f"focal length fx={fx:g} px is implausible for a {w} px wide image")
     return K
+
+
+def read_K_file(path, w: int, h: int) -> np.ndarray:
+    """A K.txt (3x3 in pixels of w x h frames, as `dsviz synth` and the examples write it) -> checked K;
+    ValueError naming the file."""
+    try:
+        K = np.loadtxt(path).reshape(3, 3)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: expected a 3x3 intrinsics matrix ({str(e).splitlines()[0]})")
+    try:
+        return check_intrinsics(K, w, h)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}")
+
+
+NO_MOTION = "no motion between the frames: the cost volumes see no parallax"
+
+
+def motion_warnings(prev: np.ndarray, cur: np.ndarray) -> List[str]:
+    """[NO_MOTION (and why)] for two frames that are identical or blank (black, one flat colour), else [].
+    H x W x 3 uint8 each."""
+    a, b = prev.astype(np.int16), cur.astype(np.int16)
+    if a.shape == b.shape and np.abs(a - b).max(initial=0) <= 1:
+        return [f"{NO_MOTION} (the two frames are identical)"]
+    if a.std() < 1.0 or b.std() < 1.0:
+        which = "both frames are" if a.std() < 1.0 and b.std() < 1.0 else "a frame is"
+        return [f"{NO_MOTION} ({which} blank: one flat colour)"]
+    return []
 
 
 def intrinsics_from_string(s: str, w: int, h: int) -> np.ndarray:
@@ -120,10 +163,14 @@ GROUND_TRUTH_KEYS = ("depth", "dynamic_mask", "flow", "occlusion", "pose")
 
 def _nearest_on_rays(a: np.ndarray, size_in, size_net) -> np.ndarray:
     """H x W (x C) at size_in = (W, H) -> H' x W' (x C) at size_net = (W', H'): network pixel (x, y)
-    reads (round(x W / W'), round(y H / H')) (the ray of the scaled K)."""
+    reads the given pixel nearest ((x + 0.5) W / W' - 0.5, (y + 0.5) H / H' - 0.5), the point the
+    network's K (`resize_intrinsics`, pixel-centre rule) casts its ray through."""
     (w, h), (W, H) = size_in, size_net
-    ys = np.minimum(np.round(np.arange(H) * (h / H)).astype(int), h - 1)
-    xs = np.minimum(np.round(np.arange(W) * (w / W)).astype(int), w - 1)
+
+    def src(n_out, n_in):
+        return np.clip(np.round((np.arange(n_out) + 0.5) * (n_in / n_out) - 0.5).astype(int), 0, n_in - 1)
+
+    ys, xs = src(H, h), src(W, w)
     return a[ys][:, xs]
 
 
@@ -210,20 +257,16 @@ class Predictor:
         notes = []
         if (w, h) != (W, H):
             notes.append(f"frames resized from {w}x{h} to the model's {W}x{H}")
-        Kn = K.copy()
-        Kn[0] *= W / w
-        Kn[1] *= H / h
+        Kn = resize_intrinsics(K, W / w, H / h)  # a bilinear (antialiased) resize: the pixel-centre rule
 
         def prep(a):
             t = torch.from_numpy(a).permute(2, 0, 1).float().div(255).unsqueeze(0).to(self.device)
             return F.interpolate(t, size=(H, W), mode="bilinear", align_corners=False, antialias=True) if (w, h) != (W, H) else t
 
         batch = {"color/0": prep(cur), "color/-1": prep(prev)}
-        Kt = torch.from_numpy(Kn).float().to(self.device)
-        for s in range(4):
-            Ks = Kt.clone()
-            Ks[:2] /= 2 ** s
-            batch[f"K/{s}"] = Ks.unsqueeze(0)
+        for s in range(4):  # the strided encoder/decoder grids: subsampling
+            Ks = resize_intrinsics(Kn, 1.0 / 2 ** s, subsample=True)
+            batch[f"K/{s}"] = torch.from_numpy(Ks).float().unsqueeze(0).to(self.device)
         if pose is not None:
             T = np.asarray(pose, dtype=np.float64)
             if T.shape != (4, 4) or not np.all(np.isfinite(T)):
@@ -237,10 +280,11 @@ class Predictor:
     def predict(self, prev_rgb, cur_rgb, K=None, pose=None, ground_truth=None) -> Prediction:
         """See the module docstring; ground_truth (optional) only fills the Diagnostics' truth fields."""
         batch, Kn, (w, h), notes = self.make_batch(prev_rgb, cur_rgb, K, pose, ground_truth)
+        warnings = motion_warnings(validate_frame(prev_rgb, "previous"), validate_frame(cur_rgb, "current"))
         out = self.model(batch, diagnostics=True, source_frames=[-1])
         d = out.diagnostics.to("cpu")
 
         def full(t):
             return F.interpolate(t, size=(h, w), mode="bilinear", align_corners=False)[0, 0].numpy()
 
-        return Prediction(full(d.depth), full(d.mono_depth), d, Kn, (w, h), self.network_size, notes)
+        return Prediction(full(d.depth), full(d.mono_depth), d, Kn, (w, h), self.network_size, notes, warnings)

@@ -2,7 +2,7 @@
 
 Writer: `SnapshotObserver(run_dir, every=N, samples=2, keep=24)`, a trainer observer. Every N steps
 it asks the trainer for diagnostics and writes `RUN_DIR/snapshots/step_%08d.npz` on a background
-thread (compressed, atomic: temp file + os.replace), at most `keep` files per run: when one more
+thread (compressed, atomic: `dsdepth.io.write_npz`), at most `keep` files per run: when one more
 arrives, the interior snapshot whose removal leaves the smallest step gap goes, so old history
 thins out evenly while the first and newest stay.
 
@@ -21,7 +21,6 @@ Reader: `load_snapshot(path) -> Snapshot` (float32 Diagnostics again), `list_sna
 from __future__ import annotations
 
 import json
-import os
 import queue
 import threading
 import warnings
@@ -31,6 +30,7 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
+from dsdepth.io import write_npz  # noqa: F401  (atomic, compressed; re-exported for the writers here)
 from dsdepth.model.outputs import DIAGNOSTIC_FIELDS, Diagnostics
 from dsviz.products.sample import head
 
@@ -95,16 +95,6 @@ def encode(diag: Diagnostics, samples: int, step: int = 0, epoch: int = 0, losse
 
 def _np(x):
     return x.detach().cpu().numpy() if hasattr(x, "detach") else np.asarray(x)
-
-
-def write_npz(path: Path, arrays: Dict[str, np.ndarray]) -> Path:
-    """Atomic compressed write: a reader never sees a half-written file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")  # savez appends .npz otherwise
-    np.savez_compressed(tmp, **arrays)
-    os.replace(tmp, path)
-    return path
 
 
 # ------------------------------------------------------------------------------------------ decode

@@ -20,10 +20,11 @@ def test_triplet_split_and_intrinsics(tmp_path):
         mean = s[f"color/{f}"].mean(dim=(1, 2)) * 255
         assert torch.argmax(mean).item() == {-1: 0, 0: 1, 1: 2}[f]  # red, green, blue
     assert np.allclose(s["K/0"].numpy(), [[40, 0, 31.5], [0, 40, 11.5], [0, 0, 1]], atol=1e-5)
-    # 64 x 24 frame -> 32 x 16: sx = 0.5, sy = 2/3: fx = 20, cx = 15.75, fy = 26.667, cy = 7.667
+    # 64 x 24 frame -> 32 x 16: sx = 0.5, sy = 2/3: fx = 20, fy = 26.667; the pixel-centre rule
+    # c' = (c + 0.5) s - 0.5: cx = 32 * 0.5 - 0.5 = 15.5, cy = 12 * 2/3 - 0.5 = 7.5
     s = CityscapesPreprocessedDataset(root, ["ulm ulm_000000_000010"], height=16, width=32)[0]
     assert s["color/0"].shape == (3, 16, 32)
-    assert np.allclose(s["K/0"].numpy(), [[20, 0, 15.75], [0, 40 * 2 / 3, 11.5 * 2 / 3], [0, 0, 1]], atol=1e-4)
+    assert np.allclose(s["K/0"].numpy(), [[20, 0, 15.5], [0, 40 * 2 / 3, 7.5], [0, 0, 1]], atol=1e-4)
 
 
 def test_default_training_size_and_cam_format(tmp_path):
@@ -60,8 +61,9 @@ def test_raw_test_images_bonnet_cut_at_416x128(tmp_path):
     s = CityscapesEvalDataset(root2, ["ulm ulm_000000_000019"])[0]
     assert s["color/0"].shape == (3, 128, 416)
     assert torch.allclose(s["color/1"], torch.full((3, 128, 416), 180 / 255), atol=1e-6)
-    # 64 x 24 (after the cut) -> 416 x 128: sx = 6.5, sy = 128/24
-    assert np.allclose(s["K/0"].numpy(), [[45 * 6.5, 0, 31 * 6.5], [0, 46 * 128 / 24, 14 * 128 / 24], [0, 0, 1]], rtol=1e-5)
+    # 64 x 24 (after the cut) -> 416 x 128: sx = 6.5, sy = 128/24; principal point by the pixel-centre rule
+    assert np.allclose(s["K/0"].numpy(), [[45 * 6.5, 0, 31.5 * 6.5 - 0.5], [0, 46 * 128 / 24, 14.5 * 128 / 24 - 0.5],
+                                          [0, 0, 1]], rtol=1e-5)
 
 
 def test_gt_files_and_errors(tmp_path):

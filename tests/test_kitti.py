@@ -36,8 +36,9 @@ def test_resize_right_camera_and_fixed_fallback(tmp_path):
     s = ds[0]
     assert s["color/0"].shape == (3, 16, 48)
     assert torch.equal(s["color/0"], to_tensor_rgb(resize_rgb(_img(root, 2, "image_03"), 48, 16)))
-    # 96 x 32 -> 48 x 16: fx = 50 * 0.5 = 25, cx = 47.3 * 0.5 = 23.65, cy = 15.2 * 0.5 = 7.6
-    assert np.allclose(s["K/0"].numpy(), [[25, 0, 23.65], [0, 25, 7.6], [0, 0, 1]], atol=1e-5)
+    # 96 x 32 -> 48 x 16: fx = 50 * 0.5 = 25; pixel-centre rule c' = (c + 0.5) s - 0.5:
+    # cx = 47.8 * 0.5 - 0.5 = 23.4, cy = 15.7 * 0.5 - 0.5 = 7.35
+    assert np.allclose(s["K/0"].numpy(), [[25, 0, 23.4], [0, 25, 7.35], [0, 0, 1]], atol=1e-5)
     (root / F.KITTI_DATE / "calib_cam_to_cam.txt").unlink()
     with pytest.warns(RuntimeWarning, match="fixed KITTI intrinsics"):
         K = KittiRawDataset(root, [F.kitti_line(2)], height=16, width=48)[0]["K/0"].numpy()

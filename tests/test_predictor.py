@@ -109,7 +109,7 @@ def test_infer_cli_writes_every_diagnostic(weights, tmp_path):
 
 def test_ground_truth_reaches_the_diagnostics_at_the_network_size(predictor):
     """Known values through `ground_truth=`: each network pixel reads the given pixel on its ray (nearest,
-    round(x W / W')), the flow is rescaled to network pixels, the true pose is kept and the model builds
+    the pixel-centre rule), the flow is rescaled to network pixels, the true pose is kept and the model builds
     the oracle volume from it; a wrong shape or key is one line."""
     w, h = 200, 80
     W, H = predictor.network_size
@@ -119,8 +119,9 @@ def test_ground_truth_reaches_the_diagnostics_at_the_network_size(predictor):
           "flow": np.stack([xx / 20, -yy / 40], -1), "pose": np.array([[1, 0, 0, 0.1], [0, 1, 0, 0], [0, 0, 1, -1.2],
                                                                       [0, 0, 0, 1.0]])}
     d = predictor.predict(prev, cur, ground_truth=gt).diagnostics
-    X = np.minimum(np.round(np.arange(W) * w / W).astype(int), w - 1)  # named here, not the predictor's helper
-    Y = np.minimum(np.round(np.arange(H) * h / H).astype(int), h - 1)
+    # named here, not the predictor's helper: the pixel-centre rule, (x + 0.5) w / W - 0.5, rounded
+    X = np.clip(np.round((np.arange(W) + 0.5) * w / W - 0.5).astype(int), 0, w - 1)
+    Y = np.clip(np.round((np.arange(H) + 0.5) * h / H - 0.5).astype(int), 0, h - 1)
     gx, gy = np.meshgrid(X, Y)
     np.testing.assert_allclose(d.gt_depth[0, 0].numpy(), 5.0 + gx / 10 + gy / 100, rtol=1e-6)
     np.testing.assert_array_equal(d.gt_dynamic_mask[0, 0].numpy(), (gx > 150).astype(np.float32))

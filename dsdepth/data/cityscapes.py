@@ -32,7 +32,7 @@ import numpy as np
 from dsdepth.data import FRAME_IDS, NUM_SCALES
 from dsdepth.data.kitti import RealFramesDataset, UnreadableSample, check_root, read_rgb_or_skip, resize_rgb
 from dsdepth.data.splits import CityscapesItem, load_items, parse_cityscapes_lines
-from dsdepth.data.transforms import scale_intrinsics
+from dsdepth.model.geometry import resize_intrinsics
 
 PathLike = Union[str, Path]
 
@@ -77,7 +77,7 @@ class CityscapesPreprocessedDataset(RealFramesDataset):
         K = read_cam_txt(self.root / it.city / f"{it.frame_name}_cam.txt")
         frames = {f: resize_rgb(np.ascontiguousarray(img[:, (f + 1) * w:(f + 2) * w]), self.width, self.height)
                   for f in self.frame_ids}
-        return frames, scale_intrinsics(K, self.width / w, self.height / img.shape[0])
+        return frames, resize_intrinsics(K, self.width / w, self.height / img.shape[0]).astype(np.float32)
 
 
 def offset_frame_name(frame_name: str, offset: int) -> str:
@@ -137,7 +137,7 @@ class CityscapesEvalDataset(RealFramesDataset):
                     if img.shape != centre.shape:
                         raise UnreadableSample(p, "size differs from the centre frame's")
             frames[f] = resize_rgb(np.ascontiguousarray(img[:keep]), self.width, self.height)
-        K = scale_intrinsics(self._read_K(it.city, it.frame_name), self.width / w, self.height / keep)
+        K = resize_intrinsics(self._read_K(it.city, it.frame_name), self.width / w, self.height / keep).astype(np.float32)
         return frames, K
 
 

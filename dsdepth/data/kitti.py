@@ -34,7 +34,8 @@ import torch
 
 from dsdepth.data import FRAME_IDS, NUM_SCALES
 from dsdepth.data.splits import KittiItem, load_items, parse_kitti_lines
-from dsdepth.data.transforms import ColorAug, intrinsics_pyramid, load_rgb, scale_intrinsics, to_tensor_rgb
+from dsdepth.data.transforms import ColorAug, intrinsics_pyramid, load_rgb, to_tensor_rgb
+from dsdepth.model.geometry import resize_intrinsics
 
 PathLike = Union[str, Path]
 SIDE_TO_CAM = {"l": 2, "r": 3}
@@ -366,7 +367,8 @@ class KittiRawDataset(RealFramesDataset):
             frames[f] = resize_rgb(img, self.width, self.height)
         K_raw = self.raw_intrinsics(it.date, SIDE_TO_CAM[it.side])
         if K_raw is None:
-            K = scale_intrinsics(FIXED_K_NORMALISED, self.width, self.height)
+            # normalised -> pixels as Monodepth2 and the authors do (the parity test holds them to it)
+            K = FIXED_K_NORMALISED * np.array([[self.width], [self.height], [1.0]], np.float32)
         else:
-            K = scale_intrinsics(K_raw, self.width / w0, self.height / h0)
+            K = resize_intrinsics(K_raw, self.width / w0, self.height / h0).astype(np.float32)
         return frames, K

@@ -24,7 +24,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from collections import OrderedDict
 from pathlib import Path
 from typing import Dict, Optional, Sequence, Tuple, Union
@@ -36,6 +35,7 @@ from dsdepth.data import NUM_SCALES
 from dsdepth.data import synthetic_render as R
 from dsdepth.data import synthetic_scene as S
 from dsdepth.data.transforms import ColorAug, intrinsics_pyramid, to_tensor_rgb
+from dsdepth.io import write_npz, write_png
 
 VERSION = "synthetic-v4"  # bump when the renderer changes: it keys the cache (v3: textured surfaces)
 SPLITS = {"train": 0, "val": 1, "test": 2}
@@ -67,19 +67,6 @@ def sequence_seed(seed: int, split: str, index: int) -> int:
 def relative_pose(T_cur: np.ndarray, T_src: np.ndarray) -> np.ndarray:
     """camera-to-world poses -> T_cur_to_src (X_src = T @ X_cur), 4x4 float64."""
     return np.linalg.inv(T_src) @ T_cur
-
-
-def _atomic_save_npz(path: Path, **arrays):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 class SequenceRenderer:
@@ -147,7 +134,7 @@ class SequenceRenderer:
             flow, occ = R.flow_to_previous(self.spec, t, fr, prev)
         fr.update(flow=flow, occlusion=occ)
         if self.cache_dir is not None:
-            _atomic_save_npz(self.cache_dir / f"{t:06d}.npz", **fr)
+            write_npz(self.cache_dir / f"{t:06d}.npz", fr, compress=False)
         return self._remember(t, fr)
 
     def dynamic_mask(self, obj_id: np.ndarray) -> np.ndarray:
@@ -248,15 +235,6 @@ class SyntheticDataset(torch.utils.data.Dataset):
         return out
 
 
-def _write_png(path: Path, img: np.ndarray):
-    import cv2
-
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
-    if not cv2.imwrite(str(path), img):
-        raise ValueError(f"cannot write {path}")
-
-
 def _check_out_dir(out_dir) -> Path:
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -292,12 +270,12 @@ def write_sequences(out_dir, sequences: int = 2, frames: int = 20, size=(256, 96
         for t in range(frames):
             fr = seq.frame(t)
             n = f"{t:06d}"
-            _write_png(d / "image" / f"{n}.png", fr["rgb"])
+            write_png(d / "image" / f"{n}.png", fr["rgb"])
             np.save(d / "depth" / f"{n}.npy", fr["depth"].astype(np.float32))
-            _write_png(d / "dynamic_mask" / f"{n}.png", seq.dynamic_mask(fr["obj_id"]).astype(np.uint8) * 255)
-            _write_png(d / "object_id" / f"{n}.png", fr["obj_id"].astype(np.uint16))
+            write_png(d / "dynamic_mask" / f"{n}.png", seq.dynamic_mask(fr["obj_id"]).astype(np.uint8) * 255)
+            write_png(d / "object_id" / f"{n}.png", fr["obj_id"].astype(np.uint16))
             np.save(d / "flow" / f"{n}.npy", fr["flow"].astype(np.float32))
-            _write_png(d / "occlusion" / f"{n}.png", fr["occlusion"].astype(np.uint8) * 255)
+            write_png(d / "occlusion" / f"{n}.png", fr["occlusion"].astype(np.uint8) * 255)
             poses.append(seq.pose(t)[:3].reshape(-1))
         np.savetxt(d / "poses.txt", np.array(poses), fmt="%.9e")
         np.savetxt(d / "K.txt", seq.K, fmt="%.9f")
@@ -329,14 +307,14 @@ def write_example_pair(out_dir, seed: int = 0, size=(640, 192), frame: int = 5, 
     out = _check_out_dir(out_dir)
     seq = SequenceRenderer(sequence_seed(seed, "test", 0), size, frame + 1, cache_dir=None, sensor=sensor)
     paths = {n.split(".")[0]: out / n for n in EXAMPLE_FILES}
-    _write_png(paths["prev"], seq.frame(frame - 1)["rgb"])
+    write_png(paths["prev"], seq.frame(frame - 1)["rgb"])
     cur = seq.frame(frame)
-    _write_png(paths["cur"], cur["rgb"])
+    write_png(paths["cur"], cur["rgb"])
     np.savetxt(paths["K"], seq.K, fmt="%.9f")
     np.savetxt(paths["pose"], relative_pose(seq.pose(frame), seq.pose(frame - 1)), fmt="%.9e")
     np.savez_compressed(paths["depth"], depth=cur["depth"].astype(np.float16))
     dyn = cur["dynamic"] if "dynamic" in cur else seq.dynamic_mask(cur["obj_id"])
-    _write_png(paths["dynamic_mask"], dyn.astype(np.uint8) * 255)
+    write_png(paths["dynamic_mask"], dyn.astype(np.uint8) * 255)
     np.save(paths["flow"], cur["flow"].astype(np.float16))
-    _write_png(paths["occlusion"], cur["occlusion"].astype(np.uint8) * 255)
+    write_png(paths["occlusion"], cur["occlusion"].astype(np.uint8) * 255)
     return paths

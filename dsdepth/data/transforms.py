@@ -1,4 +1,4 @@
-"""Shared per-sample transforms: intrinsics at each scale, colour augmentation, image loading.
+"""Shared per-sample transforms: intrinsics at each scale (`dsdepth.model.geometry.resize_intrinsics`), colour augmentation, image loading.
 
 Colour augmentation follows Monodepth2: with probability 0.5, brightness/contrast/saturation in
 [0.8, 1.2] and hue in [-0.1, 0.1], the *same* jitter for every frame of a sample (so photometric
@@ -14,24 +14,15 @@ import numpy as np
 import torch
 
 from dsdepth.data import NUM_SCALES
-
-
-def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
-    """K (3x3, pixels) for an image resized by (sx, sy). Pixel centres at integer coordinates
-    (DESIGN.md): x' = sx * x exactly for the resize used by `cv2.resize`-style corner alignment
-    of the *integer grid* is not exact; we follow Monodepth2 and scale fx, cx by sx and fy, cy by sy."""
-    K = np.asarray(K, dtype=np.float32).copy()
-    K[0, :] *= sx
-    K[1, :] *= sy
-    return K
+from dsdepth.model.geometry import resize_intrinsics
 
 
 def intrinsics_pyramid(K: np.ndarray, num_scales: int = NUM_SCALES) -> Dict[str, torch.Tensor]:
-    """{'K/s': 3x3 float tensor} with K at full network resolution divided by 2**s."""
-    out = {}
-    for s in range(num_scales):
-        out[f"K/{s}"] = torch.from_numpy(scale_intrinsics(K, 1.0 / 2 ** s, 1.0 / 2 ** s))
-    return out
+    """{'K/s': 3x3 float32 tensor}: K at full network resolution for the 1/2**s grid of the strided
+    encoder/decoder (a subsampling: fx, fy, cx, cy divided by 2**s, `resize_intrinsics(subsample=True)`)."""
+    K = np.asarray(K, dtype=np.float32)
+    return {f"K/{s}": torch.from_numpy(resize_intrinsics(K, 1.0 / 2 ** s, subsample=True).astype(np.float32))
+            for s in range(num_scales)}
 
 
 _RGB2YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])

@@ -1,12 +1,13 @@
 """Pinhole geometry: SE(3) from axis-angle, back-projection, projection, rigid flow, warping.
 
-Convention (DESIGN.md): tensors B x C x H x W; pixel (x, y) = integer column, row, sitting at
+Convention (docs/DESIGN.md): tensors B x C x H x W; pixel (x, y) = integer column, row, sitting at
 intrinsic coordinates (x, y) -- its ray is K^-1 [x, y, 1]^T, as `grid_sample(align_corners=True)`
 samples it. Camera frame x right, y down, z forward. `T_cur_to_src` (B x 4 x 4) maps a point in the
 current camera frame to the source frame: X_src = T @ X_cur. Flows are pixels, current -> source.
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -170,10 +171,20 @@ def warp_by_depth(src: Tensor, depth: Tensor, K: Tensor, T: Tensor, residual_flo
     return warp_by_flow(src, flow, padding_mode)
 
 
-def scale_K(K: Tensor, sx: float, sy: float = None) -> Tensor:
-    """Intrinsics for an image resized by (sx, sy): fx, cx scale by sx; fy, cy by sy."""
+def resize_intrinsics(K, sx: float, sy: float = None, subsample: bool = False):
+    """K (3 x 3, 4 x 4 or B x 3 x 3 / B x 4 x 4; torch tensor or numpy array, returned as given) for an
+    image resized by (sx, sy) = (new W / old W, new H / old H). The one rule for every resize of K.
+
+    Pixel (x, y) sits at intrinsic coordinates (x, y) (docs/DESIGN.md). A bilinear or area resize maps
+    the *pixel edges* [0, W] onto [0, sW], so pixel centre x goes to (x + 0.5) s - 0.5: fx, fy scale by
+    s and the principal point becomes (c + 0.5) s - 0.5. Subsampling (keeping every k-th pixel, a strided
+    convolution's grid: pixel x' of the coarse image is pixel x'/s of the fine one) maps x to x s, so
+    `subsample=True` gives c s. A principal point outside the image stays valid either way."""
     sy = sx if sy is None else sy
-    K = as_3x3(K).clone()
-    K[:, 0] *= sx
-    K[:, 1] *= sy
+    K = K.clone() if isinstance(K, torch.Tensor) else np.array(K, dtype=np.result_type(np.asarray(K).dtype, np.float32))
+    K[..., 0, :3] *= sx
+    K[..., 1, :3] *= sy
+    if not subsample:  # the principal point's row entries sit in column 2; homogeneous row 2 keeps its 1
+        K[..., 0, 2] += 0.5 * sx - 0.5
+        K[..., 1, 2] += 0.5 * sy - 0.5
     return K

@@ -2,7 +2,8 @@
 
 It answers "could anything have matched here?": where the oracle's lowest-cost depth is right and the
 learned volume's is wrong, the failure is the model's; where both are wrong, the data's (no texture,
-no parallax, a moving object). Frames are area-resized to the volume grid, K scaled with them.
+no parallax, a moving object). Frames are area-resized to the volume grid and K follows them by the
+pixel-centre rule (`resize_intrinsics`): grid pixel x averages input pixels 4x..4x+3, centred at 4x + 1.5.
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import torch
 import torch.nn.functional as F
 
 from dsdepth.model.cost_volume import CostVolume, build_cost_volume
-from dsdepth.model.geometry import as_3x3, scale_K
+from dsdepth.model.geometry import as_3x3, resize_intrinsics
 
 Tensor = torch.Tensor
 
@@ -35,7 +36,7 @@ def oracle_cost_volume(color: Tensor, color_source: Tensor, T_cur_to_src: Tensor
     cost are comparable to the model's static volume bin for bin."""
     h, w = size
     H, W = color.shape[2:]
-    Kg = scale_K(as_3x3(K).float(), w / W, h / H)
+    Kg = resize_intrinsics(as_3x3(K).float(), w / W, h / H)  # area resize: pixel-centre rule
     return build_cost_volume(resize_to_grid(color.float(), size), resize_to_grid(color_source.float(), size),
                              T_cur_to_src.float(), Kg, bins, metric=metric, alpha=alpha)
 

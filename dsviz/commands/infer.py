@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dsdepth.io import save_prediction  # noqa: F401  (the prediction's .npz has one home: dsdepth.io)
+
 
 def add_arguments(p):
     from dsviz.commands import WEIGHTS_HELP, add_device_argument
@@ -21,20 +23,6 @@ def add_arguments(p):
                    "(DSVIZ_NO_COMPILE=1 turns it off)")
     from dsviz.rerun.args import add_rerun_arguments
     add_rerun_arguments(p)
-
-
-def save_prediction(path, pred) -> Path:
-    """Writes depth (input resolution) and every Diagnostics field (network resolution) to a .npz."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = pred.diagnostics.as_numpy()
-    arrays["depth_full"] = pred.depth.astype(np.float32)
-    arrays["mono_depth_full"] = pred.mono_depth.astype(np.float32)
-    arrays["input_size"] = np.array(pred.input_size)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **arrays)
-    tmp.replace(path)
-    return path
 
 
 def run(args) -> int:

@@ -283,26 +283,3 @@ def write_glb_surface(path, points_hw3: np.ndarray, colors_hw3: np.ndarray, vali
     path = Path(path)
     mesh.export(path, file_type="glb")
     return path
-
-
-def write_png(path, rgb: np.ndarray) -> Path:
-    """H x W x 3 uint8 RGB -> fast, lightly compressed PNG (lossless, so masks stay crisp)."""
-    import cv2
-
-    path = Path(path)
-    if not cv2.imwrite(str(path), np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1]):
-        raise OSError(f"could not write {path}")
-    return path
-
-
-def save_npz(path, pred) -> Path:
-    """The keys of `dsviz.commands.infer.save_prediction` (every Diagnostics field + depth_full,
-    mono_depth_full, input_size), written uncompressed: zlib on float maps costs ~1.5 s here,
-    most of the page's latency budget, for a file that never leaves localhost compressed anyway."""
-    arrays = pred.diagnostics.as_numpy()
-    arrays["depth_full"] = pred.depth.astype(np.float32)
-    arrays["mono_depth_full"] = pred.mono_depth.astype(np.float32)
-    arrays["input_size"] = np.array(pred.input_size)
-    path = Path(path)
-    np.savez(path, **arrays)
-    return path

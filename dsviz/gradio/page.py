@@ -25,6 +25,7 @@ from typing import Dict, Optional
 
 import numpy as np
 
+from dsdepth.io import save_prediction, write_png
 from dsviz import products as P
 from dsviz.gradio import io
 
@@ -169,7 +170,8 @@ class DemoApp:
         return out
 
     def _files(self, req: Path, pred, s, cur_rgb, K_in) -> Dict[str, Optional[str]]:
-        files = {"npz": str(io.save_npz(req / "diagnostics.npz", pred))}
+        # uncompressed: zlib on the float maps costs ~1.5 s, most of the page's budget, for a local download
+        files = {"npz": str(save_prediction(req / "diagnostics.npz", pred, compress=False))}
         dn = s["depth"]
         cap = self._depth_cap(dn)
         valid = np.isfinite(dn) & (dn > 0) & (dn <= cap)
@@ -249,7 +251,7 @@ class DemoApp:
             gr.Warning(m)
         f, req = r["files"], Path(r["state"]["dir"])
         # PNGs written by us at zlib level 1: gradio's own encoder (level 6) took ~0.4 s per request here
-        im = {k: str(io.write_png(req / f"{k}.png", v)) for k, v in r["images"].items()}
+        im = {k: str(write_png(req / f"{k}.png", v, compression=1)) for k, v in r["images"].items()}
         slots = [im[k] if k not in NEEDS_TRUTH else  # an image, or an empty slot whose label says why
                  gr.Image(value=im.get(k), label=P.LABELS[k] if k in im else f"{P.LABELS[k]}: {r['no_truth']}")
                  for k, _ in IMAGE_OUTPUTS]

@@ -14,11 +14,13 @@ from .maps import resize_nearest
 
 
 def intrinsics_at(K: np.ndarray, factor: int) -> np.ndarray:
-    """3 x 3 K at H x W -> K at H/factor x W/factor (integer-centre convention: pixel x at 1/f
-    resolution sits at f*x, so fx, fy, cx, cy divide by f)."""
-    K = np.asarray(K, np.float64).reshape(-1, 3)[:3].copy()
-    K[:2] /= float(factor)
-    return K
+    """3 x 3 K at H x W -> K of the model's H/factor x W/factor cost-volume grid. That grid is the strided
+    encoder's, a subsampling (pixel x of it sits at f*x), so this is `resize_intrinsics(subsample=True)`:
+    fx, fy, cx, cy divide by f."""
+    from dsdepth.model.geometry import resize_intrinsics
+
+    K = np.asarray(K, np.float64).reshape(-1, 3)[:3]
+    return resize_intrinsics(K, 1.0 / float(factor), subsample=True)
 
 
 def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:

@@ -388,10 +388,11 @@ class Browser:
         if img.shape[-1] == 4:  # the canvas is transparent: composite on the page's white
             a = img[..., 3:4].astype(np.float32) / 255.0
             img = (img[..., :3] * a + 255.0 * (1 - a)).astype(np.uint8)
+        from dsdepth.io import write_png
+
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(path), np.ascontiguousarray(img[..., 2::-1]))
-        return path
+        return write_png(path, img[..., :3])
 
     def _export_name(self, ext: str) -> Path:
         e = self.entries[self.index] if self.entries else None
