@@ -382,8 +382,6 @@ class Browser:
                                                     "z forward), depth units")
 
     def export_png(self, client, path, height: int = 720, width: int = 1280) -> Path:
-        import cv2
-
         img = client.get_render(height=height, width=width, transport_format="png", timeout=30)
         if img.shape[-1] == 4:  # the canvas is transparent: composite on the page's white
             a = img[..., 3:4].astype(np.float32) / 255.0
