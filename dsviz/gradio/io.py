@@ -161,6 +161,34 @@ def parse_translation(tx, ty, tz) -> Optional[np.ndarray]:
     return T
 
 
+def choose_camera(K_fields: Optional[np.ndarray], T_fields: Optional[np.ndarray],
+                  example: Optional[Dict[str, object]]):
+    """What a request runs on -> (K or None = the model's default, where K came from, T_cur_to_src or
+    None = the pose net, where T came from). K_fields / T_fields: `parse_intrinsics` / `parse_translation`
+    of the page's fields; example: the `GroundTruthIndex.example` the frames are, or None.
+
+    The fields win. Blank intrinsics on an example's frames take its K.txt (its frames are a window of a
+    larger sensor: the default K would put every volume on the wrong rays). A translation equal to the
+    example's pose.txt translation (the known-motion example's row fills it, rounded to 0.1 mm) runs on
+    the whole pose.txt, rotation included; any other translation is the given one, without rotation."""
+    name = example["name"] if example else None
+    K, K_src = K_fields, "given"
+    if example is not None and example["K"] is not None:
+        K_ex = np.asarray(example["K"], np.float64)
+        if K is None:
+            K, K_src = K_ex, f"example {name}'s K.txt (recognised by its pixels)"
+        elif np.allclose(K, K_ex, rtol=1e-6, atol=1e-3):
+            K_src = f"example {name}'s K.txt"
+    elif K is None:
+        K_src = "the model's default"
+    T, T_src = T_fields, ("given translation" if T_fields is not None else "pose net")
+    if T is not None and example is not None and example["pose"] is not None:
+        T_ex = np.asarray(example["pose"], np.float64).reshape(4, 4)
+        if np.allclose(T[:3, 3], T_ex[:3, 3], atol=1e-4):
+            T, T_src = T_ex, f"example {name}'s pose.txt (rotation and translation)"
+    return K, K_src, T, T_src
+
+
 # ---------------------------------------------------------------- workspace
 class Workspace:
     """The app's one temporary folder: gradio's cache (GRADIO_TEMP_DIR) and one sub-folder per
@@ -235,19 +263,28 @@ def load_ground_truth(folder) -> Dict[str, np.ndarray]:
 
 class GroundTruthIndex:
     """Recognises an example by its pixels (whatever path gradio copied the frames to): the pair of
-    frames gives the example's full truth (`load_ground_truth`); its current frame alone (with another
-    previous frame) only the true depth, since flow, occlusion and motion belong to the pair."""
+    frames gives the example itself (`example`: its K.txt and pose.txt) and its full truth
+    (`load_ground_truth`); its current frame alone (with another previous frame) only the true depth,
+    since flow, occlusion and motion belong to the pair."""
 
     def __init__(self, examples: List[Dict[str, object]]):
         from PIL import Image
 
-        self._pairs, self._depths = {}, {}
+        self._pairs, self._depths, self._examples = {}, {}, {}
         for e in examples:
             rgb = lambda k: np.asarray(Image.open(e[k]).convert("RGB"))
             cur = _digest(rgb("cur"))
             self._pairs[(_digest(rgb("prev")), cur)] = e["dir"]
+            self._examples[e["dir"]] = e
             if e["depth"]:
                 self._depths[cur] = e["dir"]
+
+    def example(self, prev_rgb: Optional[np.ndarray], cur_rgb: np.ndarray) -> Optional[Dict[str, object]]:
+        """The example (a `list_examples` entry: name, K, pose, ...) whose two frames these are, or None."""
+        if prev_rgb is None:
+            return None
+        d = self._pairs.get((_digest(prev_rgb), _digest(cur_rgb)))
+        return None if d is None else self._examples[d]
 
     def lookup(self, prev_rgb: Optional[np.ndarray], cur_rgb: np.ndarray) -> Optional[Dict[str, np.ndarray]]:
         """The truth known for this pair (a dict as `load_ground_truth`), or None."""

@@ -26,6 +26,7 @@ from typing import Dict, Optional
 import numpy as np
 
 from dsdepth.io import save_prediction, write_png
+from dsdepth.model.geometry import resize_intrinsics
 from dsviz import products as P
 from dsviz.gradio import io
 
@@ -43,17 +44,6 @@ NEEDS_TRUTH = ("lowest_cost_depth_oracle",)
 OUTPUT_KEYS = ["status"] + [k for k, _ in IMAGE_OUTPUTS] + ["cloud_glb", "probe", "curve", "metrics", "npz", "ply", "rrd"]
 METRICS_TITLE = ("**diagnostic numbers** of this pair against its ground truth (`dsdepth.evaluation.diagnostic_metrics`: "
                  "the same numbers as `dsviz eval` and the training's validation)")
-
-
-def _rerun_logger():
-    """dsviz.rerun.observer.log_prediction when Rerun imports (it is optional for the page)."""
-    try:
-        import rerun  # noqa: F401
-
-        from dsviz.rerun.observer import log_prediction
-        return log_prediction
-    except Exception:  # not written yet, or rerun missing: the page hides the .rrd download
-        return None
 
 
 def fusion_legend_html() -> str:
@@ -76,7 +66,9 @@ class DemoApp:
         self.predictor = Predictor.from_pretrained(weights, device=device)
         self.examples = io.list_examples()
         self.gt_index = io.GroundTruthIndex(self.examples)
-        self.log_rerun = _rerun_logger() if with_rerun else None
+        if with_rerun:  # rerun-sdk is a hard dependency: a broken install fails here, in one ImportError
+            from dsviz.rerun.observer import log_prediction
+        self.log_rerun = log_prediction if with_rerun else None
         self.demo = None
         self._warm_up(warm_up)
 
@@ -111,15 +103,16 @@ class DemoApp:
         warnings = warn_p + warn_c
         orig_hw = cur_rgb.shape[:2]
         K = io.parse_intrinsics(fx, fy, cx, cy, cur_rgb.shape[1], cur_rgb.shape[0])
-        pose = io.parse_translation(tx, ty, tz)
-        gt = self.gt_index.lookup(prev_rgb, cur_rgb)  # an example's truth, recognised by its pixels
+        # an example recognised by its pixels brings its truth, its K and (known motion) its whole pose
+        gt = self.gt_index.lookup(prev_rgb, cur_rgb)
+        K, K_src, pose, pose_src = io.choose_camera(K, io.parse_translation(tx, ty, tz),
+                                                    self.gt_index.example(prev_rgb, cur_rgb))
         prev_rgb, cur_rgb, scale, notes = io.fit_frames(prev_rgb, cur_rgb)
         h, w = cur_rgb.shape[:2]
-        if K is not None and scale != 1.0:
-            K = K.copy()
-            K[:2] *= scale
-        if gt is not None and scale != 1.0:  # the truth is of the frames as given (examples are never scaled)
-            gt = None
+        if scale != 1.0:
+            if K is not None:  # an area downscale: the pixel-centre rule
+                K = resize_intrinsics(K, w / orig_hw[1], h / orig_hw[0])
+            gt = None  # the truth is of the frames as given (examples are never scaled)
         step(0.15, desc="running DS-Depth")
         t1 = time.perf_counter()
         # the truth goes in at the network resolution, like every other Diagnostics field (the predictor's rule)
@@ -127,6 +120,7 @@ class DemoApp:
         t_model = time.perf_counter() - t1
         W, H = pred.network_size
         notes += pred.notes
+        warnings += pred.warnings  # e.g. identical or blank frames: no parallax
         why = P.NO_GROUND_TRUTH_UPLOAD if gt is None else P.missing_ground_truth(pred.diagnostics)
         metrics = P.sample_metrics(pred.diagnostics, 0) if why is None else None
         step(0.55, desc="rendering the diagnostics")
@@ -141,11 +135,10 @@ class DemoApp:
         files = self._files(req, pred, s, cur_rgb, K_in)
         figure, probe_img = self.curve(state, *probe)
         images["probe"] = probe_img
-        src = "given translation" if pose is not None else "pose net"
         fxv, fyv, cxv, cyv = K_in[0, 0], K_in[1, 1], K_in[0, 2], K_in[1, 2]
         lo, hi = P.depth_ranges(s)["depth"]
-        lines = [f"**{w}x{h}** frames -> network {W}x{H}; weights `{self.weights}`; camera motion: {src}; "
-                 f"intrinsics {'given' if K is not None else 'default'} fx={fxv:.1f} fy={fyv:.1f} cx={cxv:.1f} cy={cyv:.1f} px; "
+        lines = [f"**{w}x{h}** frames -> network {W}x{H}; weights `{self.weights}`; camera motion: {pose_src}; "
+                 f"intrinsics fx={fxv:.1f} fy={fyv:.1f} cx={cxv:.1f} cy={cyv:.1f} px from {K_src}; "
                  f"depth colours {lo:.3g}-{hi:.3g} (the {P.DEPTH_PERCENTILES[0]:g}-{P.DEPTH_PERCENTILES[1]:g}th percentile "
                  f"of final and teacher)"
                  + (f"; ground truth known (example: {', '.join(sorted(gt))})" if gt is not None else "")
@@ -186,7 +179,7 @@ class DemoApp:
         """Writes the request's .rrd on demand (logging costs ~0.5 s, more than the 2 s budget allows
         on every request for a file only Rerun users want). Raises ValueError when unavailable."""
         if self.log_rerun is None:
-            raise ValueError("Rerun recordings are not available in this build (rerun-sdk missing)")
+            raise ValueError("Rerun recordings are off for this page (DemoApp(with_rerun=False))")
         if not state:
             raise ValueError("run the model first, then ask for the recording")
         rrd = Path(state["dir"]) / "request.rrd"
@@ -277,123 +270,145 @@ class DemoApp:
             raise gr.Error(str(e), print_exception=False)
 
     def build(self):
+        """The page as gr.Blocks: inputs, the example rows, the outputs (`_outputs`), the events (`_wire`)."""
         # gradio's cache goes into our folder, so closing the app deletes every file it wrote
         self._prev_temp_dir = os.environ.get("GRADIO_TEMP_DIR")
         os.environ["GRADIO_TEMP_DIR"] = str(self.workspace.gradio_cache)
         os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")
         import gradio as gr
 
-        W, H = self.predictor.network_size
-        fxd, fyd, cxd, cyd = self.predictor.model.cfg.default_intrinsics
         with gr.Blocks(title="DS-Depth demo", delete_cache=(600, 1800), analytics_enabled=False) as demo:
-            gr.Markdown(
-                "## DS-Depth: static + dynamic cost volumes\n"
-                "Give two consecutive frames of a moving camera (or pick an example below) and press **Run**. "
-                "The static cost volume assumes a rigid world and fails on moving cars; the dynamic one adds a "
-                "residual flow; the fusion keeps the better of the two. **Click a pixel** of the current frame "
-                f"(or of the view next to the curve) to see its matching-probability curves. Model input: {W}x{H}.")
-            with gr.Row():
-                prev = gr.Image(label="previous frame (t-1)", sources=["upload", "clipboard"], type="filepath",
-                                image_mode=None, height=200, elem_id="prev")
-                cur = gr.Image(label="current frame (t): click a pixel after a run", sources=["upload", "clipboard"],
-                               type="filepath", image_mode=None, height=200, elem_id="cur")
-            with gr.Accordion("camera (optional)", open=False):
-                gr.Markdown(f"Intrinsics in pixels of the uploaded frames; blank = the model's default "
-                            f"fx = {fxd:.3g}·W, fy = {fyd:.3g}·H, cx = {cxd:.3g}·W, cy = {cyd:.3g}·H. "
-                            "Known motion replaces the pose net: the current camera's position in the previous "
-                            "camera's frame (x right, y down, z forward, metres; no rotation), e.g. a stereo baseline.")
-                with gr.Row():
-                    nums = [gr.Number(label=n, value=None) for n in ("fx", "fy", "cx", "cy")]
-                with gr.Row():
-                    mot = [gr.Number(label=n, value=None) for n in ("tx (m)", "ty (m)", "tz (m)")]
+            inputs = self._inputs()
             go = gr.Button("Run", variant="primary", elem_id="run")
-            inputs = [prev, cur] + nums + mot
-            rows = []
-            for e in self.examples:
-                K = e["K"] if e["K"] is not None else np.full((3, 3), np.nan)
-                kv = [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])]
-                rows.append([e["prev"], e["cur"]] + kv + [None, None, None])
-            if self.examples and self.examples[-1]["pose"] is not None:
-                t = self.examples[-1]["pose"][:3, 3]  # one example runs on the true motion instead of the pose net
-                rows[-1][6:9] = [round(float(v), 4) for v in t]
-            labels = [e["name"] + (" (known motion)" if i == len(rows) - 1 and rows[i][6] is not None else "")
-                      for i, e in enumerate(self.examples)]
+            rows, labels = self.example_rows()
             if rows:
                 gr.Examples(rows, inputs=inputs, example_labels=labels, label="synthetic examples (moving cars)")
-            status = gr.Markdown("", elem_id="status")
-            img = {}
-
-            def image(key, label, **kw):
-                img[key] = gr.Image(label=label, type="numpy", format="png", interactive=False, elem_id=key, **kw)
-
-            lab = dict(IMAGE_OUTPUTS)
-            with gr.Row():
-                image("depth", lab["depth"])
-                image("mono_depth", lab["mono_depth"])
-            with gr.Row():
-                for v in P.ALL_VOLUMES:
-                    image(f"lowest_cost_depth_{v}", lab[f"lowest_cost_depth_{v}"])
-            with gr.Row():
-                with gr.Column():
-                    probe_img = gr.Image(label="current frame: click a pixel", type="numpy", format="png",
-                                         interactive=False, elem_id="probe")
-                    with gr.Row():
-                        px = gr.Number(label="x (px)", precision=0, elem_id="probe_x")
-                        py = gr.Number(label="y (px)", precision=0, elem_id="probe_y")
-                        show = gr.Button("curve at (x, y)")
-                curve = gr.Plot(label="matching probability at the pixel", elem_id="curve", show_label=False)
-            with gr.Accordion("diagnostic numbers (the examples' ground truth)", open=True):
-                metrics = gr.Markdown(METRICS_TITLE, elem_id="diag_metrics")
-            with gr.Row():
-                for k in ("occlusion_static", "occlusion_dynamic", "fusion_choice"):
-                    image(k, lab[k])
-            gr.HTML(fusion_legend_html())
-            with gr.Row():
-                image("residual_flow", lab["residual_flow"])
-                image("consistency_mask", lab["consistency_mask"])
-            with gr.Row():
-                for k in ("warped_static", "warped_dynamic", "photometric_error_static", "photometric_error_dynamic"):
-                    image(k, lab[k])
-            with gr.Row():
-                cloud = gr.Model3D(label="3-D: final depth back-projected (drag to orbit)", height=360,
-                                   clear_color=(0.95, 0.95, 0.95, 1.0), camera_position=(90, 80, None),
-                                   elem_id="cloud")
-                with gr.Column():
-                    npz = gr.File(label="diagnostics (.npz)", height=90)
-                    ply = gr.File(label="point cloud (.ply)", height=90)
-                    has_rr = self.log_rerun is not None
-                    rrd_btn = gr.Button("write a Rerun recording (.rrd) of this request", visible=has_rr)
-                    rrd = gr.File(label="Rerun recording (.rrd)", visible=False, height=90)  # shown once written
-            # a request's state (~5 MB: Diagnostics incl. cost volumes) lives 30 min, for the clicks
-            state = gr.State(None, time_to_live=1800)
-            outputs = ([status] + [img[k] for k, _ in IMAGE_OUTPUTS] + [cloud, probe_img, curve, metrics, npz, ply, rrd]
-                       + [px, py, state])
-
-            def run(prev, cur, fx, fy, cx, cy, tx, ty, tz, progress=gr.Progress()):
-                return self.run(prev, cur, fx, fy, cx, cy, tx, ty, tz, progress=progress)
-
-            # preprocess=False: the frames arrive as raw uploads, so a corrupt file gets our message
-            go.click(run, inputs, outputs, api_name="run", preprocess=False, concurrency_limit=1)
-            show.click(self.probe, [state, px, py], [curve, probe_img], api_name="curve")
-            rrd_btn.click(self.rrd, [state], [rrd], api_name="rrd")
-
-            def on_probe_select(state, evt: gr.SelectData):
-                x, y = evt.index[:2]
-                return list(self.probe(state, x, y)) + [x, y]
-
-            def on_cur_select(state, evt: gr.SelectData):
-                if not state:
-                    raise gr.Error("run the model first, then click a pixel of the current frame", print_exception=False)
-                (w, h), (ow, oh) = state["size"], state["orig_size"]
-                x, y = int(evt.index[0] * w / ow), int(evt.index[1] * h / oh)
-                return list(self.probe(state, x, y)) + [x, y]
-
-            for fn in (on_probe_select, on_cur_select):  # real classes: this module's annotations are strings
-                fn.__annotations__ = {"state": dict, "evt": gr.SelectData}
-            probe_img.select(on_probe_select, [state], [curve, probe_img, px, py], api_visibility="private")
-            cur.select(on_cur_select, [state], [curve, probe_img, px, py], api_visibility="private")
+            out = self._outputs()
+            self._wire(go, inputs, out)
         self.demo = demo
         return demo
+
+    def _inputs(self) -> list:
+        """The two frames, the camera fields: [prev, cur, fx, fy, cx, cy, tx, ty, tz] (the order `run` takes)."""
+        import gradio as gr
+
+        W, H = self.predictor.network_size
+        fxd, fyd, cxd, cyd = self.predictor.model.cfg.default_intrinsics
+        gr.Markdown(
+            "## DS-Depth: static + dynamic cost volumes\n"
+            "Give two consecutive frames of a moving camera (or pick an example below) and press **Run**. "
+            "The static cost volume assumes a rigid world and fails on moving cars; the dynamic one adds a "
+            "residual flow; the fusion keeps the better of the two. **Click a pixel** of the current frame "
+            f"(or of the view next to the curve) to see its matching-probability curves. Model input: {W}x{H}.")
+        with gr.Row():
+            prev = gr.Image(label="previous frame (t-1)", sources=["upload", "clipboard"], type="filepath",
+                            image_mode=None, height=200, elem_id="prev")
+            cur = gr.Image(label="current frame (t): click a pixel after a run", sources=["upload", "clipboard"],
+                           type="filepath", image_mode=None, height=200, elem_id="cur")
+        with gr.Accordion("camera (optional)", open=False):
+            gr.Markdown(f"Intrinsics in pixels of the uploaded frames (the principal point may lie outside "
+                        f"them: a window of a larger sensor); blank = an example's own K.txt, else the model's "
+                        f"default fx = {fxd:.3g}·W, fy = {fyd:.3g}·H, cx = {cxd:.3g}·W, cy = {cyd:.3g}·H. "
+                        "Known motion replaces the pose net: the current camera's position in the previous "
+                        "camera's frame (x right, y down, z forward, metres; no rotation), e.g. a stereo baseline.")
+            with gr.Row():
+                nums = [gr.Number(label=n, value=None) for n in ("fx", "fy", "cx", "cy")]
+            with gr.Row():
+                mot = [gr.Number(label=n, value=None) for n in ("tx (m)", "ty (m)", "tz (m)")]
+        return [prev, cur] + nums + mot
+
+    def example_rows(self):
+        """(rows of gr.Examples: prev, cur, fx, fy, cx, cy, tx, ty, tz; their labels). Each row carries its
+        K.txt; the last example runs on its known motion (its pose.txt, `io.choose_camera`)."""
+        rows = []
+        for e in self.examples:
+            K = e["K"] if e["K"] is not None else np.full((3, 3), np.nan)
+            rows.append([e["prev"], e["cur"], float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]),
+                         None, None, None])
+        if self.examples and self.examples[-1]["pose"] is not None:
+            rows[-1][6:9] = [round(float(v), 4) for v in self.examples[-1]["pose"][:3, 3]]
+        labels = [e["name"] + (" (known motion)" if i == len(rows) - 1 and rows[i][6] is not None else "")
+                  for i, e in enumerate(self.examples)]
+        return rows, labels
+
+    def _outputs(self) -> dict:
+        """Lays out every output; {name: component} with the names of OUTPUT_KEYS plus the click fields
+        (px, py, show), the .rrd button and the request state."""
+        import gradio as gr
+
+        c = {"status": gr.Markdown("", elem_id="status")}
+        lab = dict(IMAGE_OUTPUTS)
+
+        def image(key):
+            c[key] = gr.Image(label=lab[key], type="numpy", format="png", interactive=False, elem_id=key)
+
+        def row(*keys):
+            with gr.Row():
+                for k in keys:
+                    image(k)
+
+        row("depth", "mono_depth")
+        row(*(f"lowest_cost_depth_{v}" for v in P.ALL_VOLUMES))
+        with gr.Row():
+            with gr.Column():
+                c["probe"] = gr.Image(label="current frame: click a pixel", type="numpy", format="png",
+                                      interactive=False, elem_id="probe")
+                with gr.Row():
+                    c["px"] = gr.Number(label="x (px)", precision=0, elem_id="probe_x")
+                    c["py"] = gr.Number(label="y (px)", precision=0, elem_id="probe_y")
+                    c["show"] = gr.Button("curve at (x, y)")
+            c["curve"] = gr.Plot(label="matching probability at the pixel", elem_id="curve", show_label=False)
+        with gr.Accordion("diagnostic numbers (the examples' ground truth)", open=True):
+            c["metrics"] = gr.Markdown(METRICS_TITLE, elem_id="diag_metrics")
+        row("occlusion_static", "occlusion_dynamic", "fusion_choice")
+        gr.HTML(fusion_legend_html())
+        row("residual_flow", "consistency_mask")
+        row("warped_static", "warped_dynamic", "photometric_error_static", "photometric_error_dynamic")
+        with gr.Row():
+            c["cloud_glb"] = gr.Model3D(label="3-D: final depth back-projected (drag to orbit)", height=360,
+                                        clear_color=(0.95, 0.95, 0.95, 1.0), camera_position=(90, 80, None),
+                                        elem_id="cloud")
+            with gr.Column():
+                c["npz"] = gr.File(label="diagnostics (.npz)", height=90)
+                c["ply"] = gr.File(label="point cloud (.ply)", height=90)
+                c["rrd_btn"] = gr.Button("write a Rerun recording (.rrd) of this request",
+                                         visible=self.log_rerun is not None)
+                c["rrd"] = gr.File(label="Rerun recording (.rrd)", visible=False, height=90)  # shown once written
+        # a request's state (~5 MB: Diagnostics incl. cost volumes) lives 30 min, for the clicks
+        c["state"] = gr.State(None, time_to_live=1800)
+        return c
+
+    def _wire(self, go, inputs: list, c: dict):
+        """The events: Run (outputs in OUTPUT_KEYS order, then the probe pixel and the state), the curve
+        at a typed or clicked pixel, the .rrd on demand."""
+        import gradio as gr
+
+        outputs = [c[k] for k in OUTPUT_KEYS] + [c["px"], c["py"], c["state"]]
+
+        def run(prev, cur, fx, fy, cx, cy, tx, ty, tz, progress=gr.Progress()):
+            return self.run(prev, cur, fx, fy, cx, cy, tx, ty, tz, progress=progress)
+
+        # preprocess=False: the frames arrive as raw uploads, so a corrupt file gets our message
+        go.click(run, inputs, outputs, api_name="run", preprocess=False, concurrency_limit=1)
+        c["show"].click(self.probe, [c["state"], c["px"], c["py"]], [c["curve"], c["probe"]], api_name="curve")
+        c["rrd_btn"].click(self.rrd, [c["state"]], [c["rrd"]], api_name="rrd")
+
+        def on_probe_select(state, evt: gr.SelectData):
+            x, y = evt.index[:2]
+            return list(self.probe(state, x, y)) + [x, y]
+
+        def on_cur_select(state, evt: gr.SelectData):
+            if not state:
+                raise gr.Error("run the model first, then click a pixel of the current frame", print_exception=False)
+            (w, h), (ow, oh) = state["size"], state["orig_size"]
+            x, y = int(evt.index[0] * w / ow), int(evt.index[1] * h / oh)
+            return list(self.probe(state, x, y)) + [x, y]
+
+        for fn in (on_probe_select, on_cur_select):  # real classes: this module's annotations are strings
+            fn.__annotations__ = {"state": dict, "evt": gr.SelectData}
+        clicked = [c["curve"], c["probe"], c["px"], c["py"]]
+        c["probe"].select(on_probe_select, [c["state"]], clicked, api_visibility="private")
+        inputs[1].select(on_cur_select, [c["state"]], clicked, api_visibility="private")
 
     def launch(self, host: str = "127.0.0.1", port: int = 7860, share: bool = False, **kw):
         demo = self.demo or self.build()
