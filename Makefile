@@ -3,7 +3,8 @@ PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
-APT_PKGS := libusb-1.0-0 chromium chromium-driver
+APT_PKGS := libusb-1.0-0
+TEST_APT_PKGS := chromium  # the browser tests drive Debian's chromium; nothing needs chromium-driver
 
 export RERUN_TELEMETRY_ENABLED := false
 export GRADIO_ANALYTICS_ENABLED := False
@@ -13,7 +14,7 @@ export MPLBACKEND := Agg
 .PHONY: demo test setup apt bench clean
 
 apt:
-	@missing=""; for p in $(APT_PKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	@missing=""; for p in $(APT_PKGS) $(EXTRA_APT); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
 	if [ -n "$$missing" ]; then \
 	  echo "installing Debian packages:$$missing"; \
 	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
@@ -29,11 +30,12 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# make demo ARGS="--rerun-spawn"  (or --rerun-connect URL, --steps N, --from-scratch: `dsviz demo-run --help`)
 demo: $(STAMP)
-	$(BIN)/dsviz demo-run
+	$(BIN)/dsviz demo-run $(ARGS)
 
 test: $(STAMP)
-	@$(MAKE) --no-print-directory apt
+	@$(MAKE) --no-print-directory apt EXTRA_APT="$(TEST_APT_PKGS)"
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)

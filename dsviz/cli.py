@@ -16,6 +16,7 @@ COMMANDS = {
     "demo": "the Gradio web page",
     "synth": "write the synthetic driving data set to disk",
     "demo-run": "what `make demo` runs",
+    "export-gt": "write KITTI's ground-truth depths (gt_depths.npz) for dsviz eval",
 }
 
 

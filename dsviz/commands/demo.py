@@ -9,7 +9,7 @@ def add_arguments(p):
     p.add_argument("--host", default="127.0.0.1", help="interface to serve on (0.0.0.0 exposes it to the network)")
     p.add_argument("--port", type=int, default=7860, help="port to serve on (default 7860)")
     p.add_argument("--share", action="store_true", help="also open a public gradio.live link (off unless asked)")
-    add_device_argument(p, "cpu")
+    add_device_argument(p)
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: on a shared/loaded CPU more threads made a request ~10x slower)")
 

@@ -7,6 +7,10 @@ random weights instead (a few minutes of CPU then shows an untrained model). Wit
 checkpoint (an install that lost its package data) it stops with one line instead of training from
 random weights unasked.
 
+The 100 steps keep the preset's schedule shape (`dsdepth.training.optim.make_schedule`, 14 schedule epochs
+squeezed into the budget): the learning rate decays x0.1 at step 79 (epoch 11 of 14) and the teacher, pose
+and flow nets freeze at step 86 (epoch 12); `--steps N` moves both in proportion.
+
 It always resumes: a second `make demo` continues an interrupted run, or finishes at once when the
 budget is spent (`--steps` larger than before extends it).
 """
@@ -25,12 +29,29 @@ def add_arguments(p):
 
     p.add_argument("--out", default="runs/demo", help="run folder (default runs/demo)")
     p.add_argument("--steps", type=int, default=DEMO_STEPS, help=f"training budget (default {DEMO_STEPS})")
-    add_device_argument(p, "auto")
+    add_device_argument(p)
     p.add_argument("--num-workers", type=int, default=1, help="data workers (rendering overlaps training)")
     p.add_argument("--threads", type=int, help="torch CPU threads")
-    p.add_argument("--no-rerun", action="store_true", help="do not write the Rerun recording")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--no-rerun", action="store_true", help="do not write the Rerun recording")
+    g.add_argument("--rerun-spawn", action="store_true", help="stream to a native Rerun viewer started now "
+                   "(instead of OUT/recording.rrd)")
+    g.add_argument("--rerun-connect", metavar="URL", help="stream to a running Rerun viewer/server "
+                   "(rerun+http://127.0.0.1:9876/proxy) instead of OUT/recording.rrd")
     p.add_argument("--from-scratch", action="store_true",
                    help="random initial weights instead of the shipped checkpoint (assets/demo_weights)")
+
+
+def _dsviz_command() -> str:
+    """`dsviz` as the README calls it after `make` (.venv/bin/dsviz: the one next to this Python)."""
+    import os
+    import sys
+
+    local = Path(sys.executable).parent / "dsviz"
+    if not local.exists():
+        return "dsviz"
+    rel = os.path.relpath(local)
+    return str(local) if rel.startswith("..") else rel
 
 
 def _rerun_available() -> bool:
@@ -51,7 +72,7 @@ def run(args) -> int:
     if args.threads:
         argv += ["--threads", str(args.threads)]
     if not args.from_scratch:
-        # continue with the loss the checkpoint was trained with (it has no pyramid distillation: README)
+        # continue with the loss the checkpoint was trained with (any field the preset has changed since)
         import json
 
         from dataclasses import asdict
@@ -74,7 +95,11 @@ def run(args) -> int:
             if k in preset and preset[k] != v:
                 argv += ["--set", f"loss.{k}={json.dumps(v)}"]
     rerun = not args.no_rerun and _rerun_available()
-    if rerun:
+    if rerun and args.rerun_connect:
+        argv += ["--rerun-connect", args.rerun_connect]
+    elif rerun and args.rerun_spawn:
+        argv += ["--rerun-spawn"]
+    elif rerun:
         argv += ["--log-rerun"]
     elif not args.no_rerun:
         print("note: dsviz.rerun / rerun-sdk not importable: training without the Rerun recording")
@@ -94,6 +119,7 @@ def run(args) -> int:
         except ImportError:
             cmd = "rerun"
         print(f"  {cmd} {rrd}                          # the training recording (losses, cost volumes, depth)")
-    print(f"  dsviz view --run {out}                    # point clouds of the training snapshots in Viser")
-    print(f"  dsviz demo --weights {out / 'last'}          # the Gradio page with the model you just trained")
+    dsviz = _dsviz_command()
+    print(f"  {dsviz} view --run {out}                    # point clouds of the training snapshots in Viser")
+    print(f"  {dsviz} demo --weights {out / 'last'}          # the Gradio page with the model you just trained")
     return 0

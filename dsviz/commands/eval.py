@@ -26,7 +26,7 @@ def add_arguments(p):
     p.add_argument("--max-batches", type=int, help="evaluate only the first N batches (quick look)")
     p.add_argument("--synthetic-sequences", type=int, default=2, help="synthetic test sequences (default 2)")
     p.add_argument("--synthetic-frames", type=int, default=12, help="frames per synthetic test sequence (default 12)")
-    add_device_argument(p, "cpu")
+    add_device_argument(p)
     p.add_argument("--json", help="write every number to this JSON file")
     p.add_argument("--no-diagnostics", action="store_true",
                    help="skip the per-volume diagnostics table (synthetic data: accuracy of each cost volume, "
@@ -49,6 +49,27 @@ def _load_masks(mask_dir, n):
         else:
             raise FileNotFoundError(f"--mask-dir {d}: no mask for image {i} ({i:03d}.png or .npy)")
     return masks
+
+
+def camera_mismatch(cfg, ds, tolerance: float = 0.02):
+    """One line when the data's focal lengths differ from the camera the weights were trained with
+    (`model.default_intrinsics`, normalised: the training data's fx/W, fy/H), else None. Only the focal
+    lengths count: a window of a larger sensor (the tiny preset's data) moves the principal point but keeps
+    the parallax per metre, which is what the cost volumes and the depth scale depend on."""
+    if len(ds) == 0:
+        return None
+    s = ds[0]
+    if "K/0" not in s or "color/0" not in s:
+        return None
+    K = np.asarray(s["K/0"], np.float64)
+    h, w = s["color/0"].shape[-2:]
+    fx0, fy0 = cfg.model.default_intrinsics[0] * w, cfg.model.default_intrinsics[1] * h
+    fx, fy = K[0, 0], K[1, 1]
+    if abs(fx / fx0 - 1) <= tolerance and abs(fy / fy0 - 1) <= tolerance:
+        return None
+    return (f"warning: the data's intrinsics (fx={fx:.1f}, fy={fy:.1f} px at {w}x{h}) differ from the camera the "
+            f"weights were trained with (fx={fx0:.1f}, fy={fy0:.1f} px): depths and the cost volumes' parallax "
+            f"scale with the focal length (`dsviz synth --preset tiny` writes the tiny preset's camera)")
 
 
 def run(args) -> int:
@@ -76,6 +97,9 @@ def run(args) -> int:
             if not args.mask_dir:
                 raise ValueError("--dynamic-only on real data needs --mask-dir (object masks per test image)")
             masks = _load_masks(args.mask_dir, len(ds))
+    mismatch = camera_mismatch(cfg, ds)
+    if mismatch:
+        print(mismatch, flush=True)
     res = evaluate_model(model, ds, split, gt_list=gt_list, masks=masks, dynamic_only=args.dynamic_only,
                          median_scaling=not args.no_median_scaling, batch_size=args.batch_size, device=args.device,
                          max_batches=args.max_batches, diagnostics=split == "synthetic" and not args.no_diagnostics)

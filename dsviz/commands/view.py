@@ -22,7 +22,7 @@ def add_arguments(p):
     p.add_argument("--max-frames", type=int, help="use only the first N frames")
     p.add_argument("--host", default="127.0.0.1", help="interface to serve on (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080, help="0 = any free port")
-    add_device_argument(p, "cpu")
+    add_device_argument(p)
     p.add_argument("--max-depth", type=float, default=80.0, help="initial depth cap in metres")
     p.add_argument("--no-watch", action="store_true", help="with --run: do not pick up new snapshots")
 
