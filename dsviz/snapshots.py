@@ -1,7 +1,9 @@
 """Diagnostics snapshots: what a viewer needs to browse a run after the fact, without the model.
 
 Writer: `SnapshotObserver(run_dir, every=N, samples=2, keep=24)`, a trainer observer. Every N steps
-it asks the trainer for diagnostics and writes `RUN_DIR/snapshots/step_%08d.npz` on a background
+it asks the trainer for diagnostics and keeps the first `samples` samples that matching augmentation left
+alone (`matched_samples`: a static-camera sample's volume was matched against the current frame, not the
+stored source; when a batch has none, the next step is taken instead), then writes `RUN_DIR/snapshots/step_%08d.npz` on a background
 thread (compressed, atomic: `dsdepth.io.write_npz`), at most `keep` files per run: when one more
 arrives, the interior snapshot whose removal leaves the smallest step gap goes, so old history
 thins out evenly while the first and newest stay.
@@ -32,7 +34,7 @@ import numpy as np
 
 from dsdepth.io import write_npz  # noqa: F401  (atomic, compressed; re-exported for the writers here)
 from dsdepth.model.outputs import DIAGNOSTIC_FIELDS, Diagnostics
-from dsviz.products.sample import head
+from dsviz.products.sample import SHARED, head
 
 FORMAT = "dsviz-snapshot-1"
 HALF_FIELDS = ("cost_static", "cost_dynamic", "cost_fused", "cost_oracle", "fused_activation", "residual_flow", "rigid_flow",
@@ -91,6 +93,30 @@ def encode(diag: Diagnostics, samples: int, step: int = 0, epoch: int = 0, losse
     if index is not None:
         arrays["index"] = np.asarray(_np(index)).reshape(-1)[:n].astype(np.int64)
     return arrays
+
+
+def matched_samples(outputs, batch_size: int) -> List[int]:
+    """Indices of the samples whose cost volumes were matched against the shown source frame: not the
+    ones matching augmentation changed (`Outputs.augmentation_mask`: static camera, where the volume was
+    matched against the current frame itself, or no volume at all). A snapshot stores `color_source` and
+    the pose beside each volume, so an augmented sample would pair a volume with the wrong frame."""
+    m = getattr(outputs, "augmentation_mask", None)
+    if m is None:
+        return list(range(batch_size))
+    m = _np(m).reshape(-1)
+    return [i for i in range(batch_size) if i >= len(m) or m[i] < 0.5]
+
+
+def take(diag: Diagnostics, idx: List[int]) -> Diagnostics:
+    """The samples `idx` of a Diagnostics batch, on the CPU (copies; `head` for a prefix)."""
+    import torch
+
+    sel = torch.as_tensor(idx, dtype=torch.long)
+    kw = {}
+    for f in fields(diag):
+        v = getattr(diag, f.name)
+        kw[f.name] = None if v is None else (v.detach() if f.name in SHARED else v.detach().cpu()[sel]).cpu().clone()
+    return type(diag)(**kw)
 
 
 def _np(x):
@@ -183,6 +209,7 @@ class SnapshotObserver:
         self.every, self.samples, self.keep = int(every), int(samples), int(keep)
         self.written: List[int] = sorted(int(p.stem.split("_")[1]) for p in self.dir.glob("step_*.npz"))
         self.error: Optional[BaseException] = None
+        self._pending = False  # the last wanted step had only matching-augmented samples
         self._queue: "queue.Queue" = queue.Queue(maxsize=2)  # bounded: a slow disk slows training, never fills RAM
         self._thread = None
         if background:
@@ -190,16 +217,22 @@ class SnapshotObserver:
             self._thread.start()
 
     def wants_diagnostics(self, step: int) -> bool:
-        return step % self.every == 0
+        return step % self.every == 0 or self._pending
 
     def on_step(self, step, batch, outputs, losses, info) -> None:
         diag = getattr(outputs, "diagnostics", None)
         if diag is None or not self.wants_diagnostics(step) or int((info or {}).get("rank", 0)) != 0:
             return
-        n = min(self.samples, diag.batch_size)
-        job = (step, head(diag, n), losses, dict(info or {}),
-               _np(batch["gt_pose/-1"])[:n] if isinstance(batch, dict) and "gt_pose/-1" in batch else None,
-               batch.get("index") if isinstance(batch, dict) else None)
+        # only samples whose volumes belong to the shown pair; none left: the next step is taken instead
+        idx = matched_samples(outputs, diag.batch_size)[:self.samples]
+        self._pending = not idx
+        if not idx:
+            return
+        sel = np.asarray(idx)
+        gt_pose = _np(batch["gt_pose/-1"])[sel] if isinstance(batch, dict) and "gt_pose/-1" in batch else None
+        index = batch.get("index") if isinstance(batch, dict) else None
+        index = None if index is None else np.asarray(_np(index)).reshape(-1)[sel]
+        job = (step, take(diag, idx), losses, dict(info or {}), gt_pose, index)
         if self._thread is None:
             self._write(*job)
         else:

@@ -107,3 +107,26 @@ def test_bad_folders(tmp_path):
     np.savez(tmp_path / "other.npz", x=np.zeros(3))
     with pytest.raises(ValueError, match="not a dsviz snapshot"):
         S.load_snapshot(tmp_path / "other.npz")
+
+
+def test_matching_augmented_samples_are_not_snapshotted(tmp_path):
+    """A static-camera sample's volume was matched against the current frame, yet a snapshot stores it
+    beside the source frame and the true pose: such samples are left out (sample 1 of [aug, ok, ok] is the
+    one written: its argmins are shifted by 1), and a batch of augmented samples only moves the
+    snapshot to the next step."""
+    obs = S.SnapshotObserver(tmp_path, every=5, samples=1, background=False)
+    d = fake_diagnostics(B=3)
+    out = types.SimpleNamespace(diagnostics=d, augmentation_mask=np.array([1.0, 0.0, 0.0]).reshape(3, 1, 1, 1))
+    obs.on_step(0, {"index": np.array([10, 11, 12])}, out, {}, dict(rank=0))
+    snap = S.load_snapshot(tmp_path / "snapshots" / "step_00000000.npz")
+    np.testing.assert_allclose(snap.diagnostics.cost_static[0].numpy(), d.cost_static[1].numpy(), atol=1e-3)
+    np.testing.assert_allclose(snap.diagnostics.color_source[0].numpy(), d.color_source[1].numpy(), atol=1 / 255)
+    with np.load(tmp_path / "snapshots" / "step_00000000.npz") as z:
+        assert z["index"].tolist() == [11]
+    all_aug = types.SimpleNamespace(diagnostics=d, augmentation_mask=np.ones((3, 1, 1, 1)))
+    assert obs.wants_diagnostics(5)
+    obs.on_step(5, {}, all_aug, {}, dict(rank=0))
+    assert not (tmp_path / "snapshots" / "step_00000005.npz").exists()
+    assert obs.wants_diagnostics(6)  # taken at the next step instead
+    obs.on_step(6, {}, out, {}, dict(rank=0))
+    assert (tmp_path / "snapshots" / "step_00000006.npz").exists() and not obs.wants_diagnostics(7)
