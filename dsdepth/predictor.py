@@ -205,6 +205,43 @@ def ground_truth_batch(gt, size_in, size_net) -> dict:
     return out
 
 
+def pair_batch(prev_rgb, cur_rgb, K, size_net, pose=None, ground_truth=None, device="cpu"):
+    """Two frames (H x W x 3, any equal size) and their K (3x3, pixels of those frames) -> the model's batch
+    of 1 at size_net = (W', H'): color/0, color/-1 (bilinear, antialiased), K/0..K/3 (`resize_intrinsics`:
+    the pixel-centre rule to W' x H', then subsampled by 2**s), pose/-1 if given, the truth
+    (`ground_truth_batch`) if given. Returns (batch, K at W' x H', (W, H), notes). The Predictor and
+    `dsviz eval` on an example folder build their batches here, so both see the same input."""
+    prev = validate_frame(prev_rgb, "previous")
+    cur = validate_frame(cur_rgb, "current")
+    if prev.shape != cur.shape:
+        raise ValueError(f"the two frames differ in size: previous {prev.shape[1]}x{prev.shape[0]}, "
+                         f"current {cur.shape[1]}x{cur.shape[0]}")
+    h, w = cur.shape[:2]
+    K = check_intrinsics(K, w, h)
+    W, H = size_net
+    notes = []
+    if (w, h) != (W, H):
+        notes.append(f"frames resized from {w}x{h} to the model's {W}x{H}")
+    Kn = resize_intrinsics(K, W / w, H / h)  # a bilinear (antialiased) resize: the pixel-centre rule
+
+    def prep(a):
+        t = torch.from_numpy(a).permute(2, 0, 1).float().div(255).unsqueeze(0).to(device)
+        return F.interpolate(t, size=(H, W), mode="bilinear", align_corners=False, antialias=True) if (w, h) != (W, H) else t
+
+    batch = {"color/0": prep(cur), "color/-1": prep(prev)}
+    for s in range(4):  # the strided encoder/decoder grids: subsampling
+        Ks = resize_intrinsics(Kn, 1.0 / 2 ** s, subsample=True)
+        batch[f"K/{s}"] = torch.from_numpy(Ks).float().unsqueeze(0).to(device)
+    if pose is not None:
+        T = np.asarray(pose, dtype=np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError(f"a known pose must be a finite 4x4 T_cur_to_src matrix, got shape {T.shape}")
+        batch["pose/-1"] = torch.from_numpy(T).float().unsqueeze(0).to(device)
+    if ground_truth:
+        batch.update({k: v.to(device) for k, v in ground_truth_batch(ground_truth, (w, h), (W, H)).items()})
+    return batch, Kn, (w, h), notes
+
+
 class Predictor:
     """compile: the compiled cost volume (`dsdepth.model.compiled.prepare_inference`; None = on unless
     DSVIZ_NO_COMPILE=1). The first `predict` at a new size compiles (or loads inductor's disk cache);
@@ -246,35 +283,10 @@ class Predictor:
         return np.array([[fx * w, 0, cx * w], [0, fy * h, cy * h], [0, 0, 1]], dtype=np.float64)
 
     def make_batch(self, prev_rgb, cur_rgb, K=None, pose=None, ground_truth=None):
-        prev = validate_frame(prev_rgb, "previous")
+        """`pair_batch` at this model's size and device, K None = `default_K`."""
         cur = validate_frame(cur_rgb, "current")
-        if prev.shape != cur.shape:
-            raise ValueError(f"the two frames differ in size: previous {prev.shape[1]}x{prev.shape[0]}, "
-                             f"current {cur.shape[1]}x{cur.shape[0]}")
-        h, w = cur.shape[:2]
-        K = self.default_K(w, h) if K is None else check_intrinsics(K, w, h)
-        W, H = self.network_size
-        notes = []
-        if (w, h) != (W, H):
-            notes.append(f"frames resized from {w}x{h} to the model's {W}x{H}")
-        Kn = resize_intrinsics(K, W / w, H / h)  # a bilinear (antialiased) resize: the pixel-centre rule
-
-        def prep(a):
-            t = torch.from_numpy(a).permute(2, 0, 1).float().div(255).unsqueeze(0).to(self.device)
-            return F.interpolate(t, size=(H, W), mode="bilinear", align_corners=False, antialias=True) if (w, h) != (W, H) else t
-
-        batch = {"color/0": prep(cur), "color/-1": prep(prev)}
-        for s in range(4):  # the strided encoder/decoder grids: subsampling
-            Ks = resize_intrinsics(Kn, 1.0 / 2 ** s, subsample=True)
-            batch[f"K/{s}"] = torch.from_numpy(Ks).float().unsqueeze(0).to(self.device)
-        if pose is not None:
-            T = np.asarray(pose, dtype=np.float64)
-            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-                raise ValueError(f"a known pose must be a finite 4x4 T_cur_to_src matrix, got shape {T.shape}")
-            batch["pose/-1"] = torch.from_numpy(T).float().unsqueeze(0).to(self.device)
-        if ground_truth:
-            batch.update({k: v.to(self.device) for k, v in ground_truth_batch(ground_truth, (w, h), (W, H)).items()})
-        return batch, Kn, (w, h), notes
+        K = self.default_K(cur.shape[1], cur.shape[0]) if K is None else K
+        return pair_batch(prev_rgb, cur, K, self.network_size, pose, ground_truth, self.device)
 
     @torch.no_grad()
     def predict(self, prev_rgb, cur_rgb, K=None, pose=None, ground_truth=None) -> Prediction:

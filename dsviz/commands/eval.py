@@ -14,7 +14,8 @@ def add_arguments(p):
     p.add_argument("--weights", required=True, help=WEIGHTS_HELP)
     p.add_argument("--data", default="synthetic", choices=["synthetic", "kitti", "cityscapes"],
                    help="test data (default synthetic: its test split, rendered on the fly)")
-    p.add_argument("--data-path", help="data root (KITTI raw / Cityscapes / a `dsviz synth` folder)")
+    p.add_argument("--data-path", help="data root (KITTI raw / Cityscapes / a `dsviz synth` folder), or one example "
+                   "pair folder (assets/examples/<name>: the Gradio page's numbers for that pair)")
     p.add_argument("--splits-dir", help="folder holding eigen/, eigen_benchmark/, cityscapes/ split lists")
     p.add_argument("--split", choices=["eigen", "eigen_benchmark", "cityscapes", "synthetic"],
                    help="test split (default: eigen for kitti, cityscapes for cityscapes)")
@@ -82,7 +83,11 @@ def run(args) -> int:
     prepare_inference(model)  # compiled cost volume (DSVIZ_NO_COMPILE=1: eager), channels-last weights
     split = args.split or {"synthetic": "synthetic", "kitti": "eigen", "cityscapes": "cityscapes"}[args.data]
     gt_list = masks = None
-    if split == "synthetic":
+    from dsviz.examples import ExampleDataset, is_example_folder
+
+    if split == "synthetic" and args.data_path and is_example_folder(args.data_path):
+        ds = ExampleDataset(args.data_path, (cfg.model.width, cfg.model.height))  # one pair, as the page runs it
+    elif split == "synthetic":
         from dsdepth.data.synthetic import SyntheticDataset
 
         ds = SyntheticDataset(root=args.data_path, split="test", num_sequences=args.synthetic_sequences,

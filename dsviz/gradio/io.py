@@ -219,46 +219,7 @@ def _digest(rgb: np.ndarray) -> str:
     return hashlib.sha1(np.ascontiguousarray(rgb).tobytes()).hexdigest()
 
 
-def list_examples(root: Path = EXAMPLES_DIR) -> List[Dict[str, object]]:
-    """Example pairs under assets/examples/<name>/, as `dsdepth.data.synthetic.write_example_pair` writes
-    them: prev.png, cur.png, K.txt, optional pose.txt (true T_cur_to_src), depth.npz (true depth of cur,
-    float16 metres), dynamic_mask.png, flow.npy, occlusion.png (`load_ground_truth`)."""
-    out = []
-    for d in sorted(p for p in Path(root).glob("*") if (p / "cur.png").is_file() and (p / "prev.png").is_file()):
-        K = np.loadtxt(d / "K.txt") if (d / "K.txt").is_file() else None
-        pose = np.loadtxt(d / "pose.txt") if (d / "pose.txt").is_file() else None
-        out.append({"name": d.name, "dir": str(d), "prev": str(d / "prev.png"), "cur": str(d / "cur.png"), "K": K,
-                    "pose": pose, "depth": str(d / "depth.npz") if (d / "depth.npz").is_file() else None})
-    return out
-
-
-GROUND_TRUTH_FILES = {"depth": "depth.npz", "dynamic_mask": "dynamic_mask.png", "flow": "flow.npy",
-                      "occlusion": "occlusion.png", "pose": "pose.txt"}
-
-
-def load_ground_truth(folder) -> Dict[str, np.ndarray]:
-    """An example folder's truth as `Predictor.predict(ground_truth=...)` takes it, for the files that
-    exist: depth H x W float32 metres (0 = invalid), dynamic_mask / occlusion H x W bool, flow H x W x 2
-    float32 pixels (cur -> prev), pose 4 x 4 true T_cur_to_src."""
-    import cv2
-
-    d = Path(folder)
-    out: Dict[str, np.ndarray] = {}
-    if (d / "depth.npz").is_file():
-        with np.load(d / "depth.npz") as z:
-            out["depth"] = z["depth"].astype(np.float32)
-    for key in ("dynamic_mask", "occlusion"):
-        p = d / GROUND_TRUTH_FILES[key]
-        if p.is_file():
-            m = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
-            if m is None:
-                raise ValueError(f"cannot read {p}")
-            out[key] = m > 127
-    if (d / "flow.npy").is_file():
-        out["flow"] = np.load(d / "flow.npy").astype(np.float32)
-    if (d / "pose.txt").is_file():
-        out["pose"] = np.loadtxt(d / "pose.txt").reshape(4, 4)
-    return out
+from dsviz.examples import GROUND_TRUTH_FILES, list_examples, load_ground_truth  # noqa: E402,F401  (their home)
 
 
 class GroundTruthIndex:
