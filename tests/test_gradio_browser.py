@@ -100,3 +100,53 @@ def test_upload_run_click_curve(url, tmp_path):
             assert shot.stat().st_size > 50_000
         finally:
             browser.close()
+
+
+def test_each_example_row_runs_on_its_own_K(url, tmp_path):
+    """Clicks every example row, then Run: no output shows an error (gradio writes "Error" into every
+    output of a failed event), the status line names the example's K.txt and its values (scene1 and
+    scene2 have their principal point outside the 256 px window), the known-motion row runs on its whole
+    pose.txt. Screenshots of scene1 and scene2 go to $DSVIZ_SHOTS (default: the test's tmp folder)."""
+    import numpy as np
+
+    from dsviz.examples import list_examples
+
+    shots = Path(os.environ.get("DSVIZ_SHOTS") or tmp_path)
+    shots.mkdir(parents=True, exist_ok=True)
+    examples = list_examples()
+    assert len(examples) >= 3
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            errors = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(url)
+            page.wait_for_selector("#run", timeout=60_000)
+            rows = page.locator("button.gallery-item")
+            assert rows.count() == len(examples)
+            for i, e in enumerate(examples):
+                K = np.loadtxt(Path(e["dir"]) / "K.txt")
+                rows.nth(i).click()
+                page.wait_for_selector("#cur img", timeout=30_000)
+                page.click("#run")
+                want = f"cx={K[0, 2]:.1f} cy={K[1, 2]:.1f} px from example {e['name']}'s K.txt"
+                page.wait_for_function("w => { const s = document.querySelector('#status');"
+                                       " return s && s.innerText.includes(w); }", arg=want, timeout=120_000)
+                for k in ("depth", "lowest_cost_depth_static", "lowest_cost_depth_oracle", "fusion_choice", "probe"):
+                    page.wait_for_selector(f"#{k} img", timeout=30_000)
+                page.wait_for_selector("#diag_metrics table", timeout=30_000)
+                status = page.inner_text("#status")
+                assert f"fx={K[0, 0]:.1f} fy={K[1, 1]:.1f}" in status, status
+                if "known motion" in rows.nth(i).inner_text():
+                    assert f"camera motion: example {e['name']}'s pose.txt (rotation and translation)" in status
+                assert page.get_by_text("Error", exact=True).count() == 0, f"{e['name']}: an output shows an error"
+                assert "oracle (RGB, true motion): top-1" in page.inner_text("#diag_metrics table")
+                if e["name"] in ("scene1", "scene2"):
+                    page.locator("#cloud").scroll_into_view_if_needed()
+                    time.sleep(6)  # the software-rendered 3-D view needs a few seconds
+                    page.evaluate("window.scrollTo(0, 0)")
+                    page.screenshot(path=str(shots / f"{e['name']}.png"), full_page=True)
+            assert not errors, errors
+        finally:
+            browser.close()
