@@ -279,8 +279,13 @@ class Predictor:
         return self.model.cfg.width, self.model.cfg.height
 
     def default_K(self, w: int, h: int) -> np.ndarray:
+        """The model's default K for w x h frames: the normalised `default_intrinsics` times the network size
+        (what the weights were trained with, as Monodepth2 and the authors build K), carried to w x h by the
+        pixel-centre rule, so that resizing the frames to the network brings back exactly that K."""
         fx, fy, cx, cy = self.model.cfg.default_intrinsics
-        return np.array([[fx * w, 0, cx * w], [0, fy * h, cy * h], [0, 0, 1]], dtype=np.float64)
+        W, H = self.network_size
+        Kn = np.array([[fx * W, 0, cx * W], [0, fy * H, cy * H], [0, 0, 1]], dtype=np.float64)
+        return resize_intrinsics(Kn, w / W, h / H)
 
     def make_batch(self, prev_rgb, cur_rgb, K=None, pose=None, ground_truth=None):
         """`pair_batch` at this model's size and device, K None = `default_K`."""

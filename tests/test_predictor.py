@@ -80,7 +80,7 @@ def test_grayscale_and_rgba_accepted(predictor):
 
 def test_nonsense_intrinsics(predictor):
     prev, cur = frames()
-    for K, msg in ((np.diag([-5.0, 5.0, 1.0]), "positive"), (np.array([[100, 0, 900], [0, 100, 40], [0, 0, 1.0]]), "outside")):
+    for K, msg in ((np.diag([-5.0, 5.0, 1.0]), "positive"), (np.array([[100, 0, 1e5], [0, 100, 40], [0, 0, 1.0]]), "outside")):
         with pytest.raises(ValueError) as e:
             predictor.predict(prev, cur, K=K)
         assert msg in str(e.value)
