@@ -121,3 +121,16 @@ def test_demo_run_passes_the_rerun_flags_on(flags, expected, tmp_path, monkeypat
     assert seen["log_rerun"] == (expected == ["--log-rerun"])
     assert seen["rerun_spawn"] == ("--rerun-spawn" in expected)
     assert seen["rerun_connect"] == (expected[1] if expected[0] == "--rerun-connect" else None)
+
+
+def test_view_frames_reads_K_txt_with_the_principal_point_outside(tmp_path):
+    """`dsviz view --frames` (scan_frames) takes the folder's K.txt, cx = -112 of scene2's window included."""
+    from dsviz.viser.frames import scan_frames
+
+    ex = EXAMPLES_DIR / "scene2"
+    (tmp_path / "000000.png").write_bytes((ex / "prev.png").read_bytes())
+    (tmp_path / "000001.png").write_bytes((ex / "cur.png").read_bytes())
+    (tmp_path / "K.txt").write_text((ex / "K.txt").read_text())
+    ff = scan_frames(tmp_path)
+    np.testing.assert_allclose(ff.K, np.loadtxt(ex / "K.txt"))
+    assert ff.K[0, 2] == -112 and ff.K_source == str(tmp_path / "K.txt")

@@ -55,7 +55,9 @@ def open_browser(args):
     ff = scan_frames(args.frames, args.intrinsics, args.max_frames)
     predictor = Predictor.from_pretrained(args.weights, device=args.device)
     b = Browser(args.host, args.port, unit="frame", max_depth=args.max_depth, out_dir=args.frames)
-    print(f"{len(ff.paths)} frames {ff.size[0]}x{ff.size[1]}, intrinsics from {ff.K_source}", flush=True)
+    K = predictor.default_K(*ff.size) if ff.K is None else ff.K
+    print(f"{len(ff.paths)} frames {ff.size[0]}x{ff.size[1]}, intrinsics fx={K[0, 0]:.1f} fy={K[1, 1]:.1f} "
+          f"cx={K[0, 2]:.1f} cy={K[1, 2]:.1f} px from {ff.K_source}", flush=True)
 
     def load():
         for snap, c2w in predict_sequence(predictor, ff, use_gt_poses=args.poses == "gt"):

@@ -74,27 +74,50 @@ each volume's top-1 share on static-visible and moving pixels and the residual-f
 
 def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = True, oracle: bool = None):
     """The tab for one sample (entity prefix p). oracle: whether the data has the oracle volume (default:
-    with ground truth, which on synthetic data includes the true pose)."""
+    with ground truth, which on synthetic data includes the true pose). Left: frames and depth, the
+    volumes' lowest-cost depths, the details tabs; right: the 3-D views and the matching curves."""
     import rerun.blueprint as rrb
 
     oracle = has_gt if oracle is None else oracle
     vols = ALL_VOLUMES if oracle else VOLUMES
-    colours = ", ".join(f"{VOLUME_COLOR_NAMES[v]} {v if v != 'fused' else 'complementary'}" for v in vols)
+    left = rrb.Vertical(_frames_view(p), _volumes_view(p, vols), _details_view(p, vols, has_gt, fused_activation),
+                        row_shares=[1.6, 0.8, 1.4])
+    right = rrb.Vertical(_three_d_view(p, has_gt), _curves_view(p, vols), row_shares=[1, 1.2])
+    return rrb.Horizontal(left, right, column_shares=[1.5, 1], name=name)
+
+
+def _frames_view(p: str):
+    """Current and source frame, teacher and final depth."""
+    import rerun.blueprint as rrb
 
     cam = f"world/{p}/camera"
-    frames = rrb.Grid(
+    return rrb.Grid(
         rrb.Spatial2DView(origin=cam, contents=["$origin/color", "$origin/probes"], name="current frame"),
         rrb.Spatial2DView(origin=f"world/{p}/source_camera", contents=["$origin/color_source"], name="source frame"),
         rrb.Spatial2DView(origin=cam, contents=["$origin/mono_depth"], name="teacher depth (mono_depth)"),
         rrb.Spatial2DView(origin=cam, contents=["$origin/depth"], name="final depth"),
         grid_columns=2, name="frames and depth",
     )
-    volumes = rrb.Horizontal(
+
+
+def _volumes_view(p: str, vols):
+    """Each volume's lowest-cost depth, side by side."""
+    import rerun.blueprint as rrb
+
+    return rrb.Horizontal(
         *[rrb.Spatial2DView(origin=f"{p}/volumes/{v}", contents=[f"$origin/lowest_cost_depth_{v}"],
                             name=f"lowest-cost depth, {VOLUME_LABELS[v]}") for v in vols],
         name="the cost volumes",
     )
-    curves = rrb.Vertical(
+
+
+def _curves_view(p: str, vols):
+    """A bar chart of matching probability per probe kind, and why those pixels."""
+    import rerun.blueprint as rrb
+
+    cam = f"world/{p}/camera"
+    colours = ", ".join(f"{VOLUME_COLOR_NAMES[v]} {v if v != 'fused' else 'complementary'}" for v in vols)
+    return rrb.Vertical(
         *[rrb.BarChartView(origin=f"{p}/curves/{kind}", name=f"matching probability over depth: {kind} pixel "
                                                               f"({colours})",
                            plot_legend=rrb.PlotLegend(visible=True))
@@ -102,7 +125,14 @@ def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = 
         rrb.TextDocumentView(origin=f"{cam}/probes/why", name="why these pixels"),
         row_shares=[1, 1, 1, 0.45], name="matching curves",
     )
-    details = rrb.Tabs(
+
+
+def _details_view(p: str, vols, has_gt: bool, fused_activation: bool):
+    """Tabs: fusion and masks, warps and errors, flows, cost-volume slices."""
+    import rerun.blueprint as rrb
+
+    cam = f"world/{p}/camera"
+    return rrb.Tabs(
         rrb.Grid(
             rrb.Spatial2DView(origin=f"{p}/volumes/fused", contents=["$origin/fusion_choice"], name="fusion choice"),
             rrb.Spatial2DView(origin=cam, contents=["$origin/color", "$origin/consistency_mask"],
@@ -138,7 +168,13 @@ def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = 
         ),
         name="details",
     )
-    three_d = rrb.Tabs(
+
+
+def _three_d_view(p: str, has_gt: bool):
+    """Tabs: the depth back-projected, coloured by RGB and (with truth) by AbsRel error; the depth image."""
+    import rerun.blueprint as rrb
+
+    return rrb.Tabs(
         rrb.Spatial3DView(origin="world", name="3-D: depth coloured by RGB",
                           contents=[f"$origin/{p}/points/rgb", f"$origin/{p}/camera", f"$origin/{p}/camera/color",
                                     f"$origin/{p}/source_camera", f"$origin/{p}/source_camera/color_source",
@@ -150,9 +186,6 @@ def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = 
                           contents=[f"$origin/{p}/camera", f"$origin/{p}/camera/depth", f"$origin/{p}/source_camera"]),
         name="3-D",
     )
-    left = rrb.Vertical(frames, volumes, details, row_shares=[1.6, 0.8, 1.4])
-    right = rrb.Vertical(three_d, curves, row_shares=[1, 1.2])
-    return rrb.Horizontal(left, right, column_shares=[1.5, 1], name=name)
 
 
 def validation_views():

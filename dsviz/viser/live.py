@@ -17,7 +17,6 @@ import threading
 import warnings
 from typing import Optional
 
-from dsviz.products.sample import head
 from dsviz.snapshots import Snapshot, _scalar
 
 
@@ -53,12 +52,17 @@ class ViserObserver:
         info = dict(info or {})
         if diag is None or not self.wants_diagnostics(step) or int(info.get("rank", 0)) != 0:
             return
-        n = min(self.samples, diag.batch_size)
+        from dsviz.snapshots import matched_samples, take
+
+        # never a matching-augmented sample: its volume was matched against another frame than the shown source
+        idx = matched_samples(outputs, diag.batch_size)[:self.samples]
+        if not idx:
+            return
         gt_pose = batch.get("gt_pose/-1") if isinstance(batch, dict) else None
-        snap = Snapshot(diagnostics=head(diag, n), step=int(step), epoch=int(info.get("epoch", 0)),
+        snap = Snapshot(diagnostics=take(diag, idx), step=int(step), epoch=int(info.get("epoch", 0)),
                         losses={k: _scalar(v) for k, v in (losses or {}).items()},
                         info={k: v for k, v in info.items() if isinstance(v, (int, float, str))},
-                        gt_pose=None if gt_pose is None else gt_pose[:n].detach().cpu().numpy(),
+                        gt_pose=None if gt_pose is None else gt_pose.detach().cpu().numpy()[idx],
                         label=f"step {int(step)}")
         self._queue.put(snap)  # bounded: a stalled viewer slows training a little, never fills memory
 
