@@ -299,8 +299,8 @@ def test_layers_draw_the_products_of_their_own_field(browser):
         clouds = browser.nodes[e.uid]["clouds"]
         assert set(clouds) == set(LAYER_FIELDS)
         for label, (field, f) in LAYER_FIELDS.items():
-            want = P.point_cloud(s[field], P.intrinsics_at(s["K"], f), P.resize_nearest(P.rgb_u8(s["color"]),
-                                                                                       s[field].shape))
+            want = P.point_cloud(s[field], P.intrinsics_at(s["K"], f, area=field == "lowest_cost_depth_oracle"),
+                                 P.resize_nearest(P.rgb_u8(s["color"]), s[field].shape))
             handle, cloud = clouds[label]
             np.testing.assert_allclose(cloud["points"], want["points"], atol=1e-5, err_msg=label)
             np.testing.assert_allclose(handle.points, want["points"], rtol=2e-3, atol=1e-3, err_msg=label)  # float16

@@ -135,19 +135,25 @@ class DemoApp:
         files = self._files(req, pred, s, cur_rgb, K_in)
         figure, probe_img = self.curve(state, *probe)
         images["probe"] = probe_img
-        fxv, fyv, cxv, cyv = K_in[0, 0], K_in[1, 1], K_in[0, 2], K_in[1, 2]
-        lo, hi = P.depth_ranges(s)["depth"]
-        lines = [f"**{w}x{h}** frames -> network {W}x{H}; weights `{self.weights}`; camera motion: {pose_src}; "
-                 f"intrinsics fx={fxv:.1f} fy={fyv:.1f} cx={cxv:.1f} cy={cyv:.1f} px from {K_src}; "
-                 f"depth colours {lo:.3g}-{hi:.3g} (the {P.DEPTH_PERCENTILES[0]:g}-{P.DEPTH_PERCENTILES[1]:g}th percentile "
-                 f"of final and teacher)"
-                 + (f"; ground truth known (example: {', '.join(sorted(gt))})" if gt is not None else "")
-                 + f"; model {t_model:.2f} s, total {time.perf_counter() - t0:.2f} s."]
+        times = (t_model, time.perf_counter() - t0)
+        lines = [self._status_line(s, (w, h), (W, H), K_in, K_src, pose_src, gt, times)]
         lines += [f"- note: {n}" for n in notes] + [f"- warning: {m}" for m in warnings]
         step(1.0, desc="done")
         return {"images": images, "curve": figure, "files": files, "status": "\n".join(lines), "warnings": warnings,
                 "notes": notes, "state": state, "probe_xy": probe, "metrics": metrics, "no_truth": why,
                 "metrics_md": METRICS_TITLE + "\n\n" + P.metrics_markdown(metrics, why)}
+
+    def _status_line(self, s, size, network_size, K, K_src, pose_src, gt, times) -> str:
+        """The status line: sizes, weights, where the motion and the intrinsics (values in pixels of the
+        frames as run) came from, the depth colour range, the truth, the timings."""
+        (w, h), (W, H) = size, network_size
+        lo, hi = P.depth_ranges(s)["depth"]
+        return (f"**{w}x{h}** frames -> network {W}x{H}; weights `{self.weights}`; camera motion: {pose_src}; "
+                f"intrinsics fx={K[0, 0]:.1f} fy={K[1, 1]:.1f} cx={K[0, 2]:.1f} cy={K[1, 2]:.1f} px from {K_src}; "
+                f"depth colours {lo:.3g}-{hi:.3g} (the {P.DEPTH_PERCENTILES[0]:g}-{P.DEPTH_PERCENTILES[1]:g}th "
+                f"percentile of final and teacher)"
+                + (f"; ground truth known (example: {', '.join(sorted(gt))})" if gt is not None else "")
+                + f"; model {times[0]:.2f} s, total {times[1]:.2f} s.")
 
     @staticmethod
     def _images(s, pred) -> Dict[str, np.ndarray]:

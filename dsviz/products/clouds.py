@@ -13,14 +13,14 @@ import numpy as np
 from .maps import resize_nearest
 
 
-def intrinsics_at(K: np.ndarray, factor: int) -> np.ndarray:
-    """3 x 3 K at H x W -> K of the model's H/factor x W/factor cost-volume grid. That grid is the strided
-    encoder's, a subsampling (pixel x of it sits at f*x), so this is `resize_intrinsics(subsample=True)`:
-    fx, fy, cx, cy divide by f."""
+def intrinsics_at(K: np.ndarray, factor: int, area: bool = False) -> np.ndarray:
+    """3 x 3 K at H x W -> K of an H/factor x W/factor grid (`resize_intrinsics`). The learned volumes'
+    grid is the strided encoder's, a subsampling (pixel x of it sits at f*x: fx, fy, cx, cy divide by f);
+    area=True for the oracle's grid, area means of f x f cells (the pixel-centre rule)."""
     from dsdepth.model.geometry import resize_intrinsics
 
     K = np.asarray(K, np.float64).reshape(-1, 3)[:3]
-    return resize_intrinsics(K, 1.0 / float(factor), subsample=True)
+    return resize_intrinsics(K, 1.0 / float(factor), subsample=not area)
 
 
 def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:

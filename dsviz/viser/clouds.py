@@ -42,7 +42,7 @@ def layer_depth(d: Dict[str, np.ndarray], layer: str) -> Tuple[np.ndarray, np.nd
         raise ValueError(f"this snapshot has no {layer} ({key})")
     depth = np.asarray(d[key], np.float32)
     f = max(1, int(round(d["depth"].shape[0] / depth.shape[0])))
-    return depth, P.intrinsics_at(d["K"], f), f
+    return depth, P.intrinsics_at(d["K"], f, area=key == "lowest_cost_depth_oracle"), f  # the oracle: area cells
 
 
 def layer_colors(d: Dict[str, np.ndarray], layer: str, mode: str, depth: np.ndarray) -> np.ndarray:
