@@ -281,8 +281,9 @@ def export_gt_depths_kitti(root: PathLike, split_file: PathLike, out_npz: PathLi
             maps[k] = generate_depth_map(root / it.date, velo, cam, depth_from)
         else:
             maps[k] = read_benchmark_depth(benchmark_depth_path(root, it.folder, it.frame, cam))
-    Path(out_npz).parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(str(out_npz), data=maps)
+    from dsdepth.io import write_npz
+
+    write_npz(out_npz, {"data": maps})  # atomic: a half-written file never passes for the ground truth
     return len(items)
 
 

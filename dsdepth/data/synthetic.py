@@ -312,7 +312,7 @@ def write_example_pair(out_dir, seed: int = 0, size=(640, 192), frame: int = 5, 
     write_png(paths["cur"], cur["rgb"])
     np.savetxt(paths["K"], seq.K, fmt="%.9f")
     np.savetxt(paths["pose"], relative_pose(seq.pose(frame), seq.pose(frame - 1)), fmt="%.9e")
-    np.savez_compressed(paths["depth"], depth=cur["depth"].astype(np.float16))
+    write_npz(paths["depth"], {"depth": cur["depth"].astype(np.float16)})
     dyn = cur["dynamic"] if "dynamic" in cur else seq.dynamic_mask(cur["obj_id"])
     write_png(paths["dynamic_mask"], dyn.astype(np.uint8) * 255)
     np.save(paths["flow"], cur["flow"].astype(np.float16))
