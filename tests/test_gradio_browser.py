@@ -74,6 +74,11 @@ def test_upload_run_click_curve(url, tmp_path):
                       "residual_flow", "probe"):
                 page.wait_for_selector(f"#{k} img", timeout=30_000)
             assert "frames -> network" in page.inner_text("#status")
+            import numpy as np  # an uploaded example is recognised by its pixels and runs on its own K.txt
+
+            K = np.loadtxt(EX / "K.txt")
+            assert (f"cx={K[0, 2]:.1f} cy={K[1, 2]:.1f} px from example {EX.name}'s K.txt (recognised by its pixels)"
+                    in page.inner_text("#status"))
             # the example's truth: the diagnostic numbers as a table, the oracle in the chart's legend
             page.wait_for_selector("#diag_metrics table", timeout=30_000)
             table = page.inner_text("#diag_metrics table")
