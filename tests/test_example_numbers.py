@@ -45,3 +45,17 @@ def test_page_numbers_equal_dsviz_eval(app, name, tmp_path, capsys):
     for k in oracle + ["depth/abs_rel/all", "static/top1/all", "fused/top1/all"]:
         a, b = page[k], ev[k]
         assert (np.isnan(a) and (b is None or np.isnan(b))) or a == pytest.approx(b, rel=1e-6, abs=1e-9), k
+
+
+def test_page_warns_when_the_frames_do_not_move(app):
+    """Identical frames (an example's current frame twice) and black frames: the page's warnings and its
+    status line say the volumes see no parallax."""
+    from dsdepth.predictor import NO_MOTION
+
+    cur = str(EXAMPLES_DIR / "scene0" / "cur.png")
+    black = np.zeros((96, 256, 3), np.uint8)
+    for prev_, cur_ in ((cur, cur), (black, black)):
+        r = app.analyse(prev_, cur_)
+        assert any(m.startswith(NO_MOTION) for m in r["warnings"]), r["warnings"]
+        assert f"- warning: {NO_MOTION}" in r["status"]
+    assert not any(m.startswith(NO_MOTION) for m in app.analyse(str(EXAMPLES_DIR / "scene0" / "prev.png"), cur)["warnings"])
