@@ -388,14 +388,13 @@ def _tiny() -> Config:
                           num_depth_bins=32, height=96, width=256, min_depth_bin=1.0, max_depth_bin=80.0,
                           adaptive_bins=False,
                           pose_translation_scale=1.0, init_depth=10.0, min_depth=1.0, max_depth=1000.0,
-                          default_intrinsics=(742.4 / 256, 742.4 / 96, 0.5, 0.5))
+                          default_intrinsics=(0.58, 0.58 * 256 / 96, 0.5, 0.5))
     # 14 epochs of 270 steps: what a 2-core CPU trains in under an hour (0.75 s a step); stops early
     # once validation has not improved for 8 validations (2000 steps)
     c.train = TrainConfig(epochs=14, batch_size=4, lr=3e-4, lr_step_epochs=11, freeze_teacher_epoch=12,
                           checkpoint_every=250, log_every=10, val_batches=4, val_every=250,
                           early_stop_patience=8)
-    c.data = DataConfig(dataset="synthetic", synthetic_sequences=60, synthetic_frames=20, synthetic_val_sequences=4,
-                        synthetic_sensor=(1280, 384))
+    c.data = DataConfig(dataset="synthetic", synthetic_sequences=60, synthetic_frames=20, synthetic_val_sequences=4)
     # the translation in metres: through 20-degree windows the pose net settled on the backward motion
     # (t_z -1.0 m for +0.6..+1.4 m) with 2-6x too far a depth -- a local minimum (with the true pose and
     # depth the same photometric loss is 3-20x lower, measured at step 400) that the direction-only

@@ -10,6 +10,7 @@ import sys
 
 COMMANDS = {
     "train": "train DS-Depth (synthetic, KITTI, Cityscapes), optionally streaming to Rerun/Viser",
+    "pretrain": "supervised pretraining stages on synthetic data (pose | matching | flow)",
     "eval": "evaluate a weights folder with the paper's protocol",
     "infer": "two frames in, depth + diagnostics (.npz) out",
     "view": "browse back-projected point clouds in Viser",

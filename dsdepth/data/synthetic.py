@@ -87,12 +87,12 @@ class SequenceRenderer:
     optional disk cache. Picklable (the open3d scene is built inside each render call)."""
 
     def __init__(self, seed: int, size=(256, 96), num_frames: int = 20, cache_dir: Optional[Path] = None,
-                 lru: int = 8, sensor=None):
+                 lru: int = 8, sensor=None, window_margin=S.WINDOW_MARGIN):
         self.seed, self.size, self.num_frames = int(seed), tuple(size), int(num_frames)
         self.sensor = tuple(int(v) for v in sensor) if sensor else None
-        self.spec = S.make_scene(self.seed, self.size[0], self.size[1], self.num_frames, self.sensor)
+        self.spec = S.make_scene(self.seed, self.size[0], self.size[1], self.num_frames, self.sensor, window_margin)
         key = json.dumps([VERSION, self.seed, list(self.size), self.num_frames]
-                         + ([list(self.sensor)] if self.sensor else []))
+                         + ([list(self.sensor), window_margin] if self.sensor else []))
         self.cache_dir = Path(cache_dir) / hashlib.sha1(key.encode()).hexdigest()[:16] if cache_dir else None
         self._lru: "OrderedDict[int, dict]" = OrderedDict()
         self._lru_size = lru
@@ -195,12 +195,14 @@ class SyntheticDataset(torch.utils.data.Dataset):
       None renders on the fly. split: train | val | test (disjoint seeds). size: (W, H) or 'WxH'.
     cache_dir: None = `default_cache_dir()`, False = no disk cache, else a folder.
     sensor: None = each frame shows the camera's whole field of view; (W_s, H_s) = each sequence is seen
-    through its own size-d window of a W_s x H_s camera (`synthetic_scene.window_intrinsics`).
+    through its own size-d window of a W_s x H_s camera (`synthetic_scene.window_intrinsics`), which keeps
+    the principal point `window_margin` of the window from its edges (None: anywhere).
     Each sequence of `frames_per_sequence` frames gives frames_per_sequence - 2 samples.
     """
 
     def __init__(self, root=None, split: str = "train", num_sequences: int = 8, frames_per_sequence: int = 20,
-                 size=(256, 96), seed: int = 0, augment: bool = False, cache_dir=None, sensor=None):
+                 size=(256, 96), seed: int = 0, augment: bool = False, cache_dir=None, sensor=None,
+                 window_margin=S.WINDOW_MARGIN):
         self.augment = augment
         if root is not None:
             root = Path(root)
@@ -218,7 +220,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
             size = parse_size(size)
             cache = None if cache_dir is False else Path(cache_dir) if cache_dir else default_cache_dir()
             self.sequences = [SequenceRenderer(sequence_seed(seed, split, i), size, frames_per_sequence, cache,
-                                               sensor=sensor) for i in range(num_sequences)]
+                                               sensor=sensor, window_margin=window_margin)
+                              for i in range(num_sequences)]
         self.index = [(s, t) for s, seq in enumerate(self.sequences) for t in range(1, seq.num_frames - 1)]
 
     def __len__(self) -> int:

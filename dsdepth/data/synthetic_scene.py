@@ -31,22 +31,42 @@ def default_intrinsics(width: int, height: int) -> np.ndarray:
     return np.array([[f, 0, 0.5 * width], [0, f, 0.5 * height], [0, 0, 1]], dtype=np.float64)
 
 
-def window_intrinsics(seed: int, width: int, height: int, sensor) -> np.ndarray:
+# A window keeps the sensor's principal point at least this share of its width/height from its edges.
+# Under forward motion a pixel's depth hypotheses slide toward the focus of expansion (the principal
+# point): with it outside the window the near bins leave the source frame and the volume is masked.
+# Measured with benchmarks/window_camera.py (tiny bins, 64x24 grid, oracle RGB volume): see the tiny preset.
+WINDOW_MARGIN = 0.25
+
+
+def window_intrinsics(seed: int, width: int, height: int, sensor, margin=WINDOW_MARGIN) -> np.ndarray:
     """K of a width x height window of a larger sensor (W_s, H_s) camera (`default_intrinsics` of the
     sensor): the focal length in pixels is the sensor's, the principal point moves with the window.
     The window's top-left corner is drawn uniformly (multiples of 8 px) from its own stream of `seed`,
-    so the scene itself does not depend on it: anywhere across, and at a height that keeps the horizon
-    (the sensor's middle row) in view, where the road, the façades and the cars meet. A wide sensor
-    seen through small windows keeps a long focal length in pixels, i.e. the parallax a cost volume
-    needs, at the pixel cost of the window."""
+    so the scene itself does not depend on it. margin (0..0.5): the principal point stays inside the
+    window, at least margin * width (height) from its edges (0.5: centred); None: anywhere across, at
+    a height that keeps the horizon (the sensor's middle row) in view. A wide sensor seen through small
+    windows keeps a long focal length in pixels, i.e. the parallax a cost volume needs, at the pixel
+    cost of the window."""
     sw, sh = (int(v) for v in sensor)
     if sw < width or sh < height:
         raise ValueError(f"sensor {sw}x{sh} must be at least the window size {width}x{height}")
-    rng = np.random.default_rng([int(seed), 7])
-    x0 = 8 * int(rng.integers(0, (sw - width) // 8 + 1))
-    lo, hi = max(0, sh // 2 - height), min(sh - height, sh // 2)  # rows y0 .. y0 + height hold sh / 2
-    y0 = lo + 8 * int(rng.integers(0, (hi - lo) // 8 + 1))
     K = default_intrinsics(sw, sh)
+    rng = np.random.default_rng([int(seed), 7])
+    if margin is None:
+        xlo, xhi = 0, sw - width
+        ylo, yhi = max(0, sh // 2 - height), min(sh - height, sh // 2)  # rows y0 .. y0 + height hold sh / 2
+    else:
+        if not 0 <= margin <= 0.5:
+            raise ValueError(f"window margin must be in 0..0.5, got {margin}")
+        # x0 in [cx - (1 - m) W, cx - m W] (and inside the sensor), rounded inwards to multiples of 8
+        span = lambda c, n, s: (max(0, int(np.ceil((c - (1 - margin) * n) / 8)) * 8),
+                                min(s - n, int(np.floor((c - margin * n) / 8)) * 8))
+        (xlo, xhi), (ylo, yhi) = span(K[0, 2], width, sw), span(K[1, 2], height, sh)
+        if xhi < xlo or yhi < ylo:  # no multiple of 8 fits: the exactly centred window
+            xlo = xhi = int(round(K[0, 2] - width / 2))
+            ylo = yhi = int(round(K[1, 2] - height / 2))
+    x0 = xlo + 8 * int(rng.integers(0, (xhi - xlo) // 8 + 1))
+    y0 = ylo + 8 * int(rng.integers(0, (yhi - ylo) // 8 + 1))
     K[0, 2] -= x0
     K[1, 2] -= y0
     return K
@@ -151,10 +171,11 @@ def _car_colors(rng):
     return np.clip(c, 0.03, 0.97), np.clip(rng.uniform(0.05, 0.2, 3), 0, 1)
 
 
-def make_scene(seed: int, width: int = 256, height: int = 96, num_frames: int = 20, sensor=None) -> SceneSpec:
+def make_scene(seed: int, width: int = 256, height: int = 96, num_frames: int = 20, sensor=None,
+               window_margin=WINDOW_MARGIN) -> SceneSpec:
     """A deterministic scene for a sequence of `num_frames` frames (frame ids 0..num_frames-1).
     sensor: None renders the whole field of view at width x height; (W_s, H_s) renders a width x height
-    window of a W_s x H_s camera (`window_intrinsics`)."""
+    window of a W_s x H_s camera (`window_intrinsics`, `window_margin`)."""
     if width < 8 or height < 8:
         raise ValueError(f"image size must be at least 8x8, got {width}x{height}")
     if num_frames < 1:
@@ -269,5 +290,6 @@ def make_scene(seed: int, width: int = 256, height: int = 96, num_frames: int = 
         mover(PED, (0.5 * (x_edge + xout), G - ph, z_cam(rng.uniform(0, num_frames)) + rng.uniform(5, 40)),
               boxes, (0, 0, vz), dims=dims)
 
-    K = default_intrinsics(width, height) if sensor is None else window_intrinsics(seed, width, height, sensor)
+    K = (default_intrinsics(width, height) if sensor is None
+         else window_intrinsics(seed, width, height, sensor, window_margin))
     return b.spec(width, height, num_frames, K, cam)

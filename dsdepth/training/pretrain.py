@@ -1,0 +1,229 @@
+"""Pretraining stages from the renderer's truth: the stand-ins for the paper's ImageNet encoder and for
+the synthetic ground-truth flow (FlyingChairs/Things) that flow networks are pretrained on.
+
+Each stage trains one part of DS-Depth with a supervised loss on synthetic data and writes a run folder
+(`weights_<step>/` in the official layout + `pretrain_state.pth`, `last`, `pretrain.jsonl`) that the
+next stage or `dsviz train --weights RUN_DIR` starts from:
+
+- `pose`: the pose net (pose encoder + decoder) regresses T_cur_to_src of both source frames:
+  `losses.pose_supervision_loss` (metres) plus the relative length error | |t| / |t_gt| - 1 |, which
+  weighs a slow pair's error as much as a fast one's (the tail of the length error is the target).
+- `matching`: the matching encoder's layers 0-1 (the features the cost volumes compare) so that their
+  own static volume, built under the true motion, puts the matching probability on the true depth bin:
+  cross-entropy over the D hypotheses of softmax(-cost * s) (s a learnt sharpness), on static visible
+  pixels whose true bin is observed in the source.
+- `flow`: the residual-flow net on the true residual flow, the true flow minus the rigid flow of the
+  true depth and pose (pixels), as multi-scale end-point error (scale s weighted 2^-s); its input is
+  what the model builds at inference from a teacher disparity that equals the truth, under the true pose.
+
+Every stage resumes from its newest checkpoint (`resume=True`), as training does.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable, Dict, Optional
+
+import torch
+import torch.nn.functional as F
+
+from dsdepth.checkpoint import load_state_into, save_weights_folder
+from dsdepth.config import Config
+from dsdepth.model.cost_volume import build_cost_volumes
+from dsdepth.model.geometry import normalised_to_pixels, rigid_flow
+from dsdepth.model.model import DSDepth
+from dsdepth.model.oracle import truth_on_grid
+from dsdepth.training import run_dir as run_folder
+from dsdepth.training.losses import pose_supervision_loss
+from dsdepth.training.sampling import ResumableBatchSampler, SeededDataset, capture_rng, restore_rng
+from dsdepth.training.train_data import build_datasets
+
+STAGES = ("pose", "matching", "flow")
+STATE_FILE = "pretrain_state.pth"
+LOG_FILE = "pretrain.jsonl"
+Tensor = torch.Tensor
+
+
+def stage_modules(model: DSDepth, stage: str):
+    """The modules a stage trains (everything else keeps its weights and gets no gradient)."""
+    if stage == "pose":
+        return [model.pose_encoder, model.pose]
+    if stage == "matching":
+        return [model.encoder.layer0, model.encoder.layer1]
+    if stage == "flow":
+        if model.flow is None:
+            raise ValueError("pretrain flow: this model has no residual-flow net (model.use_flow_net=false)")
+        return [model.flow]
+    raise ValueError(f"pretraining stage must be one of {', '.join(STAGES)}, got {stage!r}")
+
+
+def _static_visible(batch: Dict[str, Tensor]) -> Tensor:
+    """B x 1 x H x W bool: has a depth, not moving, visible in the previous frame."""
+    return (batch["gt_depth"] > 0) & (batch["gt_dynamic_mask"] < 0.5) & (batch["gt_occlusion"] < 0.5)
+
+
+def pose_loss(model: DSDepth, batch: Dict[str, Tensor]):
+    """Supervised pose of frames -1 and +1: pose_supervision_loss (metres) + mean relative length error."""
+    cur = batch["color_aug/0"]
+    poses = {f: model.predict_pose(cur, batch[f"color_aug/{f}"], f) for f in (-1, 1)}
+    loss = pose_supervision_loss(poses, batch, "metres")
+    rel = []
+    for f, T in poses.items():
+        n_gt = batch[f"gt_pose/{f}"][:, :3, 3].norm(dim=1)
+        rel.append(((T[:, :3, 3].norm(dim=1) - n_gt).abs() / n_gt.clamp_min(0.05)))
+    rel = torch.cat(rel)
+    return loss + rel.mean(), {"length_error_median": float(rel.detach().median())}
+
+
+def matching_loss(model: DSDepth, batch: Dict[str, Tensor], log_sharpness: Tensor):
+    """Cross-entropy of the true bin under softmax(-cost * exp(log_sharpness)) of the static volume that
+    layers 0-1 build between frames 0 and -1 under the true pose, at the model's bins and 1/4 grid."""
+    enc = model.encoder
+    _, cur = enc.extract(batch["color_aug/0"])
+    _, src = enc.extract(batch["color_aug/-1"])
+    bins = model.bins()
+    vol = build_cost_volumes(cur, src, batch["gt_pose/-1"], batch["K/2"], bins, [None], enc.form)[0]
+    depth, valid = truth_on_grid(batch["gt_depth"], _static_visible(batch), cur.shape[2:])
+    true_bin = (depth.unsqueeze(1) - bins.view(1, -1, 1, 1)).abs().argmin(1)
+    seen = ~vol.missing.gather(1, true_bin.unsqueeze(1))[:, 0]
+    keep = valid & seen & (depth >= bins[0]) & (depth <= bins[-1])
+    if not keep.any():
+        return None, {}
+    logits = -vol.cost * log_sharpness.exp()
+    ce = F.cross_entropy(logits.permute(0, 2, 3, 1)[keep], true_bin[keep])
+    top1 = (vol.cost.argmin(1)[keep] == true_bin[keep]).float().mean()
+    return ce, {"top1": float(top1)}
+
+
+def true_disparity(depth: Tensor, min_depth: float, max_depth: float) -> Tensor:
+    """The sigmoid disparity (disp_to_depth's input) that maps to `depth` (B x 1 x H x W metres; 0 =
+    no depth, e.g. sky: the far end) in [min_depth, max_depth]."""
+    d = torch.where(depth > 0, depth, torch.full_like(depth, max_depth)).clamp(min_depth, max_depth)
+    return ((1.0 / d - 1.0 / max_depth) / (1.0 / min_depth - 1.0 / max_depth)).clamp(0, 1)
+
+
+def true_residual_flow(batch: Dict[str, Tensor]):
+    """(residual B x 2 x H x W pixels, valid B x 1 x H x W): gt_flow minus the rigid flow of the true
+    depth and pose, where there is a depth."""
+    depth = batch["gt_depth"]
+    valid = depth > 0
+    rigid = rigid_flow(torch.where(valid, depth, torch.ones_like(depth)), batch["K/0"], batch["gt_pose/-1"])
+    return (batch["gt_flow"] - rigid) * valid, valid
+
+
+def flow_loss(model: DSDepth, batch: Dict[str, Tensor]):
+    """Multi-scale EPE (pixels of each scale, weight 2^-s) of the residual-flow net for frame -1."""
+    cfg = model.cfg
+    disp = true_disparity(batch["gt_depth"], cfg.min_depth, cfg.max_depth)
+    flows = model.predict_residual_flow(batch["color_aug/0"], batch["color_aug/-1"], disp, batch["K/0"],
+                                        batch["gt_pose/-1"])
+    target, valid = true_residual_flow(batch)
+    H, W = target.shape[2:]
+    loss, epe0 = 0.0, None
+    for s, f in flows.items():
+        h, w = f.shape[2:]
+        m = F.adaptive_avg_pool2d(valid.float(), (h, w))
+        t = F.adaptive_avg_pool2d(target, (h, w)) / m.clamp_min(1e-6) * target.new_tensor([w / W, h / H]).view(1, 2, 1, 1)
+        epe = (normalised_to_pixels(f) - t).norm(dim=1, keepdim=True)
+        term = (epe * (m > 0.5)).sum() / (m > 0.5).sum().clamp_min(1)
+        loss = loss + term * 2.0 ** -s
+        if s == 0:
+            moving = (batch["gt_dynamic_mask"] > 0.5) & valid
+            epe0 = float((epe.detach() * moving).sum() / moving.sum().clamp_min(1)) if moving.any() else float("nan")
+    return loss, {"epe_moving_px": epe0}
+
+
+def _newest(out: Path) -> Optional[Path]:
+    newest = run_folder.newest_checkpoint(out)
+    return newest if newest is not None and (newest / STATE_FILE).is_file() else None
+
+
+def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: bool = False, lr: float = 1e-3,
+             device: str = "cpu", checkpoint_every: int = 250, log_every: int = 25,
+             log: Callable[[str], None] = print) -> dict:
+    """Runs one stage for `steps` optimizer steps on cfg's training data (batch cfg.train.batch_size);
+    returns {"step", "folder", "metrics"} (the last logged metrics). weights: a folder or run to start
+    from (ignored when resuming a run that has a checkpoint)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = torch.device(device)
+    torch.manual_seed(cfg.train.seed)
+    model = DSDepth(cfg.model)
+    newest = _newest(out) if resume else None
+    if resume and newest is None and out.exists() and any(out.glob("weights_*")):
+        raise ValueError(f"{out} has no pretraining checkpoint to resume")
+    if not resume and out.exists() and any(out.glob("weights_*")):
+        raise ValueError(f"{out} already holds a run: pass --resume to continue it or choose another --out")
+    if newest is not None:
+        load_state_into(model, newest)
+    elif weights:
+        from dsdepth.training.trainer import resolve_weights
+        load_state_into(model, resolve_weights(weights))
+        log(f"starting from the weights in {weights}")
+    model.to(device).train()
+    modules = stage_modules(model, stage)
+    model.requires_grad_(False)
+    params = [p for m in modules for p in m.parameters()]
+    for p in params:
+        p.requires_grad_(True)
+    extra = [torch.zeros((), device=device, requires_grad=True)] if stage == "matching" else []
+    opt = torch.optim.Adam(params + extra, lr=lr)
+    step = 0
+    if newest is not None:
+        state = torch.load(newest / STATE_FILE, map_location="cpu", weights_only=False)
+        if state["stage"] != stage:
+            raise ValueError(f"{out} is a {state['stage']!r} pretraining run, not {stage!r}")
+        opt.load_state_dict(state["optimizer"])
+        step = state["step"]
+        if extra:
+            extra[0].data.fill_(state["log_sharpness"])
+        restore_rng(state["rng"])
+        log(f"resuming {stage} pretraining at step {step} from {newest}")
+
+    train_set, _ = build_datasets(cfg)
+    sampler = ResumableBatchSampler(len(train_set), cfg.train.batch_size, cfg.train.seed)
+    loader = torch.utils.data.DataLoader(SeededDataset(train_set), batch_sampler=sampler,
+                                         num_workers=cfg.train.num_workers)
+    per_epoch = sampler.batches_per_epoch
+    metrics: Dict[str, float] = {}
+    t0, done0 = time.time(), step
+
+    def save():
+        state = {"stage": stage, "step": step, "optimizer": opt.state_dict(), "rng": capture_rng(),
+                 "log_sharpness": extra[0].item() if extra else None}
+        folder = save_weights_folder(model, out / f"weights_{step}", cfg, state)
+        run_folder.point_last(out, folder)
+        run_folder.prune(out, cfg.train.keep_checkpoints)
+        return folder
+
+    folder = None
+    while step < steps:
+        sampler.set_epoch(step // per_epoch, step % per_epoch)
+        for batch in loader:
+            batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+            if stage == "pose":
+                loss, info = pose_loss(model, batch)
+            elif stage == "matching":
+                loss, info = matching_loss(model, batch, extra[0])
+            else:
+                loss, info = flow_loss(model, batch)
+            if loss is None:
+                continue
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            metrics = {"loss": float(loss.detach()), **info}
+            if step % log_every == 0 or step == steps:
+                rate = (step - done0) / max(time.time() - t0, 1e-6)
+                run_folder.append_jsonl(out / LOG_FILE, {"step": step, **metrics})
+                log(f"pretrain {stage}: step {step}/{steps} " + " ".join(f"{k} {v:.4g}" for k, v in metrics.items())
+                    + f" ({rate:.2f} it/s)")
+            if step % checkpoint_every == 0 or step == steps:
+                folder = save()
+            if step >= steps:
+                break
+    if folder is None:
+        folder = _newest(out) or save()
+    return {"step": step, "folder": str(folder), "metrics": metrics}
+
