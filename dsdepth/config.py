@@ -125,6 +125,10 @@ class TrainConfig:
     # pose supervision alone -- a depth learnt under a pose 20% off has no photometric signal left
     # (see the tiny preset). Validation and inference always use the pose net.
     warp_pose: str = "net"
+    # layers 0-1 of the matching encoder do not learn (their BN statistics stay): for a model whose
+    # matching features were pretrained (`dsviz pretrain matching`), as ManyDepth builds its volumes from
+    # ImageNet features; the photometric loss otherwise pulls them away from matching
+    freeze_matching_features: bool = False
 
 
 @dataclass

@@ -60,6 +60,7 @@ class DSDepth(nn.Module):
         self.register_buffer("min_depth_bin", torch.tensor(float(cfg.min_depth_bin)))
         self.register_buffer("max_depth_bin", torch.tensor(float(cfg.max_depth_bin)))
         self.teacher_frozen = False
+        self.matching_frozen = False
         self.rigid_error_fn = rigid_error_norm  # or its compiled version (dsdepth.model.compiled)
 
     # ----------------------------------------------------------------- parts
@@ -74,11 +75,22 @@ class DSDepth(nn.Module):
             m.requires_grad_(not frozen)
             m.train(self.training and not frozen)
 
+    def freeze_matching_features(self, frozen: bool = True) -> None:
+        """Layers 0-1 of the matching encoder (the features both volumes compare) stop learning and keep
+        their batch-norm statistics (`train.freeze_matching_features`: after `dsviz pretrain matching`)."""
+        self.matching_frozen = frozen
+        for m in (self.encoder.layer0, self.encoder.layer1):
+            m.requires_grad_(not frozen)
+            m.train(self.training and not frozen)
+
     def train(self, mode: bool = True):
         super().train(mode)
         if self.teacher_frozen:
             for m in self.frozen_modules:
                 m.eval()
+        if self.matching_frozen:
+            self.encoder.layer0.eval()
+            self.encoder.layer1.eval()
         return self
 
     def bins(self) -> Tensor:

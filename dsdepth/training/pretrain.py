@@ -2,7 +2,8 @@
 the synthetic ground-truth flow (FlyingChairs/Things) that flow networks are pretrained on.
 
 Each stage trains one part of DS-Depth with a supervised loss on synthetic data and writes a run folder
-(`weights_<step>/` in the official layout + `pretrain_state.pth`, `last`, `pretrain.jsonl`) that the
+(`weights_<step>/` in the official layout with the stage's state in its `trainer_state.pth`, `last`,
+`pretrain.jsonl`, `report.json`) that the
 next stage or `dsviz train --weights RUN_DIR` starts from:
 
 - `pose`: the pose net (pose encoder + decoder) regresses T_cur_to_src of both source frames:
@@ -20,6 +21,7 @@ Every stage resumes from its newest checkpoint (`resume=True`), as training does
 """
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Callable, Dict, Optional
@@ -27,7 +29,7 @@ from typing import Callable, Dict, Optional
 import torch
 import torch.nn.functional as F
 
-from dsdepth.checkpoint import load_state_into, save_weights_folder
+from dsdepth.checkpoint import STATE_FILE, load_state_into, save_weights_folder
 from dsdepth.config import Config
 from dsdepth.model.cost_volume import build_cost_volumes
 from dsdepth.model.geometry import normalised_to_pixels, rigid_flow
@@ -39,7 +41,6 @@ from dsdepth.training.sampling import ResumableBatchSampler, SeededDataset, capt
 from dsdepth.training.train_data import build_datasets
 
 STAGES = ("pose", "matching", "flow")
-STATE_FILE = "pretrain_state.pth"
 LOG_FILE = "pretrain.jsonl"
 Tensor = torch.Tensor
 
@@ -133,17 +134,106 @@ def flow_loss(model: DSDepth, batch: Dict[str, Tensor]):
     return loss, {"epe_moving_px": epe0}
 
 
+def load_weights(model: DSDepth, weights, log: Callable[[str], None] = print) -> None:
+    """weights: one folder/run, or a list: the first is loaded whole, each further one must be a
+    pretraining run (or one of its checkpoints) and gives only the modules its stage trained -- so
+    stages that train different parts can run side by side and be joined (pose + matching -> flow)."""
+    from dsdepth.training.trainer import resolve_weights
+
+    items = [weights] if isinstance(weights, (str, Path)) else list(weights)
+    load_state_into(model, resolve_weights(items[0]))
+    log(f"starting from the weights in {items[0]}")
+    for item in items[1:]:
+        folder = resolve_weights(item)
+        stage = pretrain_stage(folder)
+        if stage is None:
+            raise ValueError(f"{item}: not a `dsviz pretrain` run; only the first --weights may be any weights folder")
+        donor = DSDepth(model.cfg)
+        load_state_into(donor, folder)
+        for mine, theirs in zip(stage_modules(model, stage), stage_modules(donor, stage)):
+            mine.load_state_dict(theirs.state_dict())
+        log(f"  + the {stage} stage's modules from {folder}")
+
+
+@torch.no_grad()
+def stage_report(model: DSDepth, stage: str, dataset, device="cpu", batch_size: int = 4) -> Dict[str, float]:
+    """Held-out numbers of a stage (eval mode): pose -> `pose_errors`; matching -> top-1 and δ<1.25 of the
+    features' and of the raw-RGB oracle's lowest-cost depth under the true motion, same pixels (static
+    visible, true bin observed by both); flow -> EPE of the full-resolution residual flow on moving pixels,
+    the true residual's mean magnitude there, and the flow's mean magnitude on static pixels (px)."""
+    from dsdepth.evaluation.pose_errors import pose_errors
+    from dsdepth.model.oracle import oracle_cost_volume
+
+    if stage == "pose":
+        return pose_errors(model, dataset, batch_size, device)
+    was = model.training
+    model.eval()
+    acc: Dict[str, float] = {}
+
+    def add(k, v, n):
+        acc[k] = acc.get(k, 0.0) + float(v)
+        acc["n_" + k] = acc.get("n_" + k, 0.0) + float(n)
+
+    try:
+        for batch in torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False):
+            batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+            if stage == "matching":
+                enc, bins = model.encoder, model.bins()
+                _, cur = enc.extract(batch["color/0"])
+                _, src = enc.extract(batch["color/-1"])
+                size = cur.shape[2:]
+                vols = {"features": build_cost_volumes(cur, src, batch["gt_pose/-1"], batch["K/2"], bins, [None],
+                                                       enc.form)[0],
+                        "oracle": oracle_cost_volume(batch["color/0"], batch["color/-1"], batch["gt_pose/-1"],
+                                                     batch["K/0"], bins, size)}
+                depth, valid = truth_on_grid(batch["gt_depth"], _static_visible(batch), size)
+                true_bin = (depth.unsqueeze(1) - bins.view(1, -1, 1, 1)).abs().argmin(1)
+                keep = valid & (depth >= bins[0]) & (depth <= bins[-1])
+                for v in vols.values():
+                    keep &= ~v.missing.gather(1, true_bin.unsqueeze(1))[:, 0]
+                for name, v in vols.items():
+                    arg = v.cost.argmin(1)
+                    pred = bins[arg]
+                    add(f"{name}_top1", (arg == true_bin)[keep].sum(), keep.sum())
+                    add(f"{name}_delta", (torch.maximum(pred / depth.clamp_min(1e-6), depth / pred) < 1.25)[keep].sum(),
+                        keep.sum())
+            else:
+                cfg = model.cfg
+                disp = true_disparity(batch["gt_depth"], cfg.min_depth, cfg.max_depth)
+                flows = model.predict_residual_flow(batch["color/0"], batch["color/-1"], disp, batch["K/0"],
+                                                    batch["gt_pose/-1"])
+                target, valid = true_residual_flow(batch)
+                pred = normalised_to_pixels(flows[0])
+                moving = valid & (batch["gt_dynamic_mask"] > 0.5)
+                static = valid & (batch["gt_dynamic_mask"] < 0.5)
+                add("epe_moving_px", ((pred - target).norm(dim=1, keepdim=True) * moving).sum(), moving.sum())
+                add("true_residual_moving_px", (target.norm(dim=1, keepdim=True) * moving).sum(), moving.sum())
+                add("flow_static_px", (pred.norm(dim=1, keepdim=True) * static).sum(), static.sum())
+    finally:
+        model.train(was)
+    return {k: acc[k] / max(acc["n_" + k], 1) for k in acc if not k.startswith("n_")}
+
+
+def pretrain_stage(folder: Path) -> Optional[str]:
+    """The stage a weights folder was pretrained by (its trainer_state.pth says), else None."""
+    f = Path(folder) / STATE_FILE
+    if not f.is_file():
+        return None
+    state = torch.load(f, map_location="cpu", weights_only=False)
+    return state.get("stage") if isinstance(state, dict) else None
+
+
 def _newest(out: Path) -> Optional[Path]:
     newest = run_folder.newest_checkpoint(out)
-    return newest if newest is not None and (newest / STATE_FILE).is_file() else None
+    return newest if newest is not None and pretrain_stage(newest) else None
 
 
 def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: bool = False, lr: float = 1e-3,
              device: str = "cpu", checkpoint_every: int = 250, log_every: int = 25,
              log: Callable[[str], None] = print) -> dict:
     """Runs one stage for `steps` optimizer steps on cfg's training data (batch cfg.train.batch_size);
-    returns {"step", "folder", "metrics"} (the last logged metrics). weights: a folder or run to start
-    from (ignored when resuming a run that has a checkpoint)."""
+    returns {"step", "folder", "metrics"} (the last logged metrics). weights: what to start from
+    (`load_weights`; ignored when resuming a run that has a checkpoint)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     device = torch.device(device)
@@ -157,9 +247,7 @@ def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: boo
     if newest is not None:
         load_state_into(model, newest)
     elif weights:
-        from dsdepth.training.trainer import resolve_weights
-        load_state_into(model, resolve_weights(weights))
-        log(f"starting from the weights in {weights}")
+        load_weights(model, weights, log)
     model.to(device).train()
     modules = stage_modules(model, stage)
     model.requires_grad_(False)
@@ -180,7 +268,7 @@ def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: boo
         restore_rng(state["rng"])
         log(f"resuming {stage} pretraining at step {step} from {newest}")
 
-    train_set, _ = build_datasets(cfg)
+    train_set, val_set = build_datasets(cfg)
     sampler = ResumableBatchSampler(len(train_set), cfg.train.batch_size, cfg.train.seed)
     loader = torch.utils.data.DataLoader(SeededDataset(train_set), batch_sampler=sampler,
                                          num_workers=cfg.train.num_workers)
@@ -225,5 +313,9 @@ def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: boo
                 break
     if folder is None:
         folder = _newest(out) or save()
-    return {"step": step, "folder": str(folder), "metrics": metrics}
+    report = stage_report(model, stage, val_set, device) if val_set is not None and len(val_set) else {}
+    if report:
+        run_folder.write_text_atomic(out / "report.json", json.dumps({"step": step, **report}, indent=2))
+        log(f"held-out ({len(val_set)} validation samples): " + ", ".join(f"{k} {v:.4g}" for k, v in report.items()))
+    return {"step": step, "folder": str(folder), "metrics": metrics, "report": report}
 

@@ -93,6 +93,11 @@ def run(args) -> int:
         print("per-pixel AbsRel histogram (Fig. 6), % per 0.05 bin: " + " ".join(f"{v:.1f}" for v in 100 * c / c.sum()))
     print(f"parameters {res['parameters'] / 1e6:.2f} M, inference {res['seconds_per_batch']:.3f} s/batch "
           f"(batch {args.batch_size}, {args.device}) (Table 6)")
+    if split == "synthetic":
+        from dsdepth.evaluation.pose_errors import format_pose_errors, pose_errors
+
+        res["pose"] = pose_errors(model, ds, args.batch_size, args.device, max_batches=args.max_batches)
+        print(format_pose_errors(res["pose"]))
     if res.get("diagnostics"):
         from dsdepth.evaluation.diagnostic_metrics import format_table as diag_table, to_jsonable
 

@@ -3,8 +3,8 @@ on synthetic data (`dsdepth.training.pretrain`); each writes a run folder the ne
 `dsviz train --weights RUN_DIR`, starts from.
 
     dsviz pretrain pose --out runs/pre-pose --steps 1500
-    dsviz pretrain matching --weights runs/pre-pose --out runs/pre-match --steps 600
-    dsviz pretrain flow --weights runs/pre-match --out runs/pre-flow --steps 800
+    dsviz pretrain matching --out runs/pre-match --steps 600            # side by side with pose
+    dsviz pretrain flow --weights runs/pre-pose --weights runs/pre-match --out runs/pre-flow --steps 800
     dsviz train --weights runs/pre-flow --out runs/tiny
     dsviz pretrain flow --out runs/pre-flow --resume                    # continue after a kill
 """
@@ -24,7 +24,9 @@ def add_arguments(p):
     p.add_argument("--preset", choices=sorted(PRESETS), default="tiny", help="model and data (default tiny)")
     p.add_argument("--out", metavar="RUN_DIR", required=True, help="run folder of this stage")
     p.add_argument("--steps", type=int, help=f"optimizer steps (default {STAGE_STEPS})")
-    p.add_argument("--weights", metavar="DIR", help=f"start from this: {WEIGHTS_HELP}")
+    p.add_argument("--weights", metavar="DIR", action="append",
+                   help=f"start from this: {WEIGHTS_HELP}; repeated: each further one a pretraining run whose "
+                        "stage's modules replace the first one's (join stages trained side by side)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint of --out")
     p.add_argument("--lr", type=float, help=f"Adam learning rate (default {STAGE_LR})")
     p.add_argument("--batch-size", type=int, help="default: the preset's")
@@ -52,8 +54,8 @@ def run(args) -> int:
         cfg.train.batch_size = args.batch_size
     if args.seed is not None:
         cfg.train.seed = args.seed
-    if args.weights:
-        resolve_weights(args.weights)  # a wrong folder stops here, with its one line
+    for w in args.weights or ():
+        resolve_weights(w)  # a wrong folder stops here, with its one line
     steps = args.steps or STAGE_STEPS[args.stage]
     if steps < 1:
         raise UserError(f"--steps must be >= 1, got {steps}")

@@ -1,0 +1,107 @@
+"""The tiny DS-Depth from scratch to a trained model, as a queue that resumes whatever is unfinished.
+
+Jobs (each a `dsviz` command with `--resume`, one torch thread, at most `--parallel` at a time; a job
+starts once the jobs it needs are done; a finished job is skipped):
+
+    pose      dsviz pretrain pose                  (the pose net on the renderer's motion)
+    matching  dsviz pretrain matching              (layers 0-1 on the true-motion volume), beside pose
+    flow      dsviz pretrain flow --weights pose --weights matching   (the residual-flow net)
+    full      dsviz train --weights flow ...       the full DS-Depth (both volumes, APM, PD)
+    static    dsviz train --weights flow --fusion static --set model.use_flow_net=false ...  (ManyDepth row)
+    (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
+
+    .venv/bin/python benchmarks/pipeline_synthetic.py --out runs/pipeline            # all of it
+    .venv/bin/python benchmarks/pipeline_synthetic.py --out runs/pipeline --jobs pose,matching,flow,full
+    .venv/bin/python benchmarks/pipeline_synthetic.py --out runs/pipeline --status   # what is done
+
+Logs: OUT/<job>.log. Kill it any time; run the same command again to go on. `--set KEY=VALUE`
+(repeatable) is passed to the two training jobs (e.g. train.freeze_matching_features=true).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def jobs_for(out: Path, seeds, train_sets):
+    py = [sys.executable, "-m", "dsviz.cli"]
+    common = ["--threads", "1", "--device", "cpu"]
+    jobs = {
+        "pose": (py + ["pretrain", "pose", "--out", str(out / "pre-pose"), "--resume"] + common, ()),
+        "matching": (py + ["pretrain", "matching", "--out", str(out / "pre-matching"), "--resume"] + common, ()),
+        "flow": (py + ["pretrain", "flow", "--weights", str(out / "pre-pose"), "--weights", str(out / "pre-matching"),
+                       "--out", str(out / "pre-flow"), "--resume"] + common, ("pose", "matching")),
+    }
+    sets = [a for s in train_sets for a in ("--set", s)]
+    for seed in seeds:
+        tag = "" if seed == 0 else f"-s{seed}"
+        train = ["train", "--preset", "tiny", "--weights", str(out / "pre-flow"), "--seed", str(seed),
+                 "--num-workers", "0", "--no-progress", "--no-snapshots", "--resume"] + common + sets
+        jobs["full" + tag] = (py + train + ["--out", str(out / ("full" + tag))], ("flow",))
+        jobs["static" + tag] = (py + train + ["--out", str(out / ("static" + tag)), "--fusion", "static",
+                                              "--set", "model.use_flow_net=false"], ("flow",))
+    return jobs
+
+
+def done(out: Path, name: str) -> bool:
+    """A pretraining job is done when its report.json exists; a training job when its run says so."""
+    if name in ("pose", "matching", "flow"):
+        return (out / f"pre-{name}" / "report.json").is_file()
+    return (out / name / "done.json").is_file()
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="runs/pipeline")
+    ap.add_argument("--jobs", help="comma-separated subset (default: all)")
+    ap.add_argument("--seeds", default="0", help="training seeds (default 0)")
+    ap.add_argument("--parallel", type=int, default=2)
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--status", action="store_true", help="print what is done and stop")
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = jobs_for(out, [int(s) for s in args.seeds.split(",")], args.sets)
+    wanted = [j for j in (args.jobs.split(",") if args.jobs else jobs) if j in jobs]
+    if args.status:
+        for j in wanted:
+            print(f"{j:10s} {'done' if done(out, j) else 'to do'}")
+        return 0
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(REPO), RERUN_TELEMETRY_ENABLED="false")
+    running: dict = {}
+    failed = []
+    while True:
+        for name, p in list(running.items()):
+            if p.poll() is not None:
+                del running[name]
+                if p.returncode == 0 and name not in ("pose", "matching", "flow"):
+                    (out / name / "done.json").write_text(json.dumps({"finished": time.time()}))
+                print(f"{time.strftime('%H:%M:%S')} {name}: exit {p.returncode}", flush=True)
+                if p.returncode != 0:
+                    failed.append(name)
+        todo = [j for j in wanted if not done(out, j) and j not in running and j not in failed]
+        if not todo and not running:
+            break
+        ready = [j for j in todo if all(done(out, d) for d in jobs[j][1])]
+        blocked = [j for j in todo if any(d in failed for d in jobs[j][1])]
+        for j in blocked:
+            failed.append(j)
+        while ready and len(running) < args.parallel:
+            j = ready.pop(0)
+            log = open(out / f"{j}.log", "a")
+            print(f"{time.strftime('%H:%M:%S')} {j}: {' '.join(jobs[j][0][2:])}", flush=True)
+            running[j] = subprocess.Popen(jobs[j][0], stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO)
+        time.sleep(5)
+    print("failed: " + ", ".join(failed) if failed else "all done")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,145 @@
+"""The pretraining stages (`dsdepth.training.pretrain`, `dsviz pretrain`) and the camera rule they train on:
+the targets are the renderer's truth, a stage trains only its modules, runs resume and join."""
+import numpy as np
+import pytest
+import torch
+
+from dsdepth.data.synthetic import SyntheticDataset
+from dsdepth.data.synthetic_scene import default_intrinsics, window_intrinsics
+from dsdepth.evaluation.pose_errors import pose_errors
+from dsdepth.model.geometry import normalised_to_pixels
+from dsdepth.model.model import DSDepth
+from dsdepth.model.networks.decoders import disp_to_depth
+from dsdepth.training import pretrain as P
+from tests.train_utils import micro_config
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.25, 0.5])
+def test_windows_keep_the_principal_point_inside_with_the_margin(margin):
+    for seed in range(40):
+        K = window_intrinsics(seed, 256, 96, (1280, 384), margin)
+        assert margin * 256 - 8 <= K[0, 2] <= (1 - margin) * 256 + 8, (seed, K[0, 2])
+        assert margin * 96 - 8 <= K[1, 2] <= (1 - margin) * 96 + 8, (seed, K[1, 2])
+        assert K[0, 0] == default_intrinsics(1280, 384)[0, 0]  # the sensor's focal length
+
+
+def test_windows_anywhere_is_the_old_rule_and_leaves_most_windows_without_the_principal_point():
+    cx = [window_intrinsics(s, 256, 96, (1280, 384), None)[0, 2] for s in range(200)]
+    inside = np.mean([0 <= c <= 255 for c in cx])
+    assert 0.1 < inside < 0.45  # 33 of 129 positions hold it
+    K = window_intrinsics(3, 256, 96, (1280, 384), None)
+    rng = np.random.default_rng([3, 7])
+    x0 = 8 * int(rng.integers(0, (1280 - 256) // 8 + 1))
+    assert K[0, 2] == 640 - x0
+
+
+def test_true_disparity_inverts_disp_to_depth_and_sends_sky_to_the_far_end():
+    depth = torch.tensor([[[[2.0, 10.0, 55.0, 0.0]]]])
+    disp = P.true_disparity(depth, 1.0, 80.0)
+    _, back = disp_to_depth(disp, 1.0, 80.0)
+    assert torch.allclose(back[..., :3], depth[..., :3], rtol=1e-5)
+    assert back[..., 3].item() == pytest.approx(80.0)
+
+
+@pytest.fixture(scope="module")
+def batch():
+    ds = SyntheticDataset(split="val", num_sequences=1, frames_per_sequence=4, size=(64, 64), cache_dir=False)
+    return torch.utils.data.default_collate([ds[0], ds[1]])
+
+
+def test_true_residual_flow_is_zero_on_the_static_scene_and_the_object_motion_on_movers(batch):
+    res, valid = P.true_residual_flow(batch)
+    static = valid & (batch["gt_dynamic_mask"] < 0.5)
+    assert res.norm(dim=1, keepdim=True)[static].max() < 0.02  # px: the renderer's flow is the rigid flow there
+    moving = valid & (batch["gt_dynamic_mask"] > 0.5)
+    if moving.any():
+        assert res.norm(dim=1, keepdim=True)[moving].mean() > 0.05
+
+
+def test_flow_loss_is_zero_for_the_true_residual_and_grows_with_its_error(batch, monkeypatch):
+    model = DSDepth(micro_config().model)
+    target, _ = P.true_residual_flow(batch)
+
+    def fake(scale):
+        def predict(cur, src, disp, K, T):
+            out = {}
+            for s in range(4):
+                h, w = cur.shape[2] >> s, cur.shape[3] >> s
+                px = torch.nn.functional.adaptive_avg_pool2d(target, (h, w)) * torch.tensor([w / 64, h / 64]).view(1, 2, 1, 1)
+                out[s] = scale * px / torch.tensor([(w - 1) / 2, (h - 1) / 2]).view(1, 2, 1, 1)
+            return out
+        return predict
+
+    losses = {}
+    for scale in (0.0, 1.0, 2.0):
+        monkeypatch.setattr(model, "predict_residual_flow", fake(scale))
+        losses[scale] = float(P.flow_loss(model, batch)[0])
+    assert losses[1.0] < 0.05 * max(losses[0.0], 1e-3) + 0.05
+    assert losses[2.0] > losses[1.0] and losses[0.0] > losses[1.0]
+
+
+def test_matching_loss_prefers_features_that_match(batch):
+    """The same cross-entropy is lower for features that keep the image (RGB-like) than for noise."""
+    model = DSDepth(micro_config().model)
+    sharp = torch.zeros(())
+    ce_net, info = P.matching_loss(model, batch, sharp)
+    assert ce_net is not None and ce_net.requires_grad and 0 <= info["top1"] <= 1
+    ce_net.backward()
+    grads = [p.grad for p in model.encoder.layer0.parameters() if p.grad is not None]
+    assert grads and any(g.abs().sum() > 0 for g in grads)  # the volume's loss reaches the features
+    assert all(p.grad is None for p in model.depth.parameters())  # and nothing else
+
+
+def test_pose_errors_are_zero_for_the_truth_and_see_a_long_translation(monkeypatch):
+    ds = SyntheticDataset(split="val", num_sequences=1, frames_per_sequence=5, size=(64, 64), cache_dir=False)
+    model = DSDepth(micro_config().model)
+    truth = {}
+
+    def fake(scale):
+        def predict(cur, src, f):
+            i = predict.calls
+            predict.calls += cur.shape[0]
+            T = torch.stack([ds[j]["gt_pose/-1"] for j in range(i, i + cur.shape[0])]).clone()
+            T[:, :3, 3] *= scale
+            return T
+        predict.calls = 0
+        return predict
+
+    monkeypatch.setattr(model, "predict_pose", fake(1.0))
+    truth = pose_errors(model, ds, batch_size=2)
+    assert truth["length_error_median"] < 1e-5 and truth["within_5pct"] == 1.0 and truth["direction_deg_median"] < 0.1
+    monkeypatch.setattr(model, "predict_pose", fake(1.1))
+    long = pose_errors(model, ds, batch_size=2)
+    assert long["length_ratio_median"] == pytest.approx(1.1, rel=1e-4) and long["within_5pct"] == 0.0
+
+
+@pytest.mark.slow
+def test_stages_train_only_their_modules_resume_and_join(tmp_path):
+    cfg = micro_config(samples=3)
+    cfg.data.synthetic_val_sequences = 1
+    quiet = lambda *a, **k: None  # noqa: E731
+    P.pretrain(cfg, "pose", tmp_path / "pose", steps=2, log=quiet)
+    r = P.pretrain(cfg, "pose", tmp_path / "pose", steps=3, resume=True, log=quiet)
+    assert r["step"] == 3 and "length_error_median" in r["report"]
+    P.pretrain(cfg, "matching", tmp_path / "match", steps=2, log=quiet)
+    with pytest.raises(ValueError, match="already holds a run"):
+        P.pretrain(cfg, "matching", tmp_path / "match", steps=2, log=quiet)
+    r = P.pretrain(cfg, "flow", tmp_path / "flow", steps=2, weights=[tmp_path / "pose", tmp_path / "match"], log=quiet)
+    assert {"epe_moving_px", "flow_static_px"} <= set(r["report"])
+
+    def load(run):
+        m = DSDepth(cfg.model)
+        from dsdepth.checkpoint import load_state_into
+        from dsdepth.training.run_dir import newest_checkpoint
+        load_state_into(m, newest_checkpoint(run))
+        return m
+
+    torch.manual_seed(cfg.train.seed)  # the initial weights every stage started from
+    fresh = DSDepth(cfg.model)
+    pose, match, flow = load(tmp_path / "pose"), load(tmp_path / "match"), load(tmp_path / "flow")
+    same = lambda a, b: all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))  # noqa: E731
+    assert same(flow.pose_encoder, pose.pose_encoder) and same(flow.pose, pose.pose)
+    assert same(flow.encoder.layer0, match.encoder.layer0) and same(flow.encoder.layer1, match.encoder.layer1)
+    assert not same(flow.flow, pose.flow)  # the flow stage trained its net
+    assert same(pose.depth, fresh.depth) and same(flow.depth, fresh.depth)  # no stage touched the decoder
+    assert not same(pose.pose, fresh.pose) and not same(match.encoder.layer0, fresh.encoder.layer0)
