@@ -231,7 +231,8 @@ def _newest(out: Path) -> Optional[Path]:
 def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: bool = False, lr: float = 1e-3,
              device: str = "cpu", checkpoint_every: int = 250, log_every: int = 25,
              log: Callable[[str], None] = print) -> dict:
-    """Runs one stage for `steps` optimizer steps on cfg's training data (batch cfg.train.batch_size);
+    """Runs one stage for `steps` optimizer steps on cfg's training data (batch cfg.train.batch_size;
+    Adam at `lr`, a tenth of it for the last quarter of the steps);
     returns {"step", "folder", "metrics"} (the last logged metrics). weights: what to start from
     (`load_weights`; ignored when resuming a run that has a checkpoint)."""
     out = Path(out)
@@ -297,6 +298,8 @@ def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: boo
                 loss, info = flow_loss(model, batch)
             if loss is None:
                 continue
+            for g in opt.param_groups:  # a tenth of the rate for the last quarter: the fine end of a regression
+                g["lr"] = lr * (0.1 if step >= 0.75 * steps else 1.0)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
