@@ -5,9 +5,9 @@ starts once the jobs it needs are done; a finished job is skipped):
 
     pose      dsviz pretrain pose                  (the pose net on the renderer's motion)
     matching  dsviz pretrain matching              (layers 0-1 on the true-motion volume), beside pose
-    flow      dsviz pretrain flow --weights pose --weights matching   (the residual-flow net)
-    full      dsviz train --weights flow ...       the full DS-Depth (both volumes, APM, PD)
-    static    dsviz train --weights flow --fusion static --set model.use_flow_net=false ...  (ManyDepth row)
+    flow      dsviz pretrain flow --weights matching      (the residual-flow net, on the true pose)
+    full      dsviz train --weights flow --weights pose ... the full DS-Depth (both volumes, APM, PD)
+    static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
 
     .venv/bin/python benchmarks/pipeline_synthetic.py --out runs/pipeline            # all of it
@@ -36,17 +36,18 @@ def jobs_for(out: Path, seeds, train_sets):
     jobs = {
         "pose": (py + ["pretrain", "pose", "--out", str(out / "pre-pose"), "--resume"] + common, ()),
         "matching": (py + ["pretrain", "matching", "--out", str(out / "pre-matching"), "--resume"] + common, ()),
-        "flow": (py + ["pretrain", "flow", "--weights", str(out / "pre-pose"), "--weights", str(out / "pre-matching"),
-                       "--out", str(out / "pre-flow"), "--resume"] + common, ("pose", "matching")),
+        "flow": (py + ["pretrain", "flow", "--weights", str(out / "pre-matching"),
+                       "--out", str(out / "pre-flow"), "--resume"] + common, ("matching",)),
     }
     sets = [a for s in train_sets for a in ("--set", s)]
     for seed in seeds:
         tag = "" if seed == 0 else f"-s{seed}"
-        train = ["train", "--preset", "tiny", "--weights", str(out / "pre-flow"), "--seed", str(seed),
+        train = ["train", "--preset", "tiny", "--weights", str(out / "pre-flow"), "--weights", str(out / "pre-pose"),
+                 "--seed", str(seed),
                  "--num-workers", "0", "--no-progress", "--no-snapshots", "--resume"] + common + sets
-        jobs["full" + tag] = (py + train + ["--out", str(out / ("full" + tag))], ("flow",))
+        jobs["full" + tag] = (py + train + ["--out", str(out / ("full" + tag))], ("flow", "pose"))
         jobs["static" + tag] = (py + train + ["--out", str(out / ("static" + tag)), "--fusion", "static",
-                                              "--set", "model.use_flow_net=false"], ("flow",))
+                                              "--set", "model.use_flow_net=false"], ("flow", "pose"))
     return jobs
 
 
@@ -95,9 +96,15 @@ def main():
             failed.append(j)
         while ready and len(running) < args.parallel:
             j = ready.pop(0)
+            cmd = list(jobs[j][0])
+            run = Path(cmd[cmd.index("--out") + 1])
+            if cmd[3] == "train" and any(run.glob("weights_*")):  # a started run resumes its own checkpoint
+                while "--weights" in cmd:
+                    i = cmd.index("--weights")
+                    del cmd[i:i + 2]
             log = open(out / f"{j}.log", "a")
-            print(f"{time.strftime('%H:%M:%S')} {j}: {' '.join(jobs[j][0][2:])}", flush=True)
-            running[j] = subprocess.Popen(jobs[j][0], stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO)
+            print(f"{time.strftime('%H:%M:%S')} {j}: {' '.join(cmd[2:])}", flush=True)
+            running[j] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO)
         time.sleep(5)
     print("failed: " + ", ".join(failed) if failed else "all done")
     return 1 if failed else 0

@@ -371,13 +371,17 @@ def _authors_forms(c: Config) -> Config:
 
 
 def _tiny() -> Config:
-    """The CPU preset (issue 12): a narrow DS-Depth that learns to match on the synthetic scenes.
-    The camera is a 1280x384 sensor (KITTI's field of view, fx = 742 px) seen through 256x96 windows
-    (one per sequence): the CPU cost of a small frame with the focal length in pixels -- the parallax
-    the 64x24 volume sees -- of a large one. There the oracle RGB volume reaches delta < 1.25 of 0.84,
-    against 0.53 on 256x96 frames of the whole field of view (benchmarks/oracle_volume.py --sensor).
-    Training, validation and inference use the same window size: the residual flow is predicted in
-    units of the image size, so a larger window at test time would scale it. Velocity supervision gives
+    """The CPU preset: a narrow DS-Depth on the synthetic scenes, 256x96 frames of the whole field of
+    view (fx = 0.58 W, principal point centred). A camera in which the volumes can see: under forward
+    motion a pixel's hypotheses slide toward the principal point, so with it inside the frame none leave
+    the source. Measured (`benchmarks/window_camera.py --sequences 16`, oracle RGB volume on the 64x24
+    grid, static visible pixels): whole frames O (interior) 0.001, oracle δ<1.25 0.384 / top-1 0.206;
+    256x96 windows of a 1280x384 sensor placed anywhere (the camera before) O 0.565, δ 0.592 / top-1
+    0.351 (on the few pixels observed); windows keeping the principal point 1/4 inside O 0.009, δ 0.353
+    / top-1 0.076 (a narrow field of view sees mostly far, low-parallax surfaces). The 2-px border of
+    the grid that every volume masks is 21.9% of its pixels whatever the camera.
+    Training, validation and inference use the same frame size: the residual flow is predicted in
+    units of the image size, so a larger frame at test time would scale it. Velocity supervision gives
     the pose, and so the depth, metres; the depth itself stays self-supervised. A metric model needs no
     adaptive bins: they stay at 1-80 m, the scenes' range (the adaptive ones follow the teacher, which
     early on spans 18-32 m: half the true depths fell outside and the net learned to ignore its volume).

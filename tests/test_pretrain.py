@@ -143,3 +143,12 @@ def test_stages_train_only_their_modules_resume_and_join(tmp_path):
     assert not same(flow.flow, pose.flow)  # the flow stage trained its net
     assert same(pose.depth, fresh.depth) and same(flow.depth, fresh.depth)  # no stage touched the decoder
     assert not same(pose.pose, fresh.pose) and not same(match.encoder.layer0, fresh.encoder.layer0)
+
+    # dsviz train --weights FLOW --weights POSE: the joined start of the training run
+    from dsdepth.training.trainer import Trainer
+    tr = Trainer(cfg, tmp_path / "train", weights=[tmp_path / "flow", tmp_path / "pose"], log=quiet)
+    try:
+        assert same(tr.model.pose, pose.pose) and same(tr.model.flow, flow.flow)
+        assert same(tr.model.encoder.layer1, match.encoder.layer1)
+    finally:
+        tr.close()

@@ -130,9 +130,13 @@ class Trainer:
         seed_everything(t.seed)  # the same initial weights on every rank
         self.model = DSDepth(cfg.model)
         if weights and not (resume and R.newest_checkpoint(self.run_dir)):
-            folder = resolve_weights(weights)
-            load_state_into(self.model, folder)
-            self.log(f"starting from the weights in {folder}")
+            if isinstance(weights, (list, tuple)) and len(weights) > 1:  # joined pretraining stages
+                from dsdepth.training.pretrain import load_weights
+                load_weights(self.model, weights, self.log)
+            else:
+                folder = resolve_weights(weights[0] if isinstance(weights, (list, tuple)) else weights)
+                load_state_into(self.model, folder)
+                self.log(f"starting from the weights in {folder}")
         if t.freeze_matching_features:
             self.model.freeze_matching_features()
         self.model.to(self.device)

@@ -41,7 +41,9 @@ def add_arguments(p):
     p.add_argument("--out", metavar="RUN_DIR", help="run folder (default runs/<preset>-<time>)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint of --out")
     add_device_argument(p, "auto")
-    p.add_argument("--weights", metavar="DIR", help=f"start from this: {WEIGHTS_HELP}")
+    p.add_argument("--weights", metavar="DIR", action="append",
+                   help=f"start from this: {WEIGHTS_HELP}; repeated: each further one a `dsviz pretrain` run whose "
+                        "stage's modules replace the first one's")
     p.add_argument("--log-every", type=int, help="steps between viewer/snapshot logs")
     p.add_argument("--checkpoint-every", type=int, help="steps between checkpoints (plus one each epoch)")
     p.add_argument("--val-every", type=int, help="steps between validations (default: each epoch end)")
@@ -143,7 +145,7 @@ def check_resume_flags(args, cfg, saved: Path, run_dir: Path):
         if _get(probe, key) != _get(cfg, key):
             refuse(f"--set {item}", key, _get(cfg, key))
     if args.weights and R.newest_checkpoint(run_dir):
-        raise UserError(f"--resume: --weights {args.weights} would be ignored, {run_dir} continues from its own "
+        raise UserError(f"--resume: --weights {' '.join(args.weights)} would be ignored, {run_dir} continues from its own "
                         f"checkpoint {R.newest_checkpoint(run_dir).name}; drop --weights (it starts a new run)")
 
 
