@@ -402,7 +402,10 @@ def _tiny() -> Config:
     c.train = TrainConfig(epochs=14, batch_size=4, lr=3e-4, lr_step_epochs=11, freeze_teacher_epoch=12,
                           checkpoint_every=250, log_every=10, val_batches=4, val_every=250,
                           early_stop_patience=8)
-    c.data = DataConfig(dataset="synthetic", synthetic_sequences=60, synthetic_frames=20, synthetic_val_sequences=4)
+    # 240 sequences of 7 frames (1200 samples): each sequence has one camera speed, and with 60 of them the
+    # pose net learnt the training speeds (length error 2-3% on training pairs) but missed new ones by a
+    # median 10% / 90th percentile 24% (held-out, after 1500 supervised steps, `dsviz pretrain pose`)
+    c.data = DataConfig(dataset="synthetic", synthetic_sequences=240, synthetic_frames=7, synthetic_val_sequences=8)
     # the translation in metres: through 20-degree windows the pose net settled on the backward motion
     # (t_z -1.0 m for +0.6..+1.4 m) with 2-6x too far a depth -- a local minimum (with the true pose and
     # depth the same photometric loss is 3-20x lower, measured at step 400) that the direction-only
