@@ -415,10 +415,14 @@ def _tiny() -> Config:
     # (0.034 vs 0.036; 0.014 vs 0.048 under the true pose) -- the teacher sat at AbsRel 0.63
     c.loss.pose_supervision = 1.0
     c.loss.pose_supervision_translation = "metres"
-    # ... and even at weight 1 it stayed ~20% off (a two-frame net cannot tell speed without depth, nor
-    # learn depth without a speed): the renderer's pose drives the training warps, the pose net learns
-    # from the supervision alone and is what validation and inference use
-    c.train.warp_pose = "ground_truth"
+    # ... and even at weight 1 it stayed ~20% off from random weights. A pose net pretrained on the
+    # renderer's motion first (`dsviz pretrain pose`) starts close, so the pose net's own motion drives
+    # the warps and the volumes in training, as in the paper: the volumes then see in training the motion
+    # they get at inference (with the renderer's pose in training they met a 13%-off motion only at test)
+    c.train.warp_pose = "net"
+    # layers 0-1 pretrained to match (`dsviz pretrain matching`, the stand-in for ImageNet) stay as they
+    # are: trained on by the photometric loss they matched worse than random features (docs/FIDELITY.md)
+    c.train.freeze_matching_features = True
     c.loss.velocity_supervision = 0.1
     # the consistency loss is an L1 of depths; in metres it is ~30x a scale-free ManyDepth model's
     # (their depths sit at ~1/30 of metric), so 1/20 keeps ManyDepth's balance against the photometric term
