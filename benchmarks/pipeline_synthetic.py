@@ -30,7 +30,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def jobs_for(out: Path, seeds, train_sets):
+def jobs_for(out: Path, seeds, train_sets, train_steps=None):
     py = [sys.executable, "-m", "dsviz.cli"]
     common = ["--threads", "1", "--device", "cpu"]
     jobs = {
@@ -39,7 +39,7 @@ def jobs_for(out: Path, seeds, train_sets):
         "flow": (py + ["pretrain", "flow", "--weights", str(out / "pre-matching"),
                        "--out", str(out / "pre-flow"), "--resume"] + common, ("matching",)),
     }
-    sets = [a for s in train_sets for a in ("--set", s)]
+    sets = [a for s in train_sets for a in ("--set", s)] + (["--steps", str(train_steps)] if train_steps else [])
     for seed in seeds:
         tag = "" if seed == 0 else f"-s{seed}"
         train = ["train", "--preset", "tiny", "--weights", str(out / "pre-flow"), "--weights", str(out / "pre-pose"),
@@ -64,12 +64,13 @@ def main():
     ap.add_argument("--jobs", help="comma-separated subset (default: all)")
     ap.add_argument("--seeds", default="0", help="training seeds (default 0)")
     ap.add_argument("--parallel", type=int, default=2)
+    ap.add_argument("--train-steps", type=int, help="steps of the training jobs (default: the preset's schedule)")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--status", action="store_true", help="print what is done and stop")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = jobs_for(out, [int(s) for s in args.seeds.split(",")], args.sets)
+    jobs = jobs_for(out, [int(s) for s in args.seeds.split(",")], args.sets, args.train_steps)
     wanted = [j for j in (args.jobs.split(",") if args.jobs else jobs) if j in jobs]
     if args.status:
         for j in wanted:
