@@ -113,7 +113,9 @@ def true_residual_flow(batch: Dict[str, Tensor]):
 
 
 def flow_loss(model: DSDepth, batch: Dict[str, Tensor]):
-    """Multi-scale EPE (pixels of each scale, weight 2^-s) of the residual-flow net for frame -1."""
+    """Multi-scale EPE (pixels of each scale, weight 2^-s) of the residual-flow net for frame -1, the mean
+    over moving pixels and the mean over static ones weighted alike: with one mean over all pixels (95%
+    static, target 0) the net found exact zero everywhere, its last ReLUs dead (1% active after 800 steps)."""
     cfg = model.cfg
     disp = true_disparity(batch["gt_depth"], cfg.min_depth, cfg.max_depth)
     flows = model.predict_residual_flow(batch["color_aug/0"], batch["color_aug/-1"], disp, batch["K/0"],
@@ -126,7 +128,11 @@ def flow_loss(model: DSDepth, batch: Dict[str, Tensor]):
         m = F.adaptive_avg_pool2d(valid.float(), (h, w))
         t = F.adaptive_avg_pool2d(target, (h, w)) / m.clamp_min(1e-6) * target.new_tensor([w / W, h / H]).view(1, 2, 1, 1)
         epe = (normalised_to_pixels(f) - t).norm(dim=1, keepdim=True)
-        term = (epe * (m > 0.5)).sum() / (m > 0.5).sum().clamp_min(1)
+        dyn = F.adaptive_avg_pool2d(batch["gt_dynamic_mask"] * valid, (h, w)) / m.clamp_min(1e-6)
+        term = 0.0
+        for region in ((m > 0.5) & (dyn >= 0.5), (m > 0.5) & (dyn < 0.5)):
+            if region.any():
+                term = term + 0.5 * (epe * region).sum() / region.sum()
         loss = loss + term * 2.0 ** -s
         if s == 0:
             moving = (batch["gt_dynamic_mask"] > 0.5) & valid

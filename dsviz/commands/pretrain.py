@@ -10,7 +10,8 @@ on synthetic data (`dsdepth.training.pretrain`); each writes a run folder the ne
 """
 from __future__ import annotations
 
-STAGE_LR = {"pose": 1e-3, "matching": 1e-3, "flow": 5e-4}
+# flow: at 5e-4 the ReLUs before its heads died within 800 steps
+STAGE_LR = {"pose": 1e-3, "matching": 1e-3, "flow": 2e-4}
 STAGE_STEPS = {"pose": 1500, "matching": 600, "flow": 800}
 
 
