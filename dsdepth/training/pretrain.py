@@ -29,7 +29,7 @@ from typing import Callable, Dict, Optional
 import torch
 import torch.nn.functional as F
 
-from dsdepth.checkpoint import STATE_FILE, load_state_into, save_weights_folder
+from dsdepth.checkpoint import STATE_FILE, CheckpointError, config_from_folder, load_state_into, save_weights_folder
 from dsdepth.config import Config
 from dsdepth.model.cost_volume import build_cost_volumes
 from dsdepth.model.geometry import normalised_to_pixels, rigid_flow
@@ -143,18 +143,34 @@ def flow_loss(model: DSDepth, batch: Dict[str, Tensor]):
 def load_weights(model: DSDepth, weights, log: Callable[[str], None] = print) -> None:
     """weights: one folder/run, or a list: the first is loaded whole, each further one must be a
     pretraining run (or one of its checkpoints) and gives only the modules its stage trained -- so
-    stages that train different parts can run side by side and be joined (pose + matching -> flow)."""
+    stages that train different parts can run side by side and be joined (pose + matching -> flow).
+    In a list, the first folder may hold parts this model lacks (an ablation row: the static-only model
+    has no flow net and no concat branch); those are left out and the log says so."""
     from dsdepth.training.trainer import resolve_weights
 
     items = [weights] if isinstance(weights, (str, Path)) else list(weights)
-    load_state_into(model, resolve_weights(items[0]))
-    log(f"starting from the weights in {items[0]}")
+    first = resolve_weights(items[0])
+    try:
+        load_state_into(model, first)
+        log(f"starting from the weights in {items[0]}")
+    except CheckpointError as e:  # an ablation row without some part (the static row has no flow net)
+        if len(items) == 1:
+            raise
+        donor = DSDepth(config_from_folder(first).model)
+        load_state_into(donor, first)
+        theirs, mine = donor.state_dict(), model.state_dict()
+        take = {k: v for k, v in theirs.items() if k in mine and mine[k].shape == v.shape}
+        model.load_state_dict(take, strict=False)
+        left = sorted(set(mine) - set(take))
+        log(f"starting from the weights in {items[0]}: {len(take)} of {len(mine)} tensors ({e}); "
+            f"not in it: {', '.join(left[:4])}{' ...' if len(left) > 4 else ''}" if left else
+            f"starting from the weights in {items[0]} ({len(take)} tensors; its extra parts left out)")
     for item in items[1:]:
         folder = resolve_weights(item)
         stage = pretrain_stage(folder)
         if stage is None:
             raise ValueError(f"{item}: not a `dsviz pretrain` run; only the first --weights may be any weights folder")
-        donor = DSDepth(model.cfg)
+        donor = DSDepth(config_from_folder(folder).model)
         load_state_into(donor, folder)
         for mine, theirs in zip(stage_modules(model, stage), stage_modules(donor, stage)):
             mine.load_state_dict(theirs.state_dict())
