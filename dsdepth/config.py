@@ -125,6 +125,10 @@ class TrainConfig:
     # pose supervision alone -- a depth learnt under a pose 20% off has no photometric signal left
     # (see the tiny preset). Validation and inference always use the pose net.
     warp_pose: str = "net"
+    # layers 0-1 of the matching encoder do not learn (their BN statistics stay): for a model whose
+    # matching features were pretrained (`dsviz pretrain matching`), as ManyDepth builds its volumes from
+    # ImageNet features; the photometric loss otherwise pulls them away from matching
+    freeze_matching_features: bool = False
 
 
 @dataclass
@@ -367,13 +371,17 @@ def _authors_forms(c: Config) -> Config:
 
 
 def _tiny() -> Config:
-    """The CPU preset (issue 12): a narrow DS-Depth that learns to match on the synthetic scenes.
-    The camera is a 1280x384 sensor (KITTI's field of view, fx = 742 px) seen through 256x96 windows
-    (one per sequence): the CPU cost of a small frame with the focal length in pixels -- the parallax
-    the 64x24 volume sees -- of a large one. There the oracle RGB volume reaches delta < 1.25 of 0.84,
-    against 0.53 on 256x96 frames of the whole field of view (benchmarks/oracle_volume.py --sensor).
-    Training, validation and inference use the same window size: the residual flow is predicted in
-    units of the image size, so a larger window at test time would scale it. Velocity supervision gives
+    """The CPU preset: a narrow DS-Depth on the synthetic scenes, 256x96 frames of the whole field of
+    view (fx = 0.58 W, principal point centred). A camera in which the volumes can see: under forward
+    motion a pixel's hypotheses slide toward the principal point, so with it inside the frame none leave
+    the source. Measured (`benchmarks/window_camera.py --sequences 16`, oracle RGB volume on the 64x24
+    grid, static visible pixels): whole frames O (interior) 0.001, oracle δ<1.25 0.384 / top-1 0.206;
+    256x96 windows of a 1280x384 sensor placed anywhere (the camera before) O 0.565, δ 0.592 / top-1
+    0.351 (on the few pixels observed); windows keeping the principal point 1/4 inside O 0.009, δ 0.353
+    / top-1 0.076 (a narrow field of view sees mostly far, low-parallax surfaces). The 2-px border of
+    the grid that every volume masks is 21.9% of its pixels whatever the camera.
+    Training, validation and inference use the same frame size: the residual flow is predicted in
+    units of the image size, so a larger frame at test time would scale it. Velocity supervision gives
     the pose, and so the depth, metres; the depth itself stays self-supervised. A metric model needs no
     adaptive bins: they stay at 1-80 m, the scenes' range (the adaptive ones follow the teacher, which
     early on spans 18-32 m: half the true depths fell outside and the net learned to ignore its volume).
@@ -388,14 +396,16 @@ def _tiny() -> Config:
                           num_depth_bins=32, height=96, width=256, min_depth_bin=1.0, max_depth_bin=80.0,
                           adaptive_bins=False,
                           pose_translation_scale=1.0, init_depth=10.0, min_depth=1.0, max_depth=1000.0,
-                          default_intrinsics=(742.4 / 256, 742.4 / 96, 0.5, 0.5))
+                          default_intrinsics=(0.58, 0.58 * 256 / 96, 0.5, 0.5))
     # 14 epochs of 270 steps: what a 2-core CPU trains in under an hour (0.75 s a step); stops early
     # once validation has not improved for 8 validations (2000 steps)
     c.train = TrainConfig(epochs=14, batch_size=4, lr=3e-4, lr_step_epochs=11, freeze_teacher_epoch=12,
                           checkpoint_every=250, log_every=10, val_batches=4, val_every=250,
                           early_stop_patience=8)
-    c.data = DataConfig(dataset="synthetic", synthetic_sequences=60, synthetic_frames=20, synthetic_val_sequences=4,
-                        synthetic_sensor=(1280, 384))
+    # 240 sequences of 7 frames (1200 samples): each sequence has one camera speed, and with 60 of them the
+    # pose net learnt the training speeds (length error 2-3% on training pairs) but missed new ones by a
+    # median 10% / 90th percentile 24% (held-out, after 1500 supervised steps, `dsviz pretrain pose`)
+    c.data = DataConfig(dataset="synthetic", synthetic_sequences=240, synthetic_frames=7, synthetic_val_sequences=8)
     # the translation in metres: through 20-degree windows the pose net settled on the backward motion
     # (t_z -1.0 m for +0.6..+1.4 m) with 2-6x too far a depth -- a local minimum (with the true pose and
     # depth the same photometric loss is 3-20x lower, measured at step 400) that the direction-only
@@ -405,10 +415,14 @@ def _tiny() -> Config:
     # (0.034 vs 0.036; 0.014 vs 0.048 under the true pose) -- the teacher sat at AbsRel 0.63
     c.loss.pose_supervision = 1.0
     c.loss.pose_supervision_translation = "metres"
-    # ... and even at weight 1 it stayed ~20% off (a two-frame net cannot tell speed without depth, nor
-    # learn depth without a speed): the renderer's pose drives the training warps, the pose net learns
-    # from the supervision alone and is what validation and inference use
-    c.train.warp_pose = "ground_truth"
+    # ... and even at weight 1 it stayed ~20% off from random weights. A pose net pretrained on the
+    # renderer's motion first (`dsviz pretrain pose`) starts close, so the pose net's own motion drives
+    # the warps and the volumes in training, as in the paper: the volumes then see in training the motion
+    # they get at inference (with the renderer's pose in training they met a 13%-off motion only at test)
+    c.train.warp_pose = "net"
+    # layers 0-1 pretrained to match (`dsviz pretrain matching`, the stand-in for ImageNet) stay as they
+    # are: trained on by the photometric loss they matched worse than random features (docs/FIDELITY.md)
+    c.train.freeze_matching_features = True
     c.loss.velocity_supervision = 0.1
     # the consistency loss is an L1 of depths; in metres it is ~30x a scale-free ManyDepth model's
     # (their depths sit at ~1/30 of metric), so 1/20 keeps ManyDepth's balance against the photometric term

@@ -1,0 +1,346 @@
+"""Pretraining stages from the renderer's truth: the stand-ins for the paper's ImageNet encoder and for
+the synthetic ground-truth flow (FlyingChairs/Things) that flow networks are pretrained on.
+
+Each stage trains one part of DS-Depth with a supervised loss on synthetic data and writes a run folder
+(`weights_<step>/` in the official layout with the stage's state in its `trainer_state.pth`, `last`,
+`pretrain.jsonl`, `report.json`) that the
+next stage or `dsviz train --weights RUN_DIR` starts from:
+
+- `pose`: the pose net (pose encoder + decoder) regresses T_cur_to_src of both source frames:
+  `losses.pose_supervision_loss` (metres) plus the relative length error | |t| / |t_gt| - 1 |, which
+  weighs a slow pair's error as much as a fast one's (the tail of the length error is the target).
+- `matching`: the matching encoder's layers 0-1 (the features the cost volumes compare) so that their
+  own static volume, built under the true motion, puts the matching probability on the true depth bin:
+  cross-entropy over the D hypotheses of softmax(-cost * s) (s a learnt sharpness), on static visible
+  pixels whose true bin is observed in the source.
+- `flow`: the residual-flow net on the true residual flow, the true flow minus the rigid flow of the
+  true depth and pose (pixels), as multi-scale end-point error (scale s weighted 2^-s); its input is
+  what the model builds at inference from a teacher disparity that equals the truth, under the true pose.
+
+Every stage resumes from its newest checkpoint (`resume=True`), as training does.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Callable, Dict, Optional
+
+import torch
+import torch.nn.functional as F
+
+from dsdepth.checkpoint import STATE_FILE, CheckpointError, config_from_folder, load_state_into, save_weights_folder
+from dsdepth.config import Config
+from dsdepth.model.cost_volume import build_cost_volumes
+from dsdepth.model.geometry import normalised_to_pixels, rigid_flow
+from dsdepth.model.model import DSDepth
+from dsdepth.model.oracle import truth_on_grid
+from dsdepth.training import run_dir as run_folder
+from dsdepth.training.losses import pose_supervision_loss
+from dsdepth.training.sampling import ResumableBatchSampler, SeededDataset, capture_rng, restore_rng
+from dsdepth.training.train_data import build_datasets
+
+STAGES = ("pose", "matching", "flow")
+LOG_FILE = "pretrain.jsonl"
+Tensor = torch.Tensor
+
+
+def stage_modules(model: DSDepth, stage: str):
+    """The modules a stage trains (everything else keeps its weights and gets no gradient)."""
+    if stage == "pose":
+        return [model.pose_encoder, model.pose]
+    if stage == "matching":
+        return [model.encoder.layer0, model.encoder.layer1]
+    if stage == "flow":
+        if model.flow is None:
+            raise ValueError("pretrain flow: this model has no residual-flow net (model.use_flow_net=false)")
+        return [model.flow]
+    raise ValueError(f"pretraining stage must be one of {', '.join(STAGES)}, got {stage!r}")
+
+
+def _static_visible(batch: Dict[str, Tensor]) -> Tensor:
+    """B x 1 x H x W bool: has a depth, not moving, visible in the previous frame."""
+    return (batch["gt_depth"] > 0) & (batch["gt_dynamic_mask"] < 0.5) & (batch["gt_occlusion"] < 0.5)
+
+
+def pose_loss(model: DSDepth, batch: Dict[str, Tensor]):
+    """Supervised pose of frames -1 and +1: pose_supervision_loss (metres) + mean relative length error."""
+    cur = batch["color_aug/0"]
+    poses = {f: model.predict_pose(cur, batch[f"color_aug/{f}"], f) for f in (-1, 1)}
+    loss = pose_supervision_loss(poses, batch, "metres")
+    rel = []
+    for f, T in poses.items():
+        n_gt = batch[f"gt_pose/{f}"][:, :3, 3].norm(dim=1)
+        rel.append(((T[:, :3, 3].norm(dim=1) - n_gt).abs() / n_gt.clamp_min(0.05)))
+    rel = torch.cat(rel)
+    return loss + rel.mean(), {"length_error_median": float(rel.detach().median())}
+
+
+def matching_loss(model: DSDepth, batch: Dict[str, Tensor], log_sharpness: Tensor):
+    """Cross-entropy of the true bin under softmax(-cost * exp(log_sharpness)) of the static volume that
+    layers 0-1 build between frames 0 and -1 under the true pose, at the model's bins and 1/4 grid."""
+    enc = model.encoder
+    _, cur = enc.extract(batch["color_aug/0"])
+    _, src = enc.extract(batch["color_aug/-1"])
+    bins = model.bins()
+    vol = build_cost_volumes(cur, src, batch["gt_pose/-1"], batch["K/2"], bins, [None], enc.form)[0]
+    depth, valid = truth_on_grid(batch["gt_depth"], _static_visible(batch), cur.shape[2:])
+    true_bin = (depth.unsqueeze(1) - bins.view(1, -1, 1, 1)).abs().argmin(1)
+    seen = ~vol.missing.gather(1, true_bin.unsqueeze(1))[:, 0]
+    keep = valid & seen & (depth >= bins[0]) & (depth <= bins[-1])
+    if not keep.any():
+        return None, {}
+    logits = -vol.cost * log_sharpness.exp()
+    ce = F.cross_entropy(logits.permute(0, 2, 3, 1)[keep], true_bin[keep])
+    top1 = (vol.cost.argmin(1)[keep] == true_bin[keep]).float().mean()
+    return ce, {"top1": float(top1)}
+
+
+def true_disparity(depth: Tensor, min_depth: float, max_depth: float) -> Tensor:
+    """The sigmoid disparity (disp_to_depth's input) that maps to `depth` (B x 1 x H x W metres; 0 =
+    no depth, e.g. sky: the far end) in [min_depth, max_depth]."""
+    d = torch.where(depth > 0, depth, torch.full_like(depth, max_depth)).clamp(min_depth, max_depth)
+    return ((1.0 / d - 1.0 / max_depth) / (1.0 / min_depth - 1.0 / max_depth)).clamp(0, 1)
+
+
+def true_residual_flow(batch: Dict[str, Tensor]):
+    """(residual B x 2 x H x W pixels, valid B x 1 x H x W): gt_flow minus the rigid flow of the true
+    depth and pose, where there is a depth."""
+    depth = batch["gt_depth"]
+    valid = depth > 0
+    rigid = rigid_flow(torch.where(valid, depth, torch.ones_like(depth)), batch["K/0"], batch["gt_pose/-1"])
+    return (batch["gt_flow"] - rigid) * valid, valid
+
+
+def flow_loss(model: DSDepth, batch: Dict[str, Tensor]):
+    """Multi-scale EPE (pixels of each scale, weight 2^-s) of the residual-flow net for frame -1, the mean
+    over moving pixels and the mean over static ones weighted alike: with one mean over all pixels (95%
+    static, target 0) the net found exact zero everywhere, its last ReLUs dead (1% active after 800 steps)."""
+    cfg = model.cfg
+    disp = true_disparity(batch["gt_depth"], cfg.min_depth, cfg.max_depth)
+    flows = model.predict_residual_flow(batch["color_aug/0"], batch["color_aug/-1"], disp, batch["K/0"],
+                                        batch["gt_pose/-1"])
+    target, valid = true_residual_flow(batch)
+    H, W = target.shape[2:]
+    loss, epe0 = 0.0, None
+    for s, f in flows.items():
+        h, w = f.shape[2:]
+        m = F.adaptive_avg_pool2d(valid.float(), (h, w))
+        t = F.adaptive_avg_pool2d(target, (h, w)) / m.clamp_min(1e-6) * target.new_tensor([w / W, h / H]).view(1, 2, 1, 1)
+        epe = (normalised_to_pixels(f) - t).norm(dim=1, keepdim=True)
+        dyn = F.adaptive_avg_pool2d(batch["gt_dynamic_mask"] * valid, (h, w)) / m.clamp_min(1e-6)
+        term = 0.0
+        for region in ((m > 0.5) & (dyn >= 0.5), (m > 0.5) & (dyn < 0.5)):
+            if region.any():
+                term = term + 0.5 * (epe * region).sum() / region.sum()
+        loss = loss + term * 2.0 ** -s
+        if s == 0:
+            moving = (batch["gt_dynamic_mask"] > 0.5) & valid
+            epe0 = float((epe.detach() * moving).sum() / moving.sum().clamp_min(1)) if moving.any() else float("nan")
+    return loss, {"epe_moving_px": epe0}
+
+
+def load_weights(model: DSDepth, weights, log: Callable[[str], None] = print) -> None:
+    """weights: one folder/run, or a list: the first is loaded whole, each further one must be a
+    pretraining run (or one of its checkpoints) and gives only the modules its stage trained -- so
+    stages that train different parts can run side by side and be joined (pose + matching -> flow).
+    In a list, the first folder may hold parts this model lacks (an ablation row: the static-only model
+    has no flow net and no concat branch); those are left out and the log says so."""
+    from dsdepth.training.trainer import resolve_weights
+
+    items = [weights] if isinstance(weights, (str, Path)) else list(weights)
+    first = resolve_weights(items[0])
+    try:
+        load_state_into(model, first)
+        log(f"starting from the weights in {items[0]}")
+    except CheckpointError as e:  # an ablation row without some part (the static row has no flow net)
+        if len(items) == 1:
+            raise
+        donor = DSDepth(config_from_folder(first).model)
+        load_state_into(donor, first)
+        theirs, mine = donor.state_dict(), model.state_dict()
+        take = {k: v for k, v in theirs.items() if k in mine and mine[k].shape == v.shape}
+        model.load_state_dict(take, strict=False)
+        left = sorted(set(mine) - set(take))
+        log(f"starting from the weights in {items[0]}: {len(take)} of {len(mine)} tensors ({e}); "
+            f"not in it: {', '.join(left[:4])}{' ...' if len(left) > 4 else ''}" if left else
+            f"starting from the weights in {items[0]} ({len(take)} tensors; its extra parts left out)")
+    for item in items[1:]:
+        folder = resolve_weights(item)
+        stage = pretrain_stage(folder)
+        if stage is None:
+            raise ValueError(f"{item}: not a `dsviz pretrain` run; only the first --weights may be any weights folder")
+        donor = DSDepth(config_from_folder(folder).model)
+        load_state_into(donor, folder)
+        for mine, theirs in zip(stage_modules(model, stage), stage_modules(donor, stage)):
+            mine.load_state_dict(theirs.state_dict())
+        log(f"  + the {stage} stage's modules from {folder}")
+
+
+@torch.no_grad()
+def stage_report(model: DSDepth, stage: str, dataset, device="cpu", batch_size: int = 4) -> Dict[str, float]:
+    """Held-out numbers of a stage (eval mode): pose -> `pose_errors`; matching -> top-1 and δ<1.25 of the
+    features' and of the raw-RGB oracle's lowest-cost depth under the true motion, same pixels (static
+    visible, true bin observed by both); flow -> EPE of the full-resolution residual flow on moving pixels,
+    the true residual's mean magnitude there, and the flow's mean magnitude on static pixels (px)."""
+    from dsdepth.evaluation.pose_errors import pose_errors
+    from dsdepth.model.oracle import oracle_cost_volume
+
+    if stage == "pose":
+        return pose_errors(model, dataset, batch_size, device)
+    was = model.training
+    model.eval()
+    acc: Dict[str, float] = {}
+
+    def add(k, v, n):
+        acc[k] = acc.get(k, 0.0) + float(v)
+        acc["n_" + k] = acc.get("n_" + k, 0.0) + float(n)
+
+    try:
+        for batch in torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False):
+            batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+            if stage == "matching":
+                enc, bins = model.encoder, model.bins()
+                _, cur = enc.extract(batch["color/0"])
+                _, src = enc.extract(batch["color/-1"])
+                size = cur.shape[2:]
+                vols = {"features": build_cost_volumes(cur, src, batch["gt_pose/-1"], batch["K/2"], bins, [None],
+                                                       enc.form)[0],
+                        "oracle": oracle_cost_volume(batch["color/0"], batch["color/-1"], batch["gt_pose/-1"],
+                                                     batch["K/0"], bins, size)}
+                depth, valid = truth_on_grid(batch["gt_depth"], _static_visible(batch), size)
+                true_bin = (depth.unsqueeze(1) - bins.view(1, -1, 1, 1)).abs().argmin(1)
+                keep = valid & (depth >= bins[0]) & (depth <= bins[-1])
+                for v in vols.values():
+                    keep &= ~v.missing.gather(1, true_bin.unsqueeze(1))[:, 0]
+                for name, v in vols.items():
+                    arg = v.cost.argmin(1)
+                    pred = bins[arg]
+                    add(f"{name}_top1", (arg == true_bin)[keep].sum(), keep.sum())
+                    add(f"{name}_delta", (torch.maximum(pred / depth.clamp_min(1e-6), depth / pred) < 1.25)[keep].sum(),
+                        keep.sum())
+            else:
+                cfg = model.cfg
+                disp = true_disparity(batch["gt_depth"], cfg.min_depth, cfg.max_depth)
+                flows = model.predict_residual_flow(batch["color/0"], batch["color/-1"], disp, batch["K/0"],
+                                                    batch["gt_pose/-1"])
+                target, valid = true_residual_flow(batch)
+                pred = normalised_to_pixels(flows[0])
+                moving = valid & (batch["gt_dynamic_mask"] > 0.5)
+                static = valid & (batch["gt_dynamic_mask"] < 0.5)
+                add("epe_moving_px", ((pred - target).norm(dim=1, keepdim=True) * moving).sum(), moving.sum())
+                add("true_residual_moving_px", (target.norm(dim=1, keepdim=True) * moving).sum(), moving.sum())
+                add("flow_static_px", (pred.norm(dim=1, keepdim=True) * static).sum(), static.sum())
+    finally:
+        model.train(was)
+    return {k: acc[k] / max(acc["n_" + k], 1) for k in acc if not k.startswith("n_")}
+
+
+def pretrain_stage(folder: Path) -> Optional[str]:
+    """The stage a weights folder was pretrained by (its trainer_state.pth says), else None."""
+    f = Path(folder) / STATE_FILE
+    if not f.is_file():
+        return None
+    state = torch.load(f, map_location="cpu", weights_only=False)
+    return state.get("stage") if isinstance(state, dict) else None
+
+
+def _newest(out: Path) -> Optional[Path]:
+    newest = run_folder.newest_checkpoint(out)
+    return newest if newest is not None and pretrain_stage(newest) else None
+
+
+def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: bool = False, lr: float = 1e-3,
+             device: str = "cpu", checkpoint_every: int = 250, log_every: int = 25,
+             log: Callable[[str], None] = print) -> dict:
+    """Runs one stage for `steps` optimizer steps on cfg's training data (batch cfg.train.batch_size;
+    Adam at `lr`, a tenth of it for the last quarter of the steps);
+    returns {"step", "folder", "metrics"} (the last logged metrics). weights: what to start from
+    (`load_weights`; ignored when resuming a run that has a checkpoint)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = torch.device(device)
+    torch.manual_seed(cfg.train.seed)
+    model = DSDepth(cfg.model)
+    newest = _newest(out) if resume else None
+    if resume and newest is None and out.exists() and any(out.glob("weights_*")):
+        raise ValueError(f"{out} has no pretraining checkpoint to resume")
+    if not resume and out.exists() and any(out.glob("weights_*")):
+        raise ValueError(f"{out} already holds a run: pass --resume to continue it or choose another --out")
+    if newest is not None:
+        load_state_into(model, newest)
+    elif weights:
+        load_weights(model, weights, log)
+    model.to(device).train()
+    modules = stage_modules(model, stage)
+    model.requires_grad_(False)
+    params = [p for m in modules for p in m.parameters()]
+    for p in params:
+        p.requires_grad_(True)
+    extra = [torch.zeros((), device=device, requires_grad=True)] if stage == "matching" else []
+    opt = torch.optim.Adam(params + extra, lr=lr)
+    step = 0
+    if newest is not None:
+        state = torch.load(newest / STATE_FILE, map_location="cpu", weights_only=False)
+        if state["stage"] != stage:
+            raise ValueError(f"{out} is a {state['stage']!r} pretraining run, not {stage!r}")
+        opt.load_state_dict(state["optimizer"])
+        step = state["step"]
+        if extra:
+            extra[0].data.fill_(state["log_sharpness"])
+        restore_rng(state["rng"])
+        log(f"resuming {stage} pretraining at step {step} from {newest}")
+
+    train_set, val_set = build_datasets(cfg)
+    sampler = ResumableBatchSampler(len(train_set), cfg.train.batch_size, cfg.train.seed)
+    loader = torch.utils.data.DataLoader(SeededDataset(train_set), batch_sampler=sampler,
+                                         num_workers=cfg.train.num_workers)
+    per_epoch = sampler.batches_per_epoch
+    metrics: Dict[str, float] = {}
+    t0, done0 = time.time(), step
+
+    def save():
+        state = {"stage": stage, "step": step, "optimizer": opt.state_dict(), "rng": capture_rng(),
+                 "log_sharpness": extra[0].item() if extra else None}
+        folder = save_weights_folder(model, out / f"weights_{step}", cfg, state)
+        run_folder.point_last(out, folder)
+        run_folder.prune(out, cfg.train.keep_checkpoints)
+        return folder
+
+    folder = None
+    while step < steps:
+        sampler.set_epoch(step // per_epoch, step % per_epoch)
+        for batch in loader:
+            batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+            if stage == "pose":
+                loss, info = pose_loss(model, batch)
+            elif stage == "matching":
+                loss, info = matching_loss(model, batch, extra[0])
+            else:
+                loss, info = flow_loss(model, batch)
+            if loss is None:
+                continue
+            for g in opt.param_groups:  # a tenth of the rate for the last quarter: the fine end of a regression
+                g["lr"] = lr * (0.1 if step >= 0.75 * steps else 1.0)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            metrics = {"loss": float(loss.detach()), **info}
+            if step % log_every == 0 or step == steps:
+                rate = (step - done0) / max(time.time() - t0, 1e-6)
+                run_folder.append_jsonl(out / LOG_FILE, {"step": step, **metrics})
+                log(f"pretrain {stage}: step {step}/{steps} " + " ".join(f"{k} {v:.4g}" for k, v in metrics.items())
+                    + f" ({rate:.2f} it/s)")
+            if step % checkpoint_every == 0 or step == steps:
+                folder = save()
+            if step >= steps:
+                break
+    if folder is None:
+        folder = _newest(out) or save()
+    report = stage_report(model, stage, val_set, device) if val_set is not None and len(val_set) else {}
+    if report:
+        run_folder.write_text_atomic(out / "report.json", json.dumps({"step": step, **report}, indent=2))
+        log(f"held-out ({len(val_set)} validation samples): " + ", ".join(f"{k} {v:.4g}" for k, v in report.items()))
+    return {"step": step, "folder": str(folder), "metrics": metrics, "report": report}
+
