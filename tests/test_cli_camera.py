@@ -59,25 +59,35 @@ def test_synth_tiny_writes_the_presets_camera(tmp_path, capsys):
 
     cfg = get_preset("tiny")
     assert main(["synth", "--out", str(tmp_path / "s"), "--sequences", "1", "--frames", "3"]) == 0
-    assert "windows of a 1280x384 sensor (preset tiny)" in capsys.readouterr().out
+    sensor = cfg.data.synthetic_sensor
+    cam = f"windows of a {sensor[0]}x{sensor[1]} sensor (preset tiny)" if sensor else "whole field of view"
+    assert cam in capsys.readouterr().out
     K = np.loadtxt(tmp_path / "s" / "00" / "K.txt")
     # the same path as the training data: the preset's first training sequence has this very K
     train = SyntheticDataset(split="train", num_sequences=1, frames_per_sequence=3, size=(cfg.model.width, cfg.model.height),
                              seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor, cache_dir=False)
     np.testing.assert_allclose(K, train.sequences[0].K)
     fx0 = cfg.model.default_intrinsics[0] * cfg.model.width
-    assert K[0, 0] == pytest.approx(fx0)  # 742.4 px: the tiny model's focal length, not 0.58 * 256
-    assert main(["synth", "--out", str(tmp_path / "n"), "--preset", "none", "--sequences", "1", "--frames", "3"]) == 0
-    assert np.loadtxt(tmp_path / "n" / "00" / "K.txt")[0, 0] == pytest.approx(0.58 * 256)
+    assert K[0, 0] == pytest.approx(fx0)  # the tiny model's own focal length
+    assert main(["synth", "--out", str(tmp_path / "n"), "--preset", "none", "--size", "320x96", "--sequences", "1",
+                 "--frames", "3"]) == 0
+    assert np.loadtxt(tmp_path / "n" / "00" / "K.txt")[0, 0] == pytest.approx(0.58 * 320)  # --size, whole view
 
 
 def test_eval_warns_when_the_focal_length_differs(tmp_path, capsys, eager):
-    assert main(["synth", "--out", str(tmp_path / "n"), "--preset", "none", "--sequences", "1", "--frames", "3"]) == 0
-    capsys.readouterr()
+    import json
+
+    from dsdepth.data.synthetic import write_sequences
+    from dsdepth.predictor import DEMO_WEIGHTS
+
+    # 256x96 windows of a 1280x384 sensor: fx = 742.4 px, not the demo model's
+    write_sequences(tmp_path / "n", sequences=1, frames=3, size=(256, 96), sensor=(1280, 384), log=lambda *a: None)
+    fx_model = json.loads((DEMO_WEIGHTS / "dsviz_config.json").read_text())["model"]["default_intrinsics"][0] * 256
+    assert abs(fx_model - 742.4) > 0.02 * 742.4
     assert main(["eval", "--weights", "demo", "--data", "synthetic", "--data-path", str(tmp_path / "n"),
                  "--no-diagnostics", "--max-batches", "1"]) == 0
     lines = [ln for ln in capsys.readouterr().out.splitlines() if "differ from the camera" in ln]
-    assert len(lines) == 1 and "fx=148.5" in lines[0] and "fx=742.4" in lines[0], lines
+    assert len(lines) == 1 and "fx=742.4" in lines[0] and f"fx={fx_model:.1f}" in lines[0], lines
 
 
 def test_one_device_default_in_every_command():
