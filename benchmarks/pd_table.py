@@ -27,7 +27,8 @@ import torch  # noqa: E402
 from dsdepth.checkpoint import config_from_folder, load_weights_folder  # noqa: E402
 from dsdepth.data.synthetic import SyntheticDataset  # noqa: E402
 from dsdepth.evaluation.evaluate import evaluate_model  # noqa: E402
-from dsdepth.training.trainer import Trainer, resolve_weights  # noqa: E402
+from dsdepth.checkpoint import resolve_weights  # noqa: E402
+from dsdepth.training.trainer import Trainer  # noqa: E402
 
 ARMS = [("PD off", False, "paper"), ("paper's form (Eq. 10: weight 1, q 0.4, eps 0.1)", True, "paper"),
         ("authors' form (commented out: 0.001/scale, eps 0.01)", True, "authors")]
@@ -67,7 +68,7 @@ def main():
     ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    base = resolve_weights(args.base)
+    base = resolve_weights(args.base, newest_without_last=True)
     out = Path(args.out)
     rows = {}
     for name, pd, form in ARMS:

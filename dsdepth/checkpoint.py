@@ -12,23 +12,82 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Dict, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import torch
 
+from dsdepth.assets import asset_dir
 from dsdepth.config import Config, ModelConfig, get_preset
 
 PARTS = ("encoder", "depth", "mono_encoder", "mono_depth", "pose_encoder", "pose", "flow")
 ENCODER_SCALARS = ("height", "width", "min_depth_bin", "max_depth_bin")
 CONFIG_FILE = "dsviz_config.json"
 STATE_FILE = "trainer_state.pth"
+DEMO_WEIGHTS = asset_dir("demo_weights")
+WEIGHTS_RE = re.compile(r"^weights_(\d+)$")  # a run folder's checkpoints: weights_<step>/
 
 
 class CheckpointError(ValueError):
     """A weights folder that does not match; the message is one line naming file, key and shapes."""
+
+
+# ---------------------------------------------------------------------------- which folder to load
+
+def checkpoints(run_dir) -> List[Path]:
+    """Complete checkpoint folders of a run (those with a trainer state), oldest first (by step)."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        return []
+    found = []
+    for p in run_dir.iterdir():
+        m = WEIGHTS_RE.match(p.name)
+        if m and p.is_dir() and (p / STATE_FILE).is_file():
+            found.append((int(m.group(1)), p))
+    return [p for _, p in sorted(found)]
+
+
+def newest_checkpoint(run_dir) -> Optional[Path]:
+    c = checkpoints(run_dir)
+    return c[-1] if c else None
+
+
+def step_of(folder) -> int:
+    m = WEIGHTS_RE.match(Path(folder).name)
+    if not m:
+        raise ValueError(f"{folder} is not a weights_<step> folder")
+    return int(m.group(1))
+
+
+def demo_weights() -> Path:
+    """The shipped tiny checkpoint (package data); FileNotFoundError with one line when it is missing."""
+    if not (DEMO_WEIGHTS / "encoder.pth").is_file():
+        raise FileNotFoundError(f"the demo checkpoint is not in {DEMO_WEIGHTS} (an install without package "
+                                f"data?); train one with `dsviz train --preset tiny` and pass --weights RUN_DIR/last")
+    return DEMO_WEIGHTS
+
+
+def resolve_weights(path, *, newest_without_last: bool) -> Path:
+    """'demo' (the shipped checkpoint), a weights folder, or a run folder -> the weights folder to load.
+
+    A run folder resolves to its `last` link. A run folder without `last` (copied without symlinks, or
+    killed between writing a checkpoint and pointing `last` at it) resolves to its newest complete
+    checkpoint when `newest_without_last` (training starts from it: any complete checkpoint of the run is a
+    valid start); otherwise it stays as given, so loading names what is missing (inference shows only what
+    the run itself declared its newest). Anything else is returned as a Path, unchecked."""
+    if str(path) == "demo":
+        return demo_weights()
+    p = Path(path)
+    if p.is_dir() and not (p / "encoder.pth").exists():
+        if (p / "last").exists():
+            return p / "last"
+        newest = newest_checkpoint(p) if newest_without_last else None
+        if newest is not None:
+            return newest
+    return p
 
 
 def _backprojector(model) -> Dict[str, torch.Tensor]:

@@ -31,13 +31,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from dsdepth.assets import asset_dir
-from dsdepth.checkpoint import load_weights_folder
+from dsdepth.checkpoint import DEMO_WEIGHTS, demo_weights, load_weights_folder  # noqa: F401 (public names)
+from dsdepth.checkpoint import resolve_weights as _resolve_weights
 from dsdepth.device import resolve_device
 from dsdepth.model.outputs import Diagnostics
 
 MIN_SIDE = 64
-DEMO_WEIGHTS = asset_dir("demo_weights")
 
 
 @dataclass
@@ -51,22 +50,9 @@ class Prediction:
     notes: List[str] = field(default_factory=list)
 
 
-def demo_weights() -> Path:
-    """The shipped tiny checkpoint (package data); FileNotFoundError with one line when it is missing."""
-    if not (DEMO_WEIGHTS / "encoder.pth").is_file():
-        raise FileNotFoundError(f"the demo checkpoint is not in {DEMO_WEIGHTS} (an install without package "
-                                f"data?); train one with `dsviz train --preset tiny` and pass --weights RUN_DIR/last")
-    return DEMO_WEIGHTS
-
-
 def resolve_weights(path_or_name) -> Path:
-    """'demo' (the shipped checkpoint), a weights folder, or a run folder (its newest checkpoint)."""
-    if str(path_or_name) == "demo":
-        return demo_weights()
-    p = Path(path_or_name)
-    if p.is_dir() and not (p / "encoder.pth").exists() and (p / "last").exists():
-        p = p / "last"  # a run folder: its newest checkpoint
-    return p
+    """'demo', a weights folder, or a run folder (its `last` checkpoint; see `checkpoint.resolve_weights`)."""
+    return _resolve_weights(path_or_name, newest_without_last=False)
 
 
 def validate_frame(img, name: str) -> np.ndarray:

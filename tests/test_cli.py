@@ -83,20 +83,20 @@ def test_device_names():
 
 
 def test_weights_demo_everywhere_a_weights_folder_goes():
+    from dsdepth.checkpoint import resolve_weights as checkpoint_resolve_weights
     from dsdepth.predictor import demo_weights, resolve_weights
-    from dsdepth.training.trainer import resolve_weights as train_resolve_weights
 
     for name, sp in _subparsers().items():
         for a in sp._actions:
             if "--weights" in a.option_strings:
                 assert "'demo'" in a.help, (name, a.help)
-    assert resolve_weights("demo") == train_resolve_weights("demo") == demo_weights()
+    assert resolve_weights("demo") == checkpoint_resolve_weights("demo", newest_without_last=True) == demo_weights()
 
 
 def test_demo_weights_missing_is_one_line(monkeypatch, tmp_path, capsys):
-    from dsdepth import predictor
+    from dsdepth import checkpoint
 
-    monkeypatch.setattr(predictor, "DEMO_WEIGHTS", tmp_path / "gone")
+    monkeypatch.setattr(checkpoint, "DEMO_WEIGHTS", tmp_path / "gone")
     ex = _examples()
     assert main(["infer", "--prev", str(ex / "prev.png"), "--cur", str(ex / "cur.png"), "--out",
                  str(tmp_path / "p.npz")]) == 2

@@ -19,35 +19,10 @@ import shutil
 from pathlib import Path
 from typing import List, Optional
 
-from dsdepth.checkpoint import PARTS, STATE_FILE
+# the run folder's checkpoints are listed where the weights are resolved (inference reads run folders too)
+from dsdepth.checkpoint import PARTS, STATE_FILE, checkpoints, newest_checkpoint, step_of  # noqa: F401
 
-WEIGHTS_RE = re.compile(r"^weights_(\d+)$")
 LOSSES, VALIDATION, CONFIG = "losses.jsonl", "validation.jsonl", "config.json"
-
-
-def checkpoints(run_dir) -> List[Path]:
-    """Complete checkpoint folders of a run, oldest first (by step)."""
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        return []
-    found = []
-    for p in run_dir.iterdir():
-        m = WEIGHTS_RE.match(p.name)
-        if m and p.is_dir() and (p / STATE_FILE).is_file():
-            found.append((int(m.group(1)), p))
-    return [p for _, p in sorted(found)]
-
-
-def newest_checkpoint(run_dir) -> Optional[Path]:
-    c = checkpoints(run_dir)
-    return c[-1] if c else None
-
-
-def step_of(folder) -> int:
-    m = WEIGHTS_RE.match(Path(folder).name)
-    if not m:
-        raise ValueError(f"{folder} is not a weights_<step> folder")
-    return int(m.group(1))
 
 
 def point_last(run_dir, folder) -> None:

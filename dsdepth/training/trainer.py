@@ -31,7 +31,7 @@ import torch
 from dsdepth.training import distributed as D
 from dsdepth.model import compiled as fast
 from dsdepth.training import run_dir as R
-from dsdepth.checkpoint import load_state_into, load_trainer_state, save_weights_folder
+from dsdepth.checkpoint import load_state_into, load_trainer_state, resolve_weights, save_weights_folder
 from dsdepth.config import Config
 from dsdepth.training.losses import DSDepthLoss
 from dsdepth.model.model import DSDepth
@@ -90,19 +90,6 @@ def _float_outputs(x):
     return x
 
 
-def resolve_weights(path) -> Path:
-    """'demo' (the shipped checkpoint), a weights folder, or a run folder (its newest checkpoint)."""
-    if str(path) == "demo":
-        from dsdepth.predictor import demo_weights
-        return demo_weights()
-    p = Path(path)
-    if p.is_dir() and not (p / "encoder.pth").exists():
-        ck = (p / "last") if (p / "last").exists() else R.newest_checkpoint(p)
-        if ck is not None:
-            return ck
-    return p
-
-
 class Trainer:
     """Trains `cfg` into `run_dir`. datasets: (train, val) to use instead of `cfg.data`'s.
     weights: a folder to start from (official layout; ignored when resuming a checkpoint).
@@ -130,7 +117,7 @@ class Trainer:
         seed_everything(t.seed)  # the same initial weights on every rank
         self.model = DSDepth(cfg.model)
         if weights and not (resume and R.newest_checkpoint(self.run_dir)):
-            folder = resolve_weights(weights)
+            folder = resolve_weights(weights, newest_without_last=True)
             load_state_into(self.model, folder)
             self.log(f"starting from the weights in {folder}")
         self.model.to(self.device)
