@@ -32,6 +32,7 @@ from typing import Dict, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 
+from dsdepth import sizes
 from dsdepth.data import NUM_SCALES
 from dsdepth.data import synthetic_render as R
 from dsdepth.data import synthetic_scene as S
@@ -43,18 +44,8 @@ README = __doc__[__doc__.index("Folder layout"):]
 
 
 def parse_size(size: Union[str, Sequence[int]]) -> Tuple[int, int]:
-    """'WxH' or (W, H) -> (W, H); ValueError naming the problem otherwise."""
-    try:
-        if isinstance(size, str):
-            w, h = (int(v) for v in size.lower().split("x"))
-        else:
-            w, h = (int(v) for v in size)
-    except (ValueError, TypeError):
-        raise ValueError(f"size must be WxH (e.g. 256x96), got {size!r}") from None
-    if w < 16 or h < 16 or w % 8 or h % 8:
-        raise ValueError(f"size must be at least 16x16 and a multiple of 8 in each side (for the "
-                         f"{NUM_SCALES}-scale pyramid), got {w}x{h}")
-    return w, h
+    """'WxH' or (W, H) -> (W, H): multiples of 8, at least 16 (the data's pyramid halves three times)."""
+    return sizes.parse_size(size, 8, 16, why=f"for the {NUM_SCALES}-scale pyramid")
 
 
 def sequence_seed(seed: int, split: str, index: int) -> int:

@@ -20,6 +20,8 @@ import time
 import warnings
 from pathlib import Path
 
+from dsdepth.sizes import check_size, parse_size
+
 DATA_PRESET = {"synthetic": "tiny", "kitti": "paper-kitti", "cityscapes": "paper-cityscapes"}
 
 
@@ -67,18 +69,16 @@ def add_arguments(p):
 
 # ---------------------------------------------------------------------------- config
 
+NETWORK_MULTIPLE, NETWORK_MIN = 32, 64  # the encoders downsample 32x
+WHY_32 = "the encoders downsample 32x"
+
+
 def _size(text):
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise ValueError(f"--size must be WxH (e.g. 256x96), got {text!r}") from None
-    return w, h
+    return parse_size(text, NETWORK_MULTIPLE, NETWORK_MIN, "--size", WHY_32)
 
 
 def check_model_size(m):
-    if m.width % 32 or m.height % 32 or m.width < 64 or m.height < 64:
-        raise ValueError(f"network size {m.width}x{m.height}: each side must be a multiple of 32 and at least 64 "
-                         f"(the encoders downsample 32x)")
+    check_size(m.width, m.height, NETWORK_MULTIPLE, NETWORK_MIN, "network size", WHY_32)
 
 
 # flag -> the Config fields it sets (dotted); a flag not given (None, or False for a switch) sets nothing
