@@ -15,10 +15,10 @@ import torch.nn.functional as F
 from torch.utils.checkpoint import checkpoint
 
 from dsdepth.model.geometry import as_3x3, pixel_grid, pixels_to_grid
+from dsdepth.model.photometric import box3_mean, ssim_from_moments
 
 Tensor = torch.Tensor
 EDGE = 2  # px: hypotheses landing this close to the source border, and this border of the current map, are missing
-SSIM_C1, SSIM_C2 = 0.01 ** 2, 0.03 ** 2
 # Training recomputes bin chunks in backward (activation checkpointing) only when the warped feature
 # volume B x C x D x h x w exceeds this many elements (the paper's KITTI batch: ~570M). Below it, keeping
 # the chunk intermediates costs a few hundred MB at most and saves a second forward pass per step.
@@ -131,13 +131,6 @@ def _missing_mask(pix: Tensor, in_front: Tensor, h: int, w: int, upper: int = ED
 # rim that reflection (or zero) padding would change lies inside the 2-px border that is missing by
 # definition, so observed entries are exactly those of a padded SSIM, without a padded copy per bin.
 
-def box3_mean(t: Tensor, hdim: int) -> Tensor:
-    """Valid 3 x 3 box mean over dims (hdim, hdim + 1), as two separable passes: sizes shrink by 2."""
-    h, w = t.shape[hdim], t.shape[hdim + 1]
-    r = t.narrow(hdim + 1, 0, w - 2) + t.narrow(hdim + 1, 1, w - 2) + t.narrow(hdim + 1, 2, w - 2)
-    return (r.narrow(hdim, 0, h - 2) + r.narrow(hdim, 1, h - 2) + r.narrow(hdim, 2, h - 2)) * (1.0 / 9.0)
-
-
 def _current_stats(cur: Tensor, metric: str, hdim: int):
     """The current frame's SSIM statistics (mean, variance over valid windows), once for all bins and volumes."""
     if metric == "l1":
@@ -151,9 +144,7 @@ def _dssim(x: Tensor, cur: Tensor, mu_y: Tensor, sig_y: Tensor, hdim: int, cdim:
     mu_x = box3_mean(x, hdim)
     sig_x = box3_mean(x * x, hdim) - mu_x * mu_x
     sig_xy = box3_mean(x * cur, hdim) - mu_x * mu_y
-    num = (2 * mu_x * mu_y + SSIM_C1) * (2 * sig_xy + SSIM_C2)
-    den = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (sig_x + sig_y + SSIM_C2)
-    return F.pad((1 - num / den).clamp(0, 2).mean(cdim), (1, 1, 1, 1))
+    return F.pad((1 - ssim_from_moments(mu_x, mu_y, sig_x, sig_y, sig_xy)).clamp(0, 2).mean(cdim), (1, 1, 1, 1))
 
 
 def _cost_terms(warps, cur: Tensor, mu_y: Tensor, sig_y: Tensor, metric: str, alpha: float, ssim_scale: float,

@@ -16,13 +16,13 @@ import torch.nn.functional as F
 from dsdepth.config import ModelConfig
 from dsdepth.model.cost_volume import CostForm, build_cost_volumes, depth_bins, lowest_cost_depth, without_matching
 from dsdepth.model.geometry import normalised_to_pixels, rigid_flow, transformation_from_parameters, warp_by_flow
-from dsdepth.training.losses import reprojection_error
 from dsdepth.model.networks.decoders import DepthDecoder, PoseDecoder, disp_to_depth
 from dsdepth.model.networks.flow_net import ResidualFlowNet, flow_net_input, rigid_error_norm
 from dsdepth.model.networks.matching_encoder import MatchingEncoder
 from dsdepth.model.networks.resnet import ResnetEncoder
 from dsdepth.model.oracle import oracle_cost_volume
 from dsdepth.model.outputs import Diagnostics, Outputs
+from dsdepth.model.photometric import reprojection_error
 
 Tensor = torch.Tensor
 

@@ -11,46 +11,12 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from dsdepth.config import LossConfig
-from dsdepth.model.cost_volume import box3_mean
 from dsdepth.model.geometry import normalised_to_pixels, rigid_flow, warp_by_flow
 from dsdepth.model.networks.decoders import disp_to_depth
+# SSIM and Eq. 8 live on the model side (the networks and the diagnostics use them too)
+from dsdepth.model.photometric import reprojection_error, ssim_map  # noqa: F401
 
 Tensor = torch.Tensor
-C1, C2 = 0.01 ** 2, 0.03 ** 2
-
-
-class _Box3(torch.autograd.Function):
-    """Valid 3 x 3 box mean (B x C x H x W -> B x C x H-2 x W-2), the cost volume's separable sums.
-    On the CPU this is ~10x faster than avg_pool2d(3, 1), whose backward is slower still; the
-    backward of a valid box filter is the full box filter of the gradient (the kernel is symmetric)."""
-
-    @staticmethod
-    def forward(ctx, t):
-        return box3_mean(t, 2)
-
-    @staticmethod
-    def backward(ctx, g):
-        return box3_mean(F.pad(g, (2, 2, 2, 2)), 2)
-
-
-def ssim_map(x: Tensor, y: Tensor) -> Tensor:
-    """Per-pixel, per-channel SSIM (3 x 3 windows, reflection padding), B x C x H x W in [-1, 1]."""
-    x, y = F.pad(x, (1, 1, 1, 1), mode="reflect"), F.pad(y, (1, 1, 1, 1), mode="reflect")
-    box = _Box3.apply
-    mu_x, mu_y = box(x), box(y)
-    sig_x = box(x * x) - mu_x ** 2
-    sig_y = box(y * y) - mu_y ** 2
-    sig_xy = box(x * y) - mu_x * mu_y
-    n = (2 * mu_x * mu_y + C1) * (2 * sig_xy + C2)
-    d = (mu_x ** 2 + mu_y ** 2 + C1) * (sig_x + sig_y + C2)
-    return n / d
-
-
-def reprojection_error(pred: Tensor, target: Tensor, alpha: float = 0.85) -> Tensor:
-    """Eq. 8: alpha/2 (1 - SSIM) + (1 - alpha) |I - I_hat|, averaged over channels -> B x 1 x H x W."""
-    l1 = (pred - target).abs().mean(1, keepdim=True)
-    dssim = ((1 - ssim_map(pred, target)) / 2).clamp(0, 1).mean(1, keepdim=True)
-    return alpha * dssim + (1 - alpha) * l1
 
 
 def adaptive_photometric_error(target: Tensor, pred_static: Tensor, pred_dynamic: Tensor, alpha: float = 0.85) -> Tensor:

@@ -17,6 +17,7 @@ import torch.nn.functional as F
 
 from dsdepth.model.geometry import invert_pose, rigid_flow, warp_by_flow_w_normalised
 from dsdepth.model.networks.decoders import disp_to_depth
+from dsdepth.model.photometric import ssim_map
 
 IN_CHANNELS = 12
 # flow-net input layouts (docs/FIDELITY.md)
@@ -97,8 +98,6 @@ class ResidualFlowNet(nn.Module):
 
 def _image_similarity(x, y, alpha: float = 0.85):
     """The authors' per-channel rigid error: alpha (1 - SSIM) / 2 + (1 - alpha) |x - y| (B x 3 x H x W)."""
-    from dsdepth.training.losses import ssim_map  # losses imports this module's users; a local import keeps one SSIM
-
     return alpha * ((1 - ssim_map(x, y)) / 2).clamp(0, 1) + (1 - alpha) * (x - y).abs()
 
 
