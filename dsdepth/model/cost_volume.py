@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.checkpoint import checkpoint
 
-from dsdepth.model.geometry import as_3x3, pixel_grid, pixels_to_grid
+from dsdepth.model.geometry import as_3x3, pixel_rays, pixels_to_grid
 from dsdepth.model.photometric import box3_mean, ssim_from_moments
 
 Tensor = torch.Tensor
@@ -77,9 +77,7 @@ def hypothesis_pixels(bins: Tensor, K: Tensor, T: Tensor, h: int, w: int) -> Tup
     Returns pix B x D x h x w x 2 (pixels) and in_front B x D x h x w bool (z > 0 in the source)."""
     K = as_3x3(K)
     b = K.shape[0]
-    grid = pixel_grid(h, w, K.device, K.dtype)
-    uv1 = torch.cat([grid, torch.ones_like(grid[:1])], 0).reshape(1, 3, h * w)
-    rays = torch.inverse(K) @ uv1  # B x 3 x hw, z = 1
+    rays = pixel_rays(torch.inverse(K), h, w)  # B x 3 x hw, z = 1
     a = K @ (T[:, :3, :3].to(K.dtype) @ rays)  # B x 3 x hw: image of the unit-depth point's direction
     c = K @ T[:, :3, 3:].to(K.dtype)  # B x 3 x 1
     d = _bins_per_batch(bins.to(K.dtype), b)[:, :, None, None]  # B x D x 1 x 1

@@ -88,11 +88,16 @@ def backproject(depth: Tensor, inv_K: Tensor) -> Tensor:
     """
     _check(depth, 4, "depth", "B x 1 x H x W", 1)
     b, _, h, w = depth.shape
-    inv_K = as_3x3(inv_K).to(depth.dtype)
-    grid = pixel_grid(h, w, depth.device, depth.dtype)
-    pix = torch.cat([grid, torch.ones_like(grid[:1])], 0).reshape(1, 3, h * w)
-    rays = inv_K @ pix  # B x 3 x HW
+    rays = pixel_rays(as_3x3(inv_K).to(depth.dtype), h, w)
     return (rays * depth.reshape(b, 1, h * w)).reshape(b, 3, h, w)
+
+
+def pixel_rays(inv_K: Tensor, h: int, w: int) -> Tensor:
+    """inv_K B x 3 x 3 -> B x 3 x (h w): K^-1 [x, y, 1]^T of every pixel (row-major), the point at
+    unit z-depth on its ray."""
+    grid = pixel_grid(h, w, inv_K.device, inv_K.dtype)
+    pix = torch.cat([grid, torch.ones_like(grid[:1])], 0).reshape(1, 3, h * w)
+    return inv_K @ pix
 
 
 def project(points: Tensor, K: Tensor, T: Tensor = None, eps: float = 1e-7) -> Tensor:
