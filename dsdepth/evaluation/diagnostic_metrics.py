@@ -48,9 +48,9 @@ lowest-cost depth and to the bins used to find the true bin. The oracle is metri
 motion): it is BUILT on the scaled bins -- the model's hypotheses in metres, so that a non-metric model's
 bins (e.g. 0.1 - 0.8 units for 5 - 50 m) are tested where they mean something -- and its lowest-cost
 depth is then not scaled again. `scaling="none"` uses ratio 1 (a metric model). Scaled depths are
-capped to [min_depth, max_depth] as in `dsdepth.evaluation.evaluate`. The true bin of a pixel is the bin nearest (in depth)
-to its true depth, after scaling; where the truth is out of the bin range that is an end bin (`in_range`
-says how often).
+capped to [min_depth, max_depth] (default: the evaluation's caps, `metrics.MIN_DEPTH`, `MAX_DEPTH`).
+The true bin of a pixel is the bin nearest (in depth) to its true depth, after scaling; where the
+truth is out of the bin range that is an end bin (`in_range` says how often).
 
 The occlusion masks (`occlusion_static`, `occlusion_dynamic`; the fused volume's is their AND, as the
 matching encoder's confidence; the oracle's from its own missing mask) and the true occlusion measure
@@ -71,9 +71,8 @@ from typing import Dict, Iterable, Optional, Tuple
 
 import torch
 
-from dsdepth.evaluation import metrics as M
+from dsdepth.evaluation.metrics import MAX_DEPTH, MIN_DEPTH, median_scale
 from dsdepth.model.cost_volume import lowest_cost_index, matching_probability
-from dsdepth.evaluation.evaluate import MAX_DEPTH, MIN_DEPTH
 from dsdepth.model.geometry import as_3x3, rigid_flow
 from dsdepth.model.oracle import oracle_cost_volume
 from dsdepth.model.outputs import Diagnostics
@@ -135,7 +134,7 @@ def median_ratios(gt_depth: Tensor, depth: Tensor, valid: Tensor) -> Tensor:
     out = []
     for b in range(depth.shape[0]):
         m = valid[b]
-        out.append(M.median_scale(gt_depth[b, 0][m], depth[b, 0][m])[1] if bool(m.any()) else 1.0)
+        out.append(median_scale(gt_depth[b, 0][m], depth[b, 0][m])[1] if bool(m.any()) else 1.0)
     return torch.tensor(out, dtype=torch.float64)
 
 
@@ -181,6 +180,96 @@ def volume_metrics(cost: Tensor, bins: Tensor, gt_grid: Tensor, regions: Dict[st
     return out
 
 
+def _checked_bins(diag: Diagnostics) -> Tensor:
+    """The B x D float64 depth bins, after checking every field's shape against cost_static's and depth's."""
+    b, d, h, w = diag.cost_static.shape
+    H, W = diag.depth.shape[-2:]
+    expected = {"cost_dynamic": (b, d, h, w), "cost_fused": (b, d, h, w), "occlusion_static": (b, h, w),
+                "occlusion_dynamic": (b, h, w), "fusion_choice": (b, h, w), "gt_depth": (b, 1, H, W),
+                "gt_dynamic_mask": (b, 1, H, W), "gt_occlusion": (b, 1, H, W), "gt_flow": (b, 2, H, W),
+                "residual_flow": (b, 2, H, W)}
+    for name, shape in expected.items():
+        got = tuple(getattr(diag, name).shape)
+        if got != shape:
+            raise ValueError(f"{name} must be {' x '.join(map(str, shape))} (cost_static is B x D x h x w = "
+                             f"{b} x {d} x {h} x {w}, depth B x 1 x {H} x {W}), got {got}")
+    bins = diag.depth_bins.reshape(1, -1).expand(b, -1) if diag.depth_bins.dim() == 1 else diag.depth_bins
+    if bins.shape != (b, d):
+        raise ValueError(f"depth_bins must hold {d} bins (the volumes' D), got {tuple(diag.depth_bins.shape)}")
+    return bins.double()
+
+
+def _counts_and_scale(out: Dict[str, float], full, grid, ratio: Tensor, scaling: str, bins: Tensor) -> None:
+    """Pixels per region (image and grid), the mean scale ratio of samples with valid pixels, the bin range."""
+    has_valid = full["all"].flatten(1).any(1)
+    for r in REGIONS:
+        out[f"pixels/image/{r}"] = float(full[r].sum())
+        out[f"pixels/grid/{r}"] = float(grid[r].sum())
+    out["scale/ratio"] = float(ratio[has_valid].mean()) if bool(has_valid.any()) else NAN
+    out["scale/median_scaled"] = 1.0 if scaling == "median" else 0.0
+    out["bins/min"] = float(bins.min())
+    out["bins/max"] = float(bins.max())
+
+
+def _depth_maps(out: Dict[str, float], diag: Diagnostics, gt: Tensor, ratio: Tensor, full,
+                min_depth: float, max_depth: float) -> None:
+    """AbsRel and a1 of the final and the teacher depth (scaled by the ratio, capped), per region."""
+    r4 = ratio.view(-1, 1, 1, 1)
+    for what, depth in (("depth", diag.depth), ("teacher", diag.mono_depth)):
+        abs_rel, a1 = _depth_errors(gt[:, 0], (depth.double() * r4).clamp(min_depth, max_depth)[:, 0])
+        _put(out, what, "abs_rel", abs_rel, full)
+        _put(out, what, "a1", a1, full)
+
+
+def _scored_volumes(diag: Diagnostics, bins: Tensor, ratio: Tensor, size: Tuple[int, int], oracle: bool):
+    """{volume: cost}, {volume: occlusion}, {volume: bins in gt units}; the oracle (if asked) is built on
+    the model's hypotheses in metres (bins x ratio) under the true, metric motion."""
+    b = bins.shape[0]
+    occlusions = {"static": diag.occlusion_static, "dynamic": diag.occlusion_dynamic,
+                  "fused": diag.occlusion_static & diag.occlusion_dynamic}
+    costs = {"static": diag.cost_static, "dynamic": diag.cost_dynamic, "fused": diag.cost_fused}
+    scaled_bins = {name: bins * ratio.view(b, 1) for name in costs}
+    if oracle:
+        metric_bins = (bins * ratio.view(b, 1)).float()
+        ov = oracle_cost_volume(diag.color, diag.color_source, diag.gt_pose, as_3x3(diag.K), metric_bins, size)
+        costs["oracle"], occlusions["oracle"], scaled_bins["oracle"] = ov.cost, ov.occlusion, metric_bins.double()
+    return costs, occlusions, scaled_bins
+
+
+def _volumes(out: Dict[str, float], diag: Diagnostics, bins: Tensor, ratio: Tensor, gt_grid: Tensor, grid,
+             oracle: bool, temperature: Optional[float], min_depth: float, max_depth: float) -> None:
+    """`volume_metrics` of each volume and its occlusion mask's share, precision and recall."""
+    h, w = gt_grid.shape[-2:]
+    true_occ = to_grid(diag.gt_occlusion, (h, w))[:, 0] > 0.5
+    costs, occlusions, scaled_bins = _scored_volumes(diag, bins, ratio, (h, w), oracle)
+    for name, cost in costs.items():
+        for k, v in volume_metrics(cost, scaled_bins[name], gt_grid, grid, temperature, min_depth, max_depth,
+                                   zero_is_unobserved=name != "oracle").items():
+            out[f"{name}/{k}"] = v
+        flagged = occlusions[name].bool()
+        _put(out, name, "occ_flagged", flagged.double(), grid)
+        for r in OCC_REGIONS:
+            precision, recall = _precision_recall(flagged, true_occ, grid[r])
+            out[f"{name}/occ_precision/{r}"], out[f"{name}/occ_recall/{r}"] = precision, recall
+
+
+def _residual_flow(out: Dict[str, float], diag: Diagnostics, gt: Tensor, full) -> None:
+    """EPE of the residual flow against the true residual: what is left of the true flow once the
+    static scene's motion is removed; and both magnitudes."""
+    safe = torch.where(full["all"].unsqueeze(1), gt, torch.ones_like(gt))
+    target = diag.gt_flow.float() - rigid_flow(safe, as_3x3(diag.K).float(), diag.gt_pose.float())
+    res = diag.residual_flow.float()
+    _put(out, "residual_flow", "epe", (res - target).norm(dim=1), full)
+    _put(out, "residual_flow", "magnitude", res.norm(dim=1), full)
+    _put(out, "residual_flow", "target_magnitude", target.norm(dim=1), full)
+
+
+def _fusion_shares(out: Dict[str, float], diag: Diagnostics, grid) -> None:
+    choice = diag.fusion_choice
+    for value, name in ((0, "static_share"), (1, "dynamic_share"), (2, "min_share"), (3, "sum_share")):
+        _put(out, "fusion", name, (choice == value).double(), grid)
+
+
 @torch.no_grad()
 def diagnostic_metrics(diag: Diagnostics, scaling: str = "median", temperature: Optional[float] = None,
                        oracle: bool = True, min_depth: float = MIN_DEPTH,
@@ -196,77 +285,21 @@ def diagnostic_metrics(diag: Diagnostics, scaling: str = "median", temperature: 
     require_ground_truth(diag)
     if diag.depth.device.type == "mps":
         diag = diag.to("cpu")
-    b, d, h, w = diag.cost_static.shape
-    H, W = diag.depth.shape[-2:]
-    expected = {"cost_dynamic": (b, d, h, w), "cost_fused": (b, d, h, w), "occlusion_static": (b, h, w),
-                "occlusion_dynamic": (b, h, w), "fusion_choice": (b, h, w), "gt_depth": (b, 1, H, W),
-                "gt_dynamic_mask": (b, 1, H, W), "gt_occlusion": (b, 1, H, W), "gt_flow": (b, 2, H, W),
-                "residual_flow": (b, 2, H, W)}
-    for name, shape in expected.items():
-        got = tuple(getattr(diag, name).shape)
-        if got != shape:
-            raise ValueError(f"{name} must be {' x '.join(map(str, shape))} (cost_static is B x D x h x w = "
-                             f"{b} x {d} x {h} x {w}, depth B x 1 x {H} x {W}), got {got}")
-    bins = diag.depth_bins.reshape(1, -1).expand(b, -1) if diag.depth_bins.dim() == 1 else diag.depth_bins
-    if bins.shape != (b, d):
-        raise ValueError(f"depth_bins must hold {d} bins (the volumes' D), got {tuple(diag.depth_bins.shape)}")
-    bins = bins.double()
-
+    bins = _checked_bins(diag)
+    b, _, h, w = diag.cost_static.shape
     gt = diag.gt_depth.float()
     full = region_masks(gt, diag.gt_dynamic_mask, diag.gt_occlusion, min_depth, max_depth)
     gt_grid = to_grid(gt, (h, w))
     grid = region_masks(gt_grid, to_grid(diag.gt_dynamic_mask, (h, w)), to_grid(diag.gt_occlusion, (h, w)),
                         min_depth, max_depth)
-    gt_grid = gt_grid[:, 0]
-
     ratio = (median_ratios(gt, diag.depth, full["all"]) if scaling == "median" else
              torch.ones(b, dtype=torch.float64)).to(gt.device)
-    has_valid = full["all"].flatten(1).any(1)
     out: Dict[str, float] = {}
-    for r in REGIONS:
-        out[f"pixels/image/{r}"] = float(full[r].sum())
-        out[f"pixels/grid/{r}"] = float(grid[r].sum())
-    out["scale/ratio"] = float(ratio[has_valid].mean()) if bool(has_valid.any()) else NAN
-    out["scale/median_scaled"] = 1.0 if scaling == "median" else 0.0
-    out["bins/min"] = float(bins.min())
-    out["bins/max"] = float(bins.max())
-
-    r4 = ratio.view(b, 1, 1, 1)
-    for what, depth in (("depth", diag.depth), ("teacher", diag.mono_depth)):
-        abs_rel, a1 = _depth_errors(gt[:, 0], (depth.double() * r4).clamp(min_depth, max_depth)[:, 0])
-        _put(out, what, "abs_rel", abs_rel, full)
-        _put(out, what, "a1", a1, full)
-
-    true_occ = to_grid(diag.gt_occlusion, (h, w))[:, 0] > 0.5
-    occlusions = {"static": diag.occlusion_static, "dynamic": diag.occlusion_dynamic,
-                  "fused": diag.occlusion_static & diag.occlusion_dynamic}
-    costs = {"static": diag.cost_static, "dynamic": diag.cost_dynamic, "fused": diag.cost_fused}
-    scaled_bins = {name: bins * ratio.view(b, 1) for name in costs}
-    if oracle:  # the model's hypotheses in metres (bins x ratio) under the true, metric motion
-        metric_bins = (bins * ratio.view(b, 1)).float()
-        ov = oracle_cost_volume(diag.color, diag.color_source, diag.gt_pose, as_3x3(diag.K), metric_bins, (h, w))
-        costs["oracle"], occlusions["oracle"], scaled_bins["oracle"] = ov.cost, ov.occlusion, metric_bins.double()
-    for name, cost in costs.items():
-        for k, v in volume_metrics(cost, scaled_bins[name], gt_grid, grid, temperature, min_depth, max_depth,
-                                   zero_is_unobserved=name != "oracle").items():
-            out[f"{name}/{k}"] = v
-        flagged = occlusions[name].bool()
-        _put(out, name, "occ_flagged", flagged.double(), grid)
-        for r in OCC_REGIONS:
-            precision, recall = _precision_recall(flagged, true_occ, grid[r])
-            out[f"{name}/occ_precision/{r}"], out[f"{name}/occ_recall/{r}"] = precision, recall
-
-    # the true residual: what is left of the true flow once the static scene's motion is removed
-    safe = torch.where(full["all"].unsqueeze(1), gt, torch.ones_like(gt))
-    target = diag.gt_flow.float() - rigid_flow(safe, as_3x3(diag.K).float(), diag.gt_pose.float())
-    res = diag.residual_flow.float()
-    _put(out, "residual_flow", "epe", (res - target).norm(dim=1), full)
-    _put(out, "residual_flow", "magnitude", res.norm(dim=1), full)
-    _put(out, "residual_flow", "target_magnitude", target.norm(dim=1), full)
-
-    choice = diag.fusion_choice
-    for value, name in ((0, "static_share"), (1, "dynamic_share"), (2, "min_share"), (3, "sum_share")):
-        _put(out, "fusion", name, (choice == value).double(), grid)
+    _counts_and_scale(out, full, grid, ratio, scaling, bins)
+    _depth_maps(out, diag, gt, ratio, full, min_depth, max_depth)
+    _volumes(out, diag, bins, ratio, gt_grid[:, 0], grid, oracle, temperature, min_depth, max_depth)
+    _residual_flow(out, diag, gt, full)
+    _fusion_shares(out, diag, grid)
     return out
 
 

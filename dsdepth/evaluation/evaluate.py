@@ -22,10 +22,10 @@ from typing import Callable, Dict, Optional, Sequence
 import numpy as np
 import torch
 
-from dsdepth.evaluation import metrics as M
+from dsdepth.evaluation import metrics
+from dsdepth.evaluation.metrics import MAX_DEPTH, MIN_DEPTH
 
 PROTOCOLS = ("eigen", "eigen_benchmark", "cityscapes", "synthetic")
-MIN_DEPTH, MAX_DEPTH = 1e-3, 80.0
 
 
 def resize_depth_as_disparity(pred: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -58,20 +58,20 @@ def select_pixels(gt: np.ndarray, pred: np.ndarray, protocol: str, mask: Optiona
         if mask.shape != gt.shape:
             raise ValueError(f"mask shape {mask.shape} differs from the ground truth's {gt.shape}")
     if protocol == "cityscapes":
-        keep = M.cityscapes_keep_height(gt.shape[0])
+        keep = metrics.cityscapes_keep_height(gt.shape[0])
         gt = gt[:keep]
         mask = None if mask is None else mask[:keep]
     h, w = gt.shape
     pred = resize_depth_as_disparity(pred, h, w)
     if protocol == "cityscapes":
-        gt, pred = M.cityscapes_crop(gt, True), M.cityscapes_crop(pred, True)
-        mask = None if mask is None else M.cityscapes_crop(mask, True)
+        gt, pred = metrics.cityscapes_crop(gt, True), metrics.cityscapes_crop(pred, True)
+        mask = None if mask is None else metrics.cityscapes_crop(mask, True)
     if protocol == "eigen_benchmark":
         valid = gt > 0
     else:
         valid = (gt > min_depth) & (gt < max_depth)
     if protocol == "eigen":
-        valid &= M.eigen_crop_mask(h, w)
+        valid &= metrics.eigen_crop_mask(h, w)
     if mask is not None:
         valid &= mask
     return gt[valid], pred[valid]
@@ -103,14 +103,14 @@ def evaluate_depths(gt_list: Sequence, pred_list: Sequence, protocol: str = "eig
             per_image.append(None)
             continue
         if median_scaling:
-            p, r = M.median_scale(g, p)
+            p, r = metrics.median_scale(g, p)
             ratios.append(r)
-        p = M.cap_depth(p, min_depth, max_depth)
-        per_image.append(M.compute_depth_metrics(g, p))
+        p = metrics.cap_depth(p, min_depth, max_depth)
+        per_image.append(metrics.compute_depth_metrics(g, p))
     done = [m for m in per_image if m is not None]
     if not done:
         raise ValueError("no image had valid pixels to evaluate")
-    out: Dict = M.mean_metrics(done)
+    out: Dict = metrics.mean_metrics(done)
     out["n_images"] = len(done)
     out["n_skipped"] = len(per_image) - len(done)
     if ratios:
@@ -192,11 +192,98 @@ def format_table(rows: Dict[str, Dict[str, float]], extra_header: Sequence[str] 
     """Markdown table in the paper's format: `| Method | AbsRel | SqRel | RMSE | RMSElog | δ<1.25 |
     δ<1.25² | δ<1.25³ |`, one row per name, 3 decimals. extra_header: columns between the name
     and the metrics (their values come from each row's "extra" list, e.g. ["640 x 192"])."""
-    head = ["Method", *extra_header, *M.PAPER_HEADERS]
+    head = ["Method", *extra_header, *metrics.PAPER_HEADERS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, m in rows.items():
-        lines.append(M.format_metrics_row(m, name, [str(x) for x in m.get("extra", [])]))
+        lines.append(metrics.format_metrics_row(m, name, [str(x) for x in m.get("extra", [])]))
     return "\n".join(lines)
+
+
+def _sample_truth(batch: Dict, j: int, idx: int, protocol: str, gt_list: Optional[Sequence],
+                  masks: Optional[Sequence], dynamic_only: bool):
+    """(gt H x W, mask H x W or None) of sample j of a batch: `gt_list[idx]` or the batch's gt_depth;
+    with `dynamic_only`, `masks[idx]` or the batch's gt_dynamic_mask."""
+    if gt_list is not None:
+        gt = gt_list[idx]
+    elif "gt_depth" in batch:
+        gt = batch["gt_depth"][j, 0].cpu().numpy()
+    else:
+        raise ValueError(f"protocol {protocol!r} needs ground truth: the data set has no gt_depth")
+    if not dynamic_only:
+        return gt, None
+    if masks is not None:
+        return gt, masks[idx]
+    if "gt_dynamic_mask" in batch:
+        return gt, batch["gt_dynamic_mask"][j, 0].cpu().numpy()
+    raise ValueError("--dynamic-only needs object masks: synthetic data carries them; "
+                     "for real data pass a mask folder")
+
+
+def _timed_forward(model, batch: Dict, device):
+    """The multi-frame forward (source t-1) and its wall time in seconds (CUDA synchronised)."""
+    import time
+
+    t0 = time.perf_counter()
+    out = model(batch, source_frames=[-1])
+    if device != "cpu" and torch.cuda.is_available():
+        torch.cuda.synchronize()
+    return out, time.perf_counter() - t0
+
+
+def _batch_diagnostics(model, batch: Dict, median_scaling: bool) -> Dict[str, float]:
+    """`diagnostic_metrics` and `volume_reliance` of one batch carrying ground truth."""
+    from dsdepth.evaluation.diagnostic_metrics import diagnostic_metrics, volume_reliance
+
+    d = model(batch, diagnostics=True, source_frames=[-1]).diagnostics
+    scaling = "median" if median_scaling else "none"
+    return {**diagnostic_metrics(d, scaling=scaling), **volume_reliance(model, batch, scaling=scaling)}
+
+
+def _predict_all(model, loader, protocol: str, gt_list, masks, dynamic_only: bool, device, max_batches,
+                 progress, diagnostics: bool, median_scaling: bool) -> Dict[str, list]:
+    """Runs the model over the loader: per image the multi-frame and teacher depths, the truth and the
+    mask; per batch the time, the consistency error and (with `diagnostics`) the diagnostic numbers."""
+    got = {k: [] for k in ("preds", "mono", "gts", "masks", "times", "cons", "per_batch")}
+    for bi, batch in enumerate(loader):
+        if max_batches is not None and bi >= max_batches:
+            break
+        batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
+        out, seconds = _timed_forward(model, batch, device)
+        got["times"].append(seconds)
+        if diagnostics and "gt_depth" in batch and "gt_pose/-1" in batch:
+            got["per_batch"].append(_batch_diagnostics(model, batch, median_scaling))
+        lc = torch.nn.functional.interpolate(out.lowest_cost_depth, size=out.mono_depth.shape[2:], mode="nearest")
+        got["cons"].append(metrics.consistency_error(out.mono_depth.cpu(), lc.cpu()))
+        for j, idx in enumerate(batch["index"].tolist()):
+            got["preds"].append(out.depth[j, 0].cpu().numpy())
+            got["mono"].append(out.mono_depth[j, 0].cpu().numpy())
+            gt, mask = _sample_truth(batch, j, int(idx), protocol, gt_list, masks, dynamic_only)
+            got["gts"].append(gt)
+            if mask is not None:
+                got["masks"].append(mask)
+        if progress:
+            progress(bi + 1, len(loader))
+    return got
+
+
+def pixel_abs_rel_histogram(gts: Sequence, preds: Sequence, protocol: str, masks: Optional[Sequence],
+                            median_scaling: bool) -> Optional[Dict[str, list]]:
+    """Fig. 6: the histogram of per-pixel AbsRel over every evaluated pixel of all images (each
+    median-scaled on its own, capped); None when no image has a valid pixel."""
+    errs_g, errs_p = [], []
+    for i in range(len(gts)):
+        g, p = select_pixels(_as_map(gts[i], "ground truth", i), _as_map(preds[i], "prediction", i), protocol,
+                             None if masks is None else masks[i])
+        if g.size == 0:
+            continue
+        if median_scaling:
+            p, _ = metrics.median_scale(g, p)
+        errs_g.append(g)
+        errs_p.append(metrics.cap_depth(p, MIN_DEPTH, MAX_DEPTH))
+    if not errs_g:
+        return None
+    counts, edges = metrics.abs_rel_histogram(np.concatenate(errs_g), np.concatenate(errs_p))
+    return {"counts": counts.tolist(), "edges": edges.tolist()}
 
 
 def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = None, masks: Optional[Sequence] = None,
@@ -214,68 +301,20 @@ def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = 
     per-region numbers of `dsdepth.evaluation.diagnostic_metrics` and the reliance on the volumes, pooled over the
     data set (one more forward with diagnostics and three for the reliance per batch, not timed).
     """
-    import time
-
     model = model.to(device).eval()
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
-    preds, mono, gts, msk = [], [], [], []
-    times, cons, per_batch = [], [], []
     with torch.no_grad():
-        for bi, batch in enumerate(loader):
-            if max_batches is not None and bi >= max_batches:
-                break
-            batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
-            t0 = time.perf_counter()
-            out = model(batch, source_frames=[-1])
-            if device != "cpu" and torch.cuda.is_available():
-                torch.cuda.synchronize()
-            times.append(time.perf_counter() - t0)
-            if diagnostics and "gt_depth" in batch and "gt_pose/-1" in batch:
-                from dsdepth.evaluation.diagnostic_metrics import diagnostic_metrics, volume_reliance
-
-                d = model(batch, diagnostics=True, source_frames=[-1]).diagnostics
-                scaling = "median" if median_scaling else "none"
-                per_batch.append({**diagnostic_metrics(d, scaling=scaling), **volume_reliance(model, batch, scaling=scaling)})
-            lc = torch.nn.functional.interpolate(out.lowest_cost_depth, size=out.mono_depth.shape[2:], mode="nearest")
-            cons.append(M.consistency_error(out.mono_depth.cpu(), lc.cpu()))
-            for j, idx in enumerate(batch["index"].tolist()):
-                preds.append(out.depth[j, 0].cpu().numpy())
-                mono.append(out.mono_depth[j, 0].cpu().numpy())
-                if gt_list is not None:
-                    gts.append(gt_list[int(idx)])
-                else:
-                    if "gt_depth" not in batch:
-                        raise ValueError(f"protocol {protocol!r} needs ground truth: the data set has no gt_depth")
-                    gts.append(batch["gt_depth"][j, 0].cpu().numpy())
-                if dynamic_only:
-                    if masks is not None:
-                        msk.append(masks[int(idx)])
-                    elif "gt_dynamic_mask" in batch:
-                        msk.append(batch["gt_dynamic_mask"][j, 0].cpu().numpy())
-                    else:
-                        raise ValueError("--dynamic-only needs object masks: synthetic data carries them; "
-                                         "for real data pass a mask folder")
-            if progress:
-                progress(bi + 1, len(loader))
-    masks_used = msk if dynamic_only else None
+        got = _predict_all(model, loader, protocol, gt_list, masks, dynamic_only, device, max_batches, progress,
+                           diagnostics, median_scaling)
+    gts, masks_used = got["gts"], (got["masks"] if dynamic_only else None)
     kw = dict(protocol=protocol, median_scaling=median_scaling, masks=masks_used)
-    res = {"multi": evaluate_depths(gts, preds, **kw)}
+    res = {"multi": evaluate_depths(gts, got["preds"], **kw)}
     if teacher:
-        res["teacher"] = evaluate_depths(gts, mono, **kw)
-    # Fig. 6: per-pixel AbsRel over every evaluated pixel (after median scaling, capped)
-    errs_g, errs_p = [], []
-    for i in range(len(gts)):
-        g, p = select_pixels(_as_map(gts[i], "ground truth", i), _as_map(preds[i], "prediction", i), protocol,
-                             None if masks_used is None else masks_used[i])
-        if g.size == 0:
-            continue
-        if median_scaling:
-            p, _ = M.median_scale(g, p)
-        errs_g.append(g)
-        errs_p.append(M.cap_depth(p, MIN_DEPTH, MAX_DEPTH))
-    if errs_g:
-        counts, edges = M.abs_rel_histogram(np.concatenate(errs_g), np.concatenate(errs_p))
-        res["abs_rel_histogram"] = {"counts": counts.tolist(), "edges": edges.tolist()}
+        res["teacher"] = evaluate_depths(gts, got["mono"], **kw)
+    histogram = pixel_abs_rel_histogram(gts, got["preds"], protocol, masks_used, median_scaling)
+    if histogram is not None:
+        res["abs_rel_histogram"] = histogram
+    times, cons = got["times"], got["cons"]
     res["consistency_error"] = float(np.mean(cons)) if cons else float("nan")
     res["parameters"] = int(sum(p.numel() for p in model.parameters()))
     res["seconds_per_batch"] = float(np.median(times[1:] if len(times) > 1 else times))
@@ -283,5 +322,5 @@ def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = 
     if diagnostics:
         from dsdepth.evaluation.diagnostic_metrics import aggregate
 
-        res["diagnostics"] = aggregate(per_batch)
+        res["diagnostics"] = aggregate(got["per_batch"])
     return res

@@ -18,6 +18,10 @@ import numpy as np
 METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 PAPER_HEADERS = ("AbsRel", "SqRel", "RMSE", "RMSElog", "δ<1.25", "δ<1.25²", "δ<1.25³")
 
+# The depth caps of every protocol (Monodepth2/ManyDepth): gt valid in (MIN_DEPTH, MAX_DEPTH), the
+# prediction clamped to [MIN_DEPTH, MAX_DEPTH] metres.
+MIN_DEPTH, MAX_DEPTH = 1e-3, 80.0
+
 # Garg/Eigen crop as fractions of the ground-truth size (rows top, bottom; cols left, right).
 EIGEN_CROP = (0.40810811, 0.99189189, 0.03594771, 0.96405229)
 
@@ -117,7 +121,7 @@ def cityscapes_crop(depth, bonnet_removed: bool = False):
     return depth[..., t:b, l:r]
 
 
-def cap_depth(pred, min_depth: float = 1e-3, max_depth: float = 80.0):
+def cap_depth(pred, min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH):
     """Clamps predicted depths to [min_depth, max_depth] (same type as given; a copy)."""
     if hasattr(pred, "clamp"):
         return pred.clamp(min_depth, max_depth)
