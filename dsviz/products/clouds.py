@@ -1,4 +1,4 @@
-"""3-D products: back-projection (one function), point clouds, and the one PLY writer.
+"""3-D products: back-projection (one function), point clouds, and PLY files (open3d's reader and writer).
 
 Convention (DESIGN.md): pixel (x, y) sits at intrinsic coordinates (x, y); points are in the
 camera frame, x right, y down, z forward, in the depth's units (metres where the data is metric).
@@ -65,34 +65,40 @@ def pixel_point(depth: np.ndarray, K: np.ndarray, x: int, y: int) -> np.ndarray:
 
 def write_ply(path, points: np.ndarray, colors: np.ndarray,
               comment: str = "dsviz: x right, y down, z forward (camera frame), depth units") -> Path:
-    """N x 3 points + N x 3 uint8 colours -> binary little-endian .ply (float32 xyz, uchar rgb)."""
-    pts = np.asarray(points, np.float32).reshape(-1, 3)
-    cols = np.asarray(colors, np.uint8).reshape(-1, 3)
+    """N x 3 points + N x 3 uint8 colours -> binary little-endian .ply (float32 xyz, uchar rgb), written by
+    open3d; `comment` (the frame and units) replaces open3d's own header comment. ValueError for N = 0
+    (open3d writes no empty cloud)."""
+    import open3d as o3d
+
+    pts = np.ascontiguousarray(np.asarray(points, np.float32).reshape(-1, 3))
+    cols = np.ascontiguousarray(np.asarray(colors, np.uint8).reshape(-1, 3))
     if len(pts) != len(cols):
         raise ValueError(f"{len(pts)} points but {len(cols)} colours")
-    rec = np.empty(len(pts), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
-                                    ("red", "u1"), ("green", "u1"), ("blue", "u1")])
-    for i, k in enumerate("xyz"):
-        rec[k] = pts[:, i]
-    for i, k in enumerate(("red", "green", "blue")):
-        rec[k] = cols[:, i]
-    header = (f"ply\nformat binary_little_endian 1.0\ncomment {comment}\nelement vertex {len(pts)}\n"
-              "property float x\nproperty float y\nproperty float z\n"
-              "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
+    if len(pts) == 0:
+        raise ValueError("the point cloud is empty: no valid depth to write")
+    if "\n" in comment:
+        raise ValueError("a PLY comment is one line")
+    cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts))
+    cloud.point.colors = o3d.core.Tensor(cols)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as fh:
-        fh.write(header.encode("ascii"))
-        fh.write(rec.tobytes())
+    if not o3d.t.io.write_point_cloud(str(path), cloud, write_ascii=False):
+        raise OSError(f"could not write {path}")
+    raw = path.read_bytes()
+    head = raw.index(b"end_header\n")
+    path.write_bytes(raw[:head].replace(b"comment Created by Open3D", f"comment {comment}".encode("ascii"), 1)
+                     + raw[head:])
     return path
 
 
 def read_ply(path) -> Tuple[np.ndarray, np.ndarray]:
-    """Inverse of `write_ply` (points N x 3 float32, colors N x 3 uint8)."""
-    raw = Path(path).read_bytes()
-    end = raw.index(b"end_header\n") + len(b"end_header\n")
-    n = int(next(l.split()[2] for l in raw[:end].decode("ascii").splitlines() if l.startswith("element vertex")))
-    rec = np.frombuffer(raw[end:], dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
-                                          ("red", "u1"), ("green", "u1"), ("blue", "u1")], count=n)
-    return (np.stack([rec["x"], rec["y"], rec["z"]], 1),
-            np.stack([rec["red"], rec["green"], rec["blue"]], 1))
+    """A .ply point cloud -> points N x 3 float32, colors N x 3 uint8 (open3d's reader)."""
+    import open3d as o3d
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no PLY file at {path}")
+    cloud = o3d.t.io.read_point_cloud(str(path))
+    if "positions" not in cloud.point or "colors" not in cloud.point:
+        raise ValueError(f"{path}: not a coloured point cloud")
+    return cloud.point.positions.numpy().astype(np.float32), cloud.point.colors.numpy().astype(np.uint8)

@@ -20,14 +20,20 @@ Range = Tuple[float, float]
 
 
 def resize_nearest(a: np.ndarray, size_hw: Tuple[int, int]) -> np.ndarray:
-    """h x w (x C) -> H x W (x C), nearest neighbour (cell (i, j) covers pixels i*H/h .. (i+1)*H/h)."""
+    """h x w (x C) -> H x W (x C), nearest neighbour, any dtype: `cv2.resize(INTER_NEAREST)`, whose
+    output pixel (i, j) reads input (floor(i h / H), floor(j w / W)) (cell (i, j) covers pixels
+    i*H/h .. (i+1)*H/h); an H x W x 1 input keeps its channel axis."""
+    import cv2
+
+    a = np.asarray(a)
     h, w = a.shape[:2]
     H, W = size_hw
     if (h, w) == (H, W):
         return a
-    ys = np.minimum((np.arange(H) * h / H).astype(int), h - 1)
-    xs = np.minimum((np.arange(W) * w / W).astype(int), w - 1)
-    return a[ys][:, xs]
+    # each pixel's bytes as channels: cv2 copies whole pixels, so every dtype (int64, bool) comes back exact
+    raw = np.ascontiguousarray(a).reshape(h, w, -1).view(np.uint8)
+    out = cv2.resize(raw, (int(W), int(H)), interpolation=cv2.INTER_NEAREST)
+    return out.reshape(int(H), int(W), -1).view(a.dtype).reshape(int(H), int(W), *a.shape[2:])
 
 
 def rgb_u8(img: np.ndarray) -> np.ndarray:

@@ -29,12 +29,14 @@ class FrameFolder:
 
 
 def read_size(path: Path) -> Tuple[int, int]:
-    import cv2
+    """(W, H) of an image from its header (PIL reads no pixels); ValueError when it is no image."""
+    from PIL import Image, UnidentifiedImageError
 
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ValueError(f"cannot read image {path} (missing or corrupt)")
-    return img.shape[1], img.shape[0]
+    try:
+        with Image.open(path) as img:
+            return img.size
+    except (OSError, UnidentifiedImageError) as e:
+        raise ValueError(f"cannot read image {path} (missing or corrupt: {e})") from None
 
 
 def scan_frames(folder, intrinsics: Optional[str] = None, max_frames: Optional[int] = None) -> FrameFolder:
@@ -68,11 +70,11 @@ def scan_frames(folder, intrinsics: Optional[str] = None, max_frames: Optional[i
         K, src = None, "the model's default (pass --intrinsics fx,fy,cx,cy)"
     ff = FrameFolder(paths, (w, h), K, src)
     if img_dir != folder and (folder / "poses.txt").is_file():
-        P = np.loadtxt(folder / "poses.txt", ndmin=2)
-        if len(P) >= len(paths):
-            P = [np.vstack([p.reshape(3, 4), [0, 0, 0, 1]]) for p in P[:len(paths)]]
-            inv0 = np.linalg.inv(P[0])
-            ff.gt_root, ff.gt_poses = folder, [inv0 @ p for p in P]
+        rows = np.loadtxt(folder / "poses.txt", ndmin=2)
+        if len(rows) >= len(paths):
+            poses = [np.vstack([p.reshape(3, 4), [0, 0, 0, 1]]) for p in rows[:len(paths)]]
+            inv0 = np.linalg.inv(poses[0])
+            ff.gt_root, ff.gt_poses = folder, [inv0 @ p for p in poses]
     return ff
 
 
@@ -105,7 +107,7 @@ def predict_sequence(predictor, ff: FrameFolder, use_gt_poses: bool = False) -> 
     from dsdepth.data.transforms import load_rgb
     from dsviz.snapshots import Snapshot
 
-    C = np.eye(4)
+    cam_to_world = np.eye(4)
     prev = None
     for t, path in enumerate(ff.paths):
         cur = load_rgb(path)
@@ -114,8 +116,9 @@ def predict_sequence(predictor, ff: FrameFolder, use_gt_poses: bool = False) -> 
             pred = predictor.predict(load_rgb(ff.paths[1]), cur, K=ff.K, ground_truth=gt)
         else:
             pred = predictor.predict(prev, cur, K=ff.K, ground_truth=gt)
-            C = C @ pred.diagnostics.pose[0].numpy().astype(np.float64)  # X_{t-1} = T X_t: C_t = C_{t-1} T
+            # X_{t-1} = T X_t: camera-to-world C_t = C_{t-1} T
+            cam_to_world = cam_to_world @ pred.diagnostics.pose[0].numpy().astype(np.float64)
         diag = pred.diagnostics
-        place = ff.gt_poses[t] if (use_gt_poses and ff.gt_poses) else C
+        place = ff.gt_poses[t] if (use_gt_poses and ff.gt_poses) else cam_to_world
         yield Snapshot(diagnostics=diag, step=t, label=path.name), place
         prev = cur

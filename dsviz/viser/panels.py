@@ -1,18 +1,34 @@
 """GUI panels of the Viser browser, one class per panel (nerfstudio's habit): each builds its widgets
 in the server's GUI and forwards changes to the viewer (`dsviz/viser/server.py`, which owns the
-state and the scene and is the only module that imports this one). Panels hold no data of their
-own beyond their handles; the curve chart is `dsviz.products.curve_figure`."""
+state and the scene and is the only module that imports this one). Panels know the viewer only as the
+`PanelHost` below (what they call), so this module imports nothing of the server. Panels hold no data
+of their own beyond their handles; the curve chart is `dsviz.products.curve_figure`."""
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Dict
+from typing import Any, Dict, Protocol
 
 import numpy as np
 
 from dsviz import products as P
 from dsviz.viser.clouds import COLOR_MODES, LAYERS, SOURCE_COLOR
 
-if TYPE_CHECKING:  # pragma: no cover
-    from dsviz.viser.server import Browser
+
+
+class PanelHost(Protocol):
+    """What the panels use of their viewer (`dsviz.viser.server.Browser` is one)."""
+
+    server: Any  # the viser server: panels build their widgets in `server.gui`
+    index: int  # the entry shown
+    _syncing: bool  # True while the viewer itself moves the slider (no feedback loop)
+
+    def show(self, i: int) -> None: ...
+    def set_sample(self, s: int) -> None: ...
+    def toggle_play(self) -> None: ...
+    def redraw(self) -> None: ...
+    def restyle(self) -> None: ...
+    def set_point_size(self, size: float) -> None: ...
+    def export_ply_clicked(self, client) -> None: ...
+    def export_png_clicked(self, client) -> None: ...
 
 DEFAULT_LAYERS = ("final depth",)
 
@@ -20,7 +36,7 @@ DEFAULT_LAYERS = ("final depth",)
 class PlaybackPanel:
     """Step/frame slider, sample slider, play, and a line about the shown snapshot."""
 
-    def __init__(self, viewer: "Browser", unit: str):
+    def __init__(self, viewer: PanelHost, unit: str):
         gui = viewer.server.gui
         with gui.add_folder("Playback"):
             self.slider = gui.add_slider(unit, min=0, max=1, step=1, initial_value=0, disabled=True,
@@ -46,7 +62,7 @@ class PlaybackPanel:
 class LayersPanel:
     """One checkbox per depth layer; layers the data lacks (e.g. ground truth) are disabled."""
 
-    def __init__(self, viewer: "Browser"):
+    def __init__(self, viewer: PanelHost):
         gui = viewer.server.gui
         self.boxes = {}
         with gui.add_folder("Layers"):
@@ -67,7 +83,7 @@ class LayersPanel:
 class StylePanel:
     """Colour mode, point size, depth cap, voxel size, accumulation, frustums."""
 
-    def __init__(self, viewer: "Browser", max_depth: float, accumulate: bool):
+    def __init__(self, viewer: PanelHost, max_depth: float, accumulate: bool):
         gui = viewer.server.gui
         with gui.add_folder("Style"):
             self.color = gui.add_dropdown("colour by", COLOR_MODES, initial_value="RGB")
@@ -112,7 +128,7 @@ class ProbePanel:
     where the data had the true pose, the oracle volume (`products.curve_figure`, the chart Gradio
     shows too) and the numbers."""
 
-    def __init__(self, viewer: "Browser"):
+    def __init__(self, viewer: PanelHost):
         import plotly.graph_objects as go
 
         gui = viewer.server.gui
@@ -141,7 +157,7 @@ class MetricsPanel:
 
     REGIONS = ("all", "static_visible", "moving")
 
-    def __init__(self, viewer: "Browser"):
+    def __init__(self, viewer: PanelHost):
         gui = viewer.server.gui
         with gui.add_folder("Diagnostic numbers (this frame)"):
             self.text = gui.add_markdown("_waiting for the first snapshot_")
@@ -153,7 +169,7 @@ class MetricsPanel:
 class ExportPanel:
     """Export the visible cloud as PLY and the current view as PNG (to a folder, and as a download)."""
 
-    def __init__(self, viewer: "Browser", out_dir: str):
+    def __init__(self, viewer: PanelHost, out_dir: str):
         gui = viewer.server.gui
         with gui.add_folder("Export", expand_by_default=False):
             self.folder = gui.add_text("folder", out_dir)
