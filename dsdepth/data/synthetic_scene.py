@@ -14,7 +14,7 @@ moving *with* the camera at exactly its forward speed - a static cost volume put
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import List
+from typing import List, Optional
 
 import numpy as np
 
@@ -151,123 +151,211 @@ def _car_colors(rng):
     return np.clip(c, 0.03, 0.97), np.clip(rng.uniform(0.05, 0.2, 3), 0, 1)
 
 
-def make_scene(seed: int, width: int = 256, height: int = 96, num_frames: int = 20, sensor=None) -> SceneSpec:
-    """A deterministic scene for a sequence of `num_frames` frames (frame ids 0..num_frames-1).
-    sensor: None renders the whole field of view at width x height; (W_s, H_s) renders a width x height
-    window of a W_s x H_s camera (`window_intrinsics`)."""
-    if width < 8 or height < 8:
-        raise ValueError(f"image size must be at least 8x8, got {width}x{height}")
-    if num_frames < 1:
-        raise ValueError(f"num_frames must be >= 1, got {num_frames}")
-    rng = np.random.default_rng(seed)
-    speed = rng.uniform(0.5, 1.5)
-    cam = (speed, rng.uniform(0.0, 0.3), rng.uniform(25, 60), rng.uniform(0, 2 * np.pi),
-           np.deg2rad(rng.uniform(0.0, 1.5)), rng.uniform(15, 40), rng.uniform(0, 2 * np.pi))
-    z_cam = lambda t: speed * t
-    z_lo, z_hi = -40.0, z_cam(num_frames) + 160.0
-    zc, zl = (z_lo + z_hi) / 2, (z_hi - z_lo) / 2
+@dataclass
+class _Street:
+    """The stretch of street a sequence drives along: z from z_lo to z_hi (world metres; centre zc,
+    half length zl), the camera's forward speed (metres per frame), the lane width, the parking strips'
+    widths (0 = none) and the road's edges x_r (right) and x_l (left)."""
+    speed: float
+    z_lo: float
+    z_hi: float
+    lane: float = 0.0
+    park_r: float = 0.0
+    park_l: float = 0.0
 
-    b = _Builder(rng)
-    G = CAM_HEIGHT
-    lane = rng.uniform(3.2, 3.8)
-    park_r, park_l = (rng.uniform(2.0, 2.4) if rng.random() < 0.7 else 0.0 for _ in range(2))
-    x_r, x_l = lane / 2 + park_r, -1.5 * lane - park_l           # road edges
+    @property
+    def zc(self) -> float:
+        return (self.z_lo + self.z_hi) / 2
+
+    @property
+    def zl(self) -> float:
+        return (self.z_hi - self.z_lo) / 2
+
+    @property
+    def x_r(self) -> float:
+        return self.lane / 2 + self.park_r
+
+    @property
+    def x_l(self) -> float:
+        return -1.5 * self.lane - self.park_l
+
+    def z_cam(self, t: float) -> float:
+        """The camera's z at frame t."""
+        return self.speed * t
+
+
+def _camera_path(rng: np.random.Generator):
+    """(speed, lat_amp, lat_period, lat_phase, yaw_amp, yaw_period, yaw_phase): `SceneSpec.cam`."""
+    speed = rng.uniform(0.5, 1.5)
+    return (speed, rng.uniform(0.0, 0.3), rng.uniform(25, 60), rng.uniform(0, 2 * np.pi),
+            np.deg2rad(rng.uniform(0.0, 1.5)), rng.uniform(15, 40), rng.uniform(0, 2 * np.pi))
+
+
+def _road(b: _Builder, rng: np.random.Generator, street: _Street) -> None:
+    """Draws the lane width and parking strips into `street` and adds the road: a thin slab whose top
+    face is the ground plane; params = lane geometry for the markings."""
+    street.lane = rng.uniform(3.2, 3.8)
+    street.park_r, street.park_l = (rng.uniform(2.0, 2.4) if rng.random() < 0.7 else 0.0 for _ in range(2))
+    x_l, x_r, lane = street.x_l, street.x_r, street.lane
     grey = rng.uniform(0.22, 0.34)
-    # road: a thin slab whose top face is the ground plane; params = lane geometry for markings
-    b.add(ROAD, (0, G, zc), [((0.5 * (x_l + x_r), 0.05, 0.0), (0.5 * (x_r - x_l), 0.05, zl))],
+    b.add(ROAD, (0, CAM_HEIGHT, street.zc), [((0.5 * (x_l + x_r), 0.05, 0.0), (0.5 * (x_r - x_l), 0.05, street.zl))],
           color=(grey, grey, grey * 1.04), params=(lane / 2, -lane / 2, -1.5 * lane, rng.uniform(4, 8)))
 
-    sides = []
-    for side, x_edge in ((1, x_r), (-1, x_l)):
-        pw, ph = rng.uniform(1.8, 4.0), rng.uniform(0.12, 0.18)
-        xin, xout = x_edge, x_edge + side * pw
-        c = rng.uniform(0.5, 0.68)
-        b.add(PAVEMENT, (0.5 * (xin + xout), G, zc), [_stand(pw, ph, 2 * zl)],
-              color=(c, c * 0.98, c * 0.95), params=(rng.uniform(0.4, 0.8), ph, 0, 0))
-        gx0, gx1 = xout, xout + side * 120.0
-        gc = rng.uniform(0.25, 0.4)
-        b.add(GROUND, (0.5 * (gx0 + gx1), G, zc), [((0, 0.05, 0), (60.0, 0.05, zl))],
-              color=(gc * 0.8, gc, gc * 0.6), color2=(gc, gc * 0.9, gc * 0.7))
-        sides.append((side, x_edge, xout, ph))
-        # facades: consecutive buildings at varied set-backs, with occasional gaps
-        z = z_lo
-        while z < z_hi:
-            length = rng.uniform(6, 28)
-            if rng.random() < 0.15:
-                z += rng.uniform(3, 12)
-                continue
-            setback, depth, h = rng.uniform(0, 6), rng.uniform(8, 14), rng.uniform(5, 24)
-            xf = xout + side * (setback + depth / 2)
-            wall = np.clip(rng.uniform(0.25, 0.85, 3) * rng.uniform(0.7, 1.0), 0.05, 0.95)
-            params = (rng.uniform(0.2, 0.3), rng.uniform(0.06, 0.09), rng.uniform(2.5, 4.5), rng.uniform(2.8, 3.4))
-            b.add(FACADE, (xf, G, z + length / 2), [_stand(depth, h, length)], color=wall,
-                  color2=rng.uniform(0.08, 0.3, 3), params=params)
-            z += length
-        # poles at the kerb
-        z = z_lo + rng.uniform(0, 20)
-        while z < z_hi:
-            ph_ = rng.uniform(4, 7)
-            c = rng.uniform(0.3, 0.6)
-            b.add(POLE, (x_edge + side * 0.4, G - ph, z), [_stand(0.16, ph_, 0.16)], color=(c, c, c * 1.05))
-            z += rng.uniform(12, 30)
-        # parked cars on the parking strip
-        park = park_r if side == 1 else park_l
-        if park > 0:
-            z = z_lo + rng.uniform(0, 8)
-            while z < z_hi:
-                boxes, (L, *_rest) = _car_boxes(rng)
-                if rng.random() < 0.7:
-                    c1, c2 = _car_colors(rng)
-                    b.add(CAR, (x_edge - side * park / 2, G, z + L / 2), boxes, c1, c2, params=(*_rest, L))
-                z += L + rng.uniform(1.0, 8.0)
 
-    def mover(kind, pos, boxes, vel, yaw=0.0, dims=(0, 0, 0, 0)):
-        if kind == CAR:
+def _facades(b: _Builder, rng: np.random.Generator, street: _Street, side: int, xout: float) -> None:
+    """Consecutive buildings at varied set-backs behind the pavement's outer edge xout, with gaps."""
+    z = street.z_lo
+    while z < street.z_hi:
+        length = rng.uniform(6, 28)
+        if rng.random() < 0.15:
+            z += rng.uniform(3, 12)
+            continue
+        setback, depth, h = rng.uniform(0, 6), rng.uniform(8, 14), rng.uniform(5, 24)
+        xf = xout + side * (setback + depth / 2)
+        wall = np.clip(rng.uniform(0.25, 0.85, 3) * rng.uniform(0.7, 1.0), 0.05, 0.95)
+        params = (rng.uniform(0.2, 0.3), rng.uniform(0.06, 0.09), rng.uniform(2.5, 4.5), rng.uniform(2.8, 3.4))
+        b.add(FACADE, (xf, CAM_HEIGHT, z + length / 2), [_stand(depth, h, length)], color=wall,
+              color2=rng.uniform(0.08, 0.3, 3), params=params)
+        z += length
+
+
+def _poles(b: _Builder, rng: np.random.Generator, street: _Street, side: int, x_edge: float, kerb: float) -> None:
+    """Poles at the kerb (on the pavement of height `kerb`), 12 - 30 m apart."""
+    z = street.z_lo + rng.uniform(0, 20)
+    while z < street.z_hi:
+        height = rng.uniform(4, 7)
+        c = rng.uniform(0.3, 0.6)
+        b.add(POLE, (x_edge + side * 0.4, CAM_HEIGHT - kerb, z), [_stand(0.16, height, 0.16)], color=(c, c, c * 1.05))
+        z += rng.uniform(12, 30)
+
+
+def _parked_cars(b: _Builder, rng: np.random.Generator, street: _Street, side: int, x_edge: float,
+                 park: float) -> None:
+    """Parked cars on a parking strip of width `park` (none when 0); 30 % of the slots stay empty."""
+    if park <= 0:
+        return
+    z = street.z_lo + rng.uniform(0, 8)
+    while z < street.z_hi:
+        boxes, (length, *dims) = _car_boxes(rng)
+        if rng.random() < 0.7:
             c1, c2 = _car_colors(rng)
-        else:
-            c1, c2 = rng.uniform(0.15, 0.9, 3), rng.uniform(0.05, 0.6, 3)
-        b.add(kind, pos, boxes, c1, c2, params=dims, vel=vel, yaw=yaw)
+            b.add(CAR, (x_edge - side * park / 2, CAM_HEIGHT, z + length / 2), boxes, c1, c2, params=(*dims, length))
+        z += length + rng.uniform(1.0, 8.0)
 
-    def ped_boxes():
-        h = rng.uniform(1.5, 1.9)
-        return [_stand(rng.uniform(0.45, 0.6), h, rng.uniform(0.3, 0.4))], (h, rng.uniform(), 0, 0)
 
-    # 1. a car ahead in the camera lane at exactly the camera's forward speed
-    d_lead = None
-    if rng.random() < 0.85:
-        d_lead = rng.uniform(9, 25)
-        boxes, dims = _car_boxes(rng)
-        mover(CAR, (rng.uniform(-0.2, 0.2), G, d_lead + dims[0] / 2), boxes, (0, 0, speed), dims=(*dims[1:], dims[0]))
-    # 2. oncoming cars in the left lane, passing the camera at a random time
+def _roadside(b: _Builder, rng: np.random.Generator, street: _Street, side: int, x_edge: float) -> tuple:
+    """One side of the street (side 1 right, -1 left, from the road edge x_edge outwards): pavement,
+    ground, façades, poles, parked cars. Returns (side, x_edge, xout, kerb height) for the walkers."""
+    pw, kerb = rng.uniform(1.8, 4.0), rng.uniform(0.12, 0.18)
+    xin, xout = x_edge, x_edge + side * pw
+    c = rng.uniform(0.5, 0.68)
+    b.add(PAVEMENT, (0.5 * (xin + xout), CAM_HEIGHT, street.zc), [_stand(pw, kerb, 2 * street.zl)],
+          color=(c, c * 0.98, c * 0.95), params=(rng.uniform(0.4, 0.8), kerb, 0, 0))
+    gx0, gx1 = xout, xout + side * 120.0
+    gc = rng.uniform(0.25, 0.4)
+    b.add(GROUND, (0.5 * (gx0 + gx1), CAM_HEIGHT, street.zc), [((0, 0.05, 0), (60.0, 0.05, street.zl))],
+          color=(gc * 0.8, gc, gc * 0.6), color2=(gc, gc * 0.9, gc * 0.7))
+    _facades(b, rng, street, side, xout)
+    _poles(b, rng, street, side, x_edge, kerb)
+    _parked_cars(b, rng, street, side, x_edge, street.park_r if side == 1 else street.park_l)
+    return side, x_edge, xout, kerb
+
+
+def _mover(b: _Builder, rng: np.random.Generator, kind: int, pos, boxes, vel, yaw: float = 0.0,
+           dims=(0, 0, 0, 0)) -> None:
+    """A moving object with its own colours (a car's from the car palette)."""
+    if kind == CAR:
+        c1, c2 = _car_colors(rng)
+    else:
+        c1, c2 = rng.uniform(0.15, 0.9, 3), rng.uniform(0.05, 0.6, 3)
+    b.add(kind, pos, boxes, c1, c2, params=dims, vel=vel, yaw=yaw)
+
+
+def _ped_boxes(rng: np.random.Generator):
+    h = rng.uniform(1.5, 1.9)
+    return [_stand(rng.uniform(0.45, 0.6), h, rng.uniform(0.3, 0.4))], (h, rng.uniform(), 0, 0)
+
+
+def _car_mover_dims(dims) -> tuple:
+    """`_car_boxes`' (length, width, body height, cabin height) -> the texture params (width, body, cabin, length)."""
+    return (*dims[1:], dims[0])
+
+
+def _lead_car(b: _Builder, rng: np.random.Generator, street: _Street) -> Optional[float]:
+    """With prob. 0.85 a car ahead in the camera lane at exactly the camera's forward speed (a static
+    cost volume puts it at infinity). Returns its distance ahead, None without one."""
+    if rng.random() >= 0.85:
+        return None
+    d_lead = rng.uniform(9, 25)
+    boxes, dims = _car_boxes(rng)
+    _mover(b, rng, CAR, (rng.uniform(-0.2, 0.2), CAM_HEIGHT, d_lead + dims[0] / 2), boxes, (0, 0, street.speed),
+           dims=_car_mover_dims(dims))
+    return d_lead
+
+
+def _oncoming_cars(b: _Builder, rng: np.random.Generator, street: _Street, num_frames: int) -> None:
+    """1 - 3 oncoming cars in the left lane, passing the camera at a random time."""
     for _ in range(rng.integers(1, 4)):
         v, tp = rng.uniform(0.4, 1.3), rng.uniform(0, num_frames + 15)
         boxes, dims = _car_boxes(rng)
-        mover(CAR, (-lane + rng.uniform(-0.2, 0.2), G, z_cam(tp) + v * tp), boxes, (0, 0, -v), dims=(*dims[1:], dims[0]))
-    # 3. crossers: at time tc at x = 0, distance d ahead; far enough ahead that they have left
-    #    the camera's path (|x| > 3 m) before the camera gets there - no camera inside a box
+        _mover(b, rng, CAR, (-street.lane + rng.uniform(-0.2, 0.2), CAM_HEIGHT, street.z_cam(tp) + v * tp), boxes,
+               (0, 0, -v), dims=_car_mover_dims(dims))
+
+
+def _crossers(b: _Builder, rng: np.random.Generator, street: _Street, num_frames: int,
+              d_lead: Optional[float]) -> None:
+    """Pedestrians (1 - 3) and, with prob. 0.4, a car crossing: at time tc at x = 0, distance d ahead;
+    far enough ahead that they have left the camera's path (|x| > 3 m) before the camera gets there (no
+    camera inside a box), and 7 m or more from the lead car."""
     n_ped = rng.integers(1, 4)
     for k in range(n_ped + (rng.random() < 0.4)):
         is_car = k >= n_ped
         vx = rng.uniform(0.4, 1.0) if is_car else rng.uniform(0.08, 0.2)
         vx *= rng.choice([-1, 1])
-        d = max(8.0, 3.5 * speed / abs(vx)) + rng.uniform(0, 15)
+        d = max(8.0, 3.5 * street.speed / abs(vx)) + rng.uniform(0, 15)
         if d_lead is not None and abs(d - d_lead) < 7:
             d = d_lead + 7 + rng.uniform(0, 8)
         tc = rng.uniform(-3, num_frames * 0.8)
-        pos = (-vx * tc, G, z_cam(tc) + d)
+        pos = (-vx * tc, CAM_HEIGHT, street.z_cam(tc) + d)
         if is_car:
             boxes, dims = _car_boxes(rng)
-            mover(CAR, pos, boxes, (vx, 0, 0), yaw=np.pi / 2, dims=(*dims[1:], dims[0]))
+            _mover(b, rng, CAR, pos, boxes, (vx, 0, 0), yaw=np.pi / 2, dims=_car_mover_dims(dims))
         else:
-            boxes, dims = ped_boxes()
-            mover(PED, pos, boxes, (vx, 0, 0), dims=dims)
-    # 4. walkers along the pavements
-    for _ in range(rng.integers(0, 5)):
-        side, x_edge, xout, ph = sides[rng.integers(2)]
-        vz = rng.uniform(0.08, 0.16) * rng.choice([-1, 1])
-        boxes, dims = ped_boxes()
-        mover(PED, (0.5 * (x_edge + xout), G - ph, z_cam(rng.uniform(0, num_frames)) + rng.uniform(5, 40)),
-              boxes, (0, 0, vz), dims=dims)
+            boxes, dims = _ped_boxes(rng)
+            _mover(b, rng, PED, pos, boxes, (vx, 0, 0), dims=dims)
 
+
+def _walkers(b: _Builder, rng: np.random.Generator, street: _Street, num_frames: int, sides: List[tuple]) -> None:
+    """0 - 4 walkers along the pavements (`sides`: `_roadside`'s returns)."""
+    for _ in range(rng.integers(0, 5)):
+        side, x_edge, xout, kerb = sides[rng.integers(2)]
+        vz = rng.uniform(0.08, 0.16) * rng.choice([-1, 1])
+        boxes, dims = _ped_boxes(rng)
+        _mover(b, rng, PED, (0.5 * (x_edge + xout), CAM_HEIGHT - kerb,
+                             street.z_cam(rng.uniform(0, num_frames)) + rng.uniform(5, 40)),
+               boxes, (0, 0, vz), dims=dims)
+
+
+def make_scene(seed: int, width: int = 256, height: int = 96, num_frames: int = 20, sensor=None) -> SceneSpec:
+    """A deterministic scene for a sequence of `num_frames` frames (frame ids 0..num_frames-1).
+    sensor: None renders the whole field of view at width x height; (W_s, H_s) renders a width x height
+    window of a W_s x H_s camera (`window_intrinsics`). The parts are drawn from one generator in a
+    fixed order (camera path, road, right side, left side, lead car, oncoming cars, crossers, walkers):
+    the order is part of what a seed means."""
+    if width < 8 or height < 8:
+        raise ValueError(f"image size must be at least 8x8, got {width}x{height}")
+    if num_frames < 1:
+        raise ValueError(f"num_frames must be >= 1, got {num_frames}")
+    rng = np.random.default_rng(seed)
+    cam = _camera_path(rng)
+    speed = cam[0]
+    street = _Street(speed, -40.0, speed * num_frames + 160.0)
+    b = _Builder(rng)
+    _road(b, rng, street)
+    sides = [_roadside(b, rng, street, side, x_edge) for side, x_edge in ((1, street.x_r), (-1, street.x_l))]
+    d_lead = _lead_car(b, rng, street)
+    _oncoming_cars(b, rng, street, num_frames)
+    _crossers(b, rng, street, num_frames, d_lead)
+    _walkers(b, rng, street, num_frames, sides)
     K = default_intrinsics(width, height) if sensor is None else window_intrinsics(seed, width, height, sensor)
     return b.spec(width, height, num_frames, K, cam)
