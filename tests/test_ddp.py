@@ -10,10 +10,10 @@ from tests.train_utils import REPO, TRAIN_MICRO, Poller, env, synth_cache  # noq
 def test_torchrun_two_cpu_processes(tmp_path, synth_cache):
     run, hashes = tmp_path / "run", tmp_path / "hashes"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-           "-m", "dsviz.cli", *TRAIN_MICRO, "--synthetic-frames", "6", "--steps", "3", "--checkpoint-every", "1",
+           "-m", "tests.train_utils", str(hashes), *TRAIN_MICRO, "--synthetic-frames", "6", "--steps", "3", "--checkpoint-every", "1",
            "--out", str(run)]
     with Poller(run) as poll:
-        res = subprocess.run(cmd, cwd=REPO, env=env(synth_cache, DSVIZ_DEBUG_PARAM_HASH=hashes),
+        res = subprocess.run(cmd, cwd=REPO, env=env(synth_cache),
                              capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     assert "x 2 processes" in res.stdout and res.stdout.count("training tiny") == 1  # rank 0 alone speaks

@@ -123,3 +123,26 @@ class Poller:
         while not self._stop.is_set():
             self.poll()
             time.sleep(0.005)
+
+
+def train_writing_parameter_hashes(hash_dir, argv) -> int:
+    """`dsviz <argv>` in which every rank, after training, writes hash_dir/rank<r>.sha256 of its parameters
+    (DDP replicas must agree); the hook lives here, not in the trainer."""
+    from dsdepth.training import distributed, trainer
+    from dsviz.cli import main
+
+    fit = trainer.Trainer.fit
+
+    def fit_and_hash(self):
+        result = fit(self)
+        Path(hash_dir).mkdir(parents=True, exist_ok=True)
+        digest = distributed.parameter_hash(self.model, buffers=False)
+        (Path(hash_dir) / f"rank{self.dist.rank}.sha256").write_text(digest + "\n")
+        return result
+
+    trainer.Trainer.fit = fit_and_hash
+    return main(list(argv))
+
+
+if __name__ == "__main__":  # torchrun ... -m tests.train_utils HASH_DIR <dsviz arguments>
+    sys.exit(train_writing_parameter_hashes(sys.argv[1], sys.argv[2:]))

@@ -17,7 +17,6 @@ continues with the same loss curve -- bitwise on the CPU.
 """
 from __future__ import annotations
 
-import os
 import random
 import time
 import warnings
@@ -362,7 +361,6 @@ class Trainer:
                     self.checkpoint()
             self.validate()
             self.checkpoint()
-            self._debug_hash()
             return self.summary()
         finally:
             for o in self.observers:
@@ -390,15 +388,6 @@ class Trainer:
         return {"step": self.step, "epoch": self.epoch, "metrics": dict(self.metrics),
                 "checkpoint": last.resolve() if last.exists() else None,
                 "converged": bool(self.early["stopped"]), "best_step": self.early["best_step"]}
-
-    def _debug_hash(self) -> None:
-        """Test hook: DSVIZ_DEBUG_PARAM_HASH=DIR makes every rank write DIR/rank<r>.sha256 of its
-        parameters (DDP replicas must agree)."""
-        d = os.environ.get("DSVIZ_DEBUG_PARAM_HASH")
-        if d:
-            h = D.parameter_hash(self.model, buffers=False)
-            Path(d).mkdir(parents=True, exist_ok=True)
-            (Path(d) / f"rank{self.dist.rank}.sha256").write_text(h + "\n")
 
     def close(self) -> None:
         D.close(self.dist)
