@@ -6,7 +6,7 @@ ground truth (flow + occlusion need the previous frame's render too: `frame()` r
 import argparse
 import time
 
-from dsdepth.data import synthetic_render as R
+from dsdepth.data import synthetic_render
 from dsdepth.data.synthetic import SequenceRenderer, sequence_seed
 
 
@@ -18,10 +18,10 @@ def main():
     print(f"|---|---|---|---|")
     for W, H in ((256, 96), (640, 192)):
         seq = SequenceRenderer(sequence_seed(0, "train", 0), (W, H), args.frames, cache_dir=None, lru=2)
-        R.render_frame(seq.spec, 0)  # warm-up (imports, thread pools)
+        synthetic_render.render_frame(seq.spec, 0)  # warm-up (imports, thread pools)
         t0 = time.perf_counter()
         for t in range(args.frames):
-            R.render_frame(seq.spec, t)
+            synthetic_render.render_frame(seq.spec, t)
         raw = args.frames / (time.perf_counter() - t0)
         t0 = time.perf_counter()
         for t in range(args.frames):

@@ -34,8 +34,8 @@ import torch
 
 from dsdepth import sizes
 from dsdepth.data import NUM_SCALES
-from dsdepth.data import synthetic_render as R
-from dsdepth.data import synthetic_scene as S
+from dsdepth.data import synthetic_render
+from dsdepth.data import synthetic_scene
 from dsdepth.data.transforms import ColorAug, intrinsics_pyramid, to_tensor_rgb
 
 VERSION = "synthetic-v4"  # bump when the renderer changes: it keys the cache (v3: textured surfaces)
@@ -81,7 +81,7 @@ class SequenceRenderer:
                  lru: int = 8, sensor=None):
         self.seed, self.size, self.num_frames = int(seed), tuple(size), int(num_frames)
         self.sensor = tuple(int(v) for v in sensor) if sensor else None
-        self.spec = S.make_scene(self.seed, self.size[0], self.size[1], self.num_frames, self.sensor)
+        self.spec = synthetic_scene.make_scene(self.seed, self.size[0], self.size[1], self.num_frames, self.sensor)
         key = json.dumps([VERSION, self.seed, list(self.size), self.num_frames]
                          + ([list(self.sensor)] if self.sensor else []))
         self.cache_dir = Path(cache_dir) / hashlib.sha1(key.encode()).hexdigest()[:16] if cache_dir else None
@@ -129,13 +129,13 @@ class SequenceRenderer:
         fr = self._cached(t)
         if fr is not None:
             return fr
-        fr = R.render_frame(self.spec, t)
+        fr = synthetic_render.render_frame(self.spec, t)
         if t == 0:
             H, W = fr["depth"].shape
             flow, occ = np.zeros((H, W, 2), np.float32), np.ones((H, W), bool)
         else:
-            prev = self._cached(t - 1) or R.render_frame(self.spec, t - 1)
-            flow, occ = R.flow_to_previous(self.spec, t, fr, prev)
+            prev = self._cached(t - 1) or synthetic_render.render_frame(self.spec, t - 1)
+            flow, occ = synthetic_render.flow_to_previous(self.spec, t, fr, prev)
         fr.update(flow=flow, occlusion=occ)
         if self.cache_dir is not None:
             _atomic_save_npz(self.cache_dir / f"{t:06d}.npz", **fr)

@@ -22,7 +22,7 @@ from typing import Dict
 
 import numpy as np
 
-from dsdepth.data import synthetic_scene as S
+from dsdepth.data import synthetic_scene
 
 SUN = np.array([0.45, -1.0, 0.3]) / np.linalg.norm([0.45, -1.0, 0.3])  # towards the sun (y down)
 AMBIENT, DIFFUSE = 0.5, 0.5
@@ -262,8 +262,8 @@ def _ped(pl, nl, fp, o, sp, g):
     return _tone(a, 1.5 * g)
 
 
-_SHADERS = {S.ROAD: _road, S.GROUND: _ground, S.PAVEMENT: _pavement, S.FACADE: _facade,
-            S.POLE: _pole, S.CAR: _car, S.PED: _ped}
+_SHADERS = {synthetic_scene.ROAD: _road, synthetic_scene.GROUND: _ground, synthetic_scene.PAVEMENT: _pavement, synthetic_scene.FACADE: _facade,
+            synthetic_scene.POLE: _pole, synthetic_scene.CAR: _car, synthetic_scene.PED: _ped}
 GRAIN = dict(freq=1.0, octaves=5, gain=0.7)  # the common grain `g` (see above)
 GROUND_STRETCH = 0.5
 
@@ -285,7 +285,7 @@ def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
     return xs * Ki[:, 0] + ys * Ki[:, 1] + Ki[:, 2]
 
 
-def scene_triangles(spec: S.SceneSpec, t: float):
+def scene_triangles(spec: synthetic_scene.SceneSpec, t: float):
     """World-space triangle soup of frame t: (vertices (8m, 3) float32, triangles (12m, 3)
     uint32, triangle -> object index (12m,))."""
     R = spec.object_rotations()[spec.box_obj]
@@ -296,7 +296,7 @@ def scene_triangles(spec: S.SceneSpec, t: float):
             np.repeat(spec.box_obj, 12))
 
 
-def render_frame(spec: S.SceneSpec, t: int) -> Dict[str, np.ndarray]:
+def render_frame(spec: synthetic_scene.SceneSpec, t: int) -> Dict[str, np.ndarray]:
     """Renders frame t. Returns rgb (H, W, 3) uint8, depth (H, W) float32 metres z-depth
     (0 = sky), obj_id (H, W) uint16 (0 = sky, else object index + 1)."""
     import open3d as o3d  # imported here so a spec can be pickled into workers without it
@@ -354,7 +354,7 @@ def render_frame(spec: S.SceneSpec, t: int) -> Dict[str, np.ndarray]:
 
 
 # ---------------------------------------------------------------- ground truth t -> t-1
-def flow_to_previous(spec: S.SceneSpec, t: int, cur: Dict[str, np.ndarray], prev: Dict[str, np.ndarray],
+def flow_to_previous(spec: synthetic_scene.SceneSpec, t: int, cur: Dict[str, np.ndarray], prev: Dict[str, np.ndarray],
                      rel_tol: float = 0.03):
     """GT optical flow of frame t to frame t-1 and occlusion, from the renders of both frames.
 

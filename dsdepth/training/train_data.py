@@ -86,14 +86,14 @@ def _build(cfg: Config):
         train_file = split_path(splits, split, "train")
         val_file = split_path(splits, split, "val")
         if d.dataset == "kitti":
-            from dsdepth.data.kitti import KittiRawDataset as DS
+            from dsdepth.data.kitti import KittiRawDataset as RealDataset
         else:
-            from dsdepth.data.cityscapes import CityscapesPreprocessedDataset as DS
-        train = DS(root, train_file, height=m.height, width=m.width, is_train=True)
+            from dsdepth.data.cityscapes import CityscapesPreprocessedDataset as RealDataset
+        train = RealDataset(root, train_file, height=m.height, width=m.width, is_train=True)
         val = None
         if val_file.is_file():
             try:
-                val = DS(root, val_file, height=m.height, width=m.width, is_train=False)
+                val = RealDataset(root, val_file, height=m.height, width=m.width, is_train=False)
             except (FileNotFoundError, ValueError) as e:  # no validation drive present: train anyway
                 warnings.warn(f"no validation set ({e})", RuntimeWarning, stacklevel=2)
         return train, val

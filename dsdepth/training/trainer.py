@@ -27,9 +27,9 @@ from typing import Dict, Optional, Protocol, Sequence, runtime_checkable
 import numpy as np
 import torch
 
-from dsdepth.training import distributed as D
-from dsdepth.model import compiled as fast
-from dsdepth.training import run_dir as R
+from dsdepth.training import distributed
+from dsdepth.model import compiled
+from dsdepth.training import run_dir as run_folder
 from dsdepth.checkpoint import load_state_into, load_trainer_state, resolve_weights, save_weights_folder
 from dsdepth.config import Config
 from dsdepth.training.losses import DSDepthLoss
@@ -99,8 +99,8 @@ class Trainer:
                  weights=None, resume: bool = False, datasets=None, log=print):
         self.cfg, t = cfg, cfg.train
         self.run_dir = Path(run_dir)
-        self.dist = D.init(device)
-        self.device = D.device_for(device, self.dist)
+        self.dist = distributed.init(device)
+        self.device = distributed.device_for(device, self.dist)
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise ValueError("--device cuda: no CUDA device is available (use --device cpu)")
         self.main = self.dist.is_main
@@ -115,7 +115,7 @@ class Trainer:
                              f"(data.dataset is {cfg.data.dataset!r})")
         seed_everything(t.seed)  # the same initial weights on every rank
         self.model = DSDepth(cfg.model)
-        if weights and not (resume and R.newest_checkpoint(self.run_dir)):
+        if weights and not (resume and run_folder.newest_checkpoint(self.run_dir)):
             folder = resolve_weights(weights, newest_without_last=True)
             load_state_into(self.model, folder)
             self.log(f"starting from the weights in {folder}")
@@ -127,7 +127,7 @@ class Trainer:
         # compiled cost volume (wherever it needs no gradient: with cost_volume_grad=False that is the
         # training forward too, plus validation and the diagnostics) and compiled photometric errors;
         # DSVIZ_NO_COMPILE=1 keeps everything eager
-        self.compiled = fast.enable_fast(self.model, self.loss_fn)
+        self.compiled = compiled.enable_fast(self.model, self.loss_fn)
 
         train_set, val_set = datasets if datasets is not None else build_datasets(cfg)
         self.n_train = len(train_set)
@@ -164,12 +164,12 @@ class Trainer:
             self._resume()
         if self.step >= self.schedule.freeze_step:
             self.model.freeze_teacher_pose_flow()
-        self.ddp = D.wrap(self.model, self.dist, self.device)
+        self.ddp = distributed.wrap(self.model, self.dist, self.device)
 
     # ------------------------------------------------------------------ state
     def trainer_state(self) -> dict:
         mine = {"global": capture_rng(), "matching_aug": self.generator.get_state()}
-        per_rank = D.all_gather_objects(mine, self.dist)
+        per_rank = distributed.all_gather_objects(mine, self.dist)
         return {"version": STATE_VERSION, "step": self.step, "epoch": self.epoch,
                 "batch_in_epoch": self.batch_in_epoch, "world_size": self.dist.world_size,
                 "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
@@ -177,7 +177,7 @@ class Trainer:
                 "teacher_frozen": bool(self.model.teacher_frozen), "early_stop": dict(self.early)}
 
     def _resume(self) -> None:
-        ck = R.newest_checkpoint(self.run_dir)
+        ck = run_folder.newest_checkpoint(self.run_dir)
         if ck is None:
             self.log(f"no checkpoint in {self.run_dir}: starting from step 0")
             return
@@ -215,8 +215,8 @@ class Trainer:
         if not self.main:
             return None
         folder = save_weights_folder(self.model, self.run_dir / f"weights_{self.step}", self.cfg, state)
-        R.point_last(self.run_dir, folder)
-        R.prune(self.run_dir, self.cfg.train.keep_checkpoints)
+        run_folder.point_last(self.run_dir, folder)
+        run_folder.prune(self.run_dir, self.cfg.train.keep_checkpoints)
         return folder
 
     # ------------------------------------------------------------------ steps
@@ -233,7 +233,7 @@ class Trainer:
     def _maybe_freeze(self) -> None:
         if self.step == self.schedule.freeze_step and not self.model.teacher_frozen:
             self.model.freeze_teacher_pose_flow()
-            self.ddp = D.wrap(self.model, self.dist, self.device)  # DDP's parameter set is fixed
+            self.ddp = distributed.wrap(self.model, self.dist, self.device)  # DDP's parameter set is fixed
             self.log(f"step {self.step}: teacher, pose and flow nets frozen")
 
     def train_step(self, batch: dict):
@@ -274,7 +274,7 @@ class Trainer:
                                 self.cfg.train.val_batches, self._to_device, self.cfg.train.val_diagnostics)
         if self.metrics:
             finite = {k: (v if v == v and abs(v) != float("inf") else None) for k, v in self.metrics.items()}
-            R.append_jsonl(self.run_dir / R.VALIDATION, {"step": self.step, "epoch": self.epoch, "metrics": finite})
+            run_folder.append_jsonl(self.run_dir / run_folder.VALIDATION, {"step": self.step, "epoch": self.epoch, "metrics": finite})
             self._track_convergence()
             for o in self.observers:
                 _call(o, "on_validation", self.step, self.epoch, dict(self.metrics))
@@ -302,7 +302,7 @@ class Trainer:
     def _share_stop(self) -> None:
         """Rank 0 alone validates: every rank must learn that it decided to stop (or none would)."""
         if self.dist.enabled and self.cfg.train.early_stop_patience:
-            self.early["stopped"] = bool(D.all_gather_objects(self.early["stopped"], self.dist)[0])
+            self.early["stopped"] = bool(distributed.all_gather_objects(self.early["stopped"], self.dist)[0])
 
     # ------------------------------------------------------------------ loop
     def describe(self) -> str:
@@ -318,10 +318,10 @@ class Trainer:
         try:
             if self.main:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
-                R.clean_stale(self.run_dir)
-                R.write_text_atomic(self.run_dir / R.CONFIG, self.cfg.to_json())
-                for log in (R.LOSSES, R.VALIDATION):  # steps after the checkpoint are run (and logged) again
-                    R.truncate_jsonl(self.run_dir / log, self.step)
+                run_folder.clean_stale(self.run_dir)
+                run_folder.write_text_atomic(self.run_dir / run_folder.CONFIG, self.cfg.to_json())
+                for log in (run_folder.LOSSES, run_folder.VALIDATION):  # steps after the checkpoint are run (and logged) again
+                    run_folder.truncate_jsonl(self.run_dir / log, self.step)
             if self.step >= s.total_steps or self.early["stopped"]:
                 self.log(f"{self.run_dir}: already trained for {self.step} steps (budget {s.total_steps}"
                          + (", converged)" if self.early["stopped"] else ")"))
@@ -373,7 +373,7 @@ class Trainer:
         if not self.main:
             return
         lr = self.optimizer.param_groups[0]["lr"]
-        R.append_jsonl(self.run_dir / R.LOSSES, {"step": self.step, "epoch": self.epoch, "lr": lr,
+        run_folder.append_jsonl(self.run_dir / run_folder.LOSSES, {"step": self.step, "epoch": self.epoch, "lr": lr,
                                                 "time": round(time.time(), 3), "losses": losses})
         if not self.observers:
             return
@@ -390,7 +390,7 @@ class Trainer:
                 "converged": bool(self.early["stopped"]), "best_step": self.early["best_step"]}
 
     def close(self) -> None:
-        D.close(self.dist)
+        distributed.close(self.dist)
 
 
 def train(cfg: Config, run_dir, **kwargs) -> dict:

@@ -66,9 +66,9 @@ def run(args) -> int:
             raise UserError(f"{e}; or pass --from-scratch to train from random weights") from None
         trained = json.loads((weights / "dsviz_config.json").read_text()).get("loss", {})
         preset = asdict(get_preset("tiny").loss)
-        from dsdepth.training import run_dir as R
+        from dsdepth.training import run_dir as run_folder
 
-        if not R.newest_checkpoint(out):  # a resumed demo continues its own checkpoint
+        if not run_folder.newest_checkpoint(out):  # a resumed demo continues its own checkpoint
             argv += ["--weights", "demo"]
         for k, v in trained.items():
             if k in preset and preset[k] != v:

@@ -123,7 +123,7 @@ def _option(flag: str) -> str:
 def check_resume_flags(args, cfg, saved: Path, run_dir: Path):
     """Refuses (one line, naming the flag) a flag that would change the resumed run's config.json;
     one that equals the saved value is accepted."""
-    from dsdepth.training import run_dir as R
+    from dsdepth.training import run_dir as run_folder
     from dsdepth.config import apply_overrides, parse_override
     from dsviz.cli import UserError
 
@@ -142,9 +142,9 @@ def check_resume_flags(args, cfg, saved: Path, run_dir: Path):
         probe = apply_overrides(copy.deepcopy(cfg), [item])
         if _get(probe, key) != _get(cfg, key):
             refuse(f"--set {item}", key, _get(cfg, key))
-    if args.weights and R.newest_checkpoint(run_dir):
+    if args.weights and run_folder.newest_checkpoint(run_dir):
         raise UserError(f"--resume: --weights {args.weights} would be ignored, {run_dir} continues from its own "
-                        f"checkpoint {R.newest_checkpoint(run_dir).name}; drop --weights (it starts a new run)")
+                        f"checkpoint {run_folder.newest_checkpoint(run_dir).name}; drop --weights (it starts a new run)")
 
 
 def build_config(args, run_dir: Path):
@@ -278,8 +278,8 @@ def default_run_dir(cfg) -> Path:
 def run(args) -> int:
     import torch
 
-    from dsdepth.training import distributed as D
-    from dsdepth.training import run_dir as R
+    from dsdepth.training import distributed
+    from dsdepth.training import run_dir as run_folder
     from dsdepth.training.trainer import Trainer
     from dsviz.cli import UserError
 
@@ -293,14 +293,14 @@ def run(args) -> int:
     run_dir = run_dir or default_run_dir(cfg)
     if run_dir.exists() and not run_dir.is_dir():
         raise UserError(f"--out {run_dir} exists and is not a folder")
-    if not args.resume and R.checkpoints(run_dir):
+    if not args.resume and run_folder.checkpoints(run_dir):
         raise UserError(f"{run_dir} already holds checkpoints: pass --resume to continue it, or choose another --out")
     if args.log_every is None:
         args.log_every = cfg.train.log_every
     device = args.device
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
-    main = D.env_rank() == 0
+    main = distributed.env_rank() == 0
     if not main:
         warnings.simplefilter("ignore")  # rank 0 speaks for the job
 

@@ -11,7 +11,7 @@ from typing import Dict, List
 
 import numpy as np
 
-from . import palette as C
+from . import palette
 from .curves import marks
 
 
@@ -23,7 +23,7 @@ def chart_series(c: Dict[str, object]) -> List[Dict[str, object]]:
     truth in metres beside a model in network units -- is named in the legend, not drawn)."""
     bins = np.asarray(c["bins"], np.float32)
     lo, hi = x_range(c)
-    out = [{"key": v, "kind": "curve", "label": C.VOLUME_LABELS[v], "color": C.VOLUME_COLORS[v],
+    out = [{"key": v, "kind": "curve", "label": palette.VOLUME_LABELS[v], "color": palette.VOLUME_COLORS[v],
             "x": bins, "y": np.asarray(c[v], np.float32)} for v in volumes(c)]
     for key, label, depth, rgb, dashed in marks(c):
         inside = lo <= depth <= hi
@@ -46,7 +46,7 @@ def y_max(c: Dict[str, object]) -> float:
 
 def volumes(c: Dict[str, object]):
     """The curves of a `matching_curves` dict, in drawing order."""
-    return tuple(c.get("volumes", C.VOLUMES))
+    return tuple(c.get("volumes", palette.VOLUMES))
 
 
 def title(c: Dict[str, object], prefix: str = "") -> str:
@@ -71,7 +71,7 @@ def curve_figure(c: Dict[str, object], prefix: str = "", height: int = 320):
             fig.add_trace(go.Scatter(x=s["x"].tolist(), y=s["y"].tolist(), name=s["label"], mode="lines+markers",
                                      # static widest: where the volumes agree it rims the others
                                      line=dict(color=_rgb(s["color"]), width=5 if s["key"] == "static" else 2,
-                                               dash="dot" if s["key"] == C.ORACLE else "solid"),  # not the model's
+                                               dash="dot" if s["key"] == palette.ORACLE else "solid"),  # not the model's
                                      marker=dict(size=4),
                                      hovertemplate="%{x:.3g}: p %{y:.3f}<extra>" + s["key"] + "</extra>"))
         else:
@@ -81,8 +81,8 @@ def curve_figure(c: Dict[str, object], prefix: str = "", height: int = 320):
     fig.update_layout(template="none", height=height, margin=dict(l=56, r=12, t=64, b=48),
                       title=dict(text=title(c, prefix), font=dict(size=13), x=0.01, y=0.98),
                       legend=dict(orientation="h", x=0, y=1.0, yanchor="bottom", font=dict(size=11)),
-                      xaxis=dict(title=dict(text=C.DEPTH_AXIS), range=list(x_range(c)), showgrid=True, zeroline=False),
-                      yaxis=dict(title=dict(text=C.PROBABILITY_AXIS), range=[0, top], showgrid=True),
+                      xaxis=dict(title=dict(text=palette.DEPTH_AXIS), range=list(x_range(c)), showgrid=True, zeroline=False),
+                      yaxis=dict(title=dict(text=palette.PROBABILITY_AXIS), range=[0, top], showgrid=True),
                       paper_bgcolor="white", plot_bgcolor="white")
     return fig
 

@@ -19,7 +19,7 @@ from typing import Dict, List, Tuple
 
 import numpy as np
 
-from . import palette as C
+from . import palette
 from .maps import resize_nearest
 from .sample import volumes_of
 
@@ -67,13 +67,13 @@ def matching_curves(s, x: int, y: int, temperature: float = TEMPERATURE) -> Dict
     out["gt_depth"] = gt
     for v in ("static", "dynamic"):
         out[f"occluded_{v}"] = bool(s[f"occlusion_{v}"][i, j])
-    out["fusion_choice"] = C.FUSION_LEGEND[int(s["fusion_choice"][i, j])][0]
+    out["fusion_choice"] = palette.FUSION_LEGEND[int(s["fusion_choice"][i, j])][0]
     return out
 
 
 def marks(c: Dict[str, object]) -> List[Tuple[str, str, float, tuple, bool]]:
     """The chart's vertical markers that exist: (field, label, depth, RGB, dashed)."""
-    return [(k, label, float(c[k]), rgb, dashed) for k, (label, rgb, dashed) in C.MARKS.items()
+    return [(k, label, float(c[k]), rgb, dashed) for k, (label, rgb, dashed) in palette.MARKS.items()
             if c.get(k) is not None and np.isfinite(c[k])]
 
 

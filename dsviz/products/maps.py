@@ -14,7 +14,7 @@ from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
-from . import palette as C
+from . import palette
 
 Range = Tuple[float, float]
 
@@ -66,7 +66,7 @@ def depth_range(*depths: np.ndarray) -> Range:
     v = np.concatenate([np.asarray(d, np.float32)[_valid(np.asarray(d, np.float32))] for d in depths if d is not None])
     if v.size == 0:
         return 1.0, 2.0
-    lo, hi = (float(x) for x in np.percentile(v, C.DEPTH_PERCENTILES))
+    lo, hi = (float(x) for x in np.percentile(v, palette.DEPTH_PERCENTILES))
     lo = max(lo, 1e-3)
     return lo, max(hi, lo * 1.001 + 1e-6)
 
@@ -82,7 +82,7 @@ def colorize_depth(depth: np.ndarray, rng: Range) -> np.ndarray:
     (<= 0, NaN) black."""
     d = np.asarray(depth, np.float32)
     lo, hi = rng
-    out = colormap((d - lo) / max(hi - lo, 1e-8), C.DEPTH_CMAP)
+    out = colormap((d - lo) / max(hi - lo, 1e-8), palette.DEPTH_CMAP)
     out[~_valid(d)] = 0
     return out
 
@@ -91,11 +91,11 @@ def error_range(*errors: np.ndarray) -> Range:
     """(0, ERROR_PERCENTILE-th percentile) of the finite values of all given maps (1 if that is 0)."""
     v = np.concatenate([np.asarray(e, np.float32).ravel() for e in errors])
     v = v[np.isfinite(v)]
-    hi = float(np.percentile(v, C.ERROR_PERCENTILE)) if v.size else 1.0
+    hi = float(np.percentile(v, palette.ERROR_PERCENTILE)) if v.size else 1.0
     return 0.0, hi if hi > 0 else 1.0
 
 
-def colorize_scalar(x: np.ndarray, rng: Range, cmap: str = C.ERROR_CMAP) -> np.ndarray:
+def colorize_scalar(x: np.ndarray, rng: Range, cmap: str = palette.ERROR_CMAP) -> np.ndarray:
     """H x W scalar -> H x W x 3 uint8 over rng = (lo, hi)."""
     a = np.asarray(x, np.float32)
     lo, hi = rng
@@ -114,7 +114,7 @@ def flow_colors(flow: np.ndarray) -> np.ndarray:
     return flow_to_image(torch.from_numpy(np.ascontiguousarray(f))).permute(1, 2, 0).numpy().copy()
 
 
-def overlay(rgb: np.ndarray, mask: np.ndarray, color, alpha: float = C.OVERLAY_ALPHA) -> np.ndarray:
+def overlay(rgb: np.ndarray, mask: np.ndarray, color, alpha: float = palette.OVERLAY_ALPHA) -> np.ndarray:
     """Tints the pixels of a boolean mask (resized nearest to the image) on an H x W x 3 uint8 image."""
     m = resize_nearest(np.asarray(mask).astype(bool), rgb.shape[:2])
     out = rgb.copy()
@@ -125,14 +125,14 @@ def overlay(rgb: np.ndarray, mask: np.ndarray, color, alpha: float = C.OVERLAY_A
 def fusion_choice_colors(choice: np.ndarray) -> np.ndarray:
     """h x w fusion_choice (0/1/2/3) -> h x w x 3 uint8 in FUSION_LEGEND colours."""
     lut = np.zeros((256, 3), np.uint8)
-    for k, (_, rgb) in C.FUSION_LEGEND.items():
+    for k, (_, rgb) in palette.FUSION_LEGEND.items():
         lut[k] = rgb
     return lut[np.asarray(choice).astype(np.uint8)]
 
 
 def consistency_colors(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """The frame with the untrusted pixels (consistency_mask False) tinted UNTRUSTED_COLOR."""
-    return overlay(rgb, ~np.asarray(mask).astype(bool), C.UNTRUSTED_COLOR)
+    return overlay(rgb, ~np.asarray(mask).astype(bool), palette.UNTRUSTED_COLOR)
 
 
 def abs_rel_error(depth: np.ndarray, gt_depth: np.ndarray) -> np.ndarray:
@@ -147,8 +147,8 @@ def abs_rel_error(depth: np.ndarray, gt_depth: np.ndarray) -> np.ndarray:
 
 def abs_rel_colors(err: np.ndarray) -> np.ndarray:
     """AbsRel map -> colours 0 .. ABS_REL_MAX (inferno); NaN (no ground truth) NO_DATA_COLOR."""
-    out = colorize_scalar(np.nan_to_num(err, nan=0.0), (0.0, C.ABS_REL_MAX))
-    out[~np.isfinite(err)] = C.NO_DATA_COLOR
+    out = colorize_scalar(np.nan_to_num(err, nan=0.0), (0.0, palette.ABS_REL_MAX))
+    out[~np.isfinite(err)] = palette.NO_DATA_COLOR
     return out
 
 
@@ -181,7 +181,7 @@ def images(s, keys: Optional[Sequence[str]] = None) -> Dict[str, np.ndarray]:
         if on(k):
             out[k] = colorize_depth(s[k], rng)
     brng = bins_range(s["depth_bins"])
-    for v in C.ALL_VOLUMES:  # the oracle's only where the sample has it (`on` checks)
+    for v in palette.ALL_VOLUMES:  # the oracle's only where the sample has it (`on` checks)
         k = f"lowest_cost_depth_{v}"
         if on(k):
             out[k] = colorize_depth(s[k], brng)
@@ -190,13 +190,13 @@ def images(s, keys: Optional[Sequence[str]] = None) -> Dict[str, np.ndarray]:
             out[k] = flow_colors(s[k])
     for v in ("static", "dynamic"):
         if on(f"occlusion_{v}"):
-            out[f"occlusion_{v}"] = overlay(frame, s[f"occlusion_{v}"], C.OCCLUSION_COLOR)
+            out[f"occlusion_{v}"] = overlay(frame, s[f"occlusion_{v}"], palette.OCCLUSION_COLOR)
     if on("fusion_choice"):
         out["fusion_choice"] = fusion_choice_colors(s["fusion_choice"])
     if on("consistency_mask"):
         out["consistency_mask"] = consistency_colors(frame, s["consistency_mask"])
     if on("gt_dynamic_mask"):
-        out["gt_dynamic_mask"] = overlay(frame, s["gt_dynamic_mask"] > 0.5, C.DYNAMIC_COLOR)
+        out["gt_dynamic_mask"] = overlay(frame, s["gt_dynamic_mask"] > 0.5, palette.DYNAMIC_COLOR)
     errs = [s[f"photometric_error_{v}"] for v in ("static", "dynamic") if f"photometric_error_{v}" in s]
     if errs:
         erng = error_range(*errs)

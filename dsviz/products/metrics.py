@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from typing import Dict, List, Optional, Tuple
 
-from . import palette as C
+from . import palette
 
 REGIONS = ("all", "static_visible", "moving", "occluded")  # dsdepth.evaluation.diagnostic_metrics.REGIONS
 REGION_LABELS = {"all": "all", "static_visible": "static visible", "moving": "moving", "occluded": "occluded"}
@@ -30,7 +30,7 @@ LEGEND = ("a volume's top-1: share of pixels whose true depth bin is its argmin;
 MAIN_ROWS: Tuple[Tuple[str, str, str], ...] = (
     ("depth", "abs_rel", "final depth: AbsRel"),
     ("teacher", "abs_rel", "teacher depth: AbsRel"),
-    *[(v, m, f"{C.VOLUME_LABELS[v]}: {label}") for v in C.ALL_VOLUMES
+    *[(v, m, f"{palette.VOLUME_LABELS[v]}: {label}") for v in palette.ALL_VOLUMES
       for m, label in (("top1", "top-1"), ("abs_rel", "AbsRel"), ("prob_true", "p(true bin)"))],
     ("residual_flow", "epe", "residual flow: EPE (px)"),
     ("residual_flow", "magnitude", "residual flow: magnitude (px)"),
@@ -41,13 +41,13 @@ MAIN_ROWS: Tuple[Tuple[str, str, str], ...] = (
 
 # Rerun's validation views over training: title -> [(key under `diag/`, series name, RGB)]
 VALIDATION_VIEWS: Dict[str, List[Tuple[str, str, tuple]]] = {
-    "top-1 on static visible pixels (validation)": [(f"{v}/top1/static_visible", C.VOLUME_LABELS[v], C.VOLUME_COLORS[v])
-                                                    for v in C.ALL_VOLUMES],
-    "top-1 on moving pixels (validation)": [(f"{v}/top1/moving", C.VOLUME_LABELS[v], C.VOLUME_COLORS[v])
-                                            for v in C.ALL_VOLUMES],
+    "top-1 on static visible pixels (validation)": [(f"{v}/top1/static_visible", palette.VOLUME_LABELS[v], palette.VOLUME_COLORS[v])
+                                                    for v in palette.ALL_VOLUMES],
+    "top-1 on moving pixels (validation)": [(f"{v}/top1/moving", palette.VOLUME_LABELS[v], palette.VOLUME_COLORS[v])
+                                            for v in palette.ALL_VOLUMES],
     "residual-flow end-point error, px (validation)": [
-        ("residual_flow/epe/moving", "moving pixels", C.VOLUME_COLORS["dynamic"]),
-        ("residual_flow/epe/static_visible", "static visible pixels", C.VOLUME_COLORS["static"])],
+        ("residual_flow/epe/moving", "moving pixels", palette.VOLUME_COLORS["dynamic"]),
+        ("residual_flow/epe/static_visible", "static visible pixels", palette.VOLUME_COLORS["static"])],
 }
 
 
@@ -58,8 +58,8 @@ def missing_ground_truth(diag) -> Optional[str]:
     if not missing:
         return None
     if len(missing) == len(GT_FIELDS):
-        return f"{C.NO_GROUND_TRUTH} (no true depth, motion, flow or occlusion)"
-    return f"{C.NO_GROUND_TRUTH} ({', '.join(missing)} missing)"
+        return f"{palette.NO_GROUND_TRUTH} (no true depth, motion, flow or occlusion)"
+    return f"{palette.NO_GROUND_TRUTH} ({', '.join(missing)} missing)"
 
 
 def sample_metrics(diag, i: int = 0) -> Optional[Dict[str, float]]:
@@ -104,7 +104,7 @@ def metrics_caption(m: Dict[str, float]) -> str:
     return f"depths {scale}; volume-grid pixels: {px}"
 
 
-def metrics_markdown(m: Optional[Dict[str, float]], no_truth: str = C.NO_GROUND_TRUTH, regions=REGIONS,
+def metrics_markdown(m: Optional[Dict[str, float]], no_truth: str = palette.NO_GROUND_TRUTH, regions=REGIONS,
                      legend: bool = True) -> str:
     """The table as Markdown (caption line, table, legend line), or the one line `no_truth` where there
     are no numbers (None)."""

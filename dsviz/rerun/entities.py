@@ -15,7 +15,7 @@ from typing import Dict
 
 import numpy as np
 
-from dsviz import products as P
+from dsviz import products
 
 JPEG_QUALITY = 85
 MAX_POINTS = 20000
@@ -50,20 +50,20 @@ def log_static(rec, num_samples: int, validation_diagnostics: bool = False) -> N
 
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Y_DOWN, static=True)
     rec.log("readme", rr.TextDocument(README, media_type=rr.MediaType.MARKDOWN), static=True)
-    fusion = _legend(*[(k, lab, rgb) for k, (lab, rgb) in P.FUSION_LEGEND.items()])
-    occlusion = _legend((0, "observed at every hypothesis", (40, 40, 40)), (1, "occluded (set O)", P.OCCLUSION_COLOR))
+    fusion = _legend(*[(k, lab, rgb) for k, (lab, rgb) in products.FUSION_LEGEND.items()])
+    occlusion = _legend((0, "observed at every hypothesis", (40, 40, 40)), (1, "occluded (set O)", products.OCCLUSION_COLOR))
     for i in range(num_samples):
         p = f"s{i}"
         rec.log(f"{p}/volumes/fused/fusion_choice", fusion, static=True)
         for v in ("static", "dynamic"):
             rec.log(f"{p}/volumes/{v}/occlusion_{v}", occlusion, static=True)
         cam = f"world/{p}/camera"
-        rec.log(f"{cam}/consistency_mask", _legend((0, "teacher supervises", P.UNTRUSTED_COLOR),
-                                                   (1, "multi-frame depth trusted", P.TRUSTED_COLOR)), static=True)
-        rec.log(f"{cam}/gt_dynamic_mask", _legend((0, "static", (0, 0, 0, 0)), (1, "moving object", P.DYNAMIC_COLOR)),
+        rec.log(f"{cam}/consistency_mask", _legend((0, "teacher supervises", products.UNTRUSTED_COLOR),
+                                                   (1, "multi-frame depth trusted", products.TRUSTED_COLOR)), static=True)
+        rec.log(f"{cam}/gt_dynamic_mask", _legend((0, "static", (0, 0, 0, 0)), (1, "moving object", products.DYNAMIC_COLOR)),
                 static=True)
     if validation_diagnostics:
-        for series in P.VALIDATION_VIEWS.values():
+        for series in products.VALIDATION_VIEWS.values():
             for key, name, rgb in series:
                 rec.log(f"{VALIDATION_DIAG}/{key}", rr.SeriesLines(colors=[rgb], names=[name], widths=[2.0]), static=True)
 
@@ -107,11 +107,11 @@ def log_curves(rec, root: str, c: Dict[str, object]) -> None:
 
     bins = np.asarray(c["bins"], np.float64)
     sp = bin_spacing(bins)
-    top = P.y_max(c)
-    series = P.chart_series(c)
+    top = products.y_max(c)
+    series = products.chart_series(c)
     drawn = {s["key"] for s in series if s["kind"] == "curve" or s["inside"]}
     offset, width = bar_layout([s["key"] for s in series if s["kind"] == "curve"])
-    for k in (set(P.MARKS) | set(P.ALL_VOLUMES)) - drawn:  # a depth unknown (or off the bins' axis) or a volume
+    for k in (set(products.MARKS) | set(products.ALL_VOLUMES)) - drawn:  # a depth unknown (or off the bins' axis) or a volume
         rec.log(f"{root}/{k}", rr.Clear(recursive=False))  # absent at this pixel must not linger
     for s in (s for s in series if s["key"] in drawn):
         if s["kind"] == "curve":
@@ -124,7 +124,7 @@ def log_curves(rec, root: str, c: Dict[str, object]) -> None:
                                                       widths=np.array([MARK_WIDTH * float(sp.mean())], np.float32)))
 
 
-def log_sample(rec, s: P.Sample, prefix: str = "s0", cost_volumes: bool = True,
+def log_sample(rec, s: products.Sample, prefix: str = "s0", cost_volumes: bool = True,
                jpeg_quality: int = JPEG_QUALITY) -> None:
     """Logs one sample under entity prefix `prefix`. cost_volumes: also the full D x h x w volumes
     (and fused_activation) as tensors, the largest part of a step (float16)."""
@@ -134,7 +134,7 @@ def log_sample(rec, s: P.Sample, prefix: str = "s0", cost_volumes: bool = True,
     depth = s["depth"]
     H, W = depth.shape
     K = s["K"].astype(np.float32)
-    imgs = P.images(s)
+    imgs = products.images(s)
 
     def jpeg(img):
         return rr.Image(img).compress(jpeg_quality=jpeg_quality)
@@ -142,8 +142,8 @@ def log_sample(rec, s: P.Sample, prefix: str = "s0", cost_volumes: bool = True,
     # cameras: the current one at the origin, the source one placed by the pose (X_src = T X_cur)
     cam = f"world/{p}/camera"
     rec.log(cam, rr.Pinhole(image_from_camera=K, resolution=[W, H], image_plane_distance=1.0))
-    for name, key, color in (("source_camera", "pose", P.VOLUME_COLORS["dynamic"]),
-                             ("true_source_camera", "gt_pose", P.MARKS["gt_depth"][1])):
+    for name, key, color in (("source_camera", "pose", products.VOLUME_COLORS["dynamic"]),
+                             ("true_source_camera", "gt_pose", products.MARKS["gt_depth"][1])):
         if key in s:
             src_in_cur = np.linalg.inv(s[key].astype(np.float64))
             rec.log(f"world/{p}/{name}", rr.Transform3D(translation=src_in_cur[:3, 3], mat3x3=src_in_cur[:3, :3]),
@@ -152,8 +152,8 @@ def log_sample(rec, s: P.Sample, prefix: str = "s0", cost_volumes: bool = True,
     rec.log(f"world/{p}/source_camera/color_source", jpeg(imgs["color_source"]))
 
     # depths: the products' ranges (teacher and final share one) in the products' colour map
-    for k, rng in P.depth_ranges(s).items():
-        rec.log(f"{cam}/{k}", rr.DepthImage(s[k].astype(np.float16), meter=1.0, colormap=P.DEPTH_CMAP, depth_range=rng))
+    for k, rng in products.depth_ranges(s).items():
+        rec.log(f"{cam}/{k}", rr.DepthImage(s[k].astype(np.float16), meter=1.0, colormap=products.DEPTH_CMAP, depth_range=rng))
 
     # masks, warps, flows: full resolution, so they live under the camera (2-D <-> 3-D linking)
     rec.log(f"{cam}/consistency_mask", rr.SegmentationImage(s["consistency_mask"].astype(np.uint8), opacity=0.55))
@@ -170,11 +170,11 @@ def log_sample(rec, s: P.Sample, prefix: str = "s0", cost_volumes: bool = True,
 
     # the cost volumes (the oracle too, where the data had the true pose): lowest-cost depth on the bins'
     # range, occluded set O, fusion choice, tensors
-    brng = P.bins_range(s["depth_bins"])
-    for v in P.volumes_of(s):
+    brng = products.bins_range(s["depth_bins"])
+    for v in products.volumes_of(s):
         root = f"{p}/volumes/{v}"
         rec.log(f"{root}/lowest_cost_depth_{v}", rr.DepthImage(s[f"lowest_cost_depth_{v}"].astype(np.float32), meter=1.0,
-                                                               colormap=P.DEPTH_CMAP, depth_range=brng))
+                                                               colormap=products.DEPTH_CMAP, depth_range=brng))
         if v in ("static", "dynamic"):
             rec.log(f"{root}/occlusion_{v}", rr.SegmentationImage(s[f"occlusion_{v}"].astype(np.uint8)))
         if cost_volumes:
@@ -186,19 +186,19 @@ def log_sample(rec, s: P.Sample, prefix: str = "s0", cost_volumes: bool = True,
                                                                  dim_names=["depth_bin", "height", "width"]))
 
     # matching curves at the probe pixels (one per kind, always: products.probe_pixels falls back)
-    probes = P.probe_pixels(s)
+    probes = products.probe_pixels(s)
     rec.log(f"{cam}/probes", rr.Points2D([(x, y) for _, x, y, _ in probes], labels=[k for k, *_ in probes],
-                                         colors=[P.PROBE_COLORS[k] for k, _, _, _ in probes], radii=3.0))
+                                         colors=[products.PROBE_COLORS[k] for k, _, _, _ in probes], radii=3.0))
     rec.log(f"{cam}/probes/why", rr.TextDocument("\n".join(f"- **{k}** ({x}, {y}): {why}" for k, x, y, why in probes),
                                                  media_type=rr.MediaType.MARKDOWN))
     for kind, x, y, _ in probes:
-        log_curves(rec, f"{p}/curves/{kind}", P.matching_curves(s, x, y))
+        log_curves(rec, f"{p}/curves/{kind}", products.matching_curves(s, x, y))
 
     # point clouds of the final depth, by RGB and by AbsRel error (where ground truth exists)
     stride = max(1, int(np.ceil(np.sqrt(H * W / MAX_POINTS))))
-    pc = P.point_cloud(depth, K, imgs["color"], stride=stride)
+    pc = products.point_cloud(depth, K, imgs["color"], stride=stride)
     rec.log(f"world/{p}/points/rgb", rr.Points3D(pc["points"], colors=pc["colors"]))
     if "gt_depth" in s:
-        err = P.abs_rel_error(depth, s["gt_depth"])
-        pe = P.point_cloud(depth, K, P.abs_rel_colors(err), stride=stride, mask=s["gt_depth"] > 0)
+        err = products.abs_rel_error(depth, s["gt_depth"])
+        pe = products.point_cloud(depth, K, products.abs_rel_colors(err), stride=stride, mask=s["gt_depth"] > 0)
         rec.log(f"world/{p}/points/abs_rel", rr.Points3D(pe["points"], colors=pe["colors"]))

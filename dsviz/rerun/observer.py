@@ -15,7 +15,7 @@ import threading
 from pathlib import Path
 from typing import Dict, Optional
 
-from dsviz import products as P
+from dsviz import products
 from dsviz.rerun.entities import log_sample, log_scalars, log_static
 from dsviz.rerun.sinks import Sink, open_recording, rerun_command, run_recording
 
@@ -180,7 +180,7 @@ class RerunObserver:
             D, h, w = diag.cost_static.shape[1:]
             self._volume_every = 1 if D * h * w <= (1 << 17) else 10
         volumes = self.logged_steps % self._volume_every == 0
-        for i, s in enumerate(P.samples_of(diag, n)):
+        for i, s in enumerate(products.samples_of(diag, n)):
             log_sample(rec, s, prefix=f"s{i}", cost_volumes=volumes)
         self.logged_steps += 1
         if self.sink.kind != "save":
@@ -203,7 +203,7 @@ def log_prediction(pred, sink: Sink, rec=None, frame: int = 0) -> Optional[Path]
                                                          oracle=diag.cost_oracle is not None))
             log_static(rec, 1)
         rec.set_time("frame", sequence=int(frame))
-        log_sample(rec, P.sample_of(diag, 0), prefix="s0")
+        log_sample(rec, products.sample_of(diag, 0), prefix="s0")
         if own:
             rec.flush(timeout_sec=30.0)
             rec.disconnect()

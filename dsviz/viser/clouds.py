@@ -12,7 +12,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from dsviz import products as P
+from dsviz import products
 
 # layer label -> Diagnostics field; the lowest-cost depths live at 1/4 resolution (h x w)
 LAYERS = {
@@ -42,34 +42,34 @@ def layer_depth(d: Dict[str, np.ndarray], layer: str) -> Tuple[np.ndarray, np.nd
         raise ValueError(f"this snapshot has no {layer} ({key})")
     depth = np.asarray(d[key], np.float32)
     f = max(1, int(round(d["depth"].shape[0] / depth.shape[0])))
-    return depth, P.intrinsics_at(d["K"], f), f
+    return depth, products.intrinsics_at(d["K"], f), f
 
 
 def layer_colors(d: Dict[str, np.ndarray], layer: str, mode: str, depth: np.ndarray) -> np.ndarray:
     """h' x w' x 3 uint8 colours of one layer's pixels for a colour mode, all from dsviz.products
     (ValueError if the mode needs data the snapshot lacks, e.g. ground truth)."""
     hw = depth.shape
-    rgb = P.resize_nearest(P.rgb_u8(d["color"]), hw)
+    rgb = products.resize_nearest(products.rgb_u8(d["color"]), hw)
     if mode == "RGB":
         return rgb
     if mode == "depth":  # the products' rule: volumes' maps on the bins, depths on their percentile ranges
         key = LAYERS[layer]
-        rng = P.bins_range(d["depth_bins"]) if key.startswith("lowest_cost_depth") else P.depth_ranges(d)[key]
-        return P.colorize_depth(depth, rng)
+        rng = products.bins_range(d["depth_bins"]) if key.startswith("lowest_cost_depth") else products.depth_ranges(d)[key]
+        return products.colorize_depth(depth, rng)
     if mode == "AbsRel error":
         if "gt_depth" not in d:
             raise ValueError("AbsRel needs ground truth, which this snapshot lacks")
-        return P.abs_rel_colors(P.abs_rel_error(depth, P.resize_nearest(d["gt_depth"], hw)))
+        return products.abs_rel_colors(products.abs_rel_error(depth, products.resize_nearest(d["gt_depth"], hw)))
     if mode == "residual flow":
-        return P.resize_nearest(P.flow_colors(d["residual_flow"]), hw)
+        return products.resize_nearest(products.flow_colors(d["residual_flow"]), hw)
     if mode in ("occlusion static", "occlusion dynamic"):
-        return P.overlay(rgb, d[f"occlusion_{mode.split()[1]}"], P.OCCLUSION_COLOR)
+        return products.overlay(rgb, d[f"occlusion_{mode.split()[1]}"], products.OCCLUSION_COLOR)
     if mode == "fusion choice":
-        return P.resize_nearest(P.fusion_choice_colors(d["fusion_choice"]), hw)
+        return products.resize_nearest(products.fusion_choice_colors(d["fusion_choice"]), hw)
     if mode == "dynamic mask":
         if "gt_dynamic_mask" not in d:
             raise ValueError("the dynamic mask is ground truth, which this snapshot lacks")
-        return P.overlay(rgb, d["gt_dynamic_mask"] > 0.5, P.DYNAMIC_COLOR)
+        return products.overlay(rgb, d["gt_dynamic_mask"] > 0.5, products.DYNAMIC_COLOR)
     raise ValueError(f"unknown colour mode {mode!r}; choose one of {', '.join(COLOR_MODES)}")
 
 
@@ -94,7 +94,7 @@ def build_cloud(d: Dict[str, np.ndarray], layer: str, mode: str = "RGB", max_dep
     """One layer of one sample -> points N x 3 (camera frame), colors N x 3 uint8, pixels N x 2
     (x, y at the network resolution)."""
     depth, K, f = layer_depth(d, layer)
-    cloud = P.point_cloud(depth, K, layer_colors(d, layer, mode, depth), max_depth=max_depth)
+    cloud = products.point_cloud(depth, K, layer_colors(d, layer, mode, depth), max_depth=max_depth)
     pts, cols, pix = voxel_downsample(cloud["points"], cloud["colors"], cloud["pixels"] * f, voxel)
     return {"points": pts, "colors": cols, "pixels": pix.astype(np.int32)}
 

@@ -9,7 +9,7 @@ from typing import Any, Dict, Protocol
 
 import numpy as np
 
-from dsviz import products as P
+from dsviz import products
 from dsviz.viser.clouds import COLOR_MODES, LAYERS, SOURCE_COLOR
 
 
@@ -95,7 +95,7 @@ class StylePanel:
             self.accumulate = gui.add_checkbox("accumulate frames", accumulate,
                                                hint="keep the clouds of earlier frames: the sequence builds a scene")
             self.frustums = gui.add_checkbox("camera frustums", True, hint=f"black: current camera; rgb{SOURCE_COLOR}: "
-                                             f"source by the predicted pose; rgb{P.MARKS['gt_depth'][1]}: by the true pose")
+                                             f"source by the predicted pose; rgb{products.MARKS['gt_depth'][1]}: by the true pose")
             self.legend = gui.add_markdown("")
         for h in (self.color, self.max_depth, self.voxel):
             h.on_update(lambda _: viewer.restyle())
@@ -110,15 +110,15 @@ class StylePanel:
         def sw(c):
             return f"<span style='color:rgb{tuple(c)}'>■</span>"
 
-        lo, hi = P.DEPTH_PERCENTILES
+        lo, hi = products.DEPTH_PERCENTILES
         text = {
-            "fusion choice": " · ".join(f"{sw(c)} {n}" for n, c in P.FUSION_LEGEND.values()),
-            "AbsRel error": f"{P.ERROR_CMAP}: 0 → {P.ABS_REL_MAX:g}; {sw(P.NO_DATA_COLOR)} no ground truth",
+            "fusion choice": " · ".join(f"{sw(c)} {n}" for n, c in products.FUSION_LEGEND.values()),
+            "AbsRel error": f"{products.ERROR_CMAP}: 0 → {products.ABS_REL_MAX:g}; {sw(products.NO_DATA_COLOR)} no ground truth",
             "residual flow": "colour wheel (torchvision flow_to_image): hue = direction, saturation = magnitude",
-            "occlusion static": f"{sw(P.OCCLUSION_COLOR)} occluded set O of the static volume",
-            "occlusion dynamic": f"{sw(P.OCCLUSION_COLOR)} occluded set O of the dynamic volume",
-            "dynamic mask": f"{sw(P.DYNAMIC_COLOR)} moving objects (ground truth)",
-            "depth": f"{P.DEPTH_CMAP}, near → far over the {lo:g}-{hi:g}th percentile (lowest-cost layers: the bins)",
+            "occlusion static": f"{sw(products.OCCLUSION_COLOR)} occluded set O of the static volume",
+            "occlusion dynamic": f"{sw(products.OCCLUSION_COLOR)} occluded set O of the dynamic volume",
+            "dynamic mask": f"{sw(products.DYNAMIC_COLOR)} moving objects (ground truth)",
+            "depth": f"{products.DEPTH_CMAP}, near → far over the {lo:g}-{hi:g}th percentile (lowest-cost layers: the bins)",
         }.get(m, "")
         self.legend.content = text
 
@@ -137,7 +137,7 @@ class ProbePanel:
             self.plot = gui.add_plotly(go.Figure(), aspect=1.4, visible=False)
 
     def show(self, c: Dict[str, object], label: str) -> None:
-        self.plot.figure = P.curve_figure(c, prefix=f"{label}: ", height=300)
+        self.plot.figure = products.curve_figure(c, prefix=f"{label}: ", height=300)
         self.plot.visible = True
         gt = c["gt_depth"]
         rows = [f"**{label}**, pixel ({c['pixel'][0]}, {c['pixel'][1]}) · fusion kept **{c['fusion_choice']}**",
@@ -146,7 +146,7 @@ class ProbePanel:
                 f"| true | {'—' if gt is None else f'{gt:.2f}'} |"]
         for v in c["volumes"]:
             occ = " (occluded)" if c.get(f"occluded_{v}") else ""
-            rows.append(f"| lowest cost, {P.VOLUME_LABELS[v]}{occ} | {c[f'lowest_cost_depth_{v}']:.2f}, "
+            rows.append(f"| lowest cost, {products.VOLUME_LABELS[v]}{occ} | {c[f'lowest_cost_depth_{v}']:.2f}, "
                         f"p={float(np.max(c[v])):.2f} |")
         self.text.content = "\n".join(rows)
 
@@ -163,7 +163,7 @@ class MetricsPanel:
             self.text = gui.add_markdown("_waiting for the first snapshot_")
 
     def show(self, metrics, why: str) -> None:
-        self.text.content = P.metrics_markdown(metrics, why, regions=self.REGIONS)
+        self.text.content = products.metrics_markdown(metrics, why, regions=self.REGIONS)
 
 
 class ExportPanel:

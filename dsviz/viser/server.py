@@ -26,8 +26,8 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from dsviz import products as P
-from dsviz.viser import clouds as C
+from dsviz import products
+from dsviz.viser import clouds
 from dsviz.viser.panels import ExportPanel, LayersPanel, MetricsPanel, PlaybackPanel, ProbePanel, StylePanel
 
 # fields the browser keeps in memory per sample (the rest of a snapshot is for other viewers)
@@ -81,7 +81,7 @@ class Entry:
     info: str = ""
     step: int = 0
     metrics: Optional[List[Optional[Dict[str, float]]]] = None  # per sample: diagnostic_metrics, None without truth
-    no_metrics: str = P.NO_GROUND_TRUTH                          # why there are none
+    no_metrics: str = products.NO_GROUND_TRUTH                          # why there are none
     uid: int = field(default_factory=count().__next__)
 
 
@@ -92,7 +92,7 @@ def entries_from_snapshot(snap, camera_to_world=None) -> Entry:
     diag = snap.diagnostics
     samples, c2w, s2w, true = [], [], [], []
     for i in range(diag.batch_size):
-        d = compact(P.sample_of(diag, i))
+        d = compact(products.sample_of(diag, i))
         samples.append(d)
         c2w.append(np.eye(4) if camera_to_world is None else np.asarray(camera_to_world, np.float64))
         s2w.append(c2w[-1] @ np.linalg.inv(np.asarray(d["pose"], np.float64)))  # X_src = T X_cur
@@ -101,9 +101,9 @@ def entries_from_snapshot(snap, camera_to_world=None) -> Entry:
             true.append(c2w[-1] @ np.linalg.inv(np.asarray(gt_pose, np.float64)))
     losses = ", ".join(f"{k} {v:.4g}" for k, v in list(snap.losses.items())[:6])
     info = f"**{snap.label}** · epoch {snap.epoch}" + (f"  \n{losses}" if losses else "")
-    why = P.missing_ground_truth(diag)
-    metrics = [P.sample_metrics(diag, i) for i in range(diag.batch_size)] if why is None else None
-    return Entry(snap.label, samples, c2w, s2w, true or None, info, snap.step, metrics, why or P.NO_GROUND_TRUTH)
+    why = products.missing_ground_truth(diag)
+    metrics = [products.sample_metrics(diag, i) for i in range(diag.batch_size)] if why is None else None
+    return Entry(snap.label, samples, c2w, s2w, true or None, info, snap.step, metrics, why or products.NO_GROUND_TRUTH)
 
 
 class Browser:
@@ -180,24 +180,24 @@ class Browser:
         if n is not None:
             self._remove_nodes(e.uid)
         scene, d = self.server.scene, e.samples[s]
-        q, t = C.wxyz_position(e.camera_to_world[s])
+        q, t = clouds.wxyz_position(e.camera_to_world[s])
         root = f"/entries/e{e.uid}"
         frame = scene.add_frame(root, show_axes=False, wxyz=q, position=t)
         H, W = d["depth"].shape
         fy = float(d["K"][1, 1])
         fov, aspect = 2 * np.arctan(H / (2 * fy)), W / H
-        thumb = P.resize_nearest(P.rgb_u8(d["color"]), (int(THUMB_WIDTH * H / W), THUMB_WIDTH))
+        thumb = products.resize_nearest(products.rgb_u8(d["color"]), (int(THUMB_WIDTH * H / W), THUMB_WIDTH))
         cams = [scene.add_camera_frustum(f"{root}/camera", fov=fov, aspect=aspect, scale=0.6, image=thumb,
                                          format="jpeg", jpeg_quality=80, color=(30, 30, 30))]
         src = e.source_to_world[s]
         if src is not None and not self.sequence:
-            qs, ts = C.wxyz_position(np.linalg.inv(e.camera_to_world[s]) @ src)
+            qs, ts = clouds.wxyz_position(np.linalg.inv(e.camera_to_world[s]) @ src)
             cams.append(scene.add_camera_frustum(f"{root}/source_camera", fov=fov, aspect=aspect, scale=0.6,
-                                                 color=C.SOURCE_COLOR, wxyz=qs, position=ts))
+                                                 color=clouds.SOURCE_COLOR, wxyz=qs, position=ts))
             if e.true_source_to_world is not None:  # the true pose beside the predicted one
-                qs, ts = C.wxyz_position(np.linalg.inv(e.camera_to_world[s]) @ e.true_source_to_world[s])
+                qs, ts = clouds.wxyz_position(np.linalg.inv(e.camera_to_world[s]) @ e.true_source_to_world[s])
                 cams.append(scene.add_camera_frustum(f"{root}/true_source_camera", fov=fov, aspect=aspect,
-                                                     scale=0.6, color=P.MARKS["gt_depth"][1], wxyz=qs, position=ts))
+                                                     scale=0.6, color=products.MARKS["gt_depth"][1], wxyz=qs, position=ts))
         n = {"frame": frame, "cams": cams, "clouds": {}, "style": None, "sample": s, "root": root}
         self.nodes[e.uid] = n
         return n
@@ -211,7 +211,7 @@ class Browser:
                 h.remove()
             n["clouds"], n["style"] = {}, key
         d = e.samples[n["sample"]]
-        wanted = [l for l in self.layers.selected() if C.LAYERS[l] in d]
+        wanted = [l for l in self.layers.selected() if clouds.LAYERS[l] in d]
         for layer in list(n["clouds"]):
             if layer not in wanted:
                 n["clouds"].pop(layer)[0].remove()
@@ -219,7 +219,7 @@ class Browser:
             if layer in n["clouds"]:
                 continue
             cloud = self._build(d, layer)
-            h = self.server.scene.add_point_cloud(f"{n['root']}/{C.LAYERS[layer]}", cloud["points"], cloud["colors"],
+            h = self.server.scene.add_point_cloud(f"{n['root']}/{clouds.LAYERS[layer]}", cloud["points"], cloud["colors"],
                                                   point_size=float(self.style.point_size.value),
                                                   point_shape="rounded", point_shading="flat")
             n["clouds"][layer] = (h, cloud)
@@ -228,10 +228,10 @@ class Browser:
     def _build(self, d, layer):
         mode = self.style.color.value
         try:
-            return C.build_cloud(d, layer, mode, float(self.style.max_depth.value), float(self.style.voxel.value))
+            return clouds.build_cloud(d, layer, mode, float(self.style.max_depth.value), float(self.style.voxel.value))
         except ValueError as e:  # e.g. AbsRel without ground truth: say so, draw RGB
             self._notify("colour mode unavailable", str(e))
-            return C.build_cloud(d, layer, "RGB", float(self.style.max_depth.value), float(self.style.voxel.value))
+            return clouds.build_cloud(d, layer, "RGB", float(self.style.max_depth.value), float(self.style.voxel.value))
 
     def visible_indices(self) -> List[int]:
         i = self.index
@@ -245,7 +245,7 @@ class Browser:
             i = int(np.clip(i, 0, len(self.entries) - 1))
             self.index = i
             # the layers the shown entry has (e.g. the oracle and the truth only on synthetic data)
-            self.layers.set_available(set().union(*(C.available_layers(d) for d in self.entries[i].samples)))
+            self.layers.set_available(set().union(*(clouds.available_layers(d) for d in self.entries[i].samples)))
             if int(self.playback.slider.value) != i and not self._syncing:
                 self._syncing = True
                 try:
@@ -316,12 +316,12 @@ class Browser:
             e = self.entries[j]
             s = min(self.sample if sample is None else sample, len(e.samples) - 1)
             d = e.samples[s]
-            c = P.matching_curves(d, int(x), int(y))
+            c = products.matching_curves(d, int(x), int(y))
             self.last_probe = c
             self.probe_panel.show(c, e.label)
             if at is None:
-                at = C.to_world(P.pixel_point(d["depth"], d["K"], x, y)[None], e.camera_to_world[s])[0]
-            self.server.scene.add_icosphere("/probe", radius=0.12, color=P.MARKS["gt_depth"][1],
+                at = clouds.to_world(products.pixel_point(d["depth"], d["K"], x, y)[None], e.camera_to_world[s])[0]
+            self.server.scene.add_icosphere("/probe", radius=0.12, color=products.MARKS["gt_depth"][1],
                                             position=tuple(map(float, at)))
             return c
 
@@ -335,8 +335,8 @@ class Browser:
                     continue
                 C2W = self.entries[j].camera_to_world[n["sample"]]
                 for layer, (_, cloud) in n["clouds"].items():
-                    pw = C.to_world(cloud["points"], C2W)
-                    k = C.pick_point(pw, origin, direction)
+                    pw = clouds.to_world(cloud["points"], C2W)
+                    k = clouds.pick_point(pw, origin, direction)
                     if k is None:
                         continue
                     v = pw[k] - np.asarray(origin)
@@ -368,7 +368,7 @@ class Browser:
                 if n is None:
                     continue
                 for _, cloud in n["clouds"].values():
-                    pts.append(C.to_world(cloud["points"], self.entries[j].camera_to_world[n["sample"]]))
+                    pts.append(clouds.to_world(cloud["points"], self.entries[j].camera_to_world[n["sample"]]))
                     cols.append(cloud["colors"])
             if not pts:
                 return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
@@ -378,7 +378,7 @@ class Browser:
         pts, cols = self.visible_cloud()
         if len(pts) == 0:
             raise ValueError("nothing is drawn: switch a layer on first")
-        return P.write_ply(path, pts, cols, comment="dsviz view: world frame = the first camera's (x right, y down, "
+        return products.write_ply(path, pts, cols, comment="dsviz view: world frame = the first camera's (x right, y down, "
                                                     "z forward), depth units")
 
     def export_png(self, client, path, height: int = 720, width: int = 1280) -> Path:
