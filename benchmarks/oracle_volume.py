@@ -1,11 +1,12 @@
 """Could anything match in these frames? The oracle cost volume (raw RGB, the true motion, the true
 intrinsics, `dsdepth.model.oracle`) on synthetic frames, at several volume grids and on full-focal crops.
 
-Protocol (issue 12): 96 linear bins over 1-80 m, photometric cost (0.4 SSIM + 0.6 L1), source =
-the previous frame. Scored pixels: static (not dynamic), visible in the source (GT occlusion 0),
-depth > 0 -- on the grid, all input pixels under a grid pixel must be such (`truth_on_grid`, true
-depth = their area mean) -- with the true depth inside 1-80 m and its nearest bin observed in the
-source (`--observed all`: observed at every bin). Scores of the lowest-cost depth against it: δ<1.25,
+Protocol (fixed, so that grids and crops compare: can any volume match here?): 96 linear bins over
+1-80 m, photometric cost (0.4 SSIM + 0.6 L1), source = the previous frame. Scored pixels: static
+(not dynamic), visible in the source (GT occlusion 0), depth > 0 -- on the grid, all input pixels
+under a grid pixel must be such (`truth_on_grid`, true depth = their area mean) -- with the true
+depth inside 1-80 m and its nearest bin observed in the source (`--observed all`: observed at every
+bin). Scores of the lowest-cost depth against it: δ<1.25,
 AbsRel, top-1 bin, within ±2 bins, pooled over all frames' pixels.
 
 Grids: the 640x192 frame area-resized to each grid (the model's case: K scaled with the frame), and

@@ -1,4 +1,5 @@
-"""Pyramid distillation that trains (issue 11): PD off, the paper's form, the authors' form, at one budget.
+"""Pyramid distillation that trains (does PD help, and in which form?): PD off, the paper's form, the authors'
+form, at one budget.
 
     .venv/bin/python benchmarks/pd_table.py --base assets/demo_weights --steps 100 --out runs/pd_table
 

@@ -1,5 +1,6 @@
 """`dsviz` command line. Each sub-command lives in `dsviz/commands/<name>.py` with
-`add_arguments(parser)` and `run(args) -> int`; modules are imported only when used so that
+`add_arguments(parser)` and `run(args) -> int`. Building the parser imports every command module (for
+its arguments); those modules import torch, the model and the viewers only inside `run`, so that
 `dsviz --help` stays fast and one command's heavy imports never slow another."""
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Diagnostics that measure: each volume's accuracy against ground truth, per region (issue 13).
+"""Diagnostics that measure: each volume's accuracy against ground truth, per region, so that a view's
+claim (the static volume fails on moving objects, the dynamic one repairs it) is a number, not a look.
 
 `diagnostic_metrics(diag)` turns one `Diagnostics` that carries ground truth (synthetic data) into a
 FLAT dict `str -> float`; `format_table` prints it as one table, `to_jsonable` makes it JSON-safe.

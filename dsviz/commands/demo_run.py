@@ -51,7 +51,8 @@ def run(args) -> int:
     if args.threads:
         argv += ["--threads", str(args.threads)]
     if not args.from_scratch:
-        # continue with the loss the checkpoint was trained with (it has no pyramid distillation: README)
+        # continue with the loss the checkpoint was trained with (its dsviz_config.json), where it differs from
+        # the tiny preset's, so the demo run goes on optimising what the shipped weights optimised
         import json
 
         from dataclasses import asdict

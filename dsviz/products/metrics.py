@@ -1,6 +1,7 @@
-"""The diagnostic numbers a viewer shows (issue 13): `dsdepth.evaluation.diagnostic_metrics` of ONE sample,
-computed here once, and the small table of its main numbers that Viser and Gradio show alike (Rerun
-plots the validation's pooled numbers over training: `VALIDATION_VIEWS`).
+"""The diagnostic numbers a viewer shows (each volume against the truth, so a view is checked by a
+number): `dsdepth.evaluation.diagnostic_metrics` of ONE sample, computed here once, and the small
+table of its main numbers that Viser and Gradio show alike (Rerun plots the validation's pooled
+numbers over training: `VALIDATION_VIEWS`).
 
     why = missing_ground_truth(diag)   # None where the sample has every field the numbers need, else one line
     m = sample_metrics(diag, i)        # diagnostic_metrics(diag.sample(i)) (flat {key: float}), None without truth
