@@ -1,6 +1,6 @@
 """Renders a `SceneSpec` frame with open3d's CPU ray casting, and its ground truth.
 
-Conventions (DESIGN.md): pixel (x, y) centre = intrinsic coords (x, y); the ray of pixel u is
+Conventions (docs/DESIGN.md): pixel (x, y) centre = intrinsic coords (x, y); the ray of pixel u is
 R_wc K^-1 [x, y, 1] (built here, not by `create_rays_pinhole`, which would add 0.5). Its
 direction has camera-z 1, so open3d's `t_hit` (in multiples of the direction) *is* the z-depth.
 Sky (rays that hit nothing): depth 0 = invalid, object id 0, colour from the ray direction only

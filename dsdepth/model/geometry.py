@@ -1,6 +1,6 @@
 """Pinhole geometry: SE(3) from axis-angle, back-projection, projection, rigid flow, warping.
 
-Convention (DESIGN.md): tensors B x C x H x W; pixel (x, y) = integer column, row, sitting at
+Convention (docs/DESIGN.md): tensors B x C x H x W; pixel (x, y) = integer column, row, sitting at
 intrinsic coordinates (x, y) -- its ray is K^-1 [x, y, 1]^T, as `grid_sample(align_corners=True)`
 samples it. Camera frame x right, y down, z forward. `T_cur_to_src` (B x 4 x 4) maps a point in the
 current camera frame to the source frame: X_src = T @ X_cur. Flows are pixels, current -> source.

@@ -1,6 +1,6 @@
 """3-D products: back-projection (one function), point clouds, and PLY files (open3d's reader and writer).
 
-Convention (DESIGN.md): pixel (x, y) sits at intrinsic coordinates (x, y); points are in the
+Convention (docs/DESIGN.md): pixel (x, y) sits at intrinsic coordinates (x, y); points are in the
 camera frame, x right, y down, z forward, in the depth's units (metres where the data is metric).
 """
 from __future__ import annotations
