@@ -72,29 +72,36 @@ each volume's top-1 share on static-visible and moving pixels and the residual-f
 """
 
 
-def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = True, oracle: bool = None):
-    """The tab for one sample (entity prefix p). oracle: whether the data has the oracle volume (default:
-    with ground truth, which on synthetic data includes the true pose)."""
+def _frames(p: str, cam: str):
+    """Current and source frames, teacher and final depth."""
     import rerun.blueprint as rrb
 
-    oracle = has_gt if oracle is None else oracle
-    vols = ALL_VOLUMES if oracle else VOLUMES
-    colours = ", ".join(f"{VOLUME_COLOR_NAMES[v]} {v if v != 'fused' else 'complementary'}" for v in vols)
-
-    cam = f"world/{p}/camera"
-    frames = rrb.Grid(
+    return rrb.Grid(
         rrb.Spatial2DView(origin=cam, contents=["$origin/color", "$origin/probes"], name="current frame"),
         rrb.Spatial2DView(origin=f"world/{p}/source_camera", contents=["$origin/color_source"], name="source frame"),
         rrb.Spatial2DView(origin=cam, contents=["$origin/mono_depth"], name="teacher depth (mono_depth)"),
         rrb.Spatial2DView(origin=cam, contents=["$origin/depth"], name="final depth"),
         grid_columns=2, name="frames and depth",
     )
-    volumes = rrb.Horizontal(
+
+
+def _volumes(p: str, vols):
+    """Each volume's lowest-cost depth, side by side."""
+    import rerun.blueprint as rrb
+
+    return rrb.Horizontal(
         *[rrb.Spatial2DView(origin=f"{p}/volumes/{v}", contents=[f"$origin/lowest_cost_depth_{v}"],
                             name=f"lowest-cost depth, {VOLUME_LABELS[v]}") for v in vols],
         name="the cost volumes",
     )
-    curves = rrb.Vertical(
+
+
+def _curves(p: str, cam: str, vols):
+    """The matching-probability bar charts of the probe pixels and why each was picked."""
+    import rerun.blueprint as rrb
+
+    colours = ", ".join(f"{VOLUME_COLOR_NAMES[v]} {v if v != 'fused' else 'complementary'}" for v in vols)
+    return rrb.Vertical(
         *[rrb.BarChartView(origin=f"{p}/curves/{kind}", name=f"matching probability over depth: {kind} pixel "
                                                               f"({colours})",
                            plot_legend=rrb.PlotLegend(visible=True))
@@ -102,43 +109,64 @@ def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = 
         rrb.TextDocumentView(origin=f"{cam}/probes/why", name="why these pixels"),
         row_shares=[1, 1, 1, 0.45], name="matching curves",
     )
-    details = rrb.Tabs(
-        rrb.Grid(
-            rrb.Spatial2DView(origin=f"{p}/volumes/fused", contents=["$origin/fusion_choice"], name="fusion choice"),
-            rrb.Spatial2DView(origin=cam, contents=["$origin/color", "$origin/consistency_mask"],
-                              name="consistency mask (green: multi-frame trusted, orange: teacher supervises)"),
-            *([rrb.Spatial2DView(origin=cam, contents=["$origin/color", "$origin/gt_dynamic_mask"],
-                                 name="true moving objects")] if has_gt else []),
-            *[rrb.Spatial2DView(origin=f"{p}/volumes/{v}", contents=[f"$origin/occlusion_{v}"],
-                                name=f"occluded set O, {v} volume (red)") for v in ("static", "dynamic")],
-            grid_columns=3, name="fusion and masks",
-        ),
-        rrb.Grid(
-            rrb.Spatial2DView(origin=f"{p}/warps/warped_static", name="warped static"),
-            rrb.Spatial2DView(origin=f"{p}/warps/warped_dynamic", name="warped dynamic"),
-            rrb.Spatial2DView(origin=f"{p}/warps/photometric_error_static", name="photometric error static"),
-            rrb.Spatial2DView(origin=f"{p}/warps/photometric_error_dynamic", name="photometric error dynamic"),
-            grid_columns=2, name="warps and errors",
-        ),
-        rrb.Horizontal(
-            rrb.Spatial2DView(origin=f"{p}/flows/residual_flow", name="residual flow"),
-            rrb.Spatial2DView(origin=f"{p}/flows/rigid_flow", name="rigid flow"),
-            name="flows",
-        ),
-        rrb.Horizontal(
-            *[rrb.TensorView(origin=f"{p}/volumes/{v}/cost_{v}", name=f"cost_{v}: {VOLUME_LABELS[v]}",
-                             # dims: 0 depth_bin (slider), 1 height, 2 width
-                             slice_selection=rrb.TensorSliceSelection(width=2, height=1, slider=[0]),
-                             scalar_mapping=rrb.TensorScalarMapping(colormap="viridis"))
-              for v in vols],
-            *([rrb.TensorView(origin=f"{p}/volumes/fused/fused_activation", name=FUSED_ACTIVATION_LABEL,
-                              slice_selection=rrb.TensorSliceSelection(width=2, height=1, slider=[0]),
-                              scalar_mapping=rrb.TensorScalarMapping(colormap="viridis"))] if fused_activation else []),
-            name="cost volume slices",
-        ),
-        name="details",
+
+
+def _fusion_and_masks(p: str, cam: str, has_gt: bool):
+    import rerun.blueprint as rrb
+
+    return rrb.Grid(
+        rrb.Spatial2DView(origin=f"{p}/volumes/fused", contents=["$origin/fusion_choice"], name="fusion choice"),
+        rrb.Spatial2DView(origin=cam, contents=["$origin/color", "$origin/consistency_mask"],
+                          name="consistency mask (green: multi-frame trusted, orange: teacher supervises)"),
+        *([rrb.Spatial2DView(origin=cam, contents=["$origin/color", "$origin/gt_dynamic_mask"],
+                             name="true moving objects")] if has_gt else []),
+        *[rrb.Spatial2DView(origin=f"{p}/volumes/{v}", contents=[f"$origin/occlusion_{v}"],
+                            name=f"occluded set O, {v} volume (red)") for v in ("static", "dynamic")],
+        grid_columns=3, name="fusion and masks",
     )
-    three_d = rrb.Tabs(
+
+
+def _warps_and_flows(p: str):
+    """(warped views and their errors, residual and rigid flow)."""
+    import rerun.blueprint as rrb
+
+    warps = rrb.Grid(
+        rrb.Spatial2DView(origin=f"{p}/warps/warped_static", name="warped static"),
+        rrb.Spatial2DView(origin=f"{p}/warps/warped_dynamic", name="warped dynamic"),
+        rrb.Spatial2DView(origin=f"{p}/warps/photometric_error_static", name="photometric error static"),
+        rrb.Spatial2DView(origin=f"{p}/warps/photometric_error_dynamic", name="photometric error dynamic"),
+        grid_columns=2, name="warps and errors",
+    )
+    flows = rrb.Horizontal(
+        rrb.Spatial2DView(origin=f"{p}/flows/residual_flow", name="residual flow"),
+        rrb.Spatial2DView(origin=f"{p}/flows/rigid_flow", name="rigid flow"),
+        name="flows",
+    )
+    return warps, flows
+
+
+def _volume_slices(p: str, vols, fused_activation: bool):
+    """The full cost volumes (and the learned fused activations) as tensors sliced along depth_bin."""
+    import rerun.blueprint as rrb
+
+    return rrb.Horizontal(
+        *[rrb.TensorView(origin=f"{p}/volumes/{v}/cost_{v}", name=f"cost_{v}: {VOLUME_LABELS[v]}",
+                         # dims: 0 depth_bin (slider), 1 height, 2 width
+                         slice_selection=rrb.TensorSliceSelection(width=2, height=1, slider=[0]),
+                         scalar_mapping=rrb.TensorScalarMapping(colormap="viridis"))
+          for v in vols],
+        *([rrb.TensorView(origin=f"{p}/volumes/fused/fused_activation", name=FUSED_ACTIVATION_LABEL,
+                          slice_selection=rrb.TensorSliceSelection(width=2, height=1, slider=[0]),
+                          scalar_mapping=rrb.TensorScalarMapping(colormap="viridis"))] if fused_activation else []),
+        name="cost volume slices",
+    )
+
+
+def _three_d(p: str, has_gt: bool):
+    """The back-projected depth coloured by RGB and by AbsRel, and the depth image in 3-D."""
+    import rerun.blueprint as rrb
+
+    return rrb.Tabs(
         rrb.Spatial3DView(origin="world", name="3-D: depth coloured by RGB",
                           contents=[f"$origin/{p}/points/rgb", f"$origin/{p}/camera", f"$origin/{p}/camera/color",
                                     f"$origin/{p}/source_camera", f"$origin/{p}/source_camera/color_source",
@@ -150,8 +178,20 @@ def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = 
                           contents=[f"$origin/{p}/camera", f"$origin/{p}/camera/depth", f"$origin/{p}/source_camera"]),
         name="3-D",
     )
-    left = rrb.Vertical(frames, volumes, details, row_shares=[1.6, 0.8, 1.4])
-    right = rrb.Vertical(three_d, curves, row_shares=[1, 1.2])
+
+
+def sample_tab(p: str, name: str, has_gt: bool = True, fused_activation: bool = True, oracle: bool = None):
+    """The tab for one sample (entity prefix p). oracle: whether the data has the oracle volume (default:
+    with ground truth, which on synthetic data includes the true pose)."""
+    import rerun.blueprint as rrb
+
+    oracle = has_gt if oracle is None else oracle
+    vols = ALL_VOLUMES if oracle else VOLUMES
+    cam = f"world/{p}/camera"
+    details = rrb.Tabs(_fusion_and_masks(p, cam, has_gt), *_warps_and_flows(p),
+                       _volume_slices(p, vols, fused_activation), name="details")
+    left = rrb.Vertical(_frames(p, cam), _volumes(p, vols), details, row_shares=[1.6, 0.8, 1.4])
+    right = rrb.Vertical(_three_d(p, has_gt), _curves(p, cam, vols), row_shares=[1, 1.2])
     return rrb.Horizontal(left, right, column_shares=[1.5, 1], name=name)
 
 
