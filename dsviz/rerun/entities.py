@@ -124,22 +124,19 @@ def log_curves(rec, root: str, c: Dict[str, object]) -> None:
                                                       widths=np.array([MARK_WIDTH * float(sp.mean())], np.float32)))
 
 
-def log_sample(rec, s: products.Sample, prefix: str = "s0", cost_volumes: bool = True,
-               jpeg_quality: int = JPEG_QUALITY) -> None:
-    """Logs one sample under entity prefix `prefix`. cost_volumes: also the full D x h x w volumes
-    (and fused_activation) as tensors, the largest part of a step (float16)."""
+def _jpeg(img, jpeg_quality: int):
     import rerun as rr
 
-    p = f"{prefix}"
-    depth = s["depth"]
-    H, W = depth.shape
+    return rr.Image(img).compress(jpeg_quality=jpeg_quality)
+
+
+def _log_cameras(rec, s: products.Sample, p: str, imgs, jpeg_quality: int) -> None:
+    """The current camera at the origin, the source one placed by the pose (X_src = T X_cur), the true
+    source camera where known, and both frames."""
+    import rerun as rr
+
+    H, W = s["depth"].shape
     K = s["K"].astype(np.float32)
-    imgs = products.images(s)
-
-    def jpeg(img):
-        return rr.Image(img).compress(jpeg_quality=jpeg_quality)
-
-    # cameras: the current one at the origin, the source one placed by the pose (X_src = T X_cur)
     cam = f"world/{p}/camera"
     rec.log(cam, rr.Pinhole(image_from_camera=K, resolution=[W, H], image_plane_distance=1.0))
     for name, key, color in (("source_camera", "pose", products.VOLUME_COLORS["dynamic"]),
@@ -148,28 +145,37 @@ def log_sample(rec, s: products.Sample, prefix: str = "s0", cost_volumes: bool =
             src_in_cur = np.linalg.inv(s[key].astype(np.float64))
             rec.log(f"world/{p}/{name}", rr.Transform3D(translation=src_in_cur[:3, 3], mat3x3=src_in_cur[:3, :3]),
                     rr.Pinhole(image_from_camera=K, resolution=[W, H], image_plane_distance=1.0, color=color))
-    rec.log(f"{cam}/color", jpeg(imgs["color"]))
-    rec.log(f"world/{p}/source_camera/color_source", jpeg(imgs["color_source"]))
+    rec.log(f"{cam}/color", _jpeg(imgs["color"], jpeg_quality))
+    rec.log(f"world/{p}/source_camera/color_source", _jpeg(imgs["color_source"], jpeg_quality))
 
-    # depths: the products' ranges (teacher and final share one) in the products' colour map
+
+def _log_maps(rec, s: products.Sample, p: str, imgs, jpeg_quality: int) -> None:
+    """Depths (the products' ranges, teacher and final sharing one, in the products' colour map), then
+    masks, warps and flows at full resolution, under the camera where they link 2-D and 3-D."""
+    import rerun as rr
+
+    cam = f"world/{p}/camera"
     for k, rng in products.depth_ranges(s).items():
-        rec.log(f"{cam}/{k}", rr.DepthImage(s[k].astype(np.float16), meter=1.0, colormap=products.DEPTH_CMAP, depth_range=rng))
-
-    # masks, warps, flows: full resolution, so they live under the camera (2-D <-> 3-D linking)
+        rec.log(f"{cam}/{k}", rr.DepthImage(s[k].astype(np.float16), meter=1.0, colormap=products.DEPTH_CMAP,
+                                            depth_range=rng))
     rec.log(f"{cam}/consistency_mask", rr.SegmentationImage(s["consistency_mask"].astype(np.uint8), opacity=0.55))
     if "gt_dynamic_mask" in s:
         rec.log(f"{cam}/gt_dynamic_mask", rr.SegmentationImage((s["gt_dynamic_mask"] > 0.5).astype(np.uint8),
                                                                opacity=0.6))
     for v in ("static", "dynamic"):
-        rec.log(f"{p}/warps/warped_{v}", jpeg(imgs[f"warped_{v}"]))
-        rec.log(f"{p}/warps/photometric_error_{v}", jpeg(imgs[f"photometric_error_{v}"]))
+        rec.log(f"{p}/warps/warped_{v}", _jpeg(imgs[f"warped_{v}"], jpeg_quality))
+        rec.log(f"{p}/warps/photometric_error_{v}", _jpeg(imgs[f"photometric_error_{v}"], jpeg_quality))
     for name in ("residual_flow", "rigid_flow"):
-        rec.log(f"{p}/flows/{name}", jpeg(imgs[name]))
+        rec.log(f"{p}/flows/{name}", _jpeg(imgs[name], jpeg_quality))
         org, vec = grid_arrows(s[name])
         rec.log(f"{p}/flows/{name}/arrows", rr.Arrows2D(origins=org, vectors=vec, colors=(20, 20, 20), radii=0.6))
 
-    # the cost volumes (the oracle too, where the data had the true pose): lowest-cost depth on the bins'
-    # range, occluded set O, fusion choice, tensors
+
+def _log_volumes(rec, s: products.Sample, p: str, cost_volumes: bool) -> None:
+    """The cost volumes (the oracle too, where the data had the true pose): lowest-cost depth on the
+    bins' range, occluded set O, fusion choice, and (cost_volumes) the tensors."""
+    import rerun as rr
+
     brng = products.bins_range(s["depth_bins"])
     for v in products.volumes_of(s):
         root = f"{p}/volumes/{v}"
@@ -185,7 +191,12 @@ def log_sample(rec, s: products.Sample, prefix: str = "s0", cost_volumes: bool =
         rec.log(f"{p}/volumes/fused/fused_activation", rr.Tensor(s["fused_activation"].astype(np.float16),
                                                                  dim_names=["depth_bin", "height", "width"]))
 
-    # matching curves at the probe pixels (one per kind, always: products.probe_pixels falls back)
+
+def _log_probes(rec, s: products.Sample, p: str) -> None:
+    """Matching curves at the probe pixels (one per kind, always: products.probe_pixels falls back)."""
+    import rerun as rr
+
+    cam = f"world/{p}/camera"
     probes = products.probe_pixels(s)
     rec.log(f"{cam}/probes", rr.Points2D([(x, y) for _, x, y, _ in probes], labels=[k for k, *_ in probes],
                                          colors=[products.PROBE_COLORS[k] for k, _, _, _ in probes], radii=3.0))
@@ -194,7 +205,14 @@ def log_sample(rec, s: products.Sample, prefix: str = "s0", cost_volumes: bool =
     for kind, x, y, _ in probes:
         log_curves(rec, f"{p}/curves/{kind}", products.matching_curves(s, x, y))
 
-    # point clouds of the final depth, by RGB and by AbsRel error (where ground truth exists)
+
+def _log_point_clouds(rec, s: products.Sample, p: str, imgs) -> None:
+    """The final depth back-projected, coloured by RGB and by AbsRel error (where ground truth exists)."""
+    import rerun as rr
+
+    depth = s["depth"]
+    H, W = depth.shape
+    K = s["K"].astype(np.float32)
     stride = max(1, int(np.ceil(np.sqrt(H * W / MAX_POINTS))))
     pc = products.point_cloud(depth, K, imgs["color"], stride=stride)
     rec.log(f"world/{p}/points/rgb", rr.Points3D(pc["points"], colors=pc["colors"]))
@@ -202,3 +220,16 @@ def log_sample(rec, s: products.Sample, prefix: str = "s0", cost_volumes: bool =
         err = products.abs_rel_error(depth, s["gt_depth"])
         pe = products.point_cloud(depth, K, products.abs_rel_colors(err), stride=stride, mask=s["gt_depth"] > 0)
         rec.log(f"world/{p}/points/abs_rel", rr.Points3D(pe["points"], colors=pe["colors"]))
+
+
+def log_sample(rec, s: products.Sample, prefix: str = "s0", cost_volumes: bool = True,
+               jpeg_quality: int = JPEG_QUALITY) -> None:
+    """Logs one sample under entity prefix `prefix`. cost_volumes: also the full D x h x w volumes
+    (and fused_activation) as tensors, the largest part of a step (float16)."""
+    p = f"{prefix}"
+    imgs = products.images(s)
+    _log_cameras(rec, s, p, imgs, jpeg_quality)
+    _log_maps(rec, s, p, imgs, jpeg_quality)
+    _log_volumes(rec, s, p, cost_volumes)
+    _log_probes(rec, s, p)
+    _log_point_clouds(rec, s, p, imgs)
