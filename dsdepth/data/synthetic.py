@@ -31,9 +31,10 @@ from typing import Dict, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 
+from dsdepth import sizes
 from dsdepth.data import NUM_SCALES
-from dsdepth.data import synthetic_render as R
-from dsdepth.data import synthetic_scene as S
+from dsdepth.data import synthetic_render
+from dsdepth.data import synthetic_scene
 from dsdepth.data.transforms import ColorAug, intrinsics_pyramid, to_tensor_rgb
 from dsdepth.io import write_npz, write_png
 
@@ -43,18 +44,8 @@ README = __doc__[__doc__.index("Folder layout"):]
 
 
 def parse_size(size: Union[str, Sequence[int]]) -> Tuple[int, int]:
-    """'WxH' or (W, H) -> (W, H); ValueError naming the problem otherwise."""
-    try:
-        if isinstance(size, str):
-            w, h = (int(v) for v in size.lower().split("x"))
-        else:
-            w, h = (int(v) for v in size)
-    except (ValueError, TypeError):
-        raise ValueError(f"size must be WxH (e.g. 256x96), got {size!r}") from None
-    if w < 16 or h < 16 or w % 8 or h % 8:
-        raise ValueError(f"size must be at least 16x16 and a multiple of 8 in each side (for the "
-                         f"{NUM_SCALES}-scale pyramid), got {w}x{h}")
-    return w, h
+    """'WxH' or (W, H) -> (W, H): multiples of 8, at least 16 (the data's pyramid halves three times)."""
+    return sizes.parse_size(size, 8, 16, why=f"for the {NUM_SCALES}-scale pyramid")
 
 
 def sequence_seed(seed: int, split: str, index: int) -> int:
@@ -74,10 +65,11 @@ class SequenceRenderer:
     optional disk cache. Picklable (the open3d scene is built inside each render call)."""
 
     def __init__(self, seed: int, size=(256, 96), num_frames: int = 20, cache_dir: Optional[Path] = None,
-                 lru: int = 8, sensor=None, window_margin=S.WINDOW_MARGIN):
+                 lru: int = 8, sensor=None, window_margin=synthetic_scene.WINDOW_MARGIN):
         self.seed, self.size, self.num_frames = int(seed), tuple(size), int(num_frames)
         self.sensor = tuple(int(v) for v in sensor) if sensor else None
-        self.spec = S.make_scene(self.seed, self.size[0], self.size[1], self.num_frames, self.sensor, window_margin)
+        self.spec = synthetic_scene.make_scene(self.seed, self.size[0], self.size[1], self.num_frames, self.sensor,
+                                               window_margin)
         key = json.dumps([VERSION, self.seed, list(self.size), self.num_frames]
                          + ([list(self.sensor), window_margin] if self.sensor else []))
         self.cache_dir = Path(cache_dir) / hashlib.sha1(key.encode()).hexdigest()[:16] if cache_dir else None
@@ -125,13 +117,13 @@ class SequenceRenderer:
         fr = self._cached(t)
         if fr is not None:
             return fr
-        fr = R.render_frame(self.spec, t)
+        fr = synthetic_render.render_frame(self.spec, t)
         if t == 0:
             H, W = fr["depth"].shape
             flow, occ = np.zeros((H, W, 2), np.float32), np.ones((H, W), bool)
         else:
-            prev = self._cached(t - 1) or R.render_frame(self.spec, t - 1)
-            flow, occ = R.flow_to_previous(self.spec, t, fr, prev)
+            prev = self._cached(t - 1) or synthetic_render.render_frame(self.spec, t - 1)
+            flow, occ = synthetic_render.flow_to_previous(self.spec, t, fr, prev)
         fr.update(flow=flow, occlusion=occ)
         if self.cache_dir is not None:
             write_npz(self.cache_dir / f"{t:06d}.npz", fr, compress=False)
@@ -189,7 +181,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
 
     def __init__(self, root=None, split: str = "train", num_sequences: int = 8, frames_per_sequence: int = 20,
                  size=(256, 96), seed: int = 0, augment: bool = False, cache_dir=None, sensor=None,
-                 window_margin=S.WINDOW_MARGIN):
+                 window_margin=synthetic_scene.WINDOW_MARGIN):
         self.augment = augment
         if root is not None:
             root = Path(root)

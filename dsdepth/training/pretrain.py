@@ -29,7 +29,8 @@ from typing import Callable, Dict, Optional
 import torch
 import torch.nn.functional as F
 
-from dsdepth.checkpoint import STATE_FILE, CheckpointError, config_from_folder, load_state_into, save_weights_folder
+from dsdepth.checkpoint import (STATE_FILE, CheckpointError, config_from_folder, load_state_into, resolve_weights,
+                                save_weights_folder)
 from dsdepth.config import Config
 from dsdepth.model.cost_volume import build_cost_volumes
 from dsdepth.model.geometry import normalised_to_pixels, rigid_flow
@@ -146,10 +147,8 @@ def load_weights(model: DSDepth, weights, log: Callable[[str], None] = print) ->
     stages that train different parts can run side by side and be joined (pose + matching -> flow).
     In a list, the first folder may hold parts this model lacks (an ablation row: the static-only model
     has no flow net and no concat branch); those are left out and the log says so."""
-    from dsdepth.training.trainer import resolve_weights
-
     items = [weights] if isinstance(weights, (str, Path)) else list(weights)
-    first = resolve_weights(items[0])
+    first = resolve_weights(items[0], newest_without_last=True)
     try:
         load_state_into(model, first)
         log(f"starting from the weights in {items[0]}")
@@ -166,7 +165,7 @@ def load_weights(model: DSDepth, weights, log: Callable[[str], None] = print) ->
             f"not in it: {', '.join(left[:4])}{' ...' if len(left) > 4 else ''}" if left else
             f"starting from the weights in {items[0]} ({len(take)} tensors; its extra parts left out)")
     for item in items[1:]:
-        folder = resolve_weights(item)
+        folder = resolve_weights(item, newest_without_last=True)
         stage = pretrain_stage(folder)
         if stage is None:
             raise ValueError(f"{item}: not a `dsviz pretrain` run; only the first --weights may be any weights folder")

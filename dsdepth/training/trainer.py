@@ -17,7 +17,6 @@ continues with the same loss curve -- bitwise on the CPU.
 """
 from __future__ import annotations
 
-import os
 import random
 import time
 import warnings
@@ -28,10 +27,10 @@ from typing import Dict, Optional, Protocol, Sequence, runtime_checkable
 import numpy as np
 import torch
 
-from dsdepth.training import distributed as D
-from dsdepth.model import compiled as fast
-from dsdepth.training import run_dir as R
-from dsdepth.checkpoint import load_state_into, load_trainer_state, save_weights_folder
+from dsdepth.training import distributed
+from dsdepth.model import compiled
+from dsdepth.training import run_dir as run_folder
+from dsdepth.checkpoint import load_state_into, load_trainer_state, resolve_weights, save_weights_folder
 from dsdepth.config import Config
 from dsdepth.training.losses import DSDepthLoss
 from dsdepth.model.model import DSDepth
@@ -90,19 +89,6 @@ def _float_outputs(x):
     return x
 
 
-def resolve_weights(path) -> Path:
-    """'demo' (the shipped checkpoint), a weights folder, or a run folder (its newest checkpoint)."""
-    if str(path) == "demo":
-        from dsdepth.predictor import demo_weights
-        return demo_weights()
-    p = Path(path)
-    if p.is_dir() and not (p / "encoder.pth").exists():
-        ck = (p / "last") if (p / "last").exists() else R.newest_checkpoint(p)
-        if ck is not None:
-            return ck
-    return p
-
-
 class Trainer:
     """Trains `cfg` into `run_dir`. datasets: (train, val) to use instead of `cfg.data`'s.
     weights: a folder to start from (official layout; ignored when resuming a checkpoint).
@@ -113,8 +99,8 @@ class Trainer:
                  weights=None, resume: bool = False, datasets=None, log=print):
         self.cfg, t = cfg, cfg.train
         self.run_dir = Path(run_dir)
-        self.dist = D.init(device)
-        self.device = D.device_for(device, self.dist)
+        self.dist = distributed.init(device)
+        self.device = distributed.device_for(device, self.dist)
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise ValueError("--device cuda: no CUDA device is available (use --device cpu)")
         self.main = self.dist.is_main
@@ -129,12 +115,13 @@ class Trainer:
                              f"(data.dataset is {cfg.data.dataset!r})")
         seed_everything(t.seed)  # the same initial weights on every rank
         self.model = DSDepth(cfg.model)
-        if weights and not (resume and R.newest_checkpoint(self.run_dir)):
+        if weights and not (resume and run_folder.newest_checkpoint(self.run_dir)):
             if isinstance(weights, (list, tuple)) and len(weights) > 1:  # joined pretraining stages
                 from dsdepth.training.pretrain import load_weights
                 load_weights(self.model, weights, self.log)
             else:
-                folder = resolve_weights(weights[0] if isinstance(weights, (list, tuple)) else weights)
+                folder = resolve_weights(weights[0] if isinstance(weights, (list, tuple)) else weights,
+                                         newest_without_last=True)
                 load_state_into(self.model, folder)
                 self.log(f"starting from the weights in {folder}")
         if t.freeze_matching_features:
@@ -147,7 +134,7 @@ class Trainer:
         # compiled cost volume (wherever it needs no gradient: with cost_volume_grad=False that is the
         # training forward too, plus validation and the diagnostics) and compiled photometric errors;
         # DSVIZ_NO_COMPILE=1 keeps everything eager
-        self.compiled = fast.enable_fast(self.model, self.loss_fn)
+        self.compiled = compiled.enable_fast(self.model, self.loss_fn)
 
         train_set, val_set = datasets if datasets is not None else build_datasets(cfg)
         self.n_train = len(train_set)
@@ -184,12 +171,12 @@ class Trainer:
             self._resume()
         if self.step >= self.schedule.freeze_step:
             self.model.freeze_teacher_pose_flow()
-        self.ddp = D.wrap(self.model, self.dist, self.device)
+        self.ddp = distributed.wrap(self.model, self.dist, self.device)
 
     # ------------------------------------------------------------------ state
     def trainer_state(self) -> dict:
         mine = {"global": capture_rng(), "matching_aug": self.generator.get_state()}
-        per_rank = D.all_gather_objects(mine, self.dist)
+        per_rank = distributed.all_gather_objects(mine, self.dist)
         return {"version": STATE_VERSION, "step": self.step, "epoch": self.epoch,
                 "batch_in_epoch": self.batch_in_epoch, "world_size": self.dist.world_size,
                 "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
@@ -197,7 +184,7 @@ class Trainer:
                 "teacher_frozen": bool(self.model.teacher_frozen), "early_stop": dict(self.early)}
 
     def _resume(self) -> None:
-        ck = R.newest_checkpoint(self.run_dir)
+        ck = run_folder.newest_checkpoint(self.run_dir)
         if ck is None:
             self.log(f"no checkpoint in {self.run_dir}: starting from step 0")
             return
@@ -235,8 +222,8 @@ class Trainer:
         if not self.main:
             return None
         folder = save_weights_folder(self.model, self.run_dir / f"weights_{self.step}", self.cfg, state)
-        R.point_last(self.run_dir, folder)
-        R.prune(self.run_dir, self.cfg.train.keep_checkpoints)
+        run_folder.point_last(self.run_dir, folder)
+        run_folder.prune(self.run_dir, self.cfg.train.keep_checkpoints)
         return folder
 
     # ------------------------------------------------------------------ steps
@@ -253,7 +240,7 @@ class Trainer:
     def _maybe_freeze(self) -> None:
         if self.step == self.schedule.freeze_step and not self.model.teacher_frozen:
             self.model.freeze_teacher_pose_flow()
-            self.ddp = D.wrap(self.model, self.dist, self.device)  # DDP's parameter set is fixed
+            self.ddp = distributed.wrap(self.model, self.dist, self.device)  # DDP's parameter set is fixed
             self.log(f"step {self.step}: teacher, pose and flow nets frozen")
 
     def train_step(self, batch: dict):
@@ -294,7 +281,7 @@ class Trainer:
                                 self.cfg.train.val_batches, self._to_device, self.cfg.train.val_diagnostics)
         if self.metrics:
             finite = {k: (v if v == v and abs(v) != float("inf") else None) for k, v in self.metrics.items()}
-            R.append_jsonl(self.run_dir / R.VALIDATION, {"step": self.step, "epoch": self.epoch, "metrics": finite})
+            run_folder.append_jsonl(self.run_dir / run_folder.VALIDATION, {"step": self.step, "epoch": self.epoch, "metrics": finite})
             self._track_convergence()
             for o in self.observers:
                 _call(o, "on_validation", self.step, self.epoch, dict(self.metrics))
@@ -322,7 +309,7 @@ class Trainer:
     def _share_stop(self) -> None:
         """Rank 0 alone validates: every rank must learn that it decided to stop (or none would)."""
         if self.dist.enabled and self.cfg.train.early_stop_patience:
-            self.early["stopped"] = bool(D.all_gather_objects(self.early["stopped"], self.dist)[0])
+            self.early["stopped"] = bool(distributed.all_gather_objects(self.early["stopped"], self.dist)[0])
 
     # ------------------------------------------------------------------ loop
     def describe(self) -> str:
@@ -338,10 +325,10 @@ class Trainer:
         try:
             if self.main:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
-                R.clean_stale(self.run_dir)
-                R.write_text_atomic(self.run_dir / R.CONFIG, self.cfg.to_json())
-                for log in (R.LOSSES, R.VALIDATION):  # steps after the checkpoint are run (and logged) again
-                    R.truncate_jsonl(self.run_dir / log, self.step)
+                run_folder.clean_stale(self.run_dir)
+                run_folder.write_text_atomic(self.run_dir / run_folder.CONFIG, self.cfg.to_json())
+                for log in (run_folder.LOSSES, run_folder.VALIDATION):  # steps after the checkpoint are run (and logged) again
+                    run_folder.truncate_jsonl(self.run_dir / log, self.step)
             if self.step >= s.total_steps or self.early["stopped"]:
                 self.log(f"{self.run_dir}: already trained for {self.step} steps (budget {s.total_steps}"
                          + (", converged)" if self.early["stopped"] else ")"))
@@ -381,7 +368,6 @@ class Trainer:
                     self.checkpoint()
             self.validate()
             self.checkpoint()
-            self._debug_hash()
             return self.summary()
         finally:
             for o in self.observers:
@@ -394,7 +380,7 @@ class Trainer:
         if not self.main:
             return
         lr = self.optimizer.param_groups[0]["lr"]
-        R.append_jsonl(self.run_dir / R.LOSSES, {"step": self.step, "epoch": self.epoch, "lr": lr,
+        run_folder.append_jsonl(self.run_dir / run_folder.LOSSES, {"step": self.step, "epoch": self.epoch, "lr": lr,
                                                 "time": round(time.time(), 3), "losses": losses})
         if not self.observers:
             return
@@ -410,17 +396,8 @@ class Trainer:
                 "checkpoint": last.resolve() if last.exists() else None,
                 "converged": bool(self.early["stopped"]), "best_step": self.early["best_step"]}
 
-    def _debug_hash(self) -> None:
-        """Test hook: DSVIZ_DEBUG_PARAM_HASH=DIR makes every rank write DIR/rank<r>.sha256 of its
-        parameters (DDP replicas must agree)."""
-        d = os.environ.get("DSVIZ_DEBUG_PARAM_HASH")
-        if d:
-            h = D.parameter_hash(self.model, buffers=False)
-            Path(d).mkdir(parents=True, exist_ok=True)
-            (Path(d) / f"rank{self.dist.rank}.sha256").write_text(h + "\n")
-
     def close(self) -> None:
-        D.close(self.dist)
+        distributed.close(self.dist)
 
 
 def train(cfg: Config, run_dir, **kwargs) -> dict:

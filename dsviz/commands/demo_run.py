@@ -72,7 +72,8 @@ def run(args) -> int:
     if args.threads:
         argv += ["--threads", str(args.threads)]
     if not args.from_scratch:
-        # continue with the loss the checkpoint was trained with (any field the preset has changed since)
+        # continue with the loss the checkpoint was trained with (its dsviz_config.json), where it differs from
+        # the tiny preset's, so the demo run goes on optimising what the shipped weights optimised
         import json
 
         from dataclasses import asdict
@@ -87,9 +88,9 @@ def run(args) -> int:
             raise UserError(f"{e}; or pass --from-scratch to train from random weights") from None
         trained = json.loads((weights / "dsviz_config.json").read_text()).get("loss", {})
         preset = asdict(get_preset("tiny").loss)
-        from dsdepth.training import run_dir as R
+        from dsdepth.training import run_dir as run_folder
 
-        if not R.newest_checkpoint(out):  # a resumed demo continues its own checkpoint
+        if not run_folder.newest_checkpoint(out):  # a resumed demo continues its own checkpoint
             argv += ["--weights", "demo"]
         for k, v in trained.items():
             if k in preset and preset[k] != v:

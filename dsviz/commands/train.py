@@ -20,6 +20,8 @@ import time
 import warnings
 from pathlib import Path
 
+from dsdepth.sizes import check_size, parse_size
+
 DATA_PRESET = {"synthetic": "tiny", "kitti": "paper-kitti", "cityscapes": "paper-cityscapes"}
 
 
@@ -69,18 +71,16 @@ def add_arguments(p):
 
 # ---------------------------------------------------------------------------- config
 
+NETWORK_MULTIPLE, NETWORK_MIN = 32, 64  # the encoders downsample 32x
+WHY_32 = "the encoders downsample 32x"
+
+
 def _size(text):
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise ValueError(f"--size must be WxH (e.g. 256x96), got {text!r}") from None
-    return w, h
+    return parse_size(text, NETWORK_MULTIPLE, NETWORK_MIN, "--size", WHY_32)
 
 
 def check_model_size(m):
-    if m.width % 32 or m.height % 32 or m.width < 64 or m.height < 64:
-        raise ValueError(f"network size {m.width}x{m.height}: each side must be a multiple of 32 and at least 64 "
-                         f"(the encoders downsample 32x)")
+    check_size(m.width, m.height, NETWORK_MULTIPLE, NETWORK_MIN, "network size", WHY_32)
 
 
 # flag -> the Config fields it sets (dotted); a flag not given (None, or False for a switch) sets nothing
@@ -125,7 +125,7 @@ def _option(flag: str) -> str:
 def check_resume_flags(args, cfg, saved: Path, run_dir: Path):
     """Refuses (one line, naming the flag) a flag that would change the resumed run's config.json;
     one that equals the saved value is accepted."""
-    from dsdepth.training import run_dir as R
+    from dsdepth.training import run_dir as run_folder
     from dsdepth.config import apply_overrides, parse_override
     from dsviz.cli import UserError
 
@@ -144,9 +144,9 @@ def check_resume_flags(args, cfg, saved: Path, run_dir: Path):
         probe = apply_overrides(copy.deepcopy(cfg), [item])
         if _get(probe, key) != _get(cfg, key):
             refuse(f"--set {item}", key, _get(cfg, key))
-    if args.weights and R.newest_checkpoint(run_dir):
+    if args.weights and run_folder.newest_checkpoint(run_dir):
         raise UserError(f"--resume: --weights {' '.join(args.weights)} would be ignored, {run_dir} continues from its own "
-                        f"checkpoint {R.newest_checkpoint(run_dir).name}; drop --weights (it starts a new run)")
+                        f"checkpoint {run_folder.newest_checkpoint(run_dir).name}; drop --weights (it starts a new run)")
 
 
 def build_config(args, run_dir: Path):
@@ -280,8 +280,8 @@ def default_run_dir(cfg) -> Path:
 def run(args) -> int:
     import torch
 
-    from dsdepth.training import distributed as D
-    from dsdepth.training import run_dir as R
+    from dsdepth.training import distributed
+    from dsdepth.training import run_dir as run_folder
     from dsdepth.training.trainer import Trainer
     from dsviz.cli import UserError
 
@@ -295,14 +295,14 @@ def run(args) -> int:
     run_dir = run_dir or default_run_dir(cfg)
     if run_dir.exists() and not run_dir.is_dir():
         raise UserError(f"--out {run_dir} exists and is not a folder")
-    if not args.resume and R.checkpoints(run_dir):
+    if not args.resume and run_folder.checkpoints(run_dir):
         raise UserError(f"{run_dir} already holds checkpoints: pass --resume to continue it, or choose another --out")
     if args.log_every is None:
         args.log_every = cfg.train.log_every
     device = args.device
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
-    main = D.env_rank() == 0
+    main = distributed.env_rank() == 0
     if not main:
         warnings.simplefilter("ignore")  # rank 0 speaks for the job
 

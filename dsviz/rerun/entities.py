@@ -15,7 +15,7 @@ from typing import Dict
 
 import numpy as np
 
-from dsviz import products as P
+from dsviz import products
 
 JPEG_QUALITY = 85
 MAX_POINTS = 20000
@@ -50,20 +50,20 @@ def log_static(rec, num_samples: int, validation_diagnostics: bool = False) -> N
 
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Y_DOWN, static=True)
     rec.log("readme", rr.TextDocument(README, media_type=rr.MediaType.MARKDOWN), static=True)
-    fusion = _legend(*[(k, lab, rgb) for k, (lab, rgb) in P.FUSION_LEGEND.items()])
-    occlusion = _legend((0, "observed at every hypothesis", (40, 40, 40)), (1, "occluded (set O)", P.OCCLUSION_COLOR))
+    fusion = _legend(*[(k, lab, rgb) for k, (lab, rgb) in products.FUSION_LEGEND.items()])
+    occlusion = _legend((0, "observed at every hypothesis", (40, 40, 40)), (1, "occluded (set O)", products.OCCLUSION_COLOR))
     for i in range(num_samples):
         p = f"s{i}"
         rec.log(f"{p}/volumes/fused/fusion_choice", fusion, static=True)
         for v in ("static", "dynamic"):
             rec.log(f"{p}/volumes/{v}/occlusion_{v}", occlusion, static=True)
         cam = f"world/{p}/camera"
-        rec.log(f"{cam}/consistency_mask", _legend((0, "teacher supervises", P.UNTRUSTED_COLOR),
-                                                   (1, "multi-frame depth trusted", P.TRUSTED_COLOR)), static=True)
-        rec.log(f"{cam}/gt_dynamic_mask", _legend((0, "static", (0, 0, 0, 0)), (1, "moving object", P.DYNAMIC_COLOR)),
+        rec.log(f"{cam}/consistency_mask", _legend((0, "teacher supervises", products.UNTRUSTED_COLOR),
+                                                   (1, "multi-frame depth trusted", products.TRUSTED_COLOR)), static=True)
+        rec.log(f"{cam}/gt_dynamic_mask", _legend((0, "static", (0, 0, 0, 0)), (1, "moving object", products.DYNAMIC_COLOR)),
                 static=True)
     if validation_diagnostics:
-        for series in P.VALIDATION_VIEWS.values():
+        for series in products.VALIDATION_VIEWS.values():
             for key, name, rgb in series:
                 rec.log(f"{VALIDATION_DIAG}/{key}", rr.SeriesLines(colors=[rgb], names=[name], widths=[2.0]), static=True)
 
@@ -107,11 +107,11 @@ def log_curves(rec, root: str, c: Dict[str, object]) -> None:
 
     bins = np.asarray(c["bins"], np.float64)
     sp = bin_spacing(bins)
-    top = P.y_max(c)
-    series = P.chart_series(c)
+    top = products.y_max(c)
+    series = products.chart_series(c)
     drawn = {s["key"] for s in series if s["kind"] == "curve" or s["inside"]}
     offset, width = bar_layout([s["key"] for s in series if s["kind"] == "curve"])
-    for k in (set(P.MARKS) | set(P.ALL_VOLUMES)) - drawn:  # a depth unknown (or off the bins' axis) or a volume
+    for k in (set(products.MARKS) | set(products.ALL_VOLUMES)) - drawn:  # a depth unknown (or off the bins' axis) or a volume
         rec.log(f"{root}/{k}", rr.Clear(recursive=False))  # absent at this pixel must not linger
     for s in (s for s in series if s["key"] in drawn):
         if s["kind"] == "curve":
@@ -124,57 +124,63 @@ def log_curves(rec, root: str, c: Dict[str, object]) -> None:
                                                       widths=np.array([MARK_WIDTH * float(sp.mean())], np.float32)))
 
 
-def log_sample(rec, s: P.Sample, prefix: str = "s0", cost_volumes: bool = True,
-               jpeg_quality: int = JPEG_QUALITY) -> None:
-    """Logs one sample under entity prefix `prefix`. cost_volumes: also the full D x h x w volumes
-    (and fused_activation) as tensors, the largest part of a step (float16)."""
+def _jpeg(img, jpeg_quality: int):
     import rerun as rr
 
-    p = f"{prefix}"
-    depth = s["depth"]
-    H, W = depth.shape
+    return rr.Image(img).compress(jpeg_quality=jpeg_quality)
+
+
+def _log_cameras(rec, s: products.Sample, p: str, imgs, jpeg_quality: int) -> None:
+    """The current camera at the origin, the source one placed by the pose (X_src = T X_cur), the true
+    source camera where known, and both frames."""
+    import rerun as rr
+
+    H, W = s["depth"].shape
     K = s["K"].astype(np.float32)
-    imgs = P.images(s)
-
-    def jpeg(img):
-        return rr.Image(img).compress(jpeg_quality=jpeg_quality)
-
-    # cameras: the current one at the origin, the source one placed by the pose (X_src = T X_cur)
     cam = f"world/{p}/camera"
     rec.log(cam, rr.Pinhole(image_from_camera=K, resolution=[W, H], image_plane_distance=1.0))
-    for name, key, color in (("source_camera", "pose", P.VOLUME_COLORS["dynamic"]),
-                             ("true_source_camera", "gt_pose", P.MARKS["gt_depth"][1])):
+    for name, key, color in (("source_camera", "pose", products.VOLUME_COLORS["dynamic"]),
+                             ("true_source_camera", "gt_pose", products.MARKS["gt_depth"][1])):
         if key in s:
             src_in_cur = np.linalg.inv(s[key].astype(np.float64))
             rec.log(f"world/{p}/{name}", rr.Transform3D(translation=src_in_cur[:3, 3], mat3x3=src_in_cur[:3, :3]),
                     rr.Pinhole(image_from_camera=K, resolution=[W, H], image_plane_distance=1.0, color=color))
-    rec.log(f"{cam}/color", jpeg(imgs["color"]))
-    rec.log(f"world/{p}/source_camera/color_source", jpeg(imgs["color_source"]))
+    rec.log(f"{cam}/color", _jpeg(imgs["color"], jpeg_quality))
+    rec.log(f"world/{p}/source_camera/color_source", _jpeg(imgs["color_source"], jpeg_quality))
 
-    # depths: the products' ranges (teacher and final share one) in the products' colour map
-    for k, rng in P.depth_ranges(s).items():
-        rec.log(f"{cam}/{k}", rr.DepthImage(s[k].astype(np.float16), meter=1.0, colormap=P.DEPTH_CMAP, depth_range=rng))
 
-    # masks, warps, flows: full resolution, so they live under the camera (2-D <-> 3-D linking)
+def _log_maps(rec, s: products.Sample, p: str, imgs, jpeg_quality: int) -> None:
+    """Depths (the products' ranges, teacher and final sharing one, in the products' colour map), then
+    masks, warps and flows at full resolution, under the camera where they link 2-D and 3-D."""
+    import rerun as rr
+
+    cam = f"world/{p}/camera"
+    for k, rng in products.depth_ranges(s).items():
+        rec.log(f"{cam}/{k}", rr.DepthImage(s[k].astype(np.float16), meter=1.0, colormap=products.DEPTH_CMAP,
+                                            depth_range=rng))
     rec.log(f"{cam}/consistency_mask", rr.SegmentationImage(s["consistency_mask"].astype(np.uint8), opacity=0.55))
     if "gt_dynamic_mask" in s:
         rec.log(f"{cam}/gt_dynamic_mask", rr.SegmentationImage((s["gt_dynamic_mask"] > 0.5).astype(np.uint8),
                                                                opacity=0.6))
     for v in ("static", "dynamic"):
-        rec.log(f"{p}/warps/warped_{v}", jpeg(imgs[f"warped_{v}"]))
-        rec.log(f"{p}/warps/photometric_error_{v}", jpeg(imgs[f"photometric_error_{v}"]))
+        rec.log(f"{p}/warps/warped_{v}", _jpeg(imgs[f"warped_{v}"], jpeg_quality))
+        rec.log(f"{p}/warps/photometric_error_{v}", _jpeg(imgs[f"photometric_error_{v}"], jpeg_quality))
     for name in ("residual_flow", "rigid_flow"):
-        rec.log(f"{p}/flows/{name}", jpeg(imgs[name]))
+        rec.log(f"{p}/flows/{name}", _jpeg(imgs[name], jpeg_quality))
         org, vec = grid_arrows(s[name])
         rec.log(f"{p}/flows/{name}/arrows", rr.Arrows2D(origins=org, vectors=vec, colors=(20, 20, 20), radii=0.6))
 
-    # the cost volumes (the oracle too, where the data had the true pose): lowest-cost depth on the bins'
-    # range, occluded set O, fusion choice, tensors
-    brng = P.bins_range(s["depth_bins"])
-    for v in P.volumes_of(s):
+
+def _log_volumes(rec, s: products.Sample, p: str, cost_volumes: bool) -> None:
+    """The cost volumes (the oracle too, where the data had the true pose): lowest-cost depth on the
+    bins' range, occluded set O, fusion choice, and (cost_volumes) the tensors."""
+    import rerun as rr
+
+    brng = products.bins_range(s["depth_bins"])
+    for v in products.volumes_of(s):
         root = f"{p}/volumes/{v}"
         rec.log(f"{root}/lowest_cost_depth_{v}", rr.DepthImage(s[f"lowest_cost_depth_{v}"].astype(np.float32), meter=1.0,
-                                                               colormap=P.DEPTH_CMAP, depth_range=brng))
+                                                               colormap=products.DEPTH_CMAP, depth_range=brng))
         if v in ("static", "dynamic"):
             rec.log(f"{root}/occlusion_{v}", rr.SegmentationImage(s[f"occlusion_{v}"].astype(np.uint8)))
         if cost_volumes:
@@ -185,20 +191,45 @@ def log_sample(rec, s: P.Sample, prefix: str = "s0", cost_volumes: bool = True,
         rec.log(f"{p}/volumes/fused/fused_activation", rr.Tensor(s["fused_activation"].astype(np.float16),
                                                                  dim_names=["depth_bin", "height", "width"]))
 
-    # matching curves at the probe pixels (one per kind, always: products.probe_pixels falls back)
-    probes = P.probe_pixels(s)
+
+def _log_probes(rec, s: products.Sample, p: str) -> None:
+    """Matching curves at the probe pixels (one per kind, always: products.probe_pixels falls back)."""
+    import rerun as rr
+
+    cam = f"world/{p}/camera"
+    probes = products.probe_pixels(s)
     rec.log(f"{cam}/probes", rr.Points2D([(x, y) for _, x, y, _ in probes], labels=[k for k, *_ in probes],
-                                         colors=[P.PROBE_COLORS[k] for k, _, _, _ in probes], radii=3.0))
+                                         colors=[products.PROBE_COLORS[k] for k, _, _, _ in probes], radii=3.0))
     rec.log(f"{cam}/probes/why", rr.TextDocument("\n".join(f"- **{k}** ({x}, {y}): {why}" for k, x, y, why in probes),
                                                  media_type=rr.MediaType.MARKDOWN))
     for kind, x, y, _ in probes:
-        log_curves(rec, f"{p}/curves/{kind}", P.matching_curves(s, x, y))
+        log_curves(rec, f"{p}/curves/{kind}", products.matching_curves(s, x, y))
 
-    # point clouds of the final depth, by RGB and by AbsRel error (where ground truth exists)
+
+def _log_point_clouds(rec, s: products.Sample, p: str, imgs) -> None:
+    """The final depth back-projected, coloured by RGB and by AbsRel error (where ground truth exists)."""
+    import rerun as rr
+
+    depth = s["depth"]
+    H, W = depth.shape
+    K = s["K"].astype(np.float32)
     stride = max(1, int(np.ceil(np.sqrt(H * W / MAX_POINTS))))
-    pc = P.point_cloud(depth, K, imgs["color"], stride=stride)
+    pc = products.point_cloud(depth, K, imgs["color"], stride=stride)
     rec.log(f"world/{p}/points/rgb", rr.Points3D(pc["points"], colors=pc["colors"]))
     if "gt_depth" in s:
-        err = P.abs_rel_error(depth, s["gt_depth"])
-        pe = P.point_cloud(depth, K, P.abs_rel_colors(err), stride=stride, mask=s["gt_depth"] > 0)
+        err = products.abs_rel_error(depth, s["gt_depth"])
+        pe = products.point_cloud(depth, K, products.abs_rel_colors(err), stride=stride, mask=s["gt_depth"] > 0)
         rec.log(f"world/{p}/points/abs_rel", rr.Points3D(pe["points"], colors=pe["colors"]))
+
+
+def log_sample(rec, s: products.Sample, prefix: str = "s0", cost_volumes: bool = True,
+               jpeg_quality: int = JPEG_QUALITY) -> None:
+    """Logs one sample under entity prefix `prefix`. cost_volumes: also the full D x h x w volumes
+    (and fused_activation) as tensors, the largest part of a step (float16)."""
+    p = f"{prefix}"
+    imgs = products.images(s)
+    _log_cameras(rec, s, p, imgs, jpeg_quality)
+    _log_maps(rec, s, p, imgs, jpeg_quality)
+    _log_volumes(rec, s, p, cost_volumes)
+    _log_probes(rec, s, p)
+    _log_point_clouds(rec, s, p, imgs)

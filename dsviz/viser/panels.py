@@ -1,18 +1,34 @@
 """GUI panels of the Viser browser, one class per panel (nerfstudio's habit): each builds its widgets
 in the server's GUI and forwards changes to the viewer (`dsviz/viser/server.py`, which owns the
-state and the scene and is the only module that imports this one). Panels hold no data of their
-own beyond their handles; the curve chart is `dsviz.products.curve_figure`."""
+state and the scene and is the only module that imports this one). Panels know the viewer only as the
+`PanelHost` below (what they call), so this module imports nothing of the server. Panels hold no data
+of their own beyond their handles; the curve chart is `dsviz.products.curve_figure`."""
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Dict
+from typing import Any, Dict, Protocol
 
 import numpy as np
 
-from dsviz import products as P
+from dsviz import products
 from dsviz.viser.clouds import COLOR_MODES, LAYERS, SOURCE_COLOR
 
-if TYPE_CHECKING:  # pragma: no cover
-    from dsviz.viser.server import Browser
+
+
+class PanelHost(Protocol):
+    """What the panels use of their viewer (`dsviz.viser.server.Browser` is one)."""
+
+    server: Any  # the viser server: panels build their widgets in `server.gui`
+    index: int  # the entry shown
+    _syncing: bool  # True while the viewer itself moves the slider (no feedback loop)
+
+    def show(self, i: int) -> None: ...
+    def set_sample(self, s: int) -> None: ...
+    def toggle_play(self) -> None: ...
+    def redraw(self) -> None: ...
+    def restyle(self) -> None: ...
+    def set_point_size(self, size: float) -> None: ...
+    def export_ply_clicked(self, client) -> None: ...
+    def export_png_clicked(self, client) -> None: ...
 
 DEFAULT_LAYERS = ("final depth",)
 
@@ -20,7 +36,7 @@ DEFAULT_LAYERS = ("final depth",)
 class PlaybackPanel:
     """Step/frame slider, sample slider, play, and a line about the shown snapshot."""
 
-    def __init__(self, viewer: "Browser", unit: str):
+    def __init__(self, viewer: PanelHost, unit: str):
         gui = viewer.server.gui
         with gui.add_folder("Playback"):
             self.slider = gui.add_slider(unit, min=0, max=1, step=1, initial_value=0, disabled=True,
@@ -46,7 +62,7 @@ class PlaybackPanel:
 class LayersPanel:
     """One checkbox per depth layer; layers the data lacks (e.g. ground truth) are disabled."""
 
-    def __init__(self, viewer: "Browser"):
+    def __init__(self, viewer: PanelHost):
         gui = viewer.server.gui
         self.boxes = {}
         with gui.add_folder("Layers"):
@@ -67,7 +83,7 @@ class LayersPanel:
 class StylePanel:
     """Colour mode, point size, depth cap, voxel size, accumulation, frustums."""
 
-    def __init__(self, viewer: "Browser", max_depth: float, accumulate: bool):
+    def __init__(self, viewer: PanelHost, max_depth: float, accumulate: bool):
         gui = viewer.server.gui
         with gui.add_folder("Style"):
             self.color = gui.add_dropdown("colour by", COLOR_MODES, initial_value="RGB")
@@ -79,7 +95,7 @@ class StylePanel:
             self.accumulate = gui.add_checkbox("accumulate frames", accumulate,
                                                hint="keep the clouds of earlier frames: the sequence builds a scene")
             self.frustums = gui.add_checkbox("camera frustums", True, hint=f"black: current camera; rgb{SOURCE_COLOR}: "
-                                             f"source by the predicted pose; rgb{P.MARKS['gt_depth'][1]}: by the true pose")
+                                             f"source by the predicted pose; rgb{products.MARKS['gt_depth'][1]}: by the true pose")
             self.legend = gui.add_markdown("")
         for h in (self.color, self.max_depth, self.voxel):
             h.on_update(lambda _: viewer.restyle())
@@ -94,15 +110,15 @@ class StylePanel:
         def sw(c):
             return f"<span style='color:rgb{tuple(c)}'>■</span>"
 
-        lo, hi = P.DEPTH_PERCENTILES
+        lo, hi = products.DEPTH_PERCENTILES
         text = {
-            "fusion choice": " · ".join(f"{sw(c)} {n}" for n, c in P.FUSION_LEGEND.values()),
-            "AbsRel error": f"{P.ERROR_CMAP}: 0 → {P.ABS_REL_MAX:g}; {sw(P.NO_DATA_COLOR)} no ground truth",
+            "fusion choice": " · ".join(f"{sw(c)} {n}" for n, c in products.FUSION_LEGEND.values()),
+            "AbsRel error": f"{products.ERROR_CMAP}: 0 → {products.ABS_REL_MAX:g}; {sw(products.NO_DATA_COLOR)} no ground truth",
             "residual flow": "colour wheel (torchvision flow_to_image): hue = direction, saturation = magnitude",
-            "occlusion static": f"{sw(P.OCCLUSION_COLOR)} occluded set O of the static volume",
-            "occlusion dynamic": f"{sw(P.OCCLUSION_COLOR)} occluded set O of the dynamic volume",
-            "dynamic mask": f"{sw(P.DYNAMIC_COLOR)} moving objects (ground truth)",
-            "depth": f"{P.DEPTH_CMAP}, near → far over the {lo:g}-{hi:g}th percentile (lowest-cost layers: the bins)",
+            "occlusion static": f"{sw(products.OCCLUSION_COLOR)} occluded set O of the static volume",
+            "occlusion dynamic": f"{sw(products.OCCLUSION_COLOR)} occluded set O of the dynamic volume",
+            "dynamic mask": f"{sw(products.DYNAMIC_COLOR)} moving objects (ground truth)",
+            "depth": f"{products.DEPTH_CMAP}, near → far over the {lo:g}-{hi:g}th percentile (lowest-cost layers: the bins)",
         }.get(m, "")
         self.legend.content = text
 
@@ -112,7 +128,7 @@ class ProbePanel:
     where the data had the true pose, the oracle volume (`products.curve_figure`, the chart Gradio
     shows too) and the numbers."""
 
-    def __init__(self, viewer: "Browser"):
+    def __init__(self, viewer: PanelHost):
         import plotly.graph_objects as go
 
         gui = viewer.server.gui
@@ -121,7 +137,7 @@ class ProbePanel:
             self.plot = gui.add_plotly(go.Figure(), aspect=1.4, visible=False)
 
     def show(self, c: Dict[str, object], label: str) -> None:
-        self.plot.figure = P.curve_figure(c, prefix=f"{label}: ", height=300)
+        self.plot.figure = products.curve_figure(c, prefix=f"{label}: ", height=300)
         self.plot.visible = True
         gt = c["gt_depth"]
         rows = [f"**{label}**, pixel ({c['pixel'][0]}, {c['pixel'][1]}) · fusion kept **{c['fusion_choice']}**",
@@ -130,7 +146,7 @@ class ProbePanel:
                 f"| true | {'—' if gt is None else f'{gt:.2f}'} |"]
         for v in c["volumes"]:
             occ = " (occluded)" if c.get(f"occluded_{v}") else ""
-            rows.append(f"| lowest cost, {P.VOLUME_LABELS[v]}{occ} | {c[f'lowest_cost_depth_{v}']:.2f}, "
+            rows.append(f"| lowest cost, {products.VOLUME_LABELS[v]}{occ} | {c[f'lowest_cost_depth_{v}']:.2f}, "
                         f"p={float(np.max(c[v])):.2f} |")
         self.text.content = "\n".join(rows)
 
@@ -141,19 +157,19 @@ class MetricsPanel:
 
     REGIONS = ("all", "static_visible", "moving")
 
-    def __init__(self, viewer: "Browser"):
+    def __init__(self, viewer: PanelHost):
         gui = viewer.server.gui
         with gui.add_folder("Diagnostic numbers (this frame)"):
             self.text = gui.add_markdown("_waiting for the first snapshot_")
 
     def show(self, metrics, why: str) -> None:
-        self.text.content = P.metrics_markdown(metrics, why, regions=self.REGIONS)
+        self.text.content = products.metrics_markdown(metrics, why, regions=self.REGIONS)
 
 
 class ExportPanel:
     """Export the visible cloud as PLY and the current view as PNG (to a folder, and as a download)."""
 
-    def __init__(self, viewer: "Browser", out_dir: str):
+    def __init__(self, viewer: PanelHost, out_dir: str):
         gui = viewer.server.gui
         with gui.add_folder("Export", expand_by_default=False):
             self.folder = gui.add_text("folder", out_dir)
