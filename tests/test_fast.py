@@ -118,8 +118,40 @@ def test_defaults_compile_predictor_eval_and_trainer(fresh_state):
     tr = Trainer(cfg, "/nonexistent-run-dir", datasets=(samples, None), log=lambda *a: None)
     assert tr.compiled and isinstance(tr.model.encoder.cost_fn, fast.CompiledCost)
     assert all(isinstance(k, fast.CompiledFn) for k in tr.loss_fn.kernels)
-    src = open(os.path.join(REPO, "dsviz", "commands", "eval.py")).read()
-    assert "prepare_inference(model)" in src
+
+
+def test_eval_command_hands_the_evaluator_a_compiled_channels_last_model(monkeypatch, fresh_state, tmp_path):
+    # `dsviz eval` itself, up to the evaluator (stopped there): the model it evaluates has the compiled cost
+    # and flow-net input error and channels-last weights; with DSVIZ_NO_COMPILE=1 the eager ones
+    from dsdepth.checkpoint import save_weights_folder
+    from dsdepth.evaluation import evaluate
+    from dsdepth.model.model import DSDepth
+    from dsviz.cli import build_parser
+    from dsviz.commands import eval as eval_cmd
+
+    cfg = _micro_cfg()
+    weights = save_weights_folder(DSDepth(cfg.model), tmp_path / "w", cfg)
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def evaluator(model, ds, split, **kw):
+        seen.append((model.encoder.cost_fn, model.rigid_error_fn,
+                     model.encoder.layer0[0].weight.is_contiguous(memory_format=torch.channels_last), split))
+        raise Stop
+
+    monkeypatch.setattr(evaluate, "evaluate_model", evaluator)
+    args = build_parser().parse_args(["eval", "--weights", str(weights), "--synthetic-sequences", "1",
+                                      "--synthetic-frames", "3"])
+    for no_compile in (False, True):
+        if no_compile:
+            monkeypatch.setenv("DSVIZ_NO_COMPILE", "1")
+        with pytest.raises(Stop):
+            eval_cmd.run(args)
+    (cost, rigid, cl, split), (cost_e, rigid_e, cl_e, _) = seen
+    assert isinstance(cost, fast.CompiledCost) and isinstance(rigid, fast.CompiledFn) and cl and split == "synthetic"
+    assert cost_e is None and not isinstance(rigid_e, fast.CompiledFn) and rigid_e is not None and cl_e
 
 
 @torch.no_grad()

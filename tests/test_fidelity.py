@@ -2,6 +2,7 @@
 Inference parity with the authors' code as a whole is tests/test_parity_authors.py."""
 from dataclasses import replace
 
+import numpy as np
 import pytest
 import torch
 
@@ -10,7 +11,7 @@ from dsdepth.model.cost_volume import (CHOICE_MIN, CHOICE_SUM, CostForm, CostVol
                                  complementary_volume, lowest_cost_index)
 from dsdepth.model.geometry import normalised_to_pixels, warp_by_flow, warp_by_flow_w_normalised
 from dsdepth.training.losses import (DSDepthLoss, adaptive_photometric_error, adaptive_photometric_error_authors,
-                            flow_smoothness_authors, pyramid_distillation, pyramid_distillation_authors, ssim_map)
+                            flow_smoothness_authors, pyramid_distillation, pyramid_distillation_authors)
 from dsdepth.model.model import DSDepth
 from tests.conftest import make_batch, make_K
 
@@ -115,8 +116,13 @@ def test_decoder_skip_and_cost_volume_grad():
             assert seen["skip"] is (seen["pre"] if skip == "prematching" else seen["post"])
             out.depth.mean().backward()
             grads[skip, grad] = model.encoder.layer0[0].weight.grad.clone()
-    # with cost_volume_grad the gradient also reaches layer 0 through the volume: it differs
-    assert not torch.allclose(grads["prematching", False], grads["prematching", True])
+    for k, g in grads.items():  # layer 0 always learns from the depth (through layer 1 and the skips)
+        assert torch.isfinite(g).all() and g.abs().sum() > 0, k
+    for skip in ("prematching", "postmatching"):
+        # with cost_volume_grad the gradient also reaches layer 0 through the volume: it differs
+        assert not torch.allclose(grads[skip, False], grads[skip, True]), skip
+    # the skip decides which features the decoder reads, so it changes layer 0's gradient too
+    assert not torch.allclose(grads["prematching", False], grads["postmatching", False])
 
 
 def test_flow_units_and_the_authors_warp():
@@ -132,18 +138,37 @@ def test_flow_units_and_the_authors_warp():
     assert torch.allclose(got, torch.arange(9.0) * 8 / 9, atol=1e-5)
 
 
+def _ssim_by_hand(x, y, c1=0.01 ** 2, c2=0.03 ** 2):
+    """Per-pixel, per-channel SSIM written out here (numpy, float64): 3 x 3 windows, the border
+    reflected (Monodepth2's SSIM, which the paper's Eq. 8 uses)."""
+    x, y = (np.pad(v.double().numpy(), ((0, 0), (0, 0), (1, 1), (1, 1)), mode="reflect") for v in (x, y))
+    H, W = x.shape[-2] - 2, x.shape[-1] - 2
+    box = lambda v: sum(v[..., i:i + H, j:j + W] for i in range(3) for j in range(3)) / 9
+    mx, my = box(x), box(y)
+    sx, sy, sxy = box(x * x) - mx ** 2, box(y * y) - my ** 2, box(x * y) - mx * my
+    return (2 * mx * my + c1) * (2 * sxy + c2) / ((mx ** 2 + my ** 2 + c1) * (sx + sy + c2))
+
+
 def test_apm_forms():
     g = torch.Generator().manual_seed(0)
     t, a, b = (torch.rand(1, 3, 8, 8, generator=g) for _ in range(3))
-    paper = adaptive_photometric_error(t, a, b)
-    authors = adaptive_photometric_error_authors(t, a, b)
-    ds = ((1 - ssim_map(a, t)) / 2).clamp(0, 1).mean(1, keepdim=True)
-    dd = ((1 - ssim_map(b, t)) / 2).clamp(0, 1).mean(1, keepdim=True)
-    l1 = torch.minimum((a - t).abs(), (b - t).abs()).mean(1, keepdim=True)
-    assert torch.allclose(authors, 0.85 * (ds + dd) / 2 + 0.15 * l1)
-    assert not torch.allclose(paper, authors)
-    same = adaptive_photometric_error_authors(t, a, a)
-    assert torch.allclose(same, 0.85 * ds + 0.15 * (a - t).abs().mean(1, keepdim=True))
+    b[..., :4] = t[..., :4] * 0.9 + 0.05  # the dynamic view matches better on the left, the static one elsewhere
+    paper = adaptive_photometric_error(t, a, b).double().numpy()
+    authors = adaptive_photometric_error_authors(t, a, b).double().numpy()
+    sa, sb = _ssim_by_hand(a, t), _ssim_by_hand(b, t)
+    ea, eb = (a - t).abs().double().numpy(), (b - t).abs().double().numpy()
+    # the authors: alpha x the mean of both views' (1 - SSIM) / 2, (1 - alpha) x the channel mean of the min L1
+    ds, dd = (np.clip((1 - s) / 2, 0, 1).mean(1, keepdims=True) for s in (sa, sb))
+    np.testing.assert_allclose(authors, 0.85 * (ds + dd) / 2 + 0.15 * np.minimum(ea, eb).mean(1, keepdims=True),
+                               atol=1e-5)
+    # the paper (Eq. 08-090): alpha / 2 (1 - the better view's SSIM) + (1 - alpha) x the smaller L1, each
+    # averaged over channels first
+    best_ssim = np.maximum(sa.mean(1, keepdims=True), sb.mean(1, keepdims=True))
+    small_l1 = np.minimum(ea.mean(1, keepdims=True), eb.mean(1, keepdims=True))
+    np.testing.assert_allclose(paper, 0.85 / 2 * np.clip(1 - best_ssim, 0, 2) + 0.15 * small_l1, atol=1e-5)
+    assert np.abs(paper - authors).max() > 1e-2
+    same = adaptive_photometric_error_authors(t, a, a).double().numpy()
+    np.testing.assert_allclose(same, 0.85 * ds + 0.15 * ea.mean(1, keepdims=True), atol=1e-5)
 
 
 def test_pd_forms_and_flow_smoothness():

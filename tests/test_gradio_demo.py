@@ -140,10 +140,31 @@ def check_good(app, result, wh=(256, 96), truth=False):
     return out
 
 
+def check_recording(app, client, out):
+    """The .rrd the page writes on demand (rerun-sdk is a hard dependency: never skipped) holds this
+    request's prediction: the depths and the oracle's lowest-cost depth of the page's own .npz."""
+    from dsdepth.model.outputs import Diagnostics
+    from dsviz.rerun.observer import log_prediction
+    from tests.rrd_values import last, read_values
+
+    assert app.log_rerun is log_prediction  # the page found Rerun; a None here is the silent skip
+    rrd = path_of(client.predict(api_name="/rrd"))
+    assert str(rrd).startswith(str(app.workspace.root))
+    s = P.sample_of(Diagnostics.from_numpy(np.load(path_of(out["npz"]))), 0)
+    vals = read_values(rrd)
+    cam = "/world/s0/camera"
+    for k in ("depth", "mono_depth", "gt_depth"):  # float16 in the recording
+        np.testing.assert_allclose(last(vals, f"{cam}/{k}", "DepthImage:buffer").astype(np.float32), s[k],
+                                   rtol=1e-3, err_msg=k)
+    np.testing.assert_array_equal(last(vals, "/s0/volumes/oracle/lowest_cost_depth_oracle", "DepthImage:buffer"),
+                                  s["lowest_cost_depth_oracle"])
+
+
 def expect_error(client, match, *args, **kw):
-    with pytest.raises(Exception) as e:
+    """The page's gr.Error for bad input, as gradio_client raises it: an AppError with the one-line message."""
+    with pytest.raises(gradio_client.exceptions.AppError) as e:
         run(client, *args, **kw)
-    assert match in str(e.value), str(e.value)
+    assert match in str(e.value) and "Traceback" not in str(e.value), str(e.value)
 
 
 def test_example_pair_every_output_and_click(served):
@@ -153,10 +174,9 @@ def test_example_pair_every_output_and_click(served):
     assert "pose net" in out["status"]
     curve, probe = client.predict(100, 50, api_name="/curve")
     assert set(P.VOLUME_LABELS.values()) <= set(plot_series(curve)) and size_of(probe) == (256, 96)
-    with pytest.raises(Exception, match="outside"):
+    with pytest.raises(gradio_client.exceptions.AppError, match="outside"):
         client.predict(5000, 1, api_name="/curve")
-    if app.log_rerun is not None:
-        assert path_of(client.predict(api_name="/rrd")).stat().st_size > 1000
+    check_recording(app, client, out)
     # known motion instead of the pose net
     out = check_good(app, run(client, EX / "prev.png", EX / "cur.png", K_fields(), (0.0, 0.0, 1.16)), truth=True)
     assert "given translation" in out["status"]
@@ -189,7 +209,8 @@ def test_bad_inputs_answer_and_server_keeps_serving(served, tmp_path):
     expect_error(client, "translation is zero", EX / "prev.png", EX / "cur.png", t=(0, 0, 0))
     big = tmp_path / "big.png"
     big.write_bytes(os.urandom(11 * 1024 * 1024))  # over the upload limit: refused before our code runs
-    with pytest.raises(Exception):
+    # gradio_client checks the launch's max_file_size (10 MiB) before it uploads anything
+    with pytest.raises(ValueError, match=f"big.png exceeds the maximum file size of {10 * 1024 * 1024} bytes"):
         run(client, big, EX / "cur.png")
     check_good(app, run(client, EX / "prev.png", EX / "cur.png"), truth=True)  # still serving
 

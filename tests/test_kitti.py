@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from dsdepth.data.kitti import (KittiRawDataset, export_gt_depths_kitti, generate_depth_map,
-                                load_gt_depths, resize_rgb)
+                                load_gt_depths)
 from dsdepth.data.splits import parse_kitti_lines, read_split, split_path
 from dsdepth.data.transforms import load_rgb, to_tensor_rgb
 from tests import real_fixtures as F
@@ -35,7 +35,12 @@ def test_resize_right_camera_and_fixed_fallback(tmp_path):
     ds = KittiRawDataset(root, [F.kitti_line(2, "r")], height=16, width=48)
     s = ds[0]
     assert s["color/0"].shape == (3, 16, 48)
-    assert torch.equal(s["color/0"], to_tensor_rgb(resize_rgb(_img(root, 2, "image_03"), 48, 16)))
+    # 96 x 32 -> 48 x 16 is an area resize by exactly 2: each output pixel is the mean of its 2 x 2 block
+    # (computed here by hand; uint8 rounding leaves at most half a grey level)
+    full = _img(root, 2, "image_03").astype(np.float64)
+    want = full.reshape(16, 2, 48, 2, 3).mean((1, 3)).transpose(2, 0, 1) / 255
+    assert np.abs(s["color/0"].numpy() - want).max() <= 0.5 / 255 + 1e-6
+    assert not np.allclose(want, to_tensor_rgb(_img(root, 2)).numpy()[:, ::2, ::2], atol=0.1)  # the right camera
     # 96 x 32 -> 48 x 16: fx = 50 * 0.5 = 25, cx = 47.3 * 0.5 = 23.65, cy = 15.2 * 0.5 = 7.6
     assert np.allclose(s["K/0"].numpy(), [[25, 0, 23.65], [0, 25, 7.6], [0, 0, 1]], atol=1e-5)
     (root / F.KITTI_DATE / "calib_cam_to_cam.txt").unlink()

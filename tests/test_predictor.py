@@ -71,11 +71,24 @@ def test_bad_frames_one_line(predictor, bad, msg):
 
 
 def test_grayscale_and_rgba_accepted(predictor):
+    # a grayscale frame is the RGB frame with that value in all three channels; RGBA drops its alpha:
+    # the same depth and the same frames inside the model (the untrained model's depth alone barely
+    # depends on the previous frame, its source frame does)
     prev, cur = frames()
-    p = predictor.predict(prev[..., 0], cur)  # grayscale previous frame
-    assert p.depth.shape == (80, 200)
-    p = predictor.predict(np.dstack([prev, prev[..., :1]]), np.dstack([cur, cur[..., :1]]))
-    assert p.depth.shape == (80, 200)
+    gray = prev[..., 0]
+    seen = lambda p: (p.depth, p.diagnostics.color_source.numpy(), p.diagnostics.color.numpy())
+    rgb = seen(predictor.predict(prev, cur))
+    as_rgb = seen(predictor.predict(np.repeat(gray[..., None], 3, 2), cur))
+    for g in (gray, gray[..., None]):  # H x W and H x W x 1
+        for a, b in zip(seen(predictor.predict(g, cur)), as_rgb):
+            np.testing.assert_array_equal(a, b)
+    assert np.abs(as_rgb[1] - rgb[1]).max() > 0.1  # the grey frame is a different input
+    src = as_rgb[1][0]
+    np.testing.assert_array_equal(src[0], src[1])
+    np.testing.assert_array_equal(src[0], src[2])
+    alpha = np.random.default_rng(1).integers(0, 255, prev.shape[:2] + (1,), dtype=np.uint8)
+    for a, b in zip(seen(predictor.predict(np.dstack([prev, alpha]), np.dstack([cur, alpha]))), rgb):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_nonsense_intrinsics(predictor):

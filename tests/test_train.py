@@ -127,12 +127,25 @@ def test_early_stop_at_convergence_keeps_the_best(tmp_path, monkeypatch, synth_c
     cfg = micro_config(steps=40, samples=2, val_every=2, early_stop_patience=2, early_stop_min_delta=0.0)
     cfg.data.synthetic_val_sequences = 1
     scores = iter([0.5, 0.4, 0.45, 0.41, 0.3, 0.2, 0.1, 0.05] + [0.01] * 20)
-    monkeypatch.setattr(T, "validate", lambda *a, **k: {"loss": 1.0, "abs_rel_ms": next(scores)})
+    weights = []  # the model's weights at each validation (steps 2, 4, 6, 8)
+
+    def fake_validate(model, *a, **k):
+        weights.append({k: v.detach().clone() for k, v in model.state_dict().items()})
+        return {"loss": 1.0, "abs_rel_ms": next(scores)}
+
+    monkeypatch.setattr(T, "validate", fake_validate)
     tr = T.Trainer(cfg, tmp_path / "run", log=lambda *a, **k: None)
     res = tr.fit()
     tr.close()
     assert res["converged"] and res["best_step"] == 4 and res["step"] == 8  # 0.4 at step 4, then 2 worse
-    assert (tmp_path / "run" / "best" / "encoder.pth").is_file()
+    from dsdepth.checkpoint import load_weights_folder
+
+    assert len(weights) == 4
+    best = load_weights_folder(tmp_path / "run" / "best")[0].state_dict()
+    assert best.keys() == weights[1].keys()
+    for k, v in weights[1].items():  # best/ is step 4's model, tensor by tensor
+        assert torch.equal(best[k], v), k
+    assert any(not torch.equal(best[k], v) for k, v in weights[3].items() if v.is_floating_point())  # not step 8's
     assert load_trainer_state(tmp_path / "run" / "last")["early_stop"]["stopped"]
     tr = T.Trainer(cfg, tmp_path / "run", resume=True, log=lambda *a, **k: None)
     assert tr.fit()["step"] == 8  # converged runs stay converged
