@@ -46,11 +46,24 @@ def test_official_manifest_folder_loads_strictly(tmp_path):
     assert cfg.model.fusion == "both" and cfg.model.num_depth_bins == 96
     model, _ = load_weights_folder(folder)
     assert float(model.min_depth_bin) == pytest.approx(2.5) and float(model.max_depth_bin) == pytest.approx(61.0)
-    # every learned tensor came from the folder
-    sd = torch.load(folder / "depth.pth", weights_only=True)
-    assert torch.equal(model.depth.state_dict()["decoder.3.conv.conv.weight"], sd["decoder.3.conv.conv.weight"])
-    sd = torch.load(folder / "flow.pth", weights_only=True)
-    assert torch.equal(model.flow.state_dict()["iconv3.0.weight"], sd["iconv3.0.weight"])
+    # every learned tensor (and buffer) of every part came from the folder, under its own name
+    man = json.loads(MANIFEST.read_text())
+    compared = 0
+    for part in PARTS:
+        sd = torch.load(folder / f"{part}.pth", weights_only=True)
+        own = getattr(model, part).state_dict()
+        assert own, part
+        for k, v in own.items():
+            assert k in sd, (part, k)
+            assert torch.equal(v, sd[k]), (part, k)
+            compared += 1
+        # what the folder holds beyond the model's tensors: the encoder's scalars and constant pixel grids
+        extra = set(sd) - set(own)
+        assert all(k in ("height", "width", "min_depth_bin", "max_depth_bin") or k.startswith("backprojector.")
+                   for k in extra), (part, sorted(extra))
+    assert compared == sum(len(man[p]) for p in PARTS) - sum(
+        1 for p in PARTS for k in man[p] if k in ("height", "width", "min_depth_bin", "max_depth_bin")
+        or k.startswith("backprojector."))
 
 
 def test_round_trip_reproduces_outputs_exactly(tmp_path):

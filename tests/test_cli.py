@@ -177,12 +177,30 @@ def test_resume_without_a_checkpoint_is_a_fresh_start_with_weights(tmp_path):
 
 # ---------------------------------------------------------------- infer --fast
 
-def test_infer_fast_warms_up_the_model(tmp_path, capsys, monkeypatch):
-    # eager here (the compiled path itself: tests/test_fast.py); it used to hand warm_up the Predictor
+def test_infer_fast_is_the_default_warm_up(tmp_path, capsys, monkeypatch):
+    # --fast is kept for old scripts and changes nothing: with or without it infer warms the model up once,
+    # before its prediction, and writes the same depth -- the demo model's depth of the example pair
+    # (eager here; the compiled path itself: tests/test_fast.py)
+    from dsdepth.data.transforms import load_rgb
+    from dsdepth.model import compiled
+    from dsdepth.predictor import Predictor
+
     monkeypatch.setenv("DSVIZ_NO_COMPILE", "1")
-    ex, out = _examples(), tmp_path / "p.npz"
-    assert main(["infer", "--fast", "--prev", str(ex / "prev.png"), "--cur", str(ex / "cur.png"),
-                 "--out", str(out)]) == 0
-    with np.load(out) as z:
-        assert z["depth_full"].shape == (96, 256)  # the example's own size
-    assert "fast: eager cost volumes (DSVIZ_NO_COMPILE is set)" in capsys.readouterr().out
+    ex = _examples()
+    calls, warm_up, predict = [], compiled.warm_up, Predictor.predict
+    monkeypatch.setattr(compiled, "warm_up", lambda model, *a, **k: calls.append("warm_up") or warm_up(model, *a, **k))
+    monkeypatch.setattr(Predictor, "predict", lambda self, *a, **k: calls.append("predict") or predict(self, *a, **k))
+    depths = []
+    for flags in ([], ["--fast"]):
+        calls.clear()
+        out = tmp_path / f"p{len(flags)}.npz"
+        assert main(["infer", *flags, "--prev", str(ex / "prev.png"), "--cur", str(ex / "cur.png"),
+                     "--out", str(out)]) == 0
+        assert calls == ["warm_up", "predict"], flags
+        assert "fast: eager cost volumes (DSVIZ_NO_COMPILE is set)" in capsys.readouterr().out
+        with np.load(out) as z:
+            depths.append(z["depth_full"])
+    np.testing.assert_array_equal(depths[0], depths[1])
+    want = predict(Predictor.from_pretrained("demo", compile=False), load_rgb(ex / "prev.png"), load_rgb(ex / "cur.png"))
+    assert depths[0].shape == (96, 256)  # the example's own size
+    np.testing.assert_allclose(depths[0], want.depth, rtol=1e-5)

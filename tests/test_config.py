@@ -123,21 +123,51 @@ def test_overrides_refuse_unknown_keys_and_wrong_types(item, words):
     assert asdict(cfg) == before
 
 
+def _other_value(tp, v):
+    """A value of field type `tp` that differs from `v` (so setting it is seen)."""
+    from typing import Literal, Tuple, Union, get_args, get_origin
+
+    origin, args = get_origin(tp), get_args(tp)
+    if origin is Union:  # Optional[X]: None <-> a value
+        inner = next(a for a in args if a is not type(None))
+        return _other_value(inner, None) if v is None else None
+    if origin is Literal:
+        return next(a for a in args if a != v)
+    if tp is bool:
+        return not v
+    if tp is int:
+        return 3 if v is None else v + 1
+    if tp is float:
+        return 0.25 if v is None else v * 2 + 0.5
+    if tp is str:
+        return "x" if v is None else v + "_x"
+    if origin in (tuple, Tuple):
+        one = args[0]
+        return tuple(_other_value(one, x) for x in (v if v is not None else (1, 2)))
+    raise AssertionError(f"no test value for {tp}")
+
+
 def test_every_field_can_be_set_from_its_own_text():
-    """Generic over the dataclasses: each field's current value, written as `--set` text, sets it back."""
-    cfg = get_preset("tiny")
+    """Generic over the dataclasses: each field, set by `--set` text to a value that differs from the
+    preset's, holds that value (a `--set` that did nothing would leave the preset's)."""
+    from typing import get_type_hints
+
+    cfg = get_preset("paper-kitti")
 
     def walk(obj, prefix):
+        hints = get_type_hints(type(obj))
         for f in fields(obj):
             v = getattr(obj, f.name)
             if is_dataclass(v):
                 yield from walk(v, prefix + f.name + ".")
             else:
-                yield prefix + f.name, v
+                yield prefix + f.name, hints[f.name], v
 
     items = list(walk(cfg, ""))
     assert len(items) > 40
-    for key, v in items:
+    for key, tp, old in items:
+        v = _other_value(tp, old)
+        assert v != old, key
         text = "none" if v is None else (",".join(map(str, v)) if isinstance(v, tuple) else str(v).lower()
                                          if isinstance(v, bool) else str(v))
         probe = apply_overrides(get_preset("paper-kitti"), [f"{key}={text}"])

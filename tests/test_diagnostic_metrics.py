@@ -285,8 +285,36 @@ def test_real_tiny_model_forward():
         diag = model.eval()(batch, diagnostics=True).diagnostics
     assert diag.gt_pose is not None
     m = diagnostic_metrics(diag)
-    assert len(m) > 100 and all(isinstance(v, float) for v in m.values())
-    assert all(math.isfinite(v) or math.isnan(v) for v in m.values())
+    # every key of the module's table, named here
+    vol = [f"{v}/{q}/{r}" for v in ("static", "dynamic", "fused", "oracle")
+           for q in ("abs_rel", "a1", "top1", "within2", "prob_true", "in_range", "occ_flagged") for r in REGIONS]
+    vol += [f"{v}/{q}/{r}" for v in ("static", "dynamic", "fused", "oracle")
+            for q in ("occ_precision", "occ_recall") for r in ("all", "moving")]
+    want = ([f"pixels/{g}/{r}" for g in ("image", "grid") for r in REGIONS]
+            + ["scale/ratio", "scale/median_scaled", "bins/min", "bins/max"]
+            + [f"{k}/{q}/{r}" for k in ("depth", "teacher") for q in ("abs_rel", "a1") for r in REGIONS] + vol
+            + [f"residual_flow/{q}/{r}" for q in ("epe", "magnitude", "target_magnitude") for r in REGIONS]
+            + [f"fusion/{q}_share/{r}" for q in ("static", "dynamic", "min", "sum") for r in REGIONS])
+    assert sorted(m) == sorted(want) and len(m) == 184 and all(isinstance(v, float) for v in m.values())
+    # the values the batch fixes: 64 x 64 pixels, a 16 x 16 grid, all valid (gt = 10 m), none moving or occluded
+    assert [m[f"pixels/{g}/{r}"] for g in ("image", "grid") for r in REGIONS] == [4096, 4096, 0, 0, 256, 256, 0, 0]
+    assert (m["bins/min"], m["bins/max"]) == pytest.approx((float(model.min_depth_bin), float(model.max_depth_bin)))
+    depth = diag.depth[0, 0].double()
+    ratio = 10.0 / depth.median().item() if depth.numel() % 2 else 10.0 / depth.flatten().sort().values[
+        depth.numel() // 2 - 1:depth.numel() // 2 + 1].mean().item()  # numpy's median: the mean of the middle two
+    assert m["scale/median_scaled"] == 1.0 and m["scale/ratio"] == pytest.approx(ratio, rel=1e-6)
+    assert m["depth/abs_rel/all"] == pytest.approx(((depth * ratio).clamp(1e-3, 80) - 10).abs().mean().item() / 10,
+                                                   rel=1e-6)
+    # the static volume's top-1: its argmin (an exact 0 never wins) against the bin nearest 10 m (scaled bins)
+    cost = diag.cost_static[0].double()
+    idx = cost.masked_fill(cost == 0, 100.0).argmin(0)
+    true_bin = (diag.depth_bins.double() * ratio - 10.0).abs().argmin()
+    assert m["static/top1/all"] == pytest.approx((idx == true_bin).double().mean().item())
+    assert m["static/within2/all"] == pytest.approx(((idx - true_bin).abs() <= 2).double().mean().item())
+    assert m["static/within2/all"] > 0  # something to compare
+    choice = diag.fusion_choice[0]
+    for k, c in (("static", 0), ("dynamic", 1), ("min", 2)):
+        assert m[f"fusion/{k}_share/all"] == pytest.approx((choice == c).double().mean().item()), k
     # the batch's truth has no moving and no occluded pixel: those regions are empty, the others not
     for k, v in m.items():
         if k.endswith(("/moving", "/occluded")) and not k.startswith("pixels/"):

@@ -8,7 +8,7 @@ import torch
 
 from tests.conftest import make_batch, model_config
 from dsdepth.config import LossConfig, get_preset
-from dsdepth.model.cost_volume import CostVolume, build_cost_volumes, fuse_cost_volumes
+from dsdepth.model.cost_volume import build_cost_volumes
 from dsdepth.training.losses import DSDepthLoss
 from dsdepth.model.model import DSDepth
 from dsdepth.model.networks.matching_encoder import FUSION_MODES
@@ -60,9 +60,34 @@ def test_forward_backward_every_parameter_learns(preset, overrides, b):
     assert set(out.disp) == {0, 1, 2, 3} and set(out.poses) == {-1, 1}
 
 
+def resnet18_parameters(widths, in_channels=3, classes=1000):
+    """Parameters of torchvision's ResNet-18 layout with stage widths `widths` (7x7 stem, two BasicBlocks
+    per stage, a 1x1 downsample where the width changes, batch norms with weight and bias, the classifier)."""
+    conv = lambda i, o, k: i * o * k * k
+    n = conv(in_channels, widths[0], 7) + 2 * widths[0]
+    prev = widths[0]
+    for w in widths:
+        for block in range(2):
+            i = prev if block == 0 else w
+            n += conv(i, w, 3) + 2 * w + conv(w, w, 3) + 2 * w
+            if block == 0 and i != w:
+                n += conv(i, w, 1) + 2 * w
+        prev = w
+    return n + widths[-1] * classes + classes
+
+
 def test_tiny_preset_is_small():
-    n = build("tiny").num_parameters()
-    assert 1e6 < n < 8e6, n
+    model = build("tiny")
+    part = lambda m: sum(p.numel() for p in m.parameters())
+    widths = model.cfg.enc_widths
+    assert widths == (16, 32, 64, 128)
+    # the teacher's encoder is a ResNet-18 at the tiny widths; the pose encoder takes the two frames stacked
+    assert part(model.mono_encoder) == resnet18_parameters(widths) == 831096
+    assert part(model.pose_encoder) == resnet18_parameters(widths, in_channels=6) == 833448
+    parts = {n: part(getattr(model, n)) for n in ("encoder", "depth", "mono_encoder", "mono_depth", "pose_encoder",
+                                                  "pose", "flow")}
+    assert parts["depth"] == parts["mono_depth"]  # one decoder design for the student and the teacher
+    assert model.num_parameters() == sum(parts.values()) == 3906508, parts  # 3.9 M, exactly
 
 
 EXPECTED = {  # name: (shape with B=2, D=32, h=w=16, H=W=64, dtype)
@@ -93,7 +118,13 @@ EXPECTED = {  # name: (shape with B=2, D=32, h=w=16, H=W=64, dtype)
 @pytest.mark.parametrize("fusion", FUSION_MODES)
 def test_diagnostics_fields_shapes_dtypes(fusion):
     model = build("tiny", height=64, width=64, fusion=fusion).train()
+    # a sideways camera motion and a residual flow against it (the untrained nets' are ~0): the static
+    # hypotheses leave the frame on one side, the dynamic ones on the other, so every fusion case occurs
+    model.flow.register_forward_hook(lambda m, i, o: {k: v + torch.tensor([0.3, 0.0]).view(1, 2, 1, 1)
+                                                      for k, v in o.items()})
     batch = make_batch(model.cfg, 2, gt=True)
+    batch["pose/-1"] = torch.eye(4).repeat(2, 1, 1)
+    batch["pose/-1"][:, 0, 3] = 0.3
     out = model(batch, diagnostics=True)  # grad enabled: diagnostics must still come back detached
     d = out.diagnostics
     assert set(EXPECTED) == set(DIAGNOSTIC_FIELDS)
@@ -107,21 +138,21 @@ def test_diagnostics_fields_shapes_dtypes(fusion):
         assert not v.requires_grad, name
         if v.is_floating_point():
             assert torch.isfinite(v).all(), name
-    choice = d.fusion_choice
-    if fusion == "static":
-        assert (choice == 0).all()
-    elif fusion == "dynamic":
-        assert (choice == 1).all()
-    else:
-        assert set(choice.unique().tolist()) <= {0, 1, 2}
-    # cost_fused is a cost: the single volume itself, or CV_com; never the learned branch
+    # Eq. 7 per pixel, written out here: CV_S where only the dynamic volume is occluded (0), CV_D where only
+    # the static one is (1), their min elsewhere (2); a single-volume model keeps its own volume everywhere
+    occ_s, occ_d = d.occlusion_static, d.occlusion_dynamic
+    want = torch.full_like(d.fusion_choice, 2)
+    want[occ_d & ~occ_s], want[occ_s & ~occ_d] = 0, 1
     if fusion in ("static", "dynamic"):
-        own = d.cost_static if fusion == "static" else d.cost_dynamic
-        assert torch.equal(d.cost_fused, own)
-    elif fusion != "static":
-        com, _ = fuse_cost_volumes(CostVolume(d.cost_static, d.missing_static),
-                                   CostVolume(d.cost_dynamic, d.missing_dynamic), "complementary")
-        assert torch.equal(d.cost_fused, com)
+        want.fill_({"static": 0, "dynamic": 1}[fusion])
+    else:  # each choice occurs, so each is tested where it must be
+        assert all((want == c).any() for c in (0, 1, 2)), want.unique()
+    assert torch.equal(d.fusion_choice, want)
+    # cost_fused is a cost: the single volume itself, or CV_com; never the learned branch
+    c = want.unsqueeze(1)
+    com = torch.where(c == 0, d.cost_static, torch.where(c == 1, d.cost_dynamic,
+                                                         torch.minimum(d.cost_static, d.cost_dynamic)))
+    assert torch.equal(d.cost_fused, com)
     # missing entries follow the 2-px border rule of the current map
     assert d.missing_static[:, :, :2].all() and d.missing_static[..., -2:].all()
     assert torch.equal(d.occlusion_static, d.missing_static.any(1))
