@@ -1,5 +1,6 @@
-"""Swapped-field mutations of the viewers (issues 14 and 13): applies one at a time, runs the tests that must
-catch it, restores the file, and prints one tab-separated line per (mutation, test): FAILS is good.
+"""Mutations that the tests must catch -- swapped fields of the viewers (issues 14 and 13) and the code under
+the tests that once could not fail (issue 19): applies one at a time, runs the tests that must catch it,
+restores the file, and prints one tab-separated line per (mutation, test): FAILS is good.
 
     .venv/bin/python tests/viewer_mutations.py [N ...]     # all, or only mutations N
 
@@ -94,6 +95,70 @@ M = [
   '''            self._put(("scalars", step, epoch, "val", dict(metrics)), heavy=False)''',
   '''            self._put(("scalars", step, epoch, "val", {k.replace("diag/", ""): v for k, v in metrics.items()}), heavy=False)  # MUTATION''',
   ["tests/test_rerun_log.py::test_validation_logs_every_diagnostic_number_under_one_tree"]),
+ # issue 19 item 4: tests that passed on broken code, each now checking a value
+ ("dsviz eval evaluates an eager, channels-first model", "dsviz/commands/eval.py",
+  '''    prepare_inference(model)  # compiled''',
+  '''    prepare_inference  # MUTATION  # compiled''',
+  ["tests/test_fast.py::test_eval_command_hands_the_evaluator_a_compiled_channels_last_model"]),
+ ("the page silently loses its Rerun recording", "dsviz/gradio/page.py",
+  '''        self.log_rerun = _rerun_logger() if with_rerun else None''',
+  '''        self.log_rerun = None  # MUTATION''',
+  ["tests/test_gradio_demo.py::test_example_pair_every_output_and_click"]),
+ ("the page launches without its upload limit", "dsviz/gradio/page.py",
+  '''max_file_size=io.MAX_UPLOAD''',
+  '''max_file_size=None''',
+  ["tests/test_gradio_demo.py::test_bad_inputs_answer_and_server_keeps_serving"]),
+ ("KITTI frames shrink by nearest neighbour, not by area", "dsdepth/data/kitti.py",
+  '''    interp = cv2.INTER_AREA if width < img.shape[1] else cv2.INTER_LINEAR''',
+  '''    interp = cv2.INTER_NEAREST if width < img.shape[1] else cv2.INTER_LINEAR  # MUTATION''',
+  ["tests/test_kitti.py::test_resize_right_camera_and_fixed_fallback"]),
+ ("RUN_DIR/best follows the last validation, not the best", "dsdepth/training/trainer.py",
+  '''            e["bad"] += 1''',
+  '''            e["bad"] += 1
+            save_weights_folder(self.model, self.run_dir / "best", self.cfg)  # MUTATION''',
+  ["tests/test_train.py::test_early_stop_at_convergence_keeps_the_best"]),
+ ("cost_volume_grad is ignored with the post-matching skip", "dsdepth/model/networks/matching_encoder.py",
+  '''grad = self.cost_volume_grad and torch.is_grad_enabled()''',
+  '''grad = self.cost_volume_grad and torch.is_grad_enabled() and self.decoder_skip == "prematching"  # MUTATION''',
+  ["tests/test_fidelity.py::test_decoder_skip_and_cost_volume_grad"]),
+ ("the paper's APM averages the two SSIMs instead of keeping the better", "dsdepth/training/losses.py",
+  '''S = (1 - torch.maximum(s_st, s_dy)).clamp(0, 2)''',
+  '''S = (1 - (s_st + s_dy) / 2).clamp(0, 2)  # MUTATION''',
+  ["tests/test_fidelity.py::test_apm_forms"]),
+ ("a grayscale frame gets an empty blue channel", "dsdepth/predictor.py",
+  '''a = np.repeat(a[..., None], 3, 2)''',
+  '''a = np.stack([a, a, np.zeros_like(a)], 2)  # MUTATION''',
+  ["tests/test_predictor.py::test_grayscale_and_rgba_accepted"]),
+ ("RGBA drops the red channel instead of the alpha", "dsdepth/predictor.py",
+  '''a = a[..., :3]''',
+  '''a = a[..., 1:]  # MUTATION''',
+  ["tests/test_predictor.py::test_grayscale_and_rgba_accepted"]),
+ ("the diagnostic numbers score the final depth unscaled", "dsdepth/evaluation/diagnostic_metrics.py",
+  '''r4 = ratio.view(b, 1, 1, 1)''',
+  '''r4 = torch.ones_like(ratio).view(b, 1, 1, 1)  # MUTATION''',
+  ["tests/test_diagnostic_metrics.py::test_real_tiny_model_forward"]),
+ ("CV_com takes the min where only the static volume is occluded (Eq. 7 wants CV_D)", "dsdepth/model/cost_volume.py",
+  '''choice[occ_s & ~occ_d] = 1''',
+  '''choice[occ_s & ~occ_d] = 2  # MUTATION''',
+  ["tests/test_model.py::test_diagnostics_fields_shapes_dtypes"]),
+ ("the tiny preset's pose decoder grows", "dsdepth/config.py",
+  '''dec_widths=(8, 16, 32, 64, 128), pose_dec_width=64,''',
+  '''dec_widths=(8, 16, 32, 64, 128), pose_dec_width=96,  # MUTATION
+                          ''',
+  ["tests/test_model.py::test_tiny_preset_is_small"]),
+ ("--set of an optional text field (data.path=...) is silently dropped", "dsdepth/config.py",
+  '''        if t.lower() in ("none", "null", ""):''',
+  '''        if t.lower() in ("none", "null", "") or args == (str, type(None)):  # MUTATION''',
+  ["tests/test_config.py::test_every_field_can_be_set_from_its_own_text"]),
+ ("a weights folder's pose encoder is never loaded (random weights stay)", "dsdepth/checkpoint.py",
+  '''        mod.load_state_dict(sd, strict=True)''',
+  '''        if part != "pose_encoder":  # MUTATION
+            mod.load_state_dict(sd, strict=True)''',
+  ["tests/test_checkpoint.py::test_official_manifest_folder_loads_strictly"]),
+ ("infer --fast skips the warm-up", "dsviz/commands/infer.py",
+  '''active = warm_up(predictor.model)''',
+  '''active = False if args.fast else warm_up(predictor.model)  # MUTATION''',
+  ["tests/test_cli.py::test_infer_fast_is_the_default_warm_up"]),
 ]
 only = set(sys.argv[1:])
 for n, (name, path, a, b, tests) in enumerate(M):
