@@ -1,8 +1,14 @@
-"""Shared test set-up: quiet viewers, two CPU threads, and a random batch in the loaders' format."""
+"""Shared test set-up: quiet viewers, eager models (compiling: tests/test_fast.py), two CPU threads, and a
+random batch in the loaders' format."""
 import os
 
 os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
 os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")
+# eager by default (here and in every `dsviz` subprocess): compiling costs 20-60 s per graph on a cold cache
+# and seconds of tracing per process on a warm one, and no other claim depends on it. The compiled path is
+# tested where it is the claim -- tests/test_fast.py, whose tests unset this (its `fresh_state` fixture) and
+# check the compiled numbers against these eager ones. Export DSVIZ_NO_COMPILE=0 to run everything compiled.
+os.environ.setdefault("DSVIZ_NO_COMPILE", "1")
 # inductor's compiled kernels (dsdepth.model.compiled) are cached on disk: pin the folder before any test moves
 # XDG_CACHE_HOME to a temporary one, so this session and its `dsviz` subprocesses reuse earlier compiles
 os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", os.path.join(

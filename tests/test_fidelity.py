@@ -100,7 +100,9 @@ def test_zero_pose_means_no_cost_volume():
 
 
 def test_decoder_skip_and_cost_volume_grad():
-    base = replace(get_preset("tiny").model, height=64, width=64)
+    base = replace(get_preset("tiny").model, height=64, width=64, enc_widths=(8, 16, 16, 16),  # narrow: the paths
+                   dec_widths=(4, 8, 8, 8, 8), pose_dec_width=8, flow_conv=(8,) * 7, flow_up=(8,) * 7,  # matter,
+                   num_depth_bins=8)  # not the widths
     batch = make_batch(base, 1)
     grads = {}
     for skip in ("prematching", "postmatching"):

@@ -88,10 +88,11 @@ def _tiny_sizes():
 D, h, w, H, W = _tiny_sizes()  # the tiny preset's (the model tiny_diagnostics runs)
 
 
-def check_recording(path, steps, samples=2, gt=True, val=True, size=None):
-    """size: (W, H) of the logged samples (default: the tiny model's own)."""
+def check_recording(path, steps, samples=2, gt=True, val=True, size=None, bins=None):
+    """size: (W, H) of the logged samples, bins: the model's D (default: the tiny model's own)."""
     ents = read_rrd(path)
     D, h, w, H, W = _tiny_sizes()
+    D = bins or D
     if size is not None:
         W, H = size
         h, w = H // 4, W // 4
@@ -152,10 +153,17 @@ def test_observer_logs_every_diagnostic(tmp_path, diag, caplog):
     assert ents["/world/s0/camera/depth"]["rows"] == 3
 
 
+MICRO_SIZE = (64, 64)  # W, H of the micro model dsviz_train trains
+
+
 def dsviz_train(tmp_path, *flags, steps=3):
-    """A real `dsviz train` of the tiny preset, as small as it gets: batch 1, 5 frames, no validation."""
+    """A real `dsviz train`, as small as it gets: the tiny preset narrowed to the trainer tests' micro model
+    (8 bins) at 64 x 64, batch 1, 5 frames, no validation. What is logged does not depend on the widths."""
+    from tests.train_utils import MICRO_FLAGS
+
     cmd = [sys.executable, "-m", "dsviz.cli", "train", "--preset", "tiny", "--steps", str(steps), "--log-every", "1",
-           "--batch-size", "1", "--synthetic-sequences", "1", "--synthetic-frames", "5",
+           "--batch-size", "1", "--synthetic-sequences", "1", "--synthetic-frames", "5", "--size", "64x64",
+           "--set", "train.crop=null", "--set", "data.synthetic_sensor=null", *MICRO_FLAGS,
            "--set", "data.synthetic_val_sequences=0", "--no-snapshots", "--no-progress", "--out", str(tmp_path / "run"),
            *flags]
     env = dict(os.environ, RERUN_TELEMETRY_ENABLED="false", OMP_NUM_THREADS="2")
@@ -167,10 +175,7 @@ def test_dsviz_train_rerun_save_reads_back(tmp_path):
     r = dsviz_train(tmp_path, "--rerun-save", str(rrd))
     assert r.returncode == 0, r.stderr[-2000:]
     assert "warning" not in (r.stdout + r.stderr).lower(), r.stderr[-2000:]
-    from dsdepth.config import get_preset
-
-    crop = get_preset("tiny").train.crop  # the tiny preset trains on windows of this size
-    ents = check_recording(rrd, steps=3, samples=1, val=False, size=tuple(crop) if crop else None)
+    ents = check_recording(rrd, steps=3, samples=1, val=False, size=MICRO_SIZE, bins=8)  # whole frames (crop=null)
     assert ents["/world/s0/camera/depth"]["rows"] == 3 and "/s1/volumes/fused/lowest_cost_depth_fused" not in ents
 
 
