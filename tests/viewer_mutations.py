@@ -98,7 +98,7 @@ M = [
  # issue 19 item 4: tests that passed on broken code, each now checking a value
  ("dsviz eval evaluates an eager, channels-first model", "dsviz/commands/eval.py",
   '''    prepare_inference(model)  # compiled''',
-  '''    prepare_inference  # MUTATION  # compiled''',
+  '''    _ = lambda: prepare_inference(model)  # MUTATION (the call's text stays, as the old grep wanted)  # compiled''',
   ["tests/test_fast.py::test_eval_command_hands_the_evaluator_a_compiled_channels_last_model"]),
  ("the page silently loses its Rerun recording", "dsviz/gradio/page.py",
   '''        self.log_rerun = _rerun_logger() if with_rerun else None''',
