@@ -10,6 +10,8 @@ mean ± std. Runs are resumable: a finished run is evaluated again from its `bes
 
     .venv/bin/python benchmarks/ablation_synthetic.py --rows 0,6 --seeds 0 --out runs/ablation
     .venv/bin/python benchmarks/ablation_synthetic.py --rows 0,6 --seeds 0 --out runs/ablation --plot docs/ablation.png
+    .venv/bin/python benchmarks/ablation_synthetic.py --rows all --seeds 0 --weights runs/pipeline/pre-flow \
+        --weights runs/pipeline/pre-pose --out runs/ablation     # the tiny preset starts from its pretraining
 
 Rows (indices for --rows): 0 static only (the ManyDepth baseline), 1 dynamic only, 2 complementary,
 3 concatenate, 4 both (fusion module), 5 + APM, 6 + PD (the full DS-Depth, the preset itself).
@@ -132,6 +134,9 @@ def main():
     ap.add_argument("--reuse-full", help="a finished `dsviz train --preset tiny` run folder to count as row 6, seed 0")
     ap.add_argument("--plot", help="PNG of the learning curves and the moving-object AbsRel per row")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--weights", action="append", metavar="DIR",
+                    help="every row starts from these (the tiny preset expects its pretraining: --weights "
+                         "PIPELINE/pre-flow --weights PIPELINE/pre-pose, see benchmarks/pipeline_synthetic.py)")
     ap.add_argument("--eval-only", action="store_true",
                     help="train nothing: evaluate each run's best weights so far (an unfinished run is marked)")
     ap.add_argument("--run", action="append", default=[], metavar="ROW:SEED=DIR",
@@ -166,7 +171,7 @@ def main():
                 stopped = (st.get("early_stop") or {}).get("stopped")
                 note = "" if stopped else f" (not early-stopped: at step {st.get('step', 0)})"
             else:
-                tr = Trainer(cfg, run, resume=True, log=lambda *a, **k: None)
+                tr = Trainer(cfg, run, resume=True, weights=args.weights, log=lambda *a, **k: None)
                 try:
                     summary = tr.fit()
                 finally:
