@@ -63,7 +63,7 @@ def test_the_resized_K_projects_where_the_resized_image_shows_the_point(mode):
 
 
 def test_principal_point_outside_the_frame_is_valid():
-    # the shipped scene2 window: cx = -112 for a 256 px wide frame
+    # a 256 px window of a 1280 px sensor left of its principal point: cx = -112
     Kw = np.array([[742.4, 0, -112.0], [0, 742.4, 32.0], [0, 0, 1]])
     np.testing.assert_array_equal(check_intrinsics(Kw, 256, 96), Kw)
     right = Kw.copy()

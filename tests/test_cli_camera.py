@@ -134,13 +134,15 @@ def test_demo_run_passes_the_rerun_flags_on(flags, expected, tmp_path, monkeypat
 
 
 def test_view_frames_reads_K_txt_with_the_principal_point_outside(tmp_path):
-    """`dsviz view --frames` (scan_frames) takes the folder's K.txt, cx = -112 of scene2's window included."""
+    """`dsviz view --frames` (scan_frames) takes the folder's K.txt, a sensor window's cx = -112 included."""
     from dsviz.viser.frames import scan_frames
 
     ex = EXAMPLES_DIR / "scene2"
     (tmp_path / "000000.png").write_bytes((ex / "prev.png").read_bytes())
     (tmp_path / "000001.png").write_bytes((ex / "cur.png").read_bytes())
-    (tmp_path / "K.txt").write_text((ex / "K.txt").read_text())
+    K = np.loadtxt(ex / "K.txt")
+    K[0, 2] = -112.0  # a window of a wider sensor, left of the principal point
+    np.savetxt(tmp_path / "K.txt", K)
     ff = scan_frames(tmp_path)
-    np.testing.assert_allclose(ff.K, np.loadtxt(ex / "K.txt"))
+    np.testing.assert_allclose(ff.K, K)
     assert ff.K[0, 2] == -112 and ff.K_source == str(tmp_path / "K.txt")
