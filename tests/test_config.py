@@ -23,7 +23,7 @@ def test_shipped_checkpoint_config_loads():
     d = json.loads((DEMO_WEIGHTS / "dsviz_config.json").read_text())
     cfg = Config.from_dict(d)
     assert cfg.preset == "tiny" and (cfg.model.width, cfg.model.height) == (256, 96)
-    # the full DS-Depth of the current preset (issue 12.5): both volumes, "both" fusion, APM, PD in the
+    # the full DS-Depth of the current preset: both volumes, "both" fusion, APM, PD in the
     # authors' form; the networks are today's `tiny` ones, so the weights load into `--preset tiny`
     tiny = get_preset("tiny")
     assert cfg.model == tiny.model, "the shipped weights were trained with another tiny network: retrain them"

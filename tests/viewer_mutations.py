@@ -1,5 +1,5 @@
-"""Mutations that the tests must catch -- swapped fields of the viewers (issues 14 and 13) and the code under
-the tests that once could not fail (issue 19): applies one at a time, runs the tests that must catch it,
+"""Mutations that the tests must catch -- swapped fields of the viewers and the code under
+the tests that once could not fail (they passed on broken code): applies one at a time, runs the tests that must catch it,
 restores the file, and prints one tab-separated line per (mutation, test): FAILS is good.
 
     .venv/bin/python tests/viewer_mutations.py [N ...]     # all, or only mutations N

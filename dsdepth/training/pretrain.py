@@ -249,58 +249,71 @@ def _newest(out: Path) -> Optional[Path]:
     return newest if newest is not None and pretrain_stage(newest) else None
 
 
-def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: bool = False, lr: float = 1e-3,
-             device: str = "cpu", checkpoint_every: int = 250, log_every: int = 25,
-             log: Callable[[str], None] = print) -> dict:
-    """Runs one stage for `steps` optimizer steps on cfg's training data (batch cfg.train.batch_size;
-    Adam at `lr`, a tenth of it for the last quarter of the steps);
-    returns {"step", "folder", "metrics"} (the last logged metrics). weights: what to start from
-    (`load_weights`; ignored when resuming a run that has a checkpoint)."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    device = torch.device(device)
+def stage_loss(model: DSDepth, stage: str, batch: Dict[str, Tensor], log_sharpness: Optional[Tensor]):
+    """(loss or None, info) of one batch for `stage`."""
+    if stage == "pose":
+        return pose_loss(model, batch)
+    if stage == "matching":
+        return matching_loss(model, batch, log_sharpness)
+    return flow_loss(model, batch)
+
+
+def _start(cfg: Config, stage: str, out: Path, weights, resume: bool, lr: float, device, log):
+    """(model, optimizer, log-sharpness or None, step) of a new or resumed stage run in `out`; only the
+    stage's modules (and the matching stage's sharpness) require a gradient."""
     torch.manual_seed(cfg.train.seed)
     model = DSDepth(cfg.model)
+    started = out.exists() and any(out.glob("weights_*"))
     newest = _newest(out) if resume else None
-    if resume and newest is None and out.exists() and any(out.glob("weights_*")):
+    if resume and newest is None and started:
         raise ValueError(f"{out} has no pretraining checkpoint to resume")
-    if not resume and out.exists() and any(out.glob("weights_*")):
+    if not resume and started:
         raise ValueError(f"{out} already holds a run: pass --resume to continue it or choose another --out")
     if newest is not None:
         load_state_into(model, newest)
     elif weights:
         load_weights(model, weights, log)
     model.to(device).train()
-    modules = stage_modules(model, stage)
     model.requires_grad_(False)
-    params = [p for m in modules for p in m.parameters()]
+    params = [p for m in stage_modules(model, stage) for p in m.parameters()]
     for p in params:
         p.requires_grad_(True)
-    extra = [torch.zeros((), device=device, requires_grad=True)] if stage == "matching" else []
-    opt = torch.optim.Adam(params + extra, lr=lr)
-    step = 0
-    if newest is not None:
-        state = torch.load(newest / STATE_FILE, map_location="cpu", weights_only=False)
-        if state["stage"] != stage:
-            raise ValueError(f"{out} is a {state['stage']!r} pretraining run, not {stage!r}")
-        opt.load_state_dict(state["optimizer"])
-        step = state["step"]
-        if extra:
-            extra[0].data.fill_(state["log_sharpness"])
-        restore_rng(state["rng"])
-        log(f"resuming {stage} pretraining at step {step} from {newest}")
+    sharp = torch.zeros((), device=device, requires_grad=True) if stage == "matching" else None
+    opt = torch.optim.Adam(params + ([sharp] if sharp is not None else []), lr=lr)
+    if newest is None:
+        return model, opt, sharp, 0
+    state = torch.load(newest / STATE_FILE, map_location="cpu", weights_only=False)
+    if state["stage"] != stage:
+        raise ValueError(f"{out} is a {state['stage']!r} pretraining run, not {stage!r}")
+    opt.load_state_dict(state["optimizer"])
+    if sharp is not None:
+        sharp.data.fill_(state["log_sharpness"])
+    restore_rng(state["rng"])
+    log(f"resuming {stage} pretraining at step {state['step']} from {newest}")
+    return model, opt, sharp, state["step"]
 
+
+def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: bool = False, lr: float = 1e-3,
+             device: str = "cpu", checkpoint_every: int = 250, log_every: int = 25,
+             log: Callable[[str], None] = print) -> dict:
+    """Runs one stage for `steps` optimizer steps on cfg's training data (batch cfg.train.batch_size;
+    Adam at `lr`, a tenth of it for the last quarter of the steps);
+    returns {"step", "folder", "metrics", "report"} (the last logged metrics, the held-out numbers).
+    weights: what to start from (`load_weights`; ignored when resuming a run that has a checkpoint)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = torch.device(device)
+    model, opt, sharp, step = _start(cfg, stage, out, weights, resume, lr, device, log)
     train_set, val_set = build_datasets(cfg)
     sampler = ResumableBatchSampler(len(train_set), cfg.train.batch_size, cfg.train.seed)
     loader = torch.utils.data.DataLoader(SeededDataset(train_set), batch_sampler=sampler,
                                          num_workers=cfg.train.num_workers)
-    per_epoch = sampler.batches_per_epoch
     metrics: Dict[str, float] = {}
     t0, done0 = time.time(), step
 
     def save():
         state = {"stage": stage, "step": step, "optimizer": opt.state_dict(), "rng": capture_rng(),
-                 "log_sharpness": extra[0].item() if extra else None}
+                 "log_sharpness": sharp.item() if sharp is not None else None}
         folder = save_weights_folder(model, out / f"weights_{step}", cfg, state)
         run_folder.point_last(out, folder)
         run_folder.prune(out, cfg.train.keep_checkpoints)
@@ -308,15 +321,10 @@ def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: boo
 
     folder = None
     while step < steps:
-        sampler.set_epoch(step // per_epoch, step % per_epoch)
+        sampler.set_epoch(step // sampler.batches_per_epoch, step % sampler.batches_per_epoch)
         for batch in loader:
             batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
-            if stage == "pose":
-                loss, info = pose_loss(model, batch)
-            elif stage == "matching":
-                loss, info = matching_loss(model, batch, extra[0])
-            else:
-                loss, info = flow_loss(model, batch)
+            loss, info = stage_loss(model, stage, batch, sharp)
             if loss is None:
                 continue
             for g in opt.param_groups:  # a tenth of the rate for the last quarter: the fine end of a regression
@@ -342,4 +350,3 @@ def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: boo
         run_folder.write_text_atomic(out / "report.json", json.dumps({"step": step, **report}, indent=2))
         log(f"held-out ({len(val_set)} validation samples): " + ", ".join(f"{k} {v:.4g}" for k, v in report.items()))
     return {"step": step, "folder": str(folder), "metrics": metrics, "report": report}
-
