@@ -54,16 +54,22 @@ def url():
     torch.set_num_threads(threads)
 
 
+def _open_page(browser, url):
+    """A 1400x900 page on the app, its JS errors collected, once the Run button is there."""
+    page = browser.new_page(viewport={"width": 1400, "height": 900})
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(url)
+    page.wait_for_selector("#run", timeout=60_000)
+    return page, errors
+
+
 def test_upload_run_click_curve(url, tmp_path):
     assert Path(CHROMIUM).exists(), f"{CHROMIUM} missing: `make apt` installs Debian's chromium"
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
-            errors = []
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            page.goto(url)
-            page.wait_for_selector("#run", timeout=60_000)
+            page, errors = _open_page(browser, url)
             page.set_input_files("#prev input[type=file]", str(EX / "prev.png"))
             page.set_input_files("#cur input[type=file]", str(EX / "cur.png"))
             page.wait_for_selector("#cur img", timeout=30_000)
@@ -123,11 +129,7 @@ def test_each_example_row_runs_on_its_own_K(url, tmp_path):
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
-            errors = []
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            page.goto(url)
-            page.wait_for_selector("#run", timeout=60_000)
+            page, errors = _open_page(browser, url)
             rows = page.locator("button.gallery-item")
             assert rows.count() == len(examples)
             for i, e in enumerate(examples):
