@@ -142,8 +142,9 @@ def test_eval_command_hands_the_evaluator_a_compiled_channels_last_model(monkeyp
         raise Stop
 
     monkeypatch.setattr(evaluate, "evaluate_model", evaluator)
+    # run() is called without dsviz.cli.main, which resolves --device (default auto): name the device
     args = build_parser().parse_args(["eval", "--weights", str(weights), "--synthetic-sequences", "1",
-                                      "--synthetic-frames", "3"])
+                                      "--synthetic-frames", "3", "--device", "cpu"])
     for no_compile in (False, True):
         if no_compile:
             monkeypatch.setenv("DSVIZ_NO_COMPILE", "1")
