@@ -43,7 +43,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None):
     for seed in seeds:
         tag = "" if seed == 0 else f"-s{seed}"
         train = ["train", "--preset", "tiny", "--weights", str(out / "pre-flow"), "--weights", str(out / "pre-pose"),
-                 "--seed", str(seed),
+                 "--set", f"train.seed={seed}",  # the weights' and the sampling's seed; the scenes stay the preset's
                  "--num-workers", "0", "--no-progress", "--no-snapshots", "--resume"] + common + sets
         jobs["full" + tag] = (py + train + ["--out", str(out / ("full" + tag))], ("flow", "pose"))
         jobs["static" + tag] = (py + train + ["--out", str(out / ("static" + tag)), "--fusion", "static",
