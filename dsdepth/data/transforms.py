@@ -36,7 +36,8 @@ class ColorAug:
     Brightness, contrast and saturation as torchvision defines them; hue as a rotation of the
     chroma plane in YIQ space (one 3 x 3 matrix), which is what an HSV hue shift approximates and
     ~50x cheaper than torchvision's RGB->HSV->RGB round trip (that took ~0.45 s per 3-frame sample
-    at 256 x 96 and dominated data loading)."""
+    at 256 x 96 and dominated data loading). Hand-written for that reason: `benchmarks/bench_handwritten.py`
+    measured 1.00 ms against ColorJitter's 31.04 ms for three 3 x 96 x 256 frames (benchmarks/README.md)."""
 
     def __init__(self, brightness=0.2, contrast=0.2, saturation=0.2, hue=0.1, p=0.5,
                  rng: Optional[random.Random] = None):
