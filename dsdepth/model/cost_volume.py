@@ -379,6 +379,12 @@ def lowest_cost_index(cost: Tensor) -> Tensor:
     return cost.masked_fill(cost == 0, 100.0).argmin(1)
 
 
+def nearest_bin(depth: Tensor, bins: Tensor) -> Tensor:
+    """B x h x w index of the bin (bins: D, metres) nearest each true depth (depth: B x h x w): the bin a
+    volume's lowest cost should be at."""
+    return (depth.unsqueeze(1) - bins.view(1, -1, 1, 1)).abs().argmin(1)
+
+
 def lowest_cost_depth(cost: Tensor, bins: Tensor) -> Tensor:
     """B x h x w depth of `lowest_cost_index` (bins: D or B x D)."""
     b = cost.shape[0]

@@ -12,7 +12,7 @@ from typing import Tuple
 import torch
 import torch.nn.functional as F
 
-from dsdepth.model.cost_volume import CostVolume, build_cost_volume
+from dsdepth.model.cost_volume import CostVolume, build_cost_volume, nearest_bin
 from dsdepth.model.geometry import as_3x3, resize_intrinsics
 
 Tensor = torch.Tensor
@@ -72,7 +72,7 @@ def oracle_scores(volume: CostVolume, bins: Tensor, depth: Tensor, valid: Tensor
     if observed not in ("true_bin", "all"):
         raise ValueError(f"observed must be 'true_bin' or 'all', got {observed!r}")
     bins = bins.to(depth)
-    true_bin = (depth.unsqueeze(1) - bins.view(1, -1, 1, 1)).abs().argmin(1)  # B x h x w
+    true_bin = nearest_bin(depth, bins)  # B x h x w
     seen = ~volume.missing.gather(1, true_bin.unsqueeze(1))[:, 0] if observed == "true_bin" else ~volume.occlusion
     keep = valid & seen & (depth >= bins[0]) & (depth <= bins[-1])
     arg = volume.cost.argmin(1)

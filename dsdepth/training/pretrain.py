@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from dsdepth.checkpoint import (STATE_FILE, CheckpointError, config_from_folder, load_state_into, resolve_weights,
                                 save_weights_folder)
 from dsdepth.config import Config
-from dsdepth.model.cost_volume import build_cost_volumes
+from dsdepth.model.cost_volume import build_cost_volumes, nearest_bin
 from dsdepth.model.geometry import normalised_to_pixels, rigid_flow
 from dsdepth.model.model import DSDepth
 from dsdepth.model.oracle import truth_on_grid
@@ -86,7 +86,7 @@ def matching_loss(model: DSDepth, batch: Dict[str, Tensor], log_sharpness: Tenso
     bins = model.bins()
     vol = build_cost_volumes(cur, src, batch["gt_pose/-1"], batch["K/2"], bins, [None], enc.form)[0]
     depth, valid = truth_on_grid(batch["gt_depth"], _static_visible(batch), cur.shape[2:])
-    true_bin = (depth.unsqueeze(1) - bins.view(1, -1, 1, 1)).abs().argmin(1)
+    true_bin = nearest_bin(depth, bins)
     seen = ~vol.missing.gather(1, true_bin.unsqueeze(1))[:, 0]
     keep = valid & seen & (depth >= bins[0]) & (depth <= bins[-1])
     if not keep.any():
@@ -208,7 +208,7 @@ def stage_report(model: DSDepth, stage: str, dataset, device="cpu", batch_size: 
                         "oracle": oracle_cost_volume(batch["color/0"], batch["color/-1"], batch["gt_pose/-1"],
                                                      batch["K/0"], bins, size)}
                 depth, valid = truth_on_grid(batch["gt_depth"], _static_visible(batch), size)
-                true_bin = (depth.unsqueeze(1) - bins.view(1, -1, 1, 1)).abs().argmin(1)
+                true_bin = nearest_bin(depth, bins)
                 keep = valid & (depth >= bins[0]) & (depth <= bins[-1])
                 for v in vols.values():
                     keep &= ~v.missing.gather(1, true_bin.unsqueeze(1))[:, 0]
