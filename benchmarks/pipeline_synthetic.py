@@ -9,6 +9,9 @@ starts once the jobs it needs are done; a finished job is skipped):
     full      dsviz train --weights flow --weights pose ... the full DS-Depth (both volumes, APM, PD)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
+    row1..row5 the other rows of Table 5, same start and schedule (ablation_synthetic.py's indices):
+              1 dynamic only, 2 complementary, 3 concatenate, 4 both (fusion module, no APM, no PD),
+              5 both + APM; with --seeds, once per seed (row4-s1, ...). Not part of the default set.
 
     .venv/bin/python benchmarks/pipeline_synthetic.py --out runs/pipeline            # all of it
     .venv/bin/python benchmarks/pipeline_synthetic.py --out runs/pipeline --jobs pose,matching,flow,full
@@ -48,7 +51,19 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None):
         jobs["full" + tag] = (py + train + ["--out", str(out / ("full" + tag))], ("flow", "pose"))
         jobs["static" + tag] = (py + train + ["--out", str(out / ("static" + tag)), "--fusion", "static",
                                               "--set", "model.use_flow_net=false"], ("flow", "pose"))
+        for row, (fusion, apm, pd) in TABLE5_ROWS.items():
+            jobs[f"row{row}{tag}"] = (py + train + ["--out", str(out / f"row{row}{tag}"), "--fusion", fusion,
+                                                    "--set", f"loss.apm={str(apm).lower()}",
+                                                    "--set", f"loss.pyramid_distillation={str(pd).lower()}"],
+                                      ("flow", "pose"))
     return jobs
+
+
+# the rows of Table 5 between the two ends (0 static only = `static`, 6 DS-Depth = `full`):
+# index in ablation_synthetic.ROWS -> (fusion, APM, pyramid distillation)
+TABLE5_ROWS = {1: ("dynamic", False, False), 2: ("complementary", False, False), 3: ("concatenate", False, False),
+               4: ("both", False, False), 5: ("both", True, False)}
+DEFAULT_JOBS = ("pose", "matching", "flow", "full", "static")
 
 
 def done(out: Path, name: str) -> bool:
@@ -71,7 +86,10 @@ def main():
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = jobs_for(out, [int(s) for s in args.seeds.split(",")], args.sets, args.train_steps)
-    wanted = [j for j in (args.jobs.split(",") if args.jobs else jobs) if j in jobs]
+    if args.jobs and any(j not in jobs for j in args.jobs.split(",")):
+        ap.error(f"unknown job(s) {[j for j in args.jobs.split(',') if j not in jobs]}; known: {', '.join(jobs)}")
+    default = [j for j in jobs if j.split("-s")[0] in DEFAULT_JOBS]
+    wanted = args.jobs.split(",") if args.jobs else default
     if args.status:
         for j in wanted:
             print(f"{j:10s} {'done' if done(out, j) else 'to do'}")
