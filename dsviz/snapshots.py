@@ -34,7 +34,7 @@ import numpy as np
 
 from dsdepth.io import write_npz  # noqa: F401  (atomic, compressed; re-exported for the writers here)
 from dsdepth.model.outputs import DIAGNOSTIC_FIELDS, Diagnostics
-from dsviz.products.sample import SHARED, head
+from dsviz.products.sample import SHARED, head, matched_samples
 
 FORMAT = "dsviz-snapshot-1"
 HALF_FIELDS = ("cost_static", "cost_dynamic", "cost_fused", "cost_oracle", "fused_activation", "residual_flow", "rigid_flow",
@@ -93,18 +93,6 @@ def encode(diag: Diagnostics, samples: int, step: int = 0, epoch: int = 0, losse
     if index is not None:
         arrays["index"] = np.asarray(_np(index)).reshape(-1)[:n].astype(np.int64)
     return arrays
-
-
-def matched_samples(outputs, batch_size: int) -> List[int]:
-    """Indices of the samples whose cost volumes were matched against the shown source frame: not the
-    ones matching augmentation changed (`Outputs.augmentation_mask`: static camera, where the volume was
-    matched against the current frame itself, or no volume at all). A snapshot stores `color_source` and
-    the pose beside each volume, so an augmented sample would pair a volume with the wrong frame."""
-    m = getattr(outputs, "augmentation_mask", None)
-    if m is None:
-        return list(range(batch_size))
-    m = _np(m).reshape(-1)
-    return [i for i in range(batch_size) if i >= len(m) or m[i] < 0.5]
 
 
 def take(diag: Diagnostics, idx: List[int]) -> Diagnostics:

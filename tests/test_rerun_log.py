@@ -172,7 +172,8 @@ def dsviz_train(tmp_path, *flags, steps=3):
 
 def test_dsviz_train_rerun_save_reads_back(tmp_path):
     rrd = tmp_path / "X.rrd"
-    r = dsviz_train(tmp_path, "--rerun-save", str(rrd))
+    # no matching augmentation: every step's sample is logged (an augmented one would not be)
+    r = dsviz_train(tmp_path, "--rerun-save", str(rrd), "--set", "train.matching_augmentation=false")
     assert r.returncode == 0, r.stderr[-2000:]
     assert "warning" not in (r.stdout + r.stderr).lower(), r.stderr[-2000:]
     ents = check_recording(rrd, steps=3, samples=1, val=False, size=MICRO_SIZE, bins=8)  # whole frames (crop=null)
@@ -538,3 +539,23 @@ def views_of(container):
 
     walk(container)
     return out
+
+
+def test_training_logs_only_samples_matching_augmentation_left_alone(tmp_path):
+    """Sample 0 augmented (its volume matched the current frame against itself): slot s0 shows
+    sample 1, slot s1 sample 2; a batch with every sample augmented logs no diagnostics."""
+    diag = distinct_diagnostics(B=3)
+    path = tmp_path / "aug.rrd"
+    obs = RO.RerunObserver(RS.Sink("save", str(path)), every=1, num_samples=2, announce=False, max_pending=8)
+    mask = lambda *m: torch.tensor(m, dtype=torch.float32).view(-1, 1, 1, 1)
+    obs.on_step(1, {}, SimpleNamespace(diagnostics=diag, augmentation_mask=mask(1, 0, 0)), {"total": 1.0},
+                dict(epoch=0, rank=0))
+    obs.on_step(2, {}, SimpleNamespace(diagnostics=diag, augmentation_mask=mask(1, 1, 1)), {"total": 1.0},
+                dict(epoch=0, rank=0))
+    obs.close()
+    vals = read_values(path)
+    for slot, b in ((0, 1), (1, 2)):
+        rows = vals[f"/world/s{slot}/camera/depth"]
+        assert [r["step"] for r in rows] == [1]
+        np.testing.assert_allclose(rows[-1]["DepthImage:buffer"].astype(np.float32), P.sample_of(diag, b)["depth"],
+                                   rtol=1e-3)

@@ -2,6 +2,7 @@
 what these functions return, so the three show the same thing the same way.
 
     s = sample_of(diag, i)                  # per-sample slicing (sample.py)
+    matched_samples(outputs, B)             # the samples matching augmentation left alone (sample.py)
     images(s)                               # every 2-D product by Diagnostics name (maps.py)
     point_cloud(depth, K, colors)           # back-projection, clouds, PLY (clouds.py)
     matching_curves(s, x, y), probe_pixels(s)   # from costs only (curves.py)
@@ -19,4 +20,4 @@ from .maps import (abs_rel_colors, abs_rel_error, bins_range, colorize_depth, co
 from .metrics import (MAIN_ROWS, VALIDATION_VIEWS, metrics_caption, metrics_markdown, metrics_table,
                       missing_ground_truth, sample_metrics)
 from .palette import *  # noqa: F401,F403 -- the palette's names are part of the products' vocabulary
-from .sample import Sample, head, sample_of, samples_of, to_numpy, volumes_of
+from .sample import Sample, head, matched_samples, sample_of, samples_of, to_numpy, volumes_of

@@ -12,7 +12,7 @@ Floats are float32 (AMP's float16/bfloat16 are widened), masks bool, fusion_choi
 from __future__ import annotations
 
 from dataclasses import fields
-from typing import Dict, Tuple
+from typing import Dict, List, Tuple
 
 import numpy as np
 
@@ -65,6 +65,19 @@ def samples_of(diag, n: int = None):
     """The first n samples (all by default) as a list of `sample_of` dicts."""
     n = diag.batch_size if n is None else min(int(n), diag.batch_size)
     return [sample_of(diag, i) for i in range(n)]
+
+
+def matched_samples(outputs, batch_size: int) -> List[int]:
+    """Indices of the samples whose cost volumes were matched against the shown source frame: not the
+    ones matching augmentation changed (`Outputs.augmentation_mask`, B x 1 x 1 x 1: a static camera,
+    where the volume was matched against the current frame itself, or no volume at all). Every viewer
+    shows `color_source` and the pose beside each volume, so an augmented sample would pair a volume
+    with the wrong frame. Without the mask (inference) every sample."""
+    m = getattr(outputs, "augmentation_mask", None)
+    if m is None:
+        return list(range(batch_size))
+    m = to_numpy(m).reshape(-1)
+    return [i for i in range(batch_size) if i >= len(m) or m[i] < 0.5]
 
 
 def head(diag, n: int):

@@ -79,8 +79,11 @@ class RerunObserver:
         self._put(("scalars", step, info.get("epoch", 0), "train", scalars), heavy=False)
         diag = getattr(outputs, "diagnostics", None)
         if diag is not None and (step % self.every == 0 or step == 1):
-            n = min(self.num_samples, diag.batch_size)
-            self._put(("diagnostics", step, info.get("epoch", 0), diag, n), heavy=True)
+            # the first samples matching augmentation left alone (an augmented one's volume was not
+            # matched against the source frame it would be shown beside); none: nothing this step
+            idx = products.matched_samples(outputs, diag.batch_size)[:self.num_samples]
+            if idx:
+                self._put(("diagnostics", step, info.get("epoch", 0), diag, idx), heavy=True)
 
     def on_validation(self, step: int, epoch: int, metrics: Dict[str, float]) -> None:
         """Every number as a scalar under `val/`: the diagnostic ones (`diag/<what>/<metric>/<region>`)
@@ -171,7 +174,7 @@ class RerunObserver:
         if kind == "scalars":
             log_scalars(rec, job[3], job[4])
             return
-        diag, n = job[3], job[4]
+        diag, idx = job[3], job[4]
         if self.sink.kind == "save":
             free = shutil.disk_usage(Path(self.sink.target).resolve().parent).free
             if free < self.min_free_bytes:
@@ -180,8 +183,8 @@ class RerunObserver:
             D, h, w = diag.cost_static.shape[1:]
             self._volume_every = 1 if D * h * w <= (1 << 17) else 10
         volumes = self.logged_steps % self._volume_every == 0
-        for i, s in enumerate(products.samples_of(diag, n)):
-            log_sample(rec, s, prefix=f"s{i}", cost_volumes=volumes)
+        for slot, i in enumerate(idx):
+            log_sample(rec, products.sample_of(diag, i), prefix=f"s{slot}", cost_volumes=volumes)
         self.logged_steps += 1
         if self.sink.kind != "save":
             rec.flush(timeout_sec=10.0)  # raises once the viewer has been unreachable for a while

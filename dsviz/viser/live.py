@@ -52,7 +52,8 @@ class ViserObserver:
         info = dict(info or {})
         if diag is None or not self.wants_diagnostics(step) or int(info.get("rank", 0)) != 0:
             return
-        from dsviz.snapshots import matched_samples, take
+        from dsviz.products import matched_samples
+        from dsviz.snapshots import take
 
         # never a matching-augmented sample: its volume was matched against another frame than the shown source
         idx = matched_samples(outputs, diag.batch_size)[:self.samples]
