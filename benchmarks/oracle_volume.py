@@ -4,13 +4,13 @@ intrinsics, `dsdepth.model.oracle`) on synthetic frames, at several volume grids
 Protocol (fixed, so that grids and crops compare: can any volume match here?): 96 linear bins over
 1-80 m, photometric cost (0.4 SSIM + 0.6 L1), source = the previous frame. Scored pixels: static
 (not dynamic), visible in the source (GT occlusion 0), depth > 0 -- on the grid, all input pixels
-under a grid pixel must be such (`truth_on_grid`, true depth = their area mean) -- with the true
+under a grid pixel's box must be such (`truth_on_grid`, true depth = their mean) -- with the true
 depth inside 1-80 m and its nearest bin observed in the source (`--observed all`: observed at every
 bin). Scores of the lowest-cost depth against it: δ<1.25,
 AbsRel, top-1 bin, within ±2 bins, pooled over all frames' pixels.
 
-Grids: the 640x192 frame area-resized to each grid (the model's case: K scaled with the frame), and
-crops of the full frame (full focal length, principal point shifted) area-resized by 4, as random
+Grids: the 640x192 frame box-filtered onto each grid (`resize_to_grid`, the model's grid: K subsampled), and
+crops of the full frame (full focal length, principal point shifted) at 1/4, as random
 full-resolution training crops would be (and one at 1/2): 9 crops per frame at uniformly random
 (seeded) positions, as random-crop training draws them. A fresh render also scores the same scenes
 rendered at other sizes (`--extra`): 256x96 is the `tiny` preset's own frame (its 64x24 volume), and

@@ -47,15 +47,36 @@ def test_oracle_matches_textured_frames_and_not_shuffled_ones(pair):
     assert still["delta"] < good["delta"] - 0.2
 
 
-def test_truth_on_grid_keeps_only_whole_valid_blocks():
+def test_truth_on_grid_keeps_only_whole_valid_boxes():
+    """4 x 4 -> 2 x 2 (stride 2): grid pixel (x, y) is the 3 x 3 box around input pixel (2x, 2y), clipped."""
     depth = torch.arange(1, 17, dtype=torch.float32).view(1, 1, 4, 4)
     valid = torch.ones(1, 1, 4, 4, dtype=torch.bool)
     valid[0, 0, 0, 0] = False
     d, ok = truth_on_grid(depth, valid, (2, 2))
     assert ok.tolist() == [[[False, True], [True, True]]]
-    assert d[0, 1, 1] == pytest.approx((11 + 12 + 15 + 16) / 4) and d[0, 0, 0] == 0
+    assert d[0, 1, 1] == pytest.approx((6 + 7 + 8 + 10 + 11 + 12 + 14 + 15 + 16) / 9) and d[0, 0, 0] == 0
+    assert d[0, 0, 1] == pytest.approx((2 + 3 + 4 + 6 + 7 + 8) / 6)
     with pytest.raises(ValueError, match="B x 1 x H x W"):
         truth_on_grid(depth[0], valid[0], (2, 2))
+
+
+def test_the_oracle_grid_is_the_models_grid(monkeypatch):
+    """Grid pixel x is input pixel 4x (the strided encoder's grid, where the model's volume K = K/2 puts
+    the ray and where diagnostic_metrics reads the truth): a lone bright input pixel at 7 lands in grid
+    pixel 2 (box 6..10), not in 1 as an area resize (cell 4..7) would put it; and the oracle's volume is
+    built with the model's K/2 (subsampling rule), not the area rule's principal point."""
+    from dsdepth.data.transforms import intrinsics_pyramid
+    import dsdepth.model.oracle as O
+
+    img = torch.zeros(1, 1, 8, 16)
+    img[0, 0, 4, 7] = 1.0
+    g = O.resize_to_grid(img, (2, 4))
+    assert g[0, 0, 1].argmax() == 2 and g[0, 0, 1, 1] == 0 and g[0, 0, 0].max() == 0
+    seen = {}
+    monkeypatch.setattr(O, "build_cost_volume", lambda cur, src, T, K, bins, **kw: seen.setdefault("K", K))
+    K = torch.tensor([[[200.0, 0, 130.0], [0, 190.0, 47.0], [0, 0, 1]]])
+    O.oracle_cost_volume(torch.rand(1, 3, 96, 256), torch.rand(1, 3, 96, 256), torch.eye(4)[None], K, BINS, (24, 64))
+    torch.testing.assert_close(seen["K"][0], intrinsics_pyramid(K[0].numpy())["K/2"][:3, :3])
 
 
 def test_oracle_scores_count_bins():

@@ -2,8 +2,15 @@
 
 It answers "could anything have matched here?": where the oracle's lowest-cost depth is right and the
 learned volume's is wrong, the failure is the model's; where both are wrong, the data's (no texture,
-no parallax, a moving object). Frames are area-resized to the volume grid and K follows them by the
-pixel-centre rule (`resize_intrinsics`): grid pixel x averages input pixels 4x..4x+3, centred at 4x + 1.5.
+no parallax, a moving object).
+
+It sits on the model's own grid: grid pixel x is input pixel x W/w -- 4x at the 1/4 grid, where the
+strided encoder's features are centred and where the model's volume K (`subsample=True`) puts the ray.
+So the oracle's cost at a grid pixel and the model's test the same ray, and both are scored against
+the truth read at that pixel (`diagnostic_metrics.to_grid`). Frames are box-filtered around those
+pixels (an odd box of about the stride, so the grid does not alias) and K follows them by the
+subsampling rule of `resize_intrinsics`. (An area resize would centre grid pixel x at 4x + 1.5,
+1.5 input pixels from the model's ray and from the truth it is scored against.)
 """
 from __future__ import annotations
 
@@ -18,11 +25,30 @@ from dsdepth.model.geometry import as_3x3, resize_intrinsics
 Tensor = torch.Tensor
 
 
+def _odd_box(factor: float) -> int:
+    """The odd box width (input pixels) around a grid pixel for a stride of `factor` input pixels."""
+    k = max(1, int(round(factor)))
+    return k if k % 2 else k + 1
+
+
 def resize_to_grid(image: Tensor, size: Tuple[int, int]) -> Tensor:
-    """B x C x H x W -> B x C x h x w by area averaging (the grid's pixels see whole input pixels)."""
-    if tuple(image.shape[2:]) == tuple(size):
+    """B x C x H x W -> B x C x h x w: grid pixel (x, y) is the mean of an odd box of input pixels
+    centred on input pixel (x W/w, y H/h) (boxes clipped at the border average what they cover).
+    Integer strides index that pixel exactly; others sample it bilinearly."""
+    H, W = image.shape[2:]
+    h, w = size
+    if (H, W) == (h, w):
         return image
-    return F.interpolate(image, size=size, mode="area")
+    fy, fx = H / h, W / w
+    ky, kx = _odd_box(fy), _odd_box(fx)
+    blurred = F.avg_pool2d(image, (ky, kx), stride=1, padding=(ky // 2, kx // 2), count_include_pad=False)
+    if fy == int(fy) and fx == int(fx):
+        return blurred[..., ::int(fy), ::int(fx)][..., :h, :w]
+    ys = torch.arange(h, device=image.device, dtype=torch.float32) * fy
+    xs = torch.arange(w, device=image.device, dtype=torch.float32) * fx
+    gy, gx = torch.meshgrid(2 * ys / max(H - 1, 1) - 1, 2 * xs / max(W - 1, 1) - 1, indexing="ij")
+    grid = torch.stack([gx, gy], -1).expand(image.shape[0], h, w, 2).to(blurred.dtype)
+    return F.grid_sample(blurred, grid, mode="bilinear", padding_mode="border", align_corners=True)
 
 
 @torch.no_grad()
@@ -36,7 +62,7 @@ def oracle_cost_volume(color: Tensor, color_source: Tensor, T_cur_to_src: Tensor
     cost are comparable to the model's static volume bin for bin."""
     h, w = size
     H, W = color.shape[2:]
-    Kg = resize_intrinsics(as_3x3(K).float(), w / W, h / H)  # area resize: pixel-centre rule
+    Kg = resize_intrinsics(as_3x3(K).float(), w / W, h / H, subsample=True)  # the model's grid (module docstring)
     return build_cost_volume(resize_to_grid(color.float(), size), resize_to_grid(color_source.float(), size),
                              T_cur_to_src.float(), Kg, bins, metric=metric, alpha=alpha)
 
@@ -45,7 +71,7 @@ def truth_on_grid(depth: Tensor, valid: Tensor, size: Tuple[int, int]) -> Tuple[
     """The true depth and its mask on a volume grid, the way `resize_to_grid` sees the frames.
 
     depth: B x 1 x H x W metres; valid: B x 1 x H x W bool (e.g. static, visible, depth > 0).
-    Returns depth B x h x w, the area mean over each grid pixel's input pixels, and valid B x h x w,
+    Returns depth B x h x w, the mean over each grid pixel's box of input pixels, and valid B x h x w,
     true where *all* of those input pixels are valid (no grid pixel straddles sky, a moving object or
     an occlusion, so the mean is a depth of one surface patch)."""
     if depth.dim() != 4 or depth.shape[1] != 1 or valid.shape != depth.shape:
