@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from dsdepth.checkpoint import (STATE_FILE, CheckpointError, config_from_folder, load_state_into, resolve_weights,
                                 save_weights_folder)
 from dsdepth.config import Config
+from dsdepth.evaluation.diagnostic_metrics import region_masks
 from dsdepth.model.cost_volume import build_cost_volumes, nearest_bin
 from dsdepth.model.geometry import normalised_to_pixels, rigid_flow
 from dsdepth.model.model import DSDepth
@@ -60,8 +61,9 @@ def stage_modules(model: DSDepth, stage: str):
 
 
 def _static_visible(batch: Dict[str, Tensor]) -> Tensor:
-    """B x 1 x H x W bool: has a depth, not moving, visible in the previous frame."""
-    return (batch["gt_depth"] > 0) & (batch["gt_dynamic_mask"] < 0.5) & (batch["gt_occlusion"] < 0.5)
+    """B x 1 x H x W bool: the diagnostic numbers' `static_visible` region (valid depth, not moving,
+    visible in the previous frame), so pretraining and its report score the pixels the evaluation does."""
+    return region_masks(batch["gt_depth"], batch["gt_dynamic_mask"], batch["gt_occlusion"])["static_visible"][:, None]
 
 
 def pose_loss(model: DSDepth, batch: Dict[str, Tensor]):
