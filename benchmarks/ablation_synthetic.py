@@ -18,7 +18,12 @@ Rows (indices for --rows): 0 static only (the ManyDepth baseline), 1 dynamic onl
 `--eval-only` trains nothing and evaluates each run's best weights so far (a run that has not
 converged is marked with the step it reached); `--run ROW:SEED=DIR` names one run's folder.
 `--reuse-full RUN` counts an existing `dsviz train --preset tiny` run folder as row 6, seed 0 (the same
-config: the shipped checkpoint's run).
+config: the shipped checkpoint's run). `--pipeline DIR` takes every run from a
+`benchmarks/pipeline_synthetic.py` queue's folder (row 0 = DIR/static[-sN], 6 = DIR/full[-sN],
+1-5 = DIR/rowR[-sN]; that queue trains them, so use it with `--eval-only`):
+
+    .venv/bin/python benchmarks/ablation_synthetic.py --pipeline runs/pipeline --rows all --seeds 0,1,2 \
+        --eval-only --out runs/ablation --plot docs/ablation.png   # a row without a seed's run is skipped
 """
 from __future__ import annotations
 
@@ -53,10 +58,10 @@ ROWS = [  # name, fusion, apm, pyramid distillation
 # (label, key in the evaluation's numbers): the paper's metrics, then the per-volume ones
 COLUMNS = [("AbsRel", "whole/abs_rel"), ("δ<1.25", "whole/a1"), ("AbsRel moving", "dynamic/abs_rel"),
            ("δ<1.25 moving", "dynamic/a1"), ("teacher AbsRel moving", "dynamic/teacher_abs_rel"),
-           ("static top-1 (static visible)", "diag/static/top1/static_visible"),
-           ("static top-1 (moving)", "diag/static/top1/moving"),
-           ("dynamic top-1 (moving)", "diag/dynamic/top1/moving"),
-           ("fused top-1 (moving)", "diag/fused/top1/moving"),
+           ("static δ (static visible)", "diag/static/a1/static_visible"),
+           ("static δ (moving)", "diag/static/a1/moving"),
+           ("dynamic δ (moving)", "diag/dynamic/a1/moving"),
+           ("fused δ (moving)", "diag/fused/a1/moving"),
            ("residual-flow EPE moving (px)", "diag/residual_flow/epe/moving"),
            ("best step", "best_step")]
 
@@ -78,8 +83,25 @@ def best_step(run: Path, metric: str) -> tuple:
     return best[0], best[1], curve[-1][0], curve
 
 
-def evaluate(run: Path, test) -> dict:
-    model, _ = load_weights_folder(run / "best" if (run / "best").exists() else run / "last")
+def evaluate(run: Path, test, key: dict) -> dict:
+    """The test numbers of a run's best (else last) weights. Cached in RUN/ablation_eval.json under
+    `key` (the test split) and the time the weights were written, so a queue's runs are scored once."""
+    folder = run / "best" if (run / "best").exists() else run / "last"
+    key = dict(key, weights=folder.name, written=(folder / "depth.pth").stat().st_mtime)
+    cache = run / "ablation_eval.json"
+    if cache.is_file():
+        saved = json.loads(cache.read_text())
+        if saved.get("key") == key:
+            return saved["eval"]
+    out = _evaluate(folder, test)
+    tmp = cache.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"key": key, "eval": out}, default=float))
+    tmp.replace(cache)
+    return out
+
+
+def _evaluate(folder: Path, test) -> dict:
+    model, _ = load_weights_folder(folder)
     r_all = evaluate_model(model, test, "synthetic", teacher=True, diagnostics=True)
     r_dyn = evaluate_model(model, test, "synthetic", dynamic_only=True, teacher=True)
     out = {f"whole/{k}": v for k, v in r_all["multi"].items()}
@@ -139,6 +161,7 @@ def main():
                          "PIPELINE/pre-flow --weights PIPELINE/pre-pose, see benchmarks/pipeline_synthetic.py)")
     ap.add_argument("--eval-only", action="store_true",
                     help="train nothing: evaluate each run's best weights so far (an unfinished run is marked)")
+    ap.add_argument("--pipeline", metavar="DIR", help="runs from a pipeline_synthetic.py folder (see above)")
     ap.add_argument("--run", action="append", default=[], metavar="ROW:SEED=DIR",
                     help="the run folder of one (row index, seed) instead of OUT/..., e.g. 6:0=runs/ship")
     args = ap.parse_args()
@@ -151,6 +174,8 @@ def main():
     test = SyntheticDataset(split="test", num_sequences=args.test_sequences, frames_per_sequence=args.test_frames,
                             size=(preset.model.width, preset.model.height), seed=preset.data.seed,
                             sensor=preset.data.synthetic_sensor)
+    test_key = dict(split="test", sequences=args.test_sequences, frames=args.test_frames, seed=preset.data.seed,
+                    size=[preset.model.width, preset.model.height])
     results: dict = {}
     for name, fusion, apm, pd in rows:
         results[name] = {}
@@ -158,6 +183,13 @@ def main():
             run = out / fusion / (("apm" if apm else "noapm") + ("_pd" if pd else "")) / f"seed{seed}"
             if args.reuse_full and (fusion, apm, pd) == ("both", True, True) and seed == 0:
                 run = Path(args.reuse_full)
+            if args.pipeline:
+                row = next(i for i, r in enumerate(ROWS) if r[0] == name)
+                base = {0: "static", 6: "full"}.get(row, f"row{row}")
+                run = Path(args.pipeline) / (base + ("" if seed == 0 else f"-s{seed}"))
+                if not (run / "validation.jsonl").is_file():
+                    print(f"{name}, seed {seed}: no run in {run}, skipped", flush=True)
+                    continue
             for spec in args.run:
                 key, folder = spec.split("=", 1)
                 r, sd = (int(v) for v in key.split(":"))
@@ -178,7 +210,7 @@ def main():
                     tr.close()
                 note = "" if summary.get("converged") else " (schedule ended before it converged)"
             bs, bv, last, curve = best_step(run, cfg.train.early_stop_metric)
-            ev = evaluate(run, test)
+            ev = evaluate(run, test, test_key)
             ev["best_step"] = f"{bs}{note}"
             results[name][seed] = {"run": str(run), "best_step": ev["best_step"], "best_val": bv, "last_step": last,
                                    "note": note,
@@ -186,6 +218,7 @@ def main():
             print(f"{name}, seed {seed}: best validation {bv:.3f} at step {bs} (validated to {last}); test AbsRel "
                   f"{ev['whole/abs_rel']:.3f}, moving {ev['dynamic/abs_rel']:.3f}", flush=True)
             (out / "ablation.json").write_text(json.dumps(results, indent=2, default=float))
+    results = {name: by_seed for name, by_seed in results.items() if by_seed}
     print(f"\nSynthetic test split ({args.test_sequences} sequences x {args.test_frames} frames, "
           f"{preset.model.width}x{preset.model.height}), tiny preset to convergence, seeds {seeds}; "
           "median scaling; best validation weights\n")

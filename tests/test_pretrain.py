@@ -1,5 +1,7 @@
 """The pretraining stages (`dsdepth.training.pretrain`, `dsviz pretrain`) and the camera rule they train on:
 the targets are the renderer's truth, a stage trains only its modules, runs resume and join."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -12,6 +14,8 @@ from dsdepth.model.model import DSDepth
 from dsdepth.model.networks.decoders import disp_to_depth
 from dsdepth.training import pretrain as P
 from tests.train_utils import micro_config
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("margin", [0.0, 0.25, 0.5])
@@ -152,3 +156,26 @@ def test_stages_train_only_their_modules_resume_and_join(tmp_path):
         assert same(tr.model.encoder.layer1, match.encoder.layer1)
     finally:
         tr.close()
+
+
+def test_pipeline_queue_trains_every_ablation_row_from_the_same_start():
+    """benchmarks/pipeline_synthetic.py: each Table-5 row is the full run's command with its own
+    fusion / APM / PD switches (and flow net off for static only), from the same pretraining and seed."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("pipeline_synthetic", REPO / "benchmarks" / "pipeline_synthetic.py")
+    pipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pipe)
+    jobs = pipe.jobs_for(Path("P"), [0, 2], [], 1000)
+    assert set(jobs) >= {"full", "static", "full-s2", "static-s2", "row1", "row5", "row3-s2"}
+    arg = lambda cmd, flag: [cmd[i + 1] for i, a in enumerate(cmd) if a == flag]
+    full = jobs["full"][0]
+    for name, (fusion, apm, pd) in pipe.TABLE5_ROWS.items():
+        cmd = jobs[f"row{name}"][0]
+        assert arg(cmd, "--fusion") == [fusion] and arg(cmd, "--weights") == arg(full, "--weights")
+        assert f"loss.apm={str(apm).lower()}" in arg(cmd, "--set")
+        assert f"loss.pyramid_distillation={str(pd).lower()}" in arg(cmd, "--set")
+        assert arg(cmd, "--steps") == ["1000"] and "train.seed=0" in arg(cmd, "--set")
+    assert "train.seed=2" in arg(jobs["row3-s2"][0], "--set") and arg(jobs["row3-s2"][0], "--out") == ["P/row3-s2"]
+    assert arg(jobs["static"][0], "--fusion") == ["static"] and "model.use_flow_net=false" in arg(jobs["static"][0], "--set")
+    assert arg(full, "--fusion") == []  # the preset itself: both volumes, APM, PD
