@@ -71,6 +71,9 @@ def main():
     ap.add_argument("--sequences", type=int, default=24, help="test sequences (one target frame each)")
     ap.add_argument("--margins", default="none,0,0.125,0.25,0.375,0.5",
                     help="window margins to compare (none = anywhere, the renderer before this rule)")
+    ap.add_argument("--sensor", default="1280x384",
+                    help="WxH sensor the windows are cut from (default 1280x384, the tiny preset's before it "
+                         "took whole frames; its data.synthetic_sensor is None now)")
     args = ap.parse_args()
     torch.set_num_threads(2)
     c = get_preset("tiny")
@@ -78,7 +81,8 @@ def main():
     bins = depth_bins(m.min_depth_bin, m.max_depth_bin, m.num_depth_bins, m.depth_binning)
     grid = (m.height // 4, m.width // 4)
     cases = [("whole field of view", None, None)]
-    cases += [(f"windows, margin {s}", c.data.synthetic_sensor, None if s == "none" else float(s))
+    sensor = tuple(int(v) for v in args.sensor.lower().split("x"))
+    cases += [(f"windows of {args.sensor}, margin {s}", sensor, None if s == "none" else float(s))
               for s in args.margins.split(",")]
     print(f"{args.sequences} test frames, {m.width}x{m.height} frames, {m.num_depth_bins} bins over "
           f"{m.min_depth_bin:g}-{m.max_depth_bin:g} m, grid {grid[1]}x{grid[0]}")
