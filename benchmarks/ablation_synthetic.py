@@ -201,7 +201,9 @@ def main():
                 state = run / "last" / "trainer_state.pth"
                 st = torch.load(state, map_location="cpu", weights_only=False) if state.exists() else {}
                 stopped = (st.get("early_stop") or {}).get("stopped")
-                note = "" if stopped else f" (not early-stopped: at step {st.get('step', 0)})"
+                ended = (run / "done.json").is_file()  # a pipeline job that ran its whole schedule
+                note = "" if stopped else (" (schedule's end)" if ended else
+                                           f" (not early-stopped: at step {st.get('step', 0)})")
             else:
                 tr = Trainer(cfg, run, resume=True, weights=args.weights, log=lambda *a, **k: None)
                 try:
