@@ -374,11 +374,12 @@ def _tiny() -> Config:
     """The CPU preset: a narrow DS-Depth on the synthetic scenes, 256x96 frames of the whole field of
     view (fx = 0.58 W, principal point centred). A camera in which the volumes can see: under forward
     motion a pixel's hypotheses slide toward the principal point, so with it inside the frame none leave
-    the source. Measured (`benchmarks/window_camera.py --sequences 16`, oracle RGB volume on the 64x24
-    grid, static visible pixels): whole frames O (interior) 0.001, oracle δ<1.25 0.384 / top-1 0.206;
-    256x96 windows of a 1280x384 sensor placed anywhere (the camera before) O 0.565, δ 0.592 / top-1
-    0.351 (on the few pixels observed); windows keeping the principal point 1/4 inside O 0.009, δ 0.353
-    / top-1 0.076 (a narrow field of view sees mostly far, low-parallax surfaces). The 2-px border of
+    the source. Measured (`benchmarks/window_camera.py --sequences 16 --margins none,0.25,0.5`, oracle
+    RGB volume on the 64x24 grid, static visible pixels): whole frames O (interior) 0.001, oracle
+    δ<1.25 0.403 / top-1 0.214; 256x96 windows of a 1280x384 sensor placed anywhere (the camera before)
+    O 0.565, δ 0.625 / top-1 0.377 (on the few pixels observed); windows keeping the principal point
+    1/4 inside O 0.009, δ 0.385 / top-1 0.078 (a narrow field of view sees mostly far, low-parallax
+    surfaces). The 2-px border of
     the grid that every volume masks is 21.9% of its pixels whatever the camera.
     Training, validation and inference use the same frame size: the residual flow is predicted in
     units of the image size, so a larger frame at test time would scale it. Velocity supervision gives
