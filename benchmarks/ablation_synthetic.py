@@ -139,7 +139,8 @@ def plot(results: dict, path: Path):
         b.scatter([i] * len(v), v, color="k", s=12, zorder=3)
         if len(v) > 1:
             b.errorbar(i, np.mean(v), yerr=np.std(v, ddof=1), color="k", capsize=4)
-    b.set_xticks(range(len(names)), [n.replace(" (", "\n(") for n in names], fontsize=8)
+    label = lambda n: n.replace(" (", "\n(").replace(" only", "\nonly").replace(" + ", "\n+ ")
+    b.set_xticks(range(len(names)), [label(n) for n in names], fontsize=7)
     b.set_ylabel("test AbsRel on moving objects"), b.set_title("dynamic regions (dots: seeds)"), b.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
