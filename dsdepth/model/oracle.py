@@ -34,21 +34,16 @@ def _odd_box(factor: float) -> int:
 def resize_to_grid(image: Tensor, size: Tuple[int, int]) -> Tensor:
     """B x C x H x W -> B x C x h x w: grid pixel (x, y) is the mean of an odd box of input pixels
     centred on input pixel (x W/w, y H/h) (boxes clipped at the border average what they cover).
-    Integer strides index that pixel exactly; others sample it bilinearly."""
+    The strides W/w and H/h must be integers (the model's grids are)."""
     H, W = image.shape[2:]
     h, w = size
     if (H, W) == (h, w):
         return image
-    fy, fx = H / h, W / w
+    if H % h or W % w:
+        raise ValueError(f"the grid {w}x{h} must divide the frame {W}x{H} by whole strides")
+    fy, fx = H // h, W // w
     ky, kx = _odd_box(fy), _odd_box(fx)
-    blurred = F.avg_pool2d(image, (ky, kx), stride=1, padding=(ky // 2, kx // 2), count_include_pad=False)
-    if fy == int(fy) and fx == int(fx):
-        return blurred[..., ::int(fy), ::int(fx)][..., :h, :w]
-    ys = torch.arange(h, device=image.device, dtype=torch.float32) * fy
-    xs = torch.arange(w, device=image.device, dtype=torch.float32) * fx
-    gy, gx = torch.meshgrid(2 * ys / max(H - 1, 1) - 1, 2 * xs / max(W - 1, 1) - 1, indexing="ij")
-    grid = torch.stack([gx, gy], -1).expand(image.shape[0], h, w, 2).to(blurred.dtype)
-    return F.grid_sample(blurred, grid, mode="bilinear", padding_mode="border", align_corners=True)
+    return F.avg_pool2d(image, (ky, kx), stride=(fy, fx), padding=(ky // 2, kx // 2), count_include_pad=False)
 
 
 @torch.no_grad()
