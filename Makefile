@@ -4,6 +4,9 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 APT_PKGS := libusb-1.0-0
+# `make test` runs the test files on TEST_WORKERS processes (pytest-xdist), one torch thread each: most tests
+# are single-threaded `dsviz` subprocesses, so one process per core roughly halves the wall time on 2 cores
+TEST_WORKERS ?= 2
 TEST_APT_PKGS := chromium  # the browser tests drive Debian's chromium; nothing needs chromium-driver
 
 export RERUN_TELEMETRY_ENABLED := false
@@ -36,7 +39,7 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	@$(MAKE) --no-print-directory apt EXTRA_APT="$(TEST_APT_PKGS)"
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_inference.py

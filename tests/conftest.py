@@ -1,4 +1,4 @@
-"""Shared test set-up: quiet viewers, eager models (compiling: tests/test_fast.py), two CPU threads, and a
+"""Shared test set-up: quiet viewers, eager models (compiling: tests/test_fast.py), two CPU threads (one under xdist), and a
 random batch in the loaders' format."""
 import os
 
@@ -17,7 +17,8 @@ os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", os.path.join(
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-torch.set_num_threads(2)
+# two threads, or one per pytest-xdist worker (`make test` runs one worker per core)
+torch.set_num_threads(1 if os.environ.get("PYTEST_XDIST_WORKER") else 2)
 
 
 def make_K(h: int, w: int, b: int = 1) -> torch.Tensor:
