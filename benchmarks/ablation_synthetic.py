@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(1, str(Path(__file__).resolve().parent))  # pipeline_synthetic: the queue's folder names
 os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
 
 import numpy as np  # noqa: E402
@@ -45,6 +46,7 @@ from dsdepth.config import get_preset  # noqa: E402
 from dsdepth.data.synthetic import SyntheticDataset  # noqa: E402
 from dsdepth.evaluation.evaluate import evaluate_model  # noqa: E402
 from dsdepth.training.trainer import Trainer  # noqa: E402
+from pipeline_synthetic import job_name  # noqa: E402
 
 ROWS = [  # name, fusion, apm, pyramid distillation
     ("static only (ManyDepth baseline)", "static", False, False),
@@ -166,6 +168,8 @@ def main():
     ap.add_argument("--run", action="append", default=[], metavar="ROW:SEED=DIR",
                     help="the run folder of one (row index, seed) instead of OUT/..., e.g. 6:0=runs/ship")
     args = ap.parse_args()
+    if args.pipeline and not args.eval_only:  # its queue trains those runs, with its own commands and seeds
+        ap.error("--pipeline evaluates a pipeline_synthetic.py queue's runs: add --eval-only (the queue trains them)")
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -185,9 +189,7 @@ def main():
             if args.reuse_full and (fusion, apm, pd) == ("both", True, True) and seed == 0:
                 run = Path(args.reuse_full)
             if args.pipeline:
-                row = next(i for i, r in enumerate(ROWS) if r[0] == name)
-                base = {0: "static", 6: "full"}.get(row, f"row{row}")
-                run = Path(args.pipeline) / (base + ("" if seed == 0 else f"-s{seed}"))
+                run = Path(args.pipeline) / job_name(next(i for i, r in enumerate(ROWS) if r[0] == name), seed)
                 if not (run / "validation.jsonl").is_file():
                     print(f"{name}, seed {seed}: no run in {run}, skipped", flush=True)
                     continue

@@ -33,6 +33,12 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
+def job_name(row: int, seed: int) -> str:
+    """The folder (and job) of an ablation row (ablation_synthetic.ROWS index) and seed: 0 -> static, 6 -> full,
+    1-5 -> rowR; seed s > 0 adds -sS."""
+    return {0: "static", 6: "full"}.get(row, f"row{row}") + ("" if seed == 0 else f"-s{seed}")
+
+
 def jobs_for(out: Path, seeds, train_sets, train_steps=None):
     py = [sys.executable, "-m", "dsviz.cli"]
     common = ["--threads", "1", "--device", "cpu"]
@@ -44,15 +50,15 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None):
     }
     sets = [a for s in train_sets for a in ("--set", s)] + (["--steps", str(train_steps)] if train_steps else [])
     for seed in seeds:
-        tag = "" if seed == 0 else f"-s{seed}"
         train = ["train", "--preset", "tiny", "--weights", str(out / "pre-flow"), "--weights", str(out / "pre-pose"),
                  "--set", f"train.seed={seed}",  # the weights' and the sampling's seed; the scenes stay the preset's
                  "--num-workers", "0", "--no-progress", "--no-snapshots", "--resume"] + common + sets
-        jobs["full" + tag] = (py + train + ["--out", str(out / ("full" + tag))], ("flow", "pose"))
-        jobs["static" + tag] = (py + train + ["--out", str(out / ("static" + tag)), "--fusion", "static",
+        full, static = job_name(6, seed), job_name(0, seed)
+        jobs[full] = (py + train + ["--out", str(out / full)], ("flow", "pose"))
+        jobs[static] = (py + train + ["--out", str(out / static), "--fusion", "static",
                                               "--set", "model.use_flow_net=false"], ("flow", "pose"))
         for row, (fusion, apm, pd) in TABLE5_ROWS.items():
-            jobs[f"row{row}{tag}"] = (py + train + ["--out", str(out / f"row{row}{tag}"), "--fusion", fusion,
+            jobs[job_name(row, seed)] = (py + train + ["--out", str(out / job_name(row, seed)), "--fusion", fusion,
                                                     "--set", f"loss.apm={str(apm).lower()}",
                                                     "--set", f"loss.pyramid_distillation={str(pd).lower()}"],
                                       ("flow", "pose"))
