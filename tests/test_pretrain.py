@@ -179,3 +179,33 @@ def test_pipeline_queue_trains_every_ablation_row_from_the_same_start():
     assert "train.seed=2" in arg(jobs["row3-s2"][0], "--set") and arg(jobs["row3-s2"][0], "--out") == ["P/row3-s2"]
     assert arg(jobs["static"][0], "--fusion") == ["static"] and "model.use_flow_net=false" in arg(jobs["static"][0], "--set")
     assert arg(full, "--fusion") == []  # the preset itself: both volumes, APM, PD
+
+
+def test_ablation_reads_each_row_from_the_queue_job_that_trains_it():
+    """benchmarks/ablation_synthetic.py --pipeline: row i, seed s is the folder of the queue's job that runs
+    row i's switches (a swapped name would score one row as another), and it is refused without --eval-only."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    try:
+        spec = importlib.util.spec_from_file_location("ablation_synthetic", REPO / "benchmarks" / "ablation_synthetic.py")
+        abl = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(abl)
+        import pipeline_synthetic as pipe
+    finally:
+        sys.path.remove(str(REPO / "benchmarks"))
+    jobs = pipe.jobs_for(Path("P"), [0, 1], [], 1000)
+    arg = lambda cmd, flag: [cmd[i + 1] for i, a in enumerate(cmd) if a == flag]
+    for i, (_, fusion, apm, pd) in enumerate(abl.ROWS):
+        for seed in (0, 1):
+            cmd = jobs[pipe.job_name(i, seed)][0]
+            sets = arg(cmd, "--set")
+            assert arg(cmd, "--out") == [f"P/{pipe.job_name(i, seed)}"] and f"train.seed={seed}" in sets
+            assert (arg(cmd, "--fusion") or ["both"]) == [fusion], (i, cmd)
+            if i not in (0, 6):  # the two ends are the preset (6) and the preset with one volume (0)
+                assert f"loss.apm={str(apm).lower()}" in sets and f"loss.pyramid_distillation={str(pd).lower()}" in sets
+    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "ablation_synthetic.py"), "--pipeline", "P"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "add --eval-only" in r.stderr, r.stderr[-1000:]
