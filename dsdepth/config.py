@@ -129,6 +129,10 @@ class TrainConfig:
     # matching features were pretrained (`dsviz pretrain matching`), as ManyDepth builds its volumes from
     # ImageNet features; the photometric loss otherwise pulls them away from matching
     freeze_matching_features: bool = False
+    # the residual-flow net does not learn in this schedule (eval mode): for a flow net
+    # pretrained on the true residual (`dsviz pretrain flow`), whose EPE the self-supervised losses took from
+    # 2.55 px back to 5.2 px before the freeze step (docs/FIDELITY.md)
+    freeze_flow_net: bool = False
 
 
 @dataclass

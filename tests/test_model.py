@@ -299,3 +299,23 @@ def test_oracle_volume_in_the_models_units():
     with torch.no_grad():
         d = model(batch, diagnostics=True).diagnostics
     assert d.cost_oracle is None and d.lowest_cost_depth_oracle is None  # no truth, no oracle
+
+
+def test_freeze_flow_net_from_the_first_step():
+    """train.freeze_flow_net: the residual-flow net alone stops learning (no gradient, eval mode), the
+    teacher and pose nets still get the losses' gradient through its input, and the teacher freeze later
+    does not thaw it."""
+    model = build("tiny", height=64, width=64).train()
+    batch = make_batch(model.cfg, 2)
+    model.freeze_flow_net()
+    model.train()
+    assert not model.flow.training and model.mono_encoder.training and model.pose.training
+    out = model(batch)
+    DSDepthLoss(LossConfig(), model.cfg.fusion)(batch, out)["total"].backward()
+    assert all(p.grad is None and not p.requires_grad for p in model.flow.parameters())
+    for net in (model.mono_depth, model.pose, model.depth):
+        assert any(p.grad is not None for p in net.parameters())
+    model.freeze_teacher_pose_flow()
+    model.freeze_teacher_pose_flow(False)
+    assert not any(p.requires_grad for p in model.flow.parameters()) and not model.flow.training
+    assert all(p.requires_grad for p in model.pose.parameters())

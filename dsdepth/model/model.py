@@ -61,6 +61,7 @@ class DSDepth(nn.Module):
         self.register_buffer("max_depth_bin", torch.tensor(float(cfg.max_depth_bin)))
         self.teacher_frozen = False
         self.matching_frozen = False
+        self.flow_frozen = False
         self.rigid_error_fn = rigid_error_norm  # or its compiled version (dsdepth.model.compiled)
 
     # ----------------------------------------------------------------- parts
@@ -74,6 +75,8 @@ class DSDepth(nn.Module):
         for m in self.frozen_modules:
             m.requires_grad_(not frozen)
             m.train(self.training and not frozen)
+        if self.flow_frozen:  # frozen from the first step (train.freeze_flow_net) stays frozen
+            self.freeze_flow_net()
 
     def freeze_matching_features(self, frozen: bool = True) -> None:
         """Layers 0-1 of the matching encoder (the features both volumes compare) stop learning and keep
@@ -83,8 +86,19 @@ class DSDepth(nn.Module):
             m.requires_grad_(not frozen)
             m.train(self.training and not frozen)
 
+    def freeze_flow_net(self, frozen: bool = True) -> None:
+        """The residual-flow net stops learning from the first step, in eval mode (`train.freeze_flow_net`:
+        after `dsviz pretrain flow`); the losses' gradient still passes through
+        it into the teacher and pose nets (`model.flow_input_grad`)."""
+        self.flow_frozen = frozen and self.flow is not None
+        if self.flow is not None:
+            self.flow.requires_grad_(not frozen)
+            self.flow.train(self.training and not frozen)
+
     def train(self, mode: bool = True):
         super().train(mode)
+        if self.flow_frozen:
+            self.flow.eval()
         if self.teacher_frozen:
             for m in self.frozen_modules:
                 m.eval()

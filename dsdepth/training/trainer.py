@@ -126,6 +126,8 @@ class Trainer:
                 self.log(f"starting from the weights in {folder}")
         if t.freeze_matching_features:
             self.model.freeze_matching_features()
+        if t.freeze_flow_net:
+            self.model.freeze_flow_net()
         self.model.to(self.device)
         self.channels_last = t.channels_last and self.device.type in ("cpu", "cuda")
         if self.channels_last:  # oneDNN's convolutions (CPU) and cuDNN's are faster channels-last, backward most
