@@ -21,6 +21,7 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-net
         "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
 ROOT = Path(__file__).resolve().parent.parent
 EX = EXAMPLES_DIR / "scene0"
+CUR_SRC = "(document.querySelector('#cur img') || {}).src || ''"  # the current frame's shown image
 
 pytestmark = [pytest.mark.browser]
 
@@ -134,12 +135,21 @@ def test_each_example_row_runs_on_its_own_K(url, tmp_path):
             assert rows.count() == len(examples)
             for i, e in enumerate(examples):
                 K = np.loadtxt(Path(e["dir"]) / "K.txt")
+                before = page.evaluate(CUR_SRC)
                 rows.nth(i).click()
-                page.wait_for_selector("#cur img", timeout=30_000)
+                # Run only once the row's frames have replaced the last row's: on a busy machine the
+                # example's load can still be under way when the click returns, and Run would then send
+                # the previous row's frames (the status would name the previous example).
+                page.wait_for_function(f"b => {{ const s = {CUR_SRC}; return s && s !== b; }}", arg=before,
+                                       timeout=60_000)
                 page.click("#run")
                 want = f"cx={K[0, 2]:.1f} cy={K[1, 2]:.1f} px from example {e['name']}'s K.txt"
-                page.wait_for_function("w => { const s = document.querySelector('#status');"
-                                       " return s && s.innerText.includes(w); }", arg=want, timeout=120_000)
+                try:
+                    page.wait_for_function("w => { const s = document.querySelector('#status');"
+                                           " return s && s.innerText.includes(w); }", arg=want, timeout=180_000)
+                except sync_api.TimeoutError:
+                    raise AssertionError(f"{e['name']}: the status never named {want!r}; it reads "
+                                         f"{page.inner_text('#status')!r}") from None
                 for k in ("depth", "lowest_cost_depth_static", "lowest_cost_depth_oracle", "fusion_choice", "probe"):
                     page.wait_for_selector(f"#{k} img", timeout=30_000)
                 page.wait_for_selector("#diag_metrics table", timeout=30_000)
