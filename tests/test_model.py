@@ -319,3 +319,23 @@ def test_freeze_flow_net_from_the_first_step():
     model.freeze_teacher_pose_flow(False)
     assert not any(p.requires_grad for p in model.flow.parameters()) and not model.flow.training
     assert all(p.requires_grad for p in model.pose.parameters())
+
+
+def test_freeze_reasons_are_independent():
+    """Each freeze is a reason of its own: lifting one never thaws a module another still holds (the flow
+    net is held by the teacher freeze and by train.freeze_flow_net; the matching layers by their own)."""
+    model = build("tiny", height=64, width=64).train()
+    grads = lambda m: {p.requires_grad for p in m.parameters()}  # noqa: E731
+    model.freeze_flow_net()
+    model.freeze_teacher_pose_flow()
+    model.freeze_matching_features()
+    model.freeze_flow_net(False)  # the teacher freeze still holds the flow net
+    model.train()
+    assert grads(model.flow) == {False} and not model.flow.training
+    model.freeze_teacher_pose_flow(False)
+    model.train()
+    assert grads(model.flow) == {True} and model.flow.training and grads(model.pose) == {True}
+    assert grads(model.encoder.layer0) == grads(model.encoder.layer1) == {False}
+    assert not model.encoder.layer1.training and model.encoder.layer2.training
+    model.freeze_matching_features(False)
+    assert grads(model.encoder) == {True} and all(m.training for m in model.modules())

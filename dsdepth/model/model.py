@@ -59,9 +59,9 @@ class DSDepth(nn.Module):
         # adaptive depth-bin range, saved in encoder.pth as min_depth_bin / max_depth_bin
         self.register_buffer("min_depth_bin", torch.tensor(float(cfg.min_depth_bin)))
         self.register_buffer("max_depth_bin", torch.tensor(float(cfg.max_depth_bin)))
-        self.teacher_frozen = False
-        self.matching_frozen = False
-        self.flow_frozen = False
+        # why parts are frozen: "teacher" (freeze_teacher_epoch), "matching", "flow" (train.freeze_*);
+        # a module learns only while no reason holds it, so lifting one never thaws another's
+        self._freeze = {"teacher": False, "matching": False, "flow": False}
         self.rigid_error_fn = rigid_error_norm  # or its compiled version (dsdepth.model.compiled)
 
     # ----------------------------------------------------------------- parts
@@ -69,42 +69,53 @@ class DSDepth(nn.Module):
     def frozen_modules(self):
         return [m for m in (self.mono_encoder, self.mono_depth, self.pose_encoder, self.pose, self.flow) if m is not None]
 
+    def _freeze_groups(self) -> Dict[str, list]:
+        return {"teacher": self.frozen_modules, "matching": [self.encoder.layer0, self.encoder.layer1],
+                "flow": [self.flow] if self.flow is not None else []}
+
+    def _set_frozen(self, reason: str, frozen: bool) -> None:
+        """Records one reason and applies all: a module held by any reason has no gradient and eval-mode
+        batch norm (its running statistics stay as loaded); the others learn."""
+        self._freeze[reason] = frozen
+        groups = self._freeze_groups()
+        held = {id(m) for r, on in self._freeze.items() if on for m in groups[r]}
+        for m in {id(m): m for ms in groups.values() for m in ms}.values():
+            m.requires_grad_(id(m) not in held)
+            m.train(self.training and id(m) not in held)
+
+    @property
+    def teacher_frozen(self) -> bool:
+        return self._freeze["teacher"]
+
+    @property
+    def matching_frozen(self) -> bool:
+        return self._freeze["matching"]
+
+    @property
+    def flow_frozen(self) -> bool:
+        return self._freeze["flow"] and self.flow is not None
+
     def freeze_teacher_pose_flow(self, frozen: bool = True) -> None:
         """From `freeze_teacher_epoch` on: teacher, pose and flow nets stop learning (eval-mode BN)."""
-        self.teacher_frozen = frozen
-        for m in self.frozen_modules:
-            m.requires_grad_(not frozen)
-            m.train(self.training and not frozen)
-        if self.flow_frozen:  # frozen from the first step (train.freeze_flow_net) stays frozen
-            self.freeze_flow_net()
+        self._set_frozen("teacher", frozen)
 
     def freeze_matching_features(self, frozen: bool = True) -> None:
         """Layers 0-1 of the matching encoder (the features both volumes compare) stop learning and keep
         their batch-norm statistics (`train.freeze_matching_features`: after `dsviz pretrain matching`)."""
-        self.matching_frozen = frozen
-        for m in (self.encoder.layer0, self.encoder.layer1):
-            m.requires_grad_(not frozen)
-            m.train(self.training and not frozen)
+        self._set_frozen("matching", frozen)
 
     def freeze_flow_net(self, frozen: bool = True) -> None:
         """The residual-flow net stops learning from the first step, in eval mode (`train.freeze_flow_net`:
         after `dsviz pretrain flow`); the losses' gradient still passes through
         it into the teacher and pose nets (`model.flow_input_grad`)."""
-        self.flow_frozen = frozen and self.flow is not None
-        if self.flow is not None:
-            self.flow.requires_grad_(not frozen)
-            self.flow.train(self.training and not frozen)
+        self._set_frozen("flow", frozen)
 
     def train(self, mode: bool = True):
         super().train(mode)
-        if self.flow_frozen:
-            self.flow.eval()
-        if self.teacher_frozen:
-            for m in self.frozen_modules:
+        groups = self._freeze_groups()
+        for r, on in self._freeze.items():
+            for m in groups[r] if on else ():
                 m.eval()
-        if self.matching_frozen:
-            self.encoder.layer0.eval()
-            self.encoder.layer1.eval()
         return self
 
     def bins(self) -> Tensor:
