@@ -334,3 +334,36 @@ def test_pose_supervision_in_metres_turns_a_backward_pose_round():
     assert grads["direction"] == 0.0 and grads["metres"] < 0  # descent moves t_z up, towards +1
     with pytest.raises(ValueError, match="direction"):
         pose_supervision_loss({-1: T.clone().requires_grad_(True)}, {"gt_pose/-1": gt}, "sideways")
+
+
+def test_loss_balance_measures_each_terms_gradient_on_the_depth_decoder():
+    """benchmarks/loss_balance.py: the consistency term's gradient on the multi-frame depth decoder
+    follows its weight (x2 weight, x2 norm; weight 0, none), the photometric term's does not, and the
+    inconsistent share is that of the loss's own mask."""
+    import importlib.util
+    from pathlib import Path
+
+    from dsdepth.config import get_preset
+    from dsdepth.model.model import DSDepth
+    from tests.conftest import make_batch, model_config
+
+    spec = importlib.util.spec_from_file_location(
+        "loss_balance", Path(__file__).resolve().parent.parent / "benchmarks" / "loss_balance.py")
+    lb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(lb)
+    cfg = get_preset("tiny")
+    cfg.model = model_config("tiny", height=64, width=64)
+    torch.manual_seed(0)
+    model = DSDepth(cfg.model).train()
+    batch = make_batch(cfg.model, 2)
+
+    def run(weight):
+        cfg.loss.consistency_weight = weight
+        return lb.balance(model, cfg, [batch])
+
+    a, b, zero = run(0.05), run(0.1), run(0.0)
+    assert b["consistency"]["grad"][0] == pytest.approx(2 * a["consistency"]["grad"][0], rel=1e-4)
+    assert b["photometric"]["grad"][0] == pytest.approx(a["photometric"]["grad"][0], rel=1e-4)
+    assert zero["consistency"]["grad"][0] == 0.0 and a["consistency"]["grad"][0] > 0
+    assert 0.0 < a["inconsistent"][0] <= 1.0
+    assert "| consistency |" in lb.table(a)
