@@ -192,14 +192,17 @@ def test_median_scaling_removes_a_global_scale():
     assert none["static/top1/all"] < 1.0
 
 
-def test_oracle_matches_a_textured_translation():
-    # fronto-parallel plane at 8 m, camera moved 2 m along x: every pixel shifts 16 px (4 grid px) in the
-    # source; bins 2, 4, ..., 32 m (the truth is bin 3). Texture: noise at grid resolution, 4x4 blocks.
-    HH, WW, DD = 64, 96, 16
+# a textured plane: fronto-parallel at 8 m, camera moved 2 m along x: every pixel shifts 16 px (4 grid px) in
+# the source; bins 2, 4, ..., 32 m (the truth is bin 3). Texture: noise at grid resolution, 4x4 blocks.
+HH, WW, DD = 64, 96, 16
+
+
+def plane_diag(cur, src, gt_flow_extra=None, moving=None):
+    """Diagnostics of the textured plane (module constants HH, WW, DD) with random filler volumes; cur, src:
+    1 x 3 x HH x WW; gt_flow_extra: 1 x 2 x HH x WW px added to the rigid flow (a moving object's own motion),
+    moving: 1 x 1 x HH x WW its mask."""
     hh, ww = HH // 4, WW // 4
     g = torch.Generator().manual_seed(1)
-    noise = up(torch.rand(1, 3, hh, ww + 4, generator=g))
-    cur, src = noise[..., 16:16 + WW].contiguous(), noise[..., :WW].contiguous()  # src(x + 16) = cur(x)
     K = torch.tensor([[[64.0, 0, 48], [0, 64.0, 32], [0, 0, 1]]])
     T = torch.eye(4).unsqueeze(0)
     T[0, 0, 3] = 2.0
@@ -209,7 +212,10 @@ def test_oracle_matches_a_textured_translation():
     occ[..., 72:] = 1.0  # these pixels land beyond the source's usable view
     bins = torch.linspace(2.0, 32.0, DD)
     filler = torch.rand(1, DD, hh, ww, generator=g)
-    d = make_diag(
+    gt_flow = rigid_flow(torch.full_like(gt, 8.0), K, T)
+    if gt_flow_extra is not None:
+        gt_flow = gt_flow + gt_flow_extra
+    return make_diag(
         depth_bins=bins, cost_static=filler, cost_dynamic=filler, cost_fused=filler,
         missing_static=torch.zeros(1, DD, hh, ww, dtype=torch.bool), missing_dynamic=torch.zeros(1, DD, hh, ww, dtype=torch.bool),
         occlusion_static=torch.zeros(1, hh, ww, dtype=torch.bool), occlusion_dynamic=torch.zeros(1, hh, ww, dtype=torch.bool),
@@ -220,8 +226,20 @@ def test_oracle_matches_a_textured_translation():
         depth=torch.full((1, 1, HH, WW), 8.0), warped_static=torch.zeros(1, 3, HH, WW),
         warped_dynamic=torch.zeros(1, 3, HH, WW), photometric_error_static=torch.zeros(1, 1, HH, WW),
         photometric_error_dynamic=torch.zeros(1, 1, HH, WW), pose=T, K=K, color=cur, color_source=src,
-        gt_depth=gt, gt_dynamic_mask=torch.zeros(1, 1, HH, WW), gt_flow=rigid_flow(torch.full_like(gt, 8.0), K, T),
+        gt_depth=gt, gt_dynamic_mask=torch.zeros(1, 1, HH, WW) if moving is None else moving, gt_flow=gt_flow,
         gt_occlusion=occ, gt_pose=T)
+
+
+def plane_texture():
+    g = torch.Generator().manual_seed(1)
+    noise = up(torch.rand(1, 3, HH // 4, WW // 4 + 4, generator=g))
+    return noise[..., 16:16 + WW].contiguous(), noise[..., :WW].contiguous()  # src(x + 16) = cur(x)
+
+
+def test_oracle_matches_a_textured_translation():
+    cur, src = plane_texture()
+    bins = torch.linspace(2.0, 32.0, DD)
+    d = plane_diag(cur, src)
     m = diagnostic_metrics(d)
     assert m["pixels/grid/static_visible"] == 12 * 16
     assert m["oracle/top1/static_visible"] >= 0.95
@@ -237,6 +255,28 @@ def test_oracle_matches_a_textured_translation():
     assert mu["oracle/top1/static_visible"] == m["oracle/top1/static_visible"]
     assert mu["oracle/abs_rel/static_visible"] == pytest.approx(m["oracle/abs_rel/static_visible"], abs=1e-6)
     assert diagnostic_metrics(units, scaling="none")["oracle/in_range/static_visible"] == 0.0
+
+
+def test_dynamic_oracle_follows_the_true_residual_flow():
+    # a block of the plane moves 8 px (2 grid px) further along x than the camera motion explains: the
+    # static oracle cannot match it at 8 m, the dynamic one (the true residual added, Eq. 13) can
+    cur, src = plane_texture()
+    moving = torch.zeros(1, 1, HH, WW)
+    moving[..., 16:48, 24:56] = 1.0
+    src = src.clone()
+    src[..., 16:48, 24 + 24:56 + 24] = cur[..., 16:48, 24:56]  # src(x + 16 + 8) = cur(x) on the block
+    extra = torch.tensor([8.0, 0.0]).view(1, 2, 1, 1) * moving
+    m = diagnostic_metrics(plane_diag(cur, src, extra, moving))
+    assert m["pixels/grid/moving"] == 8 * 8
+    assert m["oracle_dynamic/top1/moving"] >= 0.95
+    # the static oracle matches only the block's first 2 of 8 grid columns, whose static hypothesis lands on
+    # source texture the paste left as it was
+    assert m["oracle/top1/moving"] <= 0.3
+    for k in ("top1", "a1"):  # 0 residual on static pixels: the same costs there, but for the SSIM window of
+        # the static pixels beside the block, which reads the block's warped neighbours (1 of 128 pixels here)
+        assert m[f"oracle_dynamic/{k}/static_visible"] == pytest.approx(m[f"oracle/{k}/static_visible"], abs=0.02)
+    # the flow must be the true RESIDUAL: a dynamic oracle given the full flow would shift static pixels too
+    assert m["oracle/top1/static_visible"] >= 0.8
 
 
 def test_empty_region_is_nan_and_missing_truth_raises():
@@ -286,16 +326,16 @@ def test_real_tiny_model_forward():
     assert diag.gt_pose is not None
     m = diagnostic_metrics(diag)
     # every key of the module's table, named here
-    vol = [f"{v}/{q}/{r}" for v in ("static", "dynamic", "fused", "oracle")
+    vol = [f"{v}/{q}/{r}" for v in ("static", "dynamic", "fused", "oracle", "oracle_dynamic")
            for q in ("abs_rel", "a1", "top1", "within2", "prob_true", "in_range", "occ_flagged") for r in REGIONS]
-    vol += [f"{v}/{q}/{r}" for v in ("static", "dynamic", "fused", "oracle")
+    vol += [f"{v}/{q}/{r}" for v in ("static", "dynamic", "fused", "oracle", "oracle_dynamic")
             for q in ("occ_precision", "occ_recall") for r in ("all", "moving")]
     want = ([f"pixels/{g}/{r}" for g in ("image", "grid") for r in REGIONS]
             + ["scale/ratio", "scale/median_scaled", "bins/min", "bins/max"]
             + [f"{k}/{q}/{r}" for k in ("depth", "teacher") for q in ("abs_rel", "a1") for r in REGIONS] + vol
             + [f"residual_flow/{q}/{r}" for q in ("epe", "magnitude", "target_magnitude") for r in REGIONS]
             + [f"fusion/{q}_share/{r}" for q in ("static", "dynamic", "min", "sum") for r in REGIONS])
-    assert sorted(m) == sorted(want) and len(m) == 184 and all(isinstance(v, float) for v in m.values())
+    assert sorted(m) == sorted(want) and len(m) == 216 and all(isinstance(v, float) for v in m.values())
     # the values the batch fixes: 64 x 64 pixels, a 16 x 16 grid, all valid (gt = 10 m), none moving or occluded
     assert [m[f"pixels/{g}/{r}"] for g in ("image", "grid") for r in REGIONS] == [4096, 4096, 0, 0, 256, 256, 0, 0]
     assert (m["bins/min"], m["bins/max"]) == pytest.approx((float(model.min_depth_bin), float(model.max_depth_bin)))

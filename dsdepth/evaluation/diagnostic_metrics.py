@@ -13,7 +13,7 @@ Keys are `<what>/<metric>/<region>` (a few scalars are `<what>/<metric>`):
 | `scale` | `ratio`, `median_scaled` | - | the depth scale applied (mean over samples), 1 / 0 |
 | `bins` | `min`, `max` | - | the model's depth bins, unscaled (model units) |
 | `depth`, `teacher` | `abs_rel`, `a1` | H x W | final / single-frame depth (a1 = share with delta < 1.25) |
-| `static`, `dynamic`, `fused`, `oracle` | `abs_rel`, `a1` | h x w | of the volume's lowest-cost (argmin) depth |
+| `static`, `dynamic`, `fused`, `oracle`, `oracle_dynamic` | `abs_rel`, `a1` | h x w | of the volume's lowest-cost (argmin) depth |
 |  | `top1`, `within2` | h x w | share of pixels whose true bin is the argmin / within +-2 bins of it |
 |  | `prob_true` | h x w | mean matching probability at the true bin (how sure the volume is of the truth) |
 |  | `in_range` | h x w | share whose true depth lies inside the (scaled) bin range |
@@ -27,7 +27,10 @@ Keys are `<what>/<metric>/<region>` (a few scalars are `<what>/<metric>`):
 Volumes: `static` = `cost_static` (CV_S), `dynamic` = `cost_dynamic` (CV_D), `fused` = `cost_fused`
 (CV_com, the non-learned complementary volume, Eq. 7; `fused_activation` is learned, not a cost, and is
 never read here), `oracle` = `dsdepth.model.oracle.oracle_cost_volume` on raw RGB under `gt_pose` with the
-model's own bins (converted to metres by the scale below) and grid. Lowest-cost depths come from each
+model's own bins (converted to metres by the scale below) and grid, `oracle_dynamic` the same volume with the
+TRUE residual flow added (the dynamic volume's ceiling, Eq. 13: at the true depth a moving pixel's hypothesis
+lands where the true flow takes it; the flow is read on the grid like the depth and scaled to grid pixels).
+Lowest-cost depths come from each
 cost's argmin (so `top1` and `abs_rel` agree), not from the `lowest_cost_depth_*` fields.
 
 Regions (masks from the ground truth; a pixel may be both moving and occluded):
@@ -81,7 +84,7 @@ from dsdepth.model.outputs import Diagnostics
 Tensor = torch.Tensor
 
 REGIONS = ("all", "static_visible", "moving", "occluded")
-VOLUMES = ("static", "dynamic", "fused", "oracle")
+VOLUMES = ("static", "dynamic", "fused", "oracle", "oracle_dynamic")
 GT_FIELDS = ("gt_depth", "gt_dynamic_mask", "gt_flow", "gt_occlusion", "gt_pose")
 SCALINGS = ("median", "none")
 NEAR_BINS = 2  # `within2`: the true bin within +-2 bins of the argmin
@@ -222,9 +225,11 @@ def _depth_maps(out: Dict[str, float], diag: Diagnostics, gt: Tensor, ratio: Ten
         _put(out, what, "a1", a1, full)
 
 
-def _scored_volumes(diag: Diagnostics, bins: Tensor, ratio: Tensor, size: Tuple[int, int], oracle: bool):
+def _scored_volumes(diag: Diagnostics, bins: Tensor, ratio: Tensor, size: Tuple[int, int], oracle: bool,
+                    valid: Tensor):
     """{volume: cost}, {volume: occlusion}, {volume: bins in gt units}; the oracle (if asked) is built on
-    the model's hypotheses in metres (bins x ratio) under the true, metric motion."""
+    the model's hypotheses in metres (bins x ratio) under the true, metric motion; valid: B x H x W, where
+    the true depth (and so the true residual flow) is defined."""
     b = bins.shape[0]
     occlusions = {"static": diag.occlusion_static, "dynamic": diag.occlusion_dynamic,
                   "fused": diag.occlusion_static & diag.occlusion_dynamic}
@@ -232,20 +237,25 @@ def _scored_volumes(diag: Diagnostics, bins: Tensor, ratio: Tensor, size: Tuple[
     scaled_bins = {name: bins * ratio.view(b, 1) for name in costs}
     if oracle:
         metric_bins = (bins * ratio.view(b, 1)).float()
-        ov = oracle_cost_volume(diag.color, diag.color_source, diag.gt_pose, as_3x3(diag.K), metric_bins, size)
-        costs["oracle"], occlusions["oracle"], scaled_bins["oracle"] = ov.cost, ov.occlusion, metric_bins.double()
+        H, W = diag.color.shape[-2:]
+        flow = to_grid(true_residual_flow(diag, valid), size) * torch.tensor([size[1] / W, size[0] / H]).view(1, 2, 1, 1)
+        for name, res in (("oracle", None), ("oracle_dynamic", flow)):
+            ov = oracle_cost_volume(diag.color, diag.color_source, diag.gt_pose, as_3x3(diag.K), metric_bins, size,
+                                    residual_flow=res)
+            costs[name], occlusions[name], scaled_bins[name] = ov.cost, ov.occlusion, metric_bins.double()
     return costs, occlusions, scaled_bins
 
 
 def _volumes(out: Dict[str, float], diag: Diagnostics, bins: Tensor, ratio: Tensor, gt_grid: Tensor, grid,
-             oracle: bool, temperature: Optional[float], min_depth: float, max_depth: float) -> None:
+             oracle: bool, temperature: Optional[float], min_depth: float, max_depth: float,
+             valid: Tensor) -> None:
     """`volume_metrics` of each volume and its occlusion mask's share, precision and recall."""
     h, w = gt_grid.shape[-2:]
     true_occ = to_grid(diag.gt_occlusion, (h, w))[:, 0] > 0.5
-    costs, occlusions, scaled_bins = _scored_volumes(diag, bins, ratio, (h, w), oracle)
+    costs, occlusions, scaled_bins = _scored_volumes(diag, bins, ratio, (h, w), oracle, valid)
     for name, cost in costs.items():
         for k, v in volume_metrics(cost, scaled_bins[name], gt_grid, grid, temperature, min_depth, max_depth,
-                                   zero_is_unobserved=name != "oracle").items():
+                                   zero_is_unobserved=not name.startswith("oracle")).items():
             out[f"{name}/{k}"] = v
         flagged = occlusions[name].bool()
         _put(out, name, "occ_flagged", flagged.double(), grid)
@@ -254,11 +264,18 @@ def _volumes(out: Dict[str, float], diag: Diagnostics, bins: Tensor, ratio: Tens
             out[f"{name}/occ_precision/{r}"], out[f"{name}/occ_recall/{r}"] = precision, recall
 
 
-def _residual_flow(out: Dict[str, float], diag: Diagnostics, gt: Tensor, full) -> None:
-    """EPE of the residual flow against the true residual: what is left of the true flow once the
-    static scene's motion is removed; and both magnitudes."""
-    safe = torch.where(full["all"].unsqueeze(1), gt, torch.ones_like(gt))
-    target = diag.gt_flow.float() - rigid_flow(safe, as_3x3(diag.K).float(), diag.gt_pose.float())
+def true_residual_flow(diag: Diagnostics, valid: Tensor) -> Tensor:
+    """B x 2 x H x W pixels: the true flow minus the rigid flow of the true depth and motion (what is
+    left once the static scene's motion is removed; 0 on static pixels). valid: B x H x W, where gt_depth
+    is a depth; elsewhere (sky) the value is meaningless and must not be scored."""
+    gt = diag.gt_depth.float()
+    safe = torch.where(valid.unsqueeze(1), gt, torch.ones_like(gt))
+    return diag.gt_flow.float() - rigid_flow(safe, as_3x3(diag.K).float(), diag.gt_pose.float())
+
+
+def _residual_flow(out: Dict[str, float], diag: Diagnostics, full) -> None:
+    """EPE of the residual flow against the true residual (`true_residual_flow`); and both magnitudes."""
+    target = true_residual_flow(diag, full["all"])
     res = diag.residual_flow.float()
     _put(out, "residual_flow", "epe", (res - target).norm(dim=1), full)
     _put(out, "residual_flow", "magnitude", res.norm(dim=1), full)
@@ -298,8 +315,8 @@ def diagnostic_metrics(diag: Diagnostics, scaling: str = "median", temperature: 
     out: Dict[str, float] = {}
     _counts_and_scale(out, full, grid, ratio, scaling, bins)
     _depth_maps(out, diag, gt, ratio, full, min_depth, max_depth)
-    _volumes(out, diag, bins, ratio, gt_grid[:, 0], grid, oracle, temperature, min_depth, max_depth)
-    _residual_flow(out, diag, gt, full)
+    _volumes(out, diag, bins, ratio, gt_grid[:, 0], grid, oracle, temperature, min_depth, max_depth, full["all"])
+    _residual_flow(out, diag, full)
     _fusion_shares(out, diag, grid)
     return out
 

@@ -48,18 +48,21 @@ def resize_to_grid(image: Tensor, size: Tuple[int, int]) -> Tensor:
 
 @torch.no_grad()
 def oracle_cost_volume(color: Tensor, color_source: Tensor, T_cur_to_src: Tensor, K: Tensor, bins: Tensor,
-                       size: Tuple[int, int], metric: str = "photometric", alpha: float = 0.4) -> CostVolume:
+                       size: Tuple[int, int], metric: str = "photometric", alpha: float = 0.4,
+                       residual_flow=None) -> CostVolume:
     """Cost volume B x D x h x w between the current and source RGB frames under the true motion.
 
     color, color_source: B x 3 x H x W in [0, 1]; T_cur_to_src: B x 4 x 4 (true, metres);
     K: B x 3 x 3 at H x W; bins: D (or B x D) depths in metres; size: (h, w) of the volume grid.
-    The volume follows `build_cost_volume` (static: no residual flow), so its missing mask and
-    cost are comparable to the model's static volume bin for bin."""
+    The volume follows `build_cost_volume` (static without residual_flow; with one, B x 2 x h x w pixels
+    of the grid, the dynamic volume of Eq. 13), so its missing mask and cost are comparable to the
+    model's volumes bin for bin."""
     h, w = size
     H, W = color.shape[2:]
     Kg = resize_intrinsics(as_3x3(K).float(), w / W, h / H, subsample=True)  # the model's grid (module docstring)
     return build_cost_volume(resize_to_grid(color.float(), size), resize_to_grid(color_source.float(), size),
-                             T_cur_to_src.float(), Kg, bins, metric=metric, alpha=alpha)
+                             T_cur_to_src.float(), Kg, bins, metric=metric, alpha=alpha,
+                             residual_flow=None if residual_flow is None else residual_flow.float())
 
 
 def truth_on_grid(depth: Tensor, valid: Tensor, size: Tuple[int, int]) -> Tuple[Tensor, Tensor]:
