@@ -57,6 +57,10 @@ class ModelConfig:
     fusion_form: str = "authors"         # CV_com: authors (min / sum / 0, concat unmasked) | paper (Eq. 7)
     consistency_cost: str = "complementary"  # lowest-cost depth of the consistency mask: complementary | fused
     cost_volume_grad: bool = False       # backprop through the cost volume into layers 0-1 (authors: no)
+    # an experiment, not a model: the true residual flow of frame -1 (gt_flow - rigid flow of gt_depth and
+    # gt_pose/-1; synthetic data only) replaces the flow net's everywhere it is used (the dynamic volume, the
+    # warps, the diagnostics), to measure what a perfect residual-flow net would give the fusion
+    oracle_residual_flow: bool = False
     # intrinsics used when a user gives none: (fx/W, fy/H, cx/W, cy/H) of the image as uploaded.
     # KITTI's normalised K (Monodepth2); the synthetic presets store their renderer's.
     default_intrinsics: Tuple[float, ...] = (0.58, 1.92, 0.5, 0.5)

@@ -339,3 +339,31 @@ def test_freeze_reasons_are_independent():
     assert not model.encoder.layer1.training and model.encoder.layer2.training
     model.freeze_matching_features(False)
     assert grads(model.encoder) == {True} and all(m.training for m in model.modules())
+
+
+def test_oracle_residual_flow_replaces_the_flow_net_in_volume_warps_and_diagnostics():
+    from dsdepth.model.geometry import rigid_flow
+
+    torch.manual_seed(0)
+    cfg = model_config("tiny", height=64, width=64)
+    batch = make_batch(cfg, batch_size=1, gt=True)
+    T = batch["gt_pose/-1"].clone()
+    T[:, 0, 3] = 0.5
+    batch["gt_pose/-1"] = T
+    extra = torch.zeros(1, 2, 64, 64)
+    extra[:, 0, 16:48, 16:48] = 3.0  # a block moving 3 px further than the camera motion explains
+    extra[:, 1, 16:48, 16:48] = -1.5
+    batch["gt_flow"] = rigid_flow(batch["gt_depth"], batch["K/0"], T) + extra
+    net = DSDepth(cfg).eval()
+    oracle = DSDepth(replace(cfg, oracle_residual_flow=True)).eval()
+    oracle.load_state_dict(net.state_dict())
+    with torch.no_grad():
+        d_net = net(batch, diagnostics=True).diagnostics
+        out = oracle(batch, diagnostics=True)
+    d = out.diagnostics
+    assert torch.allclose(d.residual_flow, extra, atol=1e-4)  # the true residual, in pixels, in the diagnostics
+    assert torch.allclose(out.residual_flow[-1][2].abs().amax(), torch.tensor(3.0 / 31.5), atol=1e-3)  # every scale
+    assert not torch.allclose(d.cost_dynamic, d_net.cost_dynamic)  # the dynamic volume reads it
+    assert torch.equal(d.cost_static, d_net.cost_static)  # the static one does not
+    with pytest.raises(ValueError, match="oracle_residual_flow needs the true flow: the batch has no gt_flow"):
+        oracle({k: v for k, v in batch.items() if k != "gt_flow"})

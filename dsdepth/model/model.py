@@ -32,6 +32,28 @@ def cost_form(cfg: ModelConfig) -> CostForm:
                     cfg.cost_l1_term == "shared_min", cfg.cost_edge_mask)
 
 
+ORACLE_FLOW_FIELDS = ("gt_flow", "gt_depth", "gt_pose/-1")
+
+
+def true_residual_flows(batch: Dict[str, Tensor], like: Dict[int, Tensor]) -> Dict[int, Tensor]:
+    """`model.oracle_residual_flow`: frame -1's true residual flow, gt_flow minus the rigid flow of gt_depth
+    under gt_pose/-1 (0 where gt_depth is 0), in the flow net's normalised units at each of its scales
+    (`like`: {s: B x 2 x h_s x w_s}, the net's own output, for the sizes). The unit is resolution-free, so
+    each scale is the full-resolution flow resized bilinearly."""
+    missing = [k for k in ORACLE_FLOW_FIELDS if k not in batch]
+    if missing:
+        raise ValueError(f"model.oracle_residual_flow needs the true flow: the batch has no {', '.join(missing)} "
+                         f"(synthetic data only)")
+    depth = batch["gt_depth"]
+    valid = depth > 0
+    res = batch["gt_flow"] - rigid_flow(torch.where(valid, depth, torch.ones_like(depth)), batch["K/0"],
+                                        batch["gt_pose/-1"])
+    H, W = res.shape[2:]
+    norm = res * valid / res.new_tensor([(W - 1) / 2.0, (H - 1) / 2.0]).view(1, 2, 1, 1)
+    return {s: norm if f.shape[2:] == (H, W) else
+            F.interpolate(norm, size=f.shape[2:], mode="bilinear", align_corners=True) for s, f in like.items()}
+
+
 class DSDepth(nn.Module):
     """Submodules map one-to-one onto the official weights folder: encoder (matching encoder),
     depth, mono_encoder, mono_depth, pose_encoder, pose, flow."""
@@ -197,6 +219,8 @@ class DSDepth(nn.Module):
             mono_disp = self.predict_mono(cur)
             _, mono_depth = disp_to_depth(mono_disp[0], self.cfg.min_depth, self.cfg.max_depth)
             flows = {f: self.predict_residual_flow(cur, srcs[f], mono_disp[0], K, poses[f]) for f in source_frames}
+            if self.cfg.oracle_residual_flow:
+                flows[-1] = true_residual_flows(batch, flows[-1])
 
         # matching augmentation (ManyDepth): static camera (source := current) or no cost volume
         src_match = srcs[-1]
