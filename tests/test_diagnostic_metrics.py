@@ -379,3 +379,36 @@ def test_real_tiny_model_forward():
     assert same["true_pose/change/all"] == pytest.approx(0.0, abs=1e-6)
     with pytest.raises(ValueError, match="no ground truth"):
         volume_reliance(model, {k: v for k, v in batch.items() if k != "gt_depth"})
+
+
+def test_dynamic_ceiling_scores_the_rgb_volume_with_the_models_own_flow():
+    """benchmarks/dynamic_ceiling.py: its "model's flow as the truth" Diagnostics has the model's residual
+    flow as its true residual (EPE 0, the truth's magnitude = the prediction's), and the pooled table reads
+    each row from its own dict."""
+    import importlib.util
+    from pathlib import Path
+
+    from dsdepth.evaluation.diagnostic_metrics import true_residual_flow
+    from dsdepth.model.model import DSDepth
+    from tests.conftest import make_batch, model_config
+
+    spec = importlib.util.spec_from_file_location(
+        "dynamic_ceiling", Path(__file__).resolve().parent.parent / "benchmarks" / "dynamic_ceiling.py")
+    dc = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(dc)
+    d = make_diag()
+    m = diagnostic_metrics(dc.with_model_flow_as_truth(d), oracle=False)
+    assert m["residual_flow/epe/all"] == pytest.approx(0.0, abs=1e-5)
+    assert m["residual_flow/target_magnitude/moving"] == pytest.approx(
+        math.hypot(TRUE_RES[0] + RES_ERR[0], TRUE_RES[1] + RES_ERR[1]), rel=1e-5)
+    assert diagnostic_metrics(d, oracle=False)["residual_flow/epe/moving"] == pytest.approx(math.hypot(*RES_ERR), rel=1e-5)
+    valid = (d.gt_depth[:, 0] > 0)
+    assert torch.allclose(true_residual_flow(dc.with_model_flow_as_truth(d), valid), d.residual_flow, atol=1e-5)
+
+    torch.manual_seed(0)
+    cfg = model_config("tiny", height=64, width=64)
+    res = dc.ceiling(DSDepth(cfg), [make_batch(cfg, batch_size=1, gt=True)])
+    res["m"]["oracle_dynamic/a1/static_visible"] = 0.123  # each row from its own dict
+    text = dc.table(res)
+    assert "| RGB, true motion + the model's residual flow | 0.123 |" in text
+    assert f"| model: static volume | {res['t']['static/a1/static_visible']:.3f} |" in text

@@ -1,0 +1,90 @@
+"""How far can the dynamic volume go on moving pixels, and what holds it back: the flow or the features?
+
+For a weights folder, on the synthetic test split that `ablation_synthetic.py` scores (6 x 12 frames,
+the `tiny` camera), δ<1.25 of each volume's lowest-cost depth (`dsdepth.evaluation.diagnostic_metrics`,
+median scaling, pooled over the split) on static visible and on moving pixels:
+
+- the model's static and dynamic volumes (its features, its pose, its residual flow);
+- the raw-RGB oracle (true motion) without a residual flow (`oracle`), with the MODEL's residual flow and
+  with the TRUE residual flow (`oracle_dynamic`, the dynamic volume's ceiling, Eq. 13);
+- the teacher's and the final depth (full resolution), for scale.
+
+RGB + the model's flow is `oracle_dynamic` of the same Diagnostics with its gt_flow replaced by the rigid
+flow of the true depth plus the model's residual flow, so that the "true residual" it adds is the model's.
+The gap model dynamic -> RGB + model flow is the features' share, RGB + model flow -> RGB + true flow the flow's.
+
+    .venv/bin/python benchmarks/dynamic_ceiling.py --weights demo           # ~2 min on one core
+    .venv/bin/python benchmarks/dynamic_ceiling.py --weights runs/full/best --weights runs/static/best
+"""
+import argparse
+import dataclasses
+
+import torch
+
+REGIONS = ("static_visible", "moving")
+ROWS = (("model: static volume", "t", "static/a1"), ("model: dynamic volume", "t", "dynamic/a1"),
+        ("RGB, true motion, no residual flow", "t", "oracle/a1"),
+        ("RGB, true motion + the model's residual flow", "m", "oracle_dynamic/a1"),
+        ("RGB, true motion + the true residual flow", "t", "oracle_dynamic/a1"),
+        ("teacher depth (H x W)", "t", "teacher/a1"), ("final depth (H x W)", "t", "depth/a1"))
+
+
+def with_model_flow_as_truth(d):
+    """The same Diagnostics with gt_flow := rigid flow of the true depth and motion + the model's residual
+    flow, so that `diagnostic_metrics`' true residual (gt_flow - that rigid flow) is the model's."""
+    from dsdepth.model.geometry import as_3x3, rigid_flow
+
+    from dsdepth.evaluation.diagnostic_metrics import region_masks
+
+    valid = region_masks(d.gt_depth, d.gt_dynamic_mask, d.gt_occlusion)["all"].unsqueeze(1)
+    gt = d.gt_depth.float()
+    rigid = rigid_flow(torch.where(valid, gt, torch.ones_like(gt)), as_3x3(d.K).float(), d.gt_pose.float())
+    return dataclasses.replace(d, gt_flow=rigid + d.residual_flow.float())
+
+
+@torch.no_grad()
+def ceiling(model, batches) -> dict:
+    """{"t": pooled diagnostic_metrics, "m": the same with the model's flow as the truth} over `batches`
+    (sample dicts with ground truth)."""
+    from dsdepth.evaluation.diagnostic_metrics import aggregate, diagnostic_metrics
+
+    model.eval()
+    t, m = [], []
+    for batch in batches:
+        d = model(batch, diagnostics=True, source_frames=[-1]).diagnostics
+        t.append(diagnostic_metrics(d))
+        m.append(diagnostic_metrics(with_model_flow_as_truth(d)))
+    return {"t": aggregate(t), "m": aggregate(m)}
+
+
+def table(res) -> str:
+    rows = ["| δ<1.25 of | static visible | moving |", "|---|---|---|"]
+    for label, which, key in ROWS:
+        rows.append(f"| {label} | " + " | ".join(f"{res[which][f'{key}/{r}']:.3f}" for r in REGIONS) + " |")
+    return "\n".join(rows)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--weights", action="append", default=None, help="a weights folder, or demo (repeatable)")
+    ap.add_argument("--test-sequences", type=int, default=6)
+    ap.add_argument("--test-frames", type=int, default=12)
+    ap.add_argument("--threads", type=int, default=1)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    from dsdepth.checkpoint import load_weights_folder, resolve_weights
+    from dsdepth.config import get_preset
+    from dsdepth.data.synthetic import SyntheticDataset
+
+    p = get_preset("tiny")
+    test = SyntheticDataset(split="test", num_sequences=a.test_sequences, frames_per_sequence=a.test_frames,
+                            size=(p.model.width, p.model.height), seed=p.data.seed, sensor=p.data.synthetic_sensor)
+    for w in a.weights or ["demo"]:
+        model, _ = load_weights_folder(resolve_weights(w, newest_without_last=True))
+        loader = torch.utils.data.DataLoader(test, batch_size=4, shuffle=False)
+        print(f"\n{w}: synthetic test split, {a.test_sequences} x {a.test_frames} frames, median scaling\n")
+        print(table(ceiling(model, loader)))
+
+
+if __name__ == "__main__":
+    main()
