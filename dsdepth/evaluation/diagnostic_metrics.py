@@ -238,7 +238,8 @@ def _scored_volumes(diag: Diagnostics, bins: Tensor, ratio: Tensor, size: Tuple[
     if oracle:
         metric_bins = (bins * ratio.view(b, 1)).float()
         H, W = diag.color.shape[-2:]
-        flow = to_grid(true_residual_flow(diag, valid), size) * torch.tensor([size[1] / W, size[0] / H]).view(1, 2, 1, 1)
+        flow = to_grid(true_residual_flow(diag, valid), size)
+        flow = flow * flow.new_tensor([size[1] / W, size[0] / H]).view(1, 2, 1, 1)  # grid pixels
         for name, res in (("oracle", None), ("oracle_dynamic", flow)):
             ov = oracle_cost_volume(diag.color, diag.color_source, diag.gt_pose, as_3x3(diag.K), metric_bins, size,
                                     residual_flow=res)
