@@ -4,6 +4,8 @@ mode, the run's own matching augmentation and pose rule, as `Trainer.train_step`
 - `inconsistent share`: the share of pixels that leave the multi-frame reprojection loss for the
   consistency loss (ManyDepth's mask: the volume's lowest-cost depth and the teacher's disagree by more
   than 2x, plus the matching-augmentation pixels), `1 - DSDepthLoss.multi_frame_mask`;
+- `consistent share` on moving and on static pixels (the truth's dynamic mask; batch items that matching
+  augmentation left alone): where the multi-frame net is trained by the photometric loss, not its teacher;
 - per loss term of the multi-frame net: its value and the norm of its gradient on the multi-frame depth
   decoder (`model.depth`), and that norm over the photometric term's.
 
@@ -27,12 +29,19 @@ def balance(model, cfg, batches) -> dict:
     loss_fn = DSDepthLoss(cfg.loss, cfg.model.fusion, cfg.model.min_depth, cfg.model.max_depth)
     params = [p for p in model.depth.parameters() if p.requires_grad]
     gen = torch.Generator().manual_seed(cfg.train.seed)
-    res = {"inconsistent": [], **{t: {"value": [], "grad": []} for t in TERMS}}
+    res = {"inconsistent": [], "consistent_moving": [0.0, 0.0], "consistent_static": [0.0, 0.0],
+           **{t: {"value": [], "grad": []} for t in TERMS}}
     for batch in batches:
         out = model(batch, matching_augmentation=cfg.train.matching_augmentation,
                     true_pose_warps=cfg.train.warp_pose == "ground_truth", generator=gen)
         L = loss_fn(batch, out)
         res["inconsistent"].append(1.0 - loss_fn.multi_frame_mask(batch["color/0"], out).mean().item())
+        if "gt_dynamic_mask" in batch:
+            kept = (out.augmentation_mask == 0) & (batch["gt_depth"] > 0)
+            for k, region in (("moving", batch["gt_dynamic_mask"] > 0.5), ("static", batch["gt_dynamic_mask"] < 0.5)):
+                m = kept & region
+                res[f"consistent_{k}"][0] += float((out.consistency_mask * m).sum())
+                res[f"consistent_{k}"][1] += float(m.sum())
         for t in TERMS:
             if t not in L or not L[t].requires_grad:
                 continue
@@ -45,7 +54,10 @@ def balance(model, cfg, batches) -> dict:
 def table(res) -> str:
     mean = lambda v: sum(v) / len(v)  # noqa: E731
     phot = mean(res["photometric"]["grad"])
-    rows = [f"inconsistent share (pixels under the consistency loss): {mean(res['inconsistent']):.3f}", "",
+    share = lambda k: f"{res[k][0] / res[k][1]:.3f}" if res[k][1] else "n/a"  # noqa: E731
+    rows = [f"inconsistent share (pixels under the consistency loss): {mean(res['inconsistent']):.3f}",
+            f"consistent share, items without matching augmentation: moving pixels {share('consistent_moving')}, "
+            f"static pixels {share('consistent_static')}", "",
             "| term | value | gradient norm on the depth decoder | / photometric's |", "|---|---|---|---|"]
     for t in TERMS:
         if res[t]["grad"]:

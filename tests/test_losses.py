@@ -367,3 +367,15 @@ def test_loss_balance_measures_each_terms_gradient_on_the_depth_decoder():
     assert zero["consistency"]["grad"][0] == 0.0 and a["consistency"]["grad"][0] > 0
     assert 0.0 < a["inconsistent"][0] <= 1.0
     assert "| consistency |" in lb.table(a)
+    # the consistent share per region: the mask's mean over the truth's moving / static pixels of the items
+    # matching augmentation left alone (here none is augmented)
+    batch["gt_depth"] = torch.full((2, 1, 64, 64), 10.0)
+    batch["gt_dynamic_mask"] = torch.zeros(2, 1, 64, 64)
+    batch["gt_dynamic_mask"][..., :32] = 1.0
+    cfg.train.matching_augmentation = False
+    r = lb.balance(model, cfg, [batch])
+    with torch.no_grad():
+        mask = model(batch).consistency_mask
+    assert r["consistent_moving"][0] / r["consistent_moving"][1] == pytest.approx(float(mask[..., :32].mean()), abs=1e-6)
+    assert r["consistent_static"][0] / r["consistent_static"][1] == pytest.approx(float(mask[..., 32:].mean()), abs=1e-6)
+    assert "moving pixels " in lb.table(r)
