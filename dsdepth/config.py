@@ -55,7 +55,7 @@ class ModelConfig:
     cost_l1_term: str = "shared_min"     # shared_min: min(|F^S-F|, |F^D-F|) for both (authors) | own (Eq. 11, 12)
     cost_edge_mask: str = "authors"      # authors: the static hypotheses' mask for both | own: each volume's
     fusion_form: str = "authors"         # CV_com: authors (min / sum / 0, concat unmasked) | paper (Eq. 7)
-    consistency_cost: str = "complementary"  # lowest-cost depth of the consistency mask: complementary | fused
+    consistency_cost: str = "complementary"  # lowest-cost depth of the consistency mask: complementary | fused | dynamic
     cost_volume_grad: bool = False       # backprop through the cost volume into layers 0-1 (authors: no)
     # an experiment, not a model: the true residual flow of frame -1 (gt_flow - rigid flow of gt_depth and
     # gt_pose/-1; synthetic data only) replaces the flow net's everywhere it is used (the dynamic volume, the

@@ -367,3 +367,31 @@ def test_oracle_residual_flow_replaces_the_flow_net_in_volume_warps_and_diagnost
     assert torch.equal(d.cost_static, d_net.cost_static)  # the static one does not
     with pytest.raises(ValueError, match="oracle_residual_flow needs the true flow: the batch has no gt_flow"):
         oracle({k: v for k, v in batch.items() if k != "gt_flow"})
+
+
+def test_consistency_cost_dynamic_reads_the_dynamic_volume():
+    from dsdepth.model.cost_volume import lowest_cost_depth
+    from dsdepth.model.geometry import rigid_flow
+
+    torch.manual_seed(0)
+    # a moving block (the true residual flow in the dynamic volume), so that CV_com and CV_D differ
+    cfg = replace(model_config("tiny", height=64, width=64), oracle_residual_flow=True)
+    batch = make_batch(cfg, batch_size=1, gt=True)
+    T = batch["gt_pose/-1"].clone()
+    T[:, 0, 3] = 0.5
+    batch["gt_pose/-1"] = T
+    extra = torch.zeros(1, 2, 64, 64)
+    extra[:, 0, 16:48, 16:48] = 6.0
+    batch["gt_flow"] = rigid_flow(batch["gt_depth"], batch["K/0"], T) + extra
+    lowest = {}
+    for form in ("dynamic", "complementary"):
+        torch.manual_seed(0)
+        model = DSDepth(replace(cfg, consistency_cost=form)).eval()
+        with torch.no_grad():
+            out = model(batch, diagnostics=True)
+        lowest[form] = out.lowest_cost_depth[:, 0]
+        dyn = lowest_cost_depth(out.diagnostics.cost_dynamic, out.diagnostics.depth_bins)
+    assert torch.equal(lowest["dynamic"], dyn)
+    assert not torch.equal(lowest["complementary"], dyn)  # the default reads CV_com, not CV_D
+    with pytest.raises(ValueError, match="must be complementary, fused or dynamic"):
+        DSDepth(replace(cfg, consistency_cost="static")).eval()(batch)

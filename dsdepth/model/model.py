@@ -239,7 +239,7 @@ class DSDepth(nn.Module):
         m = self.encoder(cur, src_match, poses[-1], K4, bins, self.volume_flow(flows[-1], h, w), no_matching)
         disp = self.depth(m.features)
         _, depth = disp_to_depth(disp[0], self.cfg.min_depth, self.cfg.max_depth)
-        volume = m.cost_com if self.cfg.consistency_cost == "complementary" else m.fused_activation
+        volume = self._consistency_volume(m)
         lowest = lowest_cost_depth(volume.detach(), bins).unsqueeze(1)  # B x 1 x h x w
         consistency = self.consistency_mask(lowest, mono_depth, m.confidence)
 
@@ -250,6 +250,20 @@ class DSDepth(nn.Module):
         if diagnostics:
             out.diagnostics = self._diagnostics(batch, out, m, bins, K, K4, no_matching)
         return out
+
+    def _consistency_volume(self, m) -> Tensor:
+        """The volume whose lowest-cost depth the consistency mask compares with the teacher's (B x D x h x w):
+        CV_com (authors), the learned fused activation, or (an experiment) the dynamic volume alone."""
+        form = self.cfg.consistency_cost
+        if form == "complementary":
+            return m.cost_com
+        if form == "fused":
+            return m.fused_activation
+        if form == "dynamic":
+            if m.dynamic is None:
+                raise ValueError("model.consistency_cost=dynamic needs the dynamic volume (model.fusion is static)")
+            return m.dynamic.cost
+        raise ValueError(f"model.consistency_cost must be complementary, fused or dynamic, got {form!r}")
 
     @staticmethod
     def consistency_mask(lowest_cost_depth: Tensor, mono_depth: Tensor, confidence: Tensor) -> Tensor:
