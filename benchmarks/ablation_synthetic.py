@@ -85,12 +85,22 @@ def best_step(run: Path, metric: str) -> tuple:
     return best[0], best[1], curve[-1][0], curve
 
 
+DEFAULT_SPLIT = (6, 12)  # test sequences x frames of `--test-sequences`, `--test-frames`
+
+
+def cache_name(key: dict) -> str:
+    split = (key["sequences"], key["frames"])
+    return "ablation_eval.json" if split == DEFAULT_SPLIT else f"ablation_eval_{split[0]}x{split[1]}.json"
+
+
 def evaluate(run: Path, test, key: dict) -> dict:
-    """The test numbers of a run's best (else last) weights. Cached in RUN/ablation_eval.json under
-    `key` (the test split) and the time the weights were written, so a queue's runs are scored once."""
+    """The test numbers of a run's best (else last) weights. Cached in RUN/ablation_eval.json (another
+    test split: RUN/ablation_eval_<sequences>x<frames>.json, so one split's scores do not replace
+    another's) under `key` (the test split) and the time the weights were written, so a queue's runs
+    are scored once."""
     folder = run / "best" if (run / "best").exists() else run / "last"
     key = dict(key, weights=folder.name, written=(folder / "depth.pth").stat().st_mtime)
-    cache = run / "ablation_eval.json"
+    cache = run / cache_name(key)
     if cache.is_file():
         saved = json.loads(cache.read_text())
         if saved.get("key") == key:
@@ -154,8 +164,8 @@ def main():
     ap.add_argument("--rows", default="0,6", help="comma-separated row indices (0-based) or 'all' (default 0,6)")
     ap.add_argument("--seeds", default="0", help="comma-separated train.seed values (default 0)")
     ap.add_argument("--out", default="runs/ablation")
-    ap.add_argument("--test-sequences", type=int, default=6, help="synthetic test sequences (default 6)")
-    ap.add_argument("--test-frames", type=int, default=12, help="frames per test sequence (default 12)")
+    ap.add_argument("--test-sequences", type=int, default=DEFAULT_SPLIT[0], help="synthetic test sequences (default 6)")
+    ap.add_argument("--test-frames", type=int, default=DEFAULT_SPLIT[1], help="frames per test sequence (default 12)")
     ap.add_argument("--reuse-full", help="a finished `dsviz train --preset tiny` run folder to count as row 6, seed 0")
     ap.add_argument("--plot", help="PNG of the learning curves and the moving-object AbsRel per row")
     ap.add_argument("--threads", type=int, default=2)

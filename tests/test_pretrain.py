@@ -209,3 +209,26 @@ def test_ablation_reads_each_row_from_the_queue_job_that_trains_it():
     r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "ablation_synthetic.py"), "--pipeline", "P"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "add --eval-only" in r.stderr, r.stderr[-1000:]
+
+
+def test_ablation_caches_each_test_split_in_its_own_file(tmp_path, monkeypatch):
+    """ablation_synthetic.evaluate: a run scored on a larger test split keeps the default split's scores
+    (one file per split), and each split's scores come back from its own cache."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("ablation_synthetic", REPO / "benchmarks" / "ablation_synthetic.py")
+    abl = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(abl)
+    run = tmp_path / "run"
+    (run / "best").mkdir(parents=True)
+    (run / "best" / "depth.pth").write_bytes(b"w")
+    calls = []
+    monkeypatch.setattr(abl, "_evaluate", lambda folder, test: calls.append(test) or {"whole/abs_rel": float(len(test))})
+    small = dict(split="test", sequences=6, frames=12, seed=0, size=[256, 96])
+    big = dict(small, sequences=12)
+    assert abl.evaluate(run, "x" * 6, small) == {"whole/abs_rel": 6.0}
+    assert abl.evaluate(run, "x" * 12, big) == {"whole/abs_rel": 12.0}
+    assert abl.evaluate(run, "unused", small) == {"whole/abs_rel": 6.0}  # from its cache, not replaced
+    assert abl.evaluate(run, "unused", big) == {"whole/abs_rel": 12.0}
+    assert len(calls) == 2
+    assert sorted(p.name for p in run.glob("ablation_eval*.json")) == ["ablation_eval.json", "ablation_eval_12x12.json"]
