@@ -77,7 +77,7 @@ import torch
 
 from dsdepth.evaluation.metrics import MAX_DEPTH, MIN_DEPTH, median_scale
 from dsdepth.model.cost_volume import lowest_cost_index, matching_probability
-from dsdepth.model.geometry import as_3x3, rigid_flow
+from dsdepth.model.geometry import as_3x3, residual_of_rigid
 from dsdepth.model.oracle import oracle_cost_volume
 from dsdepth.model.outputs import Diagnostics
 
@@ -226,10 +226,10 @@ def _depth_maps(out: Dict[str, float], diag: Diagnostics, gt: Tensor, ratio: Ten
 
 
 def _scored_volumes(diag: Diagnostics, bins: Tensor, ratio: Tensor, size: Tuple[int, int], oracle: bool,
-                    valid: Tensor):
+                    true_residual: Tensor):
     """{volume: cost}, {volume: occlusion}, {volume: bins in gt units}; the oracle (if asked) is built on
-    the model's hypotheses in metres (bins x ratio) under the true, metric motion; valid: B x H x W, where
-    the true depth (and so the true residual flow) is defined."""
+    the model's hypotheses in metres (bins x ratio) under the true, metric motion; true_residual:
+    B x 2 x H x W pixels (`true_residual_flow`), added for `oracle_dynamic`."""
     b = bins.shape[0]
     occlusions = {"static": diag.occlusion_static, "dynamic": diag.occlusion_dynamic,
                   "fused": diag.occlusion_static & diag.occlusion_dynamic}
@@ -238,7 +238,7 @@ def _scored_volumes(diag: Diagnostics, bins: Tensor, ratio: Tensor, size: Tuple[
     if oracle:
         metric_bins = (bins * ratio.view(b, 1)).float()
         H, W = diag.color.shape[-2:]
-        flow = to_grid(true_residual_flow(diag, valid), size)
+        flow = to_grid(true_residual, size)
         flow = flow * flow.new_tensor([size[1] / W, size[0] / H]).view(1, 2, 1, 1)  # grid pixels
         for name, res in (("oracle", None), ("oracle_dynamic", flow)):
             ov = oracle_cost_volume(diag.color, diag.color_source, diag.gt_pose, as_3x3(diag.K), metric_bins, size,
@@ -249,11 +249,11 @@ def _scored_volumes(diag: Diagnostics, bins: Tensor, ratio: Tensor, size: Tuple[
 
 def _volumes(out: Dict[str, float], diag: Diagnostics, bins: Tensor, ratio: Tensor, gt_grid: Tensor, grid,
              oracle: bool, temperature: Optional[float], min_depth: float, max_depth: float,
-             valid: Tensor) -> None:
+             true_residual: Tensor) -> None:
     """`volume_metrics` of each volume and its occlusion mask's share, precision and recall."""
     h, w = gt_grid.shape[-2:]
     true_occ = to_grid(diag.gt_occlusion, (h, w))[:, 0] > 0.5
-    costs, occlusions, scaled_bins = _scored_volumes(diag, bins, ratio, (h, w), oracle, valid)
+    costs, occlusions, scaled_bins = _scored_volumes(diag, bins, ratio, (h, w), oracle, true_residual)
     for name, cost in costs.items():
         for k, v in volume_metrics(cost, scaled_bins[name], gt_grid, grid, temperature, min_depth, max_depth,
                                    zero_is_unobserved=not name.startswith("oracle")).items():
@@ -269,14 +269,12 @@ def true_residual_flow(diag: Diagnostics, valid: Tensor) -> Tensor:
     """B x 2 x H x W pixels: the true flow minus the rigid flow of the true depth and motion (what is
     left once the static scene's motion is removed; 0 on static pixels). valid: B x H x W, where gt_depth
     is a depth; elsewhere (sky) the value is meaningless and must not be scored."""
-    gt = diag.gt_depth.float()
-    safe = torch.where(valid.unsqueeze(1), gt, torch.ones_like(gt))
-    return diag.gt_flow.float() - rigid_flow(safe, as_3x3(diag.K).float(), diag.gt_pose.float())
+    return residual_of_rigid(diag.gt_flow.float(), diag.gt_depth.float(), valid.unsqueeze(1),
+                             as_3x3(diag.K).float(), diag.gt_pose.float())
 
 
-def _residual_flow(out: Dict[str, float], diag: Diagnostics, full) -> None:
-    """EPE of the residual flow against the true residual (`true_residual_flow`); and both magnitudes."""
-    target = true_residual_flow(diag, full["all"])
+def _residual_flow(out: Dict[str, float], diag: Diagnostics, target: Tensor, full) -> None:
+    """EPE of the residual flow against the true residual (target, `true_residual_flow`); both magnitudes."""
     res = diag.residual_flow.float()
     _put(out, "residual_flow", "epe", (res - target).norm(dim=1), full)
     _put(out, "residual_flow", "magnitude", res.norm(dim=1), full)
@@ -316,8 +314,9 @@ def diagnostic_metrics(diag: Diagnostics, scaling: str = "median", temperature: 
     out: Dict[str, float] = {}
     _counts_and_scale(out, full, grid, ratio, scaling, bins)
     _depth_maps(out, diag, gt, ratio, full, min_depth, max_depth)
-    _volumes(out, diag, bins, ratio, gt_grid[:, 0], grid, oracle, temperature, min_depth, max_depth, full["all"])
-    _residual_flow(out, diag, full)
+    true_residual = true_residual_flow(diag, full["all"])
+    _volumes(out, diag, bins, ratio, gt_grid[:, 0], grid, oracle, temperature, min_depth, max_depth, true_residual)
+    _residual_flow(out, diag, true_residual, full)
     _fusion_shares(out, diag, grid)
     return out
 

@@ -125,6 +125,13 @@ def rigid_flow(depth: Tensor, K: Tensor, T: Tensor) -> Tensor:
     return pix.permute(0, 3, 1, 2) - grid.unsqueeze(0)
 
 
+def residual_of_rigid(flow: Tensor, depth: Tensor, valid: Tensor, K: Tensor, T: Tensor) -> Tensor:
+    """What is left of a flow (B x 2 x H x W, pixels) once the static scene's motion is removed: flow minus
+    the rigid flow of depth (B x 1 x H x W) under T. valid (B x 1 x H x W bool): where depth is a depth;
+    elsewhere depth is read as 1 and the result is meaningless (callers zero or skip it)."""
+    return flow - rigid_flow(torch.where(valid, depth, torch.ones_like(depth)), K, T)
+
+
 def pixels_to_grid(pix: Tensor, h: int, w: int) -> Tensor:
     """Pixel coordinates (..., 2) in an h x w image -> grid_sample's [-1, 1] (align_corners=True)."""
     scale = pix.new_tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)])

@@ -15,7 +15,8 @@ import torch.nn.functional as F
 
 from dsdepth.config import ModelConfig
 from dsdepth.model.cost_volume import CostForm, build_cost_volumes, depth_bins, lowest_cost_depth, without_matching
-from dsdepth.model.geometry import normalised_to_pixels, rigid_flow, transformation_from_parameters, warp_by_flow
+from dsdepth.model.geometry import (normalised_to_pixels, residual_of_rigid, rigid_flow, transformation_from_parameters,
+                                    warp_by_flow)
 from dsdepth.model.networks.decoders import DepthDecoder, PoseDecoder, disp_to_depth
 from dsdepth.model.networks.flow_net import ResidualFlowNet, flow_net_input, rigid_error_norm
 from dsdepth.model.networks.matching_encoder import MatchingEncoder
@@ -44,10 +45,8 @@ def true_residual_flows(batch: Dict[str, Tensor], like: Dict[int, Tensor]) -> Di
     if missing:
         raise ValueError(f"model.oracle_residual_flow needs the true flow: the batch has no {', '.join(missing)} "
                          f"(synthetic data only)")
-    depth = batch["gt_depth"]
-    valid = depth > 0
-    res = batch["gt_flow"] - rigid_flow(torch.where(valid, depth, torch.ones_like(depth)), batch["K/0"],
-                                        batch["gt_pose/-1"])
+    valid = batch["gt_depth"] > 0
+    res = residual_of_rigid(batch["gt_flow"], batch["gt_depth"], valid, batch["K/0"], batch["gt_pose/-1"])
     H, W = res.shape[2:]
     norm = res * valid / res.new_tensor([(W - 1) / 2.0, (H - 1) / 2.0]).view(1, 2, 1, 1)
     return {s: norm if f.shape[2:] == (H, W) else

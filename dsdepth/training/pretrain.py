@@ -34,7 +34,7 @@ from dsdepth.checkpoint import (STATE_FILE, CheckpointError, config_from_folder,
 from dsdepth.config import Config
 from dsdepth.evaluation.diagnostic_metrics import region_masks
 from dsdepth.model.cost_volume import build_cost_volumes, nearest_bin
-from dsdepth.model.geometry import normalised_to_pixels, rigid_flow
+from dsdepth.model.geometry import normalised_to_pixels, residual_of_rigid
 from dsdepth.model.model import DSDepth
 from dsdepth.model.oracle import truth_on_grid
 from dsdepth.training import run_dir as run_folder
@@ -109,10 +109,8 @@ def true_disparity(depth: Tensor, min_depth: float, max_depth: float) -> Tensor:
 def true_residual_flow(batch: Dict[str, Tensor]):
     """(residual B x 2 x H x W pixels, valid B x 1 x H x W): gt_flow minus the rigid flow of the true
     depth and pose, where there is a depth."""
-    depth = batch["gt_depth"]
-    valid = depth > 0
-    rigid = rigid_flow(torch.where(valid, depth, torch.ones_like(depth)), batch["K/0"], batch["gt_pose/-1"])
-    return (batch["gt_flow"] - rigid) * valid, valid
+    valid = batch["gt_depth"] > 0
+    return residual_of_rigid(batch["gt_flow"], batch["gt_depth"], valid, batch["K/0"], batch["gt_pose/-1"]) * valid, valid
 
 
 def flow_loss(model: DSDepth, batch: Dict[str, Tensor]):
