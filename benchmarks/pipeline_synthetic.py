@@ -39,14 +39,31 @@ def job_name(row: int, seed: int) -> str:
     return {0: "static", 6: "full"}.get(row, f"row{row}") + ("" if seed == 0 else f"-s{seed}")
 
 
-def jobs_for(out: Path, seeds, train_sets, train_steps=None):
+def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=None, pretrain_steps=None,
+             pretrain_lr=None):
+    """size: (W, H) of every job's frames (model.width/height; None = the preset's). init: a finished
+    pipeline folder whose pre-* stages each pretraining stage starts from (fine-tuned, e.g. at a new size).
+    pretrain_steps / pretrain_lr: {stage: value} overriding the stages' defaults."""
     py = [sys.executable, "-m", "dsviz.cli"]
     common = ["--threads", "1", "--device", "cpu"]
+    if size:
+        common += ["--set", f"model.width={size[0]}", "--set", f"model.height={size[1]}"]
+
+    def pre(stage):
+        start = ["--weights", str(Path(init) / f"pre-{stage}")] if init else []
+        if init and size:  # init's stages were trained at another size
+            start += ["--set", "train.weights_any_size=true"]
+        steps = ["--steps", str(pretrain_steps[stage])] if pretrain_steps and stage in pretrain_steps else []
+        lr = ["--lr", str(pretrain_lr[stage])] if pretrain_lr and stage in pretrain_lr else []
+        return start + steps + lr
+
     jobs = {
-        "pose": (py + ["pretrain", "pose", "--out", str(out / "pre-pose"), "--resume"] + common, ()),
-        "matching": (py + ["pretrain", "matching", "--out", str(out / "pre-matching"), "--resume"] + common, ()),
+        "pose": (py + ["pretrain", "pose", "--out", str(out / "pre-pose"), "--resume"] + pre("pose") + common, ()),
+        "matching": (py + ["pretrain", "matching", "--out", str(out / "pre-matching"), "--resume"]
+                     + pre("matching") + common, ()),
+        # the flow stage starts from this run's matching features; with init, its flow net is init's
         "flow": (py + ["pretrain", "flow", "--weights", str(out / "pre-matching"),
-                       "--out", str(out / "pre-flow"), "--resume"] + common, ("matching",)),
+                       "--out", str(out / "pre-flow"), "--resume"] + pre("flow") + common, ("matching",)),
     }
     sets = [a for s in train_sets for a in ("--set", s)] + (["--steps", str(train_steps)] if train_steps else [])
     for seed in seeds:
@@ -87,11 +104,19 @@ def main():
     ap.add_argument("--parallel", type=int, default=2)
     ap.add_argument("--train-steps", type=int, help="steps of the training jobs (default: the preset's schedule)")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--size", help="WxH of every job's frames, pretraining included (default: the preset's)")
+    ap.add_argument("--init", help="a finished pipeline folder: each pretraining stage starts from its pre-* stage")
+    ap.add_argument("--pretrain-steps", help="e.g. pose=300,matching=300,flow=400 (default: the stages' own)")
+    ap.add_argument("--pretrain-lr", help="e.g. pose=1e-4 (default: the stages' own; a fine-tune from --init "
+                                          "may want less: at 1e-3 the pose net's error went 3%% -> 50%% in 25 steps)")
     ap.add_argument("--status", action="store_true", help="print what is done and stop")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = jobs_for(out, [int(s) for s in args.seeds.split(",")], args.sets, args.train_steps)
+    size = tuple(int(v) for v in args.size.lower().split("x")) if args.size else None
+    per_stage = lambda text, kind: {k: kind(v) for k, v in (kv.split("=") for kv in text.split(","))} if text else None
+    jobs = jobs_for(out, [int(s) for s in args.seeds.split(",")], args.sets, args.train_steps, size, args.init,
+                    per_stage(args.pretrain_steps, int), per_stage(args.pretrain_lr, float))
     if args.jobs and any(j not in jobs for j in args.jobs.split(",")):
         ap.error(f"unknown job(s) {[j for j in args.jobs.split(',') if j not in jobs]}; known: {', '.join(jobs)}")
     default = [j for j in jobs if j.split("-s")[0] in DEFAULT_JOBS]

@@ -198,8 +198,10 @@ def config_from_folder(folder) -> Config:
     return cfg
 
 
-def load_state_into(model, folder) -> Tuple[float, float]:
-    """Strictly loads every part of `folder` into `model`; returns the saved (min, max) depth bins."""
+def load_state_into(model, folder, any_size: bool = False) -> Tuple[float, float]:
+    """Strictly loads every part of `folder` into `model`; returns the saved (min, max) depth bins.
+    any_size: accept weights saved for another frame size (a start for training at a new size; the
+    tensors must still match). Inference never sets it: a net is run at the size it was trained for."""
     folder = check_folder(folder)
     bins = (float(model.min_depth_bin), float(model.max_depth_bin))
     for part in PARTS:
@@ -214,7 +216,7 @@ def load_state_into(model, folder) -> Tuple[float, float]:
             for k in ENCODER_SCALARS:
                 if k not in sd:
                     raise CheckpointError(f"{path}: missing '{k}'")
-            if int(sd["height"]) != model.cfg.height or int(sd["width"]) != model.cfg.width:
+            if not any_size and (int(sd["height"]) != model.cfg.height or int(sd["width"]) != model.cfg.width):
                 raise CheckpointError(f"{path}: saved for {sd['width']}x{sd['height']} but the model is "
                                       f"{model.cfg.width}x{model.cfg.height}")
             bins = (float(sd["min_depth_bin"]), float(sd["max_depth_bin"]))

@@ -137,6 +137,10 @@ class TrainConfig:
     # pretrained on the true residual (`dsviz pretrain flow`), whose EPE the self-supervised losses took from
     # 2.55 px back to 5.2 px before the freeze step (docs/FIDELITY.md)
     freeze_flow_net: bool = False
+    # --weights saved for another frame size are accepted (a start for training at a new size: every
+    # tensor must still match). Off by default, as at inference: nets trained at one size saw objects,
+    # parallax and flow at that many pixels, and only fine-tuning tells how they fare at another
+    weights_any_size: bool = False
 
 
 @dataclass

@@ -145,3 +145,24 @@ def test_tiny_weights_into_paper_model_fail_clearly(tmp_path):
     with pytest.raises(CheckpointError) as e:
         load_state_into(model, tmp_path / "tiny")
     assert "encoder.pth" in _one_line(e)
+
+
+def test_weights_of_another_frame_size_load_only_when_asked(tmp_path):
+    """Inference refuses a folder saved for another size (the residual flow is in units of the image
+    size); a training start at a new size (`train.weights_any_size`) takes every tensor as it is."""
+    from dsdepth.checkpoint import load_state_into
+    cfg = get_preset("tiny")
+    torch.manual_seed(0)
+    save_weights_folder(DSDepth(cfg.model), tmp_path / "small", cfg)
+    big = get_preset("tiny").model
+    big.width, big.height = 512, 192
+    model = DSDepth(big)
+    with pytest.raises(CheckpointError) as e:
+        load_state_into(model, tmp_path / "small")
+    assert "saved for 256x96 but the model is 512x192" in _one_line(e)
+    load_state_into(model, tmp_path / "small", any_size=True)
+    torch.manual_seed(0)
+    small = DSDepth(cfg.model)
+    for (k, a), b in zip(model.state_dict().items(), small.state_dict().values()):
+        if a.shape == b.shape and not k.startswith("encoder.backprojector"):
+            assert torch.equal(a, b), k

@@ -181,6 +181,31 @@ def test_pipeline_queue_trains_every_ablation_row_from_the_same_start():
     assert arg(full, "--fusion") == []  # the preset itself: both volumes, APM, PD
 
 
+def test_pipeline_queue_at_another_size_fine_tunes_every_stage_from_init():
+    """pipeline_synthetic.jobs_for(size=, init=, pretrain_steps=): every job (pretraining included) runs at
+    the size; each stage starts from init's same stage, accepting its other size; the step counts apply."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("pipeline_synthetic", REPO / "benchmarks" / "pipeline_synthetic.py")
+    pipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pipe)
+    jobs = pipe.jobs_for(Path("P"), [0], [], 1000, size=(512, 192), init="I", pretrain_steps={"pose": 300, "flow": 40},
+                        pretrain_lr={"pose": 1e-4})
+    arg = lambda cmd, flag: [cmd[i + 1] for i, a in enumerate(cmd) if a == flag]
+    for name, (cmd, _) in jobs.items():
+        assert {"model.width=512", "model.height=192"} <= set(arg(cmd, "--set")), name
+    assert arg(jobs["pose"][0], "--weights") == ["I/pre-pose"] and arg(jobs["pose"][0], "--steps") == ["300"]
+    assert arg(jobs["pose"][0], "--lr") == ["0.0001"] and arg(jobs["matching"][0], "--lr") == []
+    assert arg(jobs["matching"][0], "--weights") == ["I/pre-matching"] and arg(jobs["matching"][0], "--steps") == []
+    assert arg(jobs["flow"][0], "--weights") == ["P/pre-matching", "I/pre-flow"] and arg(jobs["flow"][0], "--steps") == ["40"]
+    for stage in ("pose", "matching", "flow"):
+        assert "train.weights_any_size=true" in arg(jobs[stage][0], "--set")
+    assert "train.weights_any_size=true" not in arg(jobs["full"][0], "--set")  # it starts from P's own stages
+    assert arg(jobs["full"][0], "--weights") == ["P/pre-flow", "P/pre-pose"]
+    plain = pipe.jobs_for(Path("P"), [0], [], 1000)
+    assert not any(s.startswith("model.width") for s in arg(plain["pose"][0], "--set"))
+
+
 def test_ablation_reads_each_row_from_the_queue_job_that_trains_it():
     """benchmarks/ablation_synthetic.py --pipeline: row i, seed s is the folder of the queue's job that runs
     row i's switches (a swapped name would score one row as another), and it is refused without --eval-only."""

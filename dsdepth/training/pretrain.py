@@ -141,16 +141,17 @@ def flow_loss(model: DSDepth, batch: Dict[str, Tensor]):
     return loss, {"epe_moving_px": epe0}
 
 
-def load_weights(model: DSDepth, weights, log: Callable[[str], None] = print) -> None:
+def load_weights(model: DSDepth, weights, log: Callable[[str], None] = print, any_size: bool = False) -> None:
     """weights: one folder/run, or a list: the first is loaded whole, each further one must be a
     pretraining run (or one of its checkpoints) and gives only the modules its stage trained -- so
     stages that train different parts can run side by side and be joined (pose + matching -> flow).
     In a list, the first folder may hold parts this model lacks (an ablation row: the static-only model
-    has no flow net and no concat branch); those are left out and the log says so."""
+    has no flow net and no concat branch); those are left out and the log says so.
+    any_size: the weights may have been saved for another frame size (`train.weights_any_size`)."""
     items = [weights] if isinstance(weights, (str, Path)) else list(weights)
     first = resolve_weights(items[0], newest_without_last=True)
     try:
-        load_state_into(model, first)
+        load_state_into(model, first, any_size)
         log(f"starting from the weights in {items[0]}")
     except CheckpointError as e:  # an ablation row without some part (the static row has no flow net)
         if len(items) == 1:
@@ -272,7 +273,7 @@ def _start(cfg: Config, stage: str, out: Path, weights, resume: bool, lr: float,
     if newest is not None:
         load_state_into(model, newest)
     elif weights:
-        load_weights(model, weights, log)
+        load_weights(model, weights, log, cfg.train.weights_any_size)
     model.to(device).train()
     model.requires_grad_(False)
     params = [p for m in stage_modules(model, stage) for p in m.parameters()]

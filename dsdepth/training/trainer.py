@@ -118,11 +118,11 @@ class Trainer:
         if weights and not (resume and run_folder.newest_checkpoint(self.run_dir)):
             if isinstance(weights, (list, tuple)) and len(weights) > 1:  # joined pretraining stages
                 from dsdepth.training.pretrain import load_weights
-                load_weights(self.model, weights, self.log)
+                load_weights(self.model, weights, self.log, t.weights_any_size)
             else:
                 folder = resolve_weights(weights[0] if isinstance(weights, (list, tuple)) else weights,
                                          newest_without_last=True)
-                load_state_into(self.model, folder)
+                load_state_into(self.model, folder, t.weights_any_size)
                 self.log(f"starting from the weights in {folder}")
         if t.freeze_matching_features:
             self.model.freeze_matching_features()
