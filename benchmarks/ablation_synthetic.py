@@ -166,6 +166,8 @@ def main():
     ap.add_argument("--out", default="runs/ablation")
     ap.add_argument("--test-sequences", type=int, default=DEFAULT_SPLIT[0], help="synthetic test sequences (default 6)")
     ap.add_argument("--test-frames", type=int, default=DEFAULT_SPLIT[1], help="frames per test sequence (default 12)")
+    ap.add_argument("--size", help="WxH of the test frames: the runs' own size (default: the preset's 256x96; "
+                                   "a pipeline_synthetic.py --size queue's runs are scored at that size)")
     ap.add_argument("--reuse-full", help="a finished `dsviz train --preset tiny` run folder to count as row 6, seed 0")
     ap.add_argument("--plot", help="PNG of the learning curves and the moving-object AbsRel per row")
     ap.add_argument("--threads", type=int, default=2)
@@ -186,6 +188,8 @@ def main():
     rows = ROWS if args.rows == "all" else [ROWS[int(i)] for i in args.rows.split(",")]
     seeds = [int(s) for s in args.seeds.split(",")]
     preset = get_preset("tiny")
+    if args.size:
+        preset.model.width, preset.model.height = (int(v) for v in args.size.lower().split("x"))
     test = SyntheticDataset(split="test", num_sequences=args.test_sequences, frames_per_sequence=args.test_frames,
                             size=(preset.model.width, preset.model.height), seed=preset.data.seed,
                             sensor=preset.data.synthetic_sensor)

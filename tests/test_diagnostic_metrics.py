@@ -140,6 +140,11 @@ def test_occlusion_precision_recall():
     assert math.isnan(m["dynamic/occ_recall/moving"]) and math.isnan(m["static/occ_precision/moving"])
     assert m["static/occ_flagged/occluded"] == pytest.approx(3 / 4)
     assert m["static/occ_flagged/static_visible"] == pytest.approx(1 / 32)
+    # off the grid's 2-px border (rows 2-3, columns 2-5 of the 6 x 8 grid) only cell (2, 4) is flagged:
+    # the false positive (4, 6) and the occluded row 1 lie on the border
+    assert m["static/occ_flagged_off_border/occluded"] == pytest.approx(1 / 4)
+    assert m["static/occ_flagged_off_border/static_visible"] == 0.0
+    assert m["static/occ_flagged_off_border/all"] == pytest.approx(1 / 48)
 
 
 def test_fusion_choice_shares():
@@ -327,7 +332,8 @@ def test_real_tiny_model_forward():
     m = diagnostic_metrics(diag)
     # every key of the module's table, named here
     vol = [f"{v}/{q}/{r}" for v in ("static", "dynamic", "fused", "oracle", "oracle_dynamic")
-           for q in ("abs_rel", "a1", "top1", "within2", "prob_true", "in_range", "occ_flagged") for r in REGIONS]
+           for q in ("abs_rel", "a1", "top1", "within2", "prob_true", "in_range", "occ_flagged",
+                     "occ_flagged_off_border") for r in REGIONS]
     vol += [f"{v}/{q}/{r}" for v in ("static", "dynamic", "fused", "oracle", "oracle_dynamic")
             for q in ("occ_precision", "occ_recall") for r in ("all", "moving")]
     want = ([f"pixels/{g}/{r}" for g in ("image", "grid") for r in REGIONS]
@@ -335,7 +341,7 @@ def test_real_tiny_model_forward():
             + [f"{k}/{q}/{r}" for k in ("depth", "teacher") for q in ("abs_rel", "a1") for r in REGIONS] + vol
             + [f"residual_flow/{q}/{r}" for q in ("epe", "magnitude", "target_magnitude") for r in REGIONS]
             + [f"fusion/{q}_share/{r}" for q in ("static", "dynamic", "min", "sum") for r in REGIONS])
-    assert sorted(m) == sorted(want) and len(m) == 216 and all(isinstance(v, float) for v in m.values())
+    assert sorted(m) == sorted(want) and len(m) == 236 and all(isinstance(v, float) for v in m.values())
     # the values the batch fixes: 64 x 64 pixels, a 16 x 16 grid, all valid (gt = 10 m), none moving or occluded
     assert [m[f"pixels/{g}/{r}"] for g in ("image", "grid") for r in REGIONS] == [4096, 4096, 0, 0, 256, 256, 0, 0]
     assert (m["bins/min"], m["bins/max"]) == pytest.approx((float(model.min_depth_bin), float(model.max_depth_bin)))

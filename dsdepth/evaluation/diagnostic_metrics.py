@@ -18,6 +18,8 @@ Keys are `<what>/<metric>/<region>` (a few scalars are `<what>/<metric>`):
 |  | `prob_true` | h x w | mean matching probability at the true bin (how sure the volume is of the truth) |
 |  | `in_range` | h x w | share whose true depth lies inside the (scaled) bin range |
 |  | `occ_flagged` | h x w | share flagged by the volume's occlusion mask |
+|  | `occ_flagged_off_border` | h x w | share flagged and off the grid's 2-px border (`cost_volume.EDGE`: flagged |
+|  |  |  | by construction); `occ_flagged` less it is the border's share, the part no motion changes |
 |  | `occ_precision`, `occ_recall` | h x w | of that mask against the true occlusion (`all`, `moving` only) |
 | `residual_flow` | `epe`, `magnitude`, `target_magnitude` | H x W | px: end-point error against the true |
 |  |  |  | residual (gt_flow - rigid flow of gt_depth, gt_pose, K), mean norm of the prediction, of the truth |
@@ -76,7 +78,7 @@ from typing import Dict, Iterable, Optional, Tuple
 import torch
 
 from dsdepth.evaluation.metrics import MAX_DEPTH, MIN_DEPTH, median_scale
-from dsdepth.model.cost_volume import lowest_cost_index, matching_probability
+from dsdepth.model.cost_volume import EDGE, lowest_cost_index, matching_probability
 from dsdepth.model.geometry import as_3x3, residual_of_rigid
 from dsdepth.model.oracle import oracle_cost_volume
 from dsdepth.model.outputs import Diagnostics
@@ -253,6 +255,8 @@ def _volumes(out: Dict[str, float], diag: Diagnostics, bins: Tensor, ratio: Tens
     """`volume_metrics` of each volume and its occlusion mask's share, precision and recall."""
     h, w = gt_grid.shape[-2:]
     true_occ = to_grid(diag.gt_occlusion, (h, w))[:, 0] > 0.5
+    off_border = torch.zeros(h, w, dtype=torch.bool, device=true_occ.device)
+    off_border[EDGE:h - EDGE, EDGE:w - EDGE] = True
     costs, occlusions, scaled_bins = _scored_volumes(diag, bins, ratio, (h, w), oracle, true_residual)
     for name, cost in costs.items():
         for k, v in volume_metrics(cost, scaled_bins[name], gt_grid, grid, temperature, min_depth, max_depth,
@@ -260,6 +264,7 @@ def _volumes(out: Dict[str, float], diag: Diagnostics, bins: Tensor, ratio: Tens
             out[f"{name}/{k}"] = v
         flagged = occlusions[name].bool()
         _put(out, name, "occ_flagged", flagged.double(), grid)
+        _put(out, name, "occ_flagged_off_border", (flagged & off_border).double(), grid)
         for r in OCC_REGIONS:
             precision, recall = _precision_recall(flagged, true_occ, grid[r])
             out[f"{name}/occ_precision/{r}"], out[f"{name}/occ_recall/{r}"] = precision, recall
