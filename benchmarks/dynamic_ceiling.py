@@ -77,12 +77,15 @@ def main(argv=None):
     from dsdepth.data.synthetic import SyntheticDataset
 
     p = get_preset("tiny")
-    test = SyntheticDataset(split="test", num_sequences=a.test_sequences, frames_per_sequence=a.test_frames,
-                            size=(p.model.width, p.model.height), seed=p.data.seed, sensor=p.data.synthetic_sensor)
     for w in a.weights or ["demo"]:
         model, _ = load_weights_folder(resolve_weights(w, newest_without_last=True))
+        # the preset's scenes, seen at the weights' own frame size (a `pipeline_synthetic.py --size` run)
+        test = SyntheticDataset(split="test", num_sequences=a.test_sequences, frames_per_sequence=a.test_frames,
+                                size=(model.cfg.width, model.cfg.height), seed=p.data.seed,
+                                sensor=p.data.synthetic_sensor)
         loader = torch.utils.data.DataLoader(test, batch_size=4, shuffle=False)
-        print(f"\n{w}: synthetic test split, {a.test_sequences} x {a.test_frames} frames, median scaling\n")
+        print(f"\n{w}: synthetic test split, {a.test_sequences} x {a.test_frames} frames at {model.cfg.width}x"
+              f"{model.cfg.height}, median scaling\n")
         print(table(ceiling(model, loader)))
 
 

@@ -107,8 +107,8 @@ def main():
     ap.add_argument("--size", help="WxH of every job's frames, pretraining included (default: the preset's)")
     ap.add_argument("--init", help="a finished pipeline folder: each pretraining stage starts from its pre-* stage")
     ap.add_argument("--pretrain-steps", help="e.g. pose=300,matching=300,flow=400 (default: the stages' own)")
-    ap.add_argument("--pretrain-lr", help="e.g. pose=1e-4 (default: the stages' own; a fine-tune from --init "
-                                          "may want less: at 1e-3 the pose net's error went 3%% -> 50%% in 25 steps)")
+    ap.add_argument("--pretrain-lr", help="e.g. pose=1e-4 (default: the stages' own, set for a start from "
+                                          "scratch; a fine-tune from --init may want less)")
     ap.add_argument("--status", action="store_true", help="print what is done and stop")
     args = ap.parse_args()
     out = Path(args.out)
