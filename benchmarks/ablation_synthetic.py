@@ -43,7 +43,7 @@ import torch  # noqa: E402
 
 from dsdepth.checkpoint import load_weights_folder  # noqa: E402
 from dsdepth.config import get_preset  # noqa: E402
-from dsdepth.data.synthetic import SyntheticDataset  # noqa: E402
+from dsdepth.data.synthetic import SyntheticDataset, parse_size  # noqa: E402
 from dsdepth.evaluation.evaluate import evaluate_model  # noqa: E402
 from dsdepth.training.trainer import Trainer  # noqa: E402
 from pipeline_synthetic import job_name  # noqa: E402
@@ -189,7 +189,7 @@ def main():
     seeds = [int(s) for s in args.seeds.split(",")]
     preset = get_preset("tiny")
     if args.size:
-        preset.model.width, preset.model.height = (int(v) for v in args.size.lower().split("x"))
+        preset.model.width, preset.model.height = parse_size(args.size)
     test = SyntheticDataset(split="test", num_sequences=args.test_sequences, frames_per_sequence=args.test_frames,
                             size=(preset.model.width, preset.model.height), seed=preset.data.seed,
                             sensor=preset.data.synthetic_sensor)

@@ -113,7 +113,12 @@ def main():
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    size = tuple(int(v) for v in args.size.lower().split("x")) if args.size else None
+    from dsdepth.data.synthetic import parse_size  # the data's own WxH rule (multiples of 8), one error for a bad size
+
+    try:
+        size = parse_size(args.size) if args.size else None
+    except ValueError as e:
+        ap.error(str(e))
     per_stage = lambda text, kind: {k: kind(v) for k, v in (kv.split("=") for kv in text.split(","))} if text else None
     jobs = jobs_for(out, [int(s) for s in args.seeds.split(",")], args.sets, args.train_steps, size, args.init,
                     per_stage(args.pretrain_steps, int), per_stage(args.pretrain_lr, float))
