@@ -16,6 +16,8 @@ starts once the jobs it needs are done; a finished job is skipped):
     .venv/bin/python benchmarks/pipeline_synthetic.py --out runs/pipeline            # all of it
     .venv/bin/python benchmarks/pipeline_synthetic.py --out runs/pipeline --jobs pose,matching,flow,full
     .venv/bin/python benchmarks/pipeline_synthetic.py --out runs/pipeline --status   # what is done
+    .venv/bin/python benchmarks/pipeline_synthetic.py --out runs/p512 --size 512x192 --init-weights demo
+              # every stage fine-tuned at another frame size from the shipped weights, then full/static
 
 Logs: OUT/<job>.log. Kill it any time; run the same command again to go on. `--set KEY=VALUE`
 (repeatable) is passed to the two training jobs (e.g. train.freeze_matching_features=true).
@@ -40,10 +42,14 @@ def job_name(row: int, seed: int) -> str:
 
 
 def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=None, pretrain_steps=None,
-             pretrain_lr=None):
+             pretrain_lr=None, init_weights=None):
     """size: (W, H) of every job's frames (model.width/height; None = the preset's). init: a finished
     pipeline folder whose pre-* stages each pretraining stage starts from (fine-tuned, e.g. at a new size).
-    pretrain_steps / pretrain_lr: {stage: value} overriding the stages' defaults."""
+    init_weights: instead of init, one weights folder (a checkpoint, `demo`) that every stage starts from;
+    the flow stage then joins this queue's matching stage to it. pretrain_steps / pretrain_lr: {stage: value}
+    overriding the stages' defaults."""
+    if init and init_weights:
+        raise ValueError("give init or init_weights, not both")
     py = [sys.executable, "-m", "dsviz.cli"]
     common = ["--threads", "1", "--device", "cpu"]
     if size:
@@ -51,7 +57,9 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
 
     def pre(stage):
         start = ["--weights", str(Path(init) / f"pre-{stage}")] if init else []
-        if init and size:  # init's stages were trained at another size
+        if init_weights and stage != "flow":  # the flow stage's start is below: it needs the matching stage too
+            start = ["--weights", str(init_weights)]
+        if (init or init_weights) and size:  # the start was trained at another size
             start += ["--set", "train.weights_any_size=true"]
         steps = ["--steps", str(pretrain_steps[stage])] if pretrain_steps and stage in pretrain_steps else []
         lr = ["--lr", str(pretrain_lr[stage])] if pretrain_lr and stage in pretrain_lr else []
@@ -61,9 +69,12 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
         "pose": (py + ["pretrain", "pose", "--out", str(out / "pre-pose"), "--resume"] + pre("pose") + common, ()),
         "matching": (py + ["pretrain", "matching", "--out", str(out / "pre-matching"), "--resume"]
                      + pre("matching") + common, ()),
-        # the flow stage starts from this run's matching features; with init, its flow net is init's
-        "flow": (py + ["pretrain", "flow", "--weights", str(out / "pre-matching"),
-                       "--out", str(out / "pre-flow"), "--resume"] + pre("flow") + common, ("matching",)),
+        # the flow stage starts from this run's matching features; with init, its flow net is init's; with
+        # init_weights, everything but the matching layers is that folder's (the first --weights loads whole)
+        "flow": (py + ["pretrain", "flow"]
+                 + (["--weights", str(init_weights)] if init_weights else [])
+                 + ["--weights", str(out / "pre-matching"),
+                    "--out", str(out / "pre-flow"), "--resume"] + pre("flow") + common, ("matching",)),
     }
     sets = [a for s in train_sets for a in ("--set", s)] + (["--steps", str(train_steps)] if train_steps else [])
     for seed in seeds:
@@ -106,6 +117,9 @@ def main():
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--size", help="WxH of every job's frames, pretraining included (default: the preset's)")
     ap.add_argument("--init", help="a finished pipeline folder: each pretraining stage starts from its pre-* stage")
+    ap.add_argument("--init-weights", metavar="FOLDER",
+                    help="instead of --init: every stage starts from this weights folder (a checkpoint, or demo "
+                         "for the shipped one), e.g. to fine-tune the stages at a new --size")
     ap.add_argument("--pretrain-steps", help="e.g. pose=300,matching=300,flow=400 (default: the stages' own)")
     ap.add_argument("--pretrain-lr", help="e.g. pose=1e-4 (default: the stages' own, set for a start from "
                                           "scratch; a fine-tune from --init may want less)")
@@ -120,8 +134,10 @@ def main():
     except ValueError as e:
         ap.error(str(e))
     per_stage = lambda text, kind: {k: kind(v) for k, v in (kv.split("=") for kv in text.split(","))} if text else None
+    if args.init and args.init_weights:
+        ap.error("give --init or --init-weights, not both")
     jobs = jobs_for(out, [int(s) for s in args.seeds.split(",")], args.sets, args.train_steps, size, args.init,
-                    per_stage(args.pretrain_steps, int), per_stage(args.pretrain_lr, float))
+                    per_stage(args.pretrain_steps, int), per_stage(args.pretrain_lr, float), args.init_weights)
     if args.jobs and any(j not in jobs for j in args.jobs.split(",")):
         ap.error(f"unknown job(s) {[j for j in args.jobs.split(',') if j not in jobs]}; known: {', '.join(jobs)}")
     default = [j for j in jobs if j.split("-s")[0] in DEFAULT_JOBS]

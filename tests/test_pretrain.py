@@ -206,6 +206,30 @@ def test_pipeline_queue_at_another_size_fine_tunes_every_stage_from_init():
     assert not any(s.startswith("model.width") for s in arg(plain["pose"][0], "--set"))
 
 
+def test_pipeline_queue_from_one_weights_folder_starts_every_stage_from_it():
+    """pipeline_synthetic.jobs_for(init_weights=W): pose and matching start from W; the flow stage loads W
+    whole and then this queue's matching layers (a swapped order would throw the new matching stage away);
+    init and init_weights together are refused."""
+    import importlib.util
+
+    import pytest
+
+    spec = importlib.util.spec_from_file_location("pipeline_synthetic", REPO / "benchmarks" / "pipeline_synthetic.py")
+    pipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pipe)
+    arg = lambda cmd, flag: [cmd[i + 1] for i, a in enumerate(cmd) if a == flag]
+    jobs = pipe.jobs_for(Path("P"), [0], [], 1000, size=(512, 192), init_weights="demo")
+    assert arg(jobs["pose"][0], "--weights") == ["demo"] and arg(jobs["matching"][0], "--weights") == ["demo"]
+    assert arg(jobs["flow"][0], "--weights") == ["demo", "P/pre-matching"]
+    for stage in ("pose", "matching", "flow"):
+        assert "train.weights_any_size=true" in arg(jobs[stage][0], "--set")
+    assert arg(jobs["full"][0], "--weights") == ["P/pre-flow", "P/pre-pose"]
+    same_size = pipe.jobs_for(Path("P"), [0], [], 1000, init_weights="W")
+    assert "train.weights_any_size=true" not in arg(same_size["pose"][0], "--set")
+    with pytest.raises(ValueError, match="not both"):
+        pipe.jobs_for(Path("P"), [0], [], 1000, init="I", init_weights="W")
+
+
 def test_ablation_reads_each_row_from_the_queue_job_that_trains_it():
     """benchmarks/ablation_synthetic.py --pipeline: row i, seed s is the folder of the queue's job that runs
     row i's switches (a swapped name would score one row as another), and it is refused without --eval-only."""
