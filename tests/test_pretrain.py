@@ -18,6 +18,21 @@ from tests.train_utils import micro_config
 REPO = Path(__file__).resolve().parents[1]
 
 
+def _benchmark(name):
+    """A script of benchmarks/ loaded as a module (they are scripts, not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _arg(cmd, flag):
+    """Every value given to flag in a command line (a list of arguments)."""
+    return [cmd[i + 1] for i, a in enumerate(cmd) if a == flag]
+
+
 @pytest.mark.parametrize("margin", [0.0, 0.25, 0.5])
 def test_windows_keep_the_principal_point_inside_with_the_margin(margin):
     for seed in range(40):
@@ -161,71 +176,54 @@ def test_stages_train_only_their_modules_resume_and_join(tmp_path):
 def test_pipeline_queue_trains_every_ablation_row_from_the_same_start():
     """benchmarks/pipeline_synthetic.py: each Table-5 row is the full run's command with its own
     fusion / APM / PD switches (and flow net off for static only), from the same pretraining and seed."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("pipeline_synthetic", REPO / "benchmarks" / "pipeline_synthetic.py")
-    pipe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(pipe)
+    pipe = _benchmark("pipeline_synthetic")
     jobs = pipe.jobs_for(Path("P"), [0, 2], [], 1000)
     assert set(jobs) >= {"full", "static", "full-s2", "static-s2", "row1", "row5", "row3-s2"}
-    arg = lambda cmd, flag: [cmd[i + 1] for i, a in enumerate(cmd) if a == flag]
     full = jobs["full"][0]
     for name, (fusion, apm, pd) in pipe.TABLE5_ROWS.items():
         cmd = jobs[f"row{name}"][0]
-        assert arg(cmd, "--fusion") == [fusion] and arg(cmd, "--weights") == arg(full, "--weights")
-        assert f"loss.apm={str(apm).lower()}" in arg(cmd, "--set")
-        assert f"loss.pyramid_distillation={str(pd).lower()}" in arg(cmd, "--set")
-        assert arg(cmd, "--steps") == ["1000"] and "train.seed=0" in arg(cmd, "--set")
-    assert "train.seed=2" in arg(jobs["row3-s2"][0], "--set") and arg(jobs["row3-s2"][0], "--out") == ["P/row3-s2"]
-    assert arg(jobs["static"][0], "--fusion") == ["static"] and "model.use_flow_net=false" in arg(jobs["static"][0], "--set")
-    assert arg(full, "--fusion") == []  # the preset itself: both volumes, APM, PD
+        assert _arg(cmd, "--fusion") == [fusion] and _arg(cmd, "--weights") == _arg(full, "--weights")
+        assert f"loss.apm={str(apm).lower()}" in _arg(cmd, "--set")
+        assert f"loss.pyramid_distillation={str(pd).lower()}" in _arg(cmd, "--set")
+        assert _arg(cmd, "--steps") == ["1000"] and "train.seed=0" in _arg(cmd, "--set")
+    assert "train.seed=2" in _arg(jobs["row3-s2"][0], "--set") and _arg(jobs["row3-s2"][0], "--out") == ["P/row3-s2"]
+    assert _arg(jobs["static"][0], "--fusion") == ["static"] and "model.use_flow_net=false" in _arg(jobs["static"][0], "--set")
+    assert _arg(full, "--fusion") == []  # the preset itself: both volumes, APM, PD
 
 
 def test_pipeline_queue_at_another_size_fine_tunes_every_stage_from_init():
     """pipeline_synthetic.jobs_for(size=, init=, pretrain_steps=): every job (pretraining included) runs at
     the size; each stage starts from init's same stage, accepting its other size; the step counts apply."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("pipeline_synthetic", REPO / "benchmarks" / "pipeline_synthetic.py")
-    pipe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(pipe)
+    pipe = _benchmark("pipeline_synthetic")
     jobs = pipe.jobs_for(Path("P"), [0], [], 1000, size=(512, 192), init="I", pretrain_steps={"pose": 300, "flow": 40},
                         pretrain_lr={"pose": 1e-4})
-    arg = lambda cmd, flag: [cmd[i + 1] for i, a in enumerate(cmd) if a == flag]
     for name, (cmd, _) in jobs.items():
-        assert {"model.width=512", "model.height=192"} <= set(arg(cmd, "--set")), name
-    assert arg(jobs["pose"][0], "--weights") == ["I/pre-pose"] and arg(jobs["pose"][0], "--steps") == ["300"]
-    assert arg(jobs["pose"][0], "--lr") == ["0.0001"] and arg(jobs["matching"][0], "--lr") == []
-    assert arg(jobs["matching"][0], "--weights") == ["I/pre-matching"] and arg(jobs["matching"][0], "--steps") == []
-    assert arg(jobs["flow"][0], "--weights") == ["P/pre-matching", "I/pre-flow"] and arg(jobs["flow"][0], "--steps") == ["40"]
+        assert {"model.width=512", "model.height=192"} <= set(_arg(cmd, "--set")), name
+    assert _arg(jobs["pose"][0], "--weights") == ["I/pre-pose"] and _arg(jobs["pose"][0], "--steps") == ["300"]
+    assert _arg(jobs["pose"][0], "--lr") == ["0.0001"] and _arg(jobs["matching"][0], "--lr") == []
+    assert _arg(jobs["matching"][0], "--weights") == ["I/pre-matching"] and _arg(jobs["matching"][0], "--steps") == []
+    assert _arg(jobs["flow"][0], "--weights") == ["P/pre-matching", "I/pre-flow"] and _arg(jobs["flow"][0], "--steps") == ["40"]
     for stage in ("pose", "matching", "flow"):
-        assert "train.weights_any_size=true" in arg(jobs[stage][0], "--set")
-    assert "train.weights_any_size=true" not in arg(jobs["full"][0], "--set")  # it starts from P's own stages
-    assert arg(jobs["full"][0], "--weights") == ["P/pre-flow", "P/pre-pose"]
+        assert "train.weights_any_size=true" in _arg(jobs[stage][0], "--set")
+    assert "train.weights_any_size=true" not in _arg(jobs["full"][0], "--set")  # it starts from P's own stages
+    assert _arg(jobs["full"][0], "--weights") == ["P/pre-flow", "P/pre-pose"]
     plain = pipe.jobs_for(Path("P"), [0], [], 1000)
-    assert not any(s.startswith("model.width") for s in arg(plain["pose"][0], "--set"))
+    assert not any(s.startswith("model.width") for s in _arg(plain["pose"][0], "--set"))
 
 
 def test_pipeline_queue_from_one_weights_folder_starts_every_stage_from_it():
     """pipeline_synthetic.jobs_for(init_weights=W): pose and matching start from W; the flow stage loads W
     whole and then this queue's matching layers (a swapped order would throw the new matching stage away);
     init and init_weights together are refused."""
-    import importlib.util
-
-    import pytest
-
-    spec = importlib.util.spec_from_file_location("pipeline_synthetic", REPO / "benchmarks" / "pipeline_synthetic.py")
-    pipe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(pipe)
-    arg = lambda cmd, flag: [cmd[i + 1] for i, a in enumerate(cmd) if a == flag]
+    pipe = _benchmark("pipeline_synthetic")
     jobs = pipe.jobs_for(Path("P"), [0], [], 1000, size=(512, 192), init_weights="demo")
-    assert arg(jobs["pose"][0], "--weights") == ["demo"] and arg(jobs["matching"][0], "--weights") == ["demo"]
-    assert arg(jobs["flow"][0], "--weights") == ["demo", "P/pre-matching"]
+    assert _arg(jobs["pose"][0], "--weights") == ["demo"] and _arg(jobs["matching"][0], "--weights") == ["demo"]
+    assert _arg(jobs["flow"][0], "--weights") == ["demo", "P/pre-matching"]
     for stage in ("pose", "matching", "flow"):
-        assert "train.weights_any_size=true" in arg(jobs[stage][0], "--set")
-    assert arg(jobs["full"][0], "--weights") == ["P/pre-flow", "P/pre-pose"]
+        assert "train.weights_any_size=true" in _arg(jobs[stage][0], "--set")
+    assert _arg(jobs["full"][0], "--weights") == ["P/pre-flow", "P/pre-pose"]
     same_size = pipe.jobs_for(Path("P"), [0], [], 1000, init_weights="W")
-    assert "train.weights_any_size=true" not in arg(same_size["pose"][0], "--set")
+    assert "train.weights_any_size=true" not in _arg(same_size["pose"][0], "--set")
     with pytest.raises(ValueError, match="not both"):
         pipe.jobs_for(Path("P"), [0], [], 1000, init="I", init_weights="W")
 
@@ -233,26 +231,17 @@ def test_pipeline_queue_from_one_weights_folder_starts_every_stage_from_it():
 def test_ablation_reads_each_row_from_the_queue_job_that_trains_it():
     """benchmarks/ablation_synthetic.py --pipeline: row i, seed s is the folder of the queue's job that runs
     row i's switches (a swapped name would score one row as another), and it is refused without --eval-only."""
-    import importlib.util
     import subprocess
     import sys
 
-    sys.path.insert(0, str(REPO / "benchmarks"))
-    try:
-        spec = importlib.util.spec_from_file_location("ablation_synthetic", REPO / "benchmarks" / "ablation_synthetic.py")
-        abl = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(abl)
-        import pipeline_synthetic as pipe
-    finally:
-        sys.path.remove(str(REPO / "benchmarks"))
+    abl, pipe = _benchmark("ablation_synthetic"), _benchmark("pipeline_synthetic")
     jobs = pipe.jobs_for(Path("P"), [0, 1], [], 1000)
-    arg = lambda cmd, flag: [cmd[i + 1] for i, a in enumerate(cmd) if a == flag]
     for i, (_, fusion, apm, pd) in enumerate(abl.ROWS):
         for seed in (0, 1):
             cmd = jobs[pipe.job_name(i, seed)][0]
-            sets = arg(cmd, "--set")
-            assert arg(cmd, "--out") == [f"P/{pipe.job_name(i, seed)}"] and f"train.seed={seed}" in sets
-            assert (arg(cmd, "--fusion") or ["both"]) == [fusion], (i, cmd)
+            sets = _arg(cmd, "--set")
+            assert _arg(cmd, "--out") == [f"P/{pipe.job_name(i, seed)}"] and f"train.seed={seed}" in sets
+            assert (_arg(cmd, "--fusion") or ["both"]) == [fusion], (i, cmd)
             if i not in (0, 6):  # the two ends are the preset (6) and the preset with one volume (0)
                 assert f"loss.apm={str(apm).lower()}" in sets and f"loss.pyramid_distillation={str(pd).lower()}" in sets
     r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "ablation_synthetic.py"), "--pipeline", "P"],
@@ -263,11 +252,7 @@ def test_ablation_reads_each_row_from_the_queue_job_that_trains_it():
 def test_ablation_caches_each_test_split_in_its_own_file(tmp_path, monkeypatch):
     """ablation_synthetic.evaluate: a run scored on a larger test split keeps the default split's scores
     (one file per split), and each split's scores come back from its own cache."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("ablation_synthetic", REPO / "benchmarks" / "ablation_synthetic.py")
-    abl = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(abl)
+    abl = _benchmark("ablation_synthetic")
     run = tmp_path / "run"
     (run / "best").mkdir(parents=True)
     (run / "best" / "depth.pth").write_bytes(b"w")
