@@ -137,6 +137,11 @@ class TrainConfig:
     # pretrained on the true residual (`dsviz pretrain flow`), whose EPE the self-supervised losses took from
     # 2.55 px back to 5.2 px before the freeze step (docs/FIDELITY.md)
     freeze_flow_net: bool = False
+    # what `dsviz pretrain flow` builds the flow net's input from: "truth" (a teacher disparity equal to
+    # the true depth, the true pose) or "model" (the loaded teacher's disparity and the pose net's motion,
+    # in eval mode, no gradient: the input the flow net meets at inference). The target is the true
+    # residual flow either way.
+    flow_pretrain_input: str = "truth"
     # --weights saved for another frame size are accepted (a start for training at a new size: every
     # tensor must still match). Off by default, as at inference: nets trained at one size saw objects,
     # parallax and flow at that many pixels, and only fine-tuning tells how they fare at another

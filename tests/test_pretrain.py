@@ -97,6 +97,23 @@ def test_flow_loss_is_zero_for_the_true_residual_and_grows_with_its_error(batch,
     assert losses[2.0] > losses[1.0] and losses[0.0] > losses[1.0]
 
 
+def test_flow_input_is_the_truth_or_what_the_model_feeds_its_flow_net_at_inference(batch):
+    model = DSDepth(micro_config().model).train()
+    cur, src = batch["color_aug/0"], batch["color_aug/-1"]
+    disp, T = P.flow_input_motion(model, batch, cur, src, "truth")
+    assert torch.equal(disp, P.true_disparity(batch["gt_depth"], model.cfg.min_depth, model.cfg.max_depth))
+    assert torch.equal(T, batch["gt_pose/-1"])
+    disp, T = P.flow_input_motion(model, batch, cur, src, "model")
+    assert model.mono_encoder.training and model.pose.training  # the modes the stage set come back
+    model.eval()
+    with torch.no_grad():
+        assert torch.allclose(disp, model.predict_mono(cur)[0])
+        assert torch.allclose(T, model.predict_pose(cur, src, -1))
+    assert not disp.requires_grad and not torch.allclose(T, batch["gt_pose/-1"])
+    with pytest.raises(ValueError, match="flow_pretrain_input"):
+        P.flow_input_motion(model, batch, cur, src, "teacher")
+
+
 def test_matching_loss_prefers_features_that_match(batch):
     """The same cross-entropy is lower for features that keep the image (RGB-like) than for noise."""
     model = DSDepth(micro_config().model)
@@ -171,6 +188,19 @@ def test_stages_train_only_their_modules_resume_and_join(tmp_path):
         assert same(tr.model.encoder.layer1, match.encoder.layer1)
     finally:
         tr.close()
+
+    # the refit on the model's own input: only the flow net learns; the teacher and pose nets it reads
+    # run in eval mode, so not even their BN statistics move
+    cfg.train.flow_pretrain_input = "model"
+    r = P.pretrain(cfg, "flow", tmp_path / "refit", steps=2, weights=tmp_path / "flow", log=quiet)
+    assert {"model_input_epe_moving_px", "model_input_flow_static_px"} <= set(r["report"])
+    refit = load(tmp_path / "refit")
+    assert same(refit.mono_encoder, flow.mono_encoder) and same(refit.mono_depth, flow.mono_depth)
+    assert same(refit.pose_encoder, flow.pose_encoder) and same(refit.pose, flow.pose)
+    assert not same(refit.flow, flow.flow)
+    cfg.train.flow_pretrain_input = "teacher"
+    with pytest.raises(ValueError, match="flow_pretrain_input"):
+        P.pretrain(cfg, "flow", tmp_path / "bad", steps=1, weights=tmp_path / "flow", log=quiet)
 
 
 def test_pipeline_queue_trains_every_ablation_row_from_the_same_start():

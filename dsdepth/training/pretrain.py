@@ -113,14 +113,39 @@ def true_residual_flow(batch: Dict[str, Tensor]):
     return residual_of_rigid(batch["gt_flow"], batch["gt_depth"], valid, batch["K/0"], batch["gt_pose/-1"]) * valid, valid
 
 
-def flow_loss(model: DSDepth, batch: Dict[str, Tensor]):
+FLOW_INPUTS = ("truth", "model")
+
+
+def flow_input_motion(model: DSDepth, batch: Dict[str, Tensor], cur: Tensor, src: Tensor, teacher: str = "truth"):
+    """(teacher disparity B x 1 x H x W, T_cur_to_src B x 4 x 4) the flow net's input is built from for
+    the current frame `cur` and the source `src` (frame -1 of `batch`, B x 3 x H x W): "truth" the true
+    depth's disparity and the true pose; "model" the teacher's disparity and the pose net's motion (no
+    gradient; those nets are in eval mode during the flow stage), as at inference."""
+    if teacher == "truth":
+        cfg = model.cfg
+        return true_disparity(batch["gt_depth"], cfg.min_depth, cfg.max_depth), batch["gt_pose/-1"]
+    if teacher != "model":
+        raise ValueError(f"train.flow_pretrain_input must be one of {', '.join(FLOW_INPUTS)}, got {teacher!r}")
+    nets = (model.mono_encoder, model.mono_depth, model.pose_encoder, model.pose)
+    modes = [m.training for m in nets]
+    try:
+        for m in nets:
+            m.eval()
+        with torch.no_grad():
+            return model.predict_mono(cur)[0], model.predict_pose(cur, src, -1)
+    finally:
+        for m, was in zip(nets, modes):
+            m.train(was)
+
+
+def flow_loss(model: DSDepth, batch: Dict[str, Tensor], teacher: str = "truth"):
     """Multi-scale EPE (pixels of each scale, weight 2^-s) of the residual-flow net for frame -1, the mean
     over moving pixels and the mean over static ones weighted alike: with one mean over all pixels (95%
-    static, target 0) the net found exact zero everywhere, its last ReLUs dead (1% active after 800 steps)."""
-    cfg = model.cfg
-    disp = true_disparity(batch["gt_depth"], cfg.min_depth, cfg.max_depth)
-    flows = model.predict_residual_flow(batch["color_aug/0"], batch["color_aug/-1"], disp, batch["K/0"],
-                                        batch["gt_pose/-1"])
+    static, target 0) the net found exact zero everywhere, its last ReLUs dead (1% active after 800 steps).
+    teacher: what the input is built from (`flow_input_motion`); the target is the true residual."""
+    cur, src = batch["color_aug/0"], batch["color_aug/-1"]
+    disp, T = flow_input_motion(model, batch, cur, src, teacher)
+    flows = model.predict_residual_flow(cur, src, disp, batch["K/0"], T)
     target, valid = true_residual_flow(batch)
     H, W = target.shape[2:]
     loss, epe0 = 0.0, None
@@ -220,17 +245,16 @@ def stage_report(model: DSDepth, stage: str, dataset, device="cpu", batch_size: 
                     add(f"{name}_delta", (torch.maximum(pred / depth.clamp_min(1e-6), depth / pred) < 1.25)[keep].sum(),
                         keep.sum())
             else:
-                cfg = model.cfg
-                disp = true_disparity(batch["gt_depth"], cfg.min_depth, cfg.max_depth)
-                flows = model.predict_residual_flow(batch["color/0"], batch["color/-1"], disp, batch["K/0"],
-                                                    batch["gt_pose/-1"])
                 target, valid = true_residual_flow(batch)
-                pred = normalised_to_pixels(flows[0])
                 moving = valid & (batch["gt_dynamic_mask"] > 0.5)
                 static = valid & (batch["gt_dynamic_mask"] < 0.5)
-                add("epe_moving_px", ((pred - target).norm(dim=1, keepdim=True) * moving).sum(), moving.sum())
                 add("true_residual_moving_px", (target.norm(dim=1, keepdim=True) * moving).sum(), moving.sum())
-                add("flow_static_px", (pred.norm(dim=1, keepdim=True) * static).sum(), static.sum())
+                for teacher, prefix in (("truth", ""), ("model", "model_input_")):
+                    cur, src = batch["color/0"], batch["color/-1"]
+                    disp, T = flow_input_motion(model, batch, cur, src, teacher)
+                    pred = normalised_to_pixels(model.predict_residual_flow(cur, src, disp, batch["K/0"], T)[0])
+                    add(prefix + "epe_moving_px", ((pred - target).norm(dim=1, keepdim=True) * moving).sum(), moving.sum())
+                    add(prefix + "flow_static_px", (pred.norm(dim=1, keepdim=True) * static).sum(), static.sum())
     finally:
         model.train(was)
     return {k: acc[k] / max(acc["n_" + k], 1) for k in acc if not k.startswith("n_")}
@@ -250,13 +274,14 @@ def _newest(out: Path) -> Optional[Path]:
     return newest if newest is not None and pretrain_stage(newest) else None
 
 
-def stage_loss(model: DSDepth, stage: str, batch: Dict[str, Tensor], log_sharpness: Optional[Tensor]):
-    """(loss or None, info) of one batch for `stage`."""
+def stage_loss(model: DSDepth, stage: str, batch: Dict[str, Tensor], log_sharpness: Optional[Tensor],
+               flow_teacher: str = "truth"):
+    """(loss or None, info) of one batch for `stage`; flow_teacher: `flow_input_motion`'s choice."""
     if stage == "pose":
         return pose_loss(model, batch)
     if stage == "matching":
         return matching_loss(model, batch, log_sharpness)
-    return flow_loss(model, batch)
+    return flow_loss(model, batch, flow_teacher)
 
 
 def _start(cfg: Config, stage: str, out: Path, weights, resume: bool, lr: float, device, log):
@@ -301,6 +326,9 @@ def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: boo
     Adam at `lr`, a tenth of it for the last quarter of the steps);
     returns {"step", "folder", "metrics", "report"} (the last logged metrics, the held-out numbers).
     weights: what to start from (`load_weights`; ignored when resuming a run that has a checkpoint)."""
+    if cfg.train.flow_pretrain_input not in FLOW_INPUTS:
+        raise ValueError(f"train.flow_pretrain_input must be one of {', '.join(FLOW_INPUTS)}, "
+                         f"got {cfg.train.flow_pretrain_input!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     device = torch.device(device)
@@ -325,7 +353,7 @@ def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: boo
         sampler.set_epoch(step // sampler.batches_per_epoch, step % sampler.batches_per_epoch)
         for batch in loader:
             batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
-            loss, info = stage_loss(model, stage, batch, sharp)
+            loss, info = stage_loss(model, stage, batch, sharp, cfg.train.flow_pretrain_input)
             if loss is None:
                 continue
             for g in opt.param_groups:  # a tenth of the rate for the last quarter: the fine end of a regression
