@@ -7,6 +7,8 @@ starts once the jobs it needs are done; a finished job is skipped):
     matching  dsviz pretrain matching              (layers 0-1 on the true-motion volume), beside pose
     flow      dsviz pretrain flow --weights matching      (the residual-flow net, on the true pose)
     full      dsviz train --weights flow --weights pose ... the full DS-Depth (both volumes, APM, PD)
+    full-refit  dsviz pretrain flow --weights full/best --set train.flow_pretrain_input=model --steps 2400
+              (the flow net refit on the trained teacher's and pose net's input: the shipped checkpoint)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
     row1..row5 the other rows of Table 5, same start and schedule (ablation_synthetic.py's indices):
@@ -83,6 +85,11 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
                  "--num-workers", "0", "--no-progress", "--no-snapshots", "--resume"] + common + sets
         full, static = job_name(6, seed), job_name(0, seed)
         jobs[full] = (py + train + ["--out", str(out / full)], ("flow", "pose"))
+        # the flow net refit on what the trained teacher and pose net give it (the shipped checkpoint's last step)
+        refit = ["--steps", str((pretrain_steps or {}).get("refit", 2400))]
+        jobs[f"{full}-refit"] = (py + ["pretrain", "flow", "--weights", str(out / full / "best"),
+                                       "--out", str(out / f"{full}-refit"), "--resume",
+                                       "--set", "train.flow_pretrain_input=model"] + refit + common, (full,))
         jobs[static] = (py + train + ["--out", str(out / static), "--fusion", "static",
                                               "--set", "model.use_flow_net=false"], ("flow", "pose"))
         for row, (fusion, apm, pd) in TABLE5_ROWS.items():
@@ -97,13 +104,15 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
 # index in ablation_synthetic.ROWS -> (fusion, APM, pyramid distillation)
 TABLE5_ROWS = {1: ("dynamic", False, False), 2: ("complementary", False, False), 3: ("concatenate", False, False),
                4: ("both", False, False), 5: ("both", True, False)}
-DEFAULT_JOBS = ("pose", "matching", "flow", "full", "static")
+DEFAULT_JOBS = ("pose", "matching", "flow", "full", "full-refit", "static")
 
 
 def done(out: Path, name: str) -> bool:
     """A pretraining job is done when its report.json exists; a training job when its run says so."""
     if name in ("pose", "matching", "flow"):
         return (out / f"pre-{name}" / "report.json").is_file()
+    if name.endswith("-refit"):
+        return (out / name / "report.json").is_file()
     return (out / name / "done.json").is_file()
 
 
@@ -120,7 +129,8 @@ def main():
     ap.add_argument("--init-weights", metavar="FOLDER",
                     help="instead of --init: every stage starts from this weights folder (a checkpoint, or demo "
                          "for the shipped one), e.g. to fine-tune the stages at a new --size")
-    ap.add_argument("--pretrain-steps", help="e.g. pose=300,matching=300,flow=400 (default: the stages' own)")
+    ap.add_argument("--pretrain-steps", help="e.g. pose=300,matching=300,flow=400,refit=1000 (default: the stages' "
+                                             "own; refit 2400)")
     ap.add_argument("--pretrain-lr", help="e.g. pose=1e-4 (default: the stages' own, set for a start from "
                                           "scratch; a fine-tune from --init may want less)")
     ap.add_argument("--status", action="store_true", help="print what is done and stop")

@@ -219,6 +219,14 @@ def test_pipeline_queue_trains_every_ablation_row_from_the_same_start():
     assert "train.seed=2" in _arg(jobs["row3-s2"][0], "--set") and _arg(jobs["row3-s2"][0], "--out") == ["P/row3-s2"]
     assert _arg(jobs["static"][0], "--fusion") == ["static"] and "model.use_flow_net=false" in _arg(jobs["static"][0], "--set")
     assert _arg(full, "--fusion") == []  # the preset itself: both volumes, APM, PD
+    # the shipped checkpoint's last stage: the full run's flow net refit on its own teacher's input
+    for name in ("full-refit", "full-s2-refit"):
+        cmd, needs = jobs[name]
+        run = name[: -len("-refit")]
+        assert needs == (run,) and _arg(cmd, "--weights") == [f"P/{run}/best"] and _arg(cmd, "--out") == [f"P/{name}"]
+        assert cmd[cmd.index("pretrain") + 1] == "flow" and "train.flow_pretrain_input=model" in _arg(cmd, "--set")
+        assert _arg(cmd, "--steps") == ["2400"]
+    assert _arg(pipe.jobs_for(Path("P"), [0], [], pretrain_steps={"refit": 30})["full-refit"][0], "--steps") == ["30"]
 
 
 def test_pipeline_queue_at_another_size_fine_tunes_every_stage_from_init():
