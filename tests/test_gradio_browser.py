@@ -132,6 +132,7 @@ def test_each_example_row_runs_on_its_own_K(url, tmp_path):
         try:
             page, errors = _open_page(browser, url)
             rows = page.locator("button.gallery-item")
+            rows.first.wait_for(timeout=60_000)  # the gallery can render after #run on a busy machine
             assert rows.count() == len(examples)
             for i, e in enumerate(examples):
                 K = np.loadtxt(Path(e["dir"]) / "K.txt")
