@@ -15,7 +15,9 @@ next stage or `dsviz train --weights RUN_DIR` starts from:
   pixels whose true bin is observed in the source.
 - `flow`: the residual-flow net on the true residual flow, the true flow minus the rigid flow of the
   true depth and pose (pixels), as multi-scale end-point error (scale s weighted 2^-s); its input is
-  what the model builds at inference from a teacher disparity that equals the truth, under the true pose.
+  what the model builds at inference from a teacher disparity that equals the truth, under the true pose
+  (`train.flow_pretrain_input="truth"`), or from the loaded model's own teacher and pose net ("model": the
+  refit of a trained model's flow net on the input it meets at inference).
 
 Every stage resumes from its newest checkpoint (`resume=True`), as training does.
 """
@@ -207,7 +209,8 @@ def stage_report(model: DSDepth, stage: str, dataset, device="cpu", batch_size: 
     """Held-out numbers of a stage (eval mode): pose -> `pose_errors`; matching -> top-1 and δ<1.25 of the
     features' and of the raw-RGB oracle's lowest-cost depth under the true motion, same pixels (static
     visible, true bin observed by both); flow -> EPE of the full-resolution residual flow on moving pixels,
-    the true residual's mean magnitude there, and the flow's mean magnitude on static pixels (px)."""
+    the true residual's mean magnitude there, and the flow's mean magnitude on static pixels (px), with the
+    input built from the truth and (`model_input_*`) from the model's teacher and pose net."""
     from dsdepth.evaluation.pose_errors import pose_errors
     from dsdepth.model.oracle import oracle_cost_volume
 
@@ -249,8 +252,8 @@ def stage_report(model: DSDepth, stage: str, dataset, device="cpu", batch_size: 
                 moving = valid & (batch["gt_dynamic_mask"] > 0.5)
                 static = valid & (batch["gt_dynamic_mask"] < 0.5)
                 add("true_residual_moving_px", (target.norm(dim=1, keepdim=True) * moving).sum(), moving.sum())
+                cur, src = batch["color/0"], batch["color/-1"]
                 for teacher, prefix in (("truth", ""), ("model", "model_input_")):
-                    cur, src = batch["color/0"], batch["color/-1"]
                     disp, T = flow_input_motion(model, batch, cur, src, teacher)
                     pred = normalised_to_pixels(model.predict_residual_flow(cur, src, disp, batch["K/0"], T)[0])
                     add(prefix + "epe_moving_px", ((pred - target).norm(dim=1, keepdim=True) * moving).sum(), moving.sum())
