@@ -7,7 +7,7 @@ starts once the jobs it needs are done; a finished job is skipped):
     matching  dsviz pretrain matching              (layers 0-1 on the true-motion volume), beside pose
     flow      dsviz pretrain flow --weights matching      (the residual-flow net, on the true pose)
     full      dsviz train --weights flow --weights pose ... the full DS-Depth (both volumes, APM, PD)
-    full-refit  dsviz pretrain flow --weights full/best --set train.flow_pretrain_input=model --steps 2400
+    full-refit  dsviz pretrain flow --weights full/best --set train.flow_pretrain_input=model --steps 4800
               (the flow net refit on the trained teacher's and pose net's input: the shipped checkpoint)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
@@ -86,7 +86,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
         full, static = job_name(6, seed), job_name(0, seed)
         jobs[full] = (py + train + ["--out", str(out / full)], ("flow", "pose"))
         # the flow net refit on what the trained teacher and pose net give it (the shipped checkpoint's last step)
-        refit = ["--steps", str((pretrain_steps or {}).get("refit", 2400))]
+        refit = ["--steps", str((pretrain_steps or {}).get("refit", 4800))]
         jobs[f"{full}-refit"] = (py + ["pretrain", "flow", "--weights", str(out / full / "best"),
                                        "--out", str(out / f"{full}-refit"), "--resume",
                                        "--set", "train.flow_pretrain_input=model"] + refit + common, (full,))
@@ -130,7 +130,7 @@ def main():
                     help="instead of --init: every stage starts from this weights folder (a checkpoint, or demo "
                          "for the shipped one), e.g. to fine-tune the stages at a new --size")
     ap.add_argument("--pretrain-steps", help="e.g. pose=300,matching=300,flow=400,refit=1000 (default: the stages' "
-                                             "own; refit 2400)")
+                                             "own; refit 4800)")
     ap.add_argument("--pretrain-lr", help="e.g. pose=1e-4 (default: the stages' own, set for a start from "
                                           "scratch; a fine-tune from --init may want less)")
     ap.add_argument("--status", action="store_true", help="print what is done and stop")

@@ -225,7 +225,7 @@ def test_pipeline_queue_trains_every_ablation_row_from_the_same_start():
         run = name[: -len("-refit")]
         assert needs == (run,) and _arg(cmd, "--weights") == [f"P/{run}/best"] and _arg(cmd, "--out") == [f"P/{name}"]
         assert cmd[cmd.index("pretrain") + 1] == "flow" and "train.flow_pretrain_input=model" in _arg(cmd, "--set")
-        assert _arg(cmd, "--steps") == ["2400"]
+        assert _arg(cmd, "--steps") == ["4800"]
     assert _arg(pipe.jobs_for(Path("P"), [0], [], pretrain_steps={"refit": 30})["full-refit"][0], "--steps") == ["30"]
 
 

@@ -7,7 +7,7 @@ on synthetic data (`dsdepth.training.pretrain`); each writes a run folder the ne
     dsviz pretrain flow --weights runs/pre-pose --weights runs/pre-match --out runs/pre-flow --steps 800
     dsviz train --weights runs/pre-flow --out runs/tiny
     dsviz pretrain flow --out runs/pre-flow --resume                    # continue after a kill
-    dsviz pretrain flow --weights runs/tiny/best --out runs/refit --steps 2400 --set train.flow_pretrain_input=model
+    dsviz pretrain flow --weights runs/tiny/best --out runs/refit --steps 4800 --set train.flow_pretrain_input=model
 """
 from __future__ import annotations
 
