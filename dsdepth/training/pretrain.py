@@ -118,6 +118,12 @@ def true_residual_flow(batch: Dict[str, Tensor]):
 FLOW_INPUTS = ("truth", "model")
 
 
+def check_flow_input(teacher: str) -> None:
+    """ValueError naming `train.flow_pretrain_input` unless `teacher` is one of FLOW_INPUTS."""
+    if teacher not in FLOW_INPUTS:
+        raise ValueError(f"train.flow_pretrain_input must be one of {', '.join(FLOW_INPUTS)}, got {teacher!r}")
+
+
 def flow_input_motion(model: DSDepth, batch: Dict[str, Tensor], cur: Tensor, src: Tensor, teacher: str = "truth"):
     """(teacher disparity B x 1 x H x W, T_cur_to_src B x 4 x 4) the flow net's input is built from for
     the current frame `cur` and the source `src` (frame -1 of `batch`, B x 3 x H x W): "truth" the true
@@ -126,8 +132,7 @@ def flow_input_motion(model: DSDepth, batch: Dict[str, Tensor], cur: Tensor, src
     if teacher == "truth":
         cfg = model.cfg
         return true_disparity(batch["gt_depth"], cfg.min_depth, cfg.max_depth), batch["gt_pose/-1"]
-    if teacher != "model":
-        raise ValueError(f"train.flow_pretrain_input must be one of {', '.join(FLOW_INPUTS)}, got {teacher!r}")
+    check_flow_input(teacher)
     nets = (model.mono_encoder, model.mono_depth, model.pose_encoder, model.pose)
     modes = [m.training for m in nets]
     try:
@@ -329,9 +334,7 @@ def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: boo
     Adam at `lr`, a tenth of it for the last quarter of the steps);
     returns {"step", "folder", "metrics", "report"} (the last logged metrics, the held-out numbers).
     weights: what to start from (`load_weights`; ignored when resuming a run that has a checkpoint)."""
-    if cfg.train.flow_pretrain_input not in FLOW_INPUTS:
-        raise ValueError(f"train.flow_pretrain_input must be one of {', '.join(FLOW_INPUTS)}, "
-                         f"got {cfg.train.flow_pretrain_input!r}")
+    check_flow_input(cfg.train.flow_pretrain_input)  # before any data is built
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     device = torch.device(device)
