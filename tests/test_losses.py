@@ -318,6 +318,21 @@ def test_pose_supervision_loss():
     assert pose_supervision_loss({-1: off}, {**batch, "pose/-1": gt}) is None  # a given pose is not learnt
 
 
+def test_pose_supervision_weighs_its_rotation_term():
+    from dsdepth.model.geometry import transformation_from_parameters
+    from dsdepth.training.losses import pose_supervision_loss
+
+    gt = torch.eye(4).unsqueeze(0)
+    gt[0, 2, 3] = 1.0
+    T = transformation_from_parameters(torch.tensor([[0.0, 1e-3, 0.0]]), torch.tensor([[0.0, 0.0, 1.1]]))
+    batch = {"gt_pose/-1": gt}
+    trans, rot = 0.1, (T[0, :3, :3] - gt[0, :3, :3]).abs().sum().item()  # 0.1 m; 2 sin(1e-3) + (1 - cos)
+    for w in (0.0, 1.0, 100.0):
+        loss = pose_supervision_loss({-1: T.clone().requires_grad_()}, batch, "metres", rotation_weight=w)
+        assert loss.item() == pytest.approx(trans + w * rot, rel=1e-4)
+    assert rot == pytest.approx(2e-3, rel=1e-3)  # 1/50 of the translation's term at weight 1
+
+
 def test_pose_supervision_in_metres_turns_a_backward_pose_round():
     # the direction-only term has no gradient at the antiparallel pose; the metric one pulls it through
     from dsdepth.training.losses import pose_supervision_loss

@@ -149,6 +149,31 @@ def test_pose_errors_are_zero_for_the_truth_and_see_a_long_translation(monkeypat
     assert long["length_ratio_median"] == pytest.approx(1.1, rel=1e-4) and long["within_5pct"] == 0.0
 
 
+def test_rotation_error_resolves_the_frame_to_frame_rotations():
+    # frame-to-frame rotations are ~0.06 deg; the float32 arccos of (trace - 1) / 2 sees them in steps of ~0.02
+    from dsdepth.evaluation.pose_errors import rotation_angle_deg
+    from dsdepth.model.geometry import transformation_from_parameters
+
+    deg = torch.tensor([0.01, 0.05, 0.0685, 0.2, 30.0])
+    axis = torch.nn.functional.normalize(torch.tensor([[0.1, 1.0, 0.2]]), dim=1)
+    R = transformation_from_parameters(axis * torch.deg2rad(deg)[:, None], torch.zeros(5, 3))[:, :3, :3]
+    assert R.dtype == torch.float32
+    assert torch.allclose(rotation_angle_deg(R), deg.double(), atol=2e-4, rtol=1e-5)
+    assert torch.allclose(rotation_angle_deg(R @ R.transpose(1, 2)), torch.zeros(5, dtype=torch.float64), atol=1e-5)
+
+
+def test_pose_stage_weighs_rotation_as_configured(monkeypatch):
+    seen = []
+    monkeypatch.setattr(P, "pose_supervision_loss", lambda poses, batch, tr, w=1.0: seen.append((tr, w)) or torch.zeros(()))
+    ds = SyntheticDataset(split="val", num_sequences=1, frames_per_sequence=3, size=(64, 64), cache_dir=False)
+    batch = {k: (v.unsqueeze(0) if torch.is_tensor(v) else v) for k, v in ds[0].items()}
+    batch.update({f"color_aug/{f}": batch[f"color/{f}"] for f in (-1, 0, 1)})
+    model = DSDepth(micro_config().model)
+    P.stage_loss(model, "pose", batch, None)
+    P.stage_loss(model, "pose", batch, None, "truth", 30.0)
+    assert seen == [("metres", 1.0), ("metres", 30.0)]
+
+
 @pytest.mark.slow
 def test_stages_train_only_their_modules_resume_and_join(tmp_path):
     cfg = micro_config(samples=3)

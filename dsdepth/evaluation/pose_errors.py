@@ -18,6 +18,15 @@ MIN_MOTION = 0.05  # metres
 
 
 @torch.no_grad()
+def rotation_angle_deg(R: torch.Tensor) -> torch.Tensor:
+    """Angle (degrees) of each B x 3 x 3 rotation, as atan2(|axis| sin, cos) in float64: the arccos of
+    (trace - 1) / 2 in float32 cannot tell angles below ~0.03 deg apart (1 - cos is then under a few ulp),
+    and frame-to-frame rotations here are ~0.06 deg."""
+    R = R.double()
+    skew = torch.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], 1)
+    return torch.rad2deg(torch.atan2(skew.norm(dim=1) / 2, (R.diagonal(dim1=1, dim2=2).sum(1) - 1) / 2))
+
+
 def pose_errors(model, dataset, batch_size: int = 8, device="cpu", min_motion: float = MIN_MOTION,
                 max_batches=None) -> Dict[str, float]:
     """Summary over the dataset's pairs: length_ratio_median, length_error_median, length_error_p90,
@@ -38,9 +47,7 @@ def pose_errors(model, dataset, batch_size: int = 8, device="cpu", min_motion: f
             ratios.append((t.norm(dim=1) / g.norm(dim=1).clamp_min(1e-9))[keep])
             cos = (t * g).sum(1) / (t.norm(dim=1) * g.norm(dim=1)).clamp_min(1e-12)
             dirs.append(torch.rad2deg(torch.arccos(cos.clamp(-1, 1)))[keep])
-            dR = (T[:, :3, :3] @ invert_pose(G)[:, :3, :3])
-            tr = ((dR.diagonal(dim1=1, dim2=2).sum(1) - 1) / 2).clamp(-1, 1)
-            rots.append(torch.rad2deg(torch.arccos(tr))[keep])
+            rots.append(rotation_angle_deg(T[:, :3, :3] @ invert_pose(G)[:, :3, :3])[keep])
     finally:
         model.train(was_training)
     r = torch.cat(ratios) if ratios else torch.zeros(0)

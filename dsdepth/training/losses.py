@@ -119,9 +119,10 @@ def flow_smoothness(flow: Tensor, img: Tensor) -> Tensor:
     return (fx * torch.exp(-ix)).mean() + (fy * torch.exp(-iy)).mean()
 
 
-def pose_supervision_loss(poses: Dict[int, Tensor], batch, translation: str = "direction") -> Optional[Tensor]:
-    """Mean over source frames of a translation term + |R - R_gt|_1 between the predicted T_cur_to_src
-    (B x 4 x 4) and the batch's `gt_pose/<f>`; None without ground truth.
+def pose_supervision_loss(poses: Dict[int, Tensor], batch, translation: str = "direction",
+                          rotation_weight: float = 1.0) -> Optional[Tensor]:
+    """Mean over source frames of a translation term + rotation_weight x |R - R_gt|_1 between the
+    predicted T_cur_to_src (B x 4 x 4) and the batch's `gt_pose/<f>`; None without ground truth.
 
     translation "direction": |t/|t| - t_gt/|t_gt||_1 -- a self-supervised model's scale is its own, so
     only the direction is pulled; it has no gradient at the antiparallel solution (the normalisation
@@ -137,7 +138,7 @@ def pose_supervision_loss(poses: Dict[int, Tensor], batch, translation: str = "d
         return (unit(t) - unit(g)).abs().sum(1).mean() if translation == "direction" else (t - g).abs().sum(1).mean()
 
     terms = [trans(T[:, :3, 3], batch[f"gt_pose/{f}"][:, :3, 3])
-             + (T[:, :3, :3] - batch[f"gt_pose/{f}"][:, :3, :3]).abs().sum((1, 2)).mean()
+             + rotation_weight * (T[:, :3, :3] - batch[f"gt_pose/{f}"][:, :3, :3]).abs().sum((1, 2)).mean()
              for f, T in poses.items() if f"gt_pose/{f}" in batch and f"pose/{f}" not in batch and T.requires_grad]
     return sum(terms) / len(terms) if terms else None
 

@@ -8,7 +8,8 @@ next stage or `dsviz train --weights RUN_DIR` starts from:
 
 - `pose`: the pose net (pose encoder + decoder) regresses T_cur_to_src of both source frames:
   `losses.pose_supervision_loss` (metres) plus the relative length error | |t| / |t_gt| - 1 |, which
-  weighs a slow pair's error as much as a fast one's (the tail of the length error is the target).
+  weighs a slow pair's error as much as a fast one's (the tail of the length error is the target);
+  `train.pose_pretrain_rotation_weight` weighs the rotation term.
 - `matching`: the matching encoder's layers 0-1 (the features the cost volumes compare) so that their
   own static volume, built under the true motion, puts the matching probability on the true depth bin:
   cross-entropy over the D hypotheses of softmax(-cost * s) (s a learnt sharpness), on static visible
@@ -68,11 +69,12 @@ def _static_visible(batch: Dict[str, Tensor]) -> Tensor:
     return region_masks(batch["gt_depth"], batch["gt_dynamic_mask"], batch["gt_occlusion"])["static_visible"][:, None]
 
 
-def pose_loss(model: DSDepth, batch: Dict[str, Tensor]):
-    """Supervised pose of frames -1 and +1: pose_supervision_loss (metres) + mean relative length error."""
+def pose_loss(model: DSDepth, batch: Dict[str, Tensor], rotation_weight: float = 1.0):
+    """Supervised pose of frames -1 and +1: pose_supervision_loss (metres; its rotation term x
+    rotation_weight) + mean relative length error."""
     cur = batch["color_aug/0"]
     poses = {f: model.predict_pose(cur, batch[f"color_aug/{f}"], f) for f in (-1, 1)}
-    loss = pose_supervision_loss(poses, batch, "metres")
+    loss = pose_supervision_loss(poses, batch, "metres", rotation_weight)
     rel = []
     for f, T in poses.items():
         n_gt = batch[f"gt_pose/{f}"][:, :3, 3].norm(dim=1)
@@ -283,10 +285,11 @@ def _newest(out: Path) -> Optional[Path]:
 
 
 def stage_loss(model: DSDepth, stage: str, batch: Dict[str, Tensor], log_sharpness: Optional[Tensor],
-               flow_teacher: str = "truth"):
-    """(loss or None, info) of one batch for `stage`; flow_teacher: `flow_input_motion`'s choice."""
+               flow_teacher: str = "truth", rotation_weight: float = 1.0):
+    """(loss or None, info) of one batch for `stage`; flow_teacher: `flow_input_motion`'s choice;
+    rotation_weight: `pose_loss`'s."""
     if stage == "pose":
-        return pose_loss(model, batch)
+        return pose_loss(model, batch, rotation_weight)
     if stage == "matching":
         return matching_loss(model, batch, log_sharpness)
     return flow_loss(model, batch, flow_teacher)
@@ -359,7 +362,8 @@ def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: boo
         sampler.set_epoch(step // sampler.batches_per_epoch, step % sampler.batches_per_epoch)
         for batch in loader:
             batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
-            loss, info = stage_loss(model, stage, batch, sharp, cfg.train.flow_pretrain_input)
+            loss, info = stage_loss(model, stage, batch, sharp, cfg.train.flow_pretrain_input,
+                                    cfg.train.pose_pretrain_rotation_weight)
             if loss is None:
                 continue
             for g in opt.param_groups:  # a tenth of the rate for the last quarter: the fine end of a regression
