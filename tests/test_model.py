@@ -90,6 +90,23 @@ def test_tiny_preset_is_small():
     assert model.num_parameters() == sum(parts.values()) == 3906508, parts  # 3.9 M, exactly
 
 
+def test_pose_encoder_widths_are_their_own(tmp_path):
+    from dsdepth.checkpoint import load_weights_folder, save_weights_folder
+    from dsdepth.config import get_preset
+
+    model = build("tiny", pose_enc_widths=(32, 64, 128, 256))
+    part = lambda m: sum(p.numel() for p in m.parameters())
+    assert part(model.pose_encoder) == resnet18_parameters((32, 64, 128, 256), in_channels=6)
+    assert part(model.mono_encoder) == resnet18_parameters((16, 32, 64, 128))  # the rest keeps enc_widths
+    cfg = get_preset("tiny")
+    cfg.model = model.cfg
+    save_weights_folder(model, tmp_path / "w", cfg)
+    loaded, loaded_cfg = load_weights_folder(tmp_path / "w")  # strict: the config rebuilds that width
+    assert loaded_cfg.model.pose_enc_widths == (32, 64, 128, 256)
+    assert all(torch.equal(a, b) for a, b in zip(model.pose_encoder.state_dict().values(),
+                                                  loaded.pose_encoder.state_dict().values()))
+
+
 EXPECTED = {  # name: (shape with B=2, D=32, h=w=16, H=W=64, dtype)
     "depth_bins": ((32,), torch.float32),
     "cost_static": ((2, 32, 16, 16), torch.float32), "cost_dynamic": ((2, 32, 16, 16), torch.float32),

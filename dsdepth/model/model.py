@@ -69,7 +69,7 @@ class DSDepth(nn.Module):
         self.depth = DepthDecoder(self.encoder.num_ch_enc, cfg.dec_widths)
         self.mono_encoder = ResnetEncoder(cfg.num_layers, w, 1, cfg.pretrained)
         self.mono_depth = DepthDecoder(self.mono_encoder.num_ch_enc, cfg.dec_widths)
-        self.pose_encoder = ResnetEncoder(cfg.num_layers, w, 2, cfg.pretrained)
+        self.pose_encoder = ResnetEncoder(cfg.num_layers, cfg.pose_enc_widths or w, 2, cfg.pretrained)
         self.pose = PoseDecoder(self.pose_encoder.num_ch_enc, cfg.pose_dec_width, translation_scale=cfg.pose_translation_scale)
         self.flow = ResidualFlowNet(cfg.flow_conv, cfg.flow_up, cfg.flow_scale) if cfg.use_flow_net else None
         if cfg.init_depth:
