@@ -418,3 +418,43 @@ def test_dynamic_ceiling_scores_the_rgb_volume_with_the_models_own_flow():
     text = dc.table(res)
     assert "| RGB, true motion + the model's residual flow | 0.123 |" in text
     assert f"| model: static volume | {res['t']['static/a1/static_visible']:.3f} |" in text
+
+
+def test_pose_volume_mixes_the_two_motions_and_runs_the_model_under_each():
+    """benchmarks/pose_volume.py: each hybrid takes the part it names from each motion, and the "true" run
+    is the model's diagnostics under the given true pose."""
+    import importlib.util
+    from pathlib import Path
+
+    from dsdepth.model.geometry import transformation_from_parameters
+    from dsdepth.model.model import DSDepth
+    from tests.conftest import make_batch, model_config
+
+    spec = importlib.util.spec_from_file_location(
+        "pose_volume", Path(__file__).resolve().parent.parent / "benchmarks" / "pose_volume.py")
+    pv = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pv)
+    own = transformation_from_parameters(torch.tensor([[0.0, 0.01, 0.0]]), torch.tensor([[0.1, 0.0, -1.1]]))
+    true = transformation_from_parameters(torch.tensor([[0.0, 0.0, 0.002]]), torch.tensor([[0.0, 0.0, -1.0]]))
+    h = pv.hybrid_poses(own, true)
+    assert torch.equal(h["own"], own) and torch.equal(h["true"], true)
+    a = h["true direction, own length"]
+    assert torch.equal(a[:, :3, :3], true[:, :3, :3]) and torch.allclose(a[:, :3, 3], -own[:, :3, 3].norm() * torch.tensor([[0.0, 0.0, 1.0]]))
+    b = h["own direction, true length"]
+    assert torch.equal(b[:, :3, :3], own[:, :3, :3]) and b[:, :3, 3].norm().item() == pytest.approx(1.0)
+    assert torch.allclose(torch.nn.functional.normalize(b[:, :3, 3], dim=1), torch.nn.functional.normalize(own[:, :3, 3], dim=1))
+    c = h["own rotation, true translation"]
+    assert torch.equal(c[:, :3, :3], own[:, :3, :3]) and torch.equal(c[:, :3, 3], true[:, :3, 3])
+
+    torch.manual_seed(0)
+    cfg = model_config("tiny", height=64, width=64)
+    model = DSDepth(cfg).eval()
+    batch = make_batch(cfg, batch_size=1, gt=True)
+    res = pv.score(model, [batch])
+    with torch.no_grad():
+        d = model({**batch, "pose/-1": batch["gt_pose/-1"]}, diagnostics=True, source_frames=[-1]).diagnostics
+    ref = diagnostic_metrics(d, scaling="none")
+    for k in ("static/a1/static_visible", "oracle/a1/static_visible", "dynamic/a1/moving"):
+        assert res["true"][k] == pytest.approx(ref[k], nan_ok=True)
+    assert "oracle/a1/static_visible" not in res["own"]  # the oracle (true motion) is scored once
+    assert f"| true | {res['true']['static/a1/static_visible']:.3f} |" in pv.table(res)
