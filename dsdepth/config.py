@@ -413,7 +413,11 @@ def _tiny() -> Config:
     of 0.2-0.01 instead of 0.02-0.001, where the sigmoid's slope (and so the teacher's learning) is ~10x
     steeper (measured: 0.1-100 left the teacher at AbsRel 0.65 for 750 steps)."""
     c = Config(preset="tiny")
-    c.model = ModelConfig(enc_widths=(16, 32, 64, 128), dec_widths=(8, 16, 32, 64, 128), pose_dec_width=64,
+    # the pose net at twice the other encoders' width: from scratch on 3000 fresh 3-frame sequences (2400
+    # steps, `dsviz pretrain pose`) its held-out length error is 3.8% / 90th percentile 10.2% against 5.2% /
+    # 14.0% at 16-128, and 64-512 adds nothing (3.65% / 11.6%); 4800 steps reach 2.6% / 7.8% on the test split
+    c.model = ModelConfig(enc_widths=(16, 32, 64, 128), dec_widths=(8, 16, 32, 64, 128), pose_dec_width=128,
+                          pose_enc_widths=(32, 64, 128, 256),
                           # the flow net at half width: 1.9 instead of 5.6 GFLOP of a 31 GFLOP step (it was the
                           # largest part); a tiny step 0.69 s instead of 0.78 (benchmarks/bench_training.py)
                           flow_conv=(8, 16, 24, 32, 48, 48, 48), flow_up=(48, 48, 32, 24, 16, 8, 8),
@@ -448,6 +452,9 @@ def _tiny() -> Config:
     # are: trained on by the photometric loss they matched worse than random features (docs/FIDELITY.md)
     c.train.freeze_matching_features = True
     c.loss.velocity_supervision = 0.1
+    # the rotation term x30 in `dsviz pretrain pose`: at 1 it is 1/50 of the loss and the pose net learnt no
+    # rotation (its error equalled the true frame-to-frame rotation, median 0.06 deg)
+    c.train.pose_pretrain_rotation_weight = 30.0
     # the consistency loss is an L1 of depths; in metres it is ~30x a scale-free ManyDepth model's
     # (their depths sit at ~1/30 of metric), so 1/20 keeps ManyDepth's balance against the photometric term
     c.loss.consistency_weight = 0.05

@@ -81,28 +81,30 @@ def test_tiny_preset_is_small():
     part = lambda m: sum(p.numel() for p in m.parameters())
     widths = model.cfg.enc_widths
     assert widths == (16, 32, 64, 128)
-    # the teacher's encoder is a ResNet-18 at the tiny widths; the pose encoder takes the two frames stacked
+    # the teacher's encoder is a ResNet-18 at the tiny widths; the pose encoder, at twice them, takes the two
+    # frames stacked
     assert part(model.mono_encoder) == resnet18_parameters(widths) == 831096
-    assert part(model.pose_encoder) == resnet18_parameters(widths, in_channels=6) == 833448
+    assert model.cfg.pose_enc_widths == tuple(2 * w for w in widths)
+    assert part(model.pose_encoder) == resnet18_parameters(model.cfg.pose_enc_widths, in_channels=6) == 3060584
     parts = {n: part(getattr(model, n)) for n in ("encoder", "depth", "mono_encoder", "mono_depth", "pose_encoder",
                                                   "pose", "flow")}
     assert parts["depth"] == parts["mono_depth"]  # one decoder design for the student and the teacher
-    assert model.num_parameters() == sum(parts.values()) == 3906508, parts  # 3.9 M, exactly
+    assert model.num_parameters() == sum(parts.values()) == 6380364, parts  # 6.4 M, exactly
 
 
 def test_pose_encoder_widths_are_their_own(tmp_path):
     from dsdepth.checkpoint import load_weights_folder, save_weights_folder
     from dsdepth.config import get_preset
 
-    model = build("tiny", pose_enc_widths=(32, 64, 128, 256))
+    model = build("tiny", pose_enc_widths=(24, 48, 96, 192))
     part = lambda m: sum(p.numel() for p in m.parameters())
-    assert part(model.pose_encoder) == resnet18_parameters((32, 64, 128, 256), in_channels=6)
+    assert part(model.pose_encoder) == resnet18_parameters((24, 48, 96, 192), in_channels=6)
     assert part(model.mono_encoder) == resnet18_parameters((16, 32, 64, 128))  # the rest keeps enc_widths
     cfg = get_preset("tiny")
     cfg.model = model.cfg
     save_weights_folder(model, tmp_path / "w", cfg)
     loaded, loaded_cfg = load_weights_folder(tmp_path / "w")  # strict: the config rebuilds that width
-    assert loaded_cfg.model.pose_enc_widths == (32, 64, 128, 256)
+    assert loaded_cfg.model.pose_enc_widths == (24, 48, 96, 192)
     assert all(torch.equal(a, b) for a, b in zip(model.pose_encoder.state_dict().values(),
                                                   loaded.pose_encoder.state_dict().values()))
 
