@@ -16,7 +16,6 @@ The gap model dynamic -> RGB + model flow is the features' share, RGB + model fl
     .venv/bin/python benchmarks/dynamic_ceiling.py --weights demo           # ~2 min on one core
     .venv/bin/python benchmarks/dynamic_ceiling.py --weights runs/full/best --weights runs/static/best
 """
-import argparse
 import dataclasses
 
 import torch
@@ -65,25 +64,13 @@ def table(res) -> str:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--weights", action="append", default=None, help="a weights folder, or demo (repeatable)")
-    ap.add_argument("--test-sequences", type=int, default=6)
-    ap.add_argument("--test-frames", type=int, default=12)
-    ap.add_argument("--threads", type=int, default=1)
-    a = ap.parse_args(argv)
-    torch.set_num_threads(a.threads)
-    from dsdepth.checkpoint import load_weights_folder, resolve_weights
-    from dsdepth.config import get_preset
-    from dsdepth.data.synthetic import SyntheticDataset
+    from weights_split import each_folder, parser
 
-    p = get_preset("tiny")
-    for w in a.weights or ["demo"]:
-        model, _ = load_weights_folder(resolve_weights(w, newest_without_last=True))
-        # the preset's scenes, seen at the weights' own frame size (a `pipeline_synthetic.py --size` run)
-        test = SyntheticDataset(split="test", num_sequences=a.test_sequences, frames_per_sequence=a.test_frames,
-                                size=(model.cfg.width, model.cfg.height), seed=p.data.seed,
-                                sensor=p.data.synthetic_sensor)
-        loader = torch.utils.data.DataLoader(test, batch_size=4, shuffle=False)
+    from dsdepth.config import get_preset
+
+    a = parser(__doc__, sequences=6, frames=12).parse_args(argv)
+    # the preset's scenes, seen at the weights' own frame size (a `pipeline_synthetic.py --size` run)
+    for w, model, loader in each_folder(a, batch_size=4, data=get_preset("tiny").data):
         print(f"\n{w}: synthetic test split, {a.test_sequences} x {a.test_frames} frames at {model.cfg.width}x"
               f"{model.cfg.height}, median scaling\n")
         print(table(ceiling(model, loader)))

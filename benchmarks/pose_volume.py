@@ -17,8 +17,6 @@ depth's median ratio, as `dsviz eval` does by default.
 
     .venv/bin/python benchmarks/pose_volume.py --weights demo            # ~6 min on one core
 """
-import argparse
-
 import torch
 
 MOTIONS = ("own", "true", "true direction, own length", "own direction, true length",
@@ -64,24 +62,13 @@ def table(res) -> str:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--weights", action="append", default=None, help="a weights folder, or demo (repeatable)")
-    ap.add_argument("--test-sequences", type=int, default=12)
-    ap.add_argument("--test-frames", type=int, default=8)
-    ap.add_argument("--median", action="store_true", help="median-scale each run (default: unscaled)")
-    ap.add_argument("--threads", type=int, default=1)
-    a = ap.parse_args(argv)
-    torch.set_num_threads(a.threads)
-    from dsdepth.checkpoint import load_weights_folder, resolve_weights
-    from dsdepth.data.synthetic import SyntheticDataset
+    from weights_split import each_folder, parser
 
-    for w in a.weights or ["demo"]:
-        model, cfg = load_weights_folder(resolve_weights(w, newest_without_last=True))
-        test = SyntheticDataset(split="test", num_sequences=a.test_sequences, frames_per_sequence=a.test_frames,
-                                size=(cfg.model.width, cfg.model.height), seed=cfg.data.seed,
-                                sensor=cfg.data.synthetic_sensor)
-        loader = torch.utils.data.DataLoader(test, batch_size=1, shuffle=False)
-        scaling = "median" if a.median else "none"
+    ap = parser(__doc__, sequences=12, frames=8)
+    ap.add_argument("--median", action="store_true", help="median-scale each run (default: unscaled)")
+    a = ap.parse_args(argv)
+    scaling = "median" if a.median else "none"
+    for w, model, loader in each_folder(a, batch_size=1):
         print(f"\n{w}: synthetic test split, {a.test_sequences} x {a.test_frames} frames, {scaling} scaling\n")
         print(table(score(model, loader, scaling)))
 
