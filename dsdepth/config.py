@@ -144,7 +144,7 @@ class TrainConfig:
     # residual flow either way.
     flow_pretrain_input: str = "truth"
     # weight of the rotation term (|R - R_gt|_1, radians-sized entries) in `dsviz pretrain pose`'s loss,
-    # against the translation's L1 in metres. At 1 the frame-to-frame rotation (median 0.06 deg) is 1/40
+    # against the translation's L1 in metres. At 1 the frame-to-frame rotation (median 0.06 deg) is 1/50
     # of the loss, and the shipped pose net had learnt none of it: its rotation error equalled the true
     # rotation (median 0.066 vs 0.058 deg), which costs the static volume 0.024 of its delta<1.25
     pose_pretrain_rotation_weight: float = 1.0

@@ -133,6 +133,7 @@ def test_pose_errors_are_zero_for_the_truth_and_see_a_long_translation(monkeypat
 
     def fake(scale):
         def predict(cur, src, f):
+            assert not torch.is_grad_enabled()  # the pose net runs without a graph
             i = predict.calls
             predict.calls += cur.shape[0]
             T = torch.stack([ds[j]["gt_pose/-1"] for j in range(i, i + cur.shape[0])]).clone()

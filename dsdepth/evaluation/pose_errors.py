@@ -17,7 +17,6 @@ from dsdepth.model.geometry import invert_pose
 MIN_MOTION = 0.05  # metres
 
 
-@torch.no_grad()
 def rotation_angle_deg(R: torch.Tensor) -> torch.Tensor:
     """Angle (degrees) of each B x 3 x 3 rotation, as atan2(|axis| sin, cos) in float64: the arccos of
     (trace - 1) / 2 in float32 cannot tell angles below ~0.03 deg apart (1 - cos is then under a few ulp),
@@ -27,6 +26,7 @@ def rotation_angle_deg(R: torch.Tensor) -> torch.Tensor:
     return torch.rad2deg(torch.atan2(skew.norm(dim=1) / 2, (R.diagonal(dim1=1, dim2=2).sum(1) - 1) / 2))
 
 
+@torch.no_grad()
 def pose_errors(model, dataset, batch_size: int = 8, device="cpu", min_motion: float = MIN_MOTION,
                 max_batches=None) -> Dict[str, float]:
     """Summary over the dataset's pairs: length_ratio_median, length_error_median, length_error_p90,
