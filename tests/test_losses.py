@@ -394,3 +394,23 @@ def test_loss_balance_measures_each_terms_gradient_on_the_depth_decoder():
     assert r["consistent_moving"][0] / r["consistent_moving"][1] == pytest.approx(float(mask[..., :32].mean()), abs=1e-6)
     assert r["consistent_static"][0] / r["consistent_static"][1] == pytest.approx(float(mask[..., 32:].mean()), abs=1e-6)
     assert "moving pixels " in lb.table(r)
+
+
+def test_pose_pretraining_loss_adds_the_weighted_direction_term():
+    # `dsviz pretrain pose`'s direction_weight: w x |t/|t| - t_gt/|t_gt||_1 on top of the metric terms
+    from types import SimpleNamespace
+
+    from dsdepth.training.pretrain import pose_loss
+
+    gt = torch.eye(4).unsqueeze(0)
+    gt[0, 2, 3] = 1.0
+    T = gt.clone()
+    T[0, 0, 3], T[0, 2, 3] = 2 ** -0.5, 2 ** -0.5  # the true length, 45 degrees sideways
+    model = SimpleNamespace(predict_pose=lambda cur, src, f: T.clone().requires_grad_())
+    batch = {"color_aug/0": None, "color_aug/-1": None, "color_aug/1": None, "gt_pose/-1": gt, "gt_pose/1": gt}
+    base, _ = pose_loss(model, batch, rotation_weight=1.0)
+    assert base.item() == pytest.approx(2 ** -0.5 + (1 - 2 ** -0.5), rel=1e-5)  # |t - t_gt|_1; length exact
+    direction = 2 ** -0.5 + (1 - 2 ** -0.5)  # the unit vectors' L1, as in pose_supervision_loss's test
+    for w in (0.0, 3.0):
+        loss, _ = pose_loss(model, batch, rotation_weight=1.0, direction_weight=w)
+        assert loss.item() == pytest.approx(base.item() + w * direction, rel=1e-5)

@@ -69,12 +69,16 @@ def _static_visible(batch: Dict[str, Tensor]) -> Tensor:
     return region_masks(batch["gt_depth"], batch["gt_dynamic_mask"], batch["gt_occlusion"])["static_visible"][:, None]
 
 
-def pose_loss(model: DSDepth, batch: Dict[str, Tensor], rotation_weight: float = 1.0):
+def pose_loss(model: DSDepth, batch: Dict[str, Tensor], rotation_weight: float = 1.0,
+              direction_weight: float = 0.0):
     """Supervised pose of frames -1 and +1: pose_supervision_loss (metres; its rotation term x
-    rotation_weight) + mean relative length error."""
+    rotation_weight) + mean relative length error + direction_weight x the direction term
+    (|t/|t| - t_gt/|t_gt||_1, pose_supervision_loss's "direction" translation without its rotation)."""
     cur = batch["color_aug/0"]
     poses = {f: model.predict_pose(cur, batch[f"color_aug/{f}"], f) for f in (-1, 1)}
     loss = pose_supervision_loss(poses, batch, "metres", rotation_weight)
+    if direction_weight:
+        loss = loss + direction_weight * pose_supervision_loss(poses, batch, "direction", 0.0)
     rel = []
     for f, T in poses.items():
         n_gt = batch[f"gt_pose/{f}"][:, :3, 3].norm(dim=1)
@@ -285,11 +289,11 @@ def _newest(out: Path) -> Optional[Path]:
 
 
 def stage_loss(model: DSDepth, stage: str, batch: Dict[str, Tensor], log_sharpness: Optional[Tensor],
-               flow_teacher: str = "truth", rotation_weight: float = 1.0):
+               flow_teacher: str = "truth", rotation_weight: float = 1.0, direction_weight: float = 0.0):
     """(loss or None, info) of one batch for `stage`; flow_teacher: `flow_input_motion`'s choice;
-    rotation_weight: `pose_loss`'s."""
+    rotation_weight, direction_weight: `pose_loss`'s."""
     if stage == "pose":
-        return pose_loss(model, batch, rotation_weight)
+        return pose_loss(model, batch, rotation_weight, direction_weight)
     if stage == "matching":
         return matching_loss(model, batch, log_sharpness)
     return flow_loss(model, batch, flow_teacher)
@@ -363,7 +367,8 @@ def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: boo
         for batch in loader:
             batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
             loss, info = stage_loss(model, stage, batch, sharp, cfg.train.flow_pretrain_input,
-                                    cfg.train.pose_pretrain_rotation_weight)
+                                    cfg.train.pose_pretrain_rotation_weight,
+                                    cfg.train.pose_pretrain_direction_weight)
             if loss is None:
                 continue
             for g in opt.param_groups:  # a tenth of the rate for the last quarter: the fine end of a regression
