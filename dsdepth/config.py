@@ -148,8 +148,8 @@ class TrainConfig:
     # of the loss, and the shipped pose net had learnt none of it: its rotation error equalled the true
     # rotation (median 0.066 vs 0.058 deg), which costs the static volume 0.024 of its delta<1.25
     pose_pretrain_rotation_weight: float = 1.0
-    # weight of a direction term (|t/|t| - t_gt/|t_gt||_1) added to `dsviz pretrain pose`'s loss: the
-    # static volume's remaining gap to the true-motion volume is the pose net's direction (docs/FIDELITY.md)
+    # weight of a direction term (|t/|t| - t_gt/|t_gt||_1) added to `dsviz pretrain pose`'s loss, for the
+    # pose net's last degree of direction; at 10 it measured no better than 0 (docs/FIDELITY.md), so 0 ships
     pose_pretrain_direction_weight: float = 0.0
     # --weights saved for another frame size are accepted (a start for training at a new size: every
     # tensor must still match). Off by default, as at inference: nets trained at one size saw objects,

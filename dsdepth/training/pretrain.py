@@ -9,7 +9,8 @@ next stage or `dsviz train --weights RUN_DIR` starts from:
 - `pose`: the pose net (pose encoder + decoder) regresses T_cur_to_src of both source frames:
   `losses.pose_supervision_loss` (metres) plus the relative length error | |t| / |t_gt| - 1 |, which
   weighs a slow pair's error as much as a fast one's (the tail of the length error is the target);
-  `train.pose_pretrain_rotation_weight` weighs the rotation term.
+  `train.pose_pretrain_rotation_weight` weighs the rotation term, `train.pose_pretrain_direction_weight`
+  adds a direction term.
 - `matching`: the matching encoder's layers 0-1 (the features the cost volumes compare) so that their
   own static volume, built under the true motion, puts the matching probability on the true depth bin:
   cross-entropy over the D hypotheses of softmax(-cost * s) (s a learnt sharpness), on static visible
