@@ -138,6 +138,10 @@ class TrainConfig:
     # pretrained on the true residual (`dsviz pretrain flow`), whose EPE the self-supervised losses took from
     # 2.55 px back to 5.2 px before the freeze step (docs/FIDELITY.md)
     freeze_flow_net: bool = False
+    # the pose net does not learn in this schedule (eval mode): for a pose net pretrained on the renderer's
+    # motion (`dsviz pretrain pose`); 100 steps of the photometric loss at lr 3e-4 took its test length
+    # error from 2.1% to 5.0% (`make demo`), so a schedule that trains the teacher on keeps it as it is
+    freeze_pose_net: bool = False
     # what `dsviz pretrain flow` builds the flow net's input from: "truth" (a teacher disparity equal to
     # the true depth, the true pose) or "model" (the loaded teacher's disparity and the pose net's motion,
     # in eval mode, no gradient: the input the flow net meets at inference). The target is the true

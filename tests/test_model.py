@@ -340,6 +340,28 @@ def test_freeze_flow_net_from_the_first_step():
     assert all(p.requires_grad for p in model.pose.parameters())
 
 
+def test_freeze_pose_net_from_the_first_step():
+    """train.freeze_pose_net: the pose net alone stops learning (no gradient, eval mode, its BN statistics
+    kept) while the teacher, flow and multi-frame nets learn."""
+    model = build("tiny", height=64, width=64).train()
+    batch = make_batch(model.cfg, 2)
+    model.freeze_pose_net()
+    model.train()
+    assert not model.pose.training and not model.pose_encoder.training and model.mono_encoder.training
+    stats = {k: v.clone() for k, v in model.pose_encoder.state_dict().items() if "running_mean" in k}
+    out = model(batch)
+    assert stats and all(torch.equal(stats[k], model.pose_encoder.state_dict()[k]) for k in stats)
+    DSDepthLoss(LossConfig(), model.cfg.fusion)(batch, out)["total"].backward()
+    for net in (model.pose_encoder, model.pose):
+        assert all(p.grad is None and not p.requires_grad for p in net.parameters())
+    for net in (model.mono_depth, model.flow, model.depth):
+        assert any(p.grad is not None for p in net.parameters())
+    model.freeze_teacher_pose_flow()
+    model.freeze_teacher_pose_flow(False)  # lifting the teacher freeze does not thaw the pose net
+    assert not any(p.requires_grad for p in model.pose.parameters()) and not model.pose.training
+    assert all(p.requires_grad for p in model.mono_depth.parameters())
+
+
 def test_freeze_reasons_are_independent():
     """Each freeze is a reason of its own: lifting one never thaws a module another still holds (the flow
     net is held by the teacher freeze and by train.freeze_flow_net; the matching layers by their own)."""

@@ -80,9 +80,9 @@ class DSDepth(nn.Module):
         # adaptive depth-bin range, saved in encoder.pth as min_depth_bin / max_depth_bin
         self.register_buffer("min_depth_bin", torch.tensor(float(cfg.min_depth_bin)))
         self.register_buffer("max_depth_bin", torch.tensor(float(cfg.max_depth_bin)))
-        # why parts are frozen: "teacher" (freeze_teacher_epoch), "matching", "flow" (train.freeze_*);
+        # why parts are frozen: "teacher" (freeze_teacher_epoch), "matching", "flow", "pose" (train.freeze_*);
         # a module learns only while no reason holds it, so lifting one never thaws another's
-        self._freeze = {"teacher": False, "matching": False, "flow": False}
+        self._freeze = {"teacher": False, "matching": False, "flow": False, "pose": False}
         self.rigid_error_fn = rigid_error_norm  # or its compiled version (dsdepth.model.compiled)
 
     # ----------------------------------------------------------------- parts
@@ -92,7 +92,7 @@ class DSDepth(nn.Module):
 
     def _freeze_groups(self) -> Dict[str, list]:
         return {"teacher": self.frozen_modules, "matching": [self.encoder.layer0, self.encoder.layer1],
-                "flow": [self.flow] if self.flow is not None else []}
+                "flow": [self.flow] if self.flow is not None else [], "pose": [self.pose_encoder, self.pose]}
 
     def _set_frozen(self, reason: str, frozen: bool) -> None:
         """Records one reason and applies all: a module held by any reason has no gradient and eval-mode
@@ -130,6 +130,12 @@ class DSDepth(nn.Module):
         after `dsviz pretrain flow`); the losses' gradient still passes through
         it into the teacher and pose nets (`model.flow_input_grad`)."""
         self._set_frozen("flow", frozen)
+
+    def freeze_pose_net(self, frozen: bool = True) -> None:
+        """The pose net (encoder and decoder) stops learning from the first step, in eval mode
+        (`train.freeze_pose_net`: after `dsviz pretrain pose`, whose supervised motion the photometric loss
+        would otherwise pull away from the truth); the teacher goes on learning."""
+        self._set_frozen("pose", frozen)
 
     def train(self, mode: bool = True):
         super().train(mode)

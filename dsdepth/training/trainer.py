@@ -128,6 +128,8 @@ class Trainer:
             self.model.freeze_matching_features()
         if t.freeze_flow_net:
             self.model.freeze_flow_net()
+        if t.freeze_pose_net:
+            self.model.freeze_pose_net()
         self.model.to(self.device)
         self.channels_last = t.channels_last and self.device.type in ("cpu", "cuda")
         if self.channels_last:  # oneDNN's convolutions (CPU) and cuDNN's are faster channels-last, backward most
