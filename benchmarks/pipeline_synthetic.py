@@ -9,6 +9,16 @@ starts once the jobs it needs are done; a finished job is skipped):
     full      dsviz train --weights flow --weights pose ... the full DS-Depth (both volumes, APM, PD)
     full-refit  dsviz pretrain flow --weights full/best --set train.flow_pretrain_input=model --steps 4800
               (the flow net refit on the trained teacher's and pose net's input: the shipped checkpoint)
+    ship-pose, ship-refit, ship-pose-ft, ship-refit-ft, ship-matching, ship-final   (after full-refit, in
+              this order: the stages that made the shipped checkpoint out of full-refit; README, `dsviz train`)
+              ship-pose     dsviz pretrain pose, 4800 steps on 3000 fresh 3-frame sequences (from scratch)
+              ship-refit    dsviz pretrain flow --weights full-refit --weights ship-pose, 1600 steps at 1e-4,
+                            on the model's input (that pose net's motion)
+              ship-pose-ft  the pose net fine-tuned: 2400 steps at 1e-4 (same data)
+              ship-refit-ft the flow net refit once more on its motion (1600 steps at 1e-4)
+              ship-matching the matching features trained on: 1200 steps at 3e-4
+              ship-final    dsviz train from it, 1000 steps at 1e-4, teacher/pose/flow frozen from step 0;
+                            ship-final/last is the checkpoint (assets/demo_weights)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
     row1..row5 the other rows of Table 5, same start and schedule (ablation_synthetic.py's indices):
@@ -90,6 +100,8 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
         jobs[f"{full}-refit"] = (py + ["pretrain", "flow", "--weights", str(out / full / "best"),
                                        "--out", str(out / f"{full}-refit"), "--resume",
                                        "--set", "train.flow_pretrain_input=model"] + refit + common, (full,))
+        if seed == seeds[0]:
+            jobs.update(ship_jobs(out, py, common, f"{full}-refit"))
         jobs[static] = (py + train + ["--out", str(out / static), "--fusion", "static",
                                               "--set", "model.use_flow_net=false"], ("flow", "pose"))
         for row, (fusion, apm, pd) in TABLE5_ROWS.items():
@@ -100,18 +112,50 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
     return jobs
 
 
+# the pose stage's data for the shipped pose net: one camera speed per sample, on many more sequences
+POSE_DATA = ["--set", "data.synthetic_sequences=3000", "--set", "data.synthetic_frames=3",
+             "--set", "data.synthetic_val_sequences=40"]
+SHIP_JOBS = ("ship-pose", "ship-refit", "ship-pose-ft", "ship-refit-ft", "ship-matching", "ship-final")
+
+
+def ship_jobs(out: Path, py, common, refit: str):
+    """The stages that turned the full run's refit (`refit`, a job name) into the shipped checkpoint, each
+    starting from the one before (README: the pose net, the flow refits, the matching features, the
+    multi-frame fine-tune); ship-final/last is assets/demo_weights."""
+    model_input = ["--set", "train.flow_pretrain_input=model"]
+
+    def stage(name, what, weights, extra, needs):
+        cmd = py + ["pretrain", what] + [a for w in weights for a in ("--weights", str(out / w))] + [
+            "--out", str(out / name), "--resume"] + extra + common
+        return name, (cmd, needs)
+
+    return dict([
+        stage("ship-pose", "pose", [], ["--steps", "4800"] + POSE_DATA, ()),
+        stage("ship-refit", "flow", [refit, "ship-pose"], ["--steps", "1600", "--lr", "1e-4"] + model_input,
+              (refit, "ship-pose")),
+        stage("ship-pose-ft", "pose", ["ship-refit"], ["--steps", "2400", "--lr", "1e-4"] + POSE_DATA, ("ship-refit",)),
+        stage("ship-refit-ft", "flow", ["ship-pose-ft"], ["--steps", "1600", "--lr", "1e-4"] + model_input,
+              ("ship-pose-ft",)),
+        stage("ship-matching", "matching", ["ship-refit-ft"], ["--steps", "1200", "--lr", "3e-4"], ("ship-refit-ft",)),
+        ("ship-final", (py + ["train", "--preset", "tiny", "--weights", str(out / "ship-matching"), "--steps", "1000",
+                              "--set", "train.lr=1e-4", "--set", "train.freeze_teacher_epoch=0", "--num-workers", "0",
+                              "--no-progress", "--no-snapshots", "--resume", "--out", str(out / "ship-final")] + common,
+                        ("ship-matching",))),
+    ])
+
+
 # the rows of Table 5 between the two ends (0 static only = `static`, 6 DS-Depth = `full`):
 # index in ablation_synthetic.ROWS -> (fusion, APM, pyramid distillation)
 TABLE5_ROWS = {1: ("dynamic", False, False), 2: ("complementary", False, False), 3: ("concatenate", False, False),
                4: ("both", False, False), 5: ("both", True, False)}
-DEFAULT_JOBS = ("pose", "matching", "flow", "full", "full-refit", "static")
+DEFAULT_JOBS = ("pose", "matching", "flow", "full", "full-refit") + SHIP_JOBS + ("static",)
 
 
 def done(out: Path, name: str) -> bool:
     """A pretraining job is done when its report.json exists; a training job when its run says so."""
     if name in ("pose", "matching", "flow"):
         return (out / f"pre-{name}" / "report.json").is_file()
-    if name.endswith("-refit"):
+    if name.endswith("-refit") or (name.startswith("ship-") and name != "ship-final"):
         return (out / name / "report.json").is_file()
     return (out / name / "done.json").is_file()
 
@@ -150,11 +194,11 @@ def main():
                     per_stage(args.pretrain_steps, int), per_stage(args.pretrain_lr, float), args.init_weights)
     if args.jobs and any(j not in jobs for j in args.jobs.split(",")):
         ap.error(f"unknown job(s) {[j for j in args.jobs.split(',') if j not in jobs]}; known: {', '.join(jobs)}")
-    default = [j for j in jobs if j.split("-s")[0] in DEFAULT_JOBS]
+    default = [j for j in jobs if j in SHIP_JOBS or j.split("-s")[0] in DEFAULT_JOBS]
     wanted = args.jobs.split(",") if args.jobs else default
     if args.status:
         for j in wanted:
-            print(f"{j:10s} {'done' if done(out, j) else 'to do'}")
+            print(f"{j:14s} {'done' if done(out, j) else 'to do'}")
         return 0
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(REPO), RERUN_TELEMETRY_ENABLED="false")
     running: dict = {}

@@ -255,6 +255,40 @@ def test_pipeline_queue_trains_every_ablation_row_from_the_same_start():
     assert _arg(pipe.jobs_for(Path("P"), [0], [], pretrain_steps={"refit": 30})["full-refit"][0], "--steps") == ["30"]
 
 
+def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tmp_path):
+    """pipeline_synthetic: after full-refit, the shipped checkpoint's stages run in the README's order, each
+    from the one before (a stage started from the wrong folder would ship another model), with the README's
+    steps and rates; they are part of the default queue, once (not per seed)."""
+    pipe = _benchmark("pipeline_synthetic")
+    jobs = pipe.jobs_for(Path("P"), [0, 1], [], 1000)
+    chain = [("ship-pose", "pose", [], (), "4800", None), ("ship-refit", "flow", ["P/full-refit", "P/ship-pose"],
+             ("full-refit", "ship-pose"), "1600", "1e-4"),
+             ("ship-pose-ft", "pose", ["P/ship-refit"], ("ship-refit",), "2400", "1e-4"),
+             ("ship-refit-ft", "flow", ["P/ship-pose-ft"], ("ship-pose-ft",), "1600", "1e-4"),
+             ("ship-matching", "matching", ["P/ship-refit-ft"], ("ship-refit-ft",), "1200", "3e-4")]
+    for name, stage, weights, needs, steps, lr in chain:
+        cmd, deps = jobs[name]
+        assert cmd[cmd.index("pretrain") + 1] == stage and _arg(cmd, "--weights") == weights, name
+        assert deps == needs and _arg(cmd, "--steps") == [steps] and _arg(cmd, "--lr") == ([lr] if lr else []), name
+        assert _arg(cmd, "--out") == [f"P/{name}"] and "--resume" in cmd
+        assert ("train.flow_pretrain_input=model" in _arg(cmd, "--set")) == (stage == "flow"), name
+        assert ("data.synthetic_sequences=3000" in _arg(cmd, "--set")) == (stage == "pose"), name
+    final, deps = jobs["ship-final"]
+    assert final[final.index("-m") + 2] == "train" and _arg(final, "--weights") == ["P/ship-matching"]
+    assert deps == ("ship-matching",) and _arg(final, "--steps") == ["1000"]
+    assert {"train.lr=1e-4", "train.freeze_teacher_epoch=0"} <= set(_arg(final, "--set"))
+    assert not any(j.startswith("ship-") and j not in pipe.SHIP_JOBS for j in jobs)  # seed 1 adds none
+    # a pretraining stage is done by its report, the training job by the queue's done.json
+    (tmp_path / "ship-matching").mkdir()
+    (tmp_path / "ship-final").mkdir()
+    assert not pipe.done(tmp_path, "ship-matching") and not pipe.done(tmp_path, "ship-final")
+    (tmp_path / "ship-matching" / "report.json").write_text("{}")
+    (tmp_path / "ship-final" / "report.json").write_text("{}")
+    assert pipe.done(tmp_path, "ship-matching") and not pipe.done(tmp_path, "ship-final")
+    (tmp_path / "ship-final" / "done.json").write_text("{}")
+    assert pipe.done(tmp_path, "ship-final")
+
+
 def test_pipeline_queue_at_another_size_fine_tunes_every_stage_from_init():
     """pipeline_synthetic.jobs_for(size=, init=, pretrain_steps=): every job (pretraining included) runs at
     the size; each stage starts from init's same stage, accepting its other size; the step counts apply."""
