@@ -133,6 +133,33 @@ def test_demo_run_passes_the_rerun_flags_on(flags, expected, tmp_path, monkeypat
     assert seen["rerun_connect"] == (expected[1] if expected[0] == "--rerun-connect" else None)
 
 
+def test_demo_run_continues_the_checkpoints_own_last_stage(tmp_path, monkeypatch):
+    """demo-run from the shipped checkpoint takes the rate and the freezes of the checkpoint's config (its last
+    stage) and its loss, where they differ from the preset's; --from-scratch takes the preset's schedule."""
+    import json
+    from dataclasses import asdict
+
+    import dsdepth.predictor
+    from dsdepth.config import get_preset
+    from dsviz.commands import train
+
+    cfg = get_preset("tiny")
+    saved = {"loss": dict(asdict(cfg.loss), consistency_weight=0.5),
+             "train": dict(asdict(cfg.train), lr=1e-4, freeze_pose_net=True, freeze_flow_net=True, steps=2400)}
+    (tmp_path / "w").mkdir()
+    (tmp_path / "w" / "dsviz_config.json").write_text(json.dumps(saved))
+    monkeypatch.setattr(dsdepth.predictor, "demo_weights", lambda: tmp_path / "w")
+    seen = {}
+    monkeypatch.setattr(train, "run", lambda args: seen.update(vars(args)) or 1)
+    assert main(["demo-run", "--out", str(tmp_path / "d"), "--steps", "1", "--no-rerun"]) == 1
+    assert sorted(seen["overrides"]) == ["loss.consistency_weight=0.5", "train.freeze_flow_net=true",
+                                    "train.freeze_pose_net=true", "train.lr=0.0001"]  # not its steps
+    assert seen["steps"] == 1
+    seen.clear()
+    assert main(["demo-run", "--out", str(tmp_path / "s"), "--steps", "1", "--no-rerun", "--from-scratch"]) == 1
+    assert not seen["overrides"]
+
+
 def test_view_frames_reads_K_txt_with_the_principal_point_outside(tmp_path):
     """`dsviz view --frames` (scan_frames) takes the folder's K.txt, a sensor window's cx = -112 included."""
     from dsviz.viser.frames import scan_frames

@@ -1,4 +1,5 @@
 """`dsviz demo-run` (what `make demo` runs): one step from the shipped checkpoint, then the next commands."""
+import json
 import subprocess
 
 from tests.train_utils import REPO, dsviz_cmd, env, synth_cache  # noqa: F401  (fixture)
@@ -13,7 +14,13 @@ def test_demo_run_continues_the_shipped_checkpoint(tmp_path, synth_cache):
     assert "--weights demo" in r.stdout  # `dsviz train --weights demo`, the shipped checkpoint by name
     assert "starting from the weights in" in r.stdout and "demo_weights" in r.stdout, r.stdout[-2000:]
     assert "done: step 1" in r.stdout
-    assert "--set" not in r.stdout.splitlines()[0]  # the checkpoint was trained with the preset's own loss
+    # the checkpoint's own loss and last schedule go on where they differ from the preset's, with its values
+    saved = json.loads((REPO / "assets" / "demo_weights" / "dsviz_config.json").read_text())
+    line = r.stdout.splitlines()[0].split()
+    for item in (line[i + 1] for i, a in enumerate(line) if a == "--set"):
+        key, value = item.split("=", 1)
+        part, name = key.split(".")
+        assert part in ("loss", "train") and json.loads(value) == saved[part][name], item
     assert f"dsviz demo --weights {run / 'last'}" in r.stdout
     assert (run / "last" / "encoder.pth").is_file()
 

@@ -7,9 +7,14 @@ random weights instead (a few minutes of CPU then shows an untrained model). Wit
 checkpoint (an install that lost its package data) it stops with one line instead of training from
 random weights unasked.
 
-The 100 steps keep the preset's schedule shape (`dsdepth.training.optim.make_schedule`, 14 schedule epochs
-squeezed into the budget): the learning rate decays x0.1 at step 79 (epoch 11 of 14) and the teacher, pose
-and flow nets freeze at step 86 (epoch 12); `--steps N` moves both in proportion.
+From the shipped checkpoint the run continues the checkpoint's own last stage: its loss and the parts of
+its schedule that say what learns and how fast (`CARRIED_TRAIN`: the rate, the freezes), read from its
+dsviz_config.json where they differ from the tiny preset's, so 100 steps go on with what the checkpoint
+was last trained with instead of unsettling it (at the preset's rate, 3e-4 with the pose net learning, the
+pose net's test length error went from 2.1% to 5.0%). The steps keep the schedule's shape
+(`dsdepth.training.optim.make_schedule`, 14 schedule epochs squeezed into the budget): the learning rate
+decays x0.1 at step 79 (epoch 11 of 14) and the teacher (with the pose and flow nets) freezes at step 86
+(epoch 12), or from step 0 where the checkpoint's freeze epoch is 0; `--steps N` moves both in proportion.
 
 It always resumes: a second `make demo` continues an interrupted run, or finishes at once when the
 budget is spent (`--steps` larger than before extends it).
@@ -22,6 +27,8 @@ import time
 from pathlib import Path
 
 DEMO_STEPS = 100
+# the schedule fields a continued demo takes from the shipped checkpoint's config: what learns, and how fast
+CARRIED_TRAIN = ("lr", "freeze_teacher_epoch", "freeze_pose_net", "freeze_flow_net", "freeze_matching_features")
 
 
 def add_arguments(p):
@@ -72,8 +79,8 @@ def run(args) -> int:
     if args.threads:
         argv += ["--threads", str(args.threads)]
     if not args.from_scratch:
-        # continue with the loss the checkpoint was trained with (its dsviz_config.json), where it differs from
-        # the tiny preset's, so the demo run goes on optimising what the shipped weights optimised
+        # continue with the loss and the schedule's freezes and rate the checkpoint was trained with (its
+        # dsviz_config.json), where they differ from the tiny preset's: the demo goes on with its last stage
         import json
 
         from dataclasses import asdict
@@ -86,8 +93,10 @@ def run(args) -> int:
             weights = demo_weights()
         except FileNotFoundError as e:  # never fall back to random weights silently
             raise UserError(f"{e}; or pass --from-scratch to train from random weights") from None
-        trained = json.loads((weights / "dsviz_config.json").read_text()).get("loss", {})
+        saved = json.loads((weights / "dsviz_config.json").read_text())
+        trained = saved.get("loss", {})
         preset = asdict(get_preset("tiny").loss)
+        schedule = asdict(get_preset("tiny").train)
         from dsdepth.training import run_dir as run_folder
 
         if not run_folder.newest_checkpoint(out):  # a resumed demo continues its own checkpoint
@@ -95,6 +104,10 @@ def run(args) -> int:
         for k, v in trained.items():
             if k in preset and preset[k] != v:
                 argv += ["--set", f"loss.{k}={json.dumps(v)}"]
+        for k in CARRIED_TRAIN:
+            v = saved.get("train", {}).get(k, schedule[k])
+            if v != schedule[k]:
+                argv += ["--set", f"train.{k}={json.dumps(v)}"]
     rerun = not args.no_rerun and _rerun_available()
     if rerun and args.rerun_connect:
         argv += ["--rerun-connect", args.rerun_connect]
