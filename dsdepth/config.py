@@ -155,6 +155,9 @@ class TrainConfig:
     # weight of a direction term (|t/|t| - t_gt/|t_gt||_1) added to `dsviz pretrain pose`'s loss, for the
     # pose net's last degree of direction; at 10 it measured no better than 0 (docs/FIDELITY.md), so 0 ships
     pose_pretrain_direction_weight: float = 0.0
+    # weight of a second cross-entropy in `dsviz pretrain matching`: on moving pixels, of the dynamic volume
+    # under the true motion plus the true residual flow (0: static visible pixels only, as before)
+    matching_pretrain_moving_weight: float = 0.0
     # --weights saved for another frame size are accepted (a start for training at a new size: every
     # tensor must still match). Off by default, as at inference: nets trained at one size saw objects,
     # parallax and flow at that many pixels, and only fine-tuning tells how they fare at another

@@ -126,6 +126,38 @@ def test_matching_loss_prefers_features_that_match(batch):
     assert all(p.grad is None for p in model.depth.parameters())  # and nothing else
 
 
+def test_matching_loss_on_moving_pixels_matches_them_through_the_true_residual_flow():
+    """train.matching_pretrain_moving_weight: moving pixels visible in the source are scored in the dynamic
+    volume under the true residual flow on the grid (`true_residual_on_grid`; with it raw RGB finds their true
+    bin 3x as often as without it and 6x as often as with it negated, so sign and grid units are right), and
+    the term enters the loss linearly in its weight."""
+    from dsdepth.config import get_preset
+    from dsdepth.model.cost_volume import nearest_bin
+    from dsdepth.model.oracle import oracle_cost_volume, truth_on_grid
+
+    ds = SyntheticDataset(split="val", num_sequences=2, frames_per_sequence=5, size=(256, 96), cache_dir=False)
+    batch = torch.utils.data.default_collate([ds[i] for i in range(len(ds))])
+    model = DSDepth(get_preset("tiny").model)
+    bins, grid = model.bins(), (24, 64)
+    depth, valid = truth_on_grid(batch["gt_depth"], P._moving_visible(batch), grid)
+    true_bin, keep = nearest_bin(depth, bins), valid & (depth >= bins[0]) & (depth <= bins[-1])
+    res = P.true_residual_on_grid(batch, grid)
+    top1 = {}
+    for name, flow in (("none", None), ("true", res), ("negated", -res)):
+        v = oracle_cost_volume(batch["color/0"], batch["color/-1"], batch["gt_pose/-1"], batch["K/0"], bins, grid,
+                               residual_flow=flow)
+        top1[name] = float((v.cost.argmin(1) == true_bin)[keep].float().mean())
+    assert keep.sum() > 300 and top1["true"] > 0.35 and top1["true"] > 2.5 * top1["none"] > 2.5 * top1["negated"], top1
+    sharp = torch.zeros(())
+    losses = {}
+    for w in (0.0, 1.0, 2.0):
+        loss, info = P.matching_loss(model, batch, sharp, moving_weight=w)
+        losses[w] = float(loss.detach())
+        assert ("top1_moving" in info) == (w > 0), info
+    assert losses[1.0] > losses[0.0]
+    assert abs((losses[2.0] - losses[0.0]) - 2 * (losses[1.0] - losses[0.0])) < 1e-4 * losses[2.0]
+
+
 def test_pose_errors_are_zero_for_the_truth_and_see_a_long_translation(monkeypatch):
     ds = SyntheticDataset(split="val", num_sequences=1, frames_per_sequence=5, size=(64, 64), cache_dir=False)
     model = DSDepth(micro_config().model)
@@ -183,7 +215,9 @@ def test_stages_train_only_their_modules_resume_and_join(tmp_path):
     P.pretrain(cfg, "pose", tmp_path / "pose", steps=2, log=quiet)
     r = P.pretrain(cfg, "pose", tmp_path / "pose", steps=3, resume=True, log=quiet)
     assert r["step"] == 3 and "length_error_median" in r["report"]
-    P.pretrain(cfg, "matching", tmp_path / "match", steps=2, log=quiet)
+    r = P.pretrain(cfg, "matching", tmp_path / "match", steps=2, log=quiet)
+    # static visible pixels in the static volumes, moving ones in the dynamic volumes (the true residual)
+    assert {"features_top1", "oracle_delta", "features_top1_moving", "oracle_delta_moving"} <= set(r["report"])
     with pytest.raises(ValueError, match="already holds a run"):
         P.pretrain(cfg, "matching", tmp_path / "match", steps=2, log=quiet)
     r = P.pretrain(cfg, "flow", tmp_path / "flow", steps=2, weights=[tmp_path / "pose", tmp_path / "match"], log=quiet)

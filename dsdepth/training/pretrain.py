@@ -14,7 +14,8 @@ next stage or `dsviz train --weights RUN_DIR` starts from:
 - `matching`: the matching encoder's layers 0-1 (the features the cost volumes compare) so that their
   own static volume, built under the true motion, puts the matching probability on the true depth bin:
   cross-entropy over the D hypotheses of softmax(-cost * s) (s a learnt sharpness), on static visible
-  pixels whose true bin is observed in the source.
+  pixels whose true bin is observed in the source; `train.matching_pretrain_moving_weight` adds the same
+  on moving pixels, of the dynamic volume under the true motion and the true residual flow.
 - `flow`: the residual-flow net on the true residual flow, the true flow minus the rigid flow of the
   true depth and pose (pixels), as multi-scale end-point error (scale s weighted 2^-s); its input is
   what the model builds at inference from a teacher disparity that equals the truth, under the true pose
@@ -36,7 +37,7 @@ import torch.nn.functional as F
 from dsdepth.checkpoint import (STATE_FILE, CheckpointError, config_from_folder, load_state_into, resolve_weights,
                                 save_weights_folder)
 from dsdepth.config import Config
-from dsdepth.evaluation.diagnostic_metrics import region_masks
+from dsdepth.evaluation.diagnostic_metrics import region_masks, to_grid
 from dsdepth.model.cost_volume import build_cost_volumes, nearest_bin
 from dsdepth.model.geometry import normalised_to_pixels, residual_of_rigid
 from dsdepth.model.model import DSDepth
@@ -88,24 +89,49 @@ def pose_loss(model: DSDepth, batch: Dict[str, Tensor], rotation_weight: float =
     return loss + rel.mean(), {"length_error_median": float(rel.detach().median())}
 
 
-def matching_loss(model: DSDepth, batch: Dict[str, Tensor], log_sharpness: Tensor):
+def _moving_visible(batch: Dict[str, Tensor]) -> Tensor:
+    """B x 1 x H x W bool: moving pixels (the diagnostic numbers' `moving` region) visible in frame -1."""
+    regions = region_masks(batch["gt_depth"], batch["gt_dynamic_mask"], batch["gt_occlusion"])
+    return (regions["moving"] & ~regions["occluded"])[:, None]
+
+
+def true_residual_on_grid(batch: Dict[str, Tensor], size) -> Tensor:
+    """B x 2 x h x w: the true residual flow of frame -1 read on the volume grid like the depth and scaled to
+    grid pixels, as the diagnostics' `oracle_dynamic` adds it (at the true depth a moving pixel's hypothesis
+    then lands on its true correspondence, Eq. 13)."""
+    res, _ = true_residual_flow(batch)
+    H, W = res.shape[2:]
+    return to_grid(res, size) * res.new_tensor([size[1] / W, size[0] / H]).view(1, 2, 1, 1)
+
+
+def matching_loss(model: DSDepth, batch: Dict[str, Tensor], log_sharpness: Tensor, moving_weight: float = 0.0):
     """Cross-entropy of the true bin under softmax(-cost * exp(log_sharpness)) of the static volume that
-    layers 0-1 build between frames 0 and -1 under the true pose, at the model's bins and 1/4 grid."""
+    layers 0-1 build between frames 0 and -1 under the true pose, at the model's bins and 1/4 grid, on static
+    visible pixels. moving_weight > 0 (`train.matching_pretrain_moving_weight`) adds, with that weight, the
+    same cross-entropy on moving pixels visible in the source, of the dynamic volume: the true pose plus the
+    true residual flow (`true_residual_on_grid`), so the features also learn to match the moving objects."""
     enc = model.encoder
     _, cur = enc.extract(batch["color_aug/0"])
     _, src = enc.extract(batch["color_aug/-1"])
-    bins = model.bins()
-    vol = build_cost_volumes(cur, src, batch["gt_pose/-1"], batch["K/2"], bins, [None], enc.form)[0]
-    depth, valid = truth_on_grid(batch["gt_depth"], _static_visible(batch), cur.shape[2:])
-    true_bin = nearest_bin(depth, bins)
-    seen = ~vol.missing.gather(1, true_bin.unsqueeze(1))[:, 0]
-    keep = valid & seen & (depth >= bins[0]) & (depth <= bins[-1])
-    if not keep.any():
-        return None, {}
-    logits = -vol.cost * log_sharpness.exp()
-    ce = F.cross_entropy(logits.permute(0, 2, 3, 1)[keep], true_bin[keep])
-    top1 = (vol.cost.argmin(1)[keep] == true_bin[keep]).float().mean()
-    return ce, {"top1": float(top1)}
+    bins, size = model.bins(), cur.shape[2:]
+    flows = [None] + ([true_residual_on_grid(batch, size)] if moving_weight else [])
+    vols = build_cost_volumes(cur, src, batch["gt_pose/-1"], batch["K/2"], bins, flows, enc.form)
+    terms = [(vols[0], _static_visible(batch), 1.0, "")]
+    if moving_weight:
+        terms.append((vols[1], _moving_visible(batch), moving_weight, "_moving"))
+    loss, info = None, {}
+    for vol, region, weight, tag in terms:
+        depth, valid = truth_on_grid(batch["gt_depth"], region, size)
+        true_bin = nearest_bin(depth, bins)
+        seen = ~vol.missing.gather(1, true_bin.unsqueeze(1))[:, 0]
+        keep = valid & seen & (depth >= bins[0]) & (depth <= bins[-1])
+        if not keep.any():
+            continue
+        logits = -vol.cost * log_sharpness.exp()
+        ce = weight * F.cross_entropy(logits.permute(0, 2, 3, 1)[keep], true_bin[keep])
+        loss = ce if loss is None else loss + ce
+        info["top1" + tag] = float((vol.cost.argmin(1)[keep] == true_bin[keep]).float().mean())
+    return loss, info
 
 
 def true_disparity(depth: Tensor, min_depth: float, max_depth: float) -> Tensor:
@@ -244,21 +270,27 @@ def stage_report(model: DSDepth, stage: str, dataset, device="cpu", batch_size: 
                 _, cur = enc.extract(batch["color/0"])
                 _, src = enc.extract(batch["color/-1"])
                 size = cur.shape[2:]
-                vols = {"features": build_cost_volumes(cur, src, batch["gt_pose/-1"], batch["K/2"], bins, [None],
-                                                       enc.form)[0],
-                        "oracle": oracle_cost_volume(batch["color/0"], batch["color/-1"], batch["gt_pose/-1"],
-                                                     batch["K/0"], bins, size)}
-                depth, valid = truth_on_grid(batch["gt_depth"], _static_visible(batch), size)
-                true_bin = nearest_bin(depth, bins)
-                keep = valid & (depth >= bins[0]) & (depth <= bins[-1])
-                for v in vols.values():
-                    keep &= ~v.missing.gather(1, true_bin.unsqueeze(1))[:, 0]
-                for name, v in vols.items():
-                    arg = v.cost.argmin(1)
-                    pred = bins[arg]
-                    add(f"{name}_top1", (arg == true_bin)[keep].sum(), keep.sum())
-                    add(f"{name}_delta", (torch.maximum(pred / depth.clamp_min(1e-6), depth / pred) < 1.25)[keep].sum(),
-                        keep.sum())
+                res = true_residual_on_grid(batch, size)
+                static_vol, dynamic_vol = build_cost_volumes(cur, src, batch["gt_pose/-1"], batch["K/2"], bins,
+                                                             [None, res], enc.form)
+                rgb = lambda flow: oracle_cost_volume(batch["color/0"], batch["color/-1"], batch["gt_pose/-1"],  # noqa: E731
+                                                      batch["K/0"], bins, size, residual_flow=flow)
+                # static visible pixels in the static volumes; moving ones (visible in the source) in the
+                # dynamic volumes, with the true residual flow: `*_moving`
+                for tag, region, vols in (("", _static_visible(batch), {"features": static_vol, "oracle": rgb(None)}),
+                                          ("_moving", _moving_visible(batch),
+                                           {"features": dynamic_vol, "oracle": rgb(res)})):
+                    depth, valid = truth_on_grid(batch["gt_depth"], region, size)
+                    true_bin = nearest_bin(depth, bins)
+                    keep = valid & (depth >= bins[0]) & (depth <= bins[-1])
+                    for v in vols.values():
+                        keep &= ~v.missing.gather(1, true_bin.unsqueeze(1))[:, 0]
+                    for name, v in vols.items():
+                        arg = v.cost.argmin(1)
+                        pred = bins[arg]
+                        add(f"{name}_top1{tag}", (arg == true_bin)[keep].sum(), keep.sum())
+                        add(f"{name}_delta{tag}",
+                            (torch.maximum(pred / depth.clamp_min(1e-6), depth / pred) < 1.25)[keep].sum(), keep.sum())
             else:
                 target, valid = true_residual_flow(batch)
                 moving = valid & (batch["gt_dynamic_mask"] > 0.5)
@@ -290,13 +322,14 @@ def _newest(out: Path) -> Optional[Path]:
 
 
 def stage_loss(model: DSDepth, stage: str, batch: Dict[str, Tensor], log_sharpness: Optional[Tensor],
-               flow_teacher: str = "truth", rotation_weight: float = 1.0, direction_weight: float = 0.0):
+               flow_teacher: str = "truth", rotation_weight: float = 1.0, direction_weight: float = 0.0,
+               moving_weight: float = 0.0):
     """(loss or None, info) of one batch for `stage`; flow_teacher: `flow_input_motion`'s choice;
-    rotation_weight, direction_weight: `pose_loss`'s."""
+    rotation_weight, direction_weight: `pose_loss`'s; moving_weight: `matching_loss`'s."""
     if stage == "pose":
         return pose_loss(model, batch, rotation_weight, direction_weight)
     if stage == "matching":
-        return matching_loss(model, batch, log_sharpness)
+        return matching_loss(model, batch, log_sharpness, moving_weight)
     return flow_loss(model, batch, flow_teacher)
 
 
@@ -369,7 +402,8 @@ def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: boo
             batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
             loss, info = stage_loss(model, stage, batch, sharp, cfg.train.flow_pretrain_input,
                                     cfg.train.pose_pretrain_rotation_weight,
-                                    cfg.train.pose_pretrain_direction_weight)
+                                    cfg.train.pose_pretrain_direction_weight,
+                                    cfg.train.matching_pretrain_moving_weight)
             if loss is None:
                 continue
             for g in opt.param_groups:  # a tenth of the rate for the last quarter: the fine end of a regression
