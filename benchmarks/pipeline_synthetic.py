@@ -17,8 +17,16 @@ starts once the jobs it needs are done; a finished job is skipped):
               ship-pose-ft  the pose net fine-tuned: 2400 steps at 1e-4 (same data)
               ship-refit-ft the flow net refit once more on its motion (1600 steps at 1e-4)
               ship-matching the matching features trained on: 1200 steps at 3e-4
-              ship-final    dsviz train from it, 1000 steps at 1e-4, teacher/pose/flow frozen from step 0;
-                            ship-final/last is the checkpoint (assets/demo_weights)
+              ship-final    dsviz train from it, 1000 steps at 1e-4, teacher/pose/flow frozen from step 0
+                            (at the consistency weight of then, 0.05)
+    ship-teach, ship-refit-more, ship-matching2, ship-final2   (session 14, after ship-final)
+              ship-teach       dsviz train from ship-final, 2400 steps at 1e-4, the pose and flow nets frozen
+                               (train.freeze_pose_net, freeze_flow_net): the teacher and multi-frame net learn
+              ship-refit-more  ship-refit-ft resumed from 1600 to 3200 steps (a copy of its folder, --resume)
+              ship-matching2   the matching features 1200 steps more at 3e-4 from ship-teach with that flow net
+                               (SHIP_MATCHING2_SETS: the moving-pixel term too)
+              ship-final2      the multi-frame fine-tune on them, as ship-final at the preset's consistency
+                               weight (0.005); ship-final2/last is the checkpoint (assets/demo_weights)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
     row1..row5 the other rows of Table 5, same start and schedule (ablation_synthetic.py's indices):
@@ -39,6 +47,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -115,7 +124,11 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
 # the pose stage's data for the shipped pose net: one camera speed per sample, on many more sequences
 POSE_DATA = ["--set", "data.synthetic_sequences=3000", "--set", "data.synthetic_frames=3",
              "--set", "data.synthetic_val_sequences=40"]
-SHIP_JOBS = ("ship-pose", "ship-refit", "ship-pose-ft", "ship-refit-ft", "ship-matching", "ship-final")
+SHIP_JOBS = ("ship-pose", "ship-refit", "ship-pose-ft", "ship-refit-ft", "ship-matching", "ship-final",
+             "ship-teach", "ship-refit-more", "ship-matching2", "ship-final2")
+# jobs that start as a copy of another job's folder and resume it (a stage continued past its first end)
+COPY_FIRST = {"ship-refit-more": "ship-refit-ft"}
+SHIP_MATCHING2_SETS = ("train.matching_pretrain_moving_weight=1.0",)
 
 
 def ship_jobs(out: Path, py, common, refit: str):
@@ -129,6 +142,12 @@ def ship_jobs(out: Path, py, common, refit: str):
             "--out", str(out / name), "--resume"] + extra + common
         return name, (cmd, needs)
 
+    def fine_tune(name, start, extra, steps="1000", freeze=("train.freeze_teacher_epoch=0",)):
+        cmd = py + ["train", "--preset", "tiny", "--weights", str(out / start), "--steps", steps,
+                    "--set", "train.lr=1e-4"] + [a for f in freeze for a in ("--set", f)] + extra + [
+            "--num-workers", "0", "--no-progress", "--no-snapshots", "--resume", "--out", str(out / name)] + common
+        return name, (cmd, (start,))
+
     return dict([
         stage("ship-pose", "pose", [], ["--steps", "4800"] + POSE_DATA, ()),
         stage("ship-refit", "flow", [refit, "ship-pose"], ["--steps", "1600", "--lr", "1e-4"] + model_input,
@@ -137,10 +156,13 @@ def ship_jobs(out: Path, py, common, refit: str):
         stage("ship-refit-ft", "flow", ["ship-pose-ft"], ["--steps", "1600", "--lr", "1e-4"] + model_input,
               ("ship-pose-ft",)),
         stage("ship-matching", "matching", ["ship-refit-ft"], ["--steps", "1200", "--lr", "3e-4"], ("ship-refit-ft",)),
-        ("ship-final", (py + ["train", "--preset", "tiny", "--weights", str(out / "ship-matching"), "--steps", "1000",
-                              "--set", "train.lr=1e-4", "--set", "train.freeze_teacher_epoch=0", "--num-workers", "0",
-                              "--no-progress", "--no-snapshots", "--resume", "--out", str(out / "ship-final")] + common,
-                        ("ship-matching",))),
+        fine_tune("ship-final", "ship-matching", ["--set", "loss.consistency_weight=0.05"]),
+        fine_tune("ship-teach", "ship-final", [], "2400", ("train.freeze_pose_net=true", "train.freeze_flow_net=true")),
+        stage("ship-refit-more", "flow", [], ["--steps", "3200", "--lr", "1e-4"] + model_input, ("ship-refit-ft",)),
+        stage("ship-matching2", "matching", ["ship-teach", "ship-refit-more"],
+              ["--steps", "1200", "--lr", "3e-4"] + [a for x in SHIP_MATCHING2_SETS for a in ("--set", x)],
+              ("ship-teach", "ship-refit-more")),
+        fine_tune("ship-final2", "ship-matching2", []),
     ])
 
 
@@ -155,7 +177,7 @@ def done(out: Path, name: str) -> bool:
     """A pretraining job is done when its report.json exists; a training job when its run says so."""
     if name in ("pose", "matching", "flow"):
         return (out / f"pre-{name}" / "report.json").is_file()
-    if name.endswith("-refit") or (name.startswith("ship-") and name != "ship-final"):
+    if name.endswith("-refit") or (name.startswith("ship-") and not name.startswith(("ship-final", "ship-teach"))):
         return (out / name / "report.json").is_file()
     return (out / name / "done.json").is_file()
 
@@ -227,6 +249,9 @@ def main():
                 while "--weights" in cmd:
                     i = cmd.index("--weights")
                     del cmd[i:i + 2]
+            if j in COPY_FIRST and not run.exists():  # continue a copy of the stage it extends
+                shutil.copytree(out / COPY_FIRST[j], run, symlinks=True)
+                (run / "report.json").unlink(missing_ok=True)
             log = open(out / f"{j}.log", "a")
             print(f"{time.strftime('%H:%M:%S')} {j}: {' '.join(cmd[2:])}", flush=True)
             running[j] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO)

@@ -465,9 +465,11 @@ def _tiny() -> Config:
     # the rotation term x30 in `dsviz pretrain pose`: at 1 it is 1/50 of the loss and the pose net learnt no
     # rotation (its error equalled the true frame-to-frame rotation, median 0.06 deg)
     c.train.pose_pretrain_rotation_weight = 30.0
-    # the consistency loss is an L1 of depths; in metres it is ~30x a scale-free ManyDepth model's
-    # (their depths sit at ~1/30 of metric), so 1/20 keeps ManyDepth's balance against the photometric term
-    c.loss.consistency_weight = 0.05
+    # the consistency loss is an L1 of depths; in metres it is ~30x a scale-free ManyDepth model's (their
+    # depths sit at ~1/30 of metric). At 0.05 its gradient on the multi-frame decoder was 6.7x the photometric
+    # term's (`benchmarks/loss_balance.py`) and the net mostly copied its teacher; at 0.005 it is 0.59x, and
+    # the shipped checkpoint's last 1000 steps reach AbsRel 0.216 against 0.235 at 0.05 (docs/FIDELITY.md)
+    c.loss.consistency_weight = 0.005
     return _paper_forms(c)
 
 

@@ -307,10 +307,22 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
         assert _arg(cmd, "--out") == [f"P/{name}"] and "--resume" in cmd
         assert ("train.flow_pretrain_input=model" in _arg(cmd, "--set")) == (stage == "flow"), name
         assert ("data.synthetic_sequences=3000" in _arg(cmd, "--set")) == (stage == "pose"), name
-    final, deps = jobs["ship-final"]
-    assert final[final.index("-m") + 2] == "train" and _arg(final, "--weights") == ["P/ship-matching"]
-    assert deps == ("ship-matching",) and _arg(final, "--steps") == ["1000"]
-    assert {"train.lr=1e-4", "train.freeze_teacher_epoch=0"} <= set(_arg(final, "--set"))
+    for name, start, consistency in (("ship-final", "ship-matching", ["loss.consistency_weight=0.05"]),
+                                     ("ship-final2", "ship-matching2", [])):  # the preset's weight now
+        final, deps = jobs[name]
+        assert final[final.index("-m") + 2] == "train" and _arg(final, "--weights") == [f"P/{start}"]
+        assert deps == (start,) and _arg(final, "--steps") == ["1000"] and _arg(final, "--out") == [f"P/{name}"]
+        assert _arg(final, "--set") == ["train.lr=1e-4", "train.freeze_teacher_epoch=0"] + consistency
+    # session 14: the refit continued in a copy of its folder, then the features on the final net with that flow
+    more, deps = jobs["ship-refit-more"]
+    assert pipe.COPY_FIRST["ship-refit-more"] == "ship-refit-ft" and deps == ("ship-refit-ft",)
+    assert _arg(more, "--weights") == [] and "--resume" in more and _arg(more, "--steps") == ["3200"]
+    teach, deps = jobs["ship-teach"]
+    assert _arg(teach, "--weights") == ["P/ship-final"] and deps == ("ship-final",) and _arg(teach, "--steps") == ["2400"]
+    assert _arg(teach, "--set") == ["train.lr=1e-4", "train.freeze_pose_net=true", "train.freeze_flow_net=true"]
+    match2, deps = jobs["ship-matching2"]
+    assert _arg(match2, "--weights") == ["P/ship-teach", "P/ship-refit-more"] and deps == ("ship-teach", "ship-refit-more")
+    assert list(pipe.SHIP_MATCHING2_SETS) == [x for x in _arg(match2, "--set")]
     assert not any(j.startswith("ship-") and j not in pipe.SHIP_JOBS for j in jobs)  # seed 1 adds none
     # a pretraining stage is done by its report, the training job by the queue's done.json
     (tmp_path / "ship-matching").mkdir()
@@ -321,6 +333,9 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     assert pipe.done(tmp_path, "ship-matching") and not pipe.done(tmp_path, "ship-final")
     (tmp_path / "ship-final" / "done.json").write_text("{}")
     assert pipe.done(tmp_path, "ship-final")
+    (tmp_path / "ship-teach").mkdir()
+    (tmp_path / "ship-teach" / "report.json").write_text("{}")
+    assert not pipe.done(tmp_path, "ship-teach")  # a training job: the queue's done.json, not a report
 
 
 def test_pipeline_queue_at_another_size_fine_tunes_every_stage_from_init():
