@@ -126,6 +126,7 @@ POSE_DATA = ["--set", "data.synthetic_sequences=3000", "--set", "data.synthetic_
              "--set", "data.synthetic_val_sequences=40"]
 SHIP_JOBS = ("ship-pose", "ship-refit", "ship-pose-ft", "ship-refit-ft", "ship-matching", "ship-final",
              "ship-teach", "ship-refit-more", "ship-matching2", "ship-final2")
+SHIP_TRAIN_JOBS = ("ship-final", "ship-teach", "ship-final2")  # `dsviz train` jobs; the other ship-* pretrain
 # jobs that start as a copy of another job's folder and resume it (a stage continued past its first end)
 COPY_FIRST = {"ship-refit-more": "ship-refit-ft"}
 SHIP_MATCHING2_SETS = ("train.matching_pretrain_moving_weight=1.0",)
@@ -177,7 +178,7 @@ def done(out: Path, name: str) -> bool:
     """A pretraining job is done when its report.json exists; a training job when its run says so."""
     if name in ("pose", "matching", "flow"):
         return (out / f"pre-{name}" / "report.json").is_file()
-    if name.endswith("-refit") or (name.startswith("ship-") and not name.startswith(("ship-final", "ship-teach"))):
+    if name.endswith("-refit") or (name in SHIP_JOBS and name not in SHIP_TRAIN_JOBS):
         return (out / name / "report.json").is_file()
     return (out / name / "done.json").is_file()
 
@@ -216,11 +217,11 @@ def main():
                     per_stage(args.pretrain_steps, int), per_stage(args.pretrain_lr, float), args.init_weights)
     if args.jobs and any(j not in jobs for j in args.jobs.split(",")):
         ap.error(f"unknown job(s) {[j for j in args.jobs.split(',') if j not in jobs]}; known: {', '.join(jobs)}")
-    default = [j for j in jobs if j in SHIP_JOBS or j.split("-s")[0] in DEFAULT_JOBS]
+    default = [j for j in jobs if j.split("-s")[0] in DEFAULT_JOBS]
     wanted = args.jobs.split(",") if args.jobs else default
     if args.status:
         for j in wanted:
-            print(f"{j:14s} {'done' if done(out, j) else 'to do'}")
+            print(f"{j:16s} {'done' if done(out, j) else 'to do'}")
         return 0
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(REPO), RERUN_TELEMETRY_ENABLED="false")
     running: dict = {}

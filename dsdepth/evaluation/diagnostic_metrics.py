@@ -227,6 +227,13 @@ def _depth_maps(out: Dict[str, float], diag: Diagnostics, gt: Tensor, ratio: Ten
         _put(out, what, "a1", a1, full)
 
 
+def flow_to_grid(flow: Tensor, size: Tuple[int, int]) -> Tensor:
+    """B x 2 x H x W pixels -> B x 2 x h x w pixels of the h x w grid: the flow read on the grid like the
+    depth (`to_grid`) and scaled by (w / W, h / H), as a residual flow the volumes add."""
+    H, W = flow.shape[-2:]
+    return to_grid(flow, size) * flow.new_tensor([size[1] / W, size[0] / H]).view(1, 2, 1, 1)
+
+
 def _scored_volumes(diag: Diagnostics, bins: Tensor, ratio: Tensor, size: Tuple[int, int], oracle: bool,
                     true_residual: Tensor):
     """{volume: cost}, {volume: occlusion}, {volume: bins in gt units}; the oracle (if asked) is built on
@@ -239,9 +246,7 @@ def _scored_volumes(diag: Diagnostics, bins: Tensor, ratio: Tensor, size: Tuple[
     scaled_bins = {name: bins * ratio.view(b, 1) for name in costs}
     if oracle:
         metric_bins = (bins * ratio.view(b, 1)).float()
-        H, W = diag.color.shape[-2:]
-        flow = to_grid(true_residual, size)
-        flow = flow * flow.new_tensor([size[1] / W, size[0] / H]).view(1, 2, 1, 1)  # grid pixels
+        flow = flow_to_grid(true_residual, size)
         for name, res in (("oracle", None), ("oracle_dynamic", flow)):
             ov = oracle_cost_volume(diag.color, diag.color_source, diag.gt_pose, as_3x3(diag.K), metric_bins, size,
                                     residual_flow=res)

@@ -37,7 +37,7 @@ import torch.nn.functional as F
 from dsdepth.checkpoint import (STATE_FILE, CheckpointError, config_from_folder, load_state_into, resolve_weights,
                                 save_weights_folder)
 from dsdepth.config import Config
-from dsdepth.evaluation.diagnostic_metrics import region_masks, to_grid
+from dsdepth.evaluation.diagnostic_metrics import flow_to_grid, region_masks
 from dsdepth.model.cost_volume import build_cost_volumes, nearest_bin
 from dsdepth.model.geometry import normalised_to_pixels, residual_of_rigid
 from dsdepth.model.model import DSDepth
@@ -96,12 +96,21 @@ def _moving_visible(batch: Dict[str, Tensor]) -> Tensor:
 
 
 def true_residual_on_grid(batch: Dict[str, Tensor], size) -> Tensor:
-    """B x 2 x h x w: the true residual flow of frame -1 read on the volume grid like the depth and scaled to
-    grid pixels, as the diagnostics' `oracle_dynamic` adds it (at the true depth a moving pixel's hypothesis
-    then lands on its true correspondence, Eq. 13)."""
-    res, _ = true_residual_flow(batch)
-    H, W = res.shape[2:]
-    return to_grid(res, size) * res.new_tensor([size[1] / W, size[0] / H]).view(1, 2, 1, 1)
+    """B x 2 x h x w: the true residual flow of frame -1 in grid pixels (`flow_to_grid`), as the diagnostics'
+    `oracle_dynamic` adds it (at the true depth a moving pixel's hypothesis then lands on its true
+    correspondence, Eq. 13)."""
+    return flow_to_grid(true_residual_flow(batch)[0], size)
+
+
+def _scored_pixels(batch: Dict[str, Tensor], region: Tensor, size, bins: Tensor, volumes):
+    """(true depth B x h x w, its nearest bin, keep B x h x w bool) of a region's grid pixels (`truth_on_grid`)
+    whose true depth lies in the bins and whose true bin every one of `volumes` observes."""
+    depth, valid = truth_on_grid(batch["gt_depth"], region, size)
+    true_bin = nearest_bin(depth, bins)
+    keep = valid & (depth >= bins[0]) & (depth <= bins[-1])
+    for v in volumes:
+        keep &= ~v.missing.gather(1, true_bin.unsqueeze(1))[:, 0]
+    return depth, true_bin, keep
 
 
 def matching_loss(model: DSDepth, batch: Dict[str, Tensor], log_sharpness: Tensor, moving_weight: float = 0.0):
@@ -121,10 +130,7 @@ def matching_loss(model: DSDepth, batch: Dict[str, Tensor], log_sharpness: Tenso
         terms.append((vols[1], _moving_visible(batch), moving_weight, "_moving"))
     loss, info = None, {}
     for vol, region, weight, tag in terms:
-        depth, valid = truth_on_grid(batch["gt_depth"], region, size)
-        true_bin = nearest_bin(depth, bins)
-        seen = ~vol.missing.gather(1, true_bin.unsqueeze(1))[:, 0]
-        keep = valid & seen & (depth >= bins[0]) & (depth <= bins[-1])
+        _, true_bin, keep = _scored_pixels(batch, region, size, bins, [vol])
         if not keep.any():
             continue
         logits = -vol.cost * log_sharpness.exp()
@@ -280,11 +286,7 @@ def stage_report(model: DSDepth, stage: str, dataset, device="cpu", batch_size: 
                 for tag, region, vols in (("", _static_visible(batch), {"features": static_vol, "oracle": rgb(None)}),
                                           ("_moving", _moving_visible(batch),
                                            {"features": dynamic_vol, "oracle": rgb(res)})):
-                    depth, valid = truth_on_grid(batch["gt_depth"], region, size)
-                    true_bin = nearest_bin(depth, bins)
-                    keep = valid & (depth >= bins[0]) & (depth <= bins[-1])
-                    for v in vols.values():
-                        keep &= ~v.missing.gather(1, true_bin.unsqueeze(1))[:, 0]
+                    depth, true_bin, keep = _scored_pixels(batch, region, size, bins, vols.values())
                     for name, v in vols.items():
                         arg = v.cost.argmin(1)
                         pred = bins[arg]
