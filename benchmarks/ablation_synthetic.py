@@ -24,6 +24,12 @@ config: the shipped checkpoint's run). `--pipeline DIR` takes every run from a
 
     .venv/bin/python benchmarks/ablation_synthetic.py --pipeline runs/pipeline --rows all --seeds 0,1,2 \
         --eval-only --out runs/ablation --plot docs/ablation.png   # a row without a seed's run is skipped
+
+`--ship` with `--pipeline` reads rows 0 and 6 from the queue's ablation on the shipped recipe instead
+(0 = DIR/ship-static[-sN], 6 = DIR/ship-final2[-sN]: the shipped checkpoint's last stage per seed, with
+both volumes and with the static one only):
+
+    .venv/bin/python benchmarks/ablation_synthetic.py --pipeline runs/s15 --ship --seeds 0,1,2 --eval-only
 """
 from __future__ import annotations
 
@@ -46,7 +52,7 @@ from dsdepth.config import get_preset  # noqa: E402
 from dsdepth.data.synthetic import SyntheticDataset, parse_size  # noqa: E402
 from dsdepth.evaluation.evaluate import evaluate_model  # noqa: E402
 from dsdepth.training.trainer import Trainer  # noqa: E402
-from pipeline_synthetic import job_name  # noqa: E402
+from pipeline_synthetic import job_name, ship_job_name  # noqa: E402
 
 ROWS = [  # name, fusion, apm, pyramid distillation
     ("static only (ManyDepth baseline)", "static", False, False),
@@ -177,11 +183,15 @@ def main():
     ap.add_argument("--eval-only", action="store_true",
                     help="train nothing: evaluate each run's best weights so far (an unfinished run is marked)")
     ap.add_argument("--pipeline", metavar="DIR", help="runs from a pipeline_synthetic.py folder (see above)")
+    ap.add_argument("--ship", action="store_true",
+                    help="with --pipeline: rows 0 and 6 from its ship-static / ship-final2 jobs (see above)")
     ap.add_argument("--run", action="append", default=[], metavar="ROW:SEED=DIR",
                     help="the run folder of one (row index, seed) instead of OUT/..., e.g. 6:0=runs/ship")
     args = ap.parse_args()
     if args.pipeline and not args.eval_only:  # its queue trains those runs, with its own commands and seeds
         ap.error("--pipeline evaluates a pipeline_synthetic.py queue's runs: add --eval-only (the queue trains them)")
+    if args.ship and (not args.pipeline or args.rows not in ("0,6", "6,0", "0", "6")):
+        ap.error("--ship reads rows 0 and 6 of a --pipeline folder's ablation on the shipped recipe")
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -203,7 +213,8 @@ def main():
             if args.reuse_full and (fusion, apm, pd) == ("both", True, True) and seed == 0:
                 run = Path(args.reuse_full)
             if args.pipeline:
-                run = Path(args.pipeline) / job_name(next(i for i, r in enumerate(ROWS) if r[0] == name), seed)
+                row = next(i for i, r in enumerate(ROWS) if r[0] == name)
+                run = Path(args.pipeline) / (ship_job_name if args.ship else job_name)(row, seed)
                 if not (run / "validation.jsonl").is_file():
                     print(f"{name}, seed {seed}: no run in {run}, skipped", flush=True)
                     continue

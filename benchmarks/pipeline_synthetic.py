@@ -27,6 +27,16 @@ starts once the jobs it needs are done; a finished job is skipped):
                                (SHIP_MATCHING2_SETS: the moving-pixel term too)
               ship-final2      the multi-frame fine-tune on them, as ship-final at the preset's consistency
                                weight (0.005); ship-final2/last is the checkpoint (assets/demo_weights)
+    ship-teach2, ship-matching3, ship-final3   (session 15, after ship-final2)
+              ship-teach2      ship-teach resumed from 2400 to 3600 steps (a copy of its folder; the rate
+                               steps down at epoch 11, step ~3300)
+              ship-matching3   as ship-matching2, from ship-teach2 and ship-refit-more
+              ship-final3      as ship-final2, from ship-matching3
+    ship-static, ship-final2-s1, ship-static-s1, ...   (session 15: the ablation on the shipped recipe)
+              ship-final2's fine-tune with train.seed=S (ship-final2 itself is seed 0), and the same with
+              --fusion static --set model.use_flow_net=false (the ManyDepth row): both from ship-matching2,
+              the same teacher, pose net and features, so the rows differ only by the dynamic volume.
+              Not part of the default set; name them with --jobs and --seeds 0,1,2.
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
     row1..row5 the other rows of Table 5, same start and schedule (ablation_synthetic.py's indices):
@@ -47,10 +57,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -60,6 +72,11 @@ def job_name(row: int, seed: int) -> str:
     """The folder (and job) of an ablation row (ablation_synthetic.ROWS index) and seed: 0 -> static, 6 -> full,
     1-5 -> rowR; seed s > 0 adds -sS."""
     return {0: "static", 6: "full"}.get(row, f"row{row}") + ("" if seed == 0 else f"-s{seed}")
+
+
+def ship_job_name(row: int, seed: int) -> str:
+    """The folder of an ablation run on the shipped recipe: 0 -> ship-static, 6 -> ship-final2 (seed s > 0: -sS)."""
+    return {0: "ship-static", 6: "ship-final2"}[row] + ("" if seed == 0 else f"-s{seed}")
 
 
 def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=None, pretrain_steps=None,
@@ -111,6 +128,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
                                        "--set", "train.flow_pretrain_input=model"] + refit + common, (full,))
         if seed == seeds[0]:
             jobs.update(ship_jobs(out, py, common, f"{full}-refit"))
+        jobs.update(ship_ablation_jobs(out, py, common, seed))
         jobs[static] = (py + train + ["--out", str(out / static), "--fusion", "static",
                                               "--set", "model.use_flow_net=false"], ("flow", "pose"))
         for row, (fusion, apm, pd) in TABLE5_ROWS.items():
@@ -125,11 +143,24 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
 POSE_DATA = ["--set", "data.synthetic_sequences=3000", "--set", "data.synthetic_frames=3",
              "--set", "data.synthetic_val_sequences=40"]
 SHIP_JOBS = ("ship-pose", "ship-refit", "ship-pose-ft", "ship-refit-ft", "ship-matching", "ship-final",
-             "ship-teach", "ship-refit-more", "ship-matching2", "ship-final2")
-SHIP_TRAIN_JOBS = ("ship-final", "ship-teach", "ship-final2")  # `dsviz train` jobs; the other ship-* pretrain
-# jobs that start as a copy of another job's folder and resume it (a stage continued past its first end)
-COPY_FIRST = {"ship-refit-more": "ship-refit-ft"}
+             "ship-teach", "ship-refit-more", "ship-matching2", "ship-final2", "ship-teach2", "ship-matching3",
+             "ship-final3")
+SHIP_TRAIN_JOBS = ("ship-final", "ship-teach", "ship-final2", "ship-teach2", "ship-final3")  # `dsviz train` jobs;
+# the other ship-* pretrain. Jobs that start as a copy of another job's folder and resume it (a stage continued
+# past its first end):
+COPY_FIRST = {"ship-refit-more": "ship-refit-ft", "ship-teach2": "ship-teach"}
 SHIP_MATCHING2_SETS = ("train.matching_pretrain_moving_weight=1.0",)
+
+
+def fine_tune(out: Path, py, common, name, start, extra, steps="1000", freeze=("train.freeze_teacher_epoch=0",),
+              stages=()):
+    """A `dsviz train --preset tiny` job from the job `start`'s weights at 1e-4 (the ship-* fine-tunes);
+    stages: pretraining jobs whose modules are loaded on top (`--weights` after the first)."""
+    cmd = py + ["train", "--preset", "tiny", "--weights", str(out / start)] + [
+        a for j in stages for a in ("--weights", str(out / j))] + ["--steps", steps,
+                "--set", "train.lr=1e-4"] + [a for f in freeze for a in ("--set", f)] + extra + [
+        "--num-workers", "0", "--no-progress", "--no-snapshots", "--resume", "--out", str(out / name)] + common
+    return name, (cmd, (start,))
 
 
 def ship_jobs(out: Path, py, common, refit: str):
@@ -143,12 +174,7 @@ def ship_jobs(out: Path, py, common, refit: str):
             "--out", str(out / name), "--resume"] + extra + common
         return name, (cmd, needs)
 
-    def fine_tune(name, start, extra, steps="1000", freeze=("train.freeze_teacher_epoch=0",)):
-        cmd = py + ["train", "--preset", "tiny", "--weights", str(out / start), "--steps", steps,
-                    "--set", "train.lr=1e-4"] + [a for f in freeze for a in ("--set", f)] + extra + [
-            "--num-workers", "0", "--no-progress", "--no-snapshots", "--resume", "--out", str(out / name)] + common
-        return name, (cmd, (start,))
-
+    fine_tune_ = partial(fine_tune, out, py, common)
     return dict([
         stage("ship-pose", "pose", [], ["--steps", "4800"] + POSE_DATA, ()),
         stage("ship-refit", "flow", [refit, "ship-pose"], ["--steps", "1600", "--lr", "1e-4"] + model_input,
@@ -157,14 +183,37 @@ def ship_jobs(out: Path, py, common, refit: str):
         stage("ship-refit-ft", "flow", ["ship-pose-ft"], ["--steps", "1600", "--lr", "1e-4"] + model_input,
               ("ship-pose-ft",)),
         stage("ship-matching", "matching", ["ship-refit-ft"], ["--steps", "1200", "--lr", "3e-4"], ("ship-refit-ft",)),
-        fine_tune("ship-final", "ship-matching", ["--set", "loss.consistency_weight=0.05"]),
-        fine_tune("ship-teach", "ship-final", [], "2400", ("train.freeze_pose_net=true", "train.freeze_flow_net=true")),
+        fine_tune_("ship-final", "ship-matching", ["--set", "loss.consistency_weight=0.05"]),
+        fine_tune_("ship-teach", "ship-final", [], "2400", ("train.freeze_pose_net=true", "train.freeze_flow_net=true")),
         stage("ship-refit-more", "flow", [], ["--steps", "3200", "--lr", "1e-4"] + model_input, ("ship-refit-ft",)),
         stage("ship-matching2", "matching", ["ship-teach", "ship-refit-more"],
               ["--steps", "1200", "--lr", "3e-4"] + [a for x in SHIP_MATCHING2_SETS for a in ("--set", x)],
               ("ship-teach", "ship-refit-more")),
-        fine_tune("ship-final2", "ship-matching2", []),
+        fine_tune_("ship-final2", "ship-matching2", []),
+        # session 15: the teach run resumed to 3600 steps, the features and the fine-tune again on it
+        fine_tune_("ship-teach2", "ship-teach", [], "3600", ("train.freeze_pose_net=true", "train.freeze_flow_net=true")),
+        stage("ship-matching3", "matching", ["ship-teach2", "ship-refit-more"],
+              ["--steps", "1200", "--lr", "3e-4"] + [a for x in SHIP_MATCHING2_SETS for a in ("--set", x)],
+              ("ship-teach2", "ship-refit-more")),
+        fine_tune_("ship-final3", "ship-matching3", []),
     ])
+
+
+def ship_ablation_jobs(out: Path, py, common, seed: int):
+    """The last stage of the shipped recipe (ship-final2: 1000 steps at 1e-4 from ship-matching2, the teacher
+    frozen) with `train.seed` = seed, with both volumes and with the static one only. ship-final2 is seed 0."""
+    jobs = {}
+    static = ["--fusion", "static", "--set", "model.use_flow_net=false"]
+    for row, extra in ((6, []), (0, static)):
+        name = ship_job_name(row, seed)
+        if name in SHIP_JOBS:
+            continue  # ship-final2 is the shipped checkpoint's own run
+        # the static row lacks the flow net and the concatenation branch: a start with a further (pretraining)
+        # --weights may leave out parts (load_weights); ship-matching2's own features again are that one
+        _, (cmd, needs) = fine_tune(out, py, common, name, "ship-matching2", ["--set", f"train.seed={seed}"] + extra,
+                                    stages=("ship-matching2",) if row == 0 else ())
+        jobs[name] = (cmd, needs)
+    return jobs
 
 
 # the rows of Table 5 between the two ends (0 static only = `static`, 6 DS-Depth = `full`):
@@ -217,7 +266,8 @@ def main():
                     per_stage(args.pretrain_steps, int), per_stage(args.pretrain_lr, float), args.init_weights)
     if args.jobs and any(j not in jobs for j in args.jobs.split(",")):
         ap.error(f"unknown job(s) {[j for j in args.jobs.split(',') if j not in jobs]}; known: {', '.join(jobs)}")
-    default = [j for j in jobs if j.split("-s")[0] in DEFAULT_JOBS]
+    default = [j for j in jobs if re.sub(r"-s\d+$", "", j) in DEFAULT_JOBS  # seeds of the default jobs
+               and (j in SHIP_JOBS or not j.startswith("ship-"))]  # not the ablation on the shipped recipe
     wanted = args.jobs.split(",") if args.jobs else default
     if args.status:
         for j in wanted:
@@ -252,7 +302,8 @@ def main():
                     del cmd[i:i + 2]
             if j in COPY_FIRST and not run.exists():  # continue a copy of the stage it extends
                 shutil.copytree(out / COPY_FIRST[j], run, symlinks=True)
-                (run / "report.json").unlink(missing_ok=True)
+                for end in ("report.json", "done.json"):  # the copy is not done: it goes on
+                    (run / end).unlink(missing_ok=True)
             log = open(out / f"{j}.log", "a")
             print(f"{time.strftime('%H:%M:%S')} {j}: {' '.join(cmd[2:])}", flush=True)
             running[j] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO)

@@ -323,7 +323,17 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     match2, deps = jobs["ship-matching2"]
     assert _arg(match2, "--weights") == ["P/ship-teach", "P/ship-refit-more"] and deps == ("ship-teach", "ship-refit-more")
     assert list(pipe.SHIP_MATCHING2_SETS) == [x for x in _arg(match2, "--set")]
-    assert not any(j.startswith("ship-") and j not in pipe.SHIP_JOBS for j in jobs)  # seed 1 adds none
+    # session 15: the teach run continued in a copy of its folder, then the features and the fine-tune on it
+    teach2, deps = jobs["ship-teach2"]
+    assert pipe.COPY_FIRST["ship-teach2"] == "ship-teach" and deps == ("ship-teach",)
+    assert _arg(teach2, "--steps") == ["3600"] and _arg(teach2, "--set") == _arg(teach, "--set")
+    match3, deps = jobs["ship-matching3"]
+    assert _arg(match3, "--weights") == ["P/ship-teach2", "P/ship-refit-more"] and _arg(match3, "--set") == _arg(match2, "--set")
+    final3, deps = jobs["ship-final3"]
+    assert _arg(final3, "--weights") == ["P/ship-matching3"] and _arg(final3, "--set") == _arg(jobs["ship-final2"][0], "--set")
+    # beyond the chain only the ablation on it (per seed), and none of that is in the default queue
+    extra = {j for j in jobs if j.startswith("ship-") and j not in pipe.SHIP_JOBS}
+    assert extra == {"ship-static", "ship-static-s1", "ship-final2-s1"}
     # a pretraining stage is done by its report, the training job by the queue's done.json
     (tmp_path / "ship-matching").mkdir()
     (tmp_path / "ship-final").mkdir()
@@ -336,6 +346,43 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     (tmp_path / "ship-teach").mkdir()
     (tmp_path / "ship-teach" / "report.json").write_text("{}")
     assert not pipe.done(tmp_path, "ship-teach")  # a training job: the queue's done.json, not a report
+
+
+def test_ablation_on_the_shipped_recipe_differs_from_its_last_stage_only_by_the_volumes_and_the_seed(tmp_path):
+    """pipeline_synthetic ship-static[-sN] / ship-final2-sN: ship-final2's own command with train.seed (both rows
+    from ship-matching2, so the same teacher, pose net and features), the static row without the dynamic
+    volume and the flow net; not queued by default; ablation_synthetic --ship reads rows 0/6 from them."""
+    import subprocess
+    import sys
+
+    pipe = _benchmark("pipeline_synthetic")
+    jobs = pipe.jobs_for(Path("P"), [0, 1, 2], [])
+    shipped = jobs["ship-final2"][0]
+    base = _arg(shipped, "--set")
+    for seed in (0, 1, 2):
+        static, deps = jobs[pipe.ship_job_name(0, seed)]
+        assert deps == ("ship-matching2",) and _arg(static, "--fusion") == ["static"]
+        assert _arg(static, "--set") == base + [f"train.seed={seed}", "model.use_flow_net=false"]
+        # the static model lacks parts of ship-matching2: a further (pretraining) --weights lets the start leave
+        # them out, and it is that folder's own matching stage
+        assert _arg(static, "--weights") == ["P/ship-matching2", "P/ship-matching2"]
+        assert _arg(static, "--steps") == _arg(shipped, "--steps") and _arg(static, "--out") == [f"P/ship-static{'-s%d' % seed if seed else ''}"]
+        if seed:
+            full, deps = jobs[pipe.ship_job_name(6, seed)]
+            assert deps == ("ship-matching2",) and _arg(full, "--fusion") == []
+            assert _arg(full, "--set") == base + [f"train.seed={seed}"] and _arg(full, "--weights") == ["P/ship-matching2"]
+            same = [a.replace("P/ship-final2", f"P/ship-final2-s{seed}") for a in shipped]
+            i = same.index("--num-workers")
+            assert full == same[:i] + ["--set", f"train.seed={seed}"] + same[i:]  # nothing else differs
+    assert pipe.ship_job_name(6, 0) == "ship-final2"  # the shipped checkpoint's run is seed 0
+    default = subprocess.run([sys.executable, str(REPO / "benchmarks" / "pipeline_synthetic.py"), "--out",
+                              str(tmp_path), "--seeds", "0,1", "--status"], capture_output=True, text=True, timeout=120)
+    listed = [line.split()[0] for line in default.stdout.splitlines()]
+    assert "ship-final2" in listed and "static-s1" in listed
+    assert not {"ship-static", "ship-static-s1", "ship-final2-s1"} & set(listed), default.stdout
+    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "ablation_synthetic.py"), "--ship", "--eval-only",
+                        "--rows", "all", "--pipeline", "P"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "--ship reads rows 0 and 6" in r.stderr, r.stderr[-1000:]
 
 
 def test_pipeline_queue_at_another_size_fine_tunes_every_stage_from_init():
