@@ -232,6 +232,23 @@ def done(out: Path, name: str) -> bool:
     return (out / name / "done.json").is_file()
 
 
+def prepare(out: Path, name: str, cmd) -> list:
+    """The command to start job `name` with now: a COPY_FIRST job's folder is first made as a copy of the
+    stage it extends (not done: it goes on), and a training run that has checkpoints (a started run, or
+    such a copy) resumes them, so its start weights are dropped (`dsviz train --resume` refuses both)."""
+    cmd = list(cmd)
+    run = Path(cmd[cmd.index("--out") + 1])
+    if name in COPY_FIRST and not run.exists():
+        shutil.copytree(out / COPY_FIRST[name], run, symlinks=True)
+        for end in ("report.json", "done.json"):
+            (run / end).unlink(missing_ok=True)
+    if cmd[3] == "train" and any(run.glob("weights_*")):
+        while "--weights" in cmd:
+            i = cmd.index("--weights")
+            del cmd[i:i + 2]
+    return cmd
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="runs/pipeline")
@@ -294,16 +311,7 @@ def main():
             failed.append(j)
         while ready and len(running) < args.parallel:
             j = ready.pop(0)
-            cmd = list(jobs[j][0])
-            run = Path(cmd[cmd.index("--out") + 1])
-            if cmd[3] == "train" and any(run.glob("weights_*")):  # a started run resumes its own checkpoint
-                while "--weights" in cmd:
-                    i = cmd.index("--weights")
-                    del cmd[i:i + 2]
-            if j in COPY_FIRST and not run.exists():  # continue a copy of the stage it extends
-                shutil.copytree(out / COPY_FIRST[j], run, symlinks=True)
-                for end in ("report.json", "done.json"):  # the copy is not done: it goes on
-                    (run / end).unlink(missing_ok=True)
+            cmd = prepare(out, j, jobs[j][0])
             log = open(out / f"{j}.log", "a")
             print(f"{time.strftime('%H:%M:%S')} {j}: {' '.join(cmd[2:])}", flush=True)
             running[j] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO)

@@ -385,6 +385,28 @@ def test_ablation_on_the_shipped_recipe_differs_from_its_last_stage_only_by_the_
     assert r.returncode == 2 and "--ship reads rows 0 and 6" in r.stderr, r.stderr[-1000:]
 
 
+def test_a_continued_training_job_starts_as_a_copy_that_resumes_without_start_weights(tmp_path):
+    """pipeline_synthetic.prepare: ship-teach2 copies ship-teach (its checkpoints, not its done.json) and then
+    resumes it, so its --weights are dropped (dsviz train --resume refuses them); a fresh training job keeps
+    its start weights; an existing copy is not made again."""
+    pipe = _benchmark("pipeline_synthetic")
+    jobs = pipe.jobs_for(tmp_path, [0], [])
+    teach = tmp_path / "ship-teach"
+    (teach / "weights_2400").mkdir(parents=True)
+    (teach / "last").symlink_to("weights_2400")
+    (teach / "done.json").write_text("{}")
+    cmd = pipe.prepare(tmp_path, "ship-teach2", jobs["ship-teach2"][0])
+    copy = tmp_path / "ship-teach2"
+    assert (copy / "weights_2400").is_dir() and (copy / "last").is_symlink() and not (copy / "done.json").exists()
+    assert "--weights" not in cmd and "--resume" in cmd and _arg(cmd, "--steps") == ["3600"]
+    assert not pipe.done(tmp_path, "ship-teach2")
+    fresh = pipe.prepare(tmp_path, "ship-final3", jobs["ship-final3"][0])
+    assert _arg(fresh, "--weights") == [str(tmp_path / "ship-matching3")]
+    (copy / "weights_2550").mkdir()
+    pipe.prepare(tmp_path, "ship-teach2", jobs["ship-teach2"][0])
+    assert (copy / "weights_2550").is_dir()  # its own progress is kept
+
+
 def test_pipeline_queue_at_another_size_fine_tunes_every_stage_from_init():
     """pipeline_synthetic.jobs_for(size=, init=, pretrain_steps=): every job (pretraining included) runs at
     the size; each stage starts from init's same stage, accepting its other size; the step counts apply."""
