@@ -38,3 +38,29 @@ def test_sigkill_then_resume_never_a_partial_checkpoint(tmp_path, synth_cache):
     assert R.step_of(R.newest_checkpoint(run)) == 6 and (run / "last").resolve().name == "weights_6"
     assert len(R.checkpoints(run)) == 3  # keep_checkpoints of the tiny preset
     assert not [p for p in run.iterdir() if p.name.startswith(".") and "tmp" in p.name]
+
+
+def test_a_run_copied_with_its_last_as_a_folder_goes_on_checkpointing(tmp_path):
+    """run_dir.point_last over a `last` that is a folder (`cp -rL` of a run): training crashed at its next
+    checkpoint (os.replace of a link over a folder). That folder is a checkpoint: kept as weights_<step>
+    when no such folder exists, else dropped as the copy it is; `last` is then the link to the new one."""
+    import torch
+
+    def state_folder(path, step):
+        path.mkdir()
+        torch.save({"step": step}, path / "trainer_state.pth")
+
+    run = tmp_path / "run"
+    run.mkdir()
+    state_folder(run / "last", 1000)  # the only copy of step 1000
+    state_folder(run / "weights_1200", 1200)
+    R.point_last(run, run / "weights_1200")
+    assert (run / "last").is_symlink() and os.readlink(run / "last") == "weights_1200"
+    assert torch.load(run / "weights_1000" / "trainer_state.pth")["step"] == 1000  # not lost
+    # a copied folder beside its own checkpoint is a duplicate and goes
+    (run / "last").unlink()
+    state_folder(run / "last", 1200)
+    state_folder(run / "weights_1400", 1400)
+    R.point_last(run, run / "weights_1400")
+    assert os.readlink(run / "last") == "weights_1400"
+    assert sorted(p.name for p in run.iterdir()) == ["last", "weights_1000", "weights_1200", "weights_1400"]

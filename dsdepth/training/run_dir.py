@@ -26,13 +26,30 @@ LOSSES, VALIDATION, CONFIG = "losses.jsonl", "validation.jsonl", "config.json"
 
 
 def point_last(run_dir, folder) -> None:
-    """RUN_DIR/last -> folder, swapped atomically (a temporary link renamed over the old one)."""
+    """RUN_DIR/last -> folder, swapped atomically (a temporary link renamed over the old one). A `last` that
+    is a folder, not a link (a run copied with `cp -rL` or onto storage without links), is a checkpoint of
+    its own: it is kept as weights_<its step> where that name is free, else removed (a copy of that one)."""
     run_dir = Path(run_dir)
+    last = run_dir / "last"
+    if last.is_dir() and not last.is_symlink():
+        _retire_copied_last(run_dir, last)
     tmp = run_dir / f".last.tmp-{os.getpid()}"
     if tmp.is_symlink() or tmp.exists():
         tmp.unlink()
     os.symlink(Path(folder).name, tmp)
     os.replace(tmp, run_dir / "last")
+
+
+def _retire_copied_last(run_dir: Path, last: Path) -> None:
+    import torch
+
+    state = last / STATE_FILE
+    step = torch.load(state, map_location="cpu", weights_only=False).get("step") if state.is_file() else None
+    keep = run_dir / f"weights_{step}" if step is not None else None
+    if keep is not None and not keep.exists():
+        os.rename(last, keep)
+    else:
+        remove_atomically(last)
 
 
 def remove_atomically(folder) -> None:
