@@ -64,3 +64,9 @@ def test_a_run_copied_with_its_last_as_a_folder_goes_on_checkpointing(tmp_path):
     R.point_last(run, run / "weights_1400")
     assert os.readlink(run / "last") == "weights_1400"
     assert sorted(p.name for p in run.iterdir()) == ["last", "weights_1000", "weights_1200", "weights_1400"]
+    # a folder of weights without a trainer state is no checkpoint, and it is not deleted
+    (run / "last").unlink()
+    (run / "last").mkdir()
+    (run / "last" / "depth.pth").write_bytes(b"weights")
+    R.point_last(run, run / "weights_1400")
+    assert os.readlink(run / "last") == "weights_1400" and (run / "last.copy" / "depth.pth").read_bytes() == b"weights"

@@ -28,7 +28,8 @@ LOSSES, VALIDATION, CONFIG = "losses.jsonl", "validation.jsonl", "config.json"
 def point_last(run_dir, folder) -> None:
     """RUN_DIR/last -> folder, swapped atomically (a temporary link renamed over the old one). A `last` that
     is a folder, not a link (a run copied with `cp -rL` or onto storage without links), is a checkpoint of
-    its own: it is kept as weights_<its step> where that name is free, else removed (a copy of that one)."""
+    its own: it is kept as weights_<its step> where that name is free, removed where that checkpoint exists (it
+    is a copy of it), and kept as `last.copy` where it holds no trainer state (weights, not a checkpoint)."""
     run_dir = Path(run_dir)
     last = run_dir / "last"
     if last.is_dir() and not last.is_symlink():
@@ -45,9 +46,10 @@ def _retire_copied_last(run_dir: Path, last: Path) -> None:
 
     state = last / STATE_FILE
     step = torch.load(state, map_location="cpu", weights_only=False).get("step") if state.is_file() else None
-    keep = run_dir / f"weights_{step}" if step is not None else None
-    if keep is not None and not keep.exists():
-        os.rename(last, keep)
+    if step is None:
+        os.rename(last, run_dir / "last.copy")  # never deleted: it may be the only copy of these weights
+    elif not (run_dir / f"weights_{step}").exists():
+        os.rename(last, run_dir / f"weights_{step}")
     else:
         remove_atomically(last)
 
