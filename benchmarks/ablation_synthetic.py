@@ -190,12 +190,12 @@ def main():
     args = ap.parse_args()
     if args.pipeline and not args.eval_only:  # its queue trains those runs, with its own commands and seeds
         ap.error("--pipeline evaluates a pipeline_synthetic.py queue's runs: add --eval-only (the queue trains them)")
-    if args.ship and (not args.pipeline or args.rows not in ("0,6", "6,0", "0", "6")):
+    rows = ROWS if args.rows == "all" else [ROWS[int(i)] for i in args.rows.split(",")]
+    if args.ship and (not args.pipeline or any(ROWS.index(r) not in (0, 6) for r in rows)):
         ap.error("--ship reads rows 0 and 6 of a --pipeline folder's ablation on the shipped recipe")
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    rows = ROWS if args.rows == "all" else [ROWS[int(i)] for i in args.rows.split(",")]
     seeds = [int(s) for s in args.seeds.split(",")]
     preset = get_preset("tiny")
     if args.size:
