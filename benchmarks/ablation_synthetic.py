@@ -25,9 +25,9 @@ config: the shipped checkpoint's run). `--pipeline DIR` takes every run from a
     .venv/bin/python benchmarks/ablation_synthetic.py --pipeline runs/pipeline --rows all --seeds 0,1,2 \
         --eval-only --out runs/ablation --plot docs/ablation.png   # a row without a seed's run is skipped
 
-`--ship` with `--pipeline` reads rows 0 and 6 from the queue's ablation on the shipped recipe instead
+`--ship` with `--pipeline` reads the rows from the queue's ablation on the shipped recipe instead
 (0 = DIR/ship-static[-sN], 6 = DIR/ship-final2[-sN]: the shipped checkpoint's last stage per seed, with
-both volumes and with the static one only):
+both volumes and with the static one only; 1-5 = DIR/ship-rowR, seed 0 only):
 
     .venv/bin/python benchmarks/ablation_synthetic.py --pipeline runs/s15 --ship --seeds 0,1,2 --eval-only
 """
@@ -184,15 +184,15 @@ def main():
                     help="train nothing: evaluate each run's best weights so far (an unfinished run is marked)")
     ap.add_argument("--pipeline", metavar="DIR", help="runs from a pipeline_synthetic.py folder (see above)")
     ap.add_argument("--ship", action="store_true",
-                    help="with --pipeline: rows 0 and 6 from its ship-static / ship-final2 jobs (see above)")
+                    help="with --pipeline: the rows from its ship-static / ship-rowR / ship-final2 jobs (see above)")
     ap.add_argument("--run", action="append", default=[], metavar="ROW:SEED=DIR",
                     help="the run folder of one (row index, seed) instead of OUT/..., e.g. 6:0=runs/ship")
     args = ap.parse_args()
     if args.pipeline and not args.eval_only:  # its queue trains those runs, with its own commands and seeds
         ap.error("--pipeline evaluates a pipeline_synthetic.py queue's runs: add --eval-only (the queue trains them)")
     rows = ROWS if args.rows == "all" else [ROWS[int(i)] for i in args.rows.split(",")]
-    if args.ship and (not args.pipeline or any(ROWS.index(r) not in (0, 6) for r in rows)):
-        ap.error("--ship reads rows 0 and 6 of a --pipeline folder's ablation on the shipped recipe")
+    if args.ship and not args.pipeline:
+        ap.error("--ship reads the rows of a --pipeline folder's ablation on the shipped recipe: give --pipeline")
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

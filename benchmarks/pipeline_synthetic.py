@@ -32,11 +32,12 @@ starts once the jobs it needs are done; a finished job is skipped):
                                steps down at epoch 11, step ~3300)
               ship-matching3   as ship-matching2, from ship-teach2 and ship-refit-more
               ship-final3      as ship-final2, from ship-matching3
-    ship-static, ship-final2-s1, ship-static-s1, ...   (session 15: the ablation on the shipped recipe)
+    ship-static, ship-final2-s1, ship-static-s1, ..., ship-row1 ... ship-row5   (the ablation on the shipped recipe)
               ship-final2's fine-tune with train.seed=S (ship-final2 itself is seed 0), and the same with
               --fusion static --set model.use_flow_net=false (the ManyDepth row): both from ship-matching2,
               the same teacher, pose net and features, so the rows differ only by the dynamic volume.
-              Not part of the default set; name them with --jobs and --seeds 0,1,2.
+              ship-row1 ... ship-row5 (seed 0 only): the middle rows of Table 5 (as row1..row5 below) on
+              that same start and schedule. Not part of the default set; name them with --jobs and --seeds 0,1,2.
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
     row1..row5 the other rows of Table 5, same start and schedule (ablation_synthetic.py's indices):
@@ -75,8 +76,9 @@ def job_name(row: int, seed: int) -> str:
 
 
 def ship_job_name(row: int, seed: int) -> str:
-    """The folder of an ablation run on the shipped recipe: 0 -> ship-static, 6 -> ship-final2 (seed s > 0: -sS)."""
-    return {0: "ship-static", 6: "ship-final2"}[row] + ("" if seed == 0 else f"-s{seed}")
+    """The folder of an ablation run on the shipped recipe: 0 -> ship-static, 6 -> ship-final2, 1-5 -> ship-rowR
+    (seed s > 0: -sS)."""
+    return {0: "ship-static", 6: "ship-final2"}.get(row, f"ship-row{row}") + ("" if seed == 0 else f"-s{seed}")
 
 
 def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=None, pretrain_steps=None,
@@ -201,17 +203,24 @@ def ship_jobs(out: Path, py, common, refit: str):
 
 def ship_ablation_jobs(out: Path, py, common, seed: int):
     """The last stage of the shipped recipe (ship-final2: 1000 steps at 1e-4 from ship-matching2, the teacher
-    frozen) with `train.seed` = seed, with both volumes and with the static one only. ship-final2 is seed 0."""
+    frozen) with `train.seed` = seed, with both volumes and with the static one only. ship-final2 is seed 0.
+    Seed 0 also has the middle rows of Table 5 (ship-row1 ... ship-row5: TABLE5_ROWS' fusion, APM and PD)."""
     jobs = {}
     static = ["--fusion", "static", "--set", "model.use_flow_net=false"]
-    for row, extra in ((6, []), (0, static)):
+    rows = [(6, []), (0, static)]
+    if seed == 0:  # the paper's other rows, one seed each (its Table 5)
+        rows += [(row, ["--fusion", fusion, "--set", f"loss.apm={str(apm).lower()}",
+                        "--set", f"loss.pyramid_distillation={str(pd).lower()}"])
+                 for row, (fusion, apm, pd) in TABLE5_ROWS.items()]
+    for row, extra in rows:
         name = ship_job_name(row, seed)
         if name in SHIP_JOBS:
             continue  # ship-final2 is the shipped checkpoint's own run
-        # the static row lacks the flow net and the concatenation branch: a start with a further (pretraining)
-        # --weights may leave out parts (load_weights); ship-matching2's own features again are that one
+        # a row other than DS-Depth may lack parts of ship-matching2 (the static row: the flow net and the
+        # concatenation branch; complementary / concatenate: the fusion module): a start with a further
+        # (pretraining) --weights may leave out parts (load_weights); ship-matching2's own features again are that one
         _, (cmd, needs) = fine_tune(out, py, common, name, "ship-matching2", ["--set", f"train.seed={seed}"] + extra,
-                                    stages=("ship-matching2",) if row == 0 else ())
+                                    stages=("ship-matching2",) if row != 6 else ())
         jobs[name] = (cmd, needs)
     return jobs
 

@@ -333,7 +333,7 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     assert _arg(final3, "--weights") == ["P/ship-matching3"] and _arg(final3, "--set") == _arg(jobs["ship-final2"][0], "--set")
     # beyond the chain only the ablation on it (per seed), and none of that is in the default queue
     extra = {j for j in jobs if j.startswith("ship-") and j not in pipe.SHIP_JOBS}
-    assert extra == {"ship-static", "ship-static-s1", "ship-final2-s1"}
+    assert extra == {"ship-static", "ship-static-s1", "ship-final2-s1"} | {f"ship-row{r}" for r in range(1, 6)}
     # a pretraining stage is done by its report, the training job by the queue's done.json
     (tmp_path / "ship-matching").mkdir()
     (tmp_path / "ship-final").mkdir()
@@ -375,14 +375,23 @@ def test_ablation_on_the_shipped_recipe_differs_from_its_last_stage_only_by_the_
             i = same.index("--num-workers")
             assert full == same[:i] + ["--set", f"train.seed={seed}"] + same[i:]  # nothing else differs
     assert pipe.ship_job_name(6, 0) == "ship-final2"  # the shipped checkpoint's run is seed 0
+    # the middle rows of Table 5: seed 0 only, the same start with that row's fusion, APM and PD
+    for row, (fusion, apm, pd) in pipe.TABLE5_ROWS.items():
+        cmd, deps = jobs[pipe.ship_job_name(row, 0)]
+        assert pipe.ship_job_name(row, 0) == f"ship-row{row}" and pipe.ship_job_name(row, 1) not in jobs
+        assert deps == ("ship-matching2",) and _arg(cmd, "--fusion") == [fusion]
+        assert _arg(cmd, "--weights") == ["P/ship-matching2", "P/ship-matching2"]
+        assert _arg(cmd, "--set") == base + ["train.seed=0", f"loss.apm={str(apm).lower()}",
+                                             f"loss.pyramid_distillation={str(pd).lower()}"]
+        assert _arg(cmd, "--steps") == _arg(shipped, "--steps")
     default = subprocess.run([sys.executable, str(REPO / "benchmarks" / "pipeline_synthetic.py"), "--out",
                               str(tmp_path), "--seeds", "0,1", "--status"], capture_output=True, text=True, timeout=120)
     listed = [line.split()[0] for line in default.stdout.splitlines()]
     assert "ship-final2" in listed and "static-s1" in listed
-    assert not {"ship-static", "ship-static-s1", "ship-final2-s1"} & set(listed), default.stdout
+    assert not {"ship-static", "ship-static-s1", "ship-final2-s1", "ship-row1"} & set(listed), default.stdout
     r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "ablation_synthetic.py"), "--ship", "--eval-only",
-                        "--rows", "all", "--pipeline", "P"], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2 and "--ship reads rows 0 and 6" in r.stderr, r.stderr[-1000:]
+                        "--rows", "all"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "give --pipeline" in r.stderr, r.stderr[-1000:]
 
 
 def test_a_continued_training_job_starts_as_a_copy_that_resumes_without_start_weights(tmp_path):
