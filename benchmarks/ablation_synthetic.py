@@ -26,10 +26,11 @@ config: the shipped checkpoint's run). `--pipeline DIR` takes every run from a
         --eval-only --out runs/ablation --plot docs/ablation.png   # a row without a seed's run is skipped
 
 `--ship` with `--pipeline` reads the rows from the queue's ablation on the shipped recipe instead
-(0 = DIR/ship-static[-sN], 6 = DIR/ship-final2[-sN]: the shipped checkpoint's last stage per seed, with
-both volumes and with the static one only; 1-5 = DIR/ship-rowR, seed 0 only):
+(0 = DIR/ship-static4[-sN], 6 = DIR/ship-final4[-sN]: the shipped checkpoint's last stage per seed, with
+both volumes and with the static one only; 1-5 = DIR/ship-rowR, seed 0 only); `--ship final2` reads
+session 15's at consistency 0.005 (0 = DIR/ship-static[-sN], 6 = DIR/ship-final2[-sN]):
 
-    .venv/bin/python benchmarks/ablation_synthetic.py --pipeline runs/s15 --ship --seeds 0,1,2 --eval-only
+    .venv/bin/python benchmarks/ablation_synthetic.py --pipeline runs/s15 --ship --rows all --seeds 0,1,2 --eval-only
 """
 from __future__ import annotations
 
@@ -183,8 +184,9 @@ def main():
     ap.add_argument("--eval-only", action="store_true",
                     help="train nothing: evaluate each run's best weights so far (an unfinished run is marked)")
     ap.add_argument("--pipeline", metavar="DIR", help="runs from a pipeline_synthetic.py folder (see above)")
-    ap.add_argument("--ship", action="store_true",
-                    help="with --pipeline: the rows from its ship-static / ship-rowR / ship-final2 jobs (see above)")
+    ap.add_argument("--ship", nargs="?", const="final4", choices=("final4", "final2"),
+                    help="with --pipeline: the rows from its ablation on the shipped recipe's last stage, "
+                         "final4 (the default: ship-static4 / ship-rowR / ship-final4) or final2 (see above)")
     ap.add_argument("--run", action="append", default=[], metavar="ROW:SEED=DIR",
                     help="the run folder of one (row index, seed) instead of OUT/..., e.g. 6:0=runs/ship")
     args = ap.parse_args()
@@ -214,7 +216,7 @@ def main():
                 run = Path(args.reuse_full)
             if args.pipeline:
                 row = next(i for i, r in enumerate(ROWS) if r[0] == name)
-                run = Path(args.pipeline) / (ship_job_name if args.ship else job_name)(row, seed)
+                run = Path(args.pipeline) / (ship_job_name(row, seed, args.ship) if args.ship else job_name(row, seed))
                 if not (run / "validation.jsonl").is_file():
                     print(f"{name}, seed {seed}: no run in {run}, skipped", flush=True)
                     continue
@@ -254,8 +256,11 @@ def main():
           "median scaling; best validation weights\n")
     print("| row | " + " | ".join(c for c, _ in COLUMNS) + " |")
     print("|---|" + "---|" * len(COLUMNS))
+    no_dynamic = {"diag/dynamic/a1/moving", "diag/fused/a1/moving"}  # a static-only model reports its one volume there
     for name, by_seed in results.items():
-        cells = [mean_std([r["eval"].get(k) for r in by_seed.values()]) if k != "best_step"
+        static_only = next(r for r in ROWS if r[0] == name)[1] == "static"
+        cells = ["(none)" if static_only and k in no_dynamic else
+                 mean_std([r["eval"].get(k) for r in by_seed.values()]) if k != "best_step"
                  else ", ".join(str(r["best_step"]) for r in by_seed.values()) for _, k in COLUMNS]
         print(f"| {name} ({len(by_seed)} seed{'s' if len(by_seed) > 1 else ''}) | " + " | ".join(cells) + " |")
     base, full = ROWS[0][0], ROWS[6][0]

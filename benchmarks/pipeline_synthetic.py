@@ -25,19 +25,22 @@ starts once the jobs it needs are done; a finished job is skipped):
               ship-refit-more  ship-refit-ft resumed from 1600 to 3200 steps (a copy of its folder, --resume)
               ship-matching2   the matching features 1200 steps more at 3e-4 from ship-teach with that flow net
                                (SHIP_MATCHING2_SETS: the moving-pixel term too)
-              ship-final2      the multi-frame fine-tune on them, as ship-final at the preset's consistency
-                               weight (0.005); ship-final2/last is the checkpoint (assets/demo_weights)
+              ship-final2      the multi-frame fine-tune on them, as ship-final at consistency 0.005 (the
+                               preset's then); ship-final2/last was the checkpoint until session 16
     ship-teach2, ship-matching3, ship-final3   (session 15, after ship-final2)
               ship-teach2      ship-teach resumed from 2400 to 3600 steps (a copy of its folder; the rate
                                steps down at epoch 11, step ~3300)
               ship-matching3   as ship-matching2, from ship-teach2 and ship-refit-more
               ship-final3      as ship-final2, from ship-matching3
-    ship-static, ship-final2-s1, ship-static-s1, ..., ship-row1 ... ship-row5   (the ablation on the shipped recipe)
-              ship-final2's fine-tune with train.seed=S (ship-final2 itself is seed 0), and the same with
-              --fusion static --set model.use_flow_net=false (the ManyDepth row): both from ship-matching2,
+    ship-final4   (session 16) ship-final2 at the preset's consistency weight, 0.001 (ship-final2 and
+              ship-final3 pin session 15's 0.005): ship-final4/last is the shipped checkpoint
+    ship-static4, ship-final4-s1, ship-static4-s1, ..., ship-row1 ... ship-row5   (the ablation on the shipped
+              recipe) ship-final4's fine-tune with train.seed=S (ship-final4 itself is seed 0), and the same
+              with --fusion static --set model.use_flow_net=false (the ManyDepth row): both from ship-matching2,
               the same teacher, pose net and features, so the rows differ only by the dynamic volume.
               ship-row1 ... ship-row5 (seed 0 only): the middle rows of Table 5 (as row1..row5 below) on
               that same start and schedule. Not part of the default set; name them with --jobs and --seeds 0,1,2.
+    ship-static, ship-final2-s1, ship-static-s1, ...   (session 15) the same two rows on ship-final2 (0.005)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
     row1..row5 the other rows of Table 5, same start and schedule (ablation_synthetic.py's indices):
@@ -75,10 +78,12 @@ def job_name(row: int, seed: int) -> str:
     return {0: "static", 6: "full"}.get(row, f"row{row}") + ("" if seed == 0 else f"-s{seed}")
 
 
-def ship_job_name(row: int, seed: int) -> str:
-    """The folder of an ablation run on the shipped recipe: 0 -> ship-static, 6 -> ship-final2, 1-5 -> ship-rowR
-    (seed s > 0: -sS)."""
-    return {0: "ship-static", 6: "ship-final2"}.get(row, f"ship-row{row}") + ("" if seed == 0 else f"-s{seed}")
+def ship_job_name(row: int, seed: int, recipe: str = "final4") -> str:
+    """The folder of an ablation run on a shipped recipe's last stage (SHIP_RECIPES); seed s > 0 adds -sS.
+    final4 (the shipped checkpoint's): 0 -> ship-static4, 6 -> ship-final4, 1-5 -> ship-rowR;
+    final2 (session 15's, consistency 0.005): 0 -> ship-static, 6 -> ship-final2."""
+    names = {"final4": {0: "ship-static4", 6: "ship-final4"}, "final2": {0: "ship-static", 6: "ship-final2"}}[recipe]
+    return names.get(row, f"ship-row{row}") + ("" if seed == 0 else f"-s{seed}")
 
 
 def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=None, pretrain_steps=None,
@@ -146,12 +151,14 @@ POSE_DATA = ["--set", "data.synthetic_sequences=3000", "--set", "data.synthetic_
              "--set", "data.synthetic_val_sequences=40"]
 SHIP_JOBS = ("ship-pose", "ship-refit", "ship-pose-ft", "ship-refit-ft", "ship-matching", "ship-final",
              "ship-teach", "ship-refit-more", "ship-matching2", "ship-final2", "ship-teach2", "ship-matching3",
-             "ship-final3")
-SHIP_TRAIN_JOBS = ("ship-final", "ship-teach", "ship-final2", "ship-teach2", "ship-final3")  # `dsviz train` jobs;
+             "ship-final3", "ship-final4")
+SHIP_TRAIN_JOBS = ("ship-final", "ship-teach", "ship-final2", "ship-teach2", "ship-final3", "ship-final4")  # `dsviz train` jobs;
 # the other ship-* pretrain. Jobs that start as a copy of another job's folder and resume it (a stage continued
 # past its first end):
 COPY_FIRST = {"ship-refit-more": "ship-refit-ft", "ship-teach2": "ship-teach"}
 SHIP_MATCHING2_SETS = ("train.matching_pretrain_moving_weight=1.0",)
+# ship-final2 / ship-final3 and their ablation ran at the tiny preset's consistency weight of the time
+CONSISTENCY_0005 = ("--set", "loss.consistency_weight=0.005")
 
 
 def fine_tune(out: Path, py, common, name, start, extra, steps="1000", freeze=("train.freeze_teacher_epoch=0",),
@@ -168,7 +175,7 @@ def fine_tune(out: Path, py, common, name, start, extra, steps="1000", freeze=("
 def ship_jobs(out: Path, py, common, refit: str):
     """The stages that turned the full run's refit (`refit`, a job name) into the shipped checkpoint, each
     starting from the one before (README: the pose net, the flow refits, the matching features, the
-    multi-frame fine-tune); ship-final/last is assets/demo_weights."""
+    multi-frame fine-tune); ship-final4/last is assets/demo_weights."""
     model_input = ["--set", "train.flow_pretrain_input=model"]
 
     def stage(name, what, weights, extra, needs):
@@ -191,37 +198,43 @@ def ship_jobs(out: Path, py, common, refit: str):
         stage("ship-matching2", "matching", ["ship-teach", "ship-refit-more"],
               ["--steps", "1200", "--lr", "3e-4"] + [a for x in SHIP_MATCHING2_SETS for a in ("--set", x)],
               ("ship-teach", "ship-refit-more")),
-        fine_tune_("ship-final2", "ship-matching2", []),
+        fine_tune_("ship-final2", "ship-matching2", list(CONSISTENCY_0005)),
         # session 15: the teach run resumed to 3600 steps, the features and the fine-tune again on it
         fine_tune_("ship-teach2", "ship-teach", [], "3600", ("train.freeze_pose_net=true", "train.freeze_flow_net=true")),
         stage("ship-matching3", "matching", ["ship-teach2", "ship-refit-more"],
               ["--steps", "1200", "--lr", "3e-4"] + [a for x in SHIP_MATCHING2_SETS for a in ("--set", x)],
               ("ship-teach2", "ship-refit-more")),
-        fine_tune_("ship-final3", "ship-matching3", []),
+        fine_tune_("ship-final3", "ship-matching3", list(CONSISTENCY_0005)),
+        # session 16: ship-final2 at the preset's lighter consistency weight (0.001): the shipped checkpoint
+        fine_tune_("ship-final4", "ship-matching2", []),
     ])
 
 
 def ship_ablation_jobs(out: Path, py, common, seed: int):
-    """The last stage of the shipped recipe (ship-final2: 1000 steps at 1e-4 from ship-matching2, the teacher
-    frozen) with `train.seed` = seed, with both volumes and with the static one only. ship-final2 is seed 0.
-    Seed 0 also has the middle rows of Table 5 (ship-row1 ... ship-row5: TABLE5_ROWS' fusion, APM and PD)."""
+    """The last stage of a shipped recipe (1000 steps at 1e-4 from ship-matching2, the teacher frozen) with
+    `train.seed` = seed, with both volumes and with the static one only, for both recipes: final4 (the
+    preset's consistency weight; ship-final4 is its seed 0 and the shipped checkpoint) and final2 (0.005;
+    ship-final2 is its seed 0). final4's seed 0 also has the middle rows of Table 5 (ship-row1 ...
+    ship-row5: TABLE5_ROWS' fusion, APM and PD)."""
     jobs = {}
     static = ["--fusion", "static", "--set", "model.use_flow_net=false"]
-    rows = [(6, []), (0, static)]
-    if seed == 0:  # the paper's other rows, one seed each (its Table 5)
-        rows += [(row, ["--fusion", fusion, "--set", f"loss.apm={str(apm).lower()}",
-                        "--set", f"loss.pyramid_distillation={str(pd).lower()}"])
-                 for row, (fusion, apm, pd) in TABLE5_ROWS.items()]
-    for row, extra in rows:
-        name = ship_job_name(row, seed)
-        if name in SHIP_JOBS:
-            continue  # ship-final2 is the shipped checkpoint's own run
-        # a row other than DS-Depth may lack parts of ship-matching2 (the static row: the flow net and the
-        # concatenation branch; complementary / concatenate: the fusion module): a start with a further
-        # (pretraining) --weights may leave out parts (load_weights); ship-matching2's own features again are that one
-        _, (cmd, needs) = fine_tune(out, py, common, name, "ship-matching2", ["--set", f"train.seed={seed}"] + extra,
-                                    stages=("ship-matching2",) if row != 6 else ())
-        jobs[name] = (cmd, needs)
+    for recipe, pinned in (("final4", []), ("final2", list(CONSISTENCY_0005))):
+        rows = [(6, []), (0, static)]
+        if seed == 0 and recipe == "final4":  # the paper's other rows, one seed each (its Table 5)
+            rows += [(row, ["--fusion", fusion, "--set", f"loss.apm={str(apm).lower()}",
+                            "--set", f"loss.pyramid_distillation={str(pd).lower()}"])
+                     for row, (fusion, apm, pd) in TABLE5_ROWS.items()]
+        for row, extra in rows:
+            name = ship_job_name(row, seed, recipe)
+            if name in SHIP_JOBS:
+                continue  # ship-final4 / ship-final2 are the chain's own runs
+            # a row other than DS-Depth may lack parts of ship-matching2 (the static row: the flow net and the
+            # concatenation branch; complementary / concatenate: the fusion module): a start with a further
+            # (pretraining) --weights may leave out parts (load_weights); ship-matching2's own features again
+            _, (cmd, needs) = fine_tune(out, py, common, name, "ship-matching2",
+                                        pinned + ["--set", f"train.seed={seed}"] + extra,
+                                        stages=("ship-matching2",) if row != 6 else ())
+            jobs[name] = (cmd, needs)
     return jobs
 
 

@@ -308,7 +308,8 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
         assert ("train.flow_pretrain_input=model" in _arg(cmd, "--set")) == (stage == "flow"), name
         assert ("data.synthetic_sequences=3000" in _arg(cmd, "--set")) == (stage == "pose"), name
     for name, start, consistency in (("ship-final", "ship-matching", ["loss.consistency_weight=0.05"]),
-                                     ("ship-final2", "ship-matching2", [])):  # the preset's weight now
+                                     ("ship-final2", "ship-matching2", ["loss.consistency_weight=0.005"]),
+                                     ("ship-final4", "ship-matching2", [])):  # the preset's weight now
         final, deps = jobs[name]
         assert final[final.index("-m") + 2] == "train" and _arg(final, "--weights") == [f"P/{start}"]
         assert deps == (start,) and _arg(final, "--steps") == ["1000"] and _arg(final, "--out") == [f"P/{name}"]
@@ -333,7 +334,8 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     assert _arg(final3, "--weights") == ["P/ship-matching3"] and _arg(final3, "--set") == _arg(jobs["ship-final2"][0], "--set")
     # beyond the chain only the ablation on it (per seed), and none of that is in the default queue
     extra = {j for j in jobs if j.startswith("ship-") and j not in pipe.SHIP_JOBS}
-    assert extra == {"ship-static", "ship-static-s1", "ship-final2-s1"} | {f"ship-row{r}" for r in range(1, 6)}
+    assert extra == {"ship-static", "ship-static-s1", "ship-final2-s1", "ship-static4", "ship-static4-s1",
+                     "ship-final4-s1"} | {f"ship-row{r}" for r in range(1, 6)}
     # a pretraining stage is done by its report, the training job by the queue's done.json
     (tmp_path / "ship-matching").mkdir()
     (tmp_path / "ship-final").mkdir()
@@ -349,33 +351,42 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
 
 
 def test_ablation_on_the_shipped_recipe_differs_from_its_last_stage_only_by_the_volumes_and_the_seed(tmp_path):
-    """pipeline_synthetic ship-static[-sN] / ship-final2-sN: ship-final2's own command with train.seed (both rows
+    """pipeline_synthetic ship-static4[-sN] / ship-final4-sN: ship-final4's own command with train.seed (both rows
     from ship-matching2, so the same teacher, pose net and features), the static row without the dynamic
-    volume and the flow net; not queued by default; ablation_synthetic --ship reads rows 0/6 from them."""
+    volume and the flow net; ship-rowR the middle rows of Table 5 (seed 0); the same pair on ship-final2 at its
+    pinned 0.005; none queued by default; ablation_synthetic --ship reads them."""
     import subprocess
     import sys
 
     pipe = _benchmark("pipeline_synthetic")
     jobs = pipe.jobs_for(Path("P"), [0, 1, 2], [])
-    shipped = jobs["ship-final2"][0]
-    base = _arg(shipped, "--set")
-    for seed in (0, 1, 2):
-        static, deps = jobs[pipe.ship_job_name(0, seed)]
-        assert deps == ("ship-matching2",) and _arg(static, "--fusion") == ["static"]
-        assert _arg(static, "--set") == base + [f"train.seed={seed}", "model.use_flow_net=false"]
-        # the static model lacks parts of ship-matching2: a further (pretraining) --weights lets the start leave
-        # them out, and it is that folder's own matching stage
-        assert _arg(static, "--weights") == ["P/ship-matching2", "P/ship-matching2"]
-        assert _arg(static, "--steps") == _arg(shipped, "--steps") and _arg(static, "--out") == [f"P/ship-static{'-s%d' % seed if seed else ''}"]
-        if seed:
-            full, deps = jobs[pipe.ship_job_name(6, seed)]
-            assert deps == ("ship-matching2",) and _arg(full, "--fusion") == []
-            assert _arg(full, "--set") == base + [f"train.seed={seed}"] and _arg(full, "--weights") == ["P/ship-matching2"]
-            same = [a.replace("P/ship-final2", f"P/ship-final2-s{seed}") for a in shipped]
-            i = same.index("--num-workers")
-            assert full == same[:i] + ["--set", f"train.seed={seed}"] + same[i:]  # nothing else differs
-    assert pipe.ship_job_name(6, 0) == "ship-final2"  # the shipped checkpoint's run is seed 0
+    for recipe, shipped_name, static_name in (("final4", "ship-final4", "ship-static4"),
+                                               ("final2", "ship-final2", "ship-static")):
+        shipped = jobs[shipped_name][0]
+        base = _arg(shipped, "--set")
+        for seed in (0, 1, 2):
+            tail = "" if seed == 0 else f"-s{seed}"
+            static, deps = jobs[pipe.ship_job_name(0, seed, recipe)]
+            assert pipe.ship_job_name(0, seed, recipe) == static_name + tail
+            assert deps == ("ship-matching2",) and _arg(static, "--fusion") == ["static"]
+            assert _arg(static, "--set") == base + [f"train.seed={seed}", "model.use_flow_net=false"]
+            # the static model lacks parts of ship-matching2: a further (pretraining) --weights lets the start
+            # leave them out, and it is that folder's own matching stage
+            assert _arg(static, "--weights") == ["P/ship-matching2", "P/ship-matching2"]
+            assert _arg(static, "--steps") == _arg(shipped, "--steps") and _arg(static, "--out") == [f"P/{static_name}{tail}"]
+            if seed:
+                full, deps = jobs[pipe.ship_job_name(6, seed, recipe)]
+                assert deps == ("ship-matching2",) and _arg(full, "--fusion") == []
+                assert _arg(full, "--set") == base + [f"train.seed={seed}"] and _arg(full, "--weights") == ["P/ship-matching2"]
+                same = [a.replace(f"P/{shipped_name}", f"P/{shipped_name}{tail}") for a in shipped]
+                i = same.index("--num-workers")
+                assert full == same[:i] + ["--set", f"train.seed={seed}"] + same[i:]  # nothing else differs
+        assert pipe.ship_job_name(6, 0, recipe) == shipped_name  # the chain's own run is seed 0
+    assert pipe.ship_job_name(6, 0) == "ship-final4"  # by default the shipped checkpoint's recipe
+    assert "loss.consistency_weight=0.005" in _arg(jobs["ship-final2"][0], "--set")
+    assert not [a for a in _arg(jobs["ship-final4"][0], "--set") if a.startswith("loss.consistency_weight")]
     # the middle rows of Table 5: seed 0 only, the same start with that row's fusion, APM and PD
+    base = _arg(jobs["ship-final4"][0], "--set")
     for row, (fusion, apm, pd) in pipe.TABLE5_ROWS.items():
         cmd, deps = jobs[pipe.ship_job_name(row, 0)]
         assert pipe.ship_job_name(row, 0) == f"ship-row{row}" and pipe.ship_job_name(row, 1) not in jobs
@@ -383,15 +394,24 @@ def test_ablation_on_the_shipped_recipe_differs_from_its_last_stage_only_by_the_
         assert _arg(cmd, "--weights") == ["P/ship-matching2", "P/ship-matching2"]
         assert _arg(cmd, "--set") == base + ["train.seed=0", f"loss.apm={str(apm).lower()}",
                                              f"loss.pyramid_distillation={str(pd).lower()}"]
-        assert _arg(cmd, "--steps") == _arg(shipped, "--steps")
+        assert _arg(cmd, "--steps") == ["1000"]
     default = subprocess.run([sys.executable, str(REPO / "benchmarks" / "pipeline_synthetic.py"), "--out",
                               str(tmp_path), "--seeds", "0,1", "--status"], capture_output=True, text=True, timeout=120)
     listed = [line.split()[0] for line in default.stdout.splitlines()]
-    assert "ship-final2" in listed and "static-s1" in listed
-    assert not {"ship-static", "ship-static-s1", "ship-final2-s1", "ship-row1"} & set(listed), default.stdout
+    assert "ship-final4" in listed and "ship-final2" in listed and "static-s1" in listed
+    assert not {"ship-static", "ship-static-s1", "ship-final2-s1", "ship-static4", "ship-final4-s1",
+                "ship-row1"} & set(listed), default.stdout
     r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "ablation_synthetic.py"), "--ship", "--eval-only",
                         "--rows", "all"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "give --pipeline" in r.stderr, r.stderr[-1000:]
+    for flag, names in ((["--ship"], ["ship-static4", "ship-row3", "ship-final4-s1"]),
+                        (["--ship", "final2"], ["ship-static", "ship-row3", "ship-final2-s1"])):
+        r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "ablation_synthetic.py"), "--eval-only",
+                            "--pipeline", str(tmp_path), "--rows", "0,3,6", "--seeds", "0,1", "--test-sequences", "1",
+                            "--test-frames", "3", "--out", str(tmp_path / "abl")] + flag,
+                           capture_output=True, text=True, timeout=300)
+        skipped = [line.split(" in ")[-1].split(",")[0] for line in r.stdout.splitlines() if "no run in" in line]
+        assert r.returncode == 0 and [str(tmp_path / n) for n in names] == [s for s in skipped if s.endswith(tuple(names))], r.stdout + r.stderr[-1000:]
 
 
 def test_a_continued_training_job_starts_as_a_copy_that_resumes_without_start_weights(tmp_path):
