@@ -470,7 +470,7 @@ def _tiny() -> Config:
     # term's (`benchmarks/loss_balance.py`) and the net mostly copied its teacher; at 0.005 it is 0.59x, and
     # the shipped checkpoint's last 1000 steps reach AbsRel 0.216 against 0.235 at 0.05 (docs/FIDELITY.md).
     # 0.001 (session 16): the same last stage scores better than at 0.005 on whole images and on moving
-    # objects, and its lead over static-only there widens from 0.87x to 0.82x over 3 seeds (README)
+    # objects, and its lead over static-only there widens from 0.87x to 0.84x over 3 seeds (README)
     c.loss.consistency_weight = 0.001
     return _paper_forms(c)
 
