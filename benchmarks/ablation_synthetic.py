@@ -72,6 +72,7 @@ COLUMNS = [("AbsRel", "whole/abs_rel"), ("δ<1.25", "whole/a1"), ("AbsRel moving
            ("dynamic δ (moving)", "diag/dynamic/a1/moving"),
            ("fused δ (moving)", "diag/fused/a1/moving"),
            ("residual-flow EPE moving (px)", "diag/residual_flow/epe/moving"),
+           ("zero-motion change", "diag/zero_motion/change/all"),  # mean |d - d(no motion)| / d: the net reads its volumes
            ("best step", "best_step")]
 
 
