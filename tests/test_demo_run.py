@@ -1,4 +1,5 @@
-"""`dsviz demo-run` (what `make demo` runs): one step from the shipped checkpoint, then the next commands."""
+"""`dsviz demo-run` (what `make demo` runs): one step from the shipped checkpoint, then the next commands; a run
+of another start (an older shipped checkpoint, --from-scratch switched) is set aside, not resumed."""
 import json
 import subprocess
 
@@ -31,3 +32,35 @@ def test_demo_run_continues_the_shipped_checkpoint(tmp_path, synth_cache):
     assert r.returncode == 0, r.stderr[-2000:]
     assert "--weights" not in r.stdout.splitlines()[0] and "resuming from" in r.stdout, r.stdout[-2000:]
     assert "done: step 2" in r.stdout
+
+    # a demo run of another start is not resumed as if it were the shipped model's: moved aside (kept), and afresh
+    r = subprocess.run(dsviz_cmd("demo-run", "--steps", "1", "--no-rerun", "--threads", "1", "--num-workers", "0",
+                                 "--from-scratch", "--out", run), cwd=REPO, env=env(synth_cache), capture_output=True,
+                       text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    old = tmp_path / "demo.old-2"
+    assert f"moved it to {old}" in r.stdout and (old / "weights_2" / "encoder.pth").is_file(), r.stdout[-2000:]
+    assert "resuming from" not in r.stdout and "done: step 1" in r.stdout
+    assert json.loads((run / "demo_start.json").read_text()) == {"start": "scratch"}
+
+
+def test_a_demo_run_resumes_only_its_own_start(tmp_path):
+    """set_aside_other_start: the same start resumes; another, or a run without a record, is moved aside."""
+    from dsviz.commands.demo_run import set_aside_other_start, start_id
+
+    shipped = start_id(False)
+    assert shipped.startswith("demo:") and shipped == start_id(False) and start_id(True) == "scratch"
+    run = tmp_path / "demo"
+    assert set_aside_other_start(run, shipped) is None  # nothing there yet: recorded for the run to come
+    (run / "weights_50").mkdir()
+    (run / "weights_50" / "encoder.pth").write_bytes(b"x")
+    (run / "weights_50" / "trainer_state.pth").write_bytes(b"s")  # what makes it a checkpoint
+    assert set_aside_other_start(run, shipped) is None and (run / "weights_50").is_dir()  # its own start: resume
+    (run / "demo_start.json").write_text(json.dumps({"start": "demo:0123456789abcdef"}))  # an older shipped one
+    moved = set_aside_other_start(run, shipped)
+    assert moved == tmp_path / "demo.old-50" and (moved / "weights_50" / "encoder.pth").read_bytes() == b"x"
+    assert not (run / "weights_50").exists() and json.loads((run / "demo_start.json").read_text())["start"] == shipped
+    (run / "weights_10").mkdir()
+    (run / "weights_10" / "trainer_state.pth").write_bytes(b"s")
+    (run / "demo_start.json").unlink()  # a run from before the record: not known to be the shipped model's
+    assert set_aside_other_start(run, shipped) == tmp_path / "demo.old-10"

@@ -17,7 +17,10 @@ decays x0.1 at step 79 (epoch 11 of 14) and the teacher (with the pose and flow 
 (epoch 12), or from step 0 where the checkpoint's freeze epoch is 0; `--steps N` moves both in proportion.
 
 It always resumes: a second `make demo` continues an interrupted run, or finishes at once when the
-budget is spent (`--steps` larger than before extends it).
+budget is spent (`--steps` larger than before extends it). It resumes only a run of the same start
+(OUT/demo_start.json: the shipped checkpoint's fingerprint, or "scratch"): after the shipped checkpoint
+changed (a new version) or with `--from-scratch` switched, the old run is moved aside to OUT.old-<step>
+(kept, not deleted) and the demo starts afresh, so it never shows an older model as the shipped one.
 """
 from __future__ import annotations
 
@@ -61,6 +64,49 @@ def _dsviz_command() -> str:
     return str(local) if rel.startswith("..") else rel
 
 
+def start_id(from_scratch: bool) -> str:
+    """What a demo run starts from: "scratch", or "demo:<sha256 of the shipped checkpoint's files>"."""
+    import hashlib
+
+    if from_scratch:
+        return "scratch"
+    from dsdepth.predictor import demo_weights
+
+    h = hashlib.sha256()
+    for f in sorted(demo_weights().iterdir()):
+        if f.suffix in (".pth", ".json"):
+            h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return "demo:" + h.hexdigest()[:16]
+
+
+def set_aside_other_start(out: Path, start: str):
+    """If OUT holds checkpoints of another start than `start` (or of an unrecorded one), move OUT to
+    OUT.old-<its step> and return that path; else None. Writes OUT/demo_start.json for a fresh run."""
+    import json
+
+    from dsdepth.training import run_dir as run_folder
+
+    marker = out / "demo_start.json"
+    newest = run_folder.newest_checkpoint(out) if out.is_dir() else None
+    moved = None
+    if newest is not None:
+        try:
+            recorded = json.loads(marker.read_text()).get("start")
+        except (OSError, ValueError, AttributeError):
+            recorded = None
+        if recorded == start:
+            return None
+        moved = out.with_name(f"{out.name}.old-{newest.name.split('_')[-1]}")
+        n = 1
+        while moved.exists():
+            n += 1
+            moved = out.with_name(f"{out.name}.old-{newest.name.split('_')[-1]}-{n}")
+        out.rename(moved)
+    out.mkdir(parents=True, exist_ok=True)
+    marker.write_text(json.dumps({"start": start}))  # a run without checkpoints yet starts from `start` now
+    return moved
+
+
 def _rerun_available() -> bool:
     try:
         return importlib.util.find_spec("dsviz.rerun.observer") is not None and importlib.util.find_spec("rerun") is not None
@@ -73,6 +119,13 @@ def run(args) -> int:
     from dsviz.commands import train
 
     out = Path(args.out)
+    try:
+        moved = set_aside_other_start(out, start_id(args.from_scratch))
+    except FileNotFoundError:
+        moved = None  # no shipped checkpoint: the check below says so in one line
+    if moved is not None:
+        print(f"note: {out} was trained from another start (an older shipped checkpoint, or --from-scratch "
+              f"switched): moved it to {moved}; starting afresh", flush=True)
     argv = ["train", "--data", "synthetic", "--preset", "tiny", "--steps", str(args.steps), "--out", str(out),
             "--resume", "--device", args.device, "--num-workers", str(args.num_workers),
             "--checkpoint-every", "50", "--val-every", "50"]
