@@ -27,7 +27,7 @@ config: the shipped checkpoint's run). `--pipeline DIR` takes every run from a
 
 `--ship` with `--pipeline` reads the rows from the queue's ablation on the shipped recipe instead
 (0 = DIR/ship-static4[-sN], 6 = DIR/ship-final4[-sN]: the shipped checkpoint's last stage per seed, with
-both volumes and with the static one only; 1-5 = DIR/ship-rowR, seed 0 only); `--ship final2` reads
+both volumes and with the static one only; 1-5 = DIR/ship-rowR[-sN]); `--ship final2` reads
 session 15's at consistency 0.005 (0 = DIR/ship-static[-sN], 6 = DIR/ship-final2[-sN]):
 
     .venv/bin/python benchmarks/ablation_synthetic.py --pipeline runs/s15 --ship --rows all --seeds 0,1,2 --eval-only

@@ -38,8 +38,8 @@ starts once the jobs it needs are done; a finished job is skipped):
               recipe) ship-final4's fine-tune with train.seed=S (ship-final4 itself is seed 0), and the same
               with --fusion static --set model.use_flow_net=false (the ManyDepth row): both from ship-matching2,
               the same teacher, pose net and features, so the rows differ only by the dynamic volume.
-              ship-row1 ... ship-row5 (seed 0 only): the middle rows of Table 5 (as row1..row5 below) on
-              that same start and schedule. Not part of the default set; name them with --jobs and --seeds 0,1,2.
+              ship-row1 ... ship-row5: the middle rows of Table 5 (as row1..row5 below) on that same start
+              and schedule (with --seeds, ship-row4-s1, ...). Not part of the default set; name them with --jobs and --seeds 0,1,2.
     ship-static, ship-final2-s1, ship-static-s1, ...   (session 15) the same two rows on ship-final2 (0.005)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
@@ -214,13 +214,13 @@ def ship_ablation_jobs(out: Path, py, common, seed: int):
     """The last stage of a shipped recipe (1000 steps at 1e-4 from ship-matching2, the teacher frozen) with
     `train.seed` = seed, with both volumes and with the static one only, for both recipes: final4 (the
     preset's consistency weight; ship-final4 is its seed 0 and the shipped checkpoint) and final2 (0.005;
-    ship-final2 is its seed 0). final4's seed 0 also has the middle rows of Table 5 (ship-row1 ...
-    ship-row5: TABLE5_ROWS' fusion, APM and PD)."""
+    ship-final2 is its seed 0). final4 also has the middle rows of Table 5 (ship-row1[-sS] ...
+    ship-row5[-sS]: TABLE5_ROWS' fusion, APM and PD)."""
     jobs = {}
     static = ["--fusion", "static", "--set", "model.use_flow_net=false"]
     for recipe, pinned in (("final4", []), ("final2", list(CONSISTENCY_0005))):
         rows = [(6, []), (0, static)]
-        if seed == 0 and recipe == "final4":  # the paper's other rows, one seed each (its Table 5)
+        if recipe == "final4":  # the paper's other rows (its Table 5; the README runs them with seed 0)
             rows += [(row, ["--fusion", fusion, "--set", f"loss.apm={str(apm).lower()}",
                             "--set", f"loss.pyramid_distillation={str(pd).lower()}"])
                      for row, (fusion, apm, pd) in TABLE5_ROWS.items()]

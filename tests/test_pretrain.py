@@ -335,7 +335,7 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     # beyond the chain only the ablation on it (per seed), and none of that is in the default queue
     extra = {j for j in jobs if j.startswith("ship-") and j not in pipe.SHIP_JOBS}
     assert extra == {"ship-static", "ship-static-s1", "ship-final2-s1", "ship-static4", "ship-static4-s1",
-                     "ship-final4-s1"} | {f"ship-row{r}" for r in range(1, 6)}
+                     "ship-final4-s1"} | {f"ship-row{r}{s}" for r in range(1, 6) for s in ("", "-s1")}
     # a pretraining stage is done by its report, the training job by the queue's done.json
     (tmp_path / "ship-matching").mkdir()
     (tmp_path / "ship-final").mkdir()
@@ -385,16 +385,17 @@ def test_ablation_on_the_shipped_recipe_differs_from_its_last_stage_only_by_the_
     assert pipe.ship_job_name(6, 0) == "ship-final4"  # by default the shipped checkpoint's recipe
     assert "loss.consistency_weight=0.005" in _arg(jobs["ship-final2"][0], "--set")
     assert not [a for a in _arg(jobs["ship-final4"][0], "--set") if a.startswith("loss.consistency_weight")]
-    # the middle rows of Table 5: seed 0 only, the same start with that row's fusion, APM and PD
+    # the middle rows of Table 5: the same start with that row's fusion, APM and PD, per seed
     base = _arg(jobs["ship-final4"][0], "--set")
     for row, (fusion, apm, pd) in pipe.TABLE5_ROWS.items():
-        cmd, deps = jobs[pipe.ship_job_name(row, 0)]
-        assert pipe.ship_job_name(row, 0) == f"ship-row{row}" and pipe.ship_job_name(row, 1) not in jobs
-        assert deps == ("ship-matching2",) and _arg(cmd, "--fusion") == [fusion]
-        assert _arg(cmd, "--weights") == ["P/ship-matching2", "P/ship-matching2"]
-        assert _arg(cmd, "--set") == base + ["train.seed=0", f"loss.apm={str(apm).lower()}",
-                                             f"loss.pyramid_distillation={str(pd).lower()}"]
-        assert _arg(cmd, "--steps") == ["1000"]
+        for seed in (0, 2):
+            cmd, deps = jobs[pipe.ship_job_name(row, seed)]
+            assert pipe.ship_job_name(row, seed) == f"ship-row{row}" + (f"-s{seed}" if seed else "")
+            assert deps == ("ship-matching2",) and _arg(cmd, "--fusion") == [fusion]
+            assert _arg(cmd, "--weights") == ["P/ship-matching2", "P/ship-matching2"]
+            assert _arg(cmd, "--set") == base + [f"train.seed={seed}", f"loss.apm={str(apm).lower()}",
+                                                 f"loss.pyramid_distillation={str(pd).lower()}"]
+            assert _arg(cmd, "--steps") == ["1000"] and _arg(cmd, "--out") == [f"P/{pipe.ship_job_name(row, seed)}"]
     default = subprocess.run([sys.executable, str(REPO / "benchmarks" / "pipeline_synthetic.py"), "--out",
                               str(tmp_path), "--seeds", "0,1", "--status"], capture_output=True, text=True, timeout=120)
     listed = [line.split()[0] for line in default.stdout.splitlines()]
