@@ -84,6 +84,7 @@ def set_aside_other_start(out: Path, start: str):
     OUT.old-<its step> and return that path; else None. Writes OUT/demo_start.json for a fresh run."""
     import json
 
+    from dsdepth.checkpoint import step_of
     from dsdepth.training import run_dir as run_folder
 
     marker = out / "demo_start.json"
@@ -96,11 +97,11 @@ def set_aside_other_start(out: Path, start: str):
             recorded = None
         if recorded == start:
             return None
-        moved = out.with_name(f"{out.name}.old-{newest.name.split('_')[-1]}")
-        n = 1
-        while moved.exists():
+        base, n = f"{out.name}.old-{step_of(newest)}", 1
+        moved = out.with_name(base)
+        while moved.exists():  # an earlier set-aside run of that step stays too
             n += 1
-            moved = out.with_name(f"{out.name}.old-{newest.name.split('_')[-1]}-{n}")
+            moved = out.with_name(f"{base}-{n}")
         out.rename(moved)
     out.mkdir(parents=True, exist_ok=True)
     marker.write_text(json.dumps({"start": start}))  # a run without checkpoints yet starts from `start` now
