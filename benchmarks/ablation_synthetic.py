@@ -53,7 +53,7 @@ from dsdepth.config import get_preset  # noqa: E402
 from dsdepth.data.synthetic import SyntheticDataset, parse_size  # noqa: E402
 from dsdepth.evaluation.evaluate import evaluate_model  # noqa: E402
 from dsdepth.training.trainer import Trainer  # noqa: E402
-from pipeline_synthetic import job_name, ship_job_name  # noqa: E402
+from pipeline_synthetic import SHIP_RECIPES, job_name, ship_job_name  # noqa: E402
 
 ROWS = [  # name, fusion, apm, pyramid distillation
     ("static only (ManyDepth baseline)", "static", False, False),
@@ -185,7 +185,7 @@ def main():
     ap.add_argument("--eval-only", action="store_true",
                     help="train nothing: evaluate each run's best weights so far (an unfinished run is marked)")
     ap.add_argument("--pipeline", metavar="DIR", help="runs from a pipeline_synthetic.py folder (see above)")
-    ap.add_argument("--ship", nargs="?", const="final4", choices=("final4", "final2"),
+    ap.add_argument("--ship", nargs="?", const="final4", choices=tuple(SHIP_RECIPES),
                     help="with --pipeline: the rows from its ablation on the shipped recipe's last stage, "
                          "final4 (the default: ship-static4 / ship-rowR / ship-final4) or final2 (see above)")
     ap.add_argument("--run", action="append", default=[], metavar="ROW:SEED=DIR",

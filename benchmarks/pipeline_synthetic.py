@@ -78,12 +78,16 @@ def job_name(row: int, seed: int) -> str:
     return {0: "static", 6: "full"}.get(row, f"row{row}") + ("" if seed == 0 else f"-s{seed}")
 
 
+# the ablations on a shipped recipe's last stage: recipe -> (folders of rows 0 and 6, the --set it pins, has
+# the middle rows). final4 is the shipped checkpoint's; final2 session 15's, at the consistency weight of then
+SHIP_RECIPES = {"final4": ({0: "ship-static4", 6: "ship-final4"}, (), True),
+                "final2": ({0: "ship-static", 6: "ship-final2"}, ("--set", "loss.consistency_weight=0.005"), False)}
+
+
 def ship_job_name(row: int, seed: int, recipe: str = "final4") -> str:
     """The folder of an ablation run on a shipped recipe's last stage (SHIP_RECIPES); seed s > 0 adds -sS.
-    final4 (the shipped checkpoint's): 0 -> ship-static4, 6 -> ship-final4, 1-5 -> ship-rowR;
-    final2 (session 15's, consistency 0.005): 0 -> ship-static, 6 -> ship-final2."""
-    names = {"final4": {0: "ship-static4", 6: "ship-final4"}, "final2": {0: "ship-static", 6: "ship-final2"}}[recipe]
-    return names.get(row, f"ship-row{row}") + ("" if seed == 0 else f"-s{seed}")
+    final4: 0 -> ship-static4, 6 -> ship-final4, 1-5 -> ship-rowR; final2: 0 -> ship-static, 6 -> ship-final2."""
+    return SHIP_RECIPES[recipe][0].get(row, f"ship-row{row}") + ("" if seed == 0 else f"-s{seed}")
 
 
 def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=None, pretrain_steps=None,
@@ -158,7 +162,7 @@ SHIP_TRAIN_JOBS = ("ship-final", "ship-teach", "ship-final2", "ship-teach2", "sh
 COPY_FIRST = {"ship-refit-more": "ship-refit-ft", "ship-teach2": "ship-teach"}
 SHIP_MATCHING2_SETS = ("train.matching_pretrain_moving_weight=1.0",)
 # ship-final2 / ship-final3 and their ablation ran at the tiny preset's consistency weight of the time
-CONSISTENCY_0005 = ("--set", "loss.consistency_weight=0.005")
+CONSISTENCY_0005 = SHIP_RECIPES["final2"][1]
 
 
 def fine_tune(out: Path, py, common, name, start, extra, steps="1000", freeze=("train.freeze_teacher_epoch=0",),
@@ -218,9 +222,9 @@ def ship_ablation_jobs(out: Path, py, common, seed: int):
     ship-row5[-sS]: TABLE5_ROWS' fusion, APM and PD)."""
     jobs = {}
     static = ["--fusion", "static", "--set", "model.use_flow_net=false"]
-    for recipe, pinned in (("final4", []), ("final2", list(CONSISTENCY_0005))):
+    for recipe, (_, pinned, middle_rows) in SHIP_RECIPES.items():
         rows = [(6, []), (0, static)]
-        if recipe == "final4":  # the paper's other rows (its Table 5; the README runs them with seed 0)
+        if middle_rows:  # the paper's other rows (its Table 5; the README runs them with seed 0)
             rows += [(row, ["--fusion", fusion, "--set", f"loss.apm={str(apm).lower()}",
                             "--set", f"loss.pyramid_distillation={str(pd).lower()}"])
                      for row, (fusion, apm, pd) in TABLE5_ROWS.items()]
@@ -232,7 +236,7 @@ def ship_ablation_jobs(out: Path, py, common, seed: int):
             # concatenation branch; complementary / concatenate: the fusion module): a start with a further
             # (pretraining) --weights may leave out parts (load_weights); ship-matching2's own features again
             _, (cmd, needs) = fine_tune(out, py, common, name, "ship-matching2",
-                                        pinned + ["--set", f"train.seed={seed}"] + extra,
+                                        list(pinned) + ["--set", f"train.seed={seed}"] + extra,
                                         stages=("ship-matching2",) if row != 6 else ())
             jobs[name] = (cmd, needs)
     return jobs
