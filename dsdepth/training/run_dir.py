@@ -46,8 +46,12 @@ def _retire_copied_last(run_dir: Path, last: Path) -> None:
 
     state = last / STATE_FILE
     step = torch.load(state, map_location="cpu", weights_only=False).get("step") if state.is_file() else None
-    if step is None:
-        os.rename(last, run_dir / "last.copy")  # never deleted: it may be the only copy of these weights
+    if step is None:  # never deleted: it may be the only copy of these weights (an earlier one keeps its name)
+        target, n = run_dir / "last.copy", 1
+        while target.exists():
+            n += 1
+            target = run_dir / f"last.copy-{n}"
+        os.rename(last, target)
     elif not (run_dir / f"weights_{step}").exists():
         os.rename(last, run_dir / f"weights_{step}")
     else:
