@@ -117,6 +117,36 @@ def test_eval_takes_weights_demo(capsys, synth_cache):
     assert "synthetic, whole image, 1 images" in out and "DS-Depth" in out
 
 
+
+def test_eval_synthetic_split_reads_the_training_scenes(capsys, synth_cache, tmp_path):
+    """--synthetic-split train scores the scenes the weights were trained on (not the test ones): the
+    gap between the two is the overfitting a user reads off."""
+    import json
+
+    from dsdepth.data.synthetic import SyntheticDataset
+
+    res = {}
+    for split in ("train", "test"):
+        out = tmp_path / f"{split}.json"
+        assert main(["eval", "--weights", "demo", "--synthetic-sequences", "1", "--synthetic-frames", "3",
+                     "--max-batches", "1", "--no-diagnostics", "--synthetic-split", split, "--json", str(out)]) == 0
+        res[split] = json.loads(out.read_text())["multi"]
+    text = capsys.readouterr().out
+    assert "synthetic (train scenes), whole image, 1 images" in text
+    assert "synthetic, whole image, 1 images" in text
+    assert res["train"]["abs_rel"] != res["test"]["abs_rel"]
+    # the train scene is the trainer's first sequence: same seed rule, different from the test's
+    tr = SyntheticDataset(split="train", num_sequences=1, frames_per_sequence=3)
+    te = SyntheticDataset(split="test", num_sequences=1, frames_per_sequence=3)
+    assert not torch.equal(torch.as_tensor(tr[0]["color/0"]), torch.as_tensor(te[0]["color/0"]))
+
+
+def test_eval_synthetic_split_refuses_a_data_folder(capsys, tmp_path):
+    assert main(["eval", "--weights", "demo", "--data-path", str(tmp_path), "--synthetic-split", "train"]) != 0
+    line = _one_error_line(capsys.readouterr().err)
+    assert "--synthetic-split train" in line and "--data-path" in line
+
+
 # ---------------------------------------------------------------- --resume
 
 def _saved_run(tmp_path, checkpoint=True):

@@ -27,6 +27,10 @@ def add_arguments(p):
     p.add_argument("--max-batches", type=int, help="evaluate only the first N batches (quick look)")
     p.add_argument("--synthetic-sequences", type=int, default=2, help="synthetic test sequences (default 2)")
     p.add_argument("--synthetic-frames", type=int, default=12, help="frames per synthetic test sequence (default 12)")
+    p.add_argument("--synthetic-split", default="test", choices=["test", "val", "train"],
+                   help="which synthetic scenes (default test). train: the first --synthetic-sequences of the "
+                        "scenes the weights were trained on (their data.seed), to read the gap between training "
+                        "and test scenes")
     add_device_argument(p)
     p.add_argument("--json", help="write every number to this JSON file")
     p.add_argument("--no-diagnostics", action="store_true",
@@ -85,12 +89,15 @@ def run(args) -> int:
     gt_list = masks = None
     from dsviz.examples import ExampleDataset, is_example_folder
 
+    if split == "synthetic" and args.data_path and args.synthetic_split != "test":
+        raise ValueError(f"--synthetic-split {args.synthetic_split} picks rendered scenes; --data-path "
+                         f"{args.data_path} holds its own (leave one of them out)")
     if split == "synthetic" and args.data_path and is_example_folder(args.data_path):
         ds = ExampleDataset(args.data_path, (cfg.model.width, cfg.model.height))  # one pair, as the page runs it
     elif split == "synthetic":
         from dsdepth.data.synthetic import SyntheticDataset
 
-        ds = SyntheticDataset(root=args.data_path, split="test", num_sequences=args.synthetic_sequences,
+        ds = SyntheticDataset(root=args.data_path, split=args.synthetic_split, num_sequences=args.synthetic_sequences,
                               frames_per_sequence=args.synthetic_frames, size=(cfg.model.width, cfg.model.height),
                               seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor)
     else:
@@ -112,7 +119,8 @@ def run(args) -> int:
     size = f"{cfg.model.width}x{cfg.model.height}"
     rows = {f"DS-Depth ({cfg.model.fusion}, 2 frames)": dict(res["multi"], extra=[size]),
             "single-frame teacher": dict(res["teacher"], extra=[size])}
-    print(f"{split}, {region}, {res['multi']['n_images']} images"
+    scenes = f" ({args.synthetic_split} scenes)" if split == "synthetic" and args.synthetic_split != "test" else ""
+    print(f"{split}{scenes}, {region}, {res['multi']['n_images']} images"
           + (", median scaling" if not args.no_median_scaling else ""))
     print(format_table(rows, ["WxH"]))
     print(f"consistency error (teacher vs lowest-cost depth, Fig. 8a): {res['consistency_error']:.3f}")
