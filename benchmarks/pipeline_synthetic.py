@@ -40,6 +40,10 @@ starts once the jobs it needs are done; a finished job is skipped):
               the same teacher, pose net and features, so the rows differ only by the dynamic volume.
               ship-row1 ... ship-row5: the middle rows of Table 5 (as row1..row5 below) on that same start
               and schedule (with --seeds, ship-row4-s1, ...). Not part of the default set; name them with --jobs and --seeds 0,1,2.
+    ship-teach5-1000x7, ship-final5-1000x7, ship-teach5-3000x3, ship-final5-3000x3   (session 17) the teach
+              run (2400 steps) and the multi-frame fine-tune (1000 steps) again from ship-final4, on more
+              training scenes (SCENES: 1000 sequences of 7 frames, 3000 of 3, against the preset's 240 of 7).
+              Not part of the default set.
     ship-static, ship-final2-s1, ship-static-s1, ...   (session 15) the same two rows on ship-final2 (0.005)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
@@ -139,6 +143,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
                                        "--set", "train.flow_pretrain_input=model"] + refit + common, (full,))
         if seed == seeds[0]:
             jobs.update(ship_jobs(out, py, common, f"{full}-refit"))
+            jobs.update(scenes_jobs(out, py, common))
         jobs.update(ship_ablation_jobs(out, py, common, seed))
         jobs[static] = (py + train + ["--out", str(out / static), "--fusion", "static",
                                               "--set", "model.use_flow_net=false"], ("flow", "pose"))
@@ -241,6 +246,24 @@ def ship_ablation_jobs(out: Path, py, common, seed: int):
             jobs[name] = (cmd, needs)
     return jobs
 
+
+
+# session 17: the training scenes of the teach run and fine-tune (the preset: 240 sequences of 7 frames)
+SCENES = {"1000x7": ("data.synthetic_sequences=1000",),
+          "3000x3": ("data.synthetic_sequences=3000", "data.synthetic_frames=3")}
+
+
+def scenes_jobs(out: Path, py, common):
+    """ship-teach5-<scenes> (ship-teach's command from ship-final4) and ship-final5-<scenes> (ship-final4's from
+    it), both on the SCENES' training data."""
+    fine_tune_ = partial(fine_tune, out, py, common)
+    jobs = {}
+    for tag, sets in SCENES.items():
+        data = [a for x in sets for a in ("--set", x)]
+        jobs.update([fine_tune_(f"ship-teach5-{tag}", "ship-final4", data, "2400",
+                                ("train.freeze_pose_net=true", "train.freeze_flow_net=true")),
+                     fine_tune_(f"ship-final5-{tag}", f"ship-teach5-{tag}", data)])
+    return jobs
 
 # the rows of Table 5 between the two ends (0 static only = `static`, 6 DS-Depth = `full`):
 # index in ablation_synthetic.ROWS -> (fusion, APM, pyramid distillation)

@@ -335,7 +335,17 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     # beyond the chain only the ablation on it (per seed), and none of that is in the default queue
     extra = {j for j in jobs if j.startswith("ship-") and j not in pipe.SHIP_JOBS}
     assert extra == {"ship-static", "ship-static-s1", "ship-final2-s1", "ship-static4", "ship-static4-s1",
-                     "ship-final4-s1"} | {f"ship-row{r}{s}" for r in range(1, 6) for s in ("", "-s1")}
+                     "ship-final4-s1"} | {f"ship-row{r}{s}" for r in range(1, 6) for s in ("", "-s1")} | {
+                     f"ship-{stage}5-{tag}" for stage in ("teach", "final") for tag in ("1000x7", "3000x3")}
+    # session 17: the teach run and the fine-tune on more scenes, ship-teach's and ship-final4's commands plus the data
+    for tag, data in (("1000x7", ["data.synthetic_sequences=1000"]),
+                      ("3000x3", ["data.synthetic_sequences=3000", "data.synthetic_frames=3"])):
+        t5, deps = jobs[f"ship-teach5-{tag}"]
+        assert _arg(t5, "--weights") == ["P/ship-final4"] and deps == ("ship-final4",)
+        assert _arg(t5, "--steps") == ["2400"] and _arg(t5, "--set") == _arg(teach, "--set") + data
+        f5, deps = jobs[f"ship-final5-{tag}"]
+        assert _arg(f5, "--weights") == [f"P/ship-teach5-{tag}"] and deps == (f"ship-teach5-{tag}",)
+        assert _arg(f5, "--set") == _arg(jobs["ship-final4"][0], "--set") + data
     # a pretraining stage is done by its report, the training job by the queue's done.json
     (tmp_path / "ship-matching").mkdir()
     (tmp_path / "ship-final").mkdir()
