@@ -33,17 +33,18 @@ starts once the jobs it needs are done; a finished job is skipped):
               ship-matching3   as ship-matching2, from ship-teach2 and ship-refit-more
               ship-final3      as ship-final2, from ship-matching3
     ship-final4   (session 16) ship-final2 at the preset's consistency weight, 0.001 (ship-final2 and
-              ship-final3 pin session 15's 0.005): ship-final4/last is the shipped checkpoint
+              ship-final3 pin session 15's 0.005): ship-final4/last was the shipped checkpoint until session 17
     ship-static4, ship-final4-s1, ship-static4-s1, ..., ship-row1 ... ship-row5   (the ablation on the shipped
               recipe) ship-final4's fine-tune with train.seed=S (ship-final4 itself is seed 0), and the same
               with --fusion static --set model.use_flow_net=false (the ManyDepth row): both from ship-matching2,
               the same teacher, pose net and features, so the rows differ only by the dynamic volume.
               ship-row1 ... ship-row5: the middle rows of Table 5 (as row1..row5 below) on that same start
               and schedule (with --seeds, ship-row4-s1, ...). Not part of the default set; name them with --jobs and --seeds 0,1,2.
-    ship-teach5-1000x7, ship-final5-1000x7, ship-teach5-3000x3, ship-final5-3000x3   (session 17) the teach
-              run (2400 steps) and the multi-frame fine-tune (1000 steps) again from ship-final4, on more
-              training scenes (SCENES: 1000 sequences of 7 frames, 3000 of 3, against the preset's 240 of 7).
-              Not part of the default set.
+    ship-final6-1000x7   (session 17) ship-final4's fine-tune continued for 1000 steps on 1000 training
+              sequences of 7 frames (the preset's: 240): ship-final6-1000x7/last is the shipped checkpoint
+    ship-final6-3000x3, ship-teach5-1000x7, ship-final5-1000x7, ship-teach5-3000x3, ship-final5-3000x3
+              (session 17, not in the default set) the same on 3000 sequences of 3 frames, and the teach run
+              (2400 steps, as ship-teach) with the fine-tune after it, both on those scenes (SCENES)
     ship-static, ship-final2-s1, ship-static-s1, ...   (session 15) the same two rows on ship-final2 (0.005)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
@@ -160,8 +161,9 @@ POSE_DATA = ["--set", "data.synthetic_sequences=3000", "--set", "data.synthetic_
              "--set", "data.synthetic_val_sequences=40"]
 SHIP_JOBS = ("ship-pose", "ship-refit", "ship-pose-ft", "ship-refit-ft", "ship-matching", "ship-final",
              "ship-teach", "ship-refit-more", "ship-matching2", "ship-final2", "ship-teach2", "ship-matching3",
-             "ship-final3", "ship-final4")
-SHIP_TRAIN_JOBS = ("ship-final", "ship-teach", "ship-final2", "ship-teach2", "ship-final3", "ship-final4")  # `dsviz train` jobs;
+             "ship-final3", "ship-final4", "ship-final6-1000x7")
+SHIP_TRAIN_JOBS = ("ship-final", "ship-teach", "ship-final2", "ship-teach2", "ship-final3", "ship-final4",
+                   "ship-final6-1000x7")  # `dsviz train` jobs;
 # the other ship-* pretrain. Jobs that start as a copy of another job's folder and resume it (a stage continued
 # past its first end):
 COPY_FIRST = {"ship-refit-more": "ship-refit-ft", "ship-teach2": "ship-teach"}
@@ -184,7 +186,8 @@ def fine_tune(out: Path, py, common, name, start, extra, steps="1000", freeze=("
 def ship_jobs(out: Path, py, common, refit: str):
     """The stages that turned the full run's refit (`refit`, a job name) into the shipped checkpoint, each
     starting from the one before (README: the pose net, the flow refits, the matching features, the
-    multi-frame fine-tune); ship-final4/last is assets/demo_weights."""
+    multi-frame fine-tune); ship-final6-1000x7 (scenes_jobs) continues ship-final4, and its last/ is
+    assets/demo_weights."""
     model_input = ["--set", "train.flow_pretrain_input=model"]
 
     def stage(name, what, weights, extra, needs):
@@ -254,13 +257,15 @@ SCENES = {"1000x7": ("data.synthetic_sequences=1000",),
 
 
 def scenes_jobs(out: Path, py, common):
-    """ship-teach5-<scenes> (ship-teach's command from ship-final4) and ship-final5-<scenes> (ship-final4's from
-    it), both on the SCENES' training data."""
+    """On the SCENES' training data: ship-final6-<scenes> (ship-final4's command from ship-final4 itself: its
+    fine-tune continued), ship-teach5-<scenes> (ship-teach's command from ship-final4) and ship-final5-<scenes>
+    (ship-final4's from ship-teach5)."""
     fine_tune_ = partial(fine_tune, out, py, common)
     jobs = {}
     for tag, sets in SCENES.items():
         data = [a for x in sets for a in ("--set", x)]
-        jobs.update([fine_tune_(f"ship-teach5-{tag}", "ship-final4", data, "2400",
+        jobs.update([fine_tune_(f"ship-final6-{tag}", "ship-final4", data),
+                     fine_tune_(f"ship-teach5-{tag}", "ship-final4", data, "2400",
                                 ("train.freeze_pose_net=true", "train.freeze_flow_net=true")),
                      fine_tune_(f"ship-final5-{tag}", f"ship-teach5-{tag}", data)])
     return jobs

@@ -336,7 +336,7 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     extra = {j for j in jobs if j.startswith("ship-") and j not in pipe.SHIP_JOBS}
     assert extra == {"ship-static", "ship-static-s1", "ship-final2-s1", "ship-static4", "ship-static4-s1",
                      "ship-final4-s1"} | {f"ship-row{r}{s}" for r in range(1, 6) for s in ("", "-s1")} | {
-                     f"ship-{stage}5-{tag}" for stage in ("teach", "final") for tag in ("1000x7", "3000x3")}
+                     f"ship-{stage}5-{tag}" for stage in ("teach", "final") for tag in ("1000x7", "3000x3")} | {"ship-final6-3000x3"}
     # session 17: the teach run and the fine-tune on more scenes, ship-teach's and ship-final4's commands plus the data
     for tag, data in (("1000x7", ["data.synthetic_sequences=1000"]),
                       ("3000x3", ["data.synthetic_sequences=3000", "data.synthetic_frames=3"])):
@@ -346,6 +346,10 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
         f5, deps = jobs[f"ship-final5-{tag}"]
         assert _arg(f5, "--weights") == [f"P/ship-teach5-{tag}"] and deps == (f"ship-teach5-{tag}",)
         assert _arg(f5, "--set") == _arg(jobs["ship-final4"][0], "--set") + data
+        f6, deps = jobs[f"ship-final6-{tag}"]  # ship-final4's fine-tune continued on the scenes
+        assert _arg(f6, "--weights") == ["P/ship-final4"] and deps == ("ship-final4",)
+        assert _arg(f6, "--set") == _arg(jobs["ship-final4"][0], "--set") + data and _arg(f6, "--steps") == ["1000"]
+    assert pipe.SHIP_JOBS[-1] == "ship-final6-1000x7"  # the shipped checkpoint, last of the default chain
     # a pretraining stage is done by its report, the training job by the queue's done.json
     (tmp_path / "ship-matching").mkdir()
     (tmp_path / "ship-final").mkdir()
@@ -392,7 +396,7 @@ def test_ablation_on_the_shipped_recipe_differs_from_its_last_stage_only_by_the_
                 i = same.index("--num-workers")
                 assert full == same[:i] + ["--set", f"train.seed={seed}"] + same[i:]  # nothing else differs
         assert pipe.ship_job_name(6, 0, recipe) == shipped_name  # the chain's own run is seed 0
-    assert pipe.ship_job_name(6, 0) == "ship-final4"  # by default the shipped checkpoint's recipe
+    assert pipe.ship_job_name(6, 0) == "ship-final4"  # by default session 16's recipe (the shipped one continues it)
     assert "loss.consistency_weight=0.005" in _arg(jobs["ship-final2"][0], "--set")
     assert not [a for a in _arg(jobs["ship-final4"][0], "--set") if a.startswith("loss.consistency_weight")]
     # the middle rows of Table 5: the same start with that row's fusion, APM and PD, per seed
