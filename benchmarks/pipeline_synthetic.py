@@ -250,7 +250,6 @@ def ship_ablation_jobs(out: Path, py, common, seed: int):
     return jobs
 
 
-
 # session 17: the training scenes of the teach run and fine-tune (the preset: 240 sequences of 7 frames)
 SCENES = {"1000x7": ("data.synthetic_sequences=1000",),
           "3000x3": ("data.synthetic_sequences=3000", "data.synthetic_frames=3")}
@@ -269,6 +268,7 @@ def scenes_jobs(out: Path, py, common):
                                 ("train.freeze_pose_net=true", "train.freeze_flow_net=true")),
                      fine_tune_(f"ship-final5-{tag}", f"ship-teach5-{tag}", data)])
     return jobs
+
 
 # the rows of Table 5 between the two ends (0 static only = `static`, 6 DS-Depth = `full`):
 # index in ablation_synthetic.ROWS -> (fusion, APM, pyramid distillation)

@@ -117,7 +117,6 @@ def test_eval_takes_weights_demo(capsys, synth_cache):
     assert "synthetic, whole image, 1 images" in out and "DS-Depth" in out
 
 
-
 def test_eval_synthetic_split_reads_the_training_scenes(capsys, synth_cache, tmp_path):
     """--synthetic-split train scores the scenes the weights were trained on (not the test ones): the
     gap between the two is the overfitting a user reads off."""
