@@ -45,6 +45,11 @@ starts once the jobs it needs are done; a finished job is skipped):
     ship-final6-3000x3, ship-teach5-1000x7, ship-final5-1000x7, ship-teach5-3000x3, ship-final5-3000x3
               (session 17, not in the default set) the same on 3000 sequences of 3 frames, and the teach run
               (2400 steps, as ship-teach) with the fine-tune after it, both on those scenes (SCENES)
+    ship-final7 ... ship-final10, ship-final8-noaug; ship-final7b ... ship-final10b, ship-final8b-noaug
+              (session 18, LONGER: not in the default set) the fine-tune continued from ship-final5-3000x3
+              (chain "") and from ship-final6-1000x7 (chain "b"): 2000 steps at 1e-4 and 1000 at 1e-5 on
+              3000 sequences of 3 frames (7, 8), the same on 6000 (9, 10); -noaug: 1000 steps more from 8
+              without matching augmentation
     ship-static, ship-final2-s1, ship-static-s1, ...   (session 15) the same two rows on ship-final2 (0.005)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
@@ -145,6 +150,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
         if seed == seeds[0]:
             jobs.update(ship_jobs(out, py, common, f"{full}-refit"))
             jobs.update(scenes_jobs(out, py, common))
+            jobs.update(longer_jobs(out, py, common))
         jobs.update(ship_ablation_jobs(out, py, common, seed))
         jobs[static] = (py + train + ["--out", str(out / static), "--fusion", "static",
                                               "--set", "model.use_flow_net=false"], ("flow", "pose"))
@@ -274,6 +280,34 @@ def scenes_jobs(out: Path, py, common):
 # index in ablation_synthetic.ROWS -> (fusion, APM, pyramid distillation)
 TABLE5_ROWS = {1: ("dynamic", False, False), 2: ("complementary", False, False), 3: ("concatenate", False, False),
                4: ("both", False, False), 5: ("both", True, False)}
+# session 18: the multi-frame fine-tune continued (teacher, pose and flow frozen) on more scenes, 2000 steps at
+# 1e-4 then 1000 at 1e-5 (the preset's step down, x0.1), once on 3000 and once on 6000 sequences of 3 frames;
+# chain "" from ship-final5-3000x3 (the teacher of the teach run on those scenes), chain "b" from
+# ship-final6-1000x7 (session 16's teacher); -noaug: ship-final8[b] 1000 steps more without matching augmentation
+LONGER = ((7, "2000", "1e-4", "3000x3"), (8, "1000", "1e-5", "3000x3"), (9, "2000", "1e-4", "6000x3"),
+          (10, "1000", "1e-5", "6000x3"))
+LONGER_SCENES = {"3000x3": SCENES["3000x3"], "6000x3": ("data.synthetic_sequences=6000", "data.synthetic_frames=3")}
+LONGER_CHAINS = {"": "ship-final5-3000x3", "b": "ship-final6-1000x7"}
+
+
+def longer_jobs(out: Path, py, common):
+    """LONGER's stages on each of LONGER_CHAINS: ship-final7[b] ... ship-final10[b], each from the one before,
+    and ship-final8[b]-noaug."""
+    jobs = {}
+    for chain, start in LONGER_CHAINS.items():
+        prev = start
+        for n, steps, lr, scenes in LONGER:
+            data = [a for x in LONGER_SCENES[scenes] for a in ("--set", x)]
+            name = f"ship-final{n}{chain}"
+            rate = ["--set", f"train.lr={lr}"] if lr != "1e-4" else []  # fine_tune's own rate is 1e-4
+            jobs.update([fine_tune(out, py, common, name, prev, data + rate, steps)])
+            if n == 8:
+                jobs.update([fine_tune(out, py, common, f"{name}-noaug", name,
+                                       data + ["--set", "train.matching_augmentation=false"])])
+            prev = name
+    return jobs
+
+
 DEFAULT_JOBS = ("pose", "matching", "flow", "full", "full-refit") + SHIP_JOBS + ("static",)
 
 

@@ -336,7 +336,8 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     extra = {j for j in jobs if j.startswith("ship-") and j not in pipe.SHIP_JOBS}
     assert extra == {"ship-static", "ship-static-s1", "ship-final2-s1", "ship-static4", "ship-static4-s1",
                      "ship-final4-s1"} | {f"ship-row{r}{s}" for r in range(1, 6) for s in ("", "-s1")} | {
-                     f"ship-{stage}5-{tag}" for stage in ("teach", "final") for tag in ("1000x7", "3000x3")} | {"ship-final6-3000x3"}
+                     f"ship-{stage}5-{tag}" for stage in ("teach", "final") for tag in ("1000x7", "3000x3")} | {"ship-final6-3000x3"} | {
+                     f"ship-final{n}{c}" for n in (7, 8, 9, 10) for c in ("", "b")} | {"ship-final8-noaug", "ship-final8b-noaug"}
     # session 17: the teach run and the fine-tune on more scenes, ship-teach's and ship-final4's commands plus the data
     for tag, data in (("1000x7", ["data.synthetic_sequences=1000"]),
                       ("3000x3", ["data.synthetic_sequences=3000", "data.synthetic_frames=3"])):
@@ -349,6 +350,19 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
         f6, deps = jobs[f"ship-final6-{tag}"]  # ship-final4's fine-tune continued on the scenes
         assert _arg(f6, "--weights") == ["P/ship-final4"] and deps == ("ship-final4",)
         assert _arg(f6, "--set") == _arg(jobs["ship-final4"][0], "--set") + data and _arg(f6, "--steps") == ["1000"]
+    # session 18: that fine-tune continued on 3000 then 6000 scenes, 2000 steps at 1e-4 and 1000 at 1e-5 each
+    scenes3, scenes6 = (["data.synthetic_sequences=3000", "data.synthetic_frames=3"],
+                        ["data.synthetic_sequences=6000", "data.synthetic_frames=3"])
+    for chain, start in (("", "ship-final5-3000x3"), ("b", "ship-final6-1000x7")):
+        for n, steps, rate, data in ((7, "2000", [], scenes3), (8, "1000", ["train.lr=1e-5"], scenes3),
+                                     (9, "2000", [], scenes6), (10, "1000", ["train.lr=1e-5"], scenes6)):
+            cmd, deps = jobs[f"ship-final{n}{chain}"]
+            assert deps == (start,) and _arg(cmd, "--weights") == [f"P/{start}"] and _arg(cmd, "--steps") == [steps]
+            assert _arg(cmd, "--set") == _arg(jobs["ship-final4"][0], "--set") + data + rate
+            start = f"ship-final{n}{chain}"
+        noaug, deps = jobs[f"ship-final8{chain}-noaug"]
+        assert deps == (f"ship-final8{chain}",) and _arg(noaug, "--steps") == ["1000"]
+        assert _arg(noaug, "--set") == _arg(jobs["ship-final4"][0], "--set") + scenes3 + ["train.matching_augmentation=false"]
     assert pipe.SHIP_JOBS[-1] == "ship-final6-1000x7"  # the shipped checkpoint, last of the default chain
     # a pretraining stage is done by its report, the training job by the queue's done.json
     (tmp_path / "ship-matching").mkdir()
