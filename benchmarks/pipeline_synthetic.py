@@ -49,7 +49,8 @@ starts once the jobs it needs are done; a finished job is skipped):
               (session 18, LONGER: not in the default set) the fine-tune continued from ship-final5-3000x3
               (chain "") and from ship-final6-1000x7 (chain "b"): 2000 steps at 1e-4 and 1000 at 1e-5 on
               3000 sequences of 3 frames (7, 8), the same on 6000 (9, 10); -noaug: 1000 steps more from 8
-              without matching augmentation
+              without matching augmentation; ship-final7-decay, ship-final7b-decay: 1000 steps at 1e-5 on
+              3000 x 3 straight from the chain's start
     ship-static, ship-final2-s1, ship-static-s1, ...   (session 15) the same two rows on ship-final2 (0.005)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
@@ -283,7 +284,8 @@ TABLE5_ROWS = {1: ("dynamic", False, False), 2: ("complementary", False, False),
 # session 18: the multi-frame fine-tune continued (teacher, pose and flow frozen) on more scenes, 2000 steps at
 # 1e-4 then 1000 at 1e-5 (the preset's step down, x0.1), once on 3000 and once on 6000 sequences of 3 frames;
 # chain "" from ship-final5-3000x3 (the teacher of the teach run on those scenes), chain "b" from
-# ship-final6-1000x7 (session 16's teacher); -noaug: ship-final8[b] 1000 steps more without matching augmentation
+# ship-final6-1000x7 (session 16's teacher); -noaug: ship-final8[b] 1000 steps more without matching augmentation;
+# -decay: 1000 steps at 1e-5 from the chain's start
 LONGER = ((7, "2000", "1e-4", "3000x3"), (8, "1000", "1e-5", "3000x3"), (9, "2000", "1e-4", "6000x3"),
           (10, "1000", "1e-5", "6000x3"))
 LONGER_SCENES = {"3000x3": SCENES["3000x3"], "6000x3": ("data.synthetic_sequences=6000", "data.synthetic_frames=3")}
@@ -292,7 +294,7 @@ LONGER_CHAINS = {"": "ship-final5-3000x3", "b": "ship-final6-1000x7"}
 
 def longer_jobs(out: Path, py, common):
     """LONGER's stages on each of LONGER_CHAINS: ship-final7[b] ... ship-final10[b], each from the one before,
-    and ship-final8[b]-noaug."""
+    ship-final8[b]-noaug, and ship-final7[b]-decay (1000 steps at 1e-5 from the chain's start)."""
     jobs = {}
     for chain, start in LONGER_CHAINS.items():
         prev = start
@@ -305,6 +307,9 @@ def longer_jobs(out: Path, py, common):
                 jobs.update([fine_tune(out, py, common, f"{name}-noaug", name,
                                        data + ["--set", "train.matching_augmentation=false"])])
             prev = name
+        # the 1e-5 step straight from the start, without the 2000 steps at 1e-4 before it
+        jobs.update([fine_tune(out, py, common, f"ship-final7{chain}-decay", start,
+                               [a for x in LONGER_SCENES["3000x3"] for a in ("--set", x)] + ["--set", "train.lr=1e-5"])])
     return jobs
 
 

@@ -337,7 +337,8 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     assert extra == {"ship-static", "ship-static-s1", "ship-final2-s1", "ship-static4", "ship-static4-s1",
                      "ship-final4-s1"} | {f"ship-row{r}{s}" for r in range(1, 6) for s in ("", "-s1")} | {
                      f"ship-{stage}5-{tag}" for stage in ("teach", "final") for tag in ("1000x7", "3000x3")} | {"ship-final6-3000x3"} | {
-                     f"ship-final{n}{c}" for n in (7, 8, 9, 10) for c in ("", "b")} | {"ship-final8-noaug", "ship-final8b-noaug"}
+                     f"ship-final{n}{c}" for n in (7, 8, 9, 10) for c in ("", "b")} | {"ship-final8-noaug", "ship-final8b-noaug",
+                                                                               "ship-final7-decay", "ship-final7b-decay"}
     # session 17: the teach run and the fine-tune on more scenes, ship-teach's and ship-final4's commands plus the data
     for tag, data in (("1000x7", ["data.synthetic_sequences=1000"]),
                       ("3000x3", ["data.synthetic_sequences=3000", "data.synthetic_frames=3"])):
@@ -363,6 +364,9 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
         noaug, deps = jobs[f"ship-final8{chain}-noaug"]
         assert deps == (f"ship-final8{chain}",) and _arg(noaug, "--steps") == ["1000"]
         assert _arg(noaug, "--set") == _arg(jobs["ship-final4"][0], "--set") + scenes3 + ["train.matching_augmentation=false"]
+        decay, deps = jobs[f"ship-final7{chain}-decay"]
+        assert deps == (pipe.LONGER_CHAINS[chain],) and _arg(decay, "--steps") == ["1000"]
+        assert _arg(decay, "--set") == _arg(jobs["ship-final4"][0], "--set") + scenes3 + ["train.lr=1e-5"]
     assert pipe.SHIP_JOBS[-1] == "ship-final6-1000x7"  # the shipped checkpoint, last of the default chain
     # a pretraining stage is done by its report, the training job by the queue's done.json
     (tmp_path / "ship-matching").mkdir()
