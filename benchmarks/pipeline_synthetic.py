@@ -281,6 +281,8 @@ def scenes_jobs(out: Path, py, common):
 # index in ablation_synthetic.ROWS -> (fusion, APM, pyramid distillation)
 TABLE5_ROWS = {1: ("dynamic", False, False), 2: ("complementary", False, False), 3: ("concatenate", False, False),
                4: ("both", False, False), 5: ("both", True, False)}
+
+
 # session 18: the multi-frame fine-tune continued (teacher, pose and flow frozen) on more scenes, 2000 steps at
 # 1e-4 then 1000 at 1e-5 (the preset's step down, x0.1), once on 3000 and once on 6000 sequences of 3 frames;
 # chain "" from ship-final5-3000x3 (the teacher of the teach run on those scenes), chain "b" from
