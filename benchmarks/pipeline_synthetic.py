@@ -101,6 +101,11 @@ def ship_job_name(row: int, seed: int, recipe: str = "final4") -> str:
     return SHIP_RECIPES[recipe][0].get(row, f"ship-row{row}") + ("" if seed == 0 else f"-s{seed}")
 
 
+def set_args(items) -> list:
+    """`key=value` strings as `dsviz` arguments: --set key=value --set ..."""
+    return [a for item in items for a in ("--set", item)]
+
+
 def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=None, pretrain_steps=None,
              pretrain_lr=None, init_weights=None):
     """size: (W, H) of every job's frames (model.width/height; None = the preset's). init: a finished
@@ -136,7 +141,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
                  + ["--weights", str(out / "pre-matching"),
                     "--out", str(out / "pre-flow"), "--resume"] + pre("flow") + common, ("matching",)),
     }
-    sets = [a for s in train_sets for a in ("--set", s)] + (["--steps", str(train_steps)] if train_steps else [])
+    sets = set_args(train_sets) + (["--steps", str(train_steps)] if train_steps else [])
     for seed in seeds:
         train = ["train", "--preset", "tiny", "--weights", str(out / "pre-flow"), "--weights", str(out / "pre-pose"),
                  "--set", f"train.seed={seed}",  # the weights' and the sampling's seed; the scenes stay the preset's
@@ -185,7 +190,7 @@ def fine_tune(out: Path, py, common, name, start, extra, steps="1000", freeze=("
     stages: pretraining jobs whose modules are loaded on top (`--weights` after the first)."""
     cmd = py + ["train", "--preset", "tiny", "--weights", str(out / start)] + [
         a for j in stages for a in ("--weights", str(out / j))] + ["--steps", steps,
-                "--set", "train.lr=1e-4"] + [a for f in freeze for a in ("--set", f)] + extra + [
+                "--set", "train.lr=1e-4"] + set_args(freeze) + extra + [
         "--num-workers", "0", "--no-progress", "--no-snapshots", "--resume", "--out", str(out / name)] + common
     return name, (cmd, (start,))
 
@@ -215,13 +220,13 @@ def ship_jobs(out: Path, py, common, refit: str):
         fine_tune_("ship-teach", "ship-final", [], "2400", ("train.freeze_pose_net=true", "train.freeze_flow_net=true")),
         stage("ship-refit-more", "flow", [], ["--steps", "3200", "--lr", "1e-4"] + model_input, ("ship-refit-ft",)),
         stage("ship-matching2", "matching", ["ship-teach", "ship-refit-more"],
-              ["--steps", "1200", "--lr", "3e-4"] + [a for x in SHIP_MATCHING2_SETS for a in ("--set", x)],
+              ["--steps", "1200", "--lr", "3e-4"] + set_args(SHIP_MATCHING2_SETS),
               ("ship-teach", "ship-refit-more")),
         fine_tune_("ship-final2", "ship-matching2", list(CONSISTENCY_0005)),
         # session 15: the teach run resumed to 3600 steps, the features and the fine-tune again on it
         fine_tune_("ship-teach2", "ship-teach", [], "3600", ("train.freeze_pose_net=true", "train.freeze_flow_net=true")),
         stage("ship-matching3", "matching", ["ship-teach2", "ship-refit-more"],
-              ["--steps", "1200", "--lr", "3e-4"] + [a for x in SHIP_MATCHING2_SETS for a in ("--set", x)],
+              ["--steps", "1200", "--lr", "3e-4"] + set_args(SHIP_MATCHING2_SETS),
               ("ship-teach2", "ship-refit-more")),
         fine_tune_("ship-final3", "ship-matching3", list(CONSISTENCY_0005)),
         # session 16: ship-final2 at the preset's lighter consistency weight (0.001): the shipped checkpoint
@@ -269,7 +274,7 @@ def scenes_jobs(out: Path, py, common):
     fine_tune_ = partial(fine_tune, out, py, common)
     jobs = {}
     for tag, sets in SCENES.items():
-        data = [a for x in sets for a in ("--set", x)]
+        data = set_args(sets)
         jobs.update([fine_tune_(f"ship-final6-{tag}", "ship-final4", data),
                      fine_tune_(f"ship-teach5-{tag}", "ship-final4", data, "2400",
                                 ("train.freeze_pose_net=true", "train.freeze_flow_net=true")),
@@ -301,7 +306,7 @@ def longer_jobs(out: Path, py, common):
     for chain, start in LONGER_CHAINS.items():
         prev = start
         for n, steps, lr, scenes in LONGER:
-            data = [a for x in LONGER_SCENES[scenes] for a in ("--set", x)]
+            data = set_args(LONGER_SCENES[scenes])
             name = f"ship-final{n}{chain}"
             rate = ["--set", f"train.lr={lr}"] if lr != "1e-4" else []  # fine_tune's own rate is 1e-4
             jobs.update([fine_tune(out, py, common, name, prev, data + rate, steps)])
@@ -311,7 +316,7 @@ def longer_jobs(out: Path, py, common):
             prev = name
         # the 1e-5 step straight from the start, without the 2000 steps at 1e-4 before it
         jobs.update([fine_tune(out, py, common, f"ship-final7{chain}-decay", start,
-                               [a for x in LONGER_SCENES["3000x3"] for a in ("--set", x)] + ["--set", "train.lr=1e-5"])])
+                               set_args(LONGER_SCENES["3000x3"] + ("train.lr=1e-5",)))])
     return jobs
 
 
