@@ -84,6 +84,10 @@ class LossConfig:
     consistency_weight: float = 1.0      # its weight (an L1 of depths: its size follows the depth's units)
     flow_smoothness: float = 1e-4
     teacher: bool = True                 # train the single-frame teacher jointly
+    # not in the paper: >0 leaves out of the teacher's photometric loss the pixels whose residual flow
+    # (the flow net's, any source frame) is longer than this many pixels, i.e. what the flow net takes
+    # for moving objects, whose photometric optimum is a wrong depth; 0 (the paper): every pixel
+    teacher_motion_mask_px: float = 0.0
     # not in the paper: L1 of the pose net's output to ground-truth poses where the data have them
     # (synthetic). The `tiny` preset uses it so a CPU budget escapes the "camera barely moves"
     # minimum the pose net falls into from random weights; the depth stays self-supervised.

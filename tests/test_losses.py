@@ -296,6 +296,27 @@ def test_augmentation_and_consistency_masks_remove_pixels(batch):
     assert full > 0
 
 
+def test_teacher_motion_mask_leaves_out_the_pixels_of_long_residual_flow(batch):
+    from dsdepth.training.losses import residual_motion_mask
+    out = fake_outputs(batch, flow_px=0.0)
+    for f in out.residual_flow:  # a "moving object": 4 px of residual flow in the left quarter, frame -1 only
+        out.residual_flow[f] = {s: torch.zeros_like(v) for s, v in out.residual_flow[f].items()}
+    out.residual_flow[-1][0] = out.residual_flow[-1][0].detach().clone()
+    out.residual_flow[-1][0][:, 0, :, : W // 4] = 4.0 / ((W - 1) / 2.0)  # normalised units
+    keep = residual_motion_mask(out.residual_flow, (H, W), 2.0)
+    assert keep.shape == (2, 1, H, W) and keep[..., : W // 4].sum() == 0 and keep[..., W // 4:].min() == 1
+    assert residual_motion_mask(out.residual_flow, (H, W), 5.0).min() == 1  # shorter than 5 px: kept
+    cfg = replace(LossConfig(), automask=False)
+    plain = DSDepthLoss(cfg)(batch, out)
+    masked = DSDepthLoss(replace(cfg, teacher_motion_mask_px=2.0))(batch, out)
+    # the teacher's loss is the mean over the kept pixels; the multi-frame net's is untouched
+    assert masked["photometric"].item() == plain["photometric"].item()
+    assert masked["teacher_photometric"].item() != pytest.approx(plain["teacher_photometric"].item(), rel=1e-4)
+    g = torch.autograd.grad(masked["teacher_photometric"], out.mono_disp[0])[0]
+    # (the teacher's disparity is upsampled bilinearly, so the rim column next to the mask may still feel it)
+    assert g[..., : W // 4 - 1].abs().sum() == 0 and g[..., W // 4 + 1:].abs().sum() > 0
+
+
 def test_pose_supervision_loss():
     from dsdepth.training.losses import pose_supervision_loss
 

@@ -249,6 +249,25 @@ def test_stages_train_only_their_modules_resume_and_join(tmp_path):
     finally:
         tr.close()
 
+    # dsviz train --weights POSE --teacher OTHER: the teacher is OTHER's, everything else POSE's
+    from dsdepth.checkpoint import CheckpointError, save_weights_folder
+    torch.manual_seed(123)
+    other = DSDepth(cfg.model)
+    save_weights_folder(other, tmp_path / "other", cfg)
+    assert not same(other.mono_encoder, pose.mono_encoder) and not same(other.mono_depth, pose.mono_depth)
+    tr = Trainer(cfg, tmp_path / "teach", weights=tmp_path / "pose", teacher=tmp_path / "other", log=quiet)
+    try:
+        assert same(tr.model.mono_encoder, other.mono_encoder) and same(tr.model.mono_depth, other.mono_depth)
+        assert same(tr.model.pose, pose.pose) and same(tr.model.flow, pose.flow) and same(tr.model.depth, pose.depth)
+        assert same(tr.model.encoder, pose.encoder)
+    finally:
+        tr.close()
+    wide = micro_config(samples=3)
+    wide.model.enc_widths = [2 * w for w in wide.model.enc_widths]
+    save_weights_folder(DSDepth(wide.model), tmp_path / "wide", wide)
+    with pytest.raises(CheckpointError, match="--teacher .*mono_encoder does not fit"):
+        P.load_teacher(DSDepth(cfg.model), tmp_path / "wide", log=quiet)
+
     # the refit on the model's own input: only the flow net learns; the teacher and pose nets it reads
     # run in eval mode, so not even their BN statistics move
     cfg.train.flow_pretrain_input = "model"

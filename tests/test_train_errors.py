@@ -71,6 +71,7 @@ def test_bad_paths_corrupt_image_and_wrong_weights(tmp_path, synth_cache):
     (["--set", "model.height=96.5"], "model.height must be int"),
     (["--size", "100x64"], "multiple of 32"),
     (["--resume"], "--resume needs --out"),
+    (["--teacher", "demo"], "--teacher needs --weights"),
     (["--data", "kitti", "--data-path", "."], "--splits-dir"),
 ])
 def test_bad_flags_are_one_line(argv, words, capsys, tmp_path):

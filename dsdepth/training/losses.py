@@ -168,6 +168,18 @@ def _up_flow(flow: Tensor, size) -> Tensor:
     return normalised_to_pixels(_up(flow, size), size[0], size[1])
 
 
+def residual_motion_mask(residual_flow: Dict[int, Dict[int, Tensor]], size, max_px: float) -> Tensor:
+    """B x 1 x H x W float, 1 where every source frame's full-resolution residual flow (normalised
+    units, upsampled to `size` = (H, W)) is at most `max_px` pixels long, 0 elsewhere (no gradient):
+    the pixels the flow net takes for static, which keep the teacher's photometric loss
+    (`loss.teacher_motion_mask_px`)."""
+    keep = None
+    for flows in residual_flow.values():
+        short = _up_flow(flows[0].detach(), size).norm(dim=1, keepdim=True) <= max_px
+        keep = short if keep is None else keep & short
+    return keep.float()
+
+
 class PhotometricKernels(NamedTuple):
     """The per-pixel photometric errors `DSDepthLoss` calls: the eager functions above, or their
     compiled versions (`dsdepth.model.compiled.enable_fast_losses`), same numbers to float noise."""
@@ -243,6 +255,8 @@ class DSDepthLoss(nn.Module):
         if c.automask and not multi:
             identity = [self.kernels.reprojection(batch[f"color/{f}"], target, c.ssim_weight) for f in frames]
         mask = self.multi_frame_mask(target, outputs) if multi else None
+        if not multi and c.teacher_motion_mask_px > 0 and outputs.residual_flow:
+            mask = residual_motion_mask(outputs.residual_flow, size, c.teacher_motion_mask_px)
         total = target.new_zeros(())
         for s in scales:
             _, depth = disp_to_depth(_up(disps[s], size), self.min_depth, self.max_depth)

@@ -248,6 +248,23 @@ def load_weights(model: DSDepth, weights, log: Callable[[str], None] = print, an
         log(f"  + the {stage} stage's modules from {folder}")
 
 
+def load_teacher(model: DSDepth, weights, log: Callable[[str], None] = print) -> None:
+    """The single-frame teacher (mono encoder and decoder) from another weights folder, in place of the
+    one loaded with the rest: the multi-frame net of one run fine-tuned against another run's teacher
+    (`dsviz train --teacher`). The teacher's depth is the consistency loss's target and the residual-flow
+    net's input, so both follow it; the encoders must have the same widths."""
+    folder = resolve_weights(weights, newest_without_last=True)
+    donor = DSDepth(config_from_folder(folder).model)
+    load_state_into(donor, folder)
+    for name in ("mono_encoder", "mono_depth"):
+        mine, theirs = getattr(model, name).state_dict(), getattr(donor, name).state_dict()
+        bad = [k for k in mine if k not in theirs or theirs[k].shape != mine[k].shape]
+        if bad:
+            raise CheckpointError(f"--teacher {weights}: its {name} does not fit this model ({bad[0]})")
+        getattr(model, name).load_state_dict(theirs)
+    log(f"  + the teacher (mono encoder and decoder) from {folder}")
+
+
 @torch.no_grad()
 def stage_report(model: DSDepth, stage: str, dataset, device="cpu", batch_size: int = 4) -> Dict[str, float]:
     """Held-out numbers of a stage (eval mode): pose -> `pose_errors`; matching -> top-1 and δ<1.25 of the

@@ -92,11 +92,12 @@ def _float_outputs(x):
 class Trainer:
     """Trains `cfg` into `run_dir`. datasets: (train, val) to use instead of `cfg.data`'s.
     weights: a folder to start from (official layout; ignored when resuming a checkpoint).
+    teacher: a weights folder whose single-frame teacher replaces the start weights' one (with `weights`).
     resume: continue from the newest checkpoint of `run_dir` (fresh start if there is none).
     log: where one-line messages go (rank 0 only)."""
 
     def __init__(self, cfg: Config, run_dir, device: str = "cpu", observers: Sequence[object] = (),
-                 weights=None, resume: bool = False, datasets=None, log=print):
+                 weights=None, resume: bool = False, datasets=None, log=print, teacher=None):
         self.cfg, t = cfg, cfg.train
         self.run_dir = Path(run_dir)
         self.dist = distributed.init(device)
@@ -124,6 +125,9 @@ class Trainer:
                                          newest_without_last=True)
                 load_state_into(self.model, folder, t.weights_any_size)
                 self.log(f"starting from the weights in {folder}")
+            if teacher:
+                from dsdepth.training.pretrain import load_teacher
+                load_teacher(self.model, teacher, self.log)
         if t.freeze_matching_features:
             self.model.freeze_matching_features()
         if t.freeze_flow_net:

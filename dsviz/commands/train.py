@@ -46,6 +46,9 @@ def add_arguments(p):
     p.add_argument("--weights", metavar="DIR", action="append",
                    help=f"start from this: {WEIGHTS_HELP}; repeated: each further one a `dsviz pretrain` run whose "
                         "stage's modules replace the first one's")
+    p.add_argument("--teacher", metavar="DIR",
+                   help="with --weights: the single-frame teacher from this weights folder instead (the "
+                        "multi-frame net trained against another run's teacher)")
     p.add_argument("--log-every", type=int, help="steps between viewer/snapshot logs")
     p.add_argument("--checkpoint-every", type=int, help="steps between checkpoints (plus one each epoch)")
     p.add_argument("--val-every", type=int, help="steps between validations (default: each epoch end)")
@@ -290,6 +293,8 @@ def run(args) -> int:
         torch.set_num_threads(args.threads)
     if args.resume and not args.out:
         raise UserError("--resume needs --out RUN_DIR (the run folder to continue)")
+    if args.teacher and not args.weights:
+        raise UserError("--teacher needs --weights: it replaces the teacher of the weights the run starts from")
     run_dir = Path(args.out) if args.out else None
     cfg = build_config(args, run_dir or Path("."))
     run_dir = run_dir or default_run_dir(cfg)
@@ -308,7 +313,7 @@ def run(args) -> int:
 
     console = ConsoleObserver(1, 0, args.log_every, bar=False)  # replaced once the schedule is known
     try:
-        trainer = Trainer(cfg, run_dir, device=device, weights=args.weights, resume=args.resume,
+        trainer = Trainer(cfg, run_dir, device=device, weights=args.weights, resume=args.resume, teacher=args.teacher,
                           log=lambda m: print(m, flush=True))
     except FloatingPointError as e:
         raise UserError(str(e)) from None
