@@ -51,6 +51,10 @@ starts once the jobs it needs are done; a finished job is skipped):
               3000 sequences of 3 frames (7, 8), the same on 6000 (9, 10); -noaug: 1000 steps more from 8
               without matching augmentation; ship-final7-decay, ship-final7b-decay: 1000 steps at 1e-5 on
               3000 x 3 straight from the chain's start
+    ship-final9-noaug-decay, ship-hybrid, ship-teach6-mask, ship-final11-mask, ship-final12-mask
+              (session 19, teacher_jobs: not in the default set) the 1e-5 step after ship-final8-noaug; ship-final8's
+              multi-frame net trained 1000 steps under ship-final6-1000x7's teacher (--teacher); ship-teach5-3000x3
+              again with the teacher's motion mask (loss.teacher_motion_mask_px), its fine-tune and its 1e-5 step
     ship-static, ship-final2-s1, ship-static-s1, ...   (session 15) the same two rows on ship-final2 (0.005)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
@@ -157,6 +161,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
             jobs.update(ship_jobs(out, py, common, f"{full}-refit"))
             jobs.update(scenes_jobs(out, py, common))
             jobs.update(longer_jobs(out, py, common))
+            jobs.update(teacher_jobs(out, py, common))
         jobs.update(ship_ablation_jobs(out, py, common, seed))
         jobs[static] = (py + train + ["--out", str(out / static), "--fusion", "static",
                                               "--set", "model.use_flow_net=false"], ("flow", "pose"))
@@ -320,6 +325,32 @@ def longer_jobs(out: Path, py, common):
     return jobs
 
 
+# session 19: the multi-frame net of chain "" under chain "b"'s teacher (`dsviz train --teacher`), the 1e-5 step
+# after -noaug, and the teach run of chain "" again with the teacher's photometric loss off the pixels the
+# residual-flow net takes for moving (`loss.teacher_motion_mask_px`), with its fine-tune and 1e-5 step
+TEACHER_MOTION_MASK_PX = "1.0"
+
+
+def teacher_jobs(out: Path, py, common):
+    """ship-final9-noaug-decay (1000 steps at 1e-5 from ship-final8-noaug, still without augmentation);
+    ship-hybrid (ship-final8's multi-frame net with ship-final6-1000x7's teacher, 1000 steps at 1e-4);
+    ship-teach6-mask, ship-final11-mask, ship-final12-mask (ship-teach5-3000x3's, ship-final5-3000x3's and
+    ship-final8's commands with the teacher's motion mask in the teach run)."""
+    data = set_args(LONGER_SCENES["3000x3"])
+    noaug = ["--set", "train.matching_augmentation=false"]
+    name, (cmd, needs) = fine_tune(out, py, common, "ship-hybrid", "ship-final8",
+                                   data + ["--teacher", str(out / "ship-final6-1000x7")])
+    jobs = {name: (cmd, needs + ("ship-final6-1000x7",))}
+    mask = ("train.freeze_pose_net=true", "train.freeze_flow_net=true",
+            f"loss.teacher_motion_mask_px={TEACHER_MOTION_MASK_PX}")
+    jobs.update([fine_tune(out, py, common, "ship-final9-noaug-decay", "ship-final8-noaug",
+                           data + noaug + ["--set", "train.lr=1e-5"]),
+                 fine_tune(out, py, common, "ship-teach6-mask", "ship-final4", data, "2400", mask),
+                 fine_tune(out, py, common, "ship-final11-mask", "ship-teach6-mask", data),
+                 fine_tune(out, py, common, "ship-final12-mask", "ship-final11-mask", data + ["--set", "train.lr=1e-5"])])
+    return jobs
+
+
 DEFAULT_JOBS = ("pose", "matching", "flow", "full", "full-refit") + SHIP_JOBS + ("static",)
 
 
@@ -335,7 +366,7 @@ def done(out: Path, name: str) -> bool:
 def prepare(out: Path, name: str, cmd) -> list:
     """The command to start job `name` with now: a COPY_FIRST job's folder is first made as a copy of the
     stage it extends (not done: it goes on), and a training run that has checkpoints (a started run, or
-    such a copy) resumes them, so its start weights are dropped (`dsviz train --resume` refuses both)."""
+    such a copy) resumes them, so its start weights (and teacher) are dropped (`dsviz train --resume` refuses both)."""
     cmd = list(cmd)
     run = Path(cmd[cmd.index("--out") + 1])
     if name in COPY_FIRST and not run.exists():
@@ -343,9 +374,10 @@ def prepare(out: Path, name: str, cmd) -> list:
         for end in ("report.json", "done.json"):
             (run / end).unlink(missing_ok=True)
     if cmd[3] == "train" and any(run.glob("weights_*")):
-        while "--weights" in cmd:
-            i = cmd.index("--weights")
-            del cmd[i:i + 2]
+        for flag in ("--weights", "--teacher"):
+            while flag in cmd:
+                i = cmd.index(flag)
+                del cmd[i:i + 2]
     return cmd
 
 

@@ -357,7 +357,8 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                      "ship-final4-s1"} | {f"ship-row{r}{s}" for r in range(1, 6) for s in ("", "-s1")} | {
                      f"ship-{stage}5-{tag}" for stage in ("teach", "final") for tag in ("1000x7", "3000x3")} | {"ship-final6-3000x3"} | {
                      f"ship-final{n}{c}" for n in (7, 8, 9, 10) for c in ("", "b")} | {"ship-final8-noaug", "ship-final8b-noaug",
-                                                                               "ship-final7-decay", "ship-final7b-decay"}
+                                                                               "ship-final7-decay", "ship-final7b-decay"} | {
+                     "ship-final9-noaug-decay", "ship-hybrid", "ship-teach6-mask", "ship-final11-mask", "ship-final12-mask"}
     # session 17: the teach run and the fine-tune on more scenes, ship-teach's and ship-final4's commands plus the data
     for tag, data in (("1000x7", ["data.synthetic_sequences=1000"]),
                       ("3000x3", ["data.synthetic_sequences=3000", "data.synthetic_frames=3"])):
@@ -386,6 +387,21 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
         decay, deps = jobs[f"ship-final7{chain}-decay"]
         assert deps == (pipe.LONGER_CHAINS[chain],) and _arg(decay, "--steps") == ["1000"]
         assert _arg(decay, "--set") == _arg(jobs["ship-final4"][0], "--set") + scenes3 + ["train.lr=1e-5"]
+    # session 19: the 1e-5 step after -noaug, chain ""'s net under chain "b"'s teacher, the masked teach run
+    cmd, deps = jobs["ship-final9-noaug-decay"]
+    assert deps == ("ship-final8-noaug",) and _arg(cmd, "--set") == _arg(jobs["ship-final8-noaug"][0], "--set") + ["train.lr=1e-5"]
+    cmd, deps = jobs["ship-hybrid"]
+    assert deps == ("ship-final8", "ship-final6-1000x7") and _arg(cmd, "--weights") == ["P/ship-final8"]
+    assert _arg(cmd, "--teacher") == ["P/ship-final6-1000x7"] and _arg(cmd, "--steps") == ["1000"]
+    assert _arg(cmd, "--set") == _arg(jobs["ship-final4"][0], "--set") + scenes3
+    t6, deps = jobs["ship-teach6-mask"]  # ship-teach5-3000x3 with the teacher's motion mask
+    t5 = jobs["ship-teach5-3000x3"][0]
+    assert deps == ("ship-final4",) and _arg(t6, "--steps") == ["2400"] and _arg(t6, "--weights") == ["P/ship-final4"]
+    assert sorted(_arg(t6, "--set")) == sorted(_arg(t5, "--set") + ["loss.teacher_motion_mask_px=1.0"])
+    f11, deps = jobs["ship-final11-mask"]
+    assert deps == ("ship-teach6-mask",) and _arg(f11, "--set") == _arg(jobs["ship-final5-3000x3"][0], "--set")
+    f12, deps = jobs["ship-final12-mask"]
+    assert deps == ("ship-final11-mask",) and _arg(f12, "--set") == _arg(jobs["ship-final8"][0], "--set")
     assert pipe.SHIP_JOBS[-1] == "ship-final6-1000x7"  # the shipped checkpoint, last of the default chain
     # a pretraining stage is done by its report, the training job by the queue's done.json
     (tmp_path / "ship-matching").mkdir()
@@ -486,6 +502,12 @@ def test_a_continued_training_job_starts_as_a_copy_that_resumes_without_start_we
     (copy / "weights_2550").mkdir()
     pipe.prepare(tmp_path, "ship-teach2", jobs["ship-teach2"][0])
     assert (copy / "weights_2550").is_dir()  # its own progress is kept
+    # a started run under another run's teacher resumes without --weights and --teacher (both refused then)
+    assert _arg(pipe.prepare(tmp_path, "ship-hybrid", jobs["ship-hybrid"][0]), "--teacher") == [
+        str(tmp_path / "ship-final6-1000x7")]
+    (tmp_path / "ship-hybrid" / "weights_250").mkdir(parents=True)
+    resumed = pipe.prepare(tmp_path, "ship-hybrid", jobs["ship-hybrid"][0])
+    assert "--weights" not in resumed and "--teacher" not in resumed and "--resume" in resumed
 
 
 def test_pipeline_queue_at_another_size_fine_tunes_every_stage_from_init():
