@@ -132,6 +132,28 @@ def test_evaluate_eigen_crop_cap_and_masks():
         evaluate_depths([gt], [pred], "nyu")
 
 
+def test_object_pixels_scaled_on_their_own_or_by_the_whole_image():
+    """An object predicted at twice its depth (the rest right, at 1/3 of the scale): scaled on its own
+    pixels its shape is perfect; scaled by the whole image it sits at twice its distance."""
+    gt = np.full((40, 60), 10.0, np.float32)
+    gt[10:20, 10:30] = 5.0
+    pred = gt / 3.0
+    pred[10:20, 10:30] = 10.0 / 3.0  # the object: 2x its true depth, after the scene's scale of 3
+    obj = np.zeros_like(gt, bool)
+    obj[10:20, 10:30] = True
+    region = evaluate_depths([gt], [pred], "synthetic", masks=[obj])
+    image = evaluate_depths([gt], [pred], "synthetic", masks=[obj], scale_from="image")
+    assert region["abs_rel"] == pytest.approx(0.0, abs=1e-6) and region["ratio_median"] == pytest.approx(1.5)
+    assert image["abs_rel"] == pytest.approx(1.0, rel=1e-5) and image["ratio_median"] == pytest.approx(3.0)
+    whole = evaluate_depths([gt], [pred], "synthetic", scale_from="image")  # no mask: the same as region
+    assert whole["abs_rel"] == evaluate_depths([gt], [pred], "synthetic")["abs_rel"]
+    from dsdepth.evaluation.evaluate import pixel_abs_rel_histogram
+    h = pixel_abs_rel_histogram([gt], [pred], "synthetic", [obj], True, "image")
+    assert sum(h["counts"][:-1]) == 0 and h["counts"][-1] == obj.sum()  # every object pixel at AbsRel 1
+    with pytest.raises(ValueError, match="scale_from"):
+        evaluate_depths([gt], [pred], "synthetic", masks=[obj], scale_from="object")
+
+
 def test_evaluate_cityscapes_window():
     gt = np.full((1024, 2048), 10.0, np.float32)
     pred = np.full((768, 2048), 10.0, np.float32)

@@ -77,15 +77,27 @@ def select_pixels(gt: np.ndarray, pred: np.ndarray, protocol: str, mask: Optiona
     return gt[valid], pred[valid]
 
 
+def _scaled(g, p, gt, pred, protocol, whole_image: bool, min_depth, max_depth):
+    """(p * ratio, ratio): the median ratio of the selected pixels, or with whole_image of every valid pixel."""
+    if not whole_image:
+        return metrics.median_scale(g, p)
+    _, ratio = metrics.median_scale(*select_pixels(gt, pred, protocol, None, min_depth, max_depth))
+    return p * ratio, ratio
+
+
 def evaluate_depths(gt_list: Sequence, pred_list: Sequence, protocol: str = "eigen",
                     median_scaling: bool = True, masks: Optional[Sequence] = None,
                     min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH,
-                    return_per_image: bool = False) -> Dict:
+                    return_per_image: bool = False, scale_from: str = "region") -> Dict:
     """Mean metrics over images under a protocol (see the module docstring).
 
     gt_list: H x W metric maps (0 = invalid; any indexable sequence, e.g. a lazy loader).
     pred_list: predicted depth maps (h x w or 1 x h x w, any resolution, arrays or tensors).
     masks: None or one H x W bool/0-1 map per image (at the gt size) restricting the pixels.
+    scale_from (with masks and median scaling): "region", the median ratio of the masked pixels themselves
+    (ManyDepth's and DynamicDepth's object evaluation: the objects' shape, whatever their distance), or
+    "image", the ratio of the whole image's valid pixels applied to the masked ones (are the objects at
+    the right depth in the scene: a car the static volume sends to infinity reads as wrong only here).
     Returns the 7 metrics plus n_images, n_skipped and, with median scaling, ratio_median and
     ratio_std (std of ratios / their median, Monodepth2's scale-consistency number);
     `per_image` (list of dicts, None for skipped) if asked.
@@ -94,6 +106,8 @@ def evaluate_depths(gt_list: Sequence, pred_list: Sequence, protocol: str = "eig
         raise ValueError(f"{len(gt_list)} ground-truth maps but {len(pred_list)} predictions")
     if masks is not None and len(masks) != len(gt_list):
         raise ValueError(f"{len(masks)} masks for {len(gt_list)} images")
+    if scale_from not in ("region", "image"):
+        raise ValueError(f"scale_from must be 'region' or 'image', got {scale_from!r}")
     per_image, ratios = [], []
     for i in range(len(gt_list)):
         gt = _as_map(gt_list[i], "ground truth", i)
@@ -103,7 +117,7 @@ def evaluate_depths(gt_list: Sequence, pred_list: Sequence, protocol: str = "eig
             per_image.append(None)
             continue
         if median_scaling:
-            p, r = metrics.median_scale(g, p)
+            p, r = _scaled(g, p, gt, pred, protocol, masks is not None and scale_from == "image", min_depth, max_depth)
             ratios.append(r)
         p = metrics.cap_depth(p, min_depth, max_depth)
         per_image.append(metrics.compute_depth_metrics(g, p))
@@ -267,17 +281,17 @@ def _predict_all(model, loader, protocol: str, gt_list, masks, dynamic_only: boo
 
 
 def pixel_abs_rel_histogram(gts: Sequence, preds: Sequence, protocol: str, masks: Optional[Sequence],
-                            median_scaling: bool) -> Optional[Dict[str, list]]:
+                            median_scaling: bool, scale_from: str = "region") -> Optional[Dict[str, list]]:
     """Fig. 6: the histogram of per-pixel AbsRel over every evaluated pixel of all images (each
-    median-scaled on its own, capped); None when no image has a valid pixel."""
+    median-scaled on its own as `evaluate_depths` does, capped); None when no image has a valid pixel."""
     errs_g, errs_p = [], []
     for i in range(len(gts)):
-        g, p = select_pixels(_as_map(gts[i], "ground truth", i), _as_map(preds[i], "prediction", i), protocol,
-                             None if masks is None else masks[i])
+        gt, pred = _as_map(gts[i], "ground truth", i), _as_map(preds[i], "prediction", i)
+        g, p = select_pixels(gt, pred, protocol, None if masks is None else masks[i])
         if g.size == 0:
             continue
         if median_scaling:
-            p, _ = metrics.median_scale(g, p)
+            p, _ = _scaled(g, p, gt, pred, protocol, masks is not None and scale_from == "image", MIN_DEPTH, MAX_DEPTH)
         errs_g.append(g)
         errs_p.append(metrics.cap_depth(p, MIN_DEPTH, MAX_DEPTH))
     if not errs_g:
@@ -287,13 +301,15 @@ def pixel_abs_rel_histogram(gts: Sequence, preds: Sequence, protocol: str, masks
 
 
 def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = None, masks: Optional[Sequence] = None,
-                   dynamic_only: bool = False, median_scaling: bool = True, teacher: bool = True,
+                   dynamic_only: bool = False, median_scaling: bool = True, scale_from: str = "region",
+                   teacher: bool = True,
                    batch_size: int = 1, device="cpu", max_batches: Optional[int] = None,
                    progress: Optional[Callable[[int, int], None]] = None, diagnostics: bool = False) -> Dict:
     """The paper's evaluation of a DSDepth model on one data set.
 
     Ground truth: `gt_list` (real protocols) or each batch's `gt_depth` (synthetic); dynamic-only:
-    `masks` (one per image, real data) or each batch's `gt_dynamic_mask` (synthetic).
+    `masks` (one per image, real data) or each batch's `gt_dynamic_mask` (synthetic); `scale_from` as in
+    `evaluate_depths`.
     Returns {"multi": metrics, "teacher": metrics, "abs_rel_histogram": (counts, edges) over all
     evaluated pixels of the multi-frame depth (Fig. 6), "consistency_error": mean |d_cv - d_teacher|/d_teacher
     (Fig. 8a), "parameters": count, "seconds_per_batch": median inference time (Table 6)}.
@@ -307,11 +323,11 @@ def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = 
         got = _predict_all(model, loader, protocol, gt_list, masks, dynamic_only, device, max_batches, progress,
                            diagnostics, median_scaling)
     gts, masks_used = got["gts"], (got["masks"] if dynamic_only else None)
-    kw = dict(protocol=protocol, median_scaling=median_scaling, masks=masks_used)
+    kw = dict(protocol=protocol, median_scaling=median_scaling, masks=masks_used, scale_from=scale_from)
     res = {"multi": evaluate_depths(gts, got["preds"], **kw)}
     if teacher:
         res["teacher"] = evaluate_depths(gts, got["mono"], **kw)
-    histogram = pixel_abs_rel_histogram(gts, got["preds"], protocol, masks_used, median_scaling)
+    histogram = pixel_abs_rel_histogram(gts, got["preds"], protocol, masks_used, median_scaling, scale_from)
     if histogram is not None:
         res["abs_rel_histogram"] = histogram
     times, cons = got["times"], got["cons"]

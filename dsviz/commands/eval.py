@@ -23,6 +23,10 @@ def add_arguments(p):
     p.add_argument("--dynamic-only", action="store_true", help="evaluate only dynamic-object pixels (Table 7)")
     p.add_argument("--mask-dir", help="object masks for --dynamic-only on real data: <i:03d>.png|.npy in split order")
     p.add_argument("--no-median-scaling", action="store_true", help="report unscaled depth (metric models)")
+    p.add_argument("--scale-from", choices=["region", "image"], default="region",
+                   help="with --dynamic-only: the median scale of the object pixels themselves (default, as "
+                        "ManyDepth's object evaluation) or of the whole image (are the objects at the right depth "
+                        "in the scene)")
     p.add_argument("--batch-size", type=int, default=1, help="images per forward pass (default 1)")
     p.add_argument("--max-batches", type=int, help="evaluate only the first N batches (quick look)")
     p.add_argument("--synthetic-sequences", type=int, default=2, help="synthetic test sequences (default 2)")
@@ -113,7 +117,8 @@ def run(args) -> int:
     if mismatch:
         print(mismatch, flush=True)
     res = evaluate_model(model, ds, split, gt_list=gt_list, masks=masks, dynamic_only=args.dynamic_only,
-                         median_scaling=not args.no_median_scaling, batch_size=args.batch_size, device=args.device,
+                         median_scaling=not args.no_median_scaling, scale_from=args.scale_from,
+                         batch_size=args.batch_size, device=args.device,
                          max_batches=args.max_batches, diagnostics=split == "synthetic" and not args.no_diagnostics)
     region = "dynamic regions" if args.dynamic_only else "whole image"
     size = f"{cfg.model.width}x{cfg.model.height}"
@@ -121,7 +126,8 @@ def run(args) -> int:
             "single-frame teacher": dict(res["teacher"], extra=[size])}
     scenes = f" ({args.synthetic_split} scenes)" if split == "synthetic" and args.synthetic_split != "test" else ""
     print(f"{split}{scenes}, {region}, {res['multi']['n_images']} images"
-          + (", median scaling" if not args.no_median_scaling else ""))
+          + (", median scaling" if not args.no_median_scaling else "")
+          + (" of the whole image" if args.dynamic_only and args.scale_from == "image" and not args.no_median_scaling else ""))
     print(format_table(rows, ["WxH"]))
     print(f"consistency error (teacher vs lowest-cost depth, Fig. 8a): {res['consistency_error']:.3f}")
     h = res.get("abs_rel_histogram")
