@@ -41,20 +41,24 @@ starts once the jobs it needs are done; a finished job is skipped):
               ship-row1 ... ship-row5: the middle rows of Table 5 (as row1..row5 below) on that same start
               and schedule (with --seeds, ship-row4-s1, ...). Not part of the default set; name them with --jobs and --seeds 0,1,2.
     ship-final6-1000x7   (session 17) ship-final4's fine-tune continued for 1000 steps on 1000 training
-              sequences of 7 frames (the preset's: 240): ship-final6-1000x7/last is the shipped checkpoint
-    ship-final6-3000x3, ship-teach5-1000x7, ship-final5-1000x7, ship-teach5-3000x3, ship-final5-3000x3
-              (session 17, not in the default set) the same on 3000 sequences of 3 frames, and the teach run
-              (2400 steps, as ship-teach) with the fine-tune after it, both on those scenes (SCENES)
-    ship-final7 ... ship-final10, ship-final8-noaug; ship-final7b ... ship-final10b, ship-final8b-noaug
-              (session 18, LONGER: not in the default set) the fine-tune continued from ship-final5-3000x3
+              sequences of 7 frames (the preset's: 240): the shipped checkpoint of sessions 17-18
+    ship-teach5-3000x3, ship-final5-3000x3, ship-final7, ship-final8   (sessions 17-18, the default chain's end)
+              the teach run (2400 steps, as ship-teach, from ship-final4) and the fine-tune after it on 3000
+              sequences of 3 frames (SCENES), then 2000 steps at 1e-4 and 1000 at 1e-5 on them (LONGER):
+              ship-final8/last is the shipped checkpoint (since session 19)
+    ship-final6-3000x3, ship-teach5-1000x7, ship-final5-1000x7
+              (session 17, not in the default set) ship-final6's stage on 3000 x 3 scenes, and the teach run
+              with its fine-tune on 1000 x 7
+    ship-final9, ship-final10, ship-final8-noaug; ship-final7b ... ship-final10b, ship-final8b-noaug
+              (session 18, LONGER: not in the default set but 7 and 8) the fine-tune continued from ship-final5-3000x3
               (chain "") and from ship-final6-1000x7 (chain "b"): 2000 steps at 1e-4 and 1000 at 1e-5 on
               3000 sequences of 3 frames (7, 8), the same on 6000 (9, 10); -noaug: 1000 steps more from 8
               without matching augmentation; ship-final7-decay, ship-final7b-decay: 1000 steps at 1e-5 on
               3000 x 3 straight from the chain's start
-    ship-final9-noaug-decay, ship-hybrid, ship-teach6-mask, ship-final11-mask, ship-final12-mask
+    ship-final9-noaug-decay, ship-hybrid, ship-teach6-mask, ship-final11-mask
               (session 19, teacher_jobs: not in the default set) the 1e-5 step after ship-final8-noaug; ship-final8's
               multi-frame net trained 1000 steps under ship-final6-1000x7's teacher (--teacher); ship-teach5-3000x3
-              again with the teacher's motion mask (loss.teacher_motion_mask_px), its fine-tune and its 1e-5 step
+              again with the teacher's motion mask (loss.teacher_motion_mask_px), and 1000 steps at 1e-5 after it
     ship-static, ship-final2-s1, ship-static-s1, ...   (session 15) the same two rows on ship-final2 (0.005)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
@@ -94,7 +98,7 @@ def job_name(row: int, seed: int) -> str:
 
 
 # the ablations on a shipped recipe's last stage: recipe -> (folders of rows 0 and 6, the --set it pins, has
-# the middle rows). final4 is the shipped checkpoint's; final2 session 15's, at the consistency weight of then
+# the middle rows). final4 is session 16's checkpoint's (the shipped one's start); final2 session 15's, at the consistency weight of then
 SHIP_RECIPES = {"final4": ({0: "ship-static4", 6: "ship-final4"}, (), True),
                 "final2": ({0: "ship-static", 6: "ship-final2"}, ("--set", "loss.consistency_weight=0.005"), False)}
 
@@ -178,9 +182,11 @@ POSE_DATA = ["--set", "data.synthetic_sequences=3000", "--set", "data.synthetic_
              "--set", "data.synthetic_val_sequences=40"]
 SHIP_JOBS = ("ship-pose", "ship-refit", "ship-pose-ft", "ship-refit-ft", "ship-matching", "ship-final",
              "ship-teach", "ship-refit-more", "ship-matching2", "ship-final2", "ship-teach2", "ship-matching3",
-             "ship-final3", "ship-final4", "ship-final6-1000x7")
+             "ship-final3", "ship-final4", "ship-final6-1000x7", "ship-teach5-3000x3", "ship-final5-3000x3",
+             "ship-final7", "ship-final8")
 SHIP_TRAIN_JOBS = ("ship-final", "ship-teach", "ship-final2", "ship-teach2", "ship-final3", "ship-final4",
-                   "ship-final6-1000x7")  # `dsviz train` jobs;
+                   "ship-final6-1000x7", "ship-teach5-3000x3", "ship-final5-3000x3", "ship-final7",
+                   "ship-final8")  # `dsviz train` jobs;
 # the other ship-* pretrain. Jobs that start as a copy of another job's folder and resume it (a stage continued
 # past its first end):
 COPY_FIRST = {"ship-refit-more": "ship-refit-ft", "ship-teach2": "ship-teach"}
@@ -203,8 +209,8 @@ def fine_tune(out: Path, py, common, name, start, extra, steps="1000", freeze=("
 def ship_jobs(out: Path, py, common, refit: str):
     """The stages that turned the full run's refit (`refit`, a job name) into the shipped checkpoint, each
     starting from the one before (README: the pose net, the flow refits, the matching features, the
-    multi-frame fine-tune); ship-final6-1000x7 (scenes_jobs) continues ship-final4, and its last/ is
-    assets/demo_weights."""
+    multi-frame fine-tune); the teach run on more scenes and its fine-tunes (scenes_jobs, longer_jobs:
+    ship-teach5-3000x3 ... ship-final8) continue ship-final4, and ship-final8/last is assets/demo_weights."""
     model_input = ["--set", "train.flow_pretrain_input=model"]
 
     def stage(name, what, weights, extra, needs):
@@ -327,15 +333,15 @@ def longer_jobs(out: Path, py, common):
 
 # session 19: the multi-frame net of chain "" under chain "b"'s teacher (`dsviz train --teacher`), the 1e-5 step
 # after -noaug, and the teach run of chain "" again with the teacher's photometric loss off the pixels the
-# residual-flow net takes for moving (`loss.teacher_motion_mask_px`), with its fine-tune and 1e-5 step
+# residual-flow net takes for moving (`loss.teacher_motion_mask_px`), with the 1e-5 step after it
 TEACHER_MOTION_MASK_PX = "1.0"
 
 
 def teacher_jobs(out: Path, py, common):
     """ship-final9-noaug-decay (1000 steps at 1e-5 from ship-final8-noaug, still without augmentation);
     ship-hybrid (ship-final8's multi-frame net with ship-final6-1000x7's teacher, 1000 steps at 1e-4);
-    ship-teach6-mask, ship-final11-mask, ship-final12-mask (ship-teach5-3000x3's, ship-final5-3000x3's and
-    ship-final8's commands with the teacher's motion mask in the teach run)."""
+    ship-teach6-mask, ship-final11-mask (ship-teach5-3000x3's command with the teacher's motion mask, then
+    1000 steps at 1e-5 from it, the teacher frozen: ship-final7-decay's step)."""
     data = set_args(LONGER_SCENES["3000x3"])
     noaug = ["--set", "train.matching_augmentation=false"]
     name, (cmd, needs) = fine_tune(out, py, common, "ship-hybrid", "ship-final8",
@@ -346,8 +352,7 @@ def teacher_jobs(out: Path, py, common):
     jobs.update([fine_tune(out, py, common, "ship-final9-noaug-decay", "ship-final8-noaug",
                            data + noaug + ["--set", "train.lr=1e-5"]),
                  fine_tune(out, py, common, "ship-teach6-mask", "ship-final4", data, "2400", mask),
-                 fine_tune(out, py, common, "ship-final11-mask", "ship-teach6-mask", data),
-                 fine_tune(out, py, common, "ship-final12-mask", "ship-final11-mask", data + ["--set", "train.lr=1e-5"])])
+                 fine_tune(out, py, common, "ship-final11-mask", "ship-teach6-mask", data + ["--set", "train.lr=1e-5"])])
     return jobs
 
 

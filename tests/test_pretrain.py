@@ -355,10 +355,10 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     extra = {j for j in jobs if j.startswith("ship-") and j not in pipe.SHIP_JOBS}
     assert extra == {"ship-static", "ship-static-s1", "ship-final2-s1", "ship-static4", "ship-static4-s1",
                      "ship-final4-s1"} | {f"ship-row{r}{s}" for r in range(1, 6) for s in ("", "-s1")} | {
-                     f"ship-{stage}5-{tag}" for stage in ("teach", "final") for tag in ("1000x7", "3000x3")} | {"ship-final6-3000x3"} | {
-                     f"ship-final{n}{c}" for n in (7, 8, 9, 10) for c in ("", "b")} | {"ship-final8-noaug", "ship-final8b-noaug",
+                     f"ship-{stage}5-1000x7" for stage in ("teach", "final")} | {"ship-final6-3000x3", "ship-final9", "ship-final10"} | {
+                     f"ship-final{n}b" for n in (7, 8, 9, 10)} | {"ship-final8-noaug", "ship-final8b-noaug",
                                                                                "ship-final7-decay", "ship-final7b-decay"} | {
-                     "ship-final9-noaug-decay", "ship-hybrid", "ship-teach6-mask", "ship-final11-mask", "ship-final12-mask"}
+                     "ship-final9-noaug-decay", "ship-hybrid", "ship-teach6-mask", "ship-final11-mask"}
     # session 17: the teach run and the fine-tune on more scenes, ship-teach's and ship-final4's commands plus the data
     for tag, data in (("1000x7", ["data.synthetic_sequences=1000"]),
                       ("3000x3", ["data.synthetic_sequences=3000", "data.synthetic_frames=3"])):
@@ -398,11 +398,11 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     t5 = jobs["ship-teach5-3000x3"][0]
     assert deps == ("ship-final4",) and _arg(t6, "--steps") == ["2400"] and _arg(t6, "--weights") == ["P/ship-final4"]
     assert sorted(_arg(t6, "--set")) == sorted(_arg(t5, "--set") + ["loss.teacher_motion_mask_px=1.0"])
-    f11, deps = jobs["ship-final11-mask"]
-    assert deps == ("ship-teach6-mask",) and _arg(f11, "--set") == _arg(jobs["ship-final5-3000x3"][0], "--set")
-    f12, deps = jobs["ship-final12-mask"]
-    assert deps == ("ship-final11-mask",) and _arg(f12, "--set") == _arg(jobs["ship-final8"][0], "--set")
-    assert pipe.SHIP_JOBS[-1] == "ship-final6-1000x7"  # the shipped checkpoint, last of the default chain
+    f11, deps = jobs["ship-final11-mask"]  # the 1e-5 step straight after it, as ship-final7-decay's
+    assert deps == ("ship-teach6-mask",) and _arg(f11, "--set") == _arg(jobs["ship-final7-decay"][0], "--set")
+    assert pipe.SHIP_JOBS[-1] == "ship-final8"  # the shipped checkpoint, last of the default chain
+    # (since session 19: the teach run on 3000 x 3 scenes, its fine-tune, 2000 steps more and the 1e-5 step)
+    assert pipe.SHIP_JOBS[-4:] == ("ship-teach5-3000x3", "ship-final5-3000x3", "ship-final7", "ship-final8")
     # a pretraining stage is done by its report, the training job by the queue's done.json
     (tmp_path / "ship-matching").mkdir()
     (tmp_path / "ship-final").mkdir()
