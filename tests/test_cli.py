@@ -117,6 +117,26 @@ def test_eval_takes_weights_demo(capsys, synth_cache):
     assert "synthetic, whole image, 1 images" in out and "DS-Depth" in out
 
 
+def test_eval_moving_objects_under_their_own_or_the_image_scale(capsys, synth_cache, tmp_path):
+    """--dynamic-only scales the object pixels on their own (ManyDepth's object evaluation); with
+    --scale-from image by the whole image's ratio, which the JSON records and the header names."""
+    import json
+
+    res = {}
+    for scale in ("region", "image"):
+        out = tmp_path / f"{scale}.json"
+        assert main(["eval", "--weights", "demo", "--synthetic-sequences", "1", "--synthetic-frames", "3",
+                     "--max-batches", "1", "--no-diagnostics", "--dynamic-only", "--scale-from", scale,
+                     "--json", str(out)]) == 0
+        res[scale] = json.loads(out.read_text())
+    text = capsys.readouterr().out
+    assert "dynamic regions, 1 images, median scaling of the whole image" in text
+    assert res["image"]["region"] == {"dynamic_only": True, "median_scaling": True, "scale_from": "image"}
+    assert res["region"]["region"]["scale_from"] == "region"
+    assert res["region"]["multi"]["ratio_median"] != res["image"]["multi"]["ratio_median"]
+    assert res["region"]["multi"]["abs_rel"] != res["image"]["multi"]["abs_rel"]
+
+
 def test_eval_synthetic_split_reads_the_training_scenes(capsys, synth_cache, tmp_path):
     """--synthetic-split train scores the scenes the weights were trained on (not the test ones): the
     gap between the two is the overfitting a user reads off."""

@@ -97,7 +97,7 @@ def evaluate_depths(gt_list: Sequence, pred_list: Sequence, protocol: str = "eig
     scale_from (with masks and median scaling): "region", the median ratio of the masked pixels themselves
     (ManyDepth's and DynamicDepth's object evaluation: the objects' shape, whatever their distance), or
     "image", the ratio of the whole image's valid pixels applied to the masked ones (are the objects at
-    the right depth in the scene: a car the static volume sends to infinity reads as wrong only here).
+    the right depth in the scene: the region's own ratio forgives an object placed at the wrong distance).
     Returns the 7 metrics plus n_images, n_skipped and, with median scaling, ratio_median and
     ratio_std (std of ratios / their median, Monodepth2's scale-consistency number);
     `per_image` (list of dicts, None for skipped) if asked.

@@ -151,6 +151,8 @@ def run(args) -> int:
         print("diagnostics: not available -- this data set carries no ground-truth flow, pose and occlusion "
               "(the per-volume numbers need the synthetic data)")
     if args.json:
+        res["region"] = {"dynamic_only": args.dynamic_only, "median_scaling": not args.no_median_scaling,
+                         "scale_from": args.scale_from if args.dynamic_only else "image"}
         Path(args.json).write_text(json.dumps(res, indent=2, allow_nan=False))
         print(f"wrote {args.json}")
     return 0
