@@ -308,6 +308,8 @@ LONGER = ((7, "2000", "1e-4", "3000x3"), (8, "1000", "1e-5", "3000x3"), (9, "200
           (10, "1000", "1e-5", "6000x3"))
 LONGER_SCENES = {"3000x3": SCENES["3000x3"], "6000x3": ("data.synthetic_sequences=6000", "data.synthetic_frames=3")}
 LONGER_CHAINS = {"": "ship-final5-3000x3", "b": "ship-final6-1000x7"}
+NO_AUGMENTATION = ("train.matching_augmentation=false",)  # the -noaug stages
+STEP_DOWN = ("train.lr=1e-5",)  # the -decay stages: the preset's x0.1 of fine_tune's 1e-4
 
 
 def longer_jobs(out: Path, py, common):
@@ -322,12 +324,11 @@ def longer_jobs(out: Path, py, common):
             rate = ["--set", f"train.lr={lr}"] if lr != "1e-4" else []  # fine_tune's own rate is 1e-4
             jobs.update([fine_tune(out, py, common, name, prev, data + rate, steps)])
             if n == 8:
-                jobs.update([fine_tune(out, py, common, f"{name}-noaug", name,
-                                       data + ["--set", "train.matching_augmentation=false"])])
+                jobs.update([fine_tune(out, py, common, f"{name}-noaug", name, data + set_args(NO_AUGMENTATION))])
             prev = name
         # the 1e-5 step straight from the start, without the 2000 steps at 1e-4 before it
         jobs.update([fine_tune(out, py, common, f"ship-final7{chain}-decay", start,
-                               set_args(LONGER_SCENES["3000x3"] + ("train.lr=1e-5",)))])
+                               set_args(LONGER_SCENES["3000x3"] + STEP_DOWN))])
     return jobs
 
 
@@ -343,16 +344,15 @@ def teacher_jobs(out: Path, py, common):
     ship-teach6-mask, ship-final11-mask (ship-teach5-3000x3's command with the teacher's motion mask, then
     1000 steps at 1e-5 from it, the teacher frozen: ship-final7-decay's step)."""
     data = set_args(LONGER_SCENES["3000x3"])
-    noaug = ["--set", "train.matching_augmentation=false"]
     name, (cmd, needs) = fine_tune(out, py, common, "ship-hybrid", "ship-final8",
                                    data + ["--teacher", str(out / "ship-final6-1000x7")])
     jobs = {name: (cmd, needs + ("ship-final6-1000x7",))}
     mask = ("train.freeze_pose_net=true", "train.freeze_flow_net=true",
             f"loss.teacher_motion_mask_px={TEACHER_MOTION_MASK_PX}")
     jobs.update([fine_tune(out, py, common, "ship-final9-noaug-decay", "ship-final8-noaug",
-                           data + noaug + ["--set", "train.lr=1e-5"]),
+                           data + set_args(NO_AUGMENTATION + STEP_DOWN)),
                  fine_tune(out, py, common, "ship-teach6-mask", "ship-final4", data, "2400", mask),
-                 fine_tune(out, py, common, "ship-final11-mask", "ship-teach6-mask", data + ["--set", "train.lr=1e-5"])])
+                 fine_tune(out, py, common, "ship-final11-mask", "ship-teach6-mask", data + set_args(STEP_DOWN))])
     return jobs
 
 
