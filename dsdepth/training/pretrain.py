@@ -216,26 +216,31 @@ def load_weights(model: DSDepth, weights, log: Callable[[str], None] = print, an
     """weights: one folder/run, or a list: the first is loaded whole, each further one must be a
     pretraining run (or one of its checkpoints) and gives only the modules its stage trained -- so
     stages that train different parts can run side by side and be joined (pose + matching -> flow).
-    In a list, the first folder may hold parts this model lacks (an ablation row: the static-only model
-    has no flow net and no concat branch); those are left out and the log says so.
+    The first folder may hold parts this model lacks (an ablation row: the static-only model has no flow
+    net and no concat branch); those are left out and the log says so. Alone, it must then hold every
+    tensor of this model, at its frame size; in a list, the further folders may give what it lacks.
     any_size: the weights may have been saved for another frame size (`train.weights_any_size`)."""
     items = [weights] if isinstance(weights, (str, Path)) else list(weights)
     first = resolve_weights(items[0], newest_without_last=True)
     try:
         load_state_into(model, first, any_size)
-        log(f"starting from the weights in {items[0]}")
+        log(f"starting from the weights in {first}")
     except CheckpointError as e:  # an ablation row without some part (the static row has no flow net)
-        if len(items) == 1:
+        donor_cfg = config_from_folder(first).model
+        same_size = any_size or (donor_cfg.width, donor_cfg.height) == (model.cfg.width, model.cfg.height)
+        if len(items) == 1 and not same_size:
             raise
-        donor = DSDepth(config_from_folder(first).model)
+        donor = DSDepth(donor_cfg)
         load_state_into(donor, first)
         theirs, mine = donor.state_dict(), model.state_dict()
         take = {k: v for k, v in theirs.items() if k in mine and mine[k].shape == v.shape}
-        model.load_state_dict(take, strict=False)
         left = sorted(set(mine) - set(take))
-        log(f"starting from the weights in {items[0]}: {len(take)} of {len(mine)} tensors ({e}); "
+        if len(items) == 1 and left:  # alone, it must be a superset of this model
+            raise
+        model.load_state_dict(take, strict=False)
+        log(f"starting from the weights in {first}: {len(take)} of {len(mine)} tensors ({e}); "
             f"not in it: {', '.join(left[:4])}{' ...' if len(left) > 4 else ''}" if left else
-            f"starting from the weights in {items[0]} ({len(take)} tensors; its extra parts left out)")
+            f"starting from the weights in {first} ({len(take)} tensors; its extra parts left out)")
     for item in items[1:]:
         folder = resolve_weights(item, newest_without_last=True)
         stage = pretrain_stage(folder)

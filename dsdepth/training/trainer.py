@@ -30,7 +30,7 @@ import torch
 from dsdepth.training import distributed
 from dsdepth.model import compiled
 from dsdepth.training import run_dir as run_folder
-from dsdepth.checkpoint import load_state_into, load_trainer_state, resolve_weights, save_weights_folder
+from dsdepth.checkpoint import load_state_into, load_trainer_state, save_weights_folder
 from dsdepth.config import Config
 from dsdepth.training.losses import DSDepthLoss
 from dsdepth.model.model import DSDepth
@@ -117,14 +117,9 @@ class Trainer:
         seed_everything(t.seed)  # the same initial weights on every rank
         self.model = DSDepth(cfg.model)
         if weights and not (resume and run_folder.newest_checkpoint(self.run_dir)):
-            if isinstance(weights, (list, tuple)) and len(weights) > 1:  # joined pretraining stages
-                from dsdepth.training.pretrain import load_weights
-                load_weights(self.model, weights, self.log, t.weights_any_size)
-            else:
-                folder = resolve_weights(weights[0] if isinstance(weights, (list, tuple)) else weights,
-                                         newest_without_last=True)
-                load_state_into(self.model, folder, t.weights_any_size)
-                self.log(f"starting from the weights in {folder}")
+            # one folder (it may hold parts this model lacks: an ablation row), or joined pretraining stages
+            from dsdepth.training.pretrain import load_weights
+            load_weights(self.model, weights, self.log, t.weights_any_size)
             if teacher:
                 from dsdepth.training.pretrain import load_teacher
                 load_teacher(self.model, teacher, self.log)
