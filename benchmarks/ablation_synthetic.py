@@ -28,7 +28,9 @@ config: the shipped checkpoint's run). `--pipeline DIR` takes every run from a
 `--ship` with `--pipeline` reads the rows from the queue's ablation on the shipped recipe instead
 (0 = DIR/ship-static4[-sN], 6 = DIR/ship-final4[-sN]: the shipped checkpoint's last stage per seed, with
 both volumes and with the static one only; 1-5 = DIR/ship-rowR[-sN]); `--ship final2` reads
-session 15's at consistency 0.005 (0 = DIR/ship-static[-sN], 6 = DIR/ship-final2[-sN]):
+session 15's at consistency 0.005 (0 = DIR/ship-static[-sN], 6 = DIR/ship-final2[-sN]); `--ship final8` the
+shipped checkpoint's own chain, its last three stages per seed and row (0 = DIR/ship-static8[-sN],
+6 = DIR/ship-final8[-sN], rows 0 and 6 only):
 
     .venv/bin/python benchmarks/ablation_synthetic.py --pipeline runs/s15 --ship --rows all --seeds 0,1,2 --eval-only
 """
@@ -53,7 +55,7 @@ from dsdepth.config import get_preset  # noqa: E402
 from dsdepth.data.synthetic import SyntheticDataset, parse_size  # noqa: E402
 from dsdepth.evaluation.evaluate import evaluate_model  # noqa: E402
 from dsdepth.training.trainer import Trainer  # noqa: E402
-from pipeline_synthetic import SHIP_RECIPES, job_name, ship_job_name  # noqa: E402
+from pipeline_synthetic import SHIP_CHAIN_RECIPES, SHIP_RECIPES, job_name, ship_job_name  # noqa: E402
 
 ROWS = [  # name, fusion, apm, pyramid distillation
     ("static only (ManyDepth baseline)", "static", False, False),
@@ -67,6 +69,7 @@ ROWS = [  # name, fusion, apm, pyramid distillation
 # (label, key in the evaluation's numbers): the paper's metrics, then the per-volume ones
 COLUMNS = [("AbsRel", "whole/abs_rel"), ("δ<1.25", "whole/a1"), ("AbsRel moving", "dynamic/abs_rel"),
            ("δ<1.25 moving", "dynamic/a1"), ("teacher AbsRel moving", "dynamic/teacher_abs_rel"),
+           ("AbsRel moving, the image's scale", "dynamic_image/abs_rel"),
            ("static δ (static visible)", "diag/static/a1/static_visible"),
            ("static δ (moving)", "diag/static/a1/moving"),
            ("dynamic δ (moving)", "diag/dynamic/a1/moving"),
@@ -93,6 +96,7 @@ def best_step(run: Path, metric: str) -> tuple:
     return best[0], best[1], curve[-1][0], curve
 
 
+EVAL_SCORES = 2  # what _evaluate scores: a cache of another version is scored again (2: + the image's scale)
 DEFAULT_SPLIT = (6, 12)  # test sequences x frames of `--test-sequences`, `--test-frames`
 
 
@@ -107,7 +111,8 @@ def evaluate(run: Path, test, key: dict) -> dict:
     another's) under `key` (the test split) and the time the weights were written, so a queue's runs
     are scored once."""
     folder = run / "best" if (run / "best").exists() else run / "last"
-    key = dict(key, weights=folder.name, written=(folder / "depth.pth").stat().st_mtime)
+    key = dict(key, weights=folder.name, written=(folder / "depth.pth").stat().st_mtime,
+               scores=EVAL_SCORES)
     cache = run / cache_name(key)
     if cache.is_file():
         saved = json.loads(cache.read_text())
@@ -124,10 +129,15 @@ def _evaluate(folder: Path, test) -> dict:
     model, _ = load_weights_folder(folder)
     r_all = evaluate_model(model, test, "synthetic", teacher=True, diagnostics=True)
     r_dyn = evaluate_model(model, test, "synthetic", dynamic_only=True, teacher=True)
+    # the moving pixels under the whole image's median ratio: is the object at the right distance, not
+    # only of the right shape (its own median ratio, above)
+    r_img = evaluate_model(model, test, "synthetic", dynamic_only=True, scale_from="image", teacher=True)
     out = {f"whole/{k}": v for k, v in r_all["multi"].items()}
     out.update({f"dynamic/{k}": v for k, v in r_dyn["multi"].items()})
     out.update({f"whole/teacher_{k}": v for k, v in r_all["teacher"].items()})
     out.update({f"dynamic/teacher_{k}": v for k, v in r_dyn["teacher"].items()})
+    out.update({f"dynamic_image/{k}": v for k, v in r_img["multi"].items()})
+    out.update({f"dynamic_image/teacher_{k}": v for k, v in r_img["teacher"].items()})
     out.update({f"diag/{k}": v for k, v in r_all.get("diagnostics", {}).items()})
     return out
 
@@ -185,9 +195,10 @@ def main():
     ap.add_argument("--eval-only", action="store_true",
                     help="train nothing: evaluate each run's best weights so far (an unfinished run is marked)")
     ap.add_argument("--pipeline", metavar="DIR", help="runs from a pipeline_synthetic.py folder (see above)")
-    ap.add_argument("--ship", nargs="?", const="final4", choices=tuple(SHIP_RECIPES),
+    ap.add_argument("--ship", nargs="?", const="final4", choices=tuple(SHIP_RECIPES) + tuple(SHIP_CHAIN_RECIPES),
                     help="with --pipeline: the rows from its ablation on the shipped recipe's last stage, "
-                         "final4 (the default: ship-static4 / ship-rowR / ship-final4) or final2 (see above)")
+                         "final4 (the default: ship-static4 / ship-rowR / ship-final4), final2 or final8 (the "
+                         "shipped chain's last three stages: ship-static8 / ship-final8; see above)")
     ap.add_argument("--run", action="append", default=[], metavar="ROW:SEED=DIR",
                     help="the run folder of one (row index, seed) instead of OUT/..., e.g. 6:0=runs/ship")
     args = ap.parse_args()
@@ -270,7 +281,9 @@ def main():
         f = np.mean([r["eval"]["dynamic/abs_rel"] for r in results[full].values()])
         d = 100 * (b - f) / b
         print(f"\nMoving-object AbsRel: DS-Depth {f:.3f} vs static-only {b:.3f}: {abs(d):.1f}% "
-              f"{'lower' if d >= 0 else 'higher'} (claim to check: >= 15% lower)")
+              f"{'lower' if d >= 0 else 'higher'}, {f / b:.2f}x (claim to check: >= 15% lower)")
+        b, f = (np.mean([r["eval"].get("dynamic_image/abs_rel", np.nan) for r in results[n].values()]) for n in (base, full))
+        print(f"Under the image's scale: DS-Depth {f:.3f} vs static-only {b:.3f}, {f / b:.2f}x")
     if args.plot:
         plot(results, Path(args.plot))
         print(f"plot: {args.plot}")

@@ -59,6 +59,11 @@ starts once the jobs it needs are done; a finished job is skipped):
               (session 19, teacher_jobs: not in the default set) the 1e-5 step after ship-final8-noaug; ship-final8's
               multi-frame net trained 1000 steps under ship-final6-1000x7's teacher (--teacher); ship-teach5-3000x3
               again with the teacher's motion mask (loss.teacher_motion_mask_px), and 1000 steps at 1e-5 after it
+    ship-static5-3000x3, ship-static7, ship-static8; ship-final5-3000x3-s1, ship-final7-s1, ship-final8-s1, ...
+              (session 20, the ablation on the shipped chain; with --seeds, per seed; not in the default set)
+              ship-final5-3000x3, ship-final7 and ship-final8 from ship-teach5-3000x3 again with train.seed=S, and the
+              same three with --fusion static --set model.use_flow_net=false (the ManyDepth row): the same
+              teacher, pose net and features, so the rows differ only by the dynamic volume
     ship-static, ship-final2-s1, ship-static-s1, ...   (session 15) the same two rows on ship-final2 (0.005)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
@@ -103,10 +108,25 @@ SHIP_RECIPES = {"final4": ({0: "ship-static4", 6: "ship-final4"}, (), True),
                 "final2": ({0: "ship-static", 6: "ship-final2"}, ("--set", "loss.consistency_weight=0.005"), False)}
 
 
+# session 20: the ablation on the shipped chain's last three stages (CHAIN8, from ship-teach5-3000x3): each
+# stage's own command with train.seed, the static row (STATIC_ROW) through all three; recipe -> rows 0 and 6
+SHIP_CHAIN_RECIPES = {"final8": {0: "ship-static8", 6: "ship-final8"}}
+CHAIN8 = ("ship-final5-3000x3", "ship-final7", "ship-final8")
+STATIC_ROW = ("--fusion", "static", "--set", "model.use_flow_net=false")  # the ManyDepth row: no dynamic volume
+
+
 def ship_job_name(row: int, seed: int, recipe: str = "final4") -> str:
-    """The folder of an ablation run on a shipped recipe's last stage (SHIP_RECIPES); seed s > 0 adds -sS.
-    final4: 0 -> ship-static4, 6 -> ship-final4, 1-5 -> ship-rowR; final2: 0 -> ship-static, 6 -> ship-final2."""
-    return SHIP_RECIPES[recipe][0].get(row, f"ship-row{row}") + ("" if seed == 0 else f"-s{seed}")
+    """The folder of an ablation run on a shipped recipe's last stage (SHIP_RECIPES, SHIP_CHAIN_RECIPES); seed
+    s > 0 adds -sS. final4: 0 -> ship-static4, 6 -> ship-final4, 1-5 -> ship-rowR; final2: 0 -> ship-static,
+    6 -> ship-final2; final8 (rows 0 and 6 only): 0 -> ship-static8, 6 -> ship-final8."""
+    folders = SHIP_CHAIN_RECIPES[recipe] if recipe in SHIP_CHAIN_RECIPES else SHIP_RECIPES[recipe][0]
+    return folders.get(row, f"ship-row{row}") + ("" if seed == 0 else f"-s{seed}")
+
+
+def chain8_name(stage: str, row: int, seed: int) -> str:
+    """A CHAIN8 stage's folder for ablation row 6 (DS-Depth: the stage itself) or 0 (static only:
+    ship-static5-3000x3, ship-static7, ship-static8); seed s > 0 adds -sS."""
+    return (stage if row == 6 else stage.replace("-final", "-static")) + ("" if seed == 0 else f"-s{seed}")
 
 
 def set_args(items) -> list:
@@ -167,6 +187,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
             jobs.update(longer_jobs(out, py, common))
             jobs.update(teacher_jobs(out, py, common))
         jobs.update(ship_ablation_jobs(out, py, common, seed))
+        jobs.update(chain8_ablation_jobs(out, jobs, seed))
         jobs[static] = (py + train + ["--out", str(out / static), "--fusion", "static",
                                               "--set", "model.use_flow_net=false"], ("flow", "pose"))
         for row, (fusion, apm, pd) in TABLE5_ROWS.items():
@@ -252,7 +273,7 @@ def ship_ablation_jobs(out: Path, py, common, seed: int):
     ship-final2 is its seed 0). final4 also has the middle rows of Table 5 (ship-row1[-sS] ...
     ship-row5[-sS]: TABLE5_ROWS' fusion, APM and PD)."""
     jobs = {}
-    static = ["--fusion", "static", "--set", "model.use_flow_net=false"]
+    static = list(STATIC_ROW)
     for recipe, (_, pinned, middle_rows) in SHIP_RECIPES.items():
         rows = [(6, []), (0, static)]
         if middle_rows:  # the paper's other rows (its Table 5; the README runs them with seed 0)
@@ -271,6 +292,27 @@ def ship_ablation_jobs(out: Path, py, common, seed: int):
                                         stages=("ship-matching2",) if row != 6 else ())
             jobs[name] = (cmd, needs)
     return jobs
+
+
+def chain8_ablation_jobs(out: Path, jobs: dict, seed: int) -> dict:
+    """CHAIN8 per seed and row (6 both volumes, 0 STATIC_ROW), each stage from the row's stage before, the first
+    from ship-teach5-3000x3 (the same teacher, pose and flow nets for both rows): the shipped stage's own
+    command (in `jobs`) with train.seed and the row's switches. A static-only start from a full checkpoint
+    leaves out its flow net and concatenation branch (load_weights)."""
+    new = {}
+    for row, extra in ((6, []), (0, list(STATIC_ROW))):
+        prev = "ship-teach5-3000x3"
+        for stage in CHAIN8:
+            name = chain8_name(stage, row, seed)
+            if name != stage:  # seed 0 of row 6 is the chain itself
+                cmd = list(jobs[stage][0])
+                i = cmd.index("--num-workers")
+                cmd = cmd[:i] + ["--set", f"train.seed={seed}"] + extra + cmd[i:]
+                cmd[cmd.index("--weights") + 1] = str(out / prev)
+                cmd[cmd.index("--out") + 1] = str(out / name)
+                new[name] = (cmd, (prev,))
+            prev = name
+    return new
 
 
 # session 17: the training scenes of the teach run and fine-tune (the preset: 240 sequences of 7 frames)

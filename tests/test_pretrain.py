@@ -358,7 +358,9 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                      f"ship-{stage}5-1000x7" for stage in ("teach", "final")} | {"ship-final6-3000x3", "ship-final9", "ship-final10"} | {
                      f"ship-final{n}b" for n in (7, 8, 9, 10)} | {"ship-final8-noaug", "ship-final8b-noaug",
                                                                                "ship-final7-decay", "ship-final7b-decay"} | {
-                     "ship-final9-noaug-decay", "ship-hybrid", "ship-teach6-mask", "ship-final11-mask"}
+                     "ship-final9-noaug-decay", "ship-hybrid", "ship-teach6-mask", "ship-final11-mask"} | {
+                     pipe.chain8_name(stage, row, seed) for stage in pipe.CHAIN8 for row in (0, 6) for seed in (0, 1)
+                     if (row, seed) != (6, 0)}
     # session 17: the teach run and the fine-tune on more scenes, ship-teach's and ship-final4's commands plus the data
     for tag, data in (("1000x7", ["data.synthetic_sequences=1000"]),
                       ("3000x3", ["data.synthetic_sequences=3000", "data.synthetic_frames=3"])):
@@ -482,6 +484,51 @@ def test_ablation_on_the_shipped_recipe_differs_from_its_last_stage_only_by_the_
         assert r.returncode == 0 and [str(tmp_path / n) for n in names] == [s for s in skipped if s.endswith(tuple(names))], r.stdout + r.stderr[-1000:]
 
 
+def test_ablation_on_the_shipped_chain_repeats_its_three_stages_per_seed_and_row(tmp_path):
+    """pipeline_synthetic ship-static5-3000x3 -> ship-static7 -> ship-static8 and ship-final5-3000x3-sN ->
+    ship-final7-sN -> ship-final8-sN: each the shipped chain's stage with train.seed (and the static row's
+    switches), from ship-teach5-3000x3, each stage from its row's one before; not queued by default;
+    ablation_synthetic --ship final8 reads rows 0 and 6 from the last stage."""
+    import subprocess
+    import sys
+
+    pipe = _benchmark("pipeline_synthetic")
+    jobs = pipe.jobs_for(Path("P"), [0, 1, 2], [])
+    for seed in (0, 1, 2):
+        tail = "" if seed == 0 else f"-s{seed}"
+        for row, extra in ((6, []), (0, ["--fusion", "static", "--set", "model.use_flow_net=false"])):
+            prev = "ship-teach5-3000x3"
+            for stage in pipe.CHAIN8:
+                name = pipe.chain8_name(stage, row, seed)
+                assert name == (stage if row == 6 else stage.replace("-final", "-static")) + tail
+                if name == stage:
+                    assert (row, seed) == (6, 0)
+                    prev = name
+                    continue
+                cmd, deps = jobs[name]
+                assert deps == (prev,)
+                shipped = [a.replace(f"P/{jobs[stage][1][0]}", f"P/{prev}").replace(f"P/{stage}", f"P/{name}")
+                           for a in jobs[stage][0]]
+                i = shipped.index("--num-workers")
+                assert cmd == shipped[:i] + ["--set", f"train.seed={seed}"] + extra + shipped[i:]  # nothing else differs
+                prev = name
+        assert pipe.ship_job_name(0, seed, "final8") == "ship-static8" + tail
+        assert pipe.ship_job_name(6, seed, "final8") == "ship-final8" + tail
+    assert _arg(jobs["ship-static8"][0], "--set")[-3:] == ["train.lr=1e-5", "train.seed=0", "model.use_flow_net=false"]
+    assert "train.lr=1e-5" in _arg(jobs["ship-static8-s1"][0], "--set") and _arg(jobs["ship-static7"][0], "--steps") == ["2000"]
+    default = subprocess.run([sys.executable, str(REPO / "benchmarks" / "pipeline_synthetic.py"), "--out",
+                              str(tmp_path), "--seeds", "0,1", "--status"], capture_output=True, text=True, timeout=120)
+    listed = {line.split()[0] for line in default.stdout.splitlines()}
+    assert "ship-final8" in listed and not {"ship-static8", "ship-final8-s1", "ship-static5-3000x3"} & listed
+    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "ablation_synthetic.py"), "--eval-only",
+                        "--pipeline", str(tmp_path), "--rows", "0,6", "--seeds", "0,1", "--test-sequences", "1",
+                        "--test-frames", "3", "--out", str(tmp_path / "abl"), "--ship", "final8"],
+                       capture_output=True, text=True, timeout=300)
+    skipped = [line.split(" in ")[-1].split(",")[0] for line in r.stdout.splitlines() if "no run in" in line]
+    assert r.returncode == 0 and skipped == [str(tmp_path / n) for n in ("ship-static8", "ship-static8-s1",
+                                                                         "ship-final8", "ship-final8-s1")], r.stdout + r.stderr[-1000:]
+
+
 def test_a_continued_training_job_starts_as_a_copy_that_resumes_without_start_weights(tmp_path):
     """pipeline_synthetic.prepare: ship-teach2 copies ship-teach (its checkpoints, not its done.json) and then
     resumes it, so its --weights are dropped (dsviz train --resume refuses them); a fresh training job keeps
@@ -585,3 +632,32 @@ def test_ablation_caches_each_test_split_in_its_own_file(tmp_path, monkeypatch):
     assert abl.evaluate(run, "unused", big) == {"whole/abs_rel": 12.0}
     assert len(calls) == 2
     assert sorted(p.name for p in run.glob("ablation_eval*.json")) == ["ablation_eval.json", "ablation_eval_12x12.json"]
+
+
+def test_a_single_start_folder_may_hold_more_than_the_model_but_not_less(tmp_path):
+    """load_weights with one folder: the static-only ablation row starts from a full DS-Depth checkpoint (its
+    flow net and concat branch left out, the log says so); the full model from a static-only folder, or a
+    folder of another frame size, is refused as before."""
+    from dsdepth.checkpoint import CheckpointError, save_weights_folder
+
+    cfg = micro_config(samples=3)
+    torch.manual_seed(5)
+    full = DSDepth(cfg.model)
+    save_weights_folder(full, tmp_path / "full", cfg)
+    static_cfg = micro_config(samples=3)
+    static_cfg.model.fusion, static_cfg.model.use_flow_net = "static", False
+    static = DSDepth(static_cfg.model)
+    said = []
+    P.load_weights(static, tmp_path / "full", log=said.append)
+    assert "extra parts left out" in said[-1], said
+    theirs = full.state_dict()
+    mine = static.state_dict()
+    assert set(mine) < set(theirs) and all(torch.equal(v, theirs[k]) for k, v in mine.items())
+    save_weights_folder(static, tmp_path / "static", static_cfg)
+    with pytest.raises(CheckpointError):  # the full model would lack its flow net
+        P.load_weights(DSDepth(cfg.model), tmp_path / "static", log=said.append)
+    other = micro_config(samples=3)
+    other.model.width, other.model.height = cfg.model.width + 32, cfg.model.height
+    save_weights_folder(DSDepth(other.model), tmp_path / "other", other)
+    with pytest.raises(CheckpointError, match="saved for"):
+        P.load_weights(DSDepth(static_cfg.model), tmp_path / "other", log=said.append)
