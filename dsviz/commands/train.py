@@ -44,8 +44,9 @@ def add_arguments(p):
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint of --out")
     add_device_argument(p, "auto")
     p.add_argument("--weights", metavar="DIR", action="append",
-                   help=f"start from this: {WEIGHTS_HELP}; repeated: each further one a `dsviz pretrain` run whose "
-                        "stage's modules replace the first one's")
+                   help=f"start from this: {WEIGHTS_HELP} (it may hold parts the model lacks, e.g. a full "
+                        "checkpoint for --fusion static; those are left out); repeated: each further one a "
+                        "`dsviz pretrain` run whose stage's modules replace the first one's")
     p.add_argument("--teacher", metavar="DIR",
                    help="with --weights: the single-frame teacher from this weights folder instead (the "
                         "multi-frame net trained against another run's teacher)")
