@@ -163,14 +163,25 @@ def plot(results: dict, path: Path):
             a.plot(s, [c[1] for c in r["curve"]], color=f"C{i}", alpha=0.9, label=f"{name}" if seed == min(results[name]) else None)
     a.set_xlabel("step"), a.set_ylabel("validation AbsRel (median-scaled)"), a.set_title("learning curves (multi-frame)")
     a.legend(fontsize=8), a.grid(alpha=0.3)
-    for i, name in enumerate(names):
-        v = [r["eval"]["dynamic/abs_rel"] for r in results[name].values()]
-        b.bar(i, np.mean(v), color=f"C{i}", alpha=0.7)
-        b.scatter([i] * len(v), v, color="k", s=12, zorder=3)
-        if len(v) > 1:
-            b.errorbar(i, np.mean(v), yerr=np.std(v, ddof=1), color="k", capsize=4)
+    # the moving objects under their own median ratio (solid: their shape) and, where scored, under the whole
+    # image's (hatched: their distance too)
+    kinds = [("dynamic/abs_rel", "own scale", None)]
+    if all("dynamic_image/abs_rel" in r["eval"] for by in results.values() for r in by.values()):
+        kinds.append(("dynamic_image/abs_rel", "the image's scale", "//"))
+    width = 0.8 / len(kinds)
+    for j, (key, what, hatch) in enumerate(kinds):
+        for i, name in enumerate(names):
+            v = [r["eval"][key] for r in results[name].values()]
+            x = i + (j - (len(kinds) - 1) / 2) * width
+            b.bar(x, np.mean(v), width, color=f"C{i}", alpha=0.7, hatch=hatch, edgecolor="k" if hatch else None,
+                  label=what if i == 0 else None)
+            b.scatter([x] * len(v), v, color="k", s=12, zorder=3)
+            if len(v) > 1:
+                b.errorbar(x, np.mean(v), yerr=np.std(v, ddof=1), color="k", capsize=4)
     label = lambda n: n.replace(" (", "\n(").replace(" only", "\nonly").replace(" + ", "\n+ ")
     b.set_xticks(range(len(names)), [label(n) for n in names], fontsize=7)
+    if len(kinds) > 1:
+        b.legend(fontsize=8)
     b.set_ylabel("test AbsRel on moving objects"), b.set_title("dynamic regions (dots: seeds)"), b.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -243,7 +254,9 @@ def main():
                 state = run / "last" / "trainer_state.pth"
                 st = torch.load(state, map_location="cpu", weights_only=False) if state.exists() else {}
                 stopped = (st.get("early_stop") or {}).get("stopped")
-                ended = (run / "done.json").is_file()  # a pipeline job that ran its whole schedule
+                steps = json.loads((run / "config.json").read_text())["train"].get("steps") if (
+                    run / "config.json").is_file() else None
+                ended = (run / "done.json").is_file() or (steps is not None and st.get("step", 0) >= steps)  # whole schedule
                 note = "" if stopped else (" (schedule's end)" if ended else
                                            f" (not early-stopped: at step {st.get('step', 0)})")
             else:
