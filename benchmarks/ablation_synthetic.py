@@ -240,14 +240,14 @@ def main():
             if args.pipeline:
                 row = next(i for i, r in enumerate(ROWS) if r[0] == name)
                 run = Path(args.pipeline) / (ship_job_name(row, seed, args.ship) if args.ship else job_name(row, seed))
-                if not (run / "validation.jsonl").is_file():
-                    print(f"{name}, seed {seed}: no run in {run}, skipped", flush=True)
-                    continue
             for spec in args.run:
                 key, folder = spec.split("=", 1)
                 r, sd = (int(v) for v in key.split(":"))
                 if ROWS[r][0] == name and sd == seed:
                     run = Path(folder)
+            if (args.pipeline or args.eval_only) and not (run / "validation.jsonl").is_file():
+                print(f"{name}, seed {seed}: no run in {run}, skipped", flush=True)  # nothing trained there yet
+                continue
             cfg = config_for(fusion, apm, pd, seed)
             t0 = time.perf_counter()
             if args.eval_only:  # whatever the run has reached; a run that is not finished says so

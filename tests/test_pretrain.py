@@ -522,11 +522,12 @@ def test_ablation_on_the_shipped_chain_repeats_its_three_stages_per_seed_and_row
     assert "ship-final8" in listed and not {"ship-static8", "ship-final8-s1", "ship-static5-3000x3"} & listed
     r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "ablation_synthetic.py"), "--eval-only",
                         "--pipeline", str(tmp_path), "--rows", "0,6", "--seeds", "0,1", "--test-sequences", "1",
-                        "--test-frames", "3", "--out", str(tmp_path / "abl"), "--ship", "final8"],
+                        "--test-frames", "3", "--out", str(tmp_path / "abl"), "--ship", "final8",
+                        "--run", f"6:1={tmp_path / 'elsewhere'}"],  # a named run not trained yet is skipped too
                        capture_output=True, text=True, timeout=300)
     skipped = [line.split(" in ")[-1].split(",")[0] for line in r.stdout.splitlines() if "no run in" in line]
     assert r.returncode == 0 and skipped == [str(tmp_path / n) for n in ("ship-static8", "ship-static8-s1",
-                                                                         "ship-final8", "ship-final8-s1")], r.stdout + r.stderr[-1000:]
+                                                                         "ship-final8", "elsewhere")], r.stdout + r.stderr[-1000:]
 
 
 def test_a_continued_training_job_starts_as_a_copy_that_resumes_without_start_weights(tmp_path):
