@@ -488,6 +488,10 @@ def main():
         blocked = [j for j in todo if any(d in failed for d in jobs[j][1])]
         for j in blocked:
             failed.append(j)
+        if todo and not ready and not running and not blocked:  # waiting on a job that is not queued
+            missing = sorted({d for j in todo for d in jobs[j][1] if not done(out, d) and d not in wanted})
+            print(f"cannot start {', '.join(todo)}: needs {', '.join(missing)}, not done; add it to --jobs", flush=True)
+            return 1
         while ready and len(running) < args.parallel:
             j = ready.pop(0)
             cmd = prepare(out, j, jobs[j][0])

@@ -520,6 +520,10 @@ def test_ablation_on_the_shipped_chain_repeats_its_three_stages_per_seed_and_row
                               str(tmp_path), "--seeds", "0,1", "--status"], capture_output=True, text=True, timeout=120)
     listed = {line.split()[0] for line in default.stdout.splitlines()}
     assert "ship-final8" in listed and not {"ship-static8", "ship-final8-s1", "ship-static5-3000x3"} & listed
+    # a job whose start is neither done nor queued: one line naming it, not a queue that waits for ever
+    lone = subprocess.run([sys.executable, str(REPO / "benchmarks" / "pipeline_synthetic.py"), "--out",
+                           str(tmp_path), "--jobs", "ship-static8"], capture_output=True, text=True, timeout=120)
+    assert lone.returncode == 1 and "needs ship-static7, not done" in lone.stdout, lone.stdout + lone.stderr[-500:]
     r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "ablation_synthetic.py"), "--eval-only",
                         "--pipeline", str(tmp_path), "--rows", "0,6", "--seeds", "0,1", "--test-sequences", "1",
                         "--test-frames", "3", "--out", str(tmp_path / "abl"), "--ship", "final8",
