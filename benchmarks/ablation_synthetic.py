@@ -127,11 +127,10 @@ def evaluate(run: Path, test, key: dict) -> dict:
 
 def _evaluate(folder: Path, test) -> dict:
     model, _ = load_weights_folder(folder)
-    r_all = evaluate_model(model, test, "synthetic", teacher=True, diagnostics=True)
-    r_dyn = evaluate_model(model, test, "synthetic", dynamic_only=True, teacher=True)
-    # the moving pixels under the whole image's median ratio: is the object at the right distance, not
-    # only of the right shape (its own median ratio, above)
-    r_img = evaluate_model(model, test, "synthetic", dynamic_only=True, scale_from="image", teacher=True)
+    # the moving pixels under their own median ratio (their shape) and under the whole image's (is the
+    # object at the right distance too), from the same predictions
+    r_all = evaluate_model(model, test, "synthetic", teacher=True, diagnostics=True, dynamic_scales=("region", "image"))
+    r_dyn, r_img = r_all["dynamic"]["region"], r_all["dynamic"]["image"]
     out = {f"whole/{k}": v for k, v in r_all["multi"].items()}
     out.update({f"dynamic/{k}": v for k, v in r_dyn["multi"].items()})
     out.update({f"whole/teacher_{k}": v for k, v in r_all["teacher"].items()})

@@ -174,3 +174,25 @@ def test_run_evaluation_matches_by_index():
     out = run_evaluation(DS(), lambda b: (b["index"].float() + 1).view(-1, 1, 1, 1).expand(-1, 1, 4, 8),
                          gt, "synthetic", batch_size=2, median_scaling=False)
     assert out["abs_rel"] == pytest.approx(0.0, abs=1e-6) and out["n_missing"] == 0
+
+
+def test_evaluate_model_scores_the_moving_pixels_of_its_one_pass_as_separate_calls_would():
+    """`dynamic_scales` reuses the whole-image pass's predictions: its numbers are those of a separate
+    `dynamic_only` call at each scale (the ablation's three scorings in one pass over the data)."""
+    from dsdepth.checkpoint import load_weights_folder
+    from dsdepth.data.synthetic import SyntheticDataset
+    from dsdepth.evaluation.evaluate import evaluate_model
+    from dsdepth.predictor import resolve_weights
+
+    model, cfg = load_weights_folder(resolve_weights("demo"))
+    ds = SyntheticDataset(split="test", num_sequences=1, frames_per_sequence=4, size=(cfg.model.width, cfg.model.height),
+                          seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor)
+    one = evaluate_model(model, ds, "synthetic", dynamic_scales=("region", "image"))
+    whole = evaluate_model(model, ds, "synthetic")
+    assert one["multi"] == whole["multi"] and one["teacher"] == whole["teacher"]
+    for scale in ("region", "image"):
+        alone = evaluate_model(model, ds, "synthetic", dynamic_only=True, scale_from=scale)
+        assert one["dynamic"][scale]["multi"] == alone["multi"]
+        assert one["dynamic"][scale]["teacher"] == alone["teacher"]
+    assert one["dynamic"]["region"]["multi"]["abs_rel"] != one["dynamic"]["image"]["multi"]["abs_rel"]
+    assert one["dynamic"]["region"]["multi"]["abs_rel"] != one["multi"]["abs_rel"]

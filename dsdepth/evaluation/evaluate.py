@@ -302,7 +302,7 @@ def pixel_abs_rel_histogram(gts: Sequence, preds: Sequence, protocol: str, masks
 
 def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = None, masks: Optional[Sequence] = None,
                    dynamic_only: bool = False, median_scaling: bool = True, scale_from: str = "region",
-                   teacher: bool = True,
+                   teacher: bool = True, dynamic_scales: Sequence[str] = (),
                    batch_size: int = 1, device="cpu", max_batches: Optional[int] = None,
                    progress: Optional[Callable[[int, int], None]] = None, diagnostics: bool = False) -> Dict:
     """The paper's evaluation of a DSDepth model on one data set.
@@ -316,17 +316,24 @@ def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = 
     diagnostics: where batches carry ground truth (synthetic), also "diagnostics": the per-volume,
     per-region numbers of `dsdepth.evaluation.diagnostic_metrics` and the reliance on the volumes, pooled over the
     data set (one more forward with diagnostics and three for the reliance per batch, not timed).
+    dynamic_scales: also "dynamic": {scale_from: {"multi", "teacher"}} for each one named, the moving pixels
+    scored from the same predictions (one pass over the data where separate calls would make one each).
     """
     model = model.to(device).eval()
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     with torch.no_grad():
-        got = _predict_all(model, loader, protocol, gt_list, masks, dynamic_only, device, max_batches, progress,
-                           diagnostics, median_scaling)
+        got = _predict_all(model, loader, protocol, gt_list, masks, dynamic_only or bool(dynamic_scales), device,
+                           max_batches, progress, diagnostics, median_scaling)
     gts, masks_used = got["gts"], (got["masks"] if dynamic_only else None)
     kw = dict(protocol=protocol, median_scaling=median_scaling, masks=masks_used, scale_from=scale_from)
     res = {"multi": evaluate_depths(gts, got["preds"], **kw)}
     if teacher:
         res["teacher"] = evaluate_depths(gts, got["mono"], **kw)
+    for scale in dynamic_scales:
+        kw_dyn = dict(kw, masks=got["masks"], scale_from=scale)
+        res.setdefault("dynamic", {})[scale] = {"multi": evaluate_depths(gts, got["preds"], **kw_dyn)}
+        if teacher:
+            res["dynamic"][scale]["teacher"] = evaluate_depths(gts, got["mono"], **kw_dyn)
     histogram = pixel_abs_rel_histogram(gts, got["preds"], protocol, masks_used, median_scaling, scale_from)
     if histogram is not None:
         res["abs_rel_histogram"] = histogram
