@@ -59,11 +59,16 @@ starts once the jobs it needs are done; a finished job is skipped):
               (session 19, teacher_jobs: not in the default set) the 1e-5 step after ship-final8-noaug; ship-final8's
               multi-frame net trained 1000 steps under ship-final6-1000x7's teacher (--teacher); ship-teach5-3000x3
               again with the teacher's motion mask (loss.teacher_motion_mask_px), and 1000 steps at 1e-5 after it
+    ship-teach7-decay, ship-teach7-decay-noaug
+              (session 21, TEACHER_DECAY: not in the default set) 1000 steps at 1e-5 from ship-final8 and from
+              ship-final8-noaug (without augmentation), the teacher training too (pose and flow nets frozen)
     ship-static5-3000x3, ship-static7, ship-static8; ship-final5-3000x3-s1, ship-final7-s1, ship-final8-s1, ...
               (session 20, the ablation on the shipped chain; with --seeds, per seed; not in the default set)
               ship-final5-3000x3, ship-final7 and ship-final8 from ship-teach5-3000x3 again with train.seed=S, and the
               same three with --fusion static --set model.use_flow_net=false (the ManyDepth row): the same
-              teacher, pose net and features, so the rows differ only by the dynamic volume
+              teacher, pose net and features, so the rows differ only by the dynamic volume;
+              ship-row1-5-3000x3, ship-row1-7, ship-row1-8 ... ship-row5-8 (session 21, seed 0 only) the same chain
+              for the middle rows of Table 5 (TABLE5_ROWS' fusion, APM and PD)
     ship-static, ship-final2-s1, ship-static-s1, ...   (session 15) the same two rows on ship-final2 (0.005)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
@@ -110,7 +115,8 @@ SHIP_RECIPES = {"final4": ({0: "ship-static4", 6: "ship-final4"}, (), True),
 
 # session 20: the ablation on the shipped chain's last three stages (CHAIN8, from ship-teach5-3000x3): each
 # stage's own command with train.seed, the static row (STATIC_ROW) through all three; recipe -> rows 0 and 6
-SHIP_CHAIN_RECIPES = {"final8": {0: "ship-static8", 6: "ship-final8"}}
+# (and, since session 21, the middle rows of Table 5, seed 0: ship-row1-8 ... ship-row5-8)
+SHIP_CHAIN_RECIPES = {"final8": {0: "ship-static8", 6: "ship-final8", **{r: f"ship-row{r}-8" for r in range(1, 6)}}}
 CHAIN8 = ("ship-final5-3000x3", "ship-final7", "ship-final8")
 STATIC_ROW = ("--fusion", "static", "--set", "model.use_flow_net=false")  # the ManyDepth row: no dynamic volume
 
@@ -124,9 +130,11 @@ def ship_job_name(row: int, seed: int, recipe: str = "final4") -> str:
 
 
 def chain8_name(stage: str, row: int, seed: int) -> str:
-    """A CHAIN8 stage's folder for ablation row 6 (DS-Depth: the stage itself) or 0 (static only:
-    ship-static5-3000x3, ship-static7, ship-static8); seed s > 0 adds -sS."""
-    return (stage if row == 6 else stage.replace("-final", "-static")) + ("" if seed == 0 else f"-s{seed}")
+    """A CHAIN8 stage's folder for ablation row 6 (DS-Depth: the stage itself), 0 (static only:
+    ship-static5-3000x3, ship-static7, ship-static8) or 1-5 (Table 5's middle rows: ship-row4-5-3000x3,
+    ship-row4-7, ship-row4-8 for row 4); seed s > 0 adds -sS."""
+    kind = {6: "-final", 0: "-static"}.get(row, f"-row{row}-")
+    return stage.replace("-final", kind) + ("" if seed == 0 else f"-s{seed}")
 
 
 def set_args(items) -> list:
@@ -186,6 +194,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
             jobs.update(scenes_jobs(out, py, common))
             jobs.update(longer_jobs(out, py, common))
             jobs.update(teacher_jobs(out, py, common))
+            jobs.update(teacher_decay_jobs(out, py, common))
         jobs.update(ship_ablation_jobs(out, py, common, seed))
         jobs.update(chain8_ablation_jobs(out, jobs, seed))
         jobs[static] = (py + train + ["--out", str(out / static), "--fusion", "static",
@@ -295,12 +304,18 @@ def ship_ablation_jobs(out: Path, py, common, seed: int):
 
 
 def chain8_ablation_jobs(out: Path, jobs: dict, seed: int) -> dict:
-    """CHAIN8 per seed and row (6 both volumes, 0 STATIC_ROW), each stage from the row's stage before, the first
+    """CHAIN8 per seed and row (6 both volumes, 0 STATIC_ROW; with seed 0 also TABLE5_ROWS' 1-5), each stage
+    from the row's stage before, the first
     from ship-teach5-3000x3 (the same teacher, pose and flow nets for both rows): the shipped stage's own
     command (in `jobs`) with train.seed and the row's switches. A static-only start from a full checkpoint
     leaves out its flow net and concatenation branch (load_weights)."""
     new = {}
-    for row, extra in ((6, []), (0, list(STATIC_ROW))):
+    rows = [(6, []), (0, list(STATIC_ROW))]
+    if seed == 0:  # the paper's other rows with one seed, as on final4
+        rows += [(row, ["--fusion", fusion, "--set", f"loss.apm={str(apm).lower()}",
+                        "--set", f"loss.pyramid_distillation={str(pd).lower()}"])
+                 for row, (fusion, apm, pd) in TABLE5_ROWS.items()]
+    for row, extra in rows:
         prev = "ship-teach5-3000x3"
         for stage in CHAIN8:
             name = chain8_name(stage, row, seed)
@@ -396,6 +411,21 @@ def teacher_jobs(out: Path, py, common):
                  fine_tune(out, py, common, "ship-teach6-mask", "ship-final4", data, "2400", mask),
                  fine_tune(out, py, common, "ship-final11-mask", "ship-teach6-mask", data + set_args(STEP_DOWN))])
     return jobs
+
+
+# session 21: the 1e-5 step with the teacher training too (the teach run's freezes: pose and flow nets only), from
+# ship-final8 and from ship-final8-noaug (still without augmentation): the teach run, whose teacher the chain keeps,
+# never had the step down that gained the multi-frame net 0.004-0.006
+TEACHER_DECAY = {"ship-teach7-decay": ("ship-final8", ()),
+                 "ship-teach7-decay-noaug": ("ship-final8-noaug", NO_AUGMENTATION)}
+
+
+def teacher_decay_jobs(out: Path, py, common):
+    """TEACHER_DECAY's jobs: 1000 steps at 1e-5 on 3000 x 3 scenes from their start, the teacher not frozen."""
+    data = set_args(LONGER_SCENES["3000x3"])
+    return dict(fine_tune(out, py, common, name, start, data + set_args(sets + STEP_DOWN),
+                          freeze=("train.freeze_pose_net=true", "train.freeze_flow_net=true"))
+                for name, (start, sets) in TEACHER_DECAY.items())
 
 
 DEFAULT_JOBS = ("pose", "matching", "flow", "full", "full-refit") + SHIP_JOBS + ("static",)

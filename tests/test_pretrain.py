@@ -359,8 +359,9 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                      f"ship-final{n}b" for n in (7, 8, 9, 10)} | {"ship-final8-noaug", "ship-final8b-noaug",
                                                                                "ship-final7-decay", "ship-final7b-decay"} | {
                      "ship-final9-noaug-decay", "ship-hybrid", "ship-teach6-mask", "ship-final11-mask"} | {
+                     "ship-teach7-decay", "ship-teach7-decay-noaug"} | {
                      pipe.chain8_name(stage, row, seed) for stage in pipe.CHAIN8 for row in (0, 6) for seed in (0, 1)
-                     if (row, seed) != (6, 0)}
+                     if (row, seed) != (6, 0)} | {pipe.chain8_name(stage, row, 0) for stage in pipe.CHAIN8 for row in range(1, 6)}
     # session 17: the teach run and the fine-tune on more scenes, ship-teach's and ship-final4's commands plus the data
     for tag, data in (("1000x7", ["data.synthetic_sequences=1000"]),
                       ("3000x3", ["data.synthetic_sequences=3000", "data.synthetic_frames=3"])):
@@ -402,6 +403,12 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     assert sorted(_arg(t6, "--set")) == sorted(_arg(t5, "--set") + ["loss.teacher_motion_mask_px=1.0"])
     f11, deps = jobs["ship-final11-mask"]  # the 1e-5 step straight after it, as ship-final7-decay's
     assert deps == ("ship-teach6-mask",) and _arg(f11, "--set") == _arg(jobs["ship-final7-decay"][0], "--set")
+    # session 21: the 1e-5 step with the teacher training (the teach run's freezes), from ship-final8 and -noaug
+    for name, start, sets in (("ship-teach7-decay", "ship-final8", []),
+                              ("ship-teach7-decay-noaug", "ship-final8-noaug", ["train.matching_augmentation=false"])):
+        cmd, deps = jobs[name]
+        assert deps == (start,) and _arg(cmd, "--weights") == [f"P/{start}"] and _arg(cmd, "--steps") == ["1000"]
+        assert _arg(cmd, "--set") == _arg(teach, "--set") + scenes3 + sets + ["train.lr=1e-5"]
     assert pipe.SHIP_JOBS[-1] == "ship-final8"  # the shipped checkpoint, last of the default chain
     # (since session 19: the teach run on 3000 x 3 scenes, its fine-tune, 2000 steps more and the 1e-5 step)
     assert pipe.SHIP_JOBS[-4:] == ("ship-teach5-3000x3", "ship-final5-3000x3", "ship-final7", "ship-final8")
@@ -514,6 +521,18 @@ def test_ablation_on_the_shipped_chain_repeats_its_three_stages_per_seed_and_row
                 prev = name
         assert pipe.ship_job_name(0, seed, "final8") == "ship-static8" + tail
         assert pipe.ship_job_name(6, seed, "final8") == "ship-final8" + tail
+    # Table 5's middle rows, seed 0 only: the shipped stage's command with the row's fusion, APM and PD
+    for row, (fusion, apm, pd) in pipe.TABLE5_ROWS.items():
+        prev = "ship-teach5-3000x3"
+        for stage, tail in zip(pipe.CHAIN8, ("5-3000x3", "7", "8")):
+            name = pipe.chain8_name(stage, row, 0)
+            assert name == f"ship-row{row}-{tail}" and pipe.chain8_name(stage, row, 1) not in jobs
+            cmd, deps = jobs[name]
+            assert deps == (prev,) and _arg(cmd, "--weights") == [f"P/{prev}"] and _arg(cmd, "--fusion") == [fusion]
+            assert _arg(cmd, "--set") == _arg(jobs[stage][0], "--set") + [
+                "train.seed=0", f"loss.apm={str(apm).lower()}", f"loss.pyramid_distillation={str(pd).lower()}"]
+            prev = name
+        assert pipe.ship_job_name(row, 0, "final8") == prev
     assert _arg(jobs["ship-static8"][0], "--set")[-3:] == ["train.lr=1e-5", "train.seed=0", "model.use_flow_net=false"]
     assert "train.lr=1e-5" in _arg(jobs["ship-static8-s1"][0], "--set") and _arg(jobs["ship-static7"][0], "--steps") == ["2000"]
     default = subprocess.run([sys.executable, str(REPO / "benchmarks" / "pipeline_synthetic.py"), "--out",
