@@ -61,7 +61,9 @@ starts once the jobs it needs are done; a finished job is skipped):
               again with the teacher's motion mask (loss.teacher_motion_mask_px), and 1000 steps at 1e-5 after it
     ship-teach7-decay, ship-teach7-decay-noaug
               (session 21, TEACHER_DECAY: not in the default set) 1000 steps at 1e-5 from ship-final8 and from
-              ship-final8-noaug (without augmentation), the teacher training too (pose and flow nets frozen)
+              ship-final8-noaug (without augmentation), the teacher training too (pose and flow nets frozen); ship-final8-refit,
+              ship-final9-newflow: the flow net refit on ship-final8's own input (1600 steps at 1e-4), then
+              ship-final8's 1e-5 step from it
     ship-static5-3000x3, ship-static7, ship-static8; ship-final5-3000x3-s1, ship-final7-s1, ship-final8-s1, ...
               (session 20, the ablation on the shipped chain; with --seeds, per seed; not in the default set)
               ship-final5-3000x3, ship-final7 and ship-final8 from ship-teach5-3000x3 again with train.seed=S, and the
@@ -421,11 +423,19 @@ TEACHER_DECAY = {"ship-teach7-decay": ("ship-final8", ()),
 
 
 def teacher_decay_jobs(out: Path, py, common):
-    """TEACHER_DECAY's jobs: 1000 steps at 1e-5 on 3000 x 3 scenes from their start, the teacher not frozen."""
+    """TEACHER_DECAY's jobs: 1000 steps at 1e-5 on 3000 x 3 scenes from their start, the teacher not frozen;
+    ship-final8-refit (the flow net refit on the input ship-final8's teacher and pose net give it: the chain
+    kept the flow net refit on session 14's teacher) and ship-final9-newflow (ship-final8's 1e-5 step again
+    from it, every net but the multi-frame one frozen)."""
     data = set_args(LONGER_SCENES["3000x3"])
-    return dict(fine_tune(out, py, common, name, start, data + set_args(sets + STEP_DOWN),
+    jobs = dict(fine_tune(out, py, common, name, start, data + set_args(sets + STEP_DOWN),
                           freeze=("train.freeze_pose_net=true", "train.freeze_flow_net=true"))
                 for name, (start, sets) in TEACHER_DECAY.items())
+    jobs["ship-final8-refit"] = (py + ["pretrain", "flow", "--weights", str(out / "ship-final8"), "--out",
+                                       str(out / "ship-final8-refit"), "--resume", "--steps", "1600", "--lr", "1e-4",
+                                       "--set", "train.flow_pretrain_input=model"] + common, ("ship-final8",))
+    jobs.update([fine_tune(out, py, common, "ship-final9-newflow", "ship-final8-refit", data + set_args(STEP_DOWN))])
+    return jobs
 
 
 DEFAULT_JOBS = ("pose", "matching", "flow", "full", "full-refit") + SHIP_JOBS + ("static",)

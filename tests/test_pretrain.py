@@ -359,7 +359,7 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                      f"ship-final{n}b" for n in (7, 8, 9, 10)} | {"ship-final8-noaug", "ship-final8b-noaug",
                                                                                "ship-final7-decay", "ship-final7b-decay"} | {
                      "ship-final9-noaug-decay", "ship-hybrid", "ship-teach6-mask", "ship-final11-mask"} | {
-                     "ship-teach7-decay", "ship-teach7-decay-noaug"} | {
+                     "ship-teach7-decay", "ship-teach7-decay-noaug", "ship-final8-refit", "ship-final9-newflow"} | {
                      pipe.chain8_name(stage, row, seed) for stage in pipe.CHAIN8 for row in (0, 6) for seed in (0, 1)
                      if (row, seed) != (6, 0)} | {pipe.chain8_name(stage, row, 0) for stage in pipe.CHAIN8 for row in range(1, 6)}
     # session 17: the teach run and the fine-tune on more scenes, ship-teach's and ship-final4's commands plus the data
@@ -409,6 +409,16 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
         cmd, deps = jobs[name]
         assert deps == (start,) and _arg(cmd, "--weights") == [f"P/{start}"] and _arg(cmd, "--steps") == ["1000"]
         assert _arg(cmd, "--set") == _arg(teach, "--set") + scenes3 + sets + ["train.lr=1e-5"]
+    refit, deps = jobs["ship-final8-refit"]  # the flow net refit on ship-final8's input, a pretraining job
+    assert refit[refit.index("pretrain") + 1] == "flow" and _arg(refit, "--weights") == ["P/ship-final8"]
+    assert deps == ("ship-final8",) and _arg(refit, "--steps") == ["1600"]
+    assert _arg(refit, "--set") == ["train.flow_pretrain_input=model"] and _arg(refit, "--lr") == ["1e-4"]
+    newflow, deps = jobs["ship-final9-newflow"]  # ship-final8's own stage (1000 steps at 1e-5) from the refit
+    assert deps == ("ship-final8-refit",) and _arg(newflow, "--set") == _arg(jobs["ship-final8"][0], "--set")
+    assert _arg(newflow, "--steps") == ["1000"]
+    (tmp_path / "ship-final8-refit").mkdir()
+    (tmp_path / "ship-final8-refit" / "report.json").write_text("{}")
+    assert pipe.done(tmp_path, "ship-final8-refit")
     assert pipe.SHIP_JOBS[-1] == "ship-final8"  # the shipped checkpoint, last of the default chain
     # (since session 19: the teach run on 3000 x 3 scenes, its fine-tune, 2000 steps more and the 1e-5 step)
     assert pipe.SHIP_JOBS[-4:] == ("ship-teach5-3000x3", "ship-final5-3000x3", "ship-final7", "ship-final8")
