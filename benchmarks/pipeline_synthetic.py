@@ -201,10 +201,8 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
         jobs.update(chain8_ablation_jobs(out, jobs, seed))
         jobs[static] = (py + train + ["--out", str(out / static), "--fusion", "static",
                                               "--set", "model.use_flow_net=false"], ("flow", "pose"))
-        for row, (fusion, apm, pd) in TABLE5_ROWS.items():
-            jobs[job_name(row, seed)] = (py + train + ["--out", str(out / job_name(row, seed)), "--fusion", fusion,
-                                                    "--set", f"loss.apm={str(apm).lower()}",
-                                                    "--set", f"loss.pyramid_distillation={str(pd).lower()}"],
+        for row in TABLE5_ROWS:
+            jobs[job_name(row, seed)] = (py + train + ["--out", str(out / job_name(row, seed))] + table5_row_args(row),
                                       ("flow", "pose"))
     return jobs
 
@@ -288,9 +286,7 @@ def ship_ablation_jobs(out: Path, py, common, seed: int):
     for recipe, (_, pinned, middle_rows) in SHIP_RECIPES.items():
         rows = [(6, []), (0, static)]
         if middle_rows:  # the paper's other rows (its Table 5; the README runs them with seed 0)
-            rows += [(row, ["--fusion", fusion, "--set", f"loss.apm={str(apm).lower()}",
-                            "--set", f"loss.pyramid_distillation={str(pd).lower()}"])
-                     for row, (fusion, apm, pd) in TABLE5_ROWS.items()]
+            rows += [(row, table5_row_args(row)) for row in TABLE5_ROWS]
         for row, extra in rows:
             name = ship_job_name(row, seed, recipe)
             if name in SHIP_JOBS:
@@ -314,9 +310,7 @@ def chain8_ablation_jobs(out: Path, jobs: dict, seed: int) -> dict:
     new = {}
     rows = [(6, []), (0, list(STATIC_ROW))]
     if seed == 0:  # the paper's other rows with one seed, as on final4
-        rows += [(row, ["--fusion", fusion, "--set", f"loss.apm={str(apm).lower()}",
-                        "--set", f"loss.pyramid_distillation={str(pd).lower()}"])
-                 for row, (fusion, apm, pd) in TABLE5_ROWS.items()]
+        rows += [(row, table5_row_args(row)) for row in TABLE5_ROWS]
     for row, extra in rows:
         prev = "ship-teach5-3000x3"
         for stage in CHAIN8:
@@ -356,6 +350,13 @@ def scenes_jobs(out: Path, py, common):
 # index in ablation_synthetic.ROWS -> (fusion, APM, pyramid distillation)
 TABLE5_ROWS = {1: ("dynamic", False, False), 2: ("complementary", False, False), 3: ("concatenate", False, False),
                4: ("both", False, False), 5: ("both", True, False)}
+
+
+def table5_row_args(row: int) -> list:
+    """`dsviz train` switches of a TABLE5_ROWS row: --fusion F --set loss.apm=... --set loss.pyramid_distillation=..."""
+    fusion, apm, pd = TABLE5_ROWS[row]
+    return ["--fusion", fusion, "--set", f"loss.apm={str(apm).lower()}",
+            "--set", f"loss.pyramid_distillation={str(pd).lower()}"]
 
 
 # session 18: the multi-frame fine-tune continued (teacher, pose and flow frozen) on more scenes, 2000 steps at
