@@ -100,7 +100,9 @@ def main():
     ap.add_argument("--frames", type=int, default=10, help="target frames scored per data set (default 10)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the fresh render (test split)")
     ap.add_argument("--observed", default="true_bin", choices=("true_bin", "all"))
-    ap.add_argument("--bins", type=int, default=96, help="number of linear bins over 1-80 m (tiny uses 32)")
+    ap.add_argument("--bins", type=int, default=96, help="number of bins over 1-80 m (tiny uses 32)")
+    ap.add_argument("--binning", default="linear", choices=("linear", "inverse"),
+                    help="bin spacing: linear in depth (ManyDepth's default, tiny) or in 1/depth (model.depth_binning)")
     ap.add_argument("--sensor", default=None, help="fresh render only: see every sequence through a window of a "
                     "WxH camera (data.synthetic_sensor, e.g. 1280x384 for the tiny preset); --extra then names window sizes")
     ap.add_argument("--extra", default="256x96,1280x384", help="fresh render only: also render the same scenes at "
@@ -121,7 +123,7 @@ def main():
                                               size=size, seed=args.seed, cache_dir=False, sensor=sensor)
         sets.append(("this renderer" + (f", windows of {args.sensor}" if sensor else ""), fresh((640, 192))))
         extra = [fresh(size) for size in args.extra.split(",") if size]
-    bins = depth_bins(1.0, 80.0, args.bins)
+    bins = depth_bins(1.0, 80.0, args.bins, args.binning)
     results = []
     for label, ds in sets:
         t0 = time.perf_counter()
@@ -129,7 +131,7 @@ def main():
         for ds_extra in extra:
             results[-1].update(score_cases(frames(ds_extra, args.frames), bins, args.observed, extra=True))
         print(f"{label}: {min(args.frames, len(ds))} frames scored in {time.perf_counter() - t0:.0f} s")
-    print(f"\nOracle volume, static visible pixels (observed: {args.observed}), {args.bins} bins 1-80 m\n")
+    print(f"\nOracle volume, static visible pixels (observed: {args.observed}), {args.bins} {args.binning} bins 1-80 m\n")
     head = " | ".join(f"{lab}: δ<1.25 | AbsRel | top-1 bin | ±2 bins | pixels" for lab, _ in sets)
     print(f"| grid | {head} |")
     print("|---" * (1 + 5 * len(sets)) + "|")
