@@ -120,6 +120,9 @@ SHIP_RECIPES = {"final4": ({0: "ship-static4", 6: "ship-final4"}, (), True),
 # (and, since session 21, the middle rows of Table 5, seed 0: ship-row1-8 ... ship-row5-8)
 SHIP_CHAIN_RECIPES = {"final8": {0: "ship-static8", 6: "ship-final8", **{r: f"ship-row{r}-8" for r in range(1, 6)}}}
 CHAIN8 = ("ship-final5-3000x3", "ship-final7", "ship-final8")
+# session 22: row 4 (both volumes, no APM, no PD) over the seeds too: on seed 0 it read 0.295 on moving objects
+# against DS-Depth's 0.337 (the APM loss costing them 0.04), a reading to check before it changes the recipe
+CHAIN8_SEEDED_ROWS = (4,)
 STATIC_ROW = ("--fusion", "static", "--set", "model.use_flow_net=false")  # the ManyDepth row: no dynamic volume
 
 
@@ -302,15 +305,16 @@ def ship_ablation_jobs(out: Path, py, common, seed: int):
 
 
 def chain8_ablation_jobs(out: Path, jobs: dict, seed: int) -> dict:
-    """CHAIN8 per seed and row (6 both volumes, 0 STATIC_ROW; with seed 0 also TABLE5_ROWS' 1-5), each stage
+    """CHAIN8 per seed and row (6 both volumes, 0 STATIC_ROW, CHAIN8_SEEDED_ROWS; with seed 0 also TABLE5_ROWS'
+    1-5), each stage
     from the row's stage before, the first
     from ship-teach5-3000x3 (the same teacher, pose and flow nets for both rows): the shipped stage's own
     command (in `jobs`) with train.seed and the row's switches. A static-only start from a full checkpoint
     leaves out its flow net and concatenation branch (load_weights)."""
     new = {}
     rows = [(6, []), (0, list(STATIC_ROW))]
-    if seed == 0:  # the paper's other rows with one seed, as on final4
-        rows += [(row, table5_row_args(row)) for row in TABLE5_ROWS]
+    # the paper's other rows with one seed, as on final4; CHAIN8_SEEDED_ROWS over every seed
+    rows += [(row, table5_row_args(row)) for row in TABLE5_ROWS if seed == 0 or row in CHAIN8_SEEDED_ROWS]
     for row, extra in rows:
         prev = "ship-teach5-3000x3"
         for stage in CHAIN8:
