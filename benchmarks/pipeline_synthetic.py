@@ -120,9 +120,10 @@ SHIP_RECIPES = {"final4": ({0: "ship-static4", 6: "ship-final4"}, (), True),
 # (and, since session 21, the middle rows of Table 5, seed 0: ship-row1-8 ... ship-row5-8)
 SHIP_CHAIN_RECIPES = {"final8": {0: "ship-static8", 6: "ship-final8", **{r: f"ship-row{r}-8" for r in range(1, 6)}}}
 CHAIN8 = ("ship-final5-3000x3", "ship-final7", "ship-final8")
-# session 22: row 4 (both volumes, no APM, no PD) over the seeds too: on seed 0 it read 0.295 on moving objects
-# against DS-Depth's 0.337 (the APM loss costing them 0.04), a reading to check before it changes the recipe
-CHAIN8_SEEDED_ROWS = (4,)
+# session 22: rows 1 (the dynamic volume alone) and 4 (both volumes), no APM, no PD, over the seeds too: on
+# seed 0 they read 0.151 and 0.155 on whole images, 0.274 and 0.295 on moving objects, against DS-Depth's
+# 0.155 and 0.337 (the APM loss costing the objects 0.04): readings to check before they change the recipe
+CHAIN8_SEEDED_ROWS = (1, 4)
 STATIC_ROW = ("--fusion", "static", "--set", "model.use_flow_net=false")  # the ManyDepth row: no dynamic volume
 
 

@@ -362,7 +362,7 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                      "ship-teach7-decay", "ship-teach7-decay-noaug", "ship-final8-refit", "ship-final9-newflow"} | {
                      pipe.chain8_name(stage, row, seed) for stage in pipe.CHAIN8 for row in (0, 6) for seed in (0, 1)
                      if (row, seed) != (6, 0)} | {pipe.chain8_name(stage, row, 0) for stage in pipe.CHAIN8 for row in range(1, 6)} | {
-                     pipe.chain8_name(stage, 4, 1) for stage in pipe.CHAIN8}
+                     pipe.chain8_name(stage, row, 1) for stage in pipe.CHAIN8 for row in (1, 4)}
     # session 17: the teach run and the fine-tune on more scenes, ship-teach's and ship-final4's commands plus the data
     for tag, data in (("1000x7", ["data.synthetic_sequences=1000"]),
                       ("3000x3", ["data.synthetic_sequences=3000", "data.synthetic_frames=3"])):
@@ -532,15 +532,15 @@ def test_ablation_on_the_shipped_chain_repeats_its_three_stages_per_seed_and_row
                 prev = name
         assert pipe.ship_job_name(0, seed, "final8") == "ship-static8" + tail
         assert pipe.ship_job_name(6, seed, "final8") == "ship-final8" + tail
-    # Table 5's middle rows, seed 0 only (row 4 every seed): the shipped stage's command with the row's fusion, APM and PD
-    assert pipe.CHAIN8_SEEDED_ROWS == (4,)
+    # Table 5's middle rows, seed 0 only (rows 1 and 4 every seed): the shipped stage's command with the row's fusion, APM and PD
+    assert pipe.CHAIN8_SEEDED_ROWS == (1, 4)
     for row, (fusion, apm, pd) in pipe.TABLE5_ROWS.items():
         for seed in (0, 1, 2):
             prev, sfx = "ship-teach5-3000x3", "" if seed == 0 else f"-s{seed}"
             for stage, tail in zip(pipe.CHAIN8, ("5-3000x3", "7", "8")):
                 name = pipe.chain8_name(stage, row, seed)
                 assert name == f"ship-row{row}-{tail}{sfx}"
-                if seed and row != 4:
+                if seed and row not in (1, 4):
                     assert name not in jobs
                     continue
                 cmd, deps = jobs[name]
@@ -548,7 +548,7 @@ def test_ablation_on_the_shipped_chain_repeats_its_three_stages_per_seed_and_row
                 assert _arg(cmd, "--set") == _arg(jobs[stage][0], "--set") + [
                     f"train.seed={seed}", f"loss.apm={str(apm).lower()}", f"loss.pyramid_distillation={str(pd).lower()}"]
                 prev = name
-            if seed == 0 or row == 4:
+            if seed == 0 or row in (1, 4):
                 assert pipe.ship_job_name(row, seed, "final8") == prev
     assert _arg(jobs["ship-static8"][0], "--set")[-3:] == ["train.lr=1e-5", "train.seed=0", "model.use_flow_net=false"]
     assert "train.lr=1e-5" in _arg(jobs["ship-static8-s1"][0], "--set") and _arg(jobs["ship-static7"][0], "--steps") == ["2000"]
