@@ -307,9 +307,8 @@ def ship_ablation_jobs(out: Path, py, common, seed: int):
 
 def chain8_ablation_jobs(out: Path, jobs: dict, seed: int) -> dict:
     """CHAIN8 per seed and row (6 both volumes, 0 STATIC_ROW, CHAIN8_SEEDED_ROWS; with seed 0 also TABLE5_ROWS'
-    1-5), each stage
-    from the row's stage before, the first
-    from ship-teach5-3000x3 (the same teacher, pose and flow nets for both rows): the shipped stage's own
+    1-5), each stage from the row's stage before, the first from ship-teach5-3000x3 (the same teacher, pose
+    and flow nets for every row): the shipped stage's own
     command (in `jobs`) with train.seed and the row's switches. A static-only start from a full checkpoint
     leaves out its flow net and concatenation branch (load_weights)."""
     new = {}
