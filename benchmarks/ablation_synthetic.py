@@ -30,7 +30,8 @@ config: the shipped checkpoint's run). `--pipeline DIR` takes every run from a
 both volumes and with the static one only; 1-5 = DIR/ship-rowR[-sN]); `--ship final2` reads
 session 15's at consistency 0.005 (0 = DIR/ship-static[-sN], 6 = DIR/ship-final2[-sN]); `--ship final8` the
 shipped checkpoint's own chain, its last three stages per seed and row (0 = DIR/ship-static8[-sN],
-6 = DIR/ship-final8[-sN], rows 0 and 6 only):
+6 = DIR/ship-final8[-sN], 1-5 = DIR/ship-rowR-8[-sN]); `--ship final8-apma` the same with rows 5 and 6 trained
+with the APM in the authors' form (5 = DIR/ship-row5-8-apma, 6 = DIR/ship-final8-apma[-sN]):
 
     .venv/bin/python benchmarks/ablation_synthetic.py --pipeline runs/s15 --ship --rows all --seeds 0,1,2 --eval-only
 """
@@ -207,8 +208,9 @@ def main():
     ap.add_argument("--pipeline", metavar="DIR", help="runs from a pipeline_synthetic.py folder (see above)")
     ap.add_argument("--ship", nargs="?", const="final4", choices=tuple(SHIP_RECIPES) + tuple(SHIP_CHAIN_RECIPES),
                     help="with --pipeline: the rows from its ablation on the shipped recipe's last stage, "
-                         "final4 (the default: ship-static4 / ship-rowR / ship-final4), final2 or final8 (the "
-                         "shipped chain's last three stages: ship-static8 / ship-final8; see above)")
+                         "final4 (the default: ship-static4 / ship-rowR / ship-final4), final2, final8 (the "
+                         "shipped chain's last three stages: ship-static8 / ship-rowR-8 / ship-final8) or "
+                         "final8-apma (rows 5 and 6 with the authors' APM; see above)")
     ap.add_argument("--run", action="append", default=[], metavar="ROW:SEED=DIR",
                     help="the run folder of one (row index, seed) instead of OUT/..., e.g. 6:0=runs/ship")
     args = ap.parse_args()

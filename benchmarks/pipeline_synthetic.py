@@ -70,7 +70,9 @@ starts once the jobs it needs are done; a finished job is skipped):
               same three with --fusion static --set model.use_flow_net=false (the ManyDepth row): the same
               teacher, pose net and features, so the rows differ only by the dynamic volume;
               ship-row1-5-3000x3, ship-row1-7, ship-row1-8 ... ship-row5-8 (session 21, seed 0 only) the same chain
-              for the middle rows of Table 5 (TABLE5_ROWS' fusion, APM and PD)
+              for the middle rows of Table 5 (TABLE5_ROWS' fusion, APM and PD); ship-row5-5-3000x3-apma ...
+              ship-row5-8-apma (seed 0) and ship-final5-3000x3-apma ... ship-final8-apma[-sS] (session 23, every
+              seed): rows 5 and 6 with the APM in the authors' form (APM_AUTHORS_ROWS)
     ship-static, ship-final2-s1, ship-static-s1, ...   (session 15) the same two rows on ship-final2 (0.005)
     static    the same with --fusion static --set model.use_flow_net=false  (the ManyDepth row)
     (--seeds 0,1,2 gives full/static once per seed: full-s1, static-s1, ...)
@@ -124,6 +126,13 @@ CHAIN8 = ("ship-final5-3000x3", "ship-final7", "ship-final8")
 # seed 0 they read 0.151 and 0.155 on whole images, 0.274 and 0.295 on moving objects, against DS-Depth's
 # 0.155 and 0.337 (the APM loss costing the objects 0.04): readings to check before they change the recipe
 CHAIN8_SEEDED_ROWS = (1, 4)
+# session 23: rows 5 and 6 (the fusion module with APM, without and with PD) with the APM in the authors' form
+# (the mean of the two views' SSIM terms, docs/FIDELITY.md row 9) instead of the paper's max: the paper's form
+# cost the moving objects 0.04. Row 6 over every seed, row 5 seed 0; folders ship-final8-apma[-sS], ship-row5-8-apma
+APM_AUTHORS_ROWS = {5: 0, 6: None}  # row -> the only seed it runs (None: every seed)
+APM_AUTHORS = ("--set", "loss.apm_form=authors")
+# the same table with those two rows in the authors' form (rows 0-4 have no APM: the same runs)
+SHIP_CHAIN_RECIPES["final8-apma"] = {**SHIP_CHAIN_RECIPES["final8"], 5: "ship-row5-8-apma", 6: "ship-final8-apma"}
 STATIC_ROW = ("--fusion", "static", "--set", "model.use_flow_net=false")  # the ManyDepth row: no dynamic volume
 
 
@@ -135,12 +144,12 @@ def ship_job_name(row: int, seed: int, recipe: str = "final4") -> str:
     return folders.get(row, f"ship-row{row}") + ("" if seed == 0 else f"-s{seed}")
 
 
-def chain8_name(stage: str, row: int, seed: int) -> str:
+def chain8_name(stage: str, row: int, seed: int, variant: str = "") -> str:
     """A CHAIN8 stage's folder for ablation row 6 (DS-Depth: the stage itself), 0 (static only:
     ship-static5-3000x3, ship-static7, ship-static8) or 1-5 (Table 5's middle rows: ship-row4-5-3000x3,
-    ship-row4-7, ship-row4-8 for row 4); seed s > 0 adds -sS."""
+    ship-row4-7, ship-row4-8 for row 4); a variant (e.g. "apma") adds -apma, then seed s > 0 adds -sS."""
     kind = {6: "-final", 0: "-static"}.get(row, f"-row{row}-")
-    return stage.replace("-final", kind) + ("" if seed == 0 else f"-s{seed}")
+    return stage.replace("-final", kind) + (f"-{variant}" if variant else "") + ("" if seed == 0 else f"-s{seed}")
 
 
 def set_args(items) -> list:
@@ -315,10 +324,13 @@ def chain8_ablation_jobs(out: Path, jobs: dict, seed: int) -> dict:
     rows = [(6, []), (0, list(STATIC_ROW))]
     # the paper's other rows with one seed, as on final4; CHAIN8_SEEDED_ROWS over every seed
     rows += [(row, table5_row_args(row)) for row in TABLE5_ROWS if seed == 0 or row in CHAIN8_SEEDED_ROWS]
-    for row, extra in rows:
+    rows = [(row, extra, "") for row, extra in rows]
+    rows += [(row, (table5_row_args(row) if row in TABLE5_ROWS else []) + list(APM_AUTHORS), "apma")
+             for row, only in APM_AUTHORS_ROWS.items() if only in (None, seed)]
+    for row, extra, variant in rows:
         prev = "ship-teach5-3000x3"
         for stage in CHAIN8:
-            name = chain8_name(stage, row, seed)
+            name = chain8_name(stage, row, seed, variant)
             if name != stage:  # seed 0 of row 6 is the chain itself
                 cmd = list(jobs[stage][0])
                 i = cmd.index("--num-workers")

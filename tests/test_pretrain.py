@@ -362,7 +362,8 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                      "ship-teach7-decay", "ship-teach7-decay-noaug", "ship-final8-refit", "ship-final9-newflow"} | {
                      pipe.chain8_name(stage, row, seed) for stage in pipe.CHAIN8 for row in (0, 6) for seed in (0, 1)
                      if (row, seed) != (6, 0)} | {pipe.chain8_name(stage, row, 0) for stage in pipe.CHAIN8 for row in range(1, 6)} | {
-                     pipe.chain8_name(stage, row, 1) for stage in pipe.CHAIN8 for row in (1, 4)}
+                     pipe.chain8_name(stage, row, 1) for stage in pipe.CHAIN8 for row in (1, 4)} | {
+                     pipe.chain8_name(stage, row, seed, "apma") for stage in pipe.CHAIN8 for row, seed in ((5, 0), (6, 0), (6, 1))}
     # session 17: the teach run and the fine-tune on more scenes, ship-teach's and ship-final4's commands plus the data
     for tag, data in (("1000x7", ["data.synthetic_sequences=1000"]),
                       ("3000x3", ["data.synthetic_sequences=3000", "data.synthetic_frames=3"])):
@@ -550,6 +551,27 @@ def test_ablation_on_the_shipped_chain_repeats_its_three_stages_per_seed_and_row
                 prev = name
             if seed == 0 or row in (1, 4):
                 assert pipe.ship_job_name(row, seed, "final8") == prev
+    # session 23: rows 5 (seed 0) and 6 (every seed) again with the APM in the authors' form, nothing else changed
+    for row, seed in ((5, 0), (6, 0), (6, 1), (6, 2), (5, 1)):
+        prev, sfx = "ship-teach5-3000x3", "" if seed == 0 else f"-s{seed}"
+        for stage, tail in zip(pipe.CHAIN8, ("5-3000x3", "7", "8")):
+            name = pipe.chain8_name(stage, row, seed, "apma")
+            assert name == (f"ship-final{tail}" if row == 6 else f"ship-row{row}-{tail}") + "-apma" + sfx
+            if (row, seed) == (5, 1):
+                assert name not in jobs
+                continue
+            cmd, deps = jobs[name]
+            plain = jobs[pipe.chain8_name(stage, row, seed)][0]  # (6, 0): the shipped stage itself, no train.seed
+            assert deps == (prev,) and _arg(cmd, "--weights") == [f"P/{prev}"] and _arg(cmd, "--out") == [f"P/{name}"]
+            shipped_sets = _arg(plain, "--set")
+            if (row, seed) == (6, 0):
+                shipped_sets = shipped_sets + ["train.seed=0"]
+            assert _arg(cmd, "--set") == shipped_sets + ["loss.apm_form=authors"]
+            assert _arg(cmd, "--fusion") == _arg(plain, "--fusion") and _arg(cmd, "--steps") == _arg(plain, "--steps")
+            prev = name
+        if (row, seed) != (5, 1):
+            assert pipe.ship_job_name(row, seed, "final8-apma") == prev
+    assert {pipe.ship_job_name(r, 0, "final8-apma") for r in range(5)} == {pipe.ship_job_name(r, 0, "final8") for r in range(5)}
     assert _arg(jobs["ship-static8"][0], "--set")[-3:] == ["train.lr=1e-5", "train.seed=0", "model.use_flow_net=false"]
     assert "train.lr=1e-5" in _arg(jobs["ship-static8-s1"][0], "--set") and _arg(jobs["ship-static7"][0], "--steps") == ["2000"]
     default = subprocess.run([sys.executable, str(REPO / "benchmarks" / "pipeline_synthetic.py"), "--out",
