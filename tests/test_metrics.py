@@ -196,3 +196,56 @@ def test_evaluate_model_scores_the_moving_pixels_of_its_one_pass_as_separate_cal
         assert one["dynamic"][scale]["teacher"] == alone["teacher"]
     assert one["dynamic"]["region"]["multi"]["abs_rel"] != one["dynamic"]["image"]["multi"]["abs_rel"]
     assert one["dynamic"]["region"]["multi"]["abs_rel"] != one["multi"]["abs_rel"]
+
+
+def test_depth_edge_mask_rings_an_outline_and_counts_the_sky_as_far():
+    """A 5 m box on a 20 m wall: the outline pixels within 1 px on both sides of its border, nothing else;
+    a jump under the threshold is no outline; an object against the sky (depth 0) has one."""
+    gt = np.full((12, 16), 20.0)
+    gt[4:8, 5:10] = 5.0
+    e = M.depth_edge_mask(gt, radius=1)
+    ring = np.zeros_like(e)
+    ring[3:9, 4:11] = True
+    ring[5:7, 6:9] = False  # the box's inside, more than 1 px from its border
+    assert (e == ring).all()
+    assert M.depth_edge_mask(gt, radius=2).sum() > e.sum()
+    assert not M.depth_edge_mask(np.where(gt == 5.0, 18.0, 20.0)).any()  # 11%: no outline
+    sky = np.full((12, 16), 20.0)
+    sky[:3] = 0.0
+    e = M.depth_edge_mask(sky)
+    assert e[3].all() and not e[4:].any() and not e[:3].any()  # the sky itself is never scored
+
+
+def test_evaluate_model_splits_the_error_at_the_depth_outlines():
+    """`edges` scores exactly the outline pixels and the others, each under its whole image's median
+    ratio: recomputed here by hand from the same predictions, and a swap of the two parts fails."""
+    from dsdepth.checkpoint import load_weights_folder
+    from dsdepth.data.synthetic import SyntheticDataset
+    from dsdepth.evaluation.evaluate import evaluate_model
+    from dsdepth.predictor import resolve_weights
+
+    model, cfg = load_weights_folder(resolve_weights("demo"))
+    ds = SyntheticDataset(split="test", num_sequences=1, frames_per_sequence=3, size=(cfg.model.width, cfg.model.height),
+                          seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor)
+    res = evaluate_model(model, ds, "synthetic")
+    e = res["edges"]
+    gts = [ds[i]["gt_depth"][0].numpy() for i in range(len(ds))]
+    masks = [M.depth_edge_mask(g) for g in gts]
+    with torch.no_grad():
+        preds = [model({k: (v[None] if torch.is_tensor(v) else v) for k, v in ds[i].items()}).depth[0, 0].numpy()
+                 for i in range(len(ds))]
+
+    def abs_rel(p, g, m):  # the whole image's median ratio, capped as the protocol caps
+        v = (g > 1e-3) & (g < 80)
+        assert m.any() and (v & ~m).any()
+        p = np.clip(p * np.median(g[v]) / np.median(p[v]), 1e-3, 80)
+        return (np.abs(p[m] - g[m]) / g[m]).mean()
+
+    at = np.mean([abs_rel(p, g, m) for p, g, m in zip(preds, gts, masks)])
+    away = np.mean([abs_rel(p, g, ~m & (g > 1e-3) & (g < 80)) for p, g, m in zip(preds, gts, masks)])
+    assert e["multi"]["edges"]["abs_rel"] == pytest.approx(at, rel=1e-4)
+    assert e["multi"]["elsewhere"]["abs_rel"] < e["multi"]["edges"]["abs_rel"]
+    assert e["pixel_share"] == pytest.approx(np.mean([m.sum() / ((g > 1e-3) & (g < 80)).sum() for g, m in zip(gts, masks)]))
+    assert e["multi"]["elsewhere"]["abs_rel"] == pytest.approx(away, rel=1e-4)
+    assert "teacher" in e and e["teacher"]["edges"]["abs_rel"] != e["multi"]["edges"]["abs_rel"]
+    assert "edges" not in evaluate_model(model, ds, "synthetic", dynamic_only=True)

@@ -300,6 +300,27 @@ def pixel_abs_rel_histogram(gts: Sequence, preds: Sequence, protocol: str, masks
     return {"counts": counts.tolist(), "edges": edges.tolist()}
 
 
+def depth_edge_scores(gts: Sequence, preds: Sequence, mono: Optional[Sequence], protocol: str,
+                      median_scaling: bool, radius: int = 1, jump: float = 1.25) -> Dict:
+    """The whole-image metrics split at the outlines of the true depth (dense ground truth only):
+    {"radius", "jump", "pixel_share" (mean over images of the outline pixels' share of the valid ones),
+    "multi" and, with `mono`, "teacher": {"edges", "elsewhere"}: `evaluate_depths` on the pixels of
+    `metrics.depth_edge_mask` and on the other valid ones, each scaled by its whole image's median ratio
+    (so the two split the whole-image numbers rather than rescaling each part)}."""
+    edges = [metrics.depth_edge_mask(_as_map(g, "ground truth", i), radius, jump) for i, g in enumerate(gts)]
+    shares = []
+    for i, (g, e) in enumerate(zip(gts, edges)):
+        valid = select_pixels(_as_map(g, "ground truth", i), _as_map(g, "ground truth", i), protocol)[0].size
+        shares.append(e.sum() / max(valid, 1))
+    out: Dict = {"radius": radius, "jump": jump, "pixel_share": float(np.mean(shares)) if shares else float("nan")}
+    kw = dict(protocol=protocol, median_scaling=median_scaling, scale_from="image")
+    for name, pred in (("multi", preds), ("teacher", mono)):
+        if pred is not None:  # a part no image has (no outline anywhere) reads None
+            out[name] = {part: evaluate_depths(gts, pred, masks=m, **kw) if any(x.any() for x in m) else None
+                         for part, m in (("edges", edges), ("elsewhere", [~e for e in edges]))}
+    return out
+
+
 def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = None, masks: Optional[Sequence] = None,
                    dynamic_only: bool = False, median_scaling: bool = True, scale_from: str = "region",
                    teacher: bool = True, dynamic_scales: Sequence[str] = (),
@@ -312,7 +333,8 @@ def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = 
     `evaluate_depths`.
     Returns {"multi": metrics, "teacher": metrics, "abs_rel_histogram": (counts, edges) over all
     evaluated pixels of the multi-frame depth (Fig. 6), "consistency_error": mean |d_cv - d_teacher|/d_teacher
-    (Fig. 8a), "parameters": count, "seconds_per_batch": median inference time (Table 6)}.
+    (Fig. 8a), "parameters": count, "seconds_per_batch": median inference time (Table 6)}; on synthetic data
+    (dense truth, whole images) also "edges": `depth_edge_scores`, the metrics at the depth outlines and elsewhere.
     diagnostics: where batches carry ground truth (synthetic), also "diagnostics": the per-volume,
     per-region numbers of `dsdepth.evaluation.diagnostic_metrics` and the reliance on the volumes, pooled over the
     data set (one more forward with diagnostics and three for the reliance per batch, not timed).
@@ -334,6 +356,8 @@ def evaluate_model(model, dataset, protocol: str, gt_list: Optional[Sequence] = 
         res.setdefault("dynamic", {})[scale] = {"multi": evaluate_depths(gts, got["preds"], **kw_dyn)}
         if teacher:
             res["dynamic"][scale]["teacher"] = evaluate_depths(gts, got["mono"], **kw_dyn)
+    if protocol == "synthetic" and not dynamic_only:
+        res["edges"] = depth_edge_scores(gts, got["preds"], got["mono"] if teacher else None, protocol, median_scaling)
     histogram = pixel_abs_rel_histogram(gts, got["preds"], protocol, masks_used, median_scaling, scale_from)
     if histogram is not None:
         res["abs_rel_histogram"] = histogram

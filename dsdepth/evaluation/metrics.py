@@ -165,6 +165,30 @@ def region_masks(valid, dynamic=None, occluded=None) -> Dict[str, np.ndarray]:
     return out
 
 
+def depth_edge_mask(gt, radius: int = 1, jump: float = 1.25, far: float = MAX_DEPTH,
+                    min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH) -> np.ndarray:
+    """H x W bool: the valid pixels within `radius` px (a (2r+1)^2 window) of a jump in the true depth, where
+    the window's largest depth over its smallest exceeds `jump`. For dense ground truth (synthetic frames):
+    invalid pixels (the sky, depth 0) read as `far` metres, so an object's outline against the sky counts.
+
+    gt: H x W metres (0 = invalid). Self-supervised depth blurs these outlines, and at low resolution they
+    are a large share of the pixels: this splits the error into "at an outline" and "elsewhere"."""
+    g = _np64(gt)
+    if g.ndim != 2:
+        raise ValueError(f"depth_edge_mask needs an H x W map, got shape {g.shape}")
+    valid = (g > min_depth) & (g < max_depth)
+    filled = np.where(valid, g, far)
+    pad = np.pad(filled, radius, mode="edge")
+    h, w = g.shape
+    lo, hi = filled.copy(), filled.copy()
+    for dy in range(2 * radius + 1):
+        for dx in range(2 * radius + 1):
+            win = pad[dy:dy + h, dx:dx + w]
+            np.minimum(lo, win, out=lo)
+            np.maximum(hi, win, out=hi)
+    return valid & (hi > jump * lo)
+
+
 def abs_rel_histogram(gt, pred, bins=None) -> Tuple[np.ndarray, np.ndarray]:
     """Per-pixel AbsRel error |g - p| / g counted in bins (the paper's Fig. 6).
 

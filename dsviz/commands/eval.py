@@ -130,6 +130,12 @@ def run(args) -> int:
           + (" of the whole image" if args.dynamic_only and args.scale_from == "image" and not args.no_median_scaling else ""))
     print(format_table(rows, ["WxH"]))
     print(f"consistency error (teacher vs lowest-cost depth, Fig. 8a): {res['consistency_error']:.3f}")
+    e = res.get("edges")
+    if e and e["multi"]["edges"] and e["multi"]["elsewhere"]:
+        part = lambda k, who: f"{e[who][k]['abs_rel']:.3f}" if who in e and e[who][k] else "-"
+        print(f"AbsRel at the depth outlines (valid pixels within {e['radius']} px of a true-depth jump over "
+              f"{e['jump'] - 1:.0%}, {e['pixel_share']:.1%} of them): {part('edges', 'multi')} (teacher "
+              f"{part('edges', 'teacher')}); elsewhere {part('elsewhere', 'multi')} ({part('elsewhere', 'teacher')})")
     h = res.get("abs_rel_histogram")
     if h:
         c = np.asarray(h["counts"], float)
