@@ -26,6 +26,9 @@ class ModelConfig:
     dec_widths: Tuple[int, ...] = (16, 32, 64, 128, 256)
     pose_dec_width: int = 256
     pose_enc_widths: Optional[Tuple[int, ...]] = None  # the pose encoder's stage widths (None: enc_widths)
+    # the multi-frame depth decoder's widths (None: dec_widths, the teacher's); a start saved narrower is widened
+    # with its function kept (`load_weights`)
+    multi_dec_widths: Optional[Tuple[int, ...]] = None
     pose_translation_scale: float = 0.01  # the pose decoder's translation output scale (official: 0.01)
     init_depth: Optional[float] = None   # metres the depth decoders start at (None: Monodepth2's init, ~0.2)
     flow_conv: Tuple[int, ...] = (32, 64, 128, 256, 512, 512, 512)

@@ -166,3 +166,50 @@ def test_weights_of_another_frame_size_load_only_when_asked(tmp_path):
     for (k, a), b in zip(model.state_dict().items(), small.state_dict().values()):
         if a.shape == b.shape and not k.startswith("encoder.backprojector"):
             assert torch.equal(a, b), k
+
+
+def test_a_wider_decoder_computes_the_narrow_ones_disparities():
+    """widen_depth_decoder: every scale's disparity equal to the narrow decoder's on random features; the
+    new channels are live (their read-out weights get a gradient); a narrower target is refused."""
+    from dsdepth.model.networks.decoders import DepthDecoder, widen_depth_decoder
+
+    torch.manual_seed(0)
+    enc = (16, 16, 32, 64, 128)
+    narrow, wide = DepthDecoder(enc, (8, 16, 32, 64, 128)), DepthDecoder(enc, (16, 32, 64, 128, 256))
+    widen_depth_decoder(narrow, wide)
+    feats = [torch.randn(2, c, 48 // 2 ** i, 128 // 2 ** i) for i, c in enumerate(enc)]
+    a, b = narrow(feats), wide(feats)
+    for s in range(4):
+        assert torch.allclose(a[s], b[s], atol=1e-6), s
+    assert not torch.allclose(wide.decoder[1].conv.conv.weight, torch.zeros(()))
+    sum(v.sum() for v in wide(feats).values()).backward()
+    head = wide.decoder[10].conv.weight.grad[0, 8:]  # scale 0's read-out of the 8 new channels
+    assert head.abs().sum() > 0
+    with pytest.raises(ValueError, match="at least"):
+        widen_depth_decoder(wide, narrow)
+
+
+def test_training_from_a_narrower_checkpoint_widens_its_multi_frame_decoder():
+    """`load_weights` into a model whose `model.multi_dec_widths` is wider than the folder's: the same depth
+    as the folder's own model, the teacher's decoder untouched, and one log line saying so."""
+    from dsdepth.data.synthetic import SyntheticDataset
+    from dsdepth.predictor import resolve_weights
+    from dsdepth.training.pretrain import load_weights
+
+    folder = resolve_weights("demo")
+    narrow, cfg = load_weights_folder(folder)
+    cfg.model.multi_dec_widths = (16, 32, 64, 128, 256)
+    wide = DSDepth(cfg.model)
+    lines = []
+    load_weights(wide, folder, log=lines.append)
+    assert wide.depth.num_ch_dec == (16, 32, 64, 128, 256) and wide.mono_depth.num_ch_dec == narrow.mono_depth.num_ch_dec
+    assert len(lines) == 1 and "widened from (8, 16, 32, 64, 128) to (16, 32, 64, 128, 256)" in lines[0]
+    ds = SyntheticDataset(split="test", num_sequences=1, frames_per_sequence=3, size=(cfg.model.width, cfg.model.height),
+                          seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor)
+    batch = {k: (v[None] if torch.is_tensor(v) else v) for k, v in ds[0].items()}
+    with torch.no_grad():
+        a, b = narrow.eval()(batch), wide.eval()(batch)
+    assert torch.allclose(a.depth, b.depth, rtol=1e-4) and torch.equal(a.mono_depth, b.mono_depth)
+    cfg.model.multi_dec_widths = (8, 8, 32, 64, 128)  # narrower somewhere: not a widening, a clear error
+    with pytest.raises(CheckpointError):
+        load_weights(DSDepth(cfg.model), folder, log=lines.append)

@@ -66,7 +66,7 @@ class DSDepth(nn.Module):
         w = cfg.enc_widths
         self.encoder = MatchingEncoder(cfg.num_layers, w, cfg.num_depth_bins, cfg.fusion, cost_form(cfg),
                                        cfg.fusion_form, cfg.decoder_skip, cfg.cost_volume_grad, cfg.pretrained)
-        self.depth = DepthDecoder(self.encoder.num_ch_enc, cfg.dec_widths)
+        self.depth = DepthDecoder(self.encoder.num_ch_enc, cfg.multi_dec_widths or cfg.dec_widths)
         self.mono_encoder = ResnetEncoder(cfg.num_layers, w, 1, cfg.pretrained)
         self.mono_depth = DepthDecoder(self.mono_encoder.num_ch_enc, cfg.dec_widths)
         self.pose_encoder = ResnetEncoder(cfg.num_layers, cfg.pose_enc_widths or w, 2, cfg.pretrained)

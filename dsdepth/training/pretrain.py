@@ -41,6 +41,7 @@ from dsdepth.evaluation.diagnostic_metrics import flow_to_grid, region_masks
 from dsdepth.model.cost_volume import build_cost_volumes, nearest_bin
 from dsdepth.model.geometry import normalised_to_pixels, residual_of_rigid
 from dsdepth.model.model import DSDepth
+from dsdepth.model.networks.decoders import widen_depth_decoder
 from dsdepth.model.oracle import truth_on_grid
 from dsdepth.training import run_dir as run_folder
 from dsdepth.training.losses import pose_supervision_loss
@@ -212,6 +213,14 @@ def flow_loss(model: DSDepth, batch: Dict[str, Tensor], teacher: str = "truth"):
     return loss, {"epe_moving_px": epe0}
 
 
+def _narrower_decoder(donor: DSDepth, model: DSDepth, left) -> bool:
+    """Whether the tensors `left` unloaded are all the multi-frame depth decoder's and the donor's is a
+    narrower one of the same encoder widths, which `widen_depth_decoder` can widen."""
+    a, b = donor.depth.num_ch_dec, model.depth.num_ch_dec
+    return (bool(left) and all(k.startswith("depth.") for k in left) and a != b and len(a) == len(b)
+            and all(x <= y for x, y in zip(a, b)) and donor.depth.num_ch_enc == model.depth.num_ch_enc)
+
+
 def load_weights(model: DSDepth, weights, log: Callable[[str], None] = print, any_size: bool = False) -> None:
     """weights: one folder/run, or a list: the first is loaded whole, each further one must be a
     pretraining run (or one of its checkpoints) and gives only the modules its stage trained -- so
@@ -235,11 +244,18 @@ def load_weights(model: DSDepth, weights, log: Callable[[str], None] = print, an
         theirs, mine = donor.state_dict(), model.state_dict()
         take = {k: v for k, v in theirs.items() if k in mine and mine[k].shape == v.shape}
         left = sorted(set(mine) - set(take))
+        widened = _narrower_decoder(donor, model, left)
+        if widened:  # a multi-frame decoder saved narrower (`model.multi_dec_widths`): widened, its function kept
+            left = [k for k in left if not k.startswith("depth.")]
         if len(items) == 1 and left:  # alone, it must be a superset of this model
             raise
         model.load_state_dict(take, strict=False)
+        if widened:
+            widen_depth_decoder(donor.depth, model.depth)
         log(f"starting from the weights in {first}: {len(take)} of {len(mine)} tensors ({e}); "
             f"not in it: {', '.join(left[:4])}{' ...' if len(left) > 4 else ''}" if left else
+            f"starting from the weights in {first}, its multi-frame depth decoder widened from "
+            f"{donor.depth.num_ch_dec} to {model.depth.num_ch_dec} with its function kept" if widened else
             f"starting from the weights in {first} ({len(take)} tensors; its extra parts left out)")
     for item in items[1:]:
         folder = resolve_weights(item, newest_without_last=True)

@@ -39,6 +39,7 @@ class DepthDecoder(nn.Module):
         super().__init__()
         self.scales = list(scales)
         enc, dec = list(num_ch_enc), list(num_ch_dec)
+        self.num_ch_enc, self.num_ch_dec = tuple(enc), tuple(dec)
         layers = []
         for i in range(4, -1, -1):
             cin = enc[-1] if i == 4 else dec[i + 1]
@@ -73,6 +74,34 @@ class DepthDecoder(nn.Module):
             if i in self.scales:
                 out[i] = torch.sigmoid(self.decoder[10 + i](x))
         return out
+
+
+@torch.no_grad()
+def widen_depth_decoder(src: DepthDecoder, dst: DepthDecoder) -> None:
+    """Copies `src` into the wider `dst` (the same encoder widths, every decoder width >= src's) so that dst
+    computes exactly src's disparities: each layer's old output channels keep their weights, reading the old
+    input channels at their new places and nothing from the new ones (those weights zero); the new output
+    channels keep dst's random initialisation, so they compute something and their (zero) read-out weights
+    get a gradient. A net2net-style widening: training continues from the narrow net's function."""
+    enc, od, nd = list(src.num_ch_enc), list(src.num_ch_dec), list(dst.num_ch_dec)
+    if list(dst.num_ch_enc) != enc:
+        raise ValueError(f"widen_depth_decoder: encoder widths differ ({tuple(enc)} vs {dst.num_ch_enc})")
+    if len(nd) != len(od) or any(n < o for n, o in zip(nd, od)):
+        raise ValueError(f"widen_depth_decoder: {tuple(nd)} is not at least {tuple(od)} in every stage")
+
+    def copy(a: Conv3x3, b: Conv3x3, cols, rows):
+        w = b.conv.weight
+        w[:rows] = 0.0
+        w[:rows, cols] = a.conv.weight
+        b.conv.bias[:rows] = a.conv.bias
+
+    for k, i in enumerate(range(4, -1, -1)):
+        cols0 = torch.arange(enc[-1] if i == 4 else od[i + 1])
+        copy(src.decoder[2 * k].conv, dst.decoder[2 * k].conv, cols0, od[i])
+        cols1 = torch.cat([torch.arange(od[i]), nd[i] + torch.arange(enc[i - 1] if i > 0 else 0)])
+        copy(src.decoder[2 * k + 1].conv, dst.decoder[2 * k + 1].conv, cols1, od[i])
+    for s in range(4):
+        copy(src.decoder[10 + s], dst.decoder[10 + s], torch.arange(od[s]), 1)
 
 
 class PoseDecoder(nn.Module):
