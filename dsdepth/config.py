@@ -29,6 +29,9 @@ class ModelConfig:
     # the multi-frame depth decoder's widths (None: dec_widths, the teacher's); a start saved narrower is widened
     # with its function kept (`load_weights`)
     multi_dec_widths: Optional[Tuple[int, ...]] = None
+    # the multi-frame depth decoder's full-resolution layer also reads the current frame (a departure: the
+    # authors' and Monodepth2's decoders have no skip at full resolution); a start without it gets zero weights there
+    decoder_image_skip: bool = False
     pose_translation_scale: float = 0.01  # the pose decoder's translation output scale (official: 0.01)
     init_depth: Optional[float] = None   # metres the depth decoders start at (None: Monodepth2's init, ~0.2)
     flow_conv: Tuple[int, ...] = (32, 64, 128, 256, 512, 512, 512)

@@ -189,21 +189,46 @@ def test_a_wider_decoder_computes_the_narrow_ones_disparities():
         widen_depth_decoder(wide, narrow)
 
 
-def test_training_from_a_narrower_checkpoint_widens_its_multi_frame_decoder():
-    """`load_weights` into a model whose `model.multi_dec_widths` is wider than the folder's: the same depth
-    as the folder's own model, the teacher's decoder untouched, and one log line saying so."""
+def test_a_decoder_given_the_image_at_full_resolution_starts_as_the_one_without():
+    """image_channels: upconv(0, 1) reads the image too; widened from a decoder without, it computes the same
+    disparities whatever the image, and forgetting the image is a clear error."""
+    from dsdepth.model.networks.decoders import DepthDecoder, widen_depth_decoder
+
+    torch.manual_seed(1)
+    enc = (16, 16, 32, 64, 128)
+    plain, seeing = DepthDecoder(enc, (8, 16, 32, 64, 128)), DepthDecoder(enc, (8, 16, 32, 64, 128), image_channels=3)
+    assert seeing.decoder[9].conv.conv.in_channels == 8 + 3
+    widen_depth_decoder(plain, seeing)
+    feats = [torch.randn(1, c, 48 // 2 ** i, 128 // 2 ** i) for i, c in enumerate(enc)]
+    a, b = plain(feats), seeing(feats, image=torch.randn(1, 3, 96, 256))
+    assert all(torch.allclose(a[s], b[s], atol=1e-6) for s in range(4))
+    with pytest.raises(ValueError, match="pass image="):
+        seeing(feats)
+    with pytest.raises(ValueError, match="image channels"):
+        widen_depth_decoder(seeing, DepthDecoder(enc, (8, 16, 32, 64, 128), image_channels=1))
+
+
+@pytest.mark.parametrize("widths, image_skip, says", [
+    ((16, 32, 64, 128, 256), False, "widened from (8, 16, 32, 64, 128) to (16, 32, 64, 128, 256) with"),
+    (None, True, "decoder given the image at full resolution with"),
+])
+def test_training_from_a_narrower_checkpoint_widens_its_multi_frame_decoder(widths, image_skip, says):
+    """`load_weights` into a model whose `model.multi_dec_widths` is wider than the folder's (or whose decoder
+    reads the image, `model.decoder_image_skip`): the same depth as the folder's own model, the teacher's
+    decoder untouched, and one log line saying so."""
     from dsdepth.data.synthetic import SyntheticDataset
     from dsdepth.predictor import resolve_weights
     from dsdepth.training.pretrain import load_weights
 
     folder = resolve_weights("demo")
     narrow, cfg = load_weights_folder(folder)
-    cfg.model.multi_dec_widths = (16, 32, 64, 128, 256)
+    cfg.model.multi_dec_widths, cfg.model.decoder_image_skip = widths, image_skip
     wide = DSDepth(cfg.model)
     lines = []
     load_weights(wide, folder, log=lines.append)
-    assert wide.depth.num_ch_dec == (16, 32, 64, 128, 256) and wide.mono_depth.num_ch_dec == narrow.mono_depth.num_ch_dec
-    assert len(lines) == 1 and "widened from (8, 16, 32, 64, 128) to (16, 32, 64, 128, 256)" in lines[0]
+    assert wide.depth.num_ch_dec == (widths or cfg.model.dec_widths) and wide.mono_depth.num_ch_dec == narrow.mono_depth.num_ch_dec
+    assert wide.depth.image_channels == (3 if image_skip else 0)
+    assert len(lines) == 1 and says in lines[0], lines
     ds = SyntheticDataset(split="test", num_sequences=1, frames_per_sequence=3, size=(cfg.model.width, cfg.model.height),
                           seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor)
     batch = {k: (v[None] if torch.is_tensor(v) else v) for k, v in ds[0].items()}

@@ -20,7 +20,7 @@ from dsdepth.model.geometry import (normalised_to_pixels, residual_of_rigid, rig
 from dsdepth.model.networks.decoders import DepthDecoder, PoseDecoder, disp_to_depth
 from dsdepth.model.networks.flow_net import ResidualFlowNet, flow_net_input, rigid_error_norm
 from dsdepth.model.networks.matching_encoder import MatchingEncoder
-from dsdepth.model.networks.resnet import ResnetEncoder
+from dsdepth.model.networks.resnet import IMAGENET_MEAN, IMAGENET_STD, ResnetEncoder
 from dsdepth.model.oracle import oracle_cost_volume
 from dsdepth.model.outputs import Diagnostics, Outputs
 from dsdepth.model.photometric import reprojection_error
@@ -66,7 +66,8 @@ class DSDepth(nn.Module):
         w = cfg.enc_widths
         self.encoder = MatchingEncoder(cfg.num_layers, w, cfg.num_depth_bins, cfg.fusion, cost_form(cfg),
                                        cfg.fusion_form, cfg.decoder_skip, cfg.cost_volume_grad, cfg.pretrained)
-        self.depth = DepthDecoder(self.encoder.num_ch_enc, cfg.multi_dec_widths or cfg.dec_widths)
+        self.depth = DepthDecoder(self.encoder.num_ch_enc, cfg.multi_dec_widths or cfg.dec_widths,
+                                  image_channels=3 if cfg.decoder_image_skip else 0)
         self.mono_encoder = ResnetEncoder(cfg.num_layers, w, 1, cfg.pretrained)
         self.mono_depth = DepthDecoder(self.mono_encoder.num_ch_enc, cfg.dec_widths)
         self.pose_encoder = ResnetEncoder(cfg.num_layers, cfg.pose_enc_widths or w, 2, cfg.pretrained)
@@ -242,7 +243,7 @@ class DSDepth(nn.Module):
         bins = self.bins()
         h, w = cur.shape[2] // 4, cur.shape[3] // 4
         m = self.encoder(cur, src_match, poses[-1], K4, bins, self.volume_flow(flows[-1], h, w), no_matching)
-        disp = self.depth(m.features)
+        disp = self.depth(m.features, image=(cur - IMAGENET_MEAN) / IMAGENET_STD if self.cfg.decoder_image_skip else None)
         _, depth = disp_to_depth(disp[0], self.cfg.min_depth, self.cfg.max_depth)
         volume = self._consistency_volume(m)
         lowest = lowest_cost_depth(volume.detach(), bins).unsqueeze(1)  # B x 1 x h x w

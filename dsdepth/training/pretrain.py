@@ -217,8 +217,18 @@ def _narrower_decoder(donor: DSDepth, model: DSDepth, left) -> bool:
     """Whether the tensors `left` unloaded are all the multi-frame depth decoder's and the donor's is a
     narrower one of the same encoder widths, which `widen_depth_decoder` can widen."""
     a, b = donor.depth.num_ch_dec, model.depth.num_ch_dec
-    return (bool(left) and all(k.startswith("depth.") for k in left) and a != b and len(a) == len(b)
-            and all(x <= y for x, y in zip(a, b)) and donor.depth.num_ch_enc == model.depth.num_ch_enc)
+    ia, ib = donor.depth.image_channels, model.depth.image_channels
+    return (bool(left) and all(k.startswith("depth.") for k in left) and (a != b or ia != ib) and len(a) == len(b)
+            and all(x <= y for x, y in zip(a, b)) and donor.depth.num_ch_enc == model.depth.num_ch_enc
+            and ia in (0, ib))
+
+
+def _widening(donor: DSDepth, model: DSDepth) -> str:
+    a, b = donor.depth.num_ch_dec, model.depth.num_ch_dec
+    parts = [f"widened from {a} to {b}"] if a != b else []
+    if model.depth.image_channels > donor.depth.image_channels:
+        parts.append("given the image at full resolution")
+    return " and ".join(parts)
 
 
 def load_weights(model: DSDepth, weights, log: Callable[[str], None] = print, any_size: bool = False) -> None:
@@ -254,8 +264,8 @@ def load_weights(model: DSDepth, weights, log: Callable[[str], None] = print, an
             widen_depth_decoder(donor.depth, model.depth)
         log(f"starting from the weights in {first}: {len(take)} of {len(mine)} tensors ({e}); "
             f"not in it: {', '.join(left[:4])}{' ...' if len(left) > 4 else ''}" if left else
-            f"starting from the weights in {first}, its multi-frame depth decoder widened from "
-            f"{donor.depth.num_ch_dec} to {model.depth.num_ch_dec} with its function kept" if widened else
+            f"starting from the weights in {first}, its multi-frame depth decoder {_widening(donor, model)} "
+            f"with its function kept" if widened else
             f"starting from the weights in {first} ({len(take)} tensors; its extra parts left out)")
     for item in items[1:]:
         folder = resolve_weights(item, newest_without_last=True)

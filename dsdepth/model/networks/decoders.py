@@ -35,16 +35,20 @@ class DepthDecoder(nn.Module):
     """features (5 maps, channels num_ch_enc) -> {s: B x 1 x H/2^s x W/2^s sigmoid disparity}, s = 0..3.
     `decoder` holds upconv(4,0), upconv(4,1), ..., upconv(0,1), then dispconv 0..3 (Monodepth2's order)."""
 
-    def __init__(self, num_ch_enc: Sequence[int], num_ch_dec: Sequence[int] = (16, 32, 64, 128, 256), scales=range(4)):
+    def __init__(self, num_ch_enc: Sequence[int], num_ch_dec: Sequence[int] = (16, 32, 64, 128, 256), scales=range(4),
+                 image_channels: int = 0):
         super().__init__()
         self.scales = list(scales)
         enc, dec = list(num_ch_enc), list(num_ch_dec)
         self.num_ch_enc, self.num_ch_dec = tuple(enc), tuple(dec)
+        # > 0: upconv(0, 1) also reads the image at full resolution (Monodepth2's decoder has no skip there, so
+        # its full-resolution layers see only features of half the resolution, upsampled)
+        self.image_channels = int(image_channels)
         layers = []
         for i in range(4, -1, -1):
             cin = enc[-1] if i == 4 else dec[i + 1]
             layers.append(ConvBlock(cin, dec[i]))
-            cin = dec[i] + (enc[i - 1] if i > 0 else 0)
+            cin = dec[i] + (enc[i - 1] if i > 0 else self.image_channels)
             layers.append(ConvBlock(cin, dec[i]))
         for s in range(4):
             layers.append(Conv3x3(dec[s], 1))
@@ -62,7 +66,10 @@ class DepthDecoder(nn.Module):
             for s in range(4):
                 self.decoder[10 + s].conv.bias.fill_(float(torch.logit(torch.tensor(p))))
 
-    def forward(self, features) -> Dict[int, torch.Tensor]:
+    def forward(self, features, image: torch.Tensor = None) -> Dict[int, torch.Tensor]:
+        """image: B x image_channels x H x W (normalised as the encoder's input), needed when image_channels > 0."""
+        if self.image_channels and image is None:
+            raise ValueError("this depth decoder reads the image at full resolution: pass image=")
         out = {}
         x = features[-1]
         for k, i in enumerate(range(4, -1, -1)):
@@ -70,6 +77,8 @@ class DepthDecoder(nn.Module):
             x = [F.interpolate(x, scale_factor=2, mode="nearest")]
             if i > 0:
                 x.append(features[i - 1])
+            elif self.image_channels:
+                x.append(image)
             x = self.decoder[2 * k + 1](torch.cat(x, 1))
             if i in self.scales:
                 out[i] = torch.sigmoid(self.decoder[10 + i](x))
@@ -82,10 +91,13 @@ def widen_depth_decoder(src: DepthDecoder, dst: DepthDecoder) -> None:
     computes exactly src's disparities: each layer's old output channels keep their weights, reading the old
     input channels at their new places and nothing from the new ones (those weights zero); the new output
     channels keep dst's random initialisation, so they compute something and their (zero) read-out weights
-    get a gradient. A net2net-style widening: training continues from the narrow net's function."""
+    get a gradient. A net2net-style widening: training continues from the narrow net's function. dst may also
+    read the image at full resolution where src does not (its weights there start at zero)."""
     enc, od, nd = list(src.num_ch_enc), list(src.num_ch_dec), list(dst.num_ch_dec)
     if list(dst.num_ch_enc) != enc:
         raise ValueError(f"widen_depth_decoder: encoder widths differ ({tuple(enc)} vs {dst.num_ch_enc})")
+    if src.image_channels not in (0, dst.image_channels):
+        raise ValueError(f"widen_depth_decoder: image channels {src.image_channels} -> {dst.image_channels}")
     if len(nd) != len(od) or any(n < o for n, o in zip(nd, od)):
         raise ValueError(f"widen_depth_decoder: {tuple(nd)} is not at least {tuple(od)} in every stage")
 
@@ -98,7 +110,8 @@ def widen_depth_decoder(src: DepthDecoder, dst: DepthDecoder) -> None:
     for k, i in enumerate(range(4, -1, -1)):
         cols0 = torch.arange(enc[-1] if i == 4 else od[i + 1])
         copy(src.decoder[2 * k].conv, dst.decoder[2 * k].conv, cols0, od[i])
-        cols1 = torch.cat([torch.arange(od[i]), nd[i] + torch.arange(enc[i - 1] if i > 0 else 0)])
+        # the skip's channels follow the upsampled ones; an image skip the source lacks reads zero weights
+        cols1 = torch.cat([torch.arange(od[i]), nd[i] + torch.arange(enc[i - 1] if i > 0 else src.image_channels)])
         copy(src.decoder[2 * k + 1].conv, dst.decoder[2 * k + 1].conv, cols1, od[i])
     for s in range(4):
         copy(src.decoder[10 + s], dst.decoder[10 + s], torch.arange(od[s]), 1)
