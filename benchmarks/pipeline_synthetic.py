@@ -385,6 +385,10 @@ LONGER = ((7, "2000", "1e-4", "3000x3"), (8, "1000", "1e-5", "3000x3"), (9, "200
 LONGER_SCENES = {"3000x3": SCENES["3000x3"], "6000x3": ("data.synthetic_sequences=6000", "data.synthetic_frames=3")}
 LONGER_CHAINS = {"": "ship-final5-3000x3", "b": "ship-final6-1000x7"}
 NO_AUGMENTATION = ("train.matching_augmentation=false",)  # the -noaug stages
+# session 23: ship-final9's and ship-final10's stages again with the multi-frame decoder widened to Monodepth2's
+# widths, or reading the image at full resolution (its start widened, function kept): ship-final9-wide,
+# ship-final10-wide, ship-final9-imgskip, ship-final10-imgskip (chain "" only; the outlines, README `dsviz eval`)
+DECODER_ARMS = {"wide": ("model.multi_dec_widths=16,32,64,128,256",), "imgskip": ("model.decoder_image_skip=true",)}
 STEP_DOWN = ("train.lr=1e-5",)  # the -decay stages: the preset's x0.1 of fine_tune's 1e-4
 
 
@@ -405,6 +409,13 @@ def longer_jobs(out: Path, py, common):
         # the 1e-5 step straight from the start, without the 2000 steps at 1e-4 before it
         jobs.update([fine_tune(out, py, common, f"ship-final7{chain}-decay", start,
                                set_args(LONGER_SCENES["3000x3"] + STEP_DOWN))])
+    for arm, sets in DECODER_ARMS.items():
+        prev = "ship-final8"
+        for n, steps, lr, scenes in LONGER[2:]:
+            rate = ["--set", f"train.lr={lr}"] if lr != "1e-4" else []
+            name = f"ship-final{n}-{arm}"
+            jobs.update([fine_tune(out, py, common, name, prev, set_args(LONGER_SCENES[scenes]) + rate + set_args(sets), steps)])
+            prev = name
     return jobs
 
 

@@ -359,11 +359,21 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                      f"ship-final{n}b" for n in (7, 8, 9, 10)} | {"ship-final8-noaug", "ship-final8b-noaug",
                                                                                "ship-final7-decay", "ship-final7b-decay"} | {
                      "ship-final9-noaug-decay", "ship-hybrid", "ship-teach6-mask", "ship-final11-mask"} | {
+                     f"ship-final{n}-{arm}" for n in (9, 10) for arm in ("wide", "imgskip")} | {
                      "ship-teach7-decay", "ship-teach7-decay-noaug", "ship-final8-refit", "ship-final9-newflow"} | {
                      pipe.chain8_name(stage, row, seed) for stage in pipe.CHAIN8 for row in (0, 6) for seed in (0, 1)
                      if (row, seed) != (6, 0)} | {pipe.chain8_name(stage, row, 0) for stage in pipe.CHAIN8 for row in range(1, 6)} | {
                      pipe.chain8_name(stage, row, 1) for stage in pipe.CHAIN8 for row in (1, 4)} | {
                      pipe.chain8_name(stage, row, seed, "apma") for stage in pipe.CHAIN8 for row, seed in ((5, 0), (6, 0), (6, 1))}
+    # session 23: ship-final9 and ship-final10 again with the decoder arm's switch, nothing else changed
+    for arm, sets in (("wide", ["model.multi_dec_widths=16,32,64,128,256"]), ("imgskip", ["model.decoder_image_skip=true"])):
+        prev = "ship-final8"
+        for n in (9, 10):
+            cmd, deps = jobs[f"ship-final{n}-{arm}"]
+            plain = jobs[f"ship-final{n}"][0]
+            assert deps == (prev,) and _arg(cmd, "--weights") == [f"P/{prev}"] and _arg(cmd, "--set") == _arg(plain, "--set") + sets
+            assert _arg(cmd, "--steps") == _arg(plain, "--steps") and _arg(cmd, "--out") == [f"P/ship-final{n}-{arm}"]
+            prev = f"ship-final{n}-{arm}"
     # session 17: the teach run and the fine-tune on more scenes, ship-teach's and ship-final4's commands plus the data
     for tag, data in (("1000x7", ["data.synthetic_sequences=1000"]),
                       ("3000x3", ["data.synthetic_sequences=3000", "data.synthetic_frames=3"])):
