@@ -249,3 +249,30 @@ def test_evaluate_model_splits_the_error_at_the_depth_outlines():
     assert e["multi"]["elsewhere"]["abs_rel"] == pytest.approx(away, rel=1e-4)
     assert "teacher" in e and e["teacher"]["edges"]["abs_rel"] != e["multi"]["edges"]["abs_rel"]
     assert "edges" not in evaluate_model(model, ds, "synthetic", dynamic_only=True)
+
+
+def test_outline_errors_put_a_bled_rim_on_the_rim_side_and_nowhere_else():
+    """benchmarks/outline_errors.py: a 10 m box on a 40 m wall. The truth scores 0 everywhere; the truth with
+    the wall bled 1 px into the box (far_bleed) is wrong exactly on the box's rim, by +3 (40 / 10 - 1), on each
+    side, and right on the wall; the error's share then sits within 1 px of the outline."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("outline_errors", Path(__file__).parents[1] / "benchmarks" / "outline_errors.py")
+    oe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(oe)
+    gt = np.full((20, 30), 40.0, np.float32)
+    gt[5:15, 8:20] = 10.0
+    exact = oe.outline_table([gt], [gt.copy()])
+    assert exact["abs_rel"] == 0 and exact["within 1 px"]["abs_rel"] == 0
+    bled = oe.far_bleed(gt)
+    # median scaling keeps the wall (most pixels) at 40 m, so the rim's error is unscaled
+    res = oe.outline_table([gt], [bled])
+    for side in ("above", "below", "left", "right"):
+        assert np.isclose(res[f"rim, farther {side}"]["abs_rel"], 3.0), side
+        assert np.isclose(res[f"rim, farther {side}"]["signed"], 3.0), side
+        assert res[f"background, nearer {side}"]["abs_rel"] == 0, side
+    rim = (gt == 10) & (oe.far_bleed(gt) == 40)
+    assert res["within 1 px"]["error_share"] == 1.0 and res["beyond 1 px"]["abs_rel"] == 0
+    assert rim.sum() == 40  # the box's 10 x 12 ring; with the wall's 12 x 14 ring around it, 88 outline pixels
+    assert np.isclose(res["within 1 px"]["pixel_share"] * gt.size, 88)
