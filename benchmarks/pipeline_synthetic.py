@@ -64,6 +64,9 @@ starts once the jobs it needs are done; a finished job is skipped):
               ship-final8-noaug (without augmentation), the teacher training too (pose and flow nets frozen); ship-final8-refit,
               ship-final9-newflow: the flow net refit on ship-final8's own input (1600 steps at 1e-4), then
               ship-final8's 1e-5 step from it
+    ship-loss-ARM, ship-loss-ARM-decay   (sessions 23-24, LOSS_ARMS; with --seeds, -sS; not in the default set)
+              1000 steps at 1e-4 from ship-final8 on 3000 x 3 scenes with one change to the loss (ctrl: none;
+              nossim: L1 alone, loss.ssim_weight=0; ssim50: 0.5; nosmooth: loss.smoothness=0), then 1000 at 1e-5
     ship-static5-3000x3, ship-static7, ship-static8; ship-final5-3000x3-s1, ship-final7-s1, ship-final8-s1, ...
               (session 20, the ablation on the shipped chain; with --seeds, per seed; not in the default set)
               ship-final5-3000x3, ship-final7 and ship-final8 from ship-teach5-3000x3 again with train.seed=S, and the
@@ -212,6 +215,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
             jobs.update(teacher_decay_jobs(out, py, common))
         jobs.update(ship_ablation_jobs(out, py, common, seed))
         jobs.update(chain8_ablation_jobs(out, jobs, seed))
+        jobs.update(loss_arm_jobs(out, py, common, seed))
         jobs[static] = (py + train + ["--out", str(out / static), "--fusion", "static",
                                               "--set", "model.use_flow_net=false"], ("flow", "pose"))
         for row in TABLE5_ROWS:
@@ -390,6 +394,11 @@ NO_AUGMENTATION = ("train.matching_augmentation=false",)  # the -noaug stages
 # ship-final10-wide, ship-final9-imgskip, ship-final10-imgskip (chain "" only; the outlines, README `dsviz eval`)
 DECODER_ARMS = {"wide": ("model.multi_dec_widths=16,32,64,128,256",), "imgskip": ("model.decoder_image_skip=true",)}
 STEP_DOWN = ("train.lr=1e-5",)  # the -decay stages: the preset's x0.1 of fine_tune's 1e-4
+# sessions 23-24: the photometric loss's terms, one at a time, on 1000 steps at 1e-4 from ship-final8 (3000 x 3
+# scenes) and 1000 at 1e-5 after them: ship-loss-ARM[-sS] and ship-loss-ARM-decay[-sS]; "ctrl" is the same
+# schedule with the preset's loss, so each arm is read against a run of the same length, not against ship-final8
+LOSS_ARMS = {"ctrl": (), "nossim": ("loss.ssim_weight=0",), "ssim50": ("loss.ssim_weight=0.5",),
+             "nosmooth": ("loss.smoothness=0",)}
 
 
 def longer_jobs(out: Path, py, common):
@@ -416,6 +425,19 @@ def longer_jobs(out: Path, py, common):
             name = f"ship-final{n}-{arm}"
             jobs.update([fine_tune(out, py, common, name, prev, set_args(LONGER_SCENES[scenes]) + rate + set_args(sets), steps)])
             prev = name
+    return jobs
+
+
+def loss_arm_jobs(out: Path, py, common, seed: int) -> dict:
+    """LOSS_ARMS' jobs for one seed (train.seed; seed 0 names no -s0): ship-loss-ARM from ship-final8, then
+    ship-loss-ARM-decay from it at 1e-5, each 1000 steps on 3000 x 3 scenes with the arm's --set."""
+    jobs, tail = {}, "" if seed == 0 else f"-s{seed}"
+    data = set_args(LONGER_SCENES["3000x3"] + (f"train.seed={seed}",))
+    for arm, sets in LOSS_ARMS.items():
+        first = f"ship-loss-{arm}{tail}"
+        jobs.update([fine_tune(out, py, common, first, "ship-final8", data + set_args(sets))])
+        jobs.update([fine_tune(out, py, common, f"ship-loss-{arm}-decay{tail}", first,
+                               data + set_args(sets + STEP_DOWN))])
     return jobs
 
 
