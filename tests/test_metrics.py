@@ -276,3 +276,30 @@ def test_outline_errors_put_a_bled_rim_on_the_rim_side_and_nowhere_else():
     assert res["within 1 px"]["error_share"] == 1.0 and res["beyond 1 px"]["abs_rel"] == 0
     assert rim.sum() == 40  # the box's 10 x 12 ring; with the wall's 12 x 14 ring around it, 88 outline pixels
     assert np.isclose(res["within 1 px"]["pixel_share"] * gt.size, 88)
+
+
+def test_error_by_depth_puts_an_error_in_its_own_band():
+    """benchmarks/error_by_depth.py: a prediction right everywhere but 10% too far on the 40-80 m pixels (a
+    minority, so the median ratio stays 1) reads AbsRel 0.1 and all the error in that band, 0 in the others."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    bench = Path(__file__).parents[1] / "benchmarks"
+    sys.path.insert(0, str(bench))  # the script imports outline_errors as its neighbour
+    try:
+        spec = importlib.util.spec_from_file_location("error_by_depth", bench / "error_by_depth.py")
+        ebd = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(ebd)
+        gt = np.full((10, 10), 8.0, np.float32)
+        gt[:2] = 50.0
+        gt[2:4] = 15.0
+        pred = gt.copy()
+        pred[:2] *= 1.1
+        rows = {r["band"]: r for r in ebd.band_table([gt], [pred])}
+    finally:
+        sys.path.remove(str(bench))
+    far = rows[(40.0, 80.0)]
+    assert np.isclose(far["pixel_share"], 0.2) and np.isclose(far["abs_rel"], 0.1) and np.isclose(far["abs_rel_share"], 1.0)
+    assert np.isclose(far["rmse"], 5.0) and np.isclose(far["sq_share"], 1.0)
+    assert rows[(5.0, 10.0)]["abs_rel"] == 0 and rows[(10.0, 20.0)]["rmse"] == 0 and rows[(0.0, 5.0)]["pixel_share"] == 0
