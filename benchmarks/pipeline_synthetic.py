@@ -66,7 +66,8 @@ starts once the jobs it needs are done; a finished job is skipped):
               ship-final8's 1e-5 step from it
     ship-loss-ARM, ship-loss-ARM-decay   (sessions 23-24, LOSS_ARMS; with --seeds, -sS; not in the default set)
               1000 steps at 1e-4 from ship-final8 on 3000 x 3 scenes with one change to the loss (ctrl: none;
-              nossim: L1 alone, loss.ssim_weight=0; ssim50: 0.5; nosmooth: loss.smoothness=0), then 1000 at 1e-5
+              nossim: L1 alone, loss.ssim_weight=0; ssim50: 0.5; nosmooth: loss.smoothness=0), then 1000 at 1e-5;
+              ship-bins-inverse[-decay] (session 24, BIN_ARMS) the same with the depth bins uniform in 1/depth
     ship-static5-3000x3, ship-static7, ship-static8; ship-final5-3000x3-s1, ship-final7-s1, ship-final8-s1, ...
               (session 20, the ablation on the shipped chain; with --seeds, per seed; not in the default set)
               ship-final5-3000x3, ship-final7 and ship-final8 from ship-teach5-3000x3 again with train.seed=S, and the
@@ -216,6 +217,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
         jobs.update(ship_ablation_jobs(out, py, common, seed))
         jobs.update(chain8_ablation_jobs(out, jobs, seed))
         jobs.update(loss_arm_jobs(out, py, common, seed))
+        jobs.update(loss_arm_jobs(out, py, common, seed, BIN_ARMS, "ship-bins"))
         jobs[static] = (py + train + ["--out", str(out / static), "--fusion", "static",
                                               "--set", "model.use_flow_net=false"], ("flow", "pose"))
         for row in TABLE5_ROWS:
@@ -399,6 +401,10 @@ STEP_DOWN = ("train.lr=1e-5",)  # the -decay stages: the preset's x0.1 of fine_t
 # schedule with the preset's loss, so each arm is read against a run of the same length, not against ship-final8
 LOSS_ARMS = {"ctrl": (), "nossim": ("loss.ssim_weight=0",), "ssim50": ("loss.ssim_weight=0.5",),
              "nosmooth": ("loss.smoothness=0",)}
+# session 24: the volumes' depth hypotheses uniform in inverse depth (uniform in pixel shift) instead of ManyDepth's
+# linear 1-80 m (2.55 m apart: the pixels under 5 m read 0.37 and too far), on the same schedule as LOSS_ARMS, whose
+# ctrl is its control: ship-bins-inverse[-decay][-sS]
+BIN_ARMS = {"inverse": ("model.depth_binning=inverse",)}
 
 
 def longer_jobs(out: Path, py, common):
@@ -428,15 +434,15 @@ def longer_jobs(out: Path, py, common):
     return jobs
 
 
-def loss_arm_jobs(out: Path, py, common, seed: int) -> dict:
-    """LOSS_ARMS' jobs for one seed (train.seed; seed 0 names no -s0): ship-loss-ARM from ship-final8, then
-    ship-loss-ARM-decay from it at 1e-5, each 1000 steps on 3000 x 3 scenes with the arm's --set."""
+def loss_arm_jobs(out: Path, py, common, seed: int, arms=None, prefix: str = "ship-loss") -> dict:
+    """The jobs of `arms` (default LOSS_ARMS) for one seed (train.seed; seed 0 names no -s0): PREFIX-ARM from
+    ship-final8, then PREFIX-ARM-decay from it at 1e-5, each 1000 steps on 3000 x 3 scenes with the arm's --set."""
     jobs, tail = {}, "" if seed == 0 else f"-s{seed}"
     data = set_args(LONGER_SCENES["3000x3"] + (f"train.seed={seed}",))
-    for arm, sets in LOSS_ARMS.items():
-        first = f"ship-loss-{arm}{tail}"
+    for arm, sets in (LOSS_ARMS if arms is None else arms).items():
+        first = f"{prefix}-{arm}{tail}"
         jobs.update([fine_tune(out, py, common, first, "ship-final8", data + set_args(sets))])
-        jobs.update([fine_tune(out, py, common, f"ship-loss-{arm}-decay{tail}", first,
+        jobs.update([fine_tune(out, py, common, f"{prefix}-{arm}-decay{tail}", first,
                                data + set_args(sets + STEP_DOWN))])
     return jobs
 

@@ -366,18 +366,19 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                      pipe.chain8_name(stage, row, 1) for stage in pipe.CHAIN8 for row in (1, 4)} | {
                      pipe.chain8_name(stage, row, seed, "apma") for stage in pipe.CHAIN8 for row, seed in ((5, 0), (6, 0), (6, 1))} | {
                      f"ship-loss-{arm}{stage}{s}" for arm in ("ctrl", "nossim", "ssim50", "nosmooth")
-                     for stage in ("", "-decay") for s in ("", "-s1")}
+                     for stage in ("", "-decay") for s in ("", "-s1")} | {
+                     f"ship-bins-inverse{stage}{s}" for stage in ("", "-decay") for s in ("", "-s1")}
     # sessions 23-24: the loss arms, ship-final8 + 1000 steps at 1e-4 + 1000 at 1e-5 on 3000 x 3 scenes, the
     # control with the preset's loss and each arm with exactly one --set more, the seed in train.seed
     scenes = ["data.synthetic_sequences=3000", "data.synthetic_frames=3"]
-    for arm, sets in (("ctrl", []), ("nossim", ["loss.ssim_weight=0"]), ("ssim50", ["loss.ssim_weight=0.5"]),
-                      ("nosmooth", ["loss.smoothness=0"])):
+    for arm, sets in (("loss-ctrl", []), ("loss-nossim", ["loss.ssim_weight=0"]), ("loss-ssim50", ["loss.ssim_weight=0.5"]),
+                      ("loss-nosmooth", ["loss.smoothness=0"]), ("bins-inverse", ["model.depth_binning=inverse"])):
         for seed, tail in ((0, ""), (1, "-s1")):
-            first, deps = jobs[f"ship-loss-{arm}{tail}"]
+            first, deps = jobs[f"ship-{arm}{tail}"]
             assert deps == ("ship-final8",) and _arg(first, "--weights") == ["P/ship-final8"] and _arg(first, "--steps") == ["1000"]
             assert _arg(first, "--set") == _arg(jobs["ship-final4"][0], "--set") + scenes + [f"train.seed={seed}"] + sets
-            decay, deps = jobs[f"ship-loss-{arm}-decay{tail}"]
-            assert deps == (f"ship-loss-{arm}{tail}",) and _arg(decay, "--weights") == [f"P/ship-loss-{arm}{tail}"]
+            decay, deps = jobs[f"ship-{arm}-decay{tail}"]
+            assert deps == (f"ship-{arm}{tail}",) and _arg(decay, "--weights") == [f"P/ship-{arm}{tail}"]
             assert _arg(decay, "--set") == _arg(first, "--set") + ["train.lr=1e-5"]
     # session 23: ship-final9 and ship-final10 again with the decoder arm's switch, nothing else changed
     for arm, sets in (("wide", ["model.multi_dec_widths=16,32,64,128,256"]), ("imgskip", ["model.decoder_image_skip=true"])):
