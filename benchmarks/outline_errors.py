@@ -97,20 +97,11 @@ def print_table(rows: dict) -> None:
 
 
 def main(argv=None):
-    import torch
-    from weights_split import each_folder, parser
+    from weights_split import each_folder, parser, depths_on_test_split
 
     a = parser(__doc__, sequences=12, frames=8).parse_args(argv)
     for w, model, loader in each_folder(a, batch_size=4):
-        gts, preds, mono = [], [], []
-        model.eval()
-        with torch.no_grad():
-            for batch in loader:
-                out = model(batch)
-                for i in range(batch["gt_depth"].shape[0]):
-                    gts.append(batch["gt_depth"][i, 0].numpy())
-                    preds.append(out.depth[i, 0].numpy())
-                    mono.append(out.mono_depth[i, 0].numpy())
+        gts, preds, mono = depths_on_test_split(model, loader)
         print(f"\n{w}: synthetic test split, {len(gts)} frames, per-image median scaling\n")
         print_table({"multi-frame": outline_table(gts, preds), "teacher": outline_table(gts, mono),
                      "truth, 1-px bleed": outline_table(gts, [far_bleed(g) for g in gts])})

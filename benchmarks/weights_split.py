@@ -27,3 +27,19 @@ def each_folder(a, batch_size: int, data=None):
         test = SyntheticDataset(split="test", num_sequences=a.test_sequences, frames_per_sequence=a.test_frames,
                                 size=(cfg.model.width, cfg.model.height), seed=d.seed, sensor=d.synthetic_sensor)
         yield w, model, torch.utils.data.DataLoader(test, batch_size=batch_size, shuffle=False)
+
+
+def depths_on_test_split(model, loader):
+    """(truths, multi-frame depths, teacher depths): lists of H x W float arrays (metres), one per test frame."""
+    import torch
+
+    gts, preds, mono = [], [], []
+    model.eval()
+    with torch.no_grad():
+        for batch in loader:
+            out = model(batch)
+            for i in range(batch["gt_depth"].shape[0]):
+                gts.append(batch["gt_depth"][i, 0].numpy())
+                preds.append(out.depth[i, 0].numpy())
+                mono.append(out.mono_depth[i, 0].numpy())
+    return gts, preds, mono
