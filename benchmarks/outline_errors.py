@@ -23,11 +23,10 @@ SIDES = {"above": (-1, 0), "below": (1, 0), "left": (0, -1), "right": (0, 1)}
 def scaled_errors(gt: np.ndarray, pred: np.ndarray):
     """(valid mask, AbsRel map, signed relative error map) of one H x W prediction under its median ratio
     (metres; pred clamped to the protocol's caps after scaling, as `evaluate_depths`)."""
-    from dsdepth.evaluation.metrics import MAX_DEPTH, MIN_DEPTH
+    from dsdepth.evaluation.metrics import MAX_DEPTH, MIN_DEPTH, cap_depth
 
     valid = (gt > MIN_DEPTH) & (gt < MAX_DEPTH)
-    p = pred * (np.median(gt[valid]) / np.median(pred[valid]))
-    p = np.clip(p, MIN_DEPTH, MAX_DEPTH)
+    p = cap_depth(pred * (np.median(gt[valid]) / np.median(pred[valid])))
     g = np.where(valid, gt, 1.0)
     return valid, np.abs(p - g) / g, (p - g) / g
 
@@ -43,9 +42,9 @@ def far_bleed(gt: np.ndarray, r: int = 1) -> np.ndarray:
     """The truth with each pixel's depth the farthest within r px (sky = FAR): a background bled r px into objects."""
     f = np.where(gt > 0, gt, FAR)
     out = f.copy()
+    p = np.pad(f, r, mode="edge")
     for dy in range(-r, r + 1):
         for dx in range(-r, r + 1):
-            p = np.pad(f, r, mode="edge")
             np.maximum(out, p[r + dy:r + dy + f.shape[0], r + dx:r + dx + f.shape[1]], out=out)
     return np.minimum(out, FAR)
 
