@@ -160,6 +160,35 @@ def test_eval_synthetic_split_reads_the_training_scenes(capsys, synth_cache, tmp
     assert not torch.equal(torch.as_tensor(tr[0]["color/0"]), torch.as_tensor(te[0]["color/0"]))
 
 
+def test_eval_score_size_reads_the_same_scenes_rendered_at_another_size(capsys, synth_cache, tmp_path):
+    """--score-size scores the predictions against the same test scenes' truth rendered at WxH: at the model's
+    own size it is the plain evaluation exactly; at 512x192 the numbers move a little (the same scenes, not
+    other ones: far closer than two scenes are), the outlines' pixel share halves, and a bad use is one line."""
+    import json
+
+    res = {}
+    for name, extra in (("plain", []), ("own", ["--score-size", "256x96"]), ("big", ["--score-size", "512x192"]),
+                        ("big-moving", ["--score-size", "512x192", "--dynamic-only"]), ("moving", ["--dynamic-only"])):
+        out = tmp_path / f"{name}.json"
+        assert main(["eval", "--weights", "demo", "--synthetic-sequences", "1", "--synthetic-frames", "3",
+                     "--max-batches", "1", "--no-diagnostics", "--json", str(out)] + extra) == 0
+        res[name] = json.loads(out.read_text())
+    text = capsys.readouterr().out
+    assert "| 256x96 on 512x192 |" in text
+    assert res["own"]["multi"] == res["plain"]["multi"] and res["own"]["scored_at"] == [256, 96]
+    assert res["big"]["scored_at"] == [512, 192]
+    for a, b in (("big", "plain"), ("big-moving", "moving")):
+        assert res[a]["multi"]["abs_rel"] != res[b]["multi"]["abs_rel"]
+        assert abs(res[a]["multi"]["abs_rel"] - res[b]["multi"]["abs_rel"]) < 0.1 * res[b]["multi"]["abs_rel"]
+    share = res["big"]["edges"]["pixel_share"] / res["plain"]["edges"]["pixel_share"]
+    assert 0.4 < share < 0.6, share
+    assert main(["eval", "--weights", "demo", "--data", "kitti", "--score-size", "512x192"]) != 0
+    line = _one_error_line(capsys.readouterr().err)
+    assert "--score-size" in line and "own ground truth" in line
+    assert main(["eval", "--weights", "demo", "--score-size", "500x7"]) != 0
+    assert "--score-size 500x7" in _one_error_line(capsys.readouterr().err)
+
+
 def test_eval_synthetic_split_refuses_a_data_folder(capsys, tmp_path):
     assert main(["eval", "--weights", "demo", "--data-path", str(tmp_path), "--synthetic-split", "train"]) != 0
     line = _one_error_line(capsys.readouterr().err)

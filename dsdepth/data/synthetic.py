@@ -43,9 +43,10 @@ SPLITS = {"train": 0, "val": 1, "test": 2}
 README = __doc__[__doc__.index("Folder layout"):]
 
 
-def parse_size(size: Union[str, Sequence[int]]) -> Tuple[int, int]:
-    """'WxH' or (W, H) -> (W, H): multiples of 8, at least 16 (the data's pyramid halves three times)."""
-    return sizes.parse_size(size, 8, 16, why=f"for the {NUM_SCALES}-scale pyramid")
+def parse_size(size: Union[str, Sequence[int]], what: str = "size") -> Tuple[int, int]:
+    """'WxH' or (W, H) -> (W, H): multiples of 8, at least 16 (the data's pyramid halves three times);
+    what: the name the error gives it (e.g. a flag)."""
+    return sizes.parse_size(size, 8, 16, what, why=f"for the {NUM_SCALES}-scale pyramid")
 
 
 def sequence_seed(seed: int, split: str, index: int) -> int:

@@ -35,6 +35,11 @@ def add_arguments(p):
                    help="which synthetic scenes (default test). train: the first --synthetic-sequences of the "
                         "scenes the weights were trained on (their data.seed), to read the gap between training "
                         "and test scenes")
+    p.add_argument("--score-size", metavar="WxH",
+                   help="synthetic data: score against the same scenes' truth rendered at WxH (the predictions resized "
+                        "as the protocol resizes them, bilinear in inverse depth), e.g. weights trained at 512x192 "
+                        "read on the 256x96 truth that a 256x96 model is scored on; the diagnostics stay at the "
+                        "model's size")
     add_device_argument(p)
     p.add_argument("--json", help="write every number to this JSON file")
     p.add_argument("--no-diagnostics", action="store_true",
@@ -58,6 +63,20 @@ def _load_masks(mask_dir, n):
         else:
             raise FileNotFoundError(f"--mask-dir {d}: no mask for image {i} ({i:03d}.png or .npy)")
     return masks
+
+
+class _SampleField:
+    """One H x W field (e.g. gt_depth) of each sample of a data set, rendered when read: the truth of the same
+    scenes at another size, for `evaluate_model`'s gt_list and masks."""
+
+    def __init__(self, ds, key: str):
+        self.ds, self.key = ds, key
+
+    def __len__(self):
+        return len(self.ds)
+
+    def __getitem__(self, i):
+        return self.ds[i][self.key][0].numpy()
 
 
 def camera_mismatch(cfg, ds, tolerance: float = 0.02):
@@ -93,6 +112,15 @@ def run(args) -> int:
     gt_list = masks = None
     from dsviz.examples import ExampleDataset, is_example_folder
 
+    score_size = None
+    if args.score_size:
+        from dsdepth.data.synthetic import parse_size
+
+        if split != "synthetic" or (args.data_path and is_example_folder(args.data_path)):
+            raise ValueError("--score-size renders the synthetic test scenes at another size; "
+                             f"{args.data_path or split} has its own ground truth")
+        score_size = parse_size(args.score_size, "--score-size")
+
     if split == "synthetic" and args.data_path and args.synthetic_split != "test":
         raise ValueError(f"--synthetic-split {args.synthetic_split} picks rendered scenes; --data-path "
                          f"{args.data_path} holds its own (leave one of them out)")
@@ -101,9 +129,13 @@ def run(args) -> int:
     elif split == "synthetic":
         from dsdepth.data.synthetic import SyntheticDataset
 
-        ds = SyntheticDataset(root=args.data_path, split=args.synthetic_split, num_sequences=args.synthetic_sequences,
-                              frames_per_sequence=args.synthetic_frames, size=(cfg.model.width, cfg.model.height),
-                              seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor)
+        scenes = dict(root=args.data_path, split=args.synthetic_split, num_sequences=args.synthetic_sequences,
+                      frames_per_sequence=args.synthetic_frames, seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor)
+        ds = SyntheticDataset(size=(cfg.model.width, cfg.model.height), **scenes)
+        if score_size:
+            truth = SyntheticDataset(size=score_size, **scenes)
+            gt_list = _SampleField(truth, "gt_depth")
+            masks = _SampleField(truth, "gt_dynamic_mask") if args.dynamic_only else None
     else:
         if not args.data_path or not args.splits_dir:
             raise ValueError(f"--split {split} needs --data-path and --splits-dir")
@@ -121,7 +153,7 @@ def run(args) -> int:
                          batch_size=args.batch_size, device=args.device,
                          max_batches=args.max_batches, diagnostics=split == "synthetic" and not args.no_diagnostics)
     region = "dynamic regions" if args.dynamic_only else "whole image"
-    size = f"{cfg.model.width}x{cfg.model.height}"
+    size = f"{cfg.model.width}x{cfg.model.height}" + (f" on {score_size[0]}x{score_size[1]}" if score_size else "")
     rows = {f"DS-Depth ({cfg.model.fusion}, 2 frames)": dict(res["multi"], extra=[size]),
             "single-frame teacher": dict(res["teacher"], extra=[size])}
     scenes = f" ({args.synthetic_split} scenes)" if split == "synthetic" and args.synthetic_split != "test" else ""
@@ -159,6 +191,7 @@ def run(args) -> int:
     if args.json:
         res["region"] = {"dynamic_only": args.dynamic_only, "median_scaling": not args.no_median_scaling,
                          "scale_from": args.scale_from if args.dynamic_only else "image"}
+        res["scored_at"] = list(score_size or (cfg.model.width, cfg.model.height))
         Path(args.json).write_text(json.dumps(res, indent=2, allow_nan=False))
         print(f"wrote {args.json}")
     return 0
