@@ -67,7 +67,9 @@ starts once the jobs it needs are done; a finished job is skipped):
     ship-loss-ARM, ship-loss-ARM-decay   (sessions 23-24, LOSS_ARMS; with --seeds, -sS; not in the default set)
               1000 steps at 1e-4 from ship-final8 on 3000 x 3 scenes with one change to the loss (ctrl: none;
               nossim: L1 alone, loss.ssim_weight=0; ssim50: 0.5; nosmooth: loss.smoothness=0), then 1000 at 1e-5;
-              ship-bins-inverse[-decay] (session 24, BIN_ARMS) the same with the depth bins uniform in 1/depth
+              ship-bins-inverse[-decay] (session 24, BIN_ARMS) the same with the depth bins uniform in 1/depth;
+              ship-bins-log[-decay] (session 25) with a constant ratio between neighbouring bins;
+              ship-size-512x192[-decay] (session 25, SIZE_ARMS) with every frame at 512x192, the same scenes
     ship-static5-3000x3, ship-static7, ship-static8; ship-final5-3000x3-s1, ship-final7-s1, ship-final8-s1, ...
               (session 20, the ablation on the shipped chain; with --seeds, per seed; not in the default set)
               ship-final5-3000x3, ship-final7 and ship-final8 from ship-teach5-3000x3 again with train.seed=S, and the
@@ -218,6 +220,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
         jobs.update(chain8_ablation_jobs(out, jobs, seed))
         jobs.update(loss_arm_jobs(out, py, common, seed))
         jobs.update(loss_arm_jobs(out, py, common, seed, BIN_ARMS, "ship-bins"))
+        jobs.update(loss_arm_jobs(out, py, common, seed, SIZE_ARMS, "ship-size"))
         jobs[static] = (py + train + ["--out", str(out / static), "--fusion", "static",
                                               "--set", "model.use_flow_net=false"], ("flow", "pose"))
         for row in TABLE5_ROWS:
@@ -403,8 +406,13 @@ LOSS_ARMS = {"ctrl": (), "nossim": ("loss.ssim_weight=0",), "ssim50": ("loss.ssi
              "nosmooth": ("loss.smoothness=0",)}
 # session 24: the volumes' depth hypotheses uniform in inverse depth (uniform in pixel shift) instead of ManyDepth's
 # linear 1-80 m (2.55 m apart: the pixels under 5 m read 0.37 and too far), on the same schedule as LOSS_ARMS, whose
-# ctrl is its control: ship-bins-inverse[-decay][-sS]
-BIN_ARMS = {"inverse": ("model.depth_binning=inverse",)}
+# ctrl is its control: ship-bins-inverse[-decay][-sS]; session 25: a constant ratio between neighbours (log, 15% a
+# step over 1-80 m in 32 bins), the middle between the two: ship-bins-log[-decay][-sS]
+BIN_ARMS = {"inverse": ("model.depth_binning=inverse",), "log": ("model.depth_binning=log",)}
+# session 25: the same schedule with every frame at twice the size (the same scenes and field of view at 512x192,
+# the start's 256x96 weights carried over: every layer is convolutional), for the error at the depth outlines;
+# scored on the 256x96 truth with `dsviz eval --score-size 256x96`: ship-size-512x192[-decay][-sS]
+SIZE_ARMS = {"512x192": ("model.width=512", "model.height=192", "train.weights_any_size=true")}
 
 
 def longer_jobs(out: Path, py, common):

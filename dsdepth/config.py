@@ -40,7 +40,7 @@ class ModelConfig:
     fusion: str = "both"                 # static | dynamic | complementary | concatenate | both
     cost_metric: str = "photometric"     # photometric | l1 | ssim (Table 3)
     cost_alpha: float = 0.4
-    depth_binning: str = "linear"        # linear | inverse
+    depth_binning: str = "linear"        # linear | inverse | log
     min_depth: float = 0.1               # disp_to_depth range
     max_depth: float = 100.0
     min_depth_bin: float = 0.1           # initial adaptive-bin range (ManyDepth's start values)

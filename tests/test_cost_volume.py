@@ -266,8 +266,11 @@ def test_depth_bins_and_matching_probability():
     assert torch.allclose((1 / inv).diff(), torch.full((8,), (1 / 20 - 1 / 0.5) / 8))
     with pytest.raises(ValueError, match="min_depth"):
         depth_bins(5.0, 1.0, 4)
+    geo = depth_bins(0.5, 20.0, 9, "log")
+    assert geo[0].item() == pytest.approx(0.5) and geo[-1].item() == pytest.approx(20.0)
+    assert torch.allclose(geo[1:] / geo[:-1], torch.full((8,), 40.0 ** (1 / 8)))
     with pytest.raises(ValueError, match="spacing"):
-        depth_bins(1.0, 5.0, 4, "log")
+        depth_bins(1.0, 5.0, 4, "cubic")
     cost = torch.rand(2, 9, 5, 6) * 3
     p = matching_probability(cost)
     assert torch.allclose(p.sum(1), torch.ones(2, 5, 6), atol=1e-6)

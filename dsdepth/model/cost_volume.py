@@ -7,6 +7,7 @@ Lower cost = better match.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import List, Optional, Sequence, Tuple
 
@@ -54,7 +55,8 @@ class CostVolume:
 
 def depth_bins(min_depth, max_depth, n: int, spacing: str = "linear", device=None) -> Tensor:
     """(n,) hypothesised depths from min_depth to max_depth, ascending.
-    spacing "linear" in depth (ManyDepth's default) or "inverse" (linear in 1/depth)."""
+    spacing "linear" in depth (ManyDepth's default), "inverse" (linear in 1/depth: uniform in pixel shift) or "log"
+    (a constant ratio between neighbours: the same relative step, which is what AbsRel and delta<1.25 measure)."""
     min_depth = float(min_depth)
     max_depth = float(max_depth)
     if not (0 < min_depth < max_depth):
@@ -63,7 +65,9 @@ def depth_bins(min_depth, max_depth, n: int, spacing: str = "linear", device=Non
         return torch.linspace(min_depth, max_depth, n, device=device)
     if spacing == "inverse":
         return 1.0 / torch.linspace(1.0 / min_depth, 1.0 / max_depth, n, device=device)
-    raise ValueError(f"spacing must be 'linear' or 'inverse', got {spacing!r}")
+    if spacing == "log":
+        return torch.logspace(math.log10(min_depth), math.log10(max_depth), n, device=device)
+    raise ValueError(f"spacing must be 'linear', 'inverse' or 'log', got {spacing!r}")
 
 
 def _bins_per_batch(bins: Tensor, b: int) -> Tensor:
