@@ -23,10 +23,10 @@ SIDES = {"above": (-1, 0), "below": (1, 0), "left": (0, -1), "right": (0, 1)}
 def scaled_errors(gt: np.ndarray, pred: np.ndarray):
     """(valid mask, AbsRel map, signed relative error map) of one H x W prediction under its median ratio
     (metres; pred clamped to the protocol's caps after scaling, as `evaluate_depths`)."""
-    from dsdepth.evaluation.metrics import MAX_DEPTH, MIN_DEPTH, cap_depth
+    from dsdepth.evaluation.metrics import MAX_DEPTH, MIN_DEPTH, cap_depth, median_scale
 
     valid = (gt > MIN_DEPTH) & (gt < MAX_DEPTH)
-    p = cap_depth(pred * (np.median(gt[valid]) / np.median(pred[valid])))
+    p = cap_depth(pred * median_scale(gt[valid], pred[valid])[1])
     g = np.where(valid, gt, 1.0)
     return valid, np.abs(p - g) / g, (p - g) / g
 

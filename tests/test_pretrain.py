@@ -367,7 +367,8 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                      pipe.chain8_name(stage, row, seed, "apma") for stage in pipe.CHAIN8 for row, seed in ((5, 0), (6, 0), (6, 1))} | {
                      f"ship-loss-{arm}{stage}{s}" for arm in ("ctrl", "nossim", "ssim50", "nosmooth")
                      for stage in ("", "-decay") for s in ("", "-s1")} | {
-                     f"ship-{arm}{stage}{s}" for arm in ("bins-inverse", "bins-log", "size-512x192")
+                     f"ship-{arm}{stage}{s}" for arm in ("bins-inverse", "bins-log", "size-512x192", "size-512x192-joint",
+                                                         "size-256x96-joint")
                      for stage in ("", "-decay") for s in ("", "-s1")}
     # sessions 23-24: the loss arms, ship-final8 + 1000 steps at 1e-4 + 1000 at 1e-5 on 3000 x 3 scenes, the
     # control with the preset's loss and each arm with exactly one --set more, the seed in train.seed
@@ -375,7 +376,10 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     for arm, sets in (("loss-ctrl", []), ("loss-nossim", ["loss.ssim_weight=0"]), ("loss-ssim50", ["loss.ssim_weight=0.5"]),
                       ("loss-nosmooth", ["loss.smoothness=0"]), ("bins-inverse", ["model.depth_binning=inverse"]),
                       ("bins-log", ["model.depth_binning=log"]),
-                      ("size-512x192", ["model.width=512", "model.height=192", "train.weights_any_size=true"])):
+                      ("size-512x192", ["model.width=512", "model.height=192", "train.weights_any_size=true"]),
+                      ("size-512x192-joint", ["model.width=512", "model.height=192", "train.weights_any_size=true",
+                                              "train.freeze_teacher_epoch=99"]),
+                      ("size-256x96-joint", ["train.freeze_teacher_epoch=99"])):
         for seed, tail in ((0, ""), (1, "-s1")):
             first, deps = jobs[f"ship-{arm}{tail}"]
             assert deps == ("ship-final8",) and _arg(first, "--weights") == ["P/ship-final8"] and _arg(first, "--steps") == ["1000"]
