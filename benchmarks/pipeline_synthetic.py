@@ -69,7 +69,9 @@ starts once the jobs it needs are done; a finished job is skipped):
               nossim: L1 alone, loss.ssim_weight=0; ssim50: 0.5; nosmooth: loss.smoothness=0), then 1000 at 1e-5;
               ship-bins-inverse[-decay] (session 24, BIN_ARMS) the same with the depth bins uniform in 1/depth;
               ship-bins-log[-decay] (session 25) with a constant ratio between neighbouring bins;
-              ship-size-512x192[-decay] (session 25, SIZE_ARMS) with every frame at 512x192, the same scenes
+              ship-size-512x192[-decay] (session 25, SIZE_ARMS) with every frame at 512x192, the same scenes;
+              ship-size-512x192-joint[-decay] the same with the teacher, pose and flow nets learning too, and
+              ship-size-256x96-joint[-decay] its control at the preset's size
     ship-static5-3000x3, ship-static7, ship-static8; ship-final5-3000x3-s1, ship-final7-s1, ship-final8-s1, ...
               (session 20, the ablation on the shipped chain; with --seeds, per seed; not in the default set)
               ship-final5-3000x3, ship-final7 and ship-final8 from ship-teach5-3000x3 again with train.seed=S, and the
