@@ -415,9 +415,8 @@ BIN_ARMS = {"inverse": ("model.depth_binning=inverse",), "log": ("model.depth_bi
 # the start's 256x96 weights carried over: every layer is convolutional), for the error at the depth outlines;
 # scored on the 256x96 truth with `dsviz eval --score-size 256x96`: ship-size-512x192[-decay][-sS]
 # -joint: the teacher, pose and flow nets learning too (frozen in the others from the first step): at 512x192 the
-# frozen teacher read 0.59 and the frozen pose net's translation 0.86x the truth (validation, step 250), so the
-# multi-frame net learnt against a teacher its new size had broken; 256x96-joint is that arm's control at the
-# preset's size
+# frozen teacher read 0.59 (validation, step 250), so the multi-frame net learnt against a teacher its new size had
+# broken; 256x96-joint is that arm's control at the preset's size
 BIG = ("model.width=512", "model.height=192", "train.weights_any_size=true")
 JOINT = ("train.freeze_teacher_epoch=99",)
 SIZE_ARMS = {"512x192": BIG, "512x192-joint": BIG + JOINT, "256x96-joint": JOINT}
