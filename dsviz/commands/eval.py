@@ -116,7 +116,7 @@ def run(args) -> int:
     if args.score_size:
         from dsdepth.data.synthetic import parse_size
 
-        if split != "synthetic" or (args.data_path and is_example_folder(args.data_path)):
+        if split != "synthetic" or args.data_path:  # a folder's frames exist at one size only
             raise ValueError("--score-size renders the synthetic test scenes at another size; "
                              f"{args.data_path or split} has its own ground truth")
         score_size = parse_size(args.score_size, "--score-size")
