@@ -223,6 +223,7 @@ def _build(run, *flags):
     (["--lr", "0.5"], "--lr 0.5"),
     (["--batch-size", "7"], "--batch-size 7"),
     (["--set", "loss.apm=false"], "--set loss.apm=false"),
+    (["--set", "loss.apm=true", "--set", "loss.apm=false"], "--set loss.apm=false"),  # the later one counts
     (["--preset", "paper-kitti"], "--preset paper-kitti"),
     (["--size", "128x64"], "--size 128x64"),
     (["--fusion", "static"], "--fusion static"),
@@ -242,8 +243,10 @@ def test_resume_refuses_a_flag_that_changes_the_run(flags, named, tmp_path, caps
 
 def test_resume_accepts_flags_equal_to_the_saved_config(tmp_path):
     run, saved = _saved_run(tmp_path)
+    # a --set overridden by a later one of the same key (as the pipeline's arms add theirs) is not compared
     cfg = _build(run, "--preset", "tiny", "--data", "synthetic", "--size", "256x96", "--checkpoint-every", "50",
-                 "--set", "loss.pyramid_distillation=false", "--set", "train.steps=10", "--lr", "3e-4",
+                 "--set", "loss.pyramid_distillation=true", "--set", "loss.pyramid_distillation=false",
+                 "--set", "train.steps=10", "--lr", "3e-4",
                  "--steps", "20", "--num-workers", "2", "--device", "cpu", "--threads", "1")
     assert cfg.train.steps == 20 and cfg.train.num_workers == 2  # what may change
     cfg.train.steps, cfg.train.num_workers = saved.train.steps, saved.train.num_workers

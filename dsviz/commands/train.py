@@ -143,8 +143,8 @@ def check_resume_flags(args, cfg, saved: Path, run_dir: Path):
         for key, v in values.items():
             if _get(cfg, key) != v:
                 refuse(f"{_option(flag)} {getattr(args, flag)}", key, _get(cfg, key))
-    for item in args.overrides:
-        key, _ = parse_override(item)
+    last = {parse_override(item)[0]: item for item in args.overrides}  # a later --set of a key overrides an earlier
+    for key, item in last.items():
         probe = apply_overrides(copy.deepcopy(cfg), [item])
         if _get(probe, key) != _get(cfg, key):
             refuse(f"--set {item}", key, _get(cfg, key))
