@@ -67,16 +67,20 @@ def _load_masks(mask_dir, n):
 
 class _SampleField:
     """One H x W field (e.g. gt_depth) of each sample of a data set, rendered when read: the truth of the same
-    scenes at another size, for `evaluate_model`'s gt_list and masks."""
+    scenes at another size, for `evaluate_model`'s gt_list and masks. Fields made with `also` share its last
+    sample, so the depth and the mask of one frame render it once."""
 
-    def __init__(self, ds, key: str):
+    def __init__(self, ds, key: str, also: "_SampleField" = None):
         self.ds, self.key = ds, key
+        self._last = also._last if also is not None else [None, None]  # [index, sample], shared
 
     def __len__(self):
         return len(self.ds)
 
     def __getitem__(self, i):
-        return self.ds[i][self.key][0].numpy()
+        if self._last[0] != i:
+            self._last[:] = [i, self.ds[i]]
+        return self._last[1][self.key][0].numpy()
 
 
 def camera_mismatch(cfg, ds, tolerance: float = 0.02):
@@ -135,7 +139,7 @@ def run(args) -> int:
         if score_size:
             truth = SyntheticDataset(size=score_size, **scenes)
             gt_list = _SampleField(truth, "gt_depth")
-            masks = _SampleField(truth, "gt_dynamic_mask") if args.dynamic_only else None
+            masks = _SampleField(truth, "gt_dynamic_mask", also=gt_list) if args.dynamic_only else None
     else:
         if not args.data_path or not args.splits_dir:
             raise ValueError(f"--split {split} needs --data-path and --splits-dir")
