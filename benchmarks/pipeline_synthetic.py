@@ -72,6 +72,8 @@ starts once the jobs it needs are done; a finished job is skipped):
               ship-size-512x192[-decay] (session 25, SIZE_ARMS) with every frame at 512x192, the same scenes;
               ship-size-512x192-joint[-decay] the same with the teacher, pose and flow nets learning too, and
               ship-size-256x96-joint[-decay] its control at the preset's size
+              ship-size-512x192-joint-frozen[-decay], ship-size-256x96-joint-frozen[-decay] (session 26) from
+              each -joint arm, the teacher, pose and flow nets frozen again: 1000 steps at 1e-4, then 1000 at 1e-5
     ship-static5-3000x3, ship-static7, ship-static8; ship-final5-3000x3-s1, ship-final7-s1, ship-final8-s1, ...
               (session 20, the ablation on the shipped chain; with --seeds, per seed; not in the default set)
               ship-final5-3000x3, ship-final7 and ship-final8 from ship-teach5-3000x3 again with train.seed=S, and the
@@ -223,6 +225,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
         jobs.update(loss_arm_jobs(out, py, common, seed))
         jobs.update(loss_arm_jobs(out, py, common, seed, BIN_ARMS, "ship-bins"))
         jobs.update(loss_arm_jobs(out, py, common, seed, SIZE_ARMS, "ship-size"))
+        jobs.update(frozen_after_joint_jobs(out, py, common, seed))
         jobs[static] = (py + train + ["--out", str(out / static), "--fusion", "static",
                                               "--set", "model.use_flow_net=false"], ("flow", "pose"))
         for row in TABLE5_ROWS:
@@ -420,6 +423,10 @@ BIN_ARMS = {"inverse": ("model.depth_binning=inverse",), "log": ("model.depth_bi
 BIG = ("model.width=512", "model.height=192", "train.weights_any_size=true")
 JOINT = ("train.freeze_teacher_epoch=99",)
 SIZE_ARMS = {"512x192": BIG, "512x192-joint": BIG + JOINT, "256x96-joint": JOINT}
+# session 26: after a -joint arm (its teacher relearnt), the shipped chain's second half: the teacher, pose and
+# flow nets frozen again, 1000 steps at 1e-4 then 1000 at 1e-5 (ship-size-SIZE-joint-frozen[-decay][-sS]), so the
+# multi-frame net learns under the teacher its size gave; 256x96 is 512x192's control
+FROZEN_AFTER_JOINT = {"512x192": BIG, "256x96": ()}
 
 
 def longer_jobs(out: Path, py, common):
@@ -458,6 +465,19 @@ def loss_arm_jobs(out: Path, py, common, seed: int, arms=None, prefix: str = "sh
         first = f"{prefix}-{arm}{tail}"
         jobs.update([fine_tune(out, py, common, first, "ship-final8", data + set_args(sets))])
         jobs.update([fine_tune(out, py, common, f"{prefix}-{arm}-decay{tail}", first,
+                               data + set_args(sets + STEP_DOWN))])
+    return jobs
+
+
+def frozen_after_joint_jobs(out: Path, py, common, seed: int) -> dict:
+    """FROZEN_AFTER_JOINT's jobs for one seed: ship-size-SIZE-joint-frozen from ship-size-SIZE-joint (fine_tune's
+    frozen teacher, the size's --set, 1000 steps at 1e-4), then -frozen-decay from it at 1e-5."""
+    jobs, tail = {}, "" if seed == 0 else f"-s{seed}"
+    data = set_args(LONGER_SCENES["3000x3"] + (f"train.seed={seed}",))
+    for size, sets in FROZEN_AFTER_JOINT.items():
+        first = f"ship-size-{size}-joint-frozen{tail}"
+        jobs.update([fine_tune(out, py, common, first, f"ship-size-{size}-joint{tail}", data + set_args(sets))])
+        jobs.update([fine_tune(out, py, common, f"ship-size-{size}-joint-frozen-decay{tail}", first,
                                data + set_args(sets + STEP_DOWN))])
     return jobs
 

@@ -368,7 +368,8 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                      f"ship-loss-{arm}{stage}{s}" for arm in ("ctrl", "nossim", "ssim50", "nosmooth")
                      for stage in ("", "-decay") for s in ("", "-s1")} | {
                      f"ship-{arm}{stage}{s}" for arm in ("bins-inverse", "bins-log", "size-512x192", "size-512x192-joint",
-                                                         "size-256x96-joint")
+                                                         "size-256x96-joint", "size-512x192-joint-frozen",
+                                                         "size-256x96-joint-frozen")
                      for stage in ("", "-decay") for s in ("", "-s1")}
     # sessions 23-24: the loss arms, ship-final8 + 1000 steps at 1e-4 + 1000 at 1e-5 on 3000 x 3 scenes, the
     # control with the preset's loss and each arm with exactly one --set more, the seed in train.seed
@@ -387,6 +388,15 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
             decay, deps = jobs[f"ship-{arm}-decay{tail}"]
             assert deps == (f"ship-{arm}{tail}",) and _arg(decay, "--weights") == [f"P/ship-{arm}{tail}"]
             assert _arg(decay, "--set") == _arg(first, "--set") + ["train.lr=1e-5"]
+    # session 26: after each -joint arm, the teacher frozen again (fine_tune's default) at that arm's size
+    for size, sets in (("512x192", ["model.width=512", "model.height=192", "train.weights_any_size=true"]),
+                       ("256x96", [])):
+        for seed, tail in ((0, ""), (1, "-s1")):
+            frozen, deps = jobs[f"ship-size-{size}-joint-frozen{tail}"]
+            assert deps == (f"ship-size-{size}-joint{tail}",) and _arg(frozen, "--weights") == [f"P/ship-size-{size}-joint{tail}"]
+            assert _arg(frozen, "--set") == _arg(jobs["ship-final4"][0], "--set") + scenes + [f"train.seed={seed}"] + sets
+            decay, deps = jobs[f"ship-size-{size}-joint-frozen-decay{tail}"]
+            assert deps == (f"ship-size-{size}-joint-frozen{tail}",) and _arg(decay, "--set") == _arg(frozen, "--set") + ["train.lr=1e-5"]
     # session 23: ship-final9 and ship-final10 again with the decoder arm's switch, nothing else changed
     for arm, sets in (("wide", ["model.multi_dec_widths=16,32,64,128,256"]), ("imgskip", ["model.decoder_image_skip=true"])):
         prev = "ship-final8"
