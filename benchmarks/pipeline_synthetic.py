@@ -74,6 +74,11 @@ starts once the jobs it needs are done; a finished job is skipped):
               ship-size-256x96-joint[-decay] its control at the preset's size
               ship-size-512x192-joint-frozen[-decay], ship-size-256x96-joint-frozen[-decay] (session 26) from
               each -joint arm, the teacher, pose and flow nets frozen again: 1000 steps at 1e-4, then 1000 at 1e-5
+    ship-512-pose, ship-512-flow, ship-512-teach, ship-512-refit, ship-512-final, ship-512-final-decay
+              (session 26, not in the default set) ship-final8's chain again at 512x192 from its weights: the pose
+              and flow nets supervised at the new size (1200 / 800 steps at 1e-4, beside each other), the teacher
+              learning with them frozen (1000 steps), the flow net refit on its input (1600), then the multi-frame
+              fine-tune with everything else frozen (1000 at 1e-4, 1000 at 1e-5), all on 3000 x 3 scenes
     ship-static5-3000x3, ship-static7, ship-static8; ship-final5-3000x3-s1, ship-final7-s1, ship-final8-s1, ...
               (session 20, the ablation on the shipped chain; with --seeds, per seed; not in the default set)
               ship-final5-3000x3, ship-final7 and ship-final8 from ship-teach5-3000x3 again with train.seed=S, and the
@@ -220,6 +225,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
             jobs.update(longer_jobs(out, py, common))
             jobs.update(teacher_jobs(out, py, common))
             jobs.update(teacher_decay_jobs(out, py, common))
+            jobs.update(chain512_jobs(out, py, common))
         jobs.update(ship_ablation_jobs(out, py, common, seed))
         jobs.update(chain8_ablation_jobs(out, jobs, seed))
         jobs.update(loss_arm_jobs(out, py, common, seed))
@@ -482,6 +488,43 @@ def frozen_after_joint_jobs(out: Path, py, common, seed: int) -> dict:
     return jobs
 
 
+# session 26: ship-final8's chain redone at 512x192, every net re-learnt at the new size before the multi-frame
+# net is fine-tuned. The -joint arms let the flow net learn from the photometric loss alone, and it drifted (residual
+# flow on static pixels 0.1 -> 0.9 px at 256x96, 1.7 px at 512x192, validation), which the frozen stage after it did not
+# undo (0.165 against ship-final8's 0.155); and at 512x192 the 256x96 pose net reads 0.77 of the true length, the flow
+# net 69% EPE on moving pixels. So, as the shipped chain did: the pose and flow nets supervised on the renderer's truth
+# at the new size (beside each other), the teacher learning with them frozen, the flow net refit on that teacher's and
+# pose net's input, then the multi-frame fine-tune with everything else frozen, and its 1e-5 step.
+CHAIN512_PRETRAIN = ("ship-512-pose", "ship-512-flow")
+
+
+def chain512_jobs(out: Path, py, common) -> dict:
+    """ship-512-pose, ship-512-flow (dsviz pretrain from ship-final8 at 512x192, 1200 / 800 steps at 1e-4),
+    ship-512-teach (1000 steps at 1e-4, the teacher and multi-frame net learning, pose and flow nets frozen),
+    ship-512-refit (the flow net on the model's input, 1600 steps at 1e-4), ship-512-final[-decay] (fine_tune's
+    frozen teacher, 1000 steps at 1e-4, then 1000 at 1e-5), all on 3000 x 3 scenes at 512x192."""
+    size, data = set_args(BIG), set_args(LONGER_SCENES["3000x3"])
+
+    def stage(name, what, weights, extra, needs):
+        cmd = py + ["pretrain", what] + [a for w in weights for a in ("--weights", str(out / w))] + [
+            "--out", str(out / name), "--resume", "--lr", "1e-4"] + extra + size + common
+        return name, (cmd, needs)
+
+    teach_freeze = ("train.freeze_teacher_epoch=99", "train.freeze_pose_net=true", "train.freeze_flow_net=true")
+    name, (cmd, _) = fine_tune(out, py, common, "ship-512-teach", "ship-final8", data + size,
+                               freeze=teach_freeze, stages=CHAIN512_PRETRAIN)
+    jobs = dict([stage("ship-512-pose", "pose", ["ship-final8"], ["--steps", "1200"] + POSE_DATA, ("ship-final8",)),
+                 stage("ship-512-flow", "flow", ["ship-final8"], ["--steps", "800"], ("ship-final8",))])
+    jobs[name] = (cmd, ("ship-final8",) + CHAIN512_PRETRAIN)
+    jobs.update([stage("ship-512-refit", "flow", ["ship-512-teach"], ["--steps", "1600", "--set",
+                                                                       "train.flow_pretrain_input=model"],
+                       ("ship-512-teach",)),
+                 fine_tune(out, py, common, "ship-512-final", "ship-512-refit", data + size)])
+    jobs["ship-512-final"] = (jobs["ship-512-final"][0], ("ship-512-refit",))
+    jobs.update([fine_tune(out, py, common, "ship-512-final-decay", "ship-512-final", data + size + set_args(STEP_DOWN))])
+    return jobs
+
+
 # session 19: the multi-frame net of chain "" under chain "b"'s teacher (`dsviz train --teacher`), the 1e-5 step
 # after -noaug, and the teach run of chain "" again with the teacher's photometric loss off the pixels the
 # residual-flow net takes for moving (`loss.teacher_motion_mask_px`), with the 1e-5 step after it
@@ -536,7 +579,7 @@ def done(out: Path, name: str) -> bool:
     """A pretraining job is done when its report.json exists; a training job when its run says so."""
     if name in ("pose", "matching", "flow"):
         return (out / f"pre-{name}" / "report.json").is_file()
-    if name.endswith("-refit") or (name in SHIP_JOBS and name not in SHIP_TRAIN_JOBS):
+    if name.endswith("-refit") or name in CHAIN512_PRETRAIN or (name in SHIP_JOBS and name not in SHIP_TRAIN_JOBS):
         return (out / name / "report.json").is_file()
     return (out / name / "done.json").is_file()
 

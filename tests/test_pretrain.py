@@ -370,7 +370,31 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                      f"ship-{arm}{stage}{s}" for arm in ("bins-inverse", "bins-log", "size-512x192", "size-512x192-joint",
                                                          "size-256x96-joint", "size-512x192-joint-frozen",
                                                          "size-256x96-joint-frozen")
-                     for stage in ("", "-decay") for s in ("", "-s1")}
+                     for stage in ("", "-decay") for s in ("", "-s1")} | {
+                     f"ship-512-{stage}" for stage in ("pose", "flow", "teach", "refit", "final", "final-decay")}
+    # session 26: ship-final8's chain at 512x192: pose and flow supervised, the teacher with them frozen, the refit
+    # on its input, the fine-tune with all but the multi-frame net frozen; every stage at 512x192 on 3000 x 3 scenes
+    big = ["model.width=512", "model.height=192", "train.weights_any_size=true"]
+    for name, what, weights, steps in (("ship-512-pose", "pose", ["P/ship-final8"], "1200"),
+                                       ("ship-512-flow", "flow", ["P/ship-final8"], "800"),
+                                       ("ship-512-refit", "flow", ["P/ship-512-teach"], "1600")):
+        cmd, deps = jobs[name]
+        assert cmd[cmd.index("-m") + 2:cmd.index("-m") + 4] == ["pretrain", what] and _arg(cmd, "--weights") == weights
+        assert _arg(cmd, "--steps") == [steps] and _arg(cmd, "--lr") == ["1e-4"] and _arg(cmd, "--set")[-3:] == big
+        assert pipe.done(tmp_path, name) is False
+    assert "train.flow_pretrain_input=model" in _arg(jobs["ship-512-refit"][0], "--set")
+    teach512, deps = jobs["ship-512-teach"]
+    assert deps == ("ship-final8", "ship-512-pose", "ship-512-flow")
+    assert _arg(teach512, "--weights") == ["P/ship-final8", "P/ship-512-pose", "P/ship-512-flow"]
+    assert _arg(teach512, "--set") == ["train.lr=1e-4", "train.freeze_teacher_epoch=99", "train.freeze_pose_net=true",
+                                    "train.freeze_flow_net=true", "data.synthetic_sequences=3000",
+                                    "data.synthetic_frames=3"] + big
+    final512, deps = jobs["ship-512-final"]
+    assert deps == ("ship-512-refit",) and _arg(final512, "--weights") == ["P/ship-512-refit"]
+    assert _arg(final512, "--set") == _arg(jobs["ship-final4"][0], "--set") + [
+        "data.synthetic_sequences=3000", "data.synthetic_frames=3"] + big
+    decay512, deps = jobs["ship-512-final-decay"]
+    assert deps == ("ship-512-final",) and _arg(decay512, "--set") == _arg(final512, "--set") + ["train.lr=1e-5"]
     # sessions 23-24: the loss arms, ship-final8 + 1000 steps at 1e-4 + 1000 at 1e-5 on 3000 x 3 scenes, the
     # control with the preset's loss and each arm with exactly one --set more, the seed in train.seed
     scenes = ["data.synthetic_sequences=3000", "data.synthetic_frames=3"]
