@@ -74,11 +74,12 @@ starts once the jobs it needs are done; a finished job is skipped):
               ship-size-256x96-joint[-decay] its control at the preset's size
               ship-size-512x192-joint-frozen[-decay], ship-size-256x96-joint-frozen[-decay] (session 26) from
               each -joint arm, the teacher, pose and flow nets frozen again: 1000 steps at 1e-4, then 1000 at 1e-5
-    ship-512-pose, ship-512-flow, ship-512-teach, ship-512-refit, ship-512-final, ship-512-final-decay
+    ship-512-pose, ship-512-flow, ship-512-matching, ship-512-teach, ship-512-refit, ship-512-final[-decay]
               (session 26, not in the default set) ship-final8's chain again at 512x192 from its weights: the pose
-              and flow nets supervised at the new size (1200 / 800 steps at 1e-4, beside each other), the teacher
-              learning with them frozen (1000 steps), the flow net refit on its input (1600), then the multi-frame
-              fine-tune with everything else frozen (1000 at 1e-4, 1000 at 1e-5), all on 3000 x 3 scenes
+              and flow nets and the matching features supervised at the new size (1200 / 800 / 1200 steps at 1e-4),
+              the teacher learning with pose and flow frozen (1000 steps), the flow net refit on its input (1600),
+              then the multi-frame fine-tune on the new features with everything else frozen (1000 at 1e-4, 1000
+              at 1e-5), all on 3000 x 3 scenes
     ship-static5-3000x3, ship-static7, ship-static8; ship-final5-3000x3-s1, ship-final7-s1, ship-final8-s1, ...
               (session 20, the ablation on the shipped chain; with --seeds, per seed; not in the default set)
               ship-final5-3000x3, ship-final7 and ship-final8 from ship-teach5-3000x3 again with train.seed=S, and the
@@ -495,14 +496,17 @@ def frozen_after_joint_jobs(out: Path, py, common, seed: int) -> dict:
 # net 69% EPE on moving pixels. So, as the shipped chain did: the pose and flow nets supervised on the renderer's truth
 # at the new size (beside each other), the teacher learning with them frozen, the flow net refit on that teacher's and
 # pose net's input, then the multi-frame fine-tune with everything else frozen, and its 1e-5 step.
-CHAIN512_PRETRAIN = ("ship-512-pose", "ship-512-flow")
+CHAIN512_PRETRAIN = ("ship-512-pose", "ship-512-flow", "ship-512-matching")
 
 
 def chain512_jobs(out: Path, py, common) -> dict:
-    """ship-512-pose, ship-512-flow (dsviz pretrain from ship-final8 at 512x192, 1200 / 800 steps at 1e-4),
+    """ship-512-pose, ship-512-flow, ship-512-matching (dsviz pretrain from ship-final8 at 512x192, 1200 / 800 /
+    1200 steps at 1e-4; the features with ship-matching2's moving-pixel term: at 512x192 the static volume read
+    0.566 against the raw-RGB oracle's 0.633, where at 256x96 it matches it),
     ship-512-teach (1000 steps at 1e-4, the teacher and multi-frame net learning, pose and flow nets frozen),
-    ship-512-refit (the flow net on the model's input, 1600 steps at 1e-4), ship-512-final[-decay] (fine_tune's
-    frozen teacher, 1000 steps at 1e-4, then 1000 at 1e-5), all on 3000 x 3 scenes at 512x192."""
+    ship-512-refit (the flow net on the model's input, 1600 steps at 1e-4), ship-512-final[-decay] (from the
+    refit with ship-512-matching's features, fine_tune's frozen teacher, 1000 steps at 1e-4, then 1000 at 1e-5),
+    all on 3000 x 3 scenes at 512x192."""
     size, data = set_args(BIG), set_args(LONGER_SCENES["3000x3"])
 
     def stage(name, what, weights, extra, needs):
@@ -512,15 +516,18 @@ def chain512_jobs(out: Path, py, common) -> dict:
 
     teach_freeze = ("train.freeze_teacher_epoch=99", "train.freeze_pose_net=true", "train.freeze_flow_net=true")
     name, (cmd, _) = fine_tune(out, py, common, "ship-512-teach", "ship-final8", data + size,
-                               freeze=teach_freeze, stages=CHAIN512_PRETRAIN)
+                               freeze=teach_freeze, stages=CHAIN512_PRETRAIN[:2])
     jobs = dict([stage("ship-512-pose", "pose", ["ship-final8"], ["--steps", "1200"] + POSE_DATA, ("ship-final8",)),
                  stage("ship-512-flow", "flow", ["ship-final8"], ["--steps", "800"], ("ship-final8",))])
-    jobs[name] = (cmd, ("ship-final8",) + CHAIN512_PRETRAIN)
+    jobs[name] = (cmd, ("ship-final8",) + CHAIN512_PRETRAIN[:2])
     jobs.update([stage("ship-512-refit", "flow", ["ship-512-teach"], ["--steps", "1600", "--set",
                                                                        "train.flow_pretrain_input=model"],
                        ("ship-512-teach",)),
-                 fine_tune(out, py, common, "ship-512-final", "ship-512-refit", data + size)])
-    jobs["ship-512-final"] = (jobs["ship-512-final"][0], ("ship-512-refit",))
+                 stage("ship-512-matching", "matching", ["ship-final8"], ["--steps", "1200"] +
+                       set_args(SHIP_MATCHING2_SETS), ("ship-final8",)),
+                 fine_tune(out, py, common, "ship-512-final", "ship-512-refit", data + size,
+                           stages=("ship-512-matching",))])
+    jobs["ship-512-final"] = (jobs["ship-512-final"][0], ("ship-512-refit", "ship-512-matching"))
     jobs.update([fine_tune(out, py, common, "ship-512-final-decay", "ship-512-final", data + size + set_args(STEP_DOWN))])
     return jobs
 

@@ -371,18 +371,21 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                                                          "size-256x96-joint", "size-512x192-joint-frozen",
                                                          "size-256x96-joint-frozen")
                      for stage in ("", "-decay") for s in ("", "-s1")} | {
-                     f"ship-512-{stage}" for stage in ("pose", "flow", "teach", "refit", "final", "final-decay")}
+                     f"ship-512-{stage}" for stage in ("pose", "flow", "matching", "teach", "refit", "final", "final-decay")}
     # session 26: ship-final8's chain at 512x192: pose and flow supervised, the teacher with them frozen, the refit
     # on its input, the fine-tune with all but the multi-frame net frozen; every stage at 512x192 on 3000 x 3 scenes
     big = ["model.width=512", "model.height=192", "train.weights_any_size=true"]
     for name, what, weights, steps in (("ship-512-pose", "pose", ["P/ship-final8"], "1200"),
                                        ("ship-512-flow", "flow", ["P/ship-final8"], "800"),
-                                       ("ship-512-refit", "flow", ["P/ship-512-teach"], "1600")):
+                                       ("ship-512-refit", "flow", ["P/ship-512-teach"], "1600"),
+                                       ("ship-512-matching", "matching", ["P/ship-final8"], "1200")):
         cmd, deps = jobs[name]
         assert cmd[cmd.index("-m") + 2:cmd.index("-m") + 4] == ["pretrain", what] and _arg(cmd, "--weights") == weights
         assert _arg(cmd, "--steps") == [steps] and _arg(cmd, "--lr") == ["1e-4"] and _arg(cmd, "--set")[-3:] == big
+        assert deps == (weights[0][2:],)
         assert pipe.done(tmp_path, name) is False
     assert "train.flow_pretrain_input=model" in _arg(jobs["ship-512-refit"][0], "--set")
+    assert "train.matching_pretrain_moving_weight=1.0" in _arg(jobs["ship-512-matching"][0], "--set")
     teach512, deps = jobs["ship-512-teach"]
     assert deps == ("ship-final8", "ship-512-pose", "ship-512-flow")
     assert _arg(teach512, "--weights") == ["P/ship-final8", "P/ship-512-pose", "P/ship-512-flow"]
@@ -390,7 +393,8 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                                     "train.freeze_flow_net=true", "data.synthetic_sequences=3000",
                                     "data.synthetic_frames=3"] + big
     final512, deps = jobs["ship-512-final"]
-    assert deps == ("ship-512-refit",) and _arg(final512, "--weights") == ["P/ship-512-refit"]
+    assert deps == ("ship-512-refit", "ship-512-matching")
+    assert _arg(final512, "--weights") == ["P/ship-512-refit", "P/ship-512-matching"]
     assert _arg(final512, "--set") == _arg(jobs["ship-final4"][0], "--set") + [
         "data.synthetic_sequences=3000", "data.synthetic_frames=3"] + big
     decay512, deps = jobs["ship-512-final-decay"]
