@@ -80,6 +80,8 @@ starts once the jobs it needs are done; a finished job is skipped):
               the teacher learning with pose and flow frozen (1000 steps), the flow net refit on its input (1600),
               then the multi-frame fine-tune on the new features with everything else frozen (1000 at 1e-4, 1000
               at 1e-5), all on 3000 x 3 scenes
+    ship-256-teach, ship-256-refit, ship-256-final, ship-256-final-decay   (session 26) their control at 256x96:
+              the same teach, refit and fine-tunes from ship-final8 (whose pose, flow and features are at 256x96)
     ship-static5-3000x3, ship-static7, ship-static8; ship-final5-3000x3-s1, ship-final7-s1, ship-final8-s1, ...
               (session 20, the ablation on the shipped chain; with --seeds, per seed; not in the default set)
               ship-final5-3000x3, ship-final7 and ship-final8 from ship-teach5-3000x3 again with train.seed=S, and the
@@ -227,6 +229,7 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
             jobs.update(teacher_jobs(out, py, common))
             jobs.update(teacher_decay_jobs(out, py, common))
             jobs.update(chain512_jobs(out, py, common))
+            jobs.update(chain256_jobs(out, py, common))
         jobs.update(ship_ablation_jobs(out, py, common, seed))
         jobs.update(chain8_ablation_jobs(out, jobs, seed))
         jobs.update(loss_arm_jobs(out, py, common, seed))
@@ -530,6 +533,21 @@ def chain512_jobs(out: Path, py, common) -> dict:
     jobs["ship-512-final"] = (jobs["ship-512-final"][0], ("ship-512-refit", "ship-512-matching"))
     jobs.update([fine_tune(out, py, common, "ship-512-final-decay", "ship-512-final", data + size + set_args(STEP_DOWN))])
     return jobs
+
+
+def chain256_jobs(out: Path, py, common) -> dict:
+    """ship-512-*'s control at the preset's size, from ship-final8, whose pose, flow and matching stages are
+    already at 256x96: ship-256-teach, ship-256-refit, ship-256-final, ship-256-final-decay, their commands
+    ship-512-*'s without the size (a second round of the shipped chain's teach-refit-fine-tune)."""
+    data = set_args(LONGER_SCENES["3000x3"])
+    teach_freeze = ("train.freeze_teacher_epoch=99", "train.freeze_pose_net=true", "train.freeze_flow_net=true")
+    return dict([
+        fine_tune(out, py, common, "ship-256-teach", "ship-final8", data, freeze=teach_freeze),
+        ("ship-256-refit", (py + ["pretrain", "flow", "--weights", str(out / "ship-256-teach"), "--out",
+                                  str(out / "ship-256-refit"), "--resume", "--lr", "1e-4", "--steps", "1600",
+                                  "--set", "train.flow_pretrain_input=model"] + common, ("ship-256-teach",))),
+        fine_tune(out, py, common, "ship-256-final", "ship-256-refit", data),
+        fine_tune(out, py, common, "ship-256-final-decay", "ship-256-final", data + set_args(STEP_DOWN))])
 
 
 # session 19: the multi-frame net of chain "" under chain "b"'s teacher (`dsviz train --teacher`), the 1e-5 step

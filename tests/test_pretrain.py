@@ -371,7 +371,8 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                                                          "size-256x96-joint", "size-512x192-joint-frozen",
                                                          "size-256x96-joint-frozen")
                      for stage in ("", "-decay") for s in ("", "-s1")} | {
-                     f"ship-512-{stage}" for stage in ("pose", "flow", "matching", "teach", "refit", "final", "final-decay")}
+                     f"ship-{size}-{stage}" for size in (512, 256) for stage in ("pose", "flow", "matching", "teach", "refit", "final",
+                                                                 "final-decay") if size == 512 or stage not in ("pose", "flow", "matching")}
     # session 26: ship-final8's chain at 512x192: pose and flow supervised, the teacher with them frozen, the refit
     # on its input, the fine-tune with all but the multi-frame net frozen; every stage at 512x192 on 3000 x 3 scenes
     big = ["model.width=512", "model.height=192", "train.weights_any_size=true"]
@@ -399,6 +400,24 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
         "data.synthetic_sequences=3000", "data.synthetic_frames=3"] + big
     decay512, deps = jobs["ship-512-final-decay"]
     assert deps == ("ship-512-final",) and _arg(decay512, "--set") == _arg(final512, "--set") + ["train.lr=1e-5"]
+    # its control at 256x96: the same commands without the size and the size's pretraining
+    size_stages = [f"P/ship-512-{s}" for s in ("pose", "flow", "matching")]
+
+    def at_256(cmd):  # a ship-512 command without its size, its size's pretraining, and named ship-256
+        pairs = [(a, b) for a, b in zip(cmd, cmd[1:] + [None])]
+        keep, skip = [], False
+        for a, b in pairs:
+            if skip:
+                skip = False
+            elif (a == "--set" and b in big) or (a == "--weights" and b in size_stages):
+                skip = True
+            else:
+                keep.append(a.replace("ship-512-", "ship-256-"))
+        return keep
+
+    for stage in ("teach", "refit", "final", "final-decay"):
+        assert jobs[f"ship-256-{stage}"][0] == at_256(jobs[f"ship-512-{stage}"][0])
+    assert jobs["ship-256-teach"][1] == ("ship-final8",) and jobs["ship-256-final"][1] == ("ship-256-refit",)
     # sessions 23-24: the loss arms, ship-final8 + 1000 steps at 1e-4 + 1000 at 1e-5 on 3000 x 3 scenes, the
     # control with the preset's loss and each arm with exactly one --set more, the seed in train.seed
     scenes = ["data.synthetic_sequences=3000", "data.synthetic_frames=3"]
