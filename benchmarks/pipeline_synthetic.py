@@ -500,6 +500,7 @@ def frozen_after_joint_jobs(out: Path, py, common, seed: int) -> dict:
 # at the new size (beside each other), the teacher learning with them frozen, the flow net refit on that teacher's and
 # pose net's input, then the multi-frame fine-tune with everything else frozen, and its 1e-5 step.
 CHAIN512_PRETRAIN = ("ship-512-pose", "ship-512-flow", "ship-512-matching")
+TEACH_FREEZE = ("train.freeze_teacher_epoch=99", "train.freeze_pose_net=true", "train.freeze_flow_net=true")
 
 
 def chain512_jobs(out: Path, py, common) -> dict:
@@ -517,9 +518,8 @@ def chain512_jobs(out: Path, py, common) -> dict:
             "--out", str(out / name), "--resume", "--lr", "1e-4"] + extra + size + common
         return name, (cmd, needs)
 
-    teach_freeze = ("train.freeze_teacher_epoch=99", "train.freeze_pose_net=true", "train.freeze_flow_net=true")
     name, (cmd, _) = fine_tune(out, py, common, "ship-512-teach", "ship-final8", data + size,
-                               freeze=teach_freeze, stages=CHAIN512_PRETRAIN[:2])
+                               freeze=TEACH_FREEZE, stages=CHAIN512_PRETRAIN[:2])
     jobs = dict([stage("ship-512-pose", "pose", ["ship-final8"], ["--steps", "1200"] + POSE_DATA, ("ship-final8",)),
                  stage("ship-512-flow", "flow", ["ship-final8"], ["--steps", "800"], ("ship-final8",))])
     jobs[name] = (cmd, ("ship-final8",) + CHAIN512_PRETRAIN[:2])
@@ -540,9 +540,8 @@ def chain256_jobs(out: Path, py, common) -> dict:
     already at 256x96: ship-256-teach, ship-256-refit, ship-256-final, ship-256-final-decay, their commands
     ship-512-*'s without the size (a second round of the shipped chain's teach-refit-fine-tune)."""
     data = set_args(LONGER_SCENES["3000x3"])
-    teach_freeze = ("train.freeze_teacher_epoch=99", "train.freeze_pose_net=true", "train.freeze_flow_net=true")
     return dict([
-        fine_tune(out, py, common, "ship-256-teach", "ship-final8", data, freeze=teach_freeze),
+        fine_tune(out, py, common, "ship-256-teach", "ship-final8", data, freeze=TEACH_FREEZE),
         ("ship-256-refit", (py + ["pretrain", "flow", "--weights", str(out / "ship-256-teach"), "--out",
                                   str(out / "ship-256-refit"), "--resume", "--lr", "1e-4", "--steps", "1600",
                                   "--set", "train.flow_pretrain_input=model"] + common, ("ship-256-teach",))),
