@@ -89,6 +89,22 @@ def test_sample_contract(ds, samples):
     assert any(x["gt_dynamic_mask"].sum() > 20 for x in samples)
 
 
+def test_frames_in_memory_are_bounded_and_a_forgotten_frame_reads_the_same(samples):
+    """Each renderer keeps its last frames; the data set lets only MEMORY_SEQUENCES renderers hold any, so
+    memory does not grow with the number of sequences read (3000 at 512x192 swapped the machine)."""
+    small = SyntheticDataset(split="val", num_sequences=3, frames_per_sequence=5, size=(W, H), seed=7, cache_dir=False)
+    small.MEMORY_SEQUENCES = 1
+    per_seq = len(small) // 3
+    first = small[0]
+    assert len(small.sequences[0]._lru) > 0
+    small[per_seq]  # a sample of sequence 1: sequence 0 forgets its frames
+    assert len(small.sequences[0]._lru) == 0 and len(small.sequences[1]._lru) > 0
+    again = small[0]  # rendered again
+    for k in ("color/0", "color/-1", "color/1", "gt_depth", "gt_flow", "gt_occlusion"):
+        assert torch.equal(again[k], first[k]) and torch.equal(first[k], samples[0][k]), k
+    assert sum(len(q._lru) > 0 for q in small.sequences) == 1
+
+
 def test_deterministic_and_splits_differ(samples):
     again = SyntheticDataset(split="val", num_sequences=1, frames_per_sequence=5, size=(W, H), seed=7, cache_dir=False)
     other = SyntheticDataset(split="train", num_sequences=1, frames_per_sequence=5, size=(W, H), seed=7, cache_dir=False)

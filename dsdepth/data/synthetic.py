@@ -90,6 +90,10 @@ class SequenceRenderer:
         """4x4 camera-to-world of frame t."""
         return self.spec.cam_to_world(t)
 
+    def forget(self) -> None:
+        """Drop the frames held in memory (the disk cache keeps them)."""
+        self._lru.clear()
+
     def _remember(self, t, fr):
         self._lru[t] = fr
         self._lru.move_to_end(t)
@@ -180,10 +184,15 @@ class SyntheticDataset(torch.utils.data.Dataset):
     Each sequence of `frames_per_sequence` frames gives frames_per_sequence - 2 samples.
     """
 
+    # sequences whose frames stay in memory at once: each renderer keeps its last 8 frames, and over 3000
+    # sequences that held every frame ever read (28 GB at 512x192, which swapped a 24 GB machine mid-run)
+    MEMORY_SEQUENCES = 64
+
     def __init__(self, root=None, split: str = "train", num_sequences: int = 8, frames_per_sequence: int = 20,
                  size=(256, 96), seed: int = 0, augment: bool = False, cache_dir=None, sensor=None,
                  window_margin=synthetic_scene.WINDOW_MARGIN):
         self.augment = augment
+        self._in_memory: "OrderedDict[int, None]" = OrderedDict()
         if root is not None:
             root = Path(root)
             if not root.is_dir():
@@ -212,6 +221,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
             raise IndexError(f"sample {i} outside 0..{len(self) - 1}")
         s, t = self.index[i]
         seq = self.sequences[s]
+        self._hold(s)
         cur = seq.frame(t)
         out = {f"color/{k}": to_tensor_rgb(seq.frame(t + k)["rgb"] if k else cur["rgb"]) for k in (-1, 0, 1)}
         aug = ColorAug() if self.augment else None
@@ -229,6 +239,16 @@ class SyntheticDataset(torch.utils.data.Dataset):
             out[f"gt_pose/{k}"] = torch.from_numpy(T.astype(np.float32))
         out["index"] = i
         return out
+
+    def _hold(self, s: int) -> None:
+        """Mark sequence s as in use; past MEMORY_SEQUENCES, the least recently used one forgets its frames."""
+        self._in_memory[s] = None
+        self._in_memory.move_to_end(s)
+        while len(self._in_memory) > self.MEMORY_SEQUENCES:
+            old, _ = self._in_memory.popitem(last=False)
+            forget = getattr(self.sequences[old], "forget", None)
+            if forget is not None:
+                forget()
 
 
 def _check_out_dir(out_dir) -> Path:
