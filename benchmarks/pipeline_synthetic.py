@@ -82,6 +82,7 @@ starts once the jobs it needs are done; a finished job is skipped):
               at 1e-5), all on 3000 x 3 scenes
     ship-256-teach, ship-256-refit, ship-256-final, ship-256-final-decay   (session 26) their control at 256x96:
               the same teach, refit and fine-tunes from ship-final8 (whose pose, flow and features are at 256x96)
+              ship-256r3-teach ... ship-256r3-final-decay: the same round again from ship-256-final-decay
     ship-static5-3000x3, ship-static7, ship-static8; ship-final5-3000x3-s1, ship-final7-s1, ship-final8-s1, ...
               (session 20, the ablation on the shipped chain; with --seeds, per seed; not in the default set)
               ship-final5-3000x3, ship-final7 and ship-final8 from ship-teach5-3000x3 again with train.seed=S, and the
@@ -229,7 +230,8 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
             jobs.update(teacher_jobs(out, py, common))
             jobs.update(teacher_decay_jobs(out, py, common))
             jobs.update(chain512_jobs(out, py, common))
-            jobs.update(chain256_jobs(out, py, common))
+            for prefix, start in CHAIN256_ROUNDS.items():
+                jobs.update(chain256_jobs(out, py, common, prefix, start))
         jobs.update(ship_ablation_jobs(out, py, common, seed))
         jobs.update(chain8_ablation_jobs(out, jobs, seed))
         jobs.update(loss_arm_jobs(out, py, common, seed))
@@ -535,18 +537,23 @@ def chain512_jobs(out: Path, py, common) -> dict:
     return jobs
 
 
-def chain256_jobs(out: Path, py, common) -> dict:
-    """ship-512-*'s control at the preset's size, from ship-final8, whose pose, flow and matching stages are
-    already at 256x96: ship-256-teach, ship-256-refit, ship-256-final, ship-256-final-decay, their commands
-    ship-512-*'s without the size (a second round of the shipped chain's teach-refit-fine-tune)."""
+# the rounds of ship-256-*: the second round of the shipped chain from ship-final8 (ship-512-*'s control), and a
+# third from the second's end (it read 0.152 against ship-final8's 0.155)
+CHAIN256_ROUNDS = {"ship-256": "ship-final8", "ship-256r3": "ship-256-final-decay"}
+
+
+def chain256_jobs(out: Path, py, common, prefix: str = "ship-256", start: str = "ship-final8") -> dict:
+    """ship-512-*'s control at the preset's size, from `start` (ship-final8, whose pose, flow and matching
+    stages are already at 256x96): PREFIX-teach, PREFIX-refit, PREFIX-final, PREFIX-final-decay, their commands
+    ship-512-*'s without the size (one more round of the shipped chain's teach-refit-fine-tune)."""
     data = set_args(LONGER_SCENES["3000x3"])
     return dict([
-        fine_tune(out, py, common, "ship-256-teach", "ship-final8", data, freeze=TEACH_FREEZE),
-        ("ship-256-refit", (py + ["pretrain", "flow", "--weights", str(out / "ship-256-teach"), "--out",
-                                  str(out / "ship-256-refit"), "--resume", "--lr", "1e-4", "--steps", "1600",
-                                  "--set", "train.flow_pretrain_input=model"] + common, ("ship-256-teach",))),
-        fine_tune(out, py, common, "ship-256-final", "ship-256-refit", data),
-        fine_tune(out, py, common, "ship-256-final-decay", "ship-256-final", data + set_args(STEP_DOWN))])
+        fine_tune(out, py, common, f"{prefix}-teach", start, data, freeze=TEACH_FREEZE),
+        (f"{prefix}-refit", (py + ["pretrain", "flow", "--weights", str(out / f"{prefix}-teach"), "--out",
+                                   str(out / f"{prefix}-refit"), "--resume", "--lr", "1e-4", "--steps", "1600",
+                                   "--set", "train.flow_pretrain_input=model"] + common, (f"{prefix}-teach",))),
+        fine_tune(out, py, common, f"{prefix}-final", f"{prefix}-refit", data),
+        fine_tune(out, py, common, f"{prefix}-final-decay", f"{prefix}-final", data + set_args(STEP_DOWN))])
 
 
 # session 19: the multi-frame net of chain "" under chain "b"'s teacher (`dsviz train --teacher`), the 1e-5 step
