@@ -185,7 +185,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
     """
 
     # sequences whose frames stay in memory at once: each renderer keeps its last 8 frames, and over 3000
-    # sequences that held every frame ever read (28 GB at 512x192, which swapped a 24 GB machine mid-run)
+    # sequences that held every frame ever read (18.6 GB by step 725 of a 512x192 run: the 24 GB machine swapped)
     MEMORY_SEQUENCES = 64
 
     def __init__(self, root=None, split: str = "train", num_sequences: int = 8, frames_per_sequence: int = 20,
