@@ -272,7 +272,14 @@ def fine_tune(out: Path, py, common, name, start, extra, steps="1000", freeze=("
         a for j in stages for a in ("--weights", str(out / j))] + ["--steps", steps,
                 "--set", "train.lr=1e-4"] + set_args(freeze) + extra + [
         "--num-workers", "0", "--no-progress", "--no-snapshots", "--resume", "--out", str(out / name)] + common
-    return name, (cmd, (start,))
+    return name, (cmd, tuple(dict.fromkeys((start,) + tuple(stages))))
+
+
+def pretrain_stage(out: Path, py, common, name, what, weights, extra, needs):
+    """A `dsviz pretrain WHAT` job from the jobs `weights` (each a `--weights`), resumable, in OUT/NAME."""
+    cmd = py + ["pretrain", what] + [a for w in weights for a in ("--weights", str(out / w))] + [
+        "--out", str(out / name), "--resume"] + extra + common
+    return name, (cmd, needs)
 
 
 def ship_jobs(out: Path, py, common, refit: str):
@@ -281,12 +288,7 @@ def ship_jobs(out: Path, py, common, refit: str):
     multi-frame fine-tune); the teach run on more scenes and its fine-tunes (scenes_jobs, longer_jobs:
     ship-teach5-3000x3 ... ship-final8) continue ship-final4, and ship-final8/last is assets/demo_weights."""
     model_input = ["--set", "train.flow_pretrain_input=model"]
-
-    def stage(name, what, weights, extra, needs):
-        cmd = py + ["pretrain", what] + [a for w in weights for a in ("--weights", str(out / w))] + [
-            "--out", str(out / name), "--resume"] + extra + common
-        return name, (cmd, needs)
-
+    stage = partial(pretrain_stage, out, py, common)
     fine_tune_ = partial(fine_tune, out, py, common)
     return dict([
         stage("ship-pose", "pose", [], ["--steps", "4800"] + POSE_DATA, ()),
@@ -515,24 +517,19 @@ def chain512_jobs(out: Path, py, common) -> dict:
     all on 3000 x 3 scenes at 512x192."""
     size, data = set_args(BIG), set_args(LONGER_SCENES["3000x3"])
 
-    def stage(name, what, weights, extra, needs):
-        cmd = py + ["pretrain", what] + [a for w in weights for a in ("--weights", str(out / w))] + [
-            "--out", str(out / name), "--resume", "--lr", "1e-4"] + extra + size + common
-        return name, (cmd, needs)
+    def stage(name, what, weights, extra):
+        return pretrain_stage(out, py, common, name, what, weights, ["--lr", "1e-4"] + extra + size, tuple(weights))
 
-    name, (cmd, _) = fine_tune(out, py, common, "ship-512-teach", "ship-final8", data + size,
-                               freeze=TEACH_FREEZE, stages=CHAIN512_PRETRAIN[:2])
-    jobs = dict([stage("ship-512-pose", "pose", ["ship-final8"], ["--steps", "1200"] + POSE_DATA, ("ship-final8",)),
-                 stage("ship-512-flow", "flow", ["ship-final8"], ["--steps", "800"], ("ship-final8",))])
-    jobs[name] = (cmd, ("ship-final8",) + CHAIN512_PRETRAIN[:2])
-    jobs.update([stage("ship-512-refit", "flow", ["ship-512-teach"], ["--steps", "1600", "--set",
-                                                                       "train.flow_pretrain_input=model"],
-                       ("ship-512-teach",)),
+    jobs = dict([stage("ship-512-pose", "pose", ["ship-final8"], ["--steps", "1200"] + POSE_DATA),
+                 stage("ship-512-flow", "flow", ["ship-final8"], ["--steps", "800"]),
+                 fine_tune(out, py, common, "ship-512-teach", "ship-final8", data + size,
+                           freeze=TEACH_FREEZE, stages=CHAIN512_PRETRAIN[:2]),
+                 stage("ship-512-refit", "flow", ["ship-512-teach"], ["--steps", "1600", "--set",
+                                                                      "train.flow_pretrain_input=model"]),
                  stage("ship-512-matching", "matching", ["ship-final8"], ["--steps", "1200"] +
-                       set_args(SHIP_MATCHING2_SETS), ("ship-final8",)),
+                       set_args(SHIP_MATCHING2_SETS)),
                  fine_tune(out, py, common, "ship-512-final", "ship-512-refit", data + size,
                            stages=("ship-512-matching",))])
-    jobs["ship-512-final"] = (jobs["ship-512-final"][0], ("ship-512-refit", "ship-512-matching"))
     jobs.update([fine_tune(out, py, common, "ship-512-final-decay", "ship-512-final", data + size + set_args(STEP_DOWN))])
     return jobs
 
@@ -549,9 +546,9 @@ def chain256_jobs(out: Path, py, common, prefix: str = "ship-256", start: str = 
     data = set_args(LONGER_SCENES["3000x3"])
     return dict([
         fine_tune(out, py, common, f"{prefix}-teach", start, data, freeze=TEACH_FREEZE),
-        (f"{prefix}-refit", (py + ["pretrain", "flow", "--weights", str(out / f"{prefix}-teach"), "--out",
-                                   str(out / f"{prefix}-refit"), "--resume", "--lr", "1e-4", "--steps", "1600",
-                                   "--set", "train.flow_pretrain_input=model"] + common, (f"{prefix}-teach",))),
+        pretrain_stage(out, py, common, f"{prefix}-refit", "flow", [f"{prefix}-teach"],
+                       ["--lr", "1e-4", "--steps", "1600", "--set", "train.flow_pretrain_input=model"],
+                       (f"{prefix}-teach",)),
         fine_tune(out, py, common, f"{prefix}-final", f"{prefix}-refit", data),
         fine_tune(out, py, common, f"{prefix}-final-decay", f"{prefix}-final", data + set_args(STEP_DOWN))])
 
