@@ -154,6 +154,9 @@ class _FolderSequence:
     def pose(self, t):
         return self._poses[t]
 
+    def forget(self) -> None:
+        """Nothing to drop: a folder's frames are read from disk each time."""
+
     def frame(self, t):
         import cv2
 
@@ -246,9 +249,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
         self._in_memory.move_to_end(s)
         while len(self._in_memory) > self.MEMORY_SEQUENCES:
             old, _ = self._in_memory.popitem(last=False)
-            forget = getattr(self.sequences[old], "forget", None)
-            if forget is not None:
-                forget()
+            self.sequences[old].forget()
 
 
 def _check_out_dir(out_dir) -> Path:
