@@ -83,6 +83,7 @@ starts once the jobs it needs are done; a finished job is skipped):
     ship-256-teach, ship-256-refit, ship-256-final, ship-256-final-decay   (session 26) their control at 256x96:
               the same teach, refit and fine-tunes from ship-final8 (whose pose, flow and features are at 256x96)
               ship-256r3-teach ... ship-256r3-final-decay: the same round again from ship-256-final-decay
+              ship-256-teach-s1 ... ship-256-final-decay-s1 (session 27): round 2 with train.seed=1
     ship-static5-3000x3, ship-static7, ship-static8; ship-final5-3000x3-s1, ship-final7-s1, ship-final8-s1, ...
               (session 20, the ablation on the shipped chain; with --seeds, per seed; not in the default set)
               ship-final5-3000x3, ship-final7 and ship-final8 from ship-teach5-3000x3 again with train.seed=S, and the
@@ -231,7 +232,8 @@ def jobs_for(out: Path, seeds, train_sets, train_steps=None, size=None, init=Non
             jobs.update(teacher_decay_jobs(out, py, common))
             jobs.update(chain512_jobs(out, py, common))
             for prefix, start in CHAIN256_ROUNDS.items():
-                jobs.update(chain256_jobs(out, py, common, prefix, start))
+                for s in (0,) + CHAIN256_SEEDS.get(prefix, ()):
+                    jobs.update(chain256_jobs(out, py, common, prefix, start, s))
         jobs.update(ship_ablation_jobs(out, py, common, seed))
         jobs.update(chain8_ablation_jobs(out, jobs, seed))
         jobs.update(loss_arm_jobs(out, py, common, seed))
@@ -539,18 +541,26 @@ def chain512_jobs(out: Path, py, common) -> dict:
 CHAIN256_ROUNDS = {"ship-256": "ship-final8", "ship-256r3": "ship-256-final-decay"}
 
 
-def chain256_jobs(out: Path, py, common, prefix: str = "ship-256", start: str = "ship-final8") -> dict:
+def chain256_jobs(out: Path, py, common, prefix: str = "ship-256", start: str = "ship-final8", seed: int = 0) -> dict:
     """ship-512-*'s control at the preset's size, from `start` (ship-final8, whose pose, flow and matching
     stages are already at 256x96): PREFIX-teach, PREFIX-refit, PREFIX-final, PREFIX-final-decay, their commands
-    ship-512-*'s without the size (one more round of the shipped chain's teach-refit-fine-tune)."""
-    data = set_args(LONGER_SCENES["3000x3"])
+    ship-512-*'s without the size (one more round of the shipped chain's teach-refit-fine-tune). Seed s > 0
+    (CHAIN256_SEEDS) adds train.seed=s to every stage and -sS to every name (the round's replicate)."""
+    tail = "" if seed == 0 else f"-s{seed}"
+    seeded = () if seed == 0 else (f"train.seed={seed}",)
+    data = set_args(LONGER_SCENES["3000x3"] + seeded)
+    teach, refit, final = (f"{prefix}-{stage}{tail}" for stage in ("teach", "refit", "final"))
     return dict([
-        fine_tune(out, py, common, f"{prefix}-teach", start, data, freeze=TEACH_FREEZE),
-        pretrain_stage(out, py, common, f"{prefix}-refit", "flow", [f"{prefix}-teach"],
-                       ["--lr", "1e-4", "--steps", "1600", "--set", "train.flow_pretrain_input=model"],
-                       (f"{prefix}-teach",)),
-        fine_tune(out, py, common, f"{prefix}-final", f"{prefix}-refit", data),
-        fine_tune(out, py, common, f"{prefix}-final-decay", f"{prefix}-final", data + set_args(STEP_DOWN))])
+        fine_tune(out, py, common, teach, start, data, freeze=TEACH_FREEZE),
+        pretrain_stage(out, py, common, refit, "flow", [teach],
+                       ["--lr", "1e-4", "--steps", "1600", "--set", "train.flow_pretrain_input=model"]
+                       + set_args(seeded), (teach,)),
+        fine_tune(out, py, common, final, refit, data),
+        fine_tune(out, py, common, f"{prefix}-final-decay{tail}", final, data + set_args(STEP_DOWN))])
+
+
+# the replicates of CHAIN256_ROUNDS' rounds (session 27: round 2 read 0.152 on seed 0; shipping it needs another seed)
+CHAIN256_SEEDS = {"ship-256": (1,)}
 
 
 # session 19: the multi-frame net of chain "" under chain "b"'s teacher (`dsviz train --teacher`), the 1e-5 step

@@ -372,7 +372,8 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                                                          "size-256x96-joint-frozen")
                      for stage in ("", "-decay") for s in ("", "-s1")} | {
                      f"ship-{size}-{stage}" for size in ("512", "256", "256r3") for stage in ("pose", "flow", "matching", "teach", "refit",
-                                                                 "final", "final-decay") if size == "512" or stage not in ("pose", "flow", "matching")}
+                                                                 "final", "final-decay") if size == "512" or stage not in ("pose", "flow", "matching")} | {
+                     f"ship-256-{stage}-s1" for stage in ("teach", "refit", "final", "final-decay")}
     # session 26: ship-final8's chain at 512x192: pose and flow supervised, the teacher with them frozen, the refit
     # on its input, the fine-tune with all but the multi-frame net frozen; every stage at 512x192 on 3000 x 3 scenes
     big = ["model.width=512", "model.height=192", "train.weights_any_size=true"]
@@ -423,6 +424,14 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
         r2 = [a.replace("ship-256-", "ship-256r3-") for a in jobs[f"ship-256-{stage}"][0]]
         assert jobs[f"ship-256r3-{stage}"][0] == [a.replace("P/ship-final8", "P/ship-256-final-decay") for a in r2]
     assert jobs["ship-256r3-teach"][1] == ("ship-256-final-decay",)
+    # round 2's replicate: each stage's command with train.seed=1 and every folder -s1, the same start
+    for stage in ("teach", "refit", "final", "final-decay"):
+        s1 = jobs[f"ship-256-{stage}-s1"][0]
+        assert "train.seed=1" in _arg(s1, "--set") and f"P/ship-256-{stage}-s1" in s1
+        i = s1.index("train.seed=1")
+        assert [a.replace("-s1", "") for a in s1[:i - 1] + s1[i + 1:]] == jobs[f"ship-256-{stage}"][0]
+    assert jobs["ship-256-teach-s1"][1] == ("ship-final8",) and jobs["ship-256-final-s1"][1] == ("ship-256-refit-s1",)
+    assert jobs["ship-256-final-decay-s1"][1] == ("ship-256-final-s1",)
     # sessions 23-24: the loss arms, ship-final8 + 1000 steps at 1e-4 + 1000 at 1e-5 on 3000 x 3 scenes, the
     # control with the preset's loss and each arm with exactly one --set more, the seed in train.seed
     scenes = ["data.synthetic_sequences=3000", "data.synthetic_frames=3"]
