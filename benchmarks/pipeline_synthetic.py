@@ -79,7 +79,8 @@ starts once the jobs it needs are done; a finished job is skipped):
               and flow nets and the matching features supervised at the new size (1200 / 800 / 1200 steps at 1e-4),
               the teacher learning with pose and flow frozen (1000 steps), the flow net refit on its input (1600),
               then the multi-frame fine-tune on the new features with everything else frozen (1000 at 1e-4, 1000
-              at 1e-5), all on 3000 x 3 scenes
+              at 1e-5), all on 3000 x 3 scenes; ship-512-final-f8feat (session 27) that fine-tune on the refit's own
+              features (ship-final8's, frozen since), without ship-512-matching
     ship-256-teach, ship-256-refit, ship-256-final, ship-256-final-decay   (session 26) their control at 256x96:
               the same teach, refit and fine-tunes from ship-final8 (whose pose, flow and features are at 256x96)
               ship-256r3-teach ... ship-256r3-final-decay: the same round again from ship-256-final-decay
@@ -532,7 +533,10 @@ def chain512_jobs(out: Path, py, common) -> dict:
                        set_args(SHIP_MATCHING2_SETS)),
                  fine_tune(out, py, common, "ship-512-final", "ship-512-refit", data + size,
                            stages=("ship-512-matching",))])
-    jobs.update([fine_tune(out, py, common, "ship-512-final-decay", "ship-512-final", data + size + set_args(STEP_DOWN))])
+    jobs.update([fine_tune(out, py, common, "ship-512-final-decay", "ship-512-final", data + size + set_args(STEP_DOWN)),
+                 # session 27: the fine-tune on the refit's own features (ship-final8's, frozen since), to measure
+                 # what ship-512-matching adds; it also gives a 512x192 result while that stage runs
+                 fine_tune(out, py, common, "ship-512-final-f8feat", "ship-512-refit", data + size)])
     return jobs
 
 

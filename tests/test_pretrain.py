@@ -372,7 +372,7 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                                                          "size-256x96-joint-frozen")
                      for stage in ("", "-decay") for s in ("", "-s1")} | {
                      f"ship-{size}-{stage}" for size in ("512", "256", "256r3") for stage in ("pose", "flow", "matching", "teach", "refit",
-                                                                 "final", "final-decay") if size == "512" or stage not in ("pose", "flow", "matching")} | {
+                                                                 "final", "final-decay") if size == "512" or stage not in ("pose", "flow", "matching")} | {"ship-512-final-f8feat"} | {
                      f"ship-256-{stage}-s1" for stage in ("teach", "refit", "final", "final-decay")}
     # session 26: ship-final8's chain at 512x192: pose and flow supervised, the teacher with them frozen, the refit
     # on its input, the fine-tune with all but the multi-frame net frozen; every stage at 512x192 on 3000 x 3 scenes
@@ -401,6 +401,10 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
         "data.synthetic_sequences=3000", "data.synthetic_frames=3"] + big
     decay512, deps = jobs["ship-512-final-decay"]
     assert deps == ("ship-512-final",) and _arg(decay512, "--set") == _arg(final512, "--set") + ["train.lr=1e-5"]
+    f8feat, deps = jobs["ship-512-final-f8feat"]  # the same fine-tune without the 512x192 features
+    assert deps == ("ship-512-refit",) and _arg(f8feat, "--weights") == ["P/ship-512-refit"]
+    i = final512.index("P/ship-512-matching")
+    assert f8feat == [a.replace("P/ship-512-final", "P/ship-512-final-f8feat") for a in final512[:i - 1] + final512[i + 1:]]
     # its control at 256x96: the same commands without the size and the size's pretraining
     size_stages = [f"P/ship-512-{s}" for s in ("pose", "flow", "matching")]
 
