@@ -528,6 +528,9 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     (tmp_path / "ship-final8-refit").mkdir()
     (tmp_path / "ship-final8-refit" / "report.json").write_text("{}")
     assert pipe.done(tmp_path, "ship-final8-refit")
+    (tmp_path / "ship-256-refit-s1").mkdir()  # a seed's refit is a pretraining stage too
+    (tmp_path / "ship-256-refit-s1" / "report.json").write_text("{}")
+    assert pipe.done(tmp_path, "ship-256-refit-s1")
     assert pipe.SHIP_JOBS[-1] == "ship-final8"  # the shipped checkpoint, last of the default chain
     # (since session 19: the teach run on 3000 x 3 scenes, its fine-tune, 2000 steps more and the 1e-5 step)
     assert pipe.SHIP_JOBS[-4:] == ("ship-teach5-3000x3", "ship-final5-3000x3", "ship-final7", "ship-final8")
