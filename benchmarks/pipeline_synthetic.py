@@ -80,7 +80,8 @@ starts once the jobs it needs are done; a finished job is skipped):
               the teacher learning with pose and flow frozen (1000 steps), the flow net refit on its input (1600),
               then the multi-frame fine-tune on the new features with everything else frozen (1000 at 1e-4, 1000
               at 1e-5), all on 3000 x 3 scenes; ship-512-final-f8feat (session 27) that fine-tune on the refit's own
-              features (ship-final8's, frozen since), without ship-512-matching
+              features (ship-final8's, frozen since), without ship-512-matching; ship-512-pose-more (session 27) the pose
+              stage resumed in a copy of its folder to 3600 steps
     ship-256-teach, ship-256-refit, ship-256-final, ship-256-final-decay   (session 26) their control at 256x96:
               the same teach, refit and fine-tunes from ship-final8 (whose pose, flow and features are at 256x96)
               ship-256r3-teach ... ship-256r3-final-decay: the same round again from ship-256-final-decay
@@ -261,7 +262,7 @@ SHIP_TRAIN_JOBS = ("ship-final", "ship-teach", "ship-final2", "ship-teach2", "sh
                    "ship-final8")  # `dsviz train` jobs;
 # the other ship-* pretrain. Jobs that start as a copy of another job's folder and resume it (a stage continued
 # past its first end):
-COPY_FIRST = {"ship-refit-more": "ship-refit-ft", "ship-teach2": "ship-teach"}
+COPY_FIRST = {"ship-refit-more": "ship-refit-ft", "ship-teach2": "ship-teach", "ship-512-pose-more": "ship-512-pose"}
 SHIP_MATCHING2_SETS = ("train.matching_pretrain_moving_weight=1.0",)
 # ship-final2 / ship-final3 and their ablation ran at the tiny preset's consistency weight of the time
 CONSISTENCY_0005 = SHIP_RECIPES["final2"][1]
@@ -507,6 +508,9 @@ def frozen_after_joint_jobs(out: Path, py, common, seed: int) -> dict:
 # at the new size (beside each other), the teacher learning with them frozen, the flow net refit on that teacher's and
 # pose net's input, then the multi-frame fine-tune with everything else frozen, and its 1e-5 step.
 CHAIN512_PRETRAIN = ("ship-512-pose", "ship-512-flow", "ship-512-matching")
+# session 27: with the true pose the 512x192 teach run's test AbsRel fell 0.164 -> 0.154 (at 256x96 0.152 -> 0.153),
+# its pose net off by 3.8% median on the test pairs (the 256x96 one 2.1%): ship-512-pose resumed to 3600 steps
+POSE512_MORE_STEPS = "3600"
 TEACH_FREEZE = ("train.freeze_teacher_epoch=99", "train.freeze_pose_net=true", "train.freeze_flow_net=true")
 
 
@@ -525,6 +529,8 @@ def chain512_jobs(out: Path, py, common) -> dict:
 
     jobs = dict([stage("ship-512-pose", "pose", ["ship-final8"], ["--steps", "1200"] + POSE_DATA),
                  stage("ship-512-flow", "flow", ["ship-final8"], ["--steps", "800"]),
+                 pretrain_stage(out, py, common, "ship-512-pose-more", "pose", [], ["--lr", "1e-4", "--steps",
+                                POSE512_MORE_STEPS] + POSE_DATA + size, ("ship-512-pose",)),
                  fine_tune(out, py, common, "ship-512-teach", "ship-final8", data + size,
                            freeze=TEACH_FREEZE, stages=CHAIN512_PRETRAIN[:2]),
                  stage("ship-512-refit", "flow", ["ship-512-teach"], ["--steps", "1600", "--set",
@@ -621,7 +627,7 @@ def done(out: Path, name: str) -> bool:
     """A pretraining job is done when its report.json exists; a training job when its run says so."""
     if name in ("pose", "matching", "flow"):
         return (out / f"pre-{name}" / "report.json").is_file()
-    if re.sub(r"-s\d+$", "", name).endswith("-refit") or name in CHAIN512_PRETRAIN or (name in SHIP_JOBS and name not in SHIP_TRAIN_JOBS):
+    if re.sub(r"-s\d+$", "", name).endswith("-refit") or name in CHAIN512_PRETRAIN + ("ship-512-pose-more",) or (name in SHIP_JOBS and name not in SHIP_TRAIN_JOBS):
         return (out / name / "report.json").is_file()
     return (out / name / "done.json").is_file()
 

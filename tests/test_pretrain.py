@@ -372,7 +372,7 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                                                          "size-256x96-joint-frozen")
                      for stage in ("", "-decay") for s in ("", "-s1")} | {
                      f"ship-{size}-{stage}" for size in ("512", "256", "256r3") for stage in ("pose", "flow", "matching", "teach", "refit",
-                                                                 "final", "final-decay") if size == "512" or stage not in ("pose", "flow", "matching")} | {"ship-512-final-f8feat"} | {
+                                                                 "final", "final-decay") if size == "512" or stage not in ("pose", "flow", "matching")} | {"ship-512-final-f8feat", "ship-512-pose-more"} | {
                      f"ship-256-{stage}-s1" for stage in ("teach", "refit", "final", "final-decay")}
     # session 26: ship-final8's chain at 512x192: pose and flow supervised, the teacher with them frozen, the refit
     # on its input, the fine-tune with all but the multi-frame net frozen; every stage at 512x192 on 3000 x 3 scenes
@@ -401,6 +401,12 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
         "data.synthetic_sequences=3000", "data.synthetic_frames=3"] + big
     decay512, deps = jobs["ship-512-final-decay"]
     assert deps == ("ship-512-final",) and _arg(decay512, "--set") == _arg(final512, "--set") + ["train.lr=1e-5"]
+    more, deps = jobs["ship-512-pose-more"]  # the pose stage resumed in a copy of its folder, to 3600 steps
+    assert pipe.COPY_FIRST["ship-512-pose-more"] == "ship-512-pose" and deps == ("ship-512-pose",)
+    pose512 = jobs["ship-512-pose"][0]
+    assert _arg(more, "--steps") == ["3600"] and _arg(pose512, "--steps") == ["1200"]
+    assert [a for a in more if a not in ("3600", "--weights", "P/ship-final8")] == [
+        a.replace("P/ship-512-pose", "P/ship-512-pose-more") for a in pose512 if a not in ("1200", "--weights", "P/ship-final8")]
     f8feat, deps = jobs["ship-512-final-f8feat"]  # the same fine-tune without the 512x192 features
     assert deps == ("ship-512-refit",) and _arg(f8feat, "--weights") == ["P/ship-512-refit"]
     i = final512.index("P/ship-512-matching")
@@ -531,6 +537,10 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     (tmp_path / "ship-256-refit-s1").mkdir()  # a seed's refit is a pretraining stage too
     (tmp_path / "ship-256-refit-s1" / "report.json").write_text("{}")
     assert pipe.done(tmp_path, "ship-256-refit-s1")
+    (tmp_path / "ship-512-pose-more").mkdir()
+    assert not pipe.done(tmp_path, "ship-512-pose-more")
+    (tmp_path / "ship-512-pose-more" / "report.json").write_text("{}")
+    assert pipe.done(tmp_path, "ship-512-pose-more")
     assert pipe.SHIP_JOBS[-1] == "ship-final8"  # the shipped checkpoint, last of the default chain
     # (since session 19: the teach run on 3000 x 3 scenes, its fine-tune, 2000 steps more and the 1e-5 step)
     assert pipe.SHIP_JOBS[-4:] == ("ship-teach5-3000x3", "ship-final5-3000x3", "ship-final7", "ship-final8")
