@@ -627,7 +627,8 @@ def done(out: Path, name: str) -> bool:
     """A pretraining job is done when its report.json exists; a training job when its run says so."""
     if name in ("pose", "matching", "flow"):
         return (out / f"pre-{name}" / "report.json").is_file()
-    if re.sub(r"-s\d+$", "", name).endswith("-refit") or name in CHAIN512_PRETRAIN + ("ship-512-pose-more",) or (name in SHIP_JOBS and name not in SHIP_TRAIN_JOBS):
+    if (re.sub(r"-s\d+$", "", name).endswith("-refit") or name in CHAIN512_PRETRAIN + ("ship-512-pose-more",)
+            or (name in SHIP_JOBS and name not in SHIP_TRAIN_JOBS)):
         return (out / name / "report.json").is_file()
     return (out / name / "done.json").is_file()
 
