@@ -81,7 +81,8 @@ starts once the jobs it needs are done; a finished job is skipped):
               then the multi-frame fine-tune on the new features with everything else frozen (1000 at 1e-4, 1000
               at 1e-5), all on 3000 x 3 scenes; ship-512-final-f8feat (session 27) that fine-tune on the refit's own
               features (ship-final8's, frozen since), without ship-512-matching; ship-512-pose-more (session 27) the pose
-              stage resumed in a copy of its folder to 3600 steps
+              stage resumed in a copy of its folder to 3600 steps; ship-512p-teach ... ship-512p-final-decay (session
+              28) the teach, refit and fine-tunes again under that pose net (CHAIN512_POSE)
     ship-256-teach, ship-256-refit, ship-256-final, ship-256-final-decay   (session 26) their control at 256x96:
               the same teach, refit and fine-tunes from ship-final8 (whose pose, flow and features are at 256x96)
               ship-256r3-teach ... ship-256r3-final-decay: the same round again from ship-256-final-decay
@@ -511,6 +512,9 @@ CHAIN512_PRETRAIN = ("ship-512-pose", "ship-512-flow", "ship-512-matching")
 # session 27: with the true pose the 512x192 teach run's test AbsRel fell 0.164 -> 0.154 (at 256x96 0.152 -> 0.153),
 # its pose net off by 3.8% median on the test pairs (the 256x96 one 2.1%): ship-512-pose resumed to 3600 steps
 POSE512_MORE_STEPS = "3600"
+# the 512x192 rounds of teach, refit, fine-tune and its 1e-5 step (PREFIX-teach ... PREFIX-final-decay), each under
+# its pose net: ship-512-* under ship-512-pose, ship-512p-* (session 28) the same commands under ship-512-pose-more
+CHAIN512_POSE = {"ship-512": "ship-512-pose", "ship-512p": "ship-512-pose-more"}
 TEACH_FREEZE = ("train.freeze_teacher_epoch=99", "train.freeze_pose_net=true", "train.freeze_flow_net=true")
 
 
@@ -521,7 +525,7 @@ def chain512_jobs(out: Path, py, common) -> dict:
     ship-512-teach (1000 steps at 1e-4, the teacher and multi-frame net learning, pose and flow nets frozen),
     ship-512-refit (the flow net on the model's input, 1600 steps at 1e-4), ship-512-final[-decay] (from the
     refit with ship-512-matching's features, fine_tune's frozen teacher, 1000 steps at 1e-4, then 1000 at 1e-5),
-    all on 3000 x 3 scenes at 512x192."""
+    all on 3000 x 3 scenes at 512x192; ship-512p-teach ... ship-512p-final-decay the same four under ship-512-pose-more."""
     size, data = set_args(BIG), set_args(LONGER_SCENES["3000x3"])
 
     def stage(name, what, weights, extra):
@@ -531,18 +535,18 @@ def chain512_jobs(out: Path, py, common) -> dict:
                  stage("ship-512-flow", "flow", ["ship-final8"], ["--steps", "800"]),
                  pretrain_stage(out, py, common, "ship-512-pose-more", "pose", [], ["--lr", "1e-4", "--steps",
                                 POSE512_MORE_STEPS] + POSE_DATA + size, ("ship-512-pose",)),
-                 fine_tune(out, py, common, "ship-512-teach", "ship-final8", data + size,
-                           freeze=TEACH_FREEZE, stages=CHAIN512_PRETRAIN[:2]),
-                 stage("ship-512-refit", "flow", ["ship-512-teach"], ["--steps", "1600", "--set",
-                                                                      "train.flow_pretrain_input=model"]),
                  stage("ship-512-matching", "matching", ["ship-final8"], ["--steps", "1200"] +
-                       set_args(SHIP_MATCHING2_SETS)),
-                 fine_tune(out, py, common, "ship-512-final", "ship-512-refit", data + size,
-                           stages=("ship-512-matching",))])
-    jobs.update([fine_tune(out, py, common, "ship-512-final-decay", "ship-512-final", data + size + set_args(STEP_DOWN)),
-                 # session 27: the fine-tune on the refit's own features (ship-final8's, frozen since), to measure
-                 # what ship-512-matching adds; it also gives a 512x192 result while that stage runs
-                 fine_tune(out, py, common, "ship-512-final-f8feat", "ship-512-refit", data + size)])
+                       set_args(SHIP_MATCHING2_SETS))])
+    for prefix, pose in CHAIN512_POSE.items():
+        teach, refit, final = (f"{prefix}-{s}" for s in ("teach", "refit", "final"))
+        jobs.update([fine_tune(out, py, common, teach, "ship-final8", data + size, freeze=TEACH_FREEZE,
+                               stages=(pose, "ship-512-flow")),
+                     stage(refit, "flow", [teach], ["--steps", "1600", "--set", "train.flow_pretrain_input=model"]),
+                     fine_tune(out, py, common, final, refit, data + size, stages=("ship-512-matching",))])
+        jobs.update([fine_tune(out, py, common, f"{final}-decay", final, data + size + set_args(STEP_DOWN))])
+    # session 27: the fine-tune on the refit's own features (ship-final8's, frozen since), to measure
+    # what ship-512-matching adds; it also gives a 512x192 result while that stage runs
+    jobs.update([fine_tune(out, py, common, "ship-512-final-f8feat", "ship-512-refit", data + size)])
     return jobs
 
 

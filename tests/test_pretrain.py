@@ -373,6 +373,7 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
                      for stage in ("", "-decay") for s in ("", "-s1")} | {
                      f"ship-{size}-{stage}" for size in ("512", "256", "256r3") for stage in ("pose", "flow", "matching", "teach", "refit",
                                                                  "final", "final-decay") if size == "512" or stage not in ("pose", "flow", "matching")} | {"ship-512-final-f8feat", "ship-512-pose-more"} | {
+                     f"ship-512p-{stage}" for stage in ("teach", "refit", "final", "final-decay")} | {
                      f"ship-256-{stage}-s1" for stage in ("teach", "refit", "final", "final-decay")}
     # session 26: ship-final8's chain at 512x192: pose and flow supervised, the teacher with them frozen, the refit
     # on its input, the fine-tune with all but the multi-frame net frozen; every stage at 512x192 on 3000 x 3 scenes
@@ -411,6 +412,15 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     assert deps == ("ship-512-refit",) and _arg(f8feat, "--weights") == ["P/ship-512-refit"]
     i = final512.index("P/ship-512-matching")
     assert f8feat == [a.replace("P/ship-512-final", "P/ship-512-final-f8feat") for a in final512[:i - 1] + final512[i + 1:]]
+    # the round again under the pose stage resumed to 3600 steps: ship-512-*'s commands, its own folders and
+    # ship-512-pose-more's pose net in ship-512-pose's place
+    round_dirs = {f"P/ship-512-{s}": f"P/ship-512p-{s}" for s in ("teach", "refit", "final", "final-decay")}
+    round_dirs["P/ship-512-pose"] = "P/ship-512-pose-more"
+    for stage in ("teach", "refit", "final", "final-decay"):
+        assert jobs[f"ship-512p-{stage}"][0] == [round_dirs.get(a, a) for a in jobs[f"ship-512-{stage}"][0]]
+    assert jobs["ship-512p-teach"][1] == ("ship-final8", "ship-512-pose-more", "ship-512-flow")
+    assert jobs["ship-512p-final"][1] == ("ship-512p-refit", "ship-512-matching")
+    assert pipe.done(tmp_path, "ship-512p-refit") is False
     # its control at 256x96: the same commands without the size and the size's pretraining
     size_stages = [f"P/ship-512-{s}" for s in ("pose", "flow", "matching")]
 
