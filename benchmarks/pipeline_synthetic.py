@@ -263,7 +263,8 @@ SHIP_TRAIN_JOBS = ("ship-final", "ship-teach", "ship-final2", "ship-teach2", "sh
                    "ship-final8")  # `dsviz train` jobs;
 # the other ship-* pretrain. Jobs that start as a copy of another job's folder and resume it (a stage continued
 # past its first end):
-COPY_FIRST = {"ship-refit-more": "ship-refit-ft", "ship-teach2": "ship-teach", "ship-512-pose-more": "ship-512-pose"}
+POSE512_MORE = "ship-512-pose-more"  # ship-512-pose resumed to POSE512_MORE_STEPS (chain512_jobs)
+COPY_FIRST = {"ship-refit-more": "ship-refit-ft", "ship-teach2": "ship-teach", POSE512_MORE: "ship-512-pose"}
 SHIP_MATCHING2_SETS = ("train.matching_pretrain_moving_weight=1.0",)
 # ship-final2 / ship-final3 and their ablation ran at the tiny preset's consistency weight of the time
 CONSISTENCY_0005 = SHIP_RECIPES["final2"][1]
@@ -514,7 +515,7 @@ CHAIN512_PRETRAIN = ("ship-512-pose", "ship-512-flow", "ship-512-matching")
 POSE512_MORE_STEPS = "3600"
 # the 512x192 rounds of teach, refit, fine-tune and its 1e-5 step (PREFIX-teach ... PREFIX-final-decay), each under
 # its pose net: ship-512-* under ship-512-pose, ship-512p-* (session 28) the same commands under ship-512-pose-more
-CHAIN512_POSE = {"ship-512": "ship-512-pose", "ship-512p": "ship-512-pose-more"}
+CHAIN512_POSE = {"ship-512": "ship-512-pose", "ship-512p": POSE512_MORE}
 TEACH_FREEZE = ("train.freeze_teacher_epoch=99", "train.freeze_pose_net=true", "train.freeze_flow_net=true")
 
 
@@ -533,7 +534,7 @@ def chain512_jobs(out: Path, py, common) -> dict:
 
     jobs = dict([stage("ship-512-pose", "pose", ["ship-final8"], ["--steps", "1200"] + POSE_DATA),
                  stage("ship-512-flow", "flow", ["ship-final8"], ["--steps", "800"]),
-                 pretrain_stage(out, py, common, "ship-512-pose-more", "pose", [], ["--lr", "1e-4", "--steps",
+                 pretrain_stage(out, py, common, POSE512_MORE, "pose", [], ["--lr", "1e-4", "--steps",
                                 POSE512_MORE_STEPS] + POSE_DATA + size, ("ship-512-pose",)),
                  stage("ship-512-matching", "matching", ["ship-final8"], ["--steps", "1200"] +
                        set_args(SHIP_MATCHING2_SETS))])
@@ -631,7 +632,7 @@ def done(out: Path, name: str) -> bool:
     """A pretraining job is done when its report.json exists; a training job when its run says so."""
     if name in ("pose", "matching", "flow"):
         return (out / f"pre-{name}" / "report.json").is_file()
-    if (re.sub(r"-s\d+$", "", name).endswith("-refit") or name in CHAIN512_PRETRAIN + ("ship-512-pose-more",)
+    if (re.sub(r"-s\d+$", "", name).endswith("-refit") or name in CHAIN512_PRETRAIN + (POSE512_MORE,)
             or (name in SHIP_JOBS and name not in SHIP_TRAIN_JOBS)):
         return (out / name / "report.json").is_file()
     return (out / name / "done.json").is_file()
