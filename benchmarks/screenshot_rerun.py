@@ -1,7 +1,8 @@
 """Screenshot of a dsviz recording in Rerun's web viewer, served locally, in headless Chromium.
 
     .venv/bin/python benchmarks/screenshot_rerun.py RECORDING.rrd [--out docs/rerun.png] [--wait 120]
-        [--tab N]   click the N-th tab title of the top container first (0 = as opened)
+        [--click X,Y ...]   click these viewport points first, in order (egui draws on a canvas: a tab is
+                            clicked by where it is; at 1800x1000 "sample 1" is 142,49)
 
 Uses Debian's /usr/bin/chromium through Playwright (never a downloaded browser) with software
 WebGL; under swiftshader the viewer needs ~20-25 s for a small recording and ~120 s for the
@@ -45,7 +46,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="docs/rerun.png")
     ap.add_argument("--wait", type=float, default=120.0)
     ap.add_argument("--size", default="1800x1000", help="viewport WxH")
-    ap.add_argument("--click", action="append", default=[], help="text of a tab/title to click before the shot")
+    ap.add_argument("--click", action="append", default=[], metavar="X,Y",
+                    help="a viewport point (pixels) to click before the shot, e.g. a tab; repeatable")
     args = ap.parse_args(argv)
     rrd = Path(args.recording)
     if not rrd.is_file():
