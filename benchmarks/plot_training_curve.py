@@ -24,28 +24,45 @@ def load(run):
     return [r["step"] for r in rows], [r["metrics"] for r in rows]
 
 
+def last_step(run) -> int:
+    """The run's last training step (losses.jsonl; its last validation where that file is missing)."""
+    losses = Path(run) / "losses.jsonl"
+    if losses.is_file():
+        lines = [line for line in losses.read_text().splitlines() if line.strip()]
+        if lines:
+            return json.loads(lines[-1])["step"]
+    return load(run)[0][-1]
+
+
+def chained(runs) -> list:
+    """Each run's step offset when drawn end to end: the sum of the last steps of the runs before it."""
+    offsets, total = [], 0
+    for run in runs:
+        offsets.append(total)
+        total += last_step(run)
+    return offsets
+
+
 def series(ms, key):
     return [m.get(key) if m.get(key) is not None else float("nan") for m in ms]
 
 
-def main():
+def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="+", help="run folders")
     ap.add_argument("--out", default="docs/training_curve.png", help="PNG to write")
     ap.add_argument("--labels", help="comma-separated labels, one per run (default: folder names)")
     ap.add_argument("--chain", action="store_true", help="the runs are successive stages: draw them end to end")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     labels = args.labels.split(",") if args.labels else [Path(r).name for r in args.runs]
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4 + 0.35 * len(args.runs)), dpi=110)
-    offset = 0
-    for i, (run, lab) in enumerate(zip(args.runs, labels)):
+    offsets = chained(args.runs) if args.chain else [0] * len(args.runs)
+    for i, (run, lab, offset) in enumerate(zip(args.runs, labels, offsets)):
         steps, ms = load(run)
         steps = [offset + s for s in steps]
-        if args.chain:
-            if offset:
-                for ax in (a, b):
-                    ax.axvline(offset, color="0.7", lw=0.8)
-            offset = steps[-1]
+        if offset:
+            for ax in (a, b):
+                ax.axvline(offset, color="0.7", lw=0.8)
         c = f"C{i}"
         a.plot(steps, series(ms, "abs_rel_ms"), c, lw=2, label=f"{lab}: multi-frame (median-scaled)")
         a.plot(steps, series(ms, "teacher_abs_rel_ms"), c, ls="--", label=f"{lab}: teacher (median-scaled)")
