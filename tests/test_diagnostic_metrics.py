@@ -391,17 +391,13 @@ def test_dynamic_ceiling_scores_the_rgb_volume_with_the_models_own_flow():
     """benchmarks/dynamic_ceiling.py: its "model's flow as the truth" Diagnostics has the model's residual
     flow as its true residual (EPE 0, the truth's magnitude = the prediction's), and the pooled table reads
     each row from its own dict."""
-    import importlib.util
-    from pathlib import Path
+    from tests.benchmark_scripts import load_benchmark
 
     from dsdepth.evaluation.diagnostic_metrics import true_residual_flow
     from dsdepth.model.model import DSDepth
     from tests.conftest import make_batch, model_config
 
-    spec = importlib.util.spec_from_file_location(
-        "dynamic_ceiling", Path(__file__).resolve().parent.parent / "benchmarks" / "dynamic_ceiling.py")
-    dc = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(dc)
+    dc = load_benchmark("dynamic_ceiling")
     d = make_diag()
     m = diagnostic_metrics(dc.with_model_flow_as_truth(d), oracle=False)
     assert m["residual_flow/epe/all"] == pytest.approx(0.0, abs=1e-5)
@@ -423,17 +419,13 @@ def test_dynamic_ceiling_scores_the_rgb_volume_with_the_models_own_flow():
 def test_pose_volume_mixes_the_two_motions_and_runs_the_model_under_each():
     """benchmarks/pose_volume.py: each hybrid takes the part it names from each motion, and the "true" run
     is the model's diagnostics under the given true pose."""
-    import importlib.util
-    from pathlib import Path
+    from tests.benchmark_scripts import load_benchmark
 
     from dsdepth.model.geometry import transformation_from_parameters
     from dsdepth.model.model import DSDepth
     from tests.conftest import make_batch, model_config
 
-    spec = importlib.util.spec_from_file_location(
-        "pose_volume", Path(__file__).resolve().parent.parent / "benchmarks" / "pose_volume.py")
-    pv = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(pv)
+    pv = load_benchmark("pose_volume")
     own = transformation_from_parameters(torch.tensor([[0.0, 0.01, 0.0]]), torch.tensor([[0.1, 0.0, -1.1]]))
     true = transformation_from_parameters(torch.tensor([[0.0, 0.0, 0.002]]), torch.tensor([[0.0, 0.0, -1.0]]))
     h = pv.hybrid_poses(own, true)

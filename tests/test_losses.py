@@ -376,17 +376,13 @@ def test_loss_balance_measures_each_terms_gradient_on_the_depth_decoder():
     """benchmarks/loss_balance.py: the consistency term's gradient on the multi-frame depth decoder
     follows its weight (x2 weight, x2 norm; weight 0, none), the photometric term's does not, and the
     inconsistent share is that of the loss's own mask."""
-    import importlib.util
-    from pathlib import Path
+    from tests.benchmark_scripts import load_benchmark
 
     from dsdepth.config import get_preset
     from dsdepth.model.model import DSDepth
     from tests.conftest import make_batch, model_config
 
-    spec = importlib.util.spec_from_file_location(
-        "loss_balance", Path(__file__).resolve().parent.parent / "benchmarks" / "loss_balance.py")
-    lb = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(lb)
+    lb = load_benchmark("loss_balance")
     cfg = get_preset("tiny")
     cfg.model = model_config("tiny", height=64, width=64)
     torch.manual_seed(0)

@@ -255,12 +255,9 @@ def test_outline_errors_put_a_bled_rim_on_the_rim_side_and_nowhere_else():
     """benchmarks/outline_errors.py: a 10 m box on a 40 m wall. The truth scores 0 everywhere; the truth with
     the wall bled 1 px into the box (far_bleed) is wrong exactly on the box's rim, by +3 (40 / 10 - 1), on each
     side, and right on the wall; the error's share then sits within 1 px of the outline."""
-    import importlib.util
-    from pathlib import Path
+    from tests.benchmark_scripts import load_benchmark
 
-    spec = importlib.util.spec_from_file_location("outline_errors", Path(__file__).parents[1] / "benchmarks" / "outline_errors.py")
-    oe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(oe)
+    oe = load_benchmark("outline_errors")
     gt = np.full((20, 30), 40.0, np.float32)
     gt[5:15, 8:20] = 10.0
     exact = oe.outline_table([gt], [gt.copy()])
@@ -281,16 +278,14 @@ def test_outline_errors_put_a_bled_rim_on_the_rim_side_and_nowhere_else():
 def test_error_by_depth_puts_an_error_in_its_own_band():
     """benchmarks/error_by_depth.py: a prediction right everywhere but 10% too far on the 40-80 m pixels (a
     minority, so the median ratio stays 1) reads AbsRel 0.1 and all the error in that band, 0 in the others."""
-    import importlib.util
     import sys
-    from pathlib import Path
 
-    bench = Path(__file__).parents[1] / "benchmarks"
-    sys.path.insert(0, str(bench))  # the script imports outline_errors as its neighbour
+    from tests.benchmark_scripts import BENCHMARKS, load_benchmark
+
+    bench = str(BENCHMARKS)
+    sys.path.insert(0, bench)  # the script imports outline_errors as its neighbour
     try:
-        spec = importlib.util.spec_from_file_location("error_by_depth", bench / "error_by_depth.py")
-        ebd = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(ebd)
+        ebd = load_benchmark("error_by_depth")
         gt = np.full((10, 10), 8.0, np.float32)
         gt[:2] = 50.0
         gt[2:4] = 15.0
@@ -298,7 +293,7 @@ def test_error_by_depth_puts_an_error_in_its_own_band():
         pred[:2] *= 1.1
         rows = {r["band"]: r for r in ebd.band_table([gt], [pred])}
     finally:
-        sys.path.remove(str(bench))
+        sys.path.remove(bench)
     far = rows[(40.0, 80.0)]
     assert np.isclose(far["pixel_share"], 0.2) and np.isclose(far["abs_rel"], 0.1) and np.isclose(far["abs_rel_share"], 1.0)
     assert np.isclose(far["rmse"], 5.0) and np.isclose(far["sq_share"], 1.0)

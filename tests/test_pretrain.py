@@ -13,19 +13,10 @@ from dsdepth.model.geometry import normalised_to_pixels
 from dsdepth.model.model import DSDepth
 from dsdepth.model.networks.decoders import disp_to_depth
 from dsdepth.training import pretrain as P
+from tests.benchmark_scripts import load_benchmark
 from tests.train_utils import micro_config
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _benchmark(name):
-    """A script of benchmarks/ loaded as a module (they are scripts, not a package)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _arg(cmd, flag):
@@ -285,7 +276,7 @@ def test_stages_train_only_their_modules_resume_and_join(tmp_path):
 def test_pipeline_queue_trains_every_ablation_row_from_the_same_start():
     """benchmarks/pipeline_synthetic.py: each Table-5 row is the full run's command with its own
     fusion / APM / PD switches (and flow net off for static only), from the same pretraining and seed."""
-    pipe = _benchmark("pipeline_synthetic")
+    pipe = load_benchmark("pipeline_synthetic")
     jobs = pipe.jobs_for(Path("P"), [0, 2], [], 1000)
     assert set(jobs) >= {"full", "static", "full-s2", "static-s2", "row1", "row5", "row3-s2"}
     full = jobs["full"][0]
@@ -312,7 +303,7 @@ def test_pipeline_queue_ends_with_the_stages_that_made_the_shipped_checkpoint(tm
     """pipeline_synthetic: after full-refit, the shipped checkpoint's stages run in the README's order, each
     from the one before (a stage started from the wrong folder would ship another model), with the README's
     steps and rates; they are part of the default queue, once (not per seed)."""
-    pipe = _benchmark("pipeline_synthetic")
+    pipe = load_benchmark("pipeline_synthetic")
     jobs = pipe.jobs_for(Path("P"), [0, 1], [], 1000)
     chain = [("ship-pose", "pose", [], (), "4800", None), ("ship-refit", "flow", ["P/full-refit", "P/ship-pose"],
              ("full-refit", "ship-pose"), "1600", "1e-4"),
@@ -576,7 +567,7 @@ def test_ablation_on_the_shipped_recipe_differs_from_its_last_stage_only_by_the_
     import subprocess
     import sys
 
-    pipe = _benchmark("pipeline_synthetic")
+    pipe = load_benchmark("pipeline_synthetic")
     jobs = pipe.jobs_for(Path("P"), [0, 1, 2], [])
     for recipe, shipped_name, static_name in (("final4", "ship-final4", "ship-static4"),
                                                ("final2", "ship-final2", "ship-static")):
@@ -641,7 +632,7 @@ def test_ablation_on_the_shipped_chain_repeats_its_three_stages_per_seed_and_row
     import subprocess
     import sys
 
-    pipe = _benchmark("pipeline_synthetic")
+    pipe = load_benchmark("pipeline_synthetic")
     jobs = pipe.jobs_for(Path("P"), [0, 1, 2], [])
     for seed in (0, 1, 2):
         tail = "" if seed == 0 else f"-s{seed}"
@@ -726,7 +717,7 @@ def test_a_continued_training_job_starts_as_a_copy_that_resumes_without_start_we
     """pipeline_synthetic.prepare: ship-teach2 copies ship-teach (its checkpoints, not its done.json) and then
     resumes it, so its --weights are dropped (dsviz train --resume refuses them); a fresh training job keeps
     its start weights; an existing copy is not made again."""
-    pipe = _benchmark("pipeline_synthetic")
+    pipe = load_benchmark("pipeline_synthetic")
     jobs = pipe.jobs_for(tmp_path, [0], [])
     teach = tmp_path / "ship-teach"
     (teach / "weights_2400").mkdir(parents=True)
@@ -753,7 +744,7 @@ def test_a_continued_training_job_starts_as_a_copy_that_resumes_without_start_we
 def test_pipeline_queue_at_another_size_fine_tunes_every_stage_from_init():
     """pipeline_synthetic.jobs_for(size=, init=, pretrain_steps=): every job (pretraining included) runs at
     the size; each stage starts from init's same stage, accepting its other size; the step counts apply."""
-    pipe = _benchmark("pipeline_synthetic")
+    pipe = load_benchmark("pipeline_synthetic")
     jobs = pipe.jobs_for(Path("P"), [0], [], 1000, size=(512, 192), init="I", pretrain_steps={"pose": 300, "flow": 40},
                         pretrain_lr={"pose": 1e-4})
     for name, (cmd, _) in jobs.items():
@@ -774,7 +765,7 @@ def test_pipeline_queue_from_one_weights_folder_starts_every_stage_from_it():
     """pipeline_synthetic.jobs_for(init_weights=W): pose and matching start from W; the flow stage loads W
     whole and then this queue's matching layers (a swapped order would throw the new matching stage away);
     init and init_weights together are refused."""
-    pipe = _benchmark("pipeline_synthetic")
+    pipe = load_benchmark("pipeline_synthetic")
     jobs = pipe.jobs_for(Path("P"), [0], [], 1000, size=(512, 192), init_weights="demo")
     assert _arg(jobs["pose"][0], "--weights") == ["demo"] and _arg(jobs["matching"][0], "--weights") == ["demo"]
     assert _arg(jobs["flow"][0], "--weights") == ["demo", "P/pre-matching"]
@@ -793,7 +784,7 @@ def test_ablation_reads_each_row_from_the_queue_job_that_trains_it():
     import subprocess
     import sys
 
-    abl, pipe = _benchmark("ablation_synthetic"), _benchmark("pipeline_synthetic")
+    abl, pipe = load_benchmark("ablation_synthetic"), load_benchmark("pipeline_synthetic")
     jobs = pipe.jobs_for(Path("P"), [0, 1], [], 1000)
     for i, (_, fusion, apm, pd) in enumerate(abl.ROWS):
         for seed in (0, 1):
@@ -811,7 +802,7 @@ def test_ablation_reads_each_row_from_the_queue_job_that_trains_it():
 def test_ablation_caches_each_test_split_in_its_own_file(tmp_path, monkeypatch):
     """ablation_synthetic.evaluate: a run scored on a larger test split keeps the default split's scores
     (one file per split), and each split's scores come back from its own cache."""
-    abl = _benchmark("ablation_synthetic")
+    abl = load_benchmark("ablation_synthetic")
     run = tmp_path / "run"
     (run / "best").mkdir(parents=True)
     (run / "best" / "depth.pth").write_bytes(b"w")

@@ -1,17 +1,9 @@
 """benchmarks/plot_training_curve.py: --chain draws a checkpoint's successive stages end to end, each offset by
 the training steps of the stages before it (not by their last validation)."""
-import importlib.util
 import json
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("plot_training_curve", REPO / "benchmarks" / "plot_training_curve.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.benchmark_scripts import load_benchmark
 
 
 def _run(folder: Path, val_steps, last_step=None) -> Path:
@@ -25,7 +17,7 @@ def _run(folder: Path, val_steps, last_step=None) -> Path:
 
 
 def test_chain_offsets_are_the_training_steps_before(tmp_path):
-    plot = _script()
+    plot = load_benchmark("plot_training_curve")
     teach = _run(tmp_path / "teach", [250, 500, 750], last_step=1000)  # its last validation before its last step
     final = _run(tmp_path / "final", [300, 600], last_step=600)
     decay = _run(tmp_path / "decay", [100, 200])  # no losses.jsonl: its last validation
