@@ -1,6 +1,7 @@
-"""Latency of one page request, as a user sees it: gradio_client uploads an example pair (640x192)
+"""Latency of one page request, as a user sees it: gradio_client uploads an example pair (at its own size)
 to the launched app and waits for every output (images, .glb, .npz, .ply). Prints the median of
-ten after one warm-up request, and the server-side split (model vs. total) the page reports.
+ten after one warm-up request, the server-side split (model vs. total) the page reports, and one click
+on the frame's centre (the matching-probability curves).
 
     .venv/bin/python benchmarks/bench_gradio.py [--weights demo|DIR] [--threads 1] [-n 10]
 """
@@ -36,6 +37,8 @@ def main() -> int:
 
     ex = io.EXAMPLES_DIR / a.example
     K = np.loadtxt(ex / "K.txt")
+    from PIL import Image
+    w, h = Image.open(ex / "cur.png").size  # the examples follow the preset's camera: click inside them
     t0 = time.perf_counter()
     app = DemoApp(a.weights, threads=a.threads)
     t_start = time.perf_counter() - t0
@@ -57,11 +60,11 @@ def main() -> int:
             model.append(float(m.group(1)))
             server.append(float(m.group(2)))
         t = time.perf_counter()
-        client.predict(100, 100, api_name="/curve")
+        client.predict(w // 2, h // 2, api_name="/curve")
         t_click = time.perf_counter() - t
     finally:
         app.close()
-    print(f"weights {a.weights}, example {a.example} 640x192 -> network {app.predictor.network_size}, "
+    print(f"weights {a.weights}, example {a.example} {w}x{h} -> network {app.predictor.network_size}, "
           f"torch threads {torch.get_num_threads()}, {os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}")
     print(f"start-up incl. warm-up: {t_start:.1f} s")
     print(f"{'per request (n=%d)' % a.n:28s} {'median':>8s} {'min':>8s} {'max':>8s}")
