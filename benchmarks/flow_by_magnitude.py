@@ -1,0 +1,94 @@
+"""The residual flow's error by the size of the true residual, per weights folder (synthetic test split).
+
+On the moving pixels (`region_masks`' "moving", H x W) of each test frame, the flow net's residual flow
+(`Diagnostics.residual_flow`, px) against the true residual (`true_residual_flow`: the true flow minus the
+rigid flow of the true depth and motion), pooled into bands of the true residual's length: per band its share
+of the moving pixels, the mean true length, the end-point error (EPE) and EPE / true length, the flow's mean
+length, and its gain along the true direction (mean of f . t / |t|^2: 1 = full length, 0 = no flow). The
+same table is printed for the test split's first `--first` sequences (the 72-image split of `dsviz eval
+--synthetic-sequences 12 --synthetic-frames 8`) and for the rest, so that a difference between the two reads
+as more large motions or as a worse flow at the same motions.
+
+    .venv/bin/python benchmarks/flow_by_magnitude.py --weights demo [--test-sequences 36 --test-frames 8]
+"""
+from __future__ import annotations
+
+import numpy as np
+
+BANDS = (0.0, 2.0, 4.0, 8.0, 16.0, 32.0, float("inf"))  # px, the true residual's length
+
+
+def flow_pixels(model, loader):
+    """Per moving pixel of every test frame: (true residual length px, EPE px, flow length px, gain along the
+    true direction, frame index), numpy arrays pooled in the loader's order."""
+    import torch
+
+    from dsdepth.evaluation.diagnostic_metrics import region_masks, true_residual_flow
+
+    cols = {k: [] for k in ("true", "epe", "length", "gain", "frame")}
+    frame = 0
+    model.eval()
+    with torch.no_grad():
+        for batch in loader:
+            d = model(batch, diagnostics=True, source_frames=[-1]).diagnostics
+            regions = region_masks(d.gt_depth.float(), d.gt_dynamic_mask, d.gt_occlusion)
+            target = true_residual_flow(d, regions["all"])
+            flow = d.residual_flow.float()
+            for i in range(flow.shape[0]):
+                m = regions["moving"][i]
+                t, f = target[i][:, m], flow[i][:, m]  # 2 x N px
+                tn = t.norm(dim=0)
+                cols["true"].append(tn.numpy())
+                cols["epe"].append((f - t).norm(dim=0).numpy())
+                cols["length"].append(f.norm(dim=0).numpy())
+                cols["gain"].append(((f * t).sum(0) / tn.clamp_min(1e-6) ** 2).numpy())
+                cols["frame"].append(np.full(tn.shape, frame))
+                frame += 1
+    return {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
+
+
+def band_rows(px, bands=BANDS) -> list:
+    """[{"band", "share", "true", "epe", "epe_ratio", "length", "gain"}] over lo <= |true| < hi."""
+    rows = []
+    n_all = max(px["true"].size, 1)
+    for lo, hi in zip(bands[:-1], bands[1:]):
+        m = (px["true"] >= lo) & (px["true"] < hi)
+        rows.append(summary(px, m, (lo, hi), n_all))
+    return rows
+
+
+def summary(px, m, band, n_all) -> dict:
+    n = int(m.sum())
+    if n == 0:
+        return {"band": band, "share": 0.0, "true": 0.0, "epe": 0.0, "epe_ratio": 0.0, "length": 0.0, "gain": 0.0}
+    true, epe = float(px["true"][m].mean()), float(px["epe"][m].mean())
+    return {"band": band, "share": n / n_all, "true": true, "epe": epe, "epe_ratio": epe / max(true, 1e-12),
+            "length": float(px["length"][m].mean()), "gain": float(np.median(px["gain"][m]))}
+
+
+def main(argv=None):
+    from weights_split import each_folder, parser
+
+    ap = parser(__doc__, sequences=36, frames=8)
+    ap.add_argument("--first", type=int, default=12, help="sequences of the first part (default 12: the 72 images)")
+    a = ap.parse_args(argv)
+    for w, model, loader in each_folder(a, batch_size=4):
+        px = flow_pixels(model, loader)
+        per_seq = len(loader.dataset) // a.test_sequences  # frames scored per sequence, in sequence order
+        first = px["frame"] < a.first * per_seq
+        print(f"\n{w}: synthetic test split, {len(loader.dataset)} frames, {px['true'].size} moving pixels")
+        for part, m in (("all", np.ones(first.shape, bool)), (f"the first {a.first} sequences", first),
+                        ("the rest", ~first)):
+            sub = {k: v[m] for k, v in px.items()}
+            print(f"\n{part}: {int(m.sum())} moving pixels\n")
+            print("| true residual (px) | moving pixels | true length | EPE (px) | EPE / true | flow length | gain (median) |")
+            print("|---|---|---|---|---|---|---|")
+            n = max(sub["true"].size, 1)
+            rows = [(f"{lo:g}-{hi:g}", r) for r, (lo, hi) in zip(band_rows(sub), zip(BANDS[:-1], BANDS[1:]))]
+            for name, r in rows + [("all", summary(sub, np.ones(sub["true"].size, bool), None, n))]:
+                print(f"| {name} | {r['share']:.3f} | {r['true']:.2f} | {r['epe']:.2f} | {r['epe_ratio']:.1%} | "
+                      f"{r['length']:.2f} | {r['gain']:.2f} |")
+
+
+if __name__ == "__main__":
+    main()

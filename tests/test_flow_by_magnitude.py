@@ -1,0 +1,47 @@
+"""benchmarks/flow_by_magnitude.py: the moving pixels' residual-flow error, by the true residual's length."""
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from tests.benchmark_scripts import load_benchmark
+from tests.conftest import make_batch, model_config
+from dsdepth.model.model import DSDepth
+
+
+def _moving_block_batch(cfg):
+    """One 64x64 frame pair: the camera moves 0.5 along x; a 32x32 block moves (3, -1.5) px more than that."""
+    from dsdepth.model.geometry import rigid_flow
+
+    batch = make_batch(cfg, batch_size=1, gt=True)
+    T = batch["gt_pose/-1"].clone()
+    T[:, 0, 3] = 0.5
+    batch["gt_pose/-1"] = T
+    extra = torch.zeros(1, 2, 64, 64)
+    extra[:, 0, 16:48, 16:48] = 3.0
+    extra[:, 1, 16:48, 16:48] = -1.5
+    batch["gt_flow"] = rigid_flow(batch["gt_depth"], batch["K/0"], T) + extra
+    batch["gt_dynamic_mask"][:, :, 16:48, 16:48] = 1.0
+    return batch
+
+
+def test_the_true_residual_scores_zero_error_and_full_gain_and_a_net_does_not():
+    fm = load_benchmark("flow_by_magnitude")
+    torch.manual_seed(0)
+    cfg = model_config("tiny", height=64, width=64)
+    batch = _moving_block_batch(cfg)
+    net = DSDepth(cfg).eval()
+    oracle = DSDepth(replace(cfg, oracle_residual_flow=True)).eval()
+    oracle.load_state_dict(net.state_dict())
+
+    px = fm.flow_pixels(oracle, [batch])
+    assert px["true"].size == 32 * 32  # the block's pixels, the moving region
+    np.testing.assert_allclose(px["true"], np.hypot(3.0, 1.5), rtol=1e-4)
+    assert px["epe"].max() < 1e-3 and np.allclose(px["gain"], 1.0, atol=1e-3)
+    rows = fm.band_rows(px)
+    assert [r["share"] for r in rows] == [0.0, 1.0, 0.0, 0.0, 0.0, 0.0]  # 3.35 px lies in the 2-4 band
+    assert rows[1]["epe_ratio"] < 1e-3
+
+    got = fm.flow_pixels(net, [batch])  # a random flow net: its own flow, not the truth
+    assert got["epe"].mean() > 0.1
+    assert abs(fm.band_rows(got)[1]["epe"] - got["epe"].mean()) < 1e-6
