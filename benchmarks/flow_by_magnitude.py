@@ -9,7 +9,7 @@ same table is printed for the test split's first `--first` sequences (the 72-ima
 --synthetic-sequences 12 --synthetic-frames 8`) and for the rest, so that a difference between the two reads
 as more large motions or as a worse flow at the same motions.
 
-    .venv/bin/python benchmarks/flow_by_magnitude.py --weights demo [--test-sequences 36 --test-frames 8]
+    .venv/bin/python benchmarks/flow_by_magnitude.py --weights demo [--test-sequences 36 --test-frames 8] [--per-sequence]
 """
 from __future__ import annotations
 
@@ -71,6 +71,7 @@ def main(argv=None):
 
     ap = parser(__doc__, sequences=36, frames=8)
     ap.add_argument("--first", type=int, default=12, help="sequences of the first part (default 12: the 72 images)")
+    ap.add_argument("--per-sequence", action="store_true", help="also one row per test sequence")
     a = ap.parse_args(argv)
     for w, model, loader in each_folder(a, batch_size=4):
         px = flow_pixels(model, loader)
@@ -87,6 +88,14 @@ def main(argv=None):
             rows = [(f"{lo:g}-{hi:g}", r) for r, (lo, hi) in zip(band_rows(sub), zip(BANDS[:-1], BANDS[1:]))]
             for name, r in rows + [("all", summary(sub, np.ones(sub["true"].size, bool), None, n))]:
                 print(f"| {name} | {r['share']:.3f} | {r['true']:.2f} | {r['epe']:.2f} | {r['epe_ratio']:.1%} | "
+                      f"{r['length']:.2f} | {r['gain']:.2f} |")
+        if a.per_sequence:
+            seq = px["frame"] // per_seq
+            print("\n| sequence | moving pixels | true length | EPE (px) | EPE / true | flow length | gain (median) |")
+            print("|---|---|---|---|---|---|---|")
+            for i in range(a.test_sequences):
+                r = summary(px, seq == i, None, px["true"].size)
+                print(f"| {i} | {int((seq == i).sum())} | {r['true']:.2f} | {r['epe']:.2f} | {r['epe_ratio']:.1%} | "
                       f"{r['length']:.2f} | {r['gain']:.2f} |")
 
 
