@@ -4,7 +4,9 @@ On the moving pixels (`region_masks`' "moving", H x W) of each test frame, the f
 (`Diagnostics.residual_flow`, px) against the true residual (`true_residual_flow`: the true flow minus the
 rigid flow of the true depth and motion), pooled into bands of the true residual's length: per band its share
 of the moving pixels, the mean true length, the end-point error (EPE) and EPE / true length, the flow's mean
-length, and its gain along the true direction (mean of f . t / |t|^2: 1 = full length, 0 = no flow). The
+length, and its gain along the true direction (median of f . t / |t|^2: 1 = full length, 0 = no flow);
+with `--per-sequence`, one row per sequence with its teacher's error on the moving pixels (the flow net
+reads a source frame warped with the teacher's depth, and the true residual is read against the true depth). The
 same table is printed for the test split's first `--first` sequences (the 72-image split of `dsviz eval
 --synthetic-sequences 12 --synthetic-frames 8`) and for the rest, so that a difference between the two reads
 as more large motions or as a worse flow at the same motions.
@@ -20,12 +22,13 @@ BANDS = (0.0, 2.0, 4.0, 8.0, 16.0, 32.0, float("inf"))  # px, the true residual'
 
 def flow_pixels(model, loader):
     """Per moving pixel of every test frame: (true residual length px, EPE px, flow length px, gain along the
-    true direction, frame index), numpy arrays pooled in the loader's order."""
+    true direction, the teacher depth's signed relative error (unscaled), frame index), numpy arrays pooled in
+    the loader's order."""
     import torch
 
     from dsdepth.evaluation.diagnostic_metrics import region_masks, true_residual_flow
 
-    cols = {k: [] for k in ("true", "epe", "length", "gain", "frame")}
+    cols = {k: [] for k in ("true", "epe", "length", "gain", "teacher_rel", "frame")}
     frame = 0
     model.eval()
     with torch.no_grad():
@@ -42,6 +45,8 @@ def flow_pixels(model, loader):
                 cols["epe"].append((f - t).norm(dim=0).numpy())
                 cols["length"].append(f.norm(dim=0).numpy())
                 cols["gain"].append(((f * t).sum(0) / tn.clamp_min(1e-6) ** 2).numpy())
+                g = d.gt_depth[i, 0][m].float()  # the flow net's input is warped with the teacher's depth
+                cols["teacher_rel"].append(((d.mono_depth[i, 0][m].float() - g) / g).numpy())
                 cols["frame"].append(np.full(tn.shape, frame))
                 frame += 1
     return {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
@@ -91,12 +96,16 @@ def main(argv=None):
                       f"{r['length']:.2f} | {r['gain']:.2f} |")
         if a.per_sequence:
             seq = px["frame"] // per_seq
-            print("\n| sequence | moving pixels | true length | EPE (px) | EPE / true | flow length | gain (median) |")
-            print("|---|---|---|---|---|---|---|")
+            print("\n| sequence | moving pixels | true length | EPE (px) | EPE / true | flow length | gain (median) | "
+                  "teacher AbsRel, unscaled (signed mean) |")
+            print("|---|---|---|---|---|---|---|---|")
             for i in range(a.test_sequences):
-                r = summary(px, seq == i, None, px["true"].size)
-                print(f"| {i} | {int((seq == i).sum())} | {r['true']:.2f} | {r['epe']:.2f} | {r['epe_ratio']:.1%} | "
-                      f"{r['length']:.2f} | {r['gain']:.2f} |")
+                m = seq == i
+                r = summary(px, m, None, px["true"].size)
+                t = px["teacher_rel"][m]
+                print(f"| {i} | {int(m.sum())} | {r['true']:.2f} | {r['epe']:.2f} | {r['epe_ratio']:.1%} | "
+                      f"{r['length']:.2f} | {r['gain']:.2f} | {np.abs(t).mean() if t.size else 0:.3f} "
+                      f"({t.mean() if t.size else 0:+.3f}) |")
 
 
 if __name__ == "__main__":

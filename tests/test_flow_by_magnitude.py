@@ -38,6 +38,9 @@ def test_the_true_residual_scores_zero_error_and_full_gain_and_a_net_does_not():
     assert px["true"].size == 32 * 32  # the block's pixels, the moving region
     np.testing.assert_allclose(px["true"], np.hypot(3.0, 1.5), rtol=1e-4)
     assert px["epe"].max() < 1e-3 and np.allclose(px["gain"], 1.0, atol=1e-3)
+    with torch.no_grad():
+        mono = oracle(batch, diagnostics=True).diagnostics.mono_depth[0, 0, 16:48, 16:48].reshape(-1).numpy()
+    np.testing.assert_allclose(px["teacher_rel"], (mono - 10.0) / 10.0, rtol=1e-5)  # the fixture's truth: 10 m
     rows = fm.band_rows(px)
     assert [r["share"] for r in rows] == [0.0, 1.0, 0.0, 0.0, 0.0, 0.0]  # 3.35 px lies in the 2-4 band
     assert rows[1]["epe_ratio"] < 1e-3
