@@ -66,6 +66,23 @@ def make_batch(preset="tiny", batch_size: int = 2, seed: int = 0, frames=(-1, 0,
     return batch
 
 
+def moving_block_batch(cfg, residual=(3.0, -1.5)) -> dict:
+    """`make_batch(cfg, batch_size=1, gt=True)` at 64 x 64 with the camera moving 0.5 along x (gt_pose/-1)
+    and a 32 x 32 block (rows and columns 16-47) moving `residual` px (x, y) further than that motion explains:
+    gt_flow = the rigid flow of gt_depth + that residual, gt_dynamic_mask = 1 on the block."""
+    from dsdepth.model.geometry import rigid_flow
+
+    batch = make_batch(cfg, batch_size=1, gt=True)
+    T = batch["gt_pose/-1"].clone()
+    T[:, 0, 3] = 0.5
+    batch["gt_pose/-1"] = T
+    extra = torch.zeros(1, 2, cfg.height, cfg.width)
+    extra[:, 0, 16:48, 16:48] = residual[0]
+    extra[:, 1, 16:48, 16:48] = residual[1]
+    batch["gt_flow"] = rigid_flow(batch["gt_depth"], batch["K/0"], T) + extra
+    batch["gt_dynamic_mask"][:, :, 16:48, 16:48] = 1.0
+    return batch
+
 @pytest.fixture
 def batch_factory():
     return make_batch

@@ -5,31 +5,15 @@ import numpy as np
 import torch
 
 from tests.benchmark_scripts import load_benchmark
-from tests.conftest import make_batch, model_config
+from tests.conftest import model_config, moving_block_batch
 from dsdepth.model.model import DSDepth
-
-
-def _moving_block_batch(cfg):
-    """One 64x64 frame pair: the camera moves 0.5 along x; a 32x32 block moves (3, -1.5) px more than that."""
-    from dsdepth.model.geometry import rigid_flow
-
-    batch = make_batch(cfg, batch_size=1, gt=True)
-    T = batch["gt_pose/-1"].clone()
-    T[:, 0, 3] = 0.5
-    batch["gt_pose/-1"] = T
-    extra = torch.zeros(1, 2, 64, 64)
-    extra[:, 0, 16:48, 16:48] = 3.0
-    extra[:, 1, 16:48, 16:48] = -1.5
-    batch["gt_flow"] = rigid_flow(batch["gt_depth"], batch["K/0"], T) + extra
-    batch["gt_dynamic_mask"][:, :, 16:48, 16:48] = 1.0
-    return batch
 
 
 def test_the_true_residual_scores_zero_error_and_full_gain_and_a_net_does_not():
     fm = load_benchmark("flow_by_magnitude")
     torch.manual_seed(0)
     cfg = model_config("tiny", height=64, width=64)
-    batch = _moving_block_batch(cfg)
+    batch = moving_block_batch(cfg)  # a 32x32 block moving (3, -1.5) px beyond the camera
     net = DSDepth(cfg).eval()
     oracle = DSDepth(replace(cfg, oracle_residual_flow=True)).eval()
     oracle.load_state_dict(net.state_dict())

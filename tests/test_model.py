@@ -6,7 +6,7 @@ from dataclasses import replace
 import pytest
 import torch
 
-from tests.conftest import make_batch, model_config
+from tests.conftest import make_batch, model_config, moving_block_batch
 from dsdepth.config import LossConfig, get_preset
 from dsdepth.model.cost_volume import build_cost_volumes
 from dsdepth.training.losses import DSDepthLoss
@@ -383,18 +383,12 @@ def test_freeze_reasons_are_independent():
 
 
 def test_oracle_residual_flow_replaces_the_flow_net_in_volume_warps_and_diagnostics():
-    from dsdepth.model.geometry import rigid_flow
-
     torch.manual_seed(0)
     cfg = model_config("tiny", height=64, width=64)
-    batch = make_batch(cfg, batch_size=1, gt=True)
-    T = batch["gt_pose/-1"].clone()
-    T[:, 0, 3] = 0.5
-    batch["gt_pose/-1"] = T
+    batch = moving_block_batch(cfg, residual=(3.0, -1.5))  # a block moving 3 px further than the camera explains
     extra = torch.zeros(1, 2, 64, 64)
-    extra[:, 0, 16:48, 16:48] = 3.0  # a block moving 3 px further than the camera motion explains
+    extra[:, 0, 16:48, 16:48] = 3.0
     extra[:, 1, 16:48, 16:48] = -1.5
-    batch["gt_flow"] = rigid_flow(batch["gt_depth"], batch["K/0"], T) + extra
     net = DSDepth(cfg).eval()
     oracle = DSDepth(replace(cfg, oracle_residual_flow=True)).eval()
     oracle.load_state_dict(net.state_dict())
@@ -412,18 +406,11 @@ def test_oracle_residual_flow_replaces_the_flow_net_in_volume_warps_and_diagnost
 
 def test_consistency_cost_dynamic_reads_the_dynamic_volume():
     from dsdepth.model.cost_volume import lowest_cost_depth
-    from dsdepth.model.geometry import rigid_flow
 
     torch.manual_seed(0)
     # a moving block (the true residual flow in the dynamic volume), so that CV_com and CV_D differ
     cfg = replace(model_config("tiny", height=64, width=64), oracle_residual_flow=True)
-    batch = make_batch(cfg, batch_size=1, gt=True)
-    T = batch["gt_pose/-1"].clone()
-    T[:, 0, 3] = 0.5
-    batch["gt_pose/-1"] = T
-    extra = torch.zeros(1, 2, 64, 64)
-    extra[:, 0, 16:48, 16:48] = 6.0
-    batch["gt_flow"] = rigid_flow(batch["gt_depth"], batch["K/0"], T) + extra
+    batch = moving_block_batch(cfg, residual=(6.0, 0.0))
     lowest = {}
     for form in ("dynamic", "complementary"):
         torch.manual_seed(0)
