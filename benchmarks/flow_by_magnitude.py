@@ -4,12 +4,12 @@ On the moving pixels (`region_masks`' "moving", H x W) of each test frame, the f
 (`Diagnostics.residual_flow`, px) against the true residual (`true_residual_flow`: the true flow minus the
 rigid flow of the true depth and motion), pooled into bands of the true residual's length: per band its share
 of the moving pixels, the mean true length, the end-point error (EPE) and EPE / true length, the flow's mean
-length, and its gain along the true direction (median of f . t / |t|^2: 1 = full length, 0 = no flow);
-with `--per-sequence`, one row per sequence with its teacher's error on the moving pixels (the flow net
-reads a source frame warped with the teacher's depth, and the true residual is read against the true depth). The
+length, and its gain along the true direction (median of f . t / |t|^2: 1 = full length, 0 = no flow). The
 same table is printed for the test split's first `--first` sequences (the 72-image split of `dsviz eval
 --synthetic-sequences 12 --synthetic-frames 8`) and for the rest, so that a difference between the two reads
-as more large motions or as a worse flow at the same motions.
+as more large motions or as a worse flow at the same motions. With `--per-sequence`, one row per sequence
+with its teacher's error on the moving pixels (the flow net reads a source frame warped with the teacher's
+depth, while the true residual is read against the true depth).
 
     .venv/bin/python benchmarks/flow_by_magnitude.py --weights demo [--test-sequences 36 --test-frames 8] [--per-sequence]
 """
@@ -63,6 +63,8 @@ def band_rows(px, bands=BANDS) -> list:
 
 
 def summary(px, m, band, n_all) -> dict:
+    """One row over the pixels of mask m: share of n_all, mean true length, EPE, EPE / mean true length, mean
+    flow length, median gain (zeros where m selects nothing)."""
     n = int(m.sum())
     if n == 0:
         return {"band": band, "share": 0.0, "true": 0.0, "epe": 0.0, "epe_ratio": 0.0, "length": 0.0, "gain": 0.0}
