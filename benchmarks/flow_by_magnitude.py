@@ -92,7 +92,7 @@ def main(argv=None):
             print("| true residual (px) | moving pixels | true length | EPE (px) | EPE / true | flow length | gain (median) |")
             print("|---|---|---|---|---|---|---|")
             n = max(sub["true"].size, 1)
-            rows = [(f"{lo:g}-{hi:g}", r) for r, (lo, hi) in zip(band_rows(sub), zip(BANDS[:-1], BANDS[1:]))]
+            rows = [("{:g}-{:g}".format(*r["band"]), r) for r in band_rows(sub)]
             for name, r in rows + [("all", summary(sub, np.ones(sub["true"].size, bool), None, n))]:
                 print(f"| {name} | {r['share']:.3f} | {r['true']:.2f} | {r['epe']:.2f} | {r['epe_ratio']:.1%} | "
                       f"{r['length']:.2f} | {r['gain']:.2f} |")

@@ -67,9 +67,9 @@ def make_batch(preset="tiny", batch_size: int = 2, seed: int = 0, frames=(-1, 0,
 
 
 def moving_block_batch(cfg, residual=(3.0, -1.5)) -> dict:
-    """`make_batch(cfg, batch_size=1, gt=True)` at 64 x 64 with the camera moving 0.5 along x (gt_pose/-1)
-    and a 32 x 32 block (rows and columns 16-47) moving `residual` px (x, y) further than that motion explains:
-    gt_flow = the rigid flow of gt_depth + that residual, gt_dynamic_mask = 1 on the block."""
+    """`make_batch(cfg, batch_size=1, gt=True)` (cfg at least 48 x 48; the tests use 64 x 64) with the camera
+    moving 0.5 along x (gt_pose/-1) and a 32 x 32 block (rows and columns 16-47) moving `residual` px (x, y)
+    further than that motion explains: gt_flow = the rigid flow of gt_depth + that residual, gt_dynamic_mask = 1 on the block."""
     from dsdepth.model.geometry import rigid_flow
 
     batch = make_batch(cfg, batch_size=1, gt=True)
