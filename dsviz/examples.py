@@ -33,6 +33,35 @@ def list_examples(root: Path = EXAMPLES_DIR) -> List[Dict[str, object]]:
     return out
 
 
+# test-split seeds chosen among 0-15 for a street with moving cars in view (12%, 33% and 4% of their pixels)
+EXAMPLE_SEEDS = (2, 12, 4)
+EXAMPLE_FRAME = 5
+
+
+def shipped_model_size() -> tuple:
+    """(W, H) the shipped checkpoint (assets/demo_weights) was trained at, from its dsviz_config.json."""
+    import json
+
+    from dsdepth.predictor import demo_weights
+
+    model = json.loads((demo_weights() / "dsviz_config.json").read_text())["model"]
+    return int(model["width"]), int(model["height"])
+
+
+def write_shipped_examples(root: Path = EXAMPLES_DIR, log=print) -> List[Path]:
+    """(Re)writes assets/examples/scene{0,1,2}: `write_example_pair` of EXAMPLE_SEEDS at EXAMPLE_FRAME, the whole
+    field of view at the shipped checkpoint's size (its own camera, so the page runs them without resizing)."""
+    from dsdepth.data.synthetic import write_example_pair
+
+    size, out = shipped_model_size(), []
+    for i, seed in enumerate(EXAMPLE_SEEDS):
+        d = Path(root) / f"scene{i}"
+        write_example_pair(d, seed=seed, size=size, frame=EXAMPLE_FRAME)
+        log(f"wrote {d}: test seed {seed}, frame {EXAMPLE_FRAME}, {size[0]}x{size[1]}")
+        out.append(d)
+    return out
+
+
 GROUND_TRUTH_FILES = {"depth": "depth.npz", "dynamic_mask": "dynamic_mask.png", "flow": "flow.npy",
                       "occlusion": "occlusion.png", "pose": "pose.txt"}
 

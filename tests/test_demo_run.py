@@ -15,13 +15,19 @@ def test_demo_run_continues_the_shipped_checkpoint(tmp_path, synth_cache):
     assert "--weights demo" in r.stdout  # `dsviz train --weights demo`, the shipped checkpoint by name
     assert "starting from the weights in" in r.stdout and "demo_weights" in r.stdout, r.stdout[-2000:]
     assert "done: step 1" in r.stdout
-    # the checkpoint's own loss and last schedule go on where they differ from the preset's, with its values
+    # the checkpoint's own loss, last schedule and size go on where they differ from the preset's, with its values
     saved = json.loads((REPO / "assets" / "demo_weights" / "dsviz_config.json").read_text())
     line = r.stdout.splitlines()[0].split()
     for item in (line[i + 1] for i, a in enumerate(line) if a == "--set"):
         key, value = item.split("=", 1)
         part, name = key.split(".")
-        assert part in ("loss", "train") and json.loads(value) == saved[part][name], item
+        assert part in ("loss", "train", "model") and json.loads(value) == saved[part][name], item
+    from dsdepth.config import get_preset
+    from dsviz.commands.demo_run import CARRIED_MODEL
+
+    tiny = get_preset("tiny").model
+    for k in CARRIED_MODEL:  # a checkpoint of another size than the preset's trains at its own (the shipped one)
+        assert (saved["model"][k] == getattr(tiny, k)) != (f"model.{k}={saved['model'][k]}" in line), k
     assert f"dsviz demo --weights {run / 'last'}" in r.stdout
     assert (run / "last" / "encoder.pth").is_file()
 

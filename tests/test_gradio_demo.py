@@ -375,17 +375,23 @@ def test_upload_without_truth_says_so_in_every_slot_that_needs_it(fake_upload, t
 
 
 def test_examples_carry_their_full_ground_truth(tmp_path):
-    """The shipped examples hold every truth file at 256x96 (the tiny camera's window), and `write_example_pair` writes what the
+    """The shipped examples hold every truth file at the shipped checkpoint's size, are what `write_shipped_examples`
+    writes now (so they follow the checkpoint: its size, the renderer), and `write_example_pair` writes what the
     renderer gives for that frame (read back through the page's own loader)."""
-    from dsdepth.data.synthetic import SequenceRenderer, relative_pose, sequence_seed, write_example_pair
+    from dsdepth.data.synthetic import EXAMPLE_FILES, SequenceRenderer, relative_pose, sequence_seed, write_example_pair
+    from dsviz.examples import EXAMPLES_DIR, shipped_model_size, write_shipped_examples
 
     names = [e["name"] for e in io.list_examples()]
     assert names == ["scene0", "scene1", "scene2"]
+    w, h = shipped_model_size()
     for e in io.list_examples():
         gt = io.load_ground_truth(e["dir"])
         assert sorted(gt) == ["depth", "dynamic_mask", "flow", "occlusion", "pose"], e["name"]
-        assert gt["depth"].shape == gt["dynamic_mask"].shape == gt["occlusion"].shape == (96, 256)
-        assert gt["flow"].shape == (96, 256, 2) and gt["dynamic_mask"].any() and (gt["depth"] > 0).any()
+        assert gt["depth"].shape == gt["dynamic_mask"].shape == gt["occlusion"].shape == (h, w)
+        assert gt["flow"].shape == (h, w, 2) and gt["dynamic_mask"].any() and (gt["depth"] > 0).any()
+    for d in write_shipped_examples(tmp_path, log=lambda *a: None):
+        for f in EXAMPLE_FILES:
+            assert (d / f).read_bytes() == (EXAMPLES_DIR / d.name / f).read_bytes(), f"{d.name}/{f}"
     write_example_pair(tmp_path / "ex", seed=4, size=(128, 64), frame=2, sensor=(256, 128))
     gt = io.load_ground_truth(tmp_path / "ex")
     seq = SequenceRenderer(sequence_seed(4, "test", 0), (128, 64), 3, sensor=(256, 128))

@@ -9,7 +9,7 @@ random weights unasked.
 
 From the shipped checkpoint the run continues the checkpoint's own last stage: its loss and the parts of
 its schedule that say what learns and how fast (`CARRIED_TRAIN`: the rate, the freezes), read from its
-dsviz_config.json where they differ from the tiny preset's, so 100 steps go on with what the checkpoint
+dsviz_config.json where they differ from the tiny preset's, and its size (`CARRIED_MODEL`), so 100 steps go on with what the checkpoint
 was last trained with instead of unsettling it (at the preset's rate, 3e-4 with the pose net learning, the
 pose net's test length error went from 2.1% to 5.0%). The steps keep the schedule's shape
 (`dsdepth.training.optim.make_schedule`, 14 schedule epochs squeezed into the budget): the learning rate
@@ -32,6 +32,9 @@ from pathlib import Path
 DEMO_STEPS = 100
 # the schedule fields a continued demo takes from the shipped checkpoint's config: what learns, and how fast
 CARRIED_TRAIN = ("lr", "freeze_teacher_epoch", "freeze_pose_net", "freeze_flow_net", "freeze_matching_features")
+# ... and the size it was trained at (the shipped checkpoint is the tiny network at 512x192; the preset's 256x96
+# keeps `dsviz train --preset tiny` fast), so the demo's scenes are rendered at the checkpoint's own size
+CARRIED_MODEL = ("width", "height")
 
 
 def add_arguments(p):
@@ -162,6 +165,11 @@ def run(args) -> int:
             v = saved.get("train", {}).get(k, schedule[k])
             if v != schedule[k]:
                 argv += ["--set", f"train.{k}={json.dumps(v)}"]
+        model = asdict(get_preset("tiny").model)
+        for k in CARRIED_MODEL:
+            v = saved.get("model", {}).get(k, model[k])
+            if v != model[k]:
+                argv += ["--set", f"model.{k}={json.dumps(v)}"]
     rerun = not args.no_rerun and _rerun_available()
     if rerun and args.rerun_connect:
         argv += ["--rerun-connect", args.rerun_connect]
