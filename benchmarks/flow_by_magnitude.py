@@ -9,9 +9,11 @@ same table is printed for the test split's first `--first` sequences (the 72-ima
 --synthetic-sequences 12 --synthetic-frames 8`) and for the rest, so that a difference between the two reads
 as more large motions or as a worse flow at the same motions. With `--per-sequence`, one row per sequence
 with its teacher's error on the moving pixels (the flow net reads a source frame warped with the teacher's
-depth, while the true residual is read against the true depth).
+depth, while the true residual is read against the true depth). With `--by-mover`, the same rows per kind of
+moving object (`SceneSpec.mover_kinds`: lead car, oncoming car, crossing car, crossing pedestrian, walker),
+read from the renderer's scene of each test frame.
 
-    .venv/bin/python benchmarks/flow_by_magnitude.py --weights demo [--test-sequences 36 --test-frames 8] [--per-sequence]
+    .venv/bin/python benchmarks/flow_by_magnitude.py --weights demo [--test-sequences 36 --test-frames 8] [--per-sequence] [--by-mover]
 """
 from __future__ import annotations
 
@@ -20,15 +22,30 @@ import numpy as np
 BANDS = (0.0, 2.0, 4.0, 8.0, 16.0, 32.0, float("inf"))  # px, the true residual's length
 
 
+def frame_movers(dataset, i: int):
+    """H x W int of sample i of a rendered `SyntheticDataset`: per pixel the index in MOVER_KINDS of the object it
+    shows, -1 on static objects and sky; None for data sets without the renderer's scenes (a batch list)."""
+    from dsdepth.data.synthetic_scene import MOVER_KINDS
+
+    index, sequences = getattr(dataset, "index", None), getattr(dataset, "sequences", None)
+    if index is None or sequences is None or not hasattr(sequences[0], "spec"):
+        return None
+    s, t = index[i]
+    lookup = {k: j for j, k in enumerate(MOVER_KINDS)}
+    per_object = np.array([-1] + [lookup.get(k, -1) for k in sequences[s].spec.mover_kinds()])
+    return per_object[sequences[s].frame(t)["obj_id"]]  # obj_id 0 = sky, else object index + 1
+
+
 def flow_pixels(model, loader):
     """Per moving pixel of every test frame: (true residual length px, EPE px, flow length px, gain along the
-    true direction, the teacher depth's signed relative error (unscaled), frame index), numpy arrays pooled in
-    the loader's order."""
+    true direction, the teacher depth's signed relative error (unscaled), frame index, mover kind (index in
+    MOVER_KINDS; -1 where the loader's data set has no rendered scenes)), numpy arrays pooled in the loader's
+    order."""
     import torch
 
     from dsdepth.evaluation.diagnostic_metrics import region_masks, true_residual_flow
 
-    cols = {k: [] for k in ("true", "epe", "length", "gain", "teacher_rel", "frame")}
+    cols = {k: [] for k in ("true", "epe", "length", "gain", "teacher_rel", "frame", "mover")}
     frame = 0
     model.eval()
     with torch.no_grad():
@@ -48,6 +65,8 @@ def flow_pixels(model, loader):
                 g = d.gt_depth[i, 0][m].float()  # the flow net's input is warped with the teacher's depth
                 cols["teacher_rel"].append(((d.mono_depth[i, 0][m].float() - g) / g).numpy())
                 cols["frame"].append(np.full(tn.shape, frame))
+                kinds = frame_movers(getattr(loader, "dataset", None), frame)
+                cols["mover"].append(kinds[m.numpy()] if kinds is not None else np.full(tn.shape, -1))
                 frame += 1
     return {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
 
@@ -79,6 +98,7 @@ def main(argv=None):
     ap = parser(__doc__, sequences=36, frames=8)
     ap.add_argument("--first", type=int, default=12, help="sequences of the first part (default 12: the 72 images)")
     ap.add_argument("--per-sequence", action="store_true", help="also one row per test sequence")
+    ap.add_argument("--by-mover", action="store_true", help="also one row per kind of moving object")
     a = ap.parse_args(argv)
     for w, model, loader in each_folder(a, batch_size=4):
         px = flow_pixels(model, loader)
@@ -96,6 +116,17 @@ def main(argv=None):
             for name, r in rows + [("all", summary(sub, np.ones(sub["true"].size, bool), None, n))]:
                 print(f"| {name} | {r['share']:.3f} | {r['true']:.2f} | {r['epe']:.2f} | {r['epe_ratio']:.1%} | "
                       f"{r['length']:.2f} | {r['gain']:.2f} |")
+        if a.by_mover:
+            from dsdepth.data.synthetic_scene import MOVER_KINDS
+
+            print("\n| moving object | part | moving pixels | true length | EPE (px) | EPE / true | flow length | "
+                  "gain (median) |")
+            print("|---|---|---|---|---|---|---|---|")
+            for j, kind in enumerate(MOVER_KINDS):
+                for part, m in (("all", np.ones(first.shape, bool)), (f"first {a.first}", first), ("rest", ~first)):
+                    r = summary(px, m & (px["mover"] == j), None, int(m.sum()))
+                    print(f"| {kind} | {part} | {r['share']:.3f} | {r['true']:.2f} | {r['epe']:.2f} | "
+                          f"{r['epe_ratio']:.1%} | {r['length']:.2f} | {r['gain']:.2f} |")
         if a.per_sequence:
             seq = px["frame"] // per_seq
             print("\n| sequence | moving pixels | true length | EPE (px) | EPE / true | flow length | gain (median) | "

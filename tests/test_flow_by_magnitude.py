@@ -32,3 +32,25 @@ def test_the_true_residual_scores_zero_error_and_full_gain_and_a_net_does_not():
     got = fm.flow_pixels(net, [batch])  # a random flow net: its own flow, not the truth
     assert got["epe"].mean() > 0.1
     assert abs(fm.band_rows(got)[1]["epe"] - got["epe"].mean()) < 1e-6
+
+
+def test_frame_movers_cover_exactly_the_moving_pixels():
+    """frame_movers of a rendered test frame: a mover kind on the dynamic mask's pixels, -1 elsewhere; and the
+    crossing car of that scene is where the renderer draws it (its object id's pixels)."""
+    from dsdepth.data.synthetic import SyntheticDataset
+    from dsdepth.data.synthetic_scene import MOVER_KINDS
+
+    fm = load_benchmark("flow_by_magnitude")
+    ds = SyntheticDataset(split="test", num_sequences=3, frames_per_sequence=8, size=(128, 48), cache_dir=False)
+    found = set()
+    for i in range(len(ds)):
+        kinds = fm.frame_movers(ds, i)
+        s, t = ds.index[i]
+        seq, frame = ds.sequences[s], ds.sequences[s].frame(t)
+        np.testing.assert_array_equal(kinds >= 0, seq.dynamic_mask(frame["obj_id"]))
+        names = seq.spec.mover_kinds()
+        for o in np.unique(frame["obj_id"][kinds >= 0]):
+            assert (kinds[frame["obj_id"] == o] == MOVER_KINDS.index(names[o - 1])).all()
+            found.add(names[o - 1])
+    assert "crossing car" in found and "oncoming car" in found  # test sequences 0-2 show both
+    assert fm.frame_movers([None], 0) is None  # a list of batches has no scenes

@@ -225,3 +225,28 @@ def test_picklable_for_workers(ds):
 
     clone = pickle.loads(pickle.dumps(ds))
     assert torch.equal(clone[2]["gt_depth"], ds[2]["gt_depth"])
+
+
+def test_mover_kinds_name_each_moving_object_by_its_motion():
+    """Every moving object, and only those, gets one of MOVER_KINDS; a lead car moves at the camera's speed along
+    z, oncoming cars towards it, crossers sideways, walkers along z; every kind occurs over 30 scenes."""
+    from dsdepth.data.synthetic_scene import CAR, MOVER_KINDS, PED, make_scene
+
+    seen = set()
+    for seed in range(30):
+        spec = make_scene(seed, W, H, 8)
+        kinds = spec.mover_kinds()
+        assert ((kinds != "") == spec.moving).all()
+        for k, kind, v in zip(kinds, spec.kind, spec.vel):
+            if not k:
+                continue
+            seen.add(k)
+            if k == "lead car":
+                assert kind == CAR and np.allclose(v, (0, 0, spec.cam[0]))
+            elif k == "oncoming car":
+                assert kind == CAR and v[0] == 0 and v[2] < 0
+            elif k.startswith("crossing"):
+                assert v[0] != 0 and v[2] == 0 and (kind == CAR) == (k == "crossing car")
+            else:
+                assert kind == PED and v[0] == 0 and v[2] != 0
+    assert seen == set(MOVER_KINDS)

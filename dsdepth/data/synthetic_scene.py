@@ -21,6 +21,7 @@ import numpy as np
 CAM_HEIGHT = 1.65  # metres, KITTI's camera height
 # texture kinds (index into the shader table of synthetic_render.py)
 ROAD, GROUND, PAVEMENT, FACADE, POLE, CAR, PED = range(7)
+MOVER_KINDS = ("lead car", "oncoming car", "crossing car", "crossing pedestrian", "walker")
 KIND_NAMES = ("road", "ground", "pavement", "facade", "pole", "car", "pedestrian")
 
 
@@ -121,6 +122,23 @@ class SceneSpec:
     def moving(self) -> np.ndarray:
         """(n,) bool: objects with a non-zero velocity (the dynamic mask)."""
         return np.abs(self.vel).sum(1) > 0
+
+    def mover_kinds(self) -> np.ndarray:
+        """(n,) str: each object's part in the street, "" for a static one, else one of MOVER_KINDS, read from its
+        kind and velocity: "lead car" (ahead in the camera's lane at its speed, `_lead_car`), "oncoming car"
+        (`_oncoming_cars`), "crossing car" / "crossing pedestrian" (sideways, `_crossers`), "walker" (along a
+        pavement, `_walkers`)."""
+        out = np.full(self.num_objects, "", dtype=object)
+        for i, (k, v) in enumerate(zip(self.kind, self.vel)):
+            if not np.abs(v).sum() > 0:
+                continue
+            if v[0] != 0:
+                out[i] = "crossing car" if k == CAR else "crossing pedestrian"
+            elif k == CAR:
+                out[i] = "lead car" if v[2] > 0 else "oncoming car"
+            else:
+                out[i] = "walker"
+        return out
 
 
 @dataclass
