@@ -38,14 +38,16 @@ def frame_movers(dataset, i: int):
 
 def flow_pixels(model, loader):
     """Per moving pixel of every test frame: (true residual length px, EPE px, flow length px, gain along the
-    true direction, the teacher depth's signed relative error (unscaled), frame index, mover kind (index in
-    MOVER_KINDS; -1 where the loader's data set has no rendered scenes)), numpy arrays pooled in the loader's
-    order."""
+    true direction, the teacher depth's signed relative error (unscaled), the teacher residual's length px (the
+    true flow minus the rigid flow of the teacher's depth under the volumes' motion: the misalignment left in the
+    source frame the flow net reads), frame index, mover kind (index in MOVER_KINDS; -1 where the loader's data
+    set has no rendered scenes)), numpy arrays pooled in the loader's order."""
     import torch
 
     from dsdepth.evaluation.diagnostic_metrics import region_masks, true_residual_flow
+    from dsdepth.model.geometry import as_3x3, residual_of_rigid
 
-    cols = {k: [] for k in ("true", "epe", "length", "gain", "teacher_rel", "frame", "mover")}
+    cols = {k: [] for k in ("true", "epe", "length", "gain", "teacher_rel", "teacher_residual", "frame", "mover")}
     frame = 0
     model.eval()
     with torch.no_grad():
@@ -54,6 +56,8 @@ def flow_pixels(model, loader):
             regions = region_masks(d.gt_depth.float(), d.gt_dynamic_mask, d.gt_occlusion)
             target = true_residual_flow(d, regions["all"])
             flow = d.residual_flow.float()
+            seen = residual_of_rigid(d.gt_flow.float(), d.mono_depth.float(), regions["all"].unsqueeze(1),
+                                     as_3x3(d.K).float(), d.pose.float())
             for i in range(flow.shape[0]):
                 m = regions["moving"][i]
                 t, f = target[i][:, m], flow[i][:, m]  # 2 x N px
@@ -64,6 +68,7 @@ def flow_pixels(model, loader):
                 cols["gain"].append(((f * t).sum(0) / tn.clamp_min(1e-6) ** 2).numpy())
                 g = d.gt_depth[i, 0][m].float()  # the flow net's input is warped with the teacher's depth
                 cols["teacher_rel"].append(((d.mono_depth[i, 0][m].float() - g) / g).numpy())
+                cols["teacher_residual"].append(seen[i][:, m].norm(dim=0).numpy())
                 cols["frame"].append(np.full(tn.shape, frame))
                 kinds = frame_movers(getattr(loader, "dataset", None), frame)
                 cols["mover"].append(kinds[m.numpy()] if kinds is not None else np.full(tn.shape, -1))
@@ -130,15 +135,15 @@ def main(argv=None):
         if a.per_sequence:
             seq = px["frame"] // per_seq
             print("\n| sequence | moving pixels | true length | EPE (px) | EPE / true | flow length | gain (median) | "
-                  "teacher AbsRel, unscaled (signed mean) |")
-            print("|---|---|---|---|---|---|---|---|")
+                  "teacher AbsRel, unscaled (signed mean) | teacher residual |")
+            print("|---|---|---|---|---|---|---|---|---|")
             for i in range(a.test_sequences):
                 m = seq == i
                 r = summary(px, m, None, px["true"].size)
                 t = px["teacher_rel"][m]
                 print(f"| {i} | {int(m.sum())} | {r['true']:.2f} | {r['epe']:.2f} | {r['epe_ratio']:.1%} | "
                       f"{r['length']:.2f} | {r['gain']:.2f} | {np.abs(t).mean() if t.size else 0:.3f} "
-                      f"({t.mean() if t.size else 0:+.3f}) |")
+                      f"({t.mean() if t.size else 0:+.3f}) | {px['teacher_residual'][m].mean() if t.size else 0:.2f} |")
 
 
 if __name__ == "__main__":

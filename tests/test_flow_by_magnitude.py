@@ -25,6 +25,16 @@ def test_the_true_residual_scores_zero_error_and_full_gain_and_a_net_does_not():
     with torch.no_grad():
         mono = oracle(batch, diagnostics=True).diagnostics.mono_depth[0, 0, 16:48, 16:48].reshape(-1).numpy()
     np.testing.assert_allclose(px["teacher_rel"], (mono - 10.0) / 10.0, rtol=1e-5)  # the fixture's truth: 10 m
+    # the misalignment the flow net reads: the true flow minus the rigid flow of the teacher's depth under the
+    # motion the volumes used (not the true depth, not the true pose)
+    from dsdepth.model.geometry import as_3x3, rigid_flow
+
+    with torch.no_grad():
+        d = oracle(batch, diagnostics=True).diagnostics
+        seen = d.gt_flow - rigid_flow(d.mono_depth, as_3x3(d.K), d.pose)
+    np.testing.assert_allclose(px["teacher_residual"], seen[0][:, 16:48, 16:48].norm(dim=0).reshape(-1).numpy(),
+                               rtol=1e-4, atol=1e-4)
+    assert not np.allclose(px["teacher_residual"], px["true"], atol=1e-2)  # the teacher is not the truth
     rows = fm.band_rows(px)
     assert [r["share"] for r in rows] == [0.0, 1.0, 0.0, 0.0, 0.0, 0.0]  # 3.35 px lies in the 2-4 band
     assert rows[1]["epe_ratio"] < 1e-3
