@@ -162,26 +162,33 @@ def test_eval_synthetic_split_reads_the_training_scenes(capsys, synth_cache, tmp
 
 def test_eval_score_size_reads_the_same_scenes_rendered_at_another_size(capsys, synth_cache, tmp_path):
     """--score-size scores the predictions against the same test scenes' truth rendered at WxH: at the model's
-    own size it is the plain evaluation exactly; at 512x192 the numbers move a little (the same scenes, not
-    other ones: far closer than two scenes are), the outlines' pixel share halves, and a bad use is one line."""
+    own size it is the plain evaluation exactly; at the other of 256x96 and 512x192 the numbers move a little (the
+    same scenes, not other ones: far closer than two scenes are), the outlines' pixel share goes as 1 / width,
+    and a bad use is one line."""
     import json
 
+    from dsviz.examples import shipped_model_size
+
+    own = shipped_model_size()
+    other = (256, 96) if own != (256, 96) else (512, 192)
+    o, b = (f"{w}x{h}" for w, h in (own, other))
     res = {}
-    for name, extra in (("plain", []), ("own", ["--score-size", "256x96"]), ("big", ["--score-size", "512x192"]),
-                        ("big-moving", ["--score-size", "512x192", "--dynamic-only"]), ("moving", ["--dynamic-only"])):
+    for name, extra in (("plain", []), ("own", ["--score-size", o]), ("big", ["--score-size", b]),
+                        ("big-moving", ["--score-size", b, "--dynamic-only"]), ("moving", ["--dynamic-only"])):
         out = tmp_path / f"{name}.json"
         assert main(["eval", "--weights", "demo", "--synthetic-sequences", "1", "--synthetic-frames", "3",
                      "--max-batches", "1", "--no-diagnostics", "--json", str(out)] + extra) == 0
         res[name] = json.loads(out.read_text())
     text = capsys.readouterr().out
-    assert "| 256x96 on 512x192 |" in text
-    assert res["own"]["multi"] == res["plain"]["multi"] and res["own"]["scored_at"] == [256, 96]
-    assert res["big"]["scored_at"] == [512, 192]
-    for a, b in (("big", "plain"), ("big-moving", "moving")):
-        assert res[a]["multi"]["abs_rel"] != res[b]["multi"]["abs_rel"]
-        assert abs(res[a]["multi"]["abs_rel"] - res[b]["multi"]["abs_rel"]) < 0.1 * res[b]["multi"]["abs_rel"]
+    assert f"| {o} on {b} |" in text
+    assert res["own"]["multi"] == res["plain"]["multi"] and res["own"]["scored_at"] == list(own)
+    assert res["big"]["scored_at"] == list(other)
+    for x, y in (("big", "plain"), ("big-moving", "moving")):
+        assert res[x]["multi"]["abs_rel"] != res[y]["multi"]["abs_rel"]
+        assert abs(res[x]["multi"]["abs_rel"] - res[y]["multi"]["abs_rel"]) < 0.1 * res[y]["multi"]["abs_rel"]
     share = res["big"]["edges"]["pixel_share"] / res["plain"]["edges"]["pixel_share"]
-    assert 0.4 < share < 0.6, share
+    ratio = own[0] / other[0]  # the outlines are a few pixels wide at every size: their share goes as 1 / width
+    assert 0.8 * ratio < share < 1.2 * ratio, share
     assert main(["eval", "--weights", "demo", "--data", "kitti", "--score-size", "512x192"]) != 0
     line = _one_error_line(capsys.readouterr().err)
     assert "--score-size" in line and "own ground truth" in line
@@ -285,5 +292,5 @@ def test_infer_fast_is_the_default_warm_up(tmp_path, capsys, monkeypatch):
             depths.append(z["depth_full"])
     np.testing.assert_array_equal(depths[0], depths[1])
     want = predict(Predictor.from_pretrained("demo", compile=False), load_rgb(ex / "prev.png"), load_rgb(ex / "cur.png"))
-    assert depths[0].shape == (96, 256)  # the example's own size
+    assert depths[0].shape == load_rgb(ex / "cur.png").shape[:2]  # the example's own size
     np.testing.assert_allclose(depths[0], want.depth, rtol=1e-5)

@@ -4,6 +4,7 @@ on another focal length; one --device default; `export-gt`; `demo-run` passes th
 import argparse
 
 import numpy as np
+from PIL import Image
 import pytest
 
 from dsviz.cli import build_parser, main
@@ -28,7 +29,8 @@ def test_infer_reads_K_txt_beside_the_frames_and_says_so(tmp_path, capsys, eager
                  "--out", str(out)]) == 0
     text = capsys.readouterr().out
     K = np.loadtxt(ex / "K.txt")
-    assert f"intrinsics fx={K[0, 0]:.1f} fy={K[1, 1]:.1f} cx={K[0, 2]:.1f} cy={K[1, 2]:.1f} px (256x96) from {ex / 'K.txt'}" in text
+    wh = "{}x{}".format(*Image.open(ex / "cur.png").size)
+    assert f"intrinsics fx={K[0, 0]:.1f} fy={K[1, 1]:.1f} cx={K[0, 2]:.1f} cy={K[1, 2]:.1f} px ({wh}) from {ex / 'K.txt'}" in text
     with np.load(out) as z:  # the network ran on that K (same size: unchanged)
         np.testing.assert_allclose(z["K"][0], K, atol=1e-4)
     # --intrinsics wins; without either, the default is named as such
@@ -38,7 +40,7 @@ def test_infer_reads_K_txt_beside_the_frames_and_says_so(tmp_path, capsys, eager
         (frames / n).write_bytes((ex / n).read_bytes())
     assert main(["infer", "--prev", str(frames / "prev.png"), "--cur", str(frames / "cur.png"), "--out", str(out),
                  "--intrinsics", "700,700,100,40"]) == 0
-    assert "cx=100.0 cy=40.0 px (256x96) from --intrinsics" in capsys.readouterr().out
+    assert f"cx=100.0 cy=40.0 px ({wh}) from --intrinsics" in capsys.readouterr().out
     assert main(["infer", "--prev", str(frames / "prev.png"), "--cur", str(frames / "cur.png"), "--out", str(out)]) == 0
     assert "from the model's default (no --intrinsics, no K.txt beside --cur)" in capsys.readouterr().out
     (frames / "K.txt").write_text("not a matrix\n")

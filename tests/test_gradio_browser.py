@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
+from PIL import Image
 
 from dsviz.examples import EXAMPLES_DIR
 
@@ -100,7 +101,8 @@ def test_upload_run_click_curve(url, tmp_path):
                                    "return t && t.textContent !== s; }", arg=before, timeout=60_000)
             assert "complementary" in page.inner_text("#curve")  # the legend of the one chart
             x = float(page.input_value("#probe_x input"))
-            assert abs(x - 0.3 * 256) < 4, x  # the clicked pixel, in pixels of the 256 px frame
+            width = Image.open(EX / "cur.png").size[0]
+            assert abs(x - 0.3 * width) < 4 * width / 256, x  # the clicked pixel, in pixels of the frame
             assert not errors, errors
             page.locator("#cloud").scroll_into_view_if_needed()
             time.sleep(6)  # the software-rendered 3-D view needs a few seconds
@@ -116,8 +118,7 @@ def test_upload_run_click_curve(url, tmp_path):
 
 def test_each_example_row_runs_on_its_own_K(url, tmp_path):
     """Clicks every example row, then Run: no output shows an error (gradio writes "Error" into every
-    output of a failed event), the status line names the example's K.txt and its values (scene1 and
-    scene2 have their principal point outside the 256 px window), the known-motion row runs on its whole
+    output of a failed event), the status line names the example's K.txt and its values, the known-motion row runs on its whole
     pose.txt. Screenshots of scene1 and scene2 go to $DSVIZ_SHOTS (default: the test's tmp folder)."""
     import numpy as np
 

@@ -19,6 +19,7 @@ from dsviz.gradio import io  # noqa: E402
 from tests.fixtures import distinct_diagnostics, expected_cells, known_curve, shown_numbers  # noqa: E402
 
 EX = io.EXAMPLES_DIR / "scene0"
+EX_WH = Image.open(EX / "cur.png").size  # (W, H): the shipped checkpoint's size (test_examples_carry_...)
 MODEL_VOLUMES = ("static", "dynamic", "fused")  # named here, not taken from the palette
 ORACLE_LABEL = "oracle (RGB, true motion)"
 
@@ -97,7 +98,7 @@ def update_of(v):
     return v.get("value"), v.get("label")
 
 
-def check_good(app, result, wh=(256, 96), truth=False):
+def check_good(app, result, wh=EX_WH, truth=False):
     """Every output at its size; with truth (a shipped example): the oracle's map and curve, and the
     diagnostic numbers equal to diagnostic_metrics of the Diagnostics the page wrote (its .npz);
     truth="depth" (an example's current frame after another frame): the true depth alone."""
@@ -173,7 +174,7 @@ def test_example_pair_every_output_and_click(served):
     assert "ground truth known (example: depth, dynamic_mask, flow, occlusion, pose)" in out["status"]
     assert "pose net" in out["status"]
     curve, probe = client.predict(100, 50, api_name="/curve")
-    assert set(P.VOLUME_LABELS.values()) <= set(plot_series(curve)) and size_of(probe) == (256, 96)
+    assert set(P.VOLUME_LABELS.values()) <= set(plot_series(curve)) and size_of(probe) == EX_WH
     with pytest.raises(gradio_client.exceptions.AppError, match="outside"):
         client.predict(5000, 1, api_name="/curve")
     check_recording(app, client, out)
@@ -204,7 +205,7 @@ def test_bad_inputs_answer_and_server_keeps_serving(served, tmp_path):
     expect_error(client, "previous frame is missing", None, EX / "cur.png")
     expect_error(client, "both frames are missing", None, None)
     expect_error(client, "positive focal", EX / "prev.png", EX / "cur.png", (-5, 300, 320, 96))
-    expect_error(client, "outside the 256x96", EX / "prev.png", EX / "cur.png", (371, 371, 1e5, 96))  # beyond the bound
+    expect_error(client, f"outside the {EX_WH[0]}x{EX_WH[1]}", EX / "prev.png", EX / "cur.png", (371, 371, 1e5, 96))  # beyond the bound
     expect_error(client, "all four", EX / "prev.png", EX / "cur.png", (371, None, None, None))
     expect_error(client, "translation is zero", EX / "prev.png", EX / "cur.png", t=(0, 0, 0))
     big = tmp_path / "big.png"

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
 
 REPO = Path(__file__).resolve().parent.parent
 SKIP_COPY = shutil.ignore_patterns(".git", ".venv", "build", "dist", "runs", "*.egg-info", "__pycache__",
@@ -89,7 +90,7 @@ def test_wheel_installs_and_runs_the_demo_outside_the_checkout(installed):
     assert "-> pred.npz" in r.stdout, r.stdout
     with np.load(outside / "pred.npz") as z:
         depth = z["depth_full"]
-        assert depth.shape[::-1] == tuple(z["input_size"]) == (256, 96)  # the example's own size
+        assert depth.shape[::-1] == tuple(z["input_size"]) == Image.open(cur).size  # the example's own size
         assert np.isfinite(depth).all() and depth.min() > 0
         assert "cost_static" in z.files and "fusion_choice" in z.files
 
