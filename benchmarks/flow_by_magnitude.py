@@ -13,7 +13,8 @@ depth, while the true residual is read against the true depth). With `--by-mover
 moving object (`SceneSpec.mover_kinds`: lead car, oncoming car, crossing car, crossing pedestrian, walker),
 read from the renderer's scene of each test frame.
 
-    .venv/bin/python benchmarks/flow_by_magnitude.py --weights demo [--test-sequences 36 --test-frames 8] [--per-sequence] [--by-mover]
+    .venv/bin/python benchmarks/flow_by_magnitude.py --weights demo [--test-sequences 36 --test-frames 8]
+        [--per-sequence] [--by-mover]
 """
 from __future__ import annotations
 

@@ -33,7 +33,8 @@ def list_examples(root: Path = EXAMPLES_DIR) -> List[Dict[str, object]]:
     return out
 
 
-# test-split seeds chosen among 0-15 for a street with moving cars in view (12%, 33% and 4% of their pixels)
+# test-split seeds chosen among 0-15 for a street with moving cars in view (as windows of a larger sensor);
+# of the whole field of view the moving objects are 13%, 7% and 2% of their pixels
 EXAMPLE_SEEDS = (2, 12, 4)
 EXAMPLE_FRAME = 5
 

@@ -205,7 +205,8 @@ def test_bad_inputs_answer_and_server_keeps_serving(served, tmp_path):
     expect_error(client, "previous frame is missing", None, EX / "cur.png")
     expect_error(client, "both frames are missing", None, None)
     expect_error(client, "positive focal", EX / "prev.png", EX / "cur.png", (-5, 300, 320, 96))
-    expect_error(client, f"outside the {EX_WH[0]}x{EX_WH[1]}", EX / "prev.png", EX / "cur.png", (371, 371, 1e5, 96))  # beyond the bound
+    expect_error(client, f"outside the {EX_WH[0]}x{EX_WH[1]}", EX / "prev.png", EX / "cur.png",
+                 (371, 371, 1e5, 96))  # beyond the bound
     expect_error(client, "all four", EX / "prev.png", EX / "cur.png", (371, None, None, None))
     expect_error(client, "translation is zero", EX / "prev.png", EX / "cur.png", t=(0, 0, 0))
     big = tmp_path / "big.png"
