@@ -22,11 +22,18 @@ def test_every_preset_round_trips_through_json(name):
 def test_shipped_checkpoint_config_loads():
     d = json.loads((DEMO_WEIGHTS / "dsviz_config.json").read_text())
     cfg = Config.from_dict(d)
-    assert cfg.preset == "tiny" and (cfg.model.width, cfg.model.height) == (256, 96)
+    assert cfg.preset == "tiny" and (cfg.model.width, cfg.model.height) == (512, 192)
     # the full DS-Depth of the current preset: both volumes, "both" fusion, APM, PD in the
-    # authors' form; the networks are today's `tiny` ones, so the weights load into `--preset tiny`
+    # authors' form; the networks are today's `tiny` ones at the checkpoint's own frame size (the one model
+    # field `dsviz demo-run` carries besides the schedule), so the weights load into `--preset tiny --set
+    # model.width=512 --set model.height=192`
+    from dataclasses import replace
+
+    from dsviz.commands.demo_run import CARRIED_MODEL
+
     tiny = get_preset("tiny")
-    assert cfg.model == tiny.model, "the shipped weights were trained with another tiny network: retrain them"
+    own = replace(tiny.model, **{k: getattr(cfg.model, k) for k in CARRIED_MODEL})
+    assert cfg.model == own, "the shipped weights were trained with another tiny network: retrain them"
     assert cfg.loss == tiny.loss, "the shipped weights were trained with another tiny loss"
     assert cfg.model.fusion == "both" and cfg.loss.apm and cfg.loss.pyramid_distillation and cfg.loss.pd_form == "authors"
     back = json.loads(cfg.to_json())
