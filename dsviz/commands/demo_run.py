@@ -10,9 +10,9 @@ random weights unasked.
 From the shipped checkpoint the run continues the checkpoint's own last stage: its loss and the parts of
 its schedule that say what learns and how fast (`CARRIED_TRAIN`: the rate, the freezes), read from its
 dsviz_config.json where they differ from the tiny preset's, and its frame size (`CARRIED_MODEL`), so 100
-steps go on with what the checkpoint was last trained with instead of unsettling it (at the preset's rate, 3e-4 with the pose net learning, the
-pose net's test length error went from 2.1% to 5.0%). The steps keep the schedule's shape
-(`dsdepth.training.optim.make_schedule`, 14 schedule epochs squeezed into the budget): the learning rate
+steps go on with what the checkpoint was last trained with instead of unsettling it (at the preset's rate,
+3e-4 with the pose net learning, the pose net's test length error went from 2.1% to 5.0%). The steps keep the
+schedule's shape (`dsdepth.training.optim.make_schedule`, 14 schedule epochs squeezed into the budget): the learning rate
 decays x0.1 at step 79 (epoch 11 of 14) and the teacher (with the pose and flow nets) freezes at step 86
 (epoch 12), or from step 0 where the checkpoint's freeze epoch is 0; `--steps N` moves both in proportion.
 
