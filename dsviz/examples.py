@@ -41,12 +41,11 @@ EXAMPLE_FRAME = 5
 
 def shipped_model_size() -> tuple:
     """(W, H) the shipped checkpoint (assets/demo_weights) was trained at, from its dsviz_config.json."""
-    import json
-
+    from dsdepth.checkpoint import config_from_folder
     from dsdepth.predictor import demo_weights
 
-    model = json.loads((demo_weights() / "dsviz_config.json").read_text())["model"]
-    return int(model["width"]), int(model["height"])
+    model = config_from_folder(demo_weights()).model
+    return model.width, model.height
 
 
 def write_shipped_examples(root: Path = EXAMPLES_DIR, log=print) -> List[Path]:

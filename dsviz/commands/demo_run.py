@@ -152,8 +152,8 @@ def run(args) -> int:
             raise UserError(f"{e}; or pass --from-scratch to train from random weights") from None
         saved = json.loads((weights / "dsviz_config.json").read_text())
         trained = saved.get("loss", {})
-        preset = asdict(get_preset("tiny").loss)
-        schedule = asdict(get_preset("tiny").train)
+        tiny = get_preset("tiny")
+        preset = asdict(tiny.loss)
         from dsdepth.training import run_dir as run_folder
 
         if not run_folder.newest_checkpoint(out):  # a resumed demo continues its own checkpoint
@@ -161,15 +161,12 @@ def run(args) -> int:
         for k, v in trained.items():
             if k in preset and preset[k] != v:
                 argv += ["--set", f"loss.{k}={json.dumps(v)}"]
-        for k in CARRIED_TRAIN:
-            v = saved.get("train", {}).get(k, schedule[k])
-            if v != schedule[k]:
-                argv += ["--set", f"train.{k}={json.dumps(v)}"]
-        model = asdict(get_preset("tiny").model)
-        for k in CARRIED_MODEL:
-            v = saved.get("model", {}).get(k, model[k])
-            if v != model[k]:
-                argv += ["--set", f"model.{k}={json.dumps(v)}"]
+        for part, keys in (("train", CARRIED_TRAIN), ("model", CARRIED_MODEL)):
+            default = asdict(getattr(tiny, part))
+            for k in keys:
+                v = saved.get(part, {}).get(k, default[k])
+                if v != default[k]:
+                    argv += ["--set", f"{part}.{k}={json.dumps(v)}"]
     rerun = not args.no_rerun and _rerun_available()
     if rerun and args.rerun_connect:
         argv += ["--rerun-connect", args.rerun_connect]
