@@ -186,6 +186,9 @@ class DataConfig:
     # (W, H) of a larger synthetic camera that each sequence is seen through a window of (None: frames
     # show the whole field of view). Keeps the focal length in pixels -- the volumes' parallax -- long.
     synthetic_sensor: Optional[Tuple[int, ...]] = None
+    # each training scene's chance of a crossing car (the test and validation scenes keep the renderer's 0.4):
+    # crossing cars are the residual flow's hardest movers and few scenes have one (docs/FIDELITY.md)
+    synthetic_crossing_car_prob: float = 0.4
     seed: int = 0
 
 

@@ -250,3 +250,25 @@ def test_mover_kinds_name_each_moving_object_by_its_motion():
             else:
                 assert kind == PED and v[0] == 0 and v[2] != 0
     assert seen == set(MOVER_KINDS)
+
+
+def test_crossing_car_prob_sets_the_share_of_scenes_with_a_crossing_car(tmp_path):
+    """`crossing_car_prob` 1 puts a crossing car in every scene, 0 in none; the default leaves a scene as it was
+    (the same spec arrays, the same cache key), and DataConfig's default is the renderer's."""
+    from dsdepth.config import DataConfig
+    from dsdepth.data.synthetic import SequenceRenderer
+    from dsdepth.data.synthetic_scene import CROSSING_CAR_PROB, make_scene
+
+    assert DataConfig().synthetic_crossing_car_prob == CROSSING_CAR_PROB
+    count = {p: sum("crossing car" in make_scene(s, W, H, 3, crossing_car_prob=p).mover_kinds() for s in range(40))
+             for p in (0.0, CROSSING_CAR_PROB, 1.0)}
+    assert count[0.0] == 0 and count[1.0] == 40 and 0 < count[CROSSING_CAR_PROB] < 40
+    a, b = make_scene(5, W, H, 3), make_scene(5, W, H, 3, crossing_car_prob=CROSSING_CAR_PROB)
+    assert all(np.array_equal(getattr(a, k), getattr(b, k)) for k in ("p0", "vel", "box_center", "color", "K"))
+    key = lambda p: SequenceRenderer(5, (W, H), 3, cache_dir=tmp_path, crossing_car_prob=p).cache_dir
+    assert key(CROSSING_CAR_PROB) == SequenceRenderer(5, (W, H), 3, cache_dir=tmp_path).cache_dir != key(1.0)
+    with pytest.raises(ValueError, match="crossing_car_prob"):
+        make_scene(5, W, H, 3, crossing_car_prob=1.5)
+    spec = SyntheticDataset(num_sequences=4, frames_per_sequence=3, size=(W, H), cache_dir=False,
+                            crossing_car_prob=1.0).sequences
+    assert all("crossing car" in s.spec.mover_kinds() for s in spec)

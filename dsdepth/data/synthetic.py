@@ -66,13 +66,17 @@ class SequenceRenderer:
     optional disk cache. Picklable (the open3d scene is built inside each render call)."""
 
     def __init__(self, seed: int, size=(256, 96), num_frames: int = 20, cache_dir: Optional[Path] = None,
-                 lru: int = 8, sensor=None, window_margin=synthetic_scene.WINDOW_MARGIN):
+                 lru: int = 8, sensor=None, window_margin=synthetic_scene.WINDOW_MARGIN,
+                 crossing_car_prob: float = synthetic_scene.CROSSING_CAR_PROB):
         self.seed, self.size, self.num_frames = int(seed), tuple(size), int(num_frames)
         self.sensor = tuple(int(v) for v in sensor) if sensor else None
         self.spec = synthetic_scene.make_scene(self.seed, self.size[0], self.size[1], self.num_frames, self.sensor,
-                                               window_margin)
+                                               window_margin, crossing_car_prob)
+        # the default's key is the key from before the knob, so existing caches stay valid
         key = json.dumps([VERSION, self.seed, list(self.size), self.num_frames]
-                         + ([list(self.sensor), window_margin] if self.sensor else []))
+                         + ([list(self.sensor), window_margin] if self.sensor else [])
+                         + ([] if crossing_car_prob == synthetic_scene.CROSSING_CAR_PROB
+                            else [["crossing_car_prob", float(crossing_car_prob)]]))
         self.cache_dir = Path(cache_dir) / hashlib.sha1(key.encode()).hexdigest()[:16] if cache_dir else None
         self._lru: "OrderedDict[int, dict]" = OrderedDict()
         self._lru_size = lru
@@ -184,6 +188,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
     sensor: None = each frame shows the camera's whole field of view; (W_s, H_s) = each sequence is seen
     through its own size-d window of a W_s x H_s camera (`synthetic_scene.window_intrinsics`), which keeps
     the principal point `window_margin` of the window from its edges (None: anywhere).
+    crossing_car_prob: each scene's chance of a crossing car (`synthetic_scene.make_scene`).
     Each sequence of `frames_per_sequence` frames gives frames_per_sequence - 2 samples.
     """
 
@@ -193,7 +198,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
 
     def __init__(self, root=None, split: str = "train", num_sequences: int = 8, frames_per_sequence: int = 20,
                  size=(256, 96), seed: int = 0, augment: bool = False, cache_dir=None, sensor=None,
-                 window_margin=synthetic_scene.WINDOW_MARGIN):
+                 window_margin=synthetic_scene.WINDOW_MARGIN,
+                 crossing_car_prob: float = synthetic_scene.CROSSING_CAR_PROB):
         self.augment = augment
         self._in_memory: "OrderedDict[int, None]" = OrderedDict()
         if root is not None:
@@ -212,7 +218,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
             size = parse_size(size)
             cache = None if cache_dir is False else Path(cache_dir) if cache_dir else default_cache_dir()
             self.sequences = [SequenceRenderer(sequence_seed(seed, split, i), size, frames_per_sequence, cache,
-                                               sensor=sensor, window_margin=window_margin)
+                                               sensor=sensor, window_margin=window_margin,
+                                               crossing_car_prob=crossing_car_prob)
                               for i in range(num_sequences)]
         self.index = [(s, t) for s, seq in enumerate(self.sequences) for t in range(1, seq.num_frames - 1)]
 

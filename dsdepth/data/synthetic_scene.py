@@ -23,6 +23,7 @@ CAM_HEIGHT = 1.65  # metres, KITTI's camera height
 ROAD, GROUND, PAVEMENT, FACADE, POLE, CAR, PED = range(7)
 MOVER_KINDS = ("lead car", "oncoming car", "crossing car", "crossing pedestrian", "walker")
 KIND_NAMES = ("road", "ground", "pavement", "facade", "pole", "car", "pedestrian")
+CROSSING_CAR_PROB = 0.4  # chance of a crossing car per scene (`make_scene`); other values re-draw only that coin
 
 
 def default_intrinsics(width: int, height: int) -> np.ndarray:
@@ -341,12 +342,12 @@ def _oncoming_cars(b: _Builder, rng: np.random.Generator, street: _Street, num_f
 
 
 def _crossers(b: _Builder, rng: np.random.Generator, street: _Street, num_frames: int,
-              d_lead: Optional[float]) -> None:
-    """Pedestrians (1 - 3) and, with prob. 0.4, a car crossing: at time tc at x = 0, distance d ahead;
+              d_lead: Optional[float], car_prob: float = CROSSING_CAR_PROB) -> None:
+    """Pedestrians (1 - 3) and, with prob. `car_prob`, a car crossing: at time tc at x = 0, distance d ahead;
     far enough ahead that they have left the camera's path (|x| > 3 m) before the camera gets there (no
     camera inside a box), and 7 m or more from the lead car."""
     n_ped = rng.integers(1, 4)
-    for k in range(n_ped + (rng.random() < 0.4)):
+    for k in range(n_ped + (rng.random() < car_prob)):
         is_car = k >= n_ped
         vx = rng.uniform(0.4, 1.0) if is_car else rng.uniform(0.08, 0.2)
         vx *= rng.choice([-1, 1])
@@ -375,12 +376,16 @@ def _walkers(b: _Builder, rng: np.random.Generator, street: _Street, num_frames:
 
 
 def make_scene(seed: int, width: int = 256, height: int = 96, num_frames: int = 20, sensor=None,
-               window_margin=WINDOW_MARGIN) -> SceneSpec:
+               window_margin=WINDOW_MARGIN, crossing_car_prob: float = CROSSING_CAR_PROB) -> SceneSpec:
     """A deterministic scene for a sequence of `num_frames` frames (frame ids 0..num_frames-1).
     sensor: None renders the whole field of view at width x height; (W_s, H_s) renders a width x height
     window of a W_s x H_s camera (`window_intrinsics`, `window_margin`). The parts are drawn from one generator in a
     fixed order (camera path, road, right side, left side, lead car, oncoming cars, crossers, walkers):
-    the order is part of what a seed means."""
+    the order is part of what a seed means. crossing_car_prob: the chance of a crossing car (the one draw it
+    changes is that coin's threshold, so a scene with the default is the same scene as before the knob; the
+    flow net meets few crossing cars otherwise: docs/FIDELITY.md)."""
+    if not 0.0 <= crossing_car_prob <= 1.0:
+        raise ValueError(f"crossing_car_prob must be in [0, 1], got {crossing_car_prob}")
     if width < 8 or height < 8:
         raise ValueError(f"image size must be at least 8x8, got {width}x{height}")
     if num_frames < 1:
@@ -394,7 +399,7 @@ def make_scene(seed: int, width: int = 256, height: int = 96, num_frames: int = 
     sides = [_roadside(b, rng, street, side, x_edge) for side, x_edge in ((1, street.x_r), (-1, street.x_l))]
     d_lead = _lead_car(b, rng, street)
     _oncoming_cars(b, rng, street, num_frames)
-    _crossers(b, rng, street, num_frames, d_lead)
+    _crossers(b, rng, street, num_frames, d_lead, crossing_car_prob)
     _walkers(b, rng, street, num_frames, sides)
     K = (default_intrinsics(width, height) if sensor is None
          else window_intrinsics(seed, width, height, sensor, window_margin))

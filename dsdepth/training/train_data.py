@@ -67,7 +67,7 @@ def _build(cfg: Config):
         else:
             train = SyntheticDataset(split="train", num_sequences=d.synthetic_sequences,
                                      frames_per_sequence=d.synthetic_frames, size=windows, seed=d.seed, augment=True,
-                                     sensor=d.synthetic_sensor)
+                                     sensor=d.synthetic_sensor, crossing_car_prob=d.synthetic_crossing_car_prob)
         val = None
         if d.synthetic_val_sequences > 0:
             val = SyntheticDataset(split="val", num_sequences=d.synthetic_val_sequences,
