@@ -254,9 +254,13 @@ def test_mover_kinds_name_each_moving_object_by_its_motion():
 
 def test_crossing_car_prob_sets_the_share_of_scenes_with_a_crossing_car(tmp_path):
     """`crossing_car_prob` 1 puts a crossing car in every scene, 0 in none; the default leaves a scene as it was
-    (the same spec arrays, the same cache key), and DataConfig's default is the renderer's."""
+    (the same spec arrays, the cache key of before the knob, so existing caches stay valid), and DataConfig's
+    default is the renderer's."""
     from dsdepth.config import DataConfig
-    from dsdepth.data.synthetic import SequenceRenderer
+    import hashlib
+    import json
+
+    from dsdepth.data.synthetic import VERSION, SequenceRenderer
     from dsdepth.data.synthetic_scene import CROSSING_CAR_PROB, make_scene
 
     assert DataConfig().synthetic_crossing_car_prob == CROSSING_CAR_PROB
@@ -267,6 +271,8 @@ def test_crossing_car_prob_sets_the_share_of_scenes_with_a_crossing_car(tmp_path
     assert all(np.array_equal(getattr(a, k), getattr(b, k)) for k in ("p0", "vel", "box_center", "color", "K"))
     key = lambda p: SequenceRenderer(5, (W, H), 3, cache_dir=tmp_path, crossing_car_prob=p).cache_dir
     assert key(CROSSING_CAR_PROB) == SequenceRenderer(5, (W, H), 3, cache_dir=tmp_path).cache_dir != key(1.0)
+    before = hashlib.sha1(json.dumps([VERSION, 5, [W, H], 3]).encode()).hexdigest()[:16]  # the key's form before
+    assert key(CROSSING_CAR_PROB).name == before
     with pytest.raises(ValueError, match="crossing_car_prob"):
         make_scene(5, W, H, 3, crossing_car_prob=1.5)
     spec = SyntheticDataset(num_sequences=4, frames_per_sequence=3, size=(W, H), cache_dir=False,

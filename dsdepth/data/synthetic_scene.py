@@ -23,7 +23,7 @@ CAM_HEIGHT = 1.65  # metres, KITTI's camera height
 ROAD, GROUND, PAVEMENT, FACADE, POLE, CAR, PED = range(7)
 MOVER_KINDS = ("lead car", "oncoming car", "crossing car", "crossing pedestrian", "walker")
 KIND_NAMES = ("road", "ground", "pavement", "facade", "pole", "car", "pedestrian")
-CROSSING_CAR_PROB = 0.4  # chance of a crossing car per scene (`make_scene`); other values re-draw only that coin
+CROSSING_CAR_PROB = 0.4  # chance of a crossing car per scene (`make_scene`)
 
 
 def default_intrinsics(width: int, height: int) -> np.ndarray:
@@ -381,9 +381,10 @@ def make_scene(seed: int, width: int = 256, height: int = 96, num_frames: int = 
     sensor: None renders the whole field of view at width x height; (W_s, H_s) renders a width x height
     window of a W_s x H_s camera (`window_intrinsics`, `window_margin`). The parts are drawn from one generator in a
     fixed order (camera path, road, right side, left side, lead car, oncoming cars, crossers, walkers):
-    the order is part of what a seed means. crossing_car_prob: the chance of a crossing car (the one draw it
-    changes is that coin's threshold, so a scene with the default is the same scene as before the knob; the
-    flow net meets few crossing cars otherwise: docs/FIDELITY.md)."""
+    the order is part of what a seed means. crossing_car_prob: the chance of a crossing car. It moves that coin's
+    threshold, not the draw, so the default gives the scenes of before the knob; where another value flips the
+    coin, the draws after it (the car's own, the walkers') shift. The flow net meets few crossing cars otherwise
+    (docs/FIDELITY.md)."""
     if not 0.0 <= crossing_car_prob <= 1.0:
         raise ValueError(f"crossing_car_prob must be in [0, 1], got {crossing_car_prob}")
     if width < 8 or height < 8:
