@@ -19,6 +19,7 @@ COMMANDS = {
     "synth": "write the synthetic driving data set to disk",
     "demo-run": "what `make demo` runs",
     "export-gt": "write KITTI's ground-truth depths (gt_depths.npz) for dsviz eval",
+    "cache": "the synthetic renderer's disk cache: size, bounds, --prune, --clear",
 }
 
 

@@ -208,7 +208,8 @@ def test_bad_input_errors(tmp_path):
         SyntheticDataset(root=tmp_path / "missing")
 
 
-def test_example_pair_and_disk_cache(tmp_path):
+def test_example_pair_and_disk_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("DSVIZ_CACHE_MIN_FREE_GB", "0")  # written however full the disk (`scene_cache`)
     paths = write_example_pair(tmp_path / "pair", seed=3, size=(W, H), frame=2)
     assert all(p.exists() for p in paths.values())
     assert np.loadtxt(paths["K"]).shape == (3, 3) and np.loadtxt(paths["pose"]).shape == (4, 4)

@@ -33,6 +33,7 @@ import torch
 
 from dsdepth import sizes
 from dsdepth.data import NUM_SCALES
+from dsdepth.data import scene_cache
 from dsdepth.data import synthetic_render
 from dsdepth.data import synthetic_scene
 from dsdepth.data.transforms import ColorAug, intrinsics_pyramid, to_tensor_rgb
@@ -78,6 +79,8 @@ class SequenceRenderer:
                          + ([] if crossing_car_prob == synthetic_scene.CROSSING_CAR_PROB
                             else [["crossing_car_prob", float(crossing_car_prob)]]))
         self.cache_dir = Path(cache_dir) / hashlib.sha1(key.encode()).hexdigest()[:16] if cache_dir else None
+        if self.cache_dir is not None:
+            scene_cache.mark_used(self.cache_dir)
         self._lru: "OrderedDict[int, dict]" = OrderedDict()
         self._lru_size = lru
 
@@ -134,7 +137,7 @@ class SequenceRenderer:
             prev = self._cached(t - 1) or synthetic_render.render_frame(self.spec, t - 1)
             flow, occ = synthetic_render.flow_to_previous(self.spec, t, fr, prev)
         fr.update(flow=flow, occlusion=occ)
-        if self.cache_dir is not None:
+        if self.cache_dir is not None and scene_cache.has_room(self.cache_dir):
             write_npz(self.cache_dir / f"{t:06d}.npz", fr, compress=False)
         return self._remember(t, fr)
 
@@ -184,7 +187,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
 
     root: a folder written by `dsviz synth` (then split/num_sequences/seed/size are ignored);
       None renders on the fly. split: train | val | test (disjoint seeds). size: (W, H) or 'WxH'.
-    cache_dir: None = `default_cache_dir()`, False = no disk cache, else a folder.
+    cache_dir: None = `default_cache_dir()`, False = no disk cache, else a folder; bounded (`scene_cache`).
     sensor: None = each frame shows the camera's whole field of view; (W_s, H_s) = each sequence is seen
     through its own size-d window of a W_s x H_s camera (`synthetic_scene.window_intrinsics`), which keeps
     the principal point `window_margin` of the window from its edges (None: anywhere).
@@ -221,6 +224,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
                                                sensor=sensor, window_margin=window_margin,
                                                crossing_car_prob=crossing_car_prob)
                               for i in range(num_sequences)]
+            if cache is not None:  # bounded: `scene_cache`'s module doc
+                scene_cache.prune(cache, scene_cache.max_bytes(), keep=[q.cache_dir for q in self.sequences])
         self.index = [(s, t) for s, seq in enumerate(self.sequences) for t in range(1, seq.num_frames - 1)]
 
     def __len__(self) -> int:
