@@ -54,6 +54,9 @@ class ModelConfig:
     # their published weights and numbers; the paper-* presets switch to the paper where it is explicit.
     decoder_skip: str = "prematching"    # 1/4-res decoder skip: prematching (authors, ManyDepth) | postmatching
     flow_scale: float = 0.1              # residual-flow output scale; the flow is in normalised grid units
+    # not in the paper: >0 gives the flow net a FlowNetC-style correlation of radius this many 8-px cells
+    # (`flow_net.CorrelationFeatures`); a start without it gets zero weights there, its flow kept
+    flow_correlation: int = 0
     flow_input: str = "authors_eval"     # flow-net input layout at inference: authors_eval | authors_train
     flow_input_train: str = "authors_eval"  # ... in training (their trainer.py differs: authors_train)
     flow_input_grad: bool = True         # the flow-net input (teacher depth, pose) keeps its gradient (authors)

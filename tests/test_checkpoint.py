@@ -238,3 +238,32 @@ def test_training_from_a_narrower_checkpoint_widens_its_multi_frame_decoder(widt
     cfg.model.multi_dec_widths = (8, 8, 32, 64, 128)  # narrower somewhere: not a widening, a clear error
     with pytest.raises(CheckpointError):
         load_weights(DSDepth(cfg.model), folder, log=lines.append)
+
+
+def test_a_flow_net_given_a_correlation_volume_keeps_its_flow_and_learns_through_it():
+    """`load_weights` into a model with `model.flow_correlation` from a folder without it: the same residual flow
+    and depth as the folder's own model, one log line saying so, and a gradient on the correlation encoder once
+    conv4's (zero) weights on its channels have moved."""
+    from dsdepth.data.synthetic import SyntheticDataset
+    from dsdepth.predictor import resolve_weights
+    from dsdepth.training.pretrain import load_weights
+
+    folder = resolve_weights("demo")
+    plain, cfg = load_weights_folder(folder)
+    cfg.model.flow_correlation = 2
+    corr = DSDepth(cfg.model)
+    lines = []
+    load_weights(corr, folder, log=lines.append)
+    assert len(lines) == 1 and "given a correlation volume (radius 2) with its flow kept" in lines[0], lines
+    assert corr.flow.conv4[0].weight.shape[1] == plain.flow.conv4[0].weight.shape[1] + 25
+    ds = SyntheticDataset(split="test", num_sequences=1, frames_per_sequence=3, size=(cfg.model.width, cfg.model.height),
+                          seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor)
+    batch = {k: (v[None] if torch.is_tensor(v) else v) for k, v in ds[0].items()}
+    with torch.no_grad():
+        a, b = plain.eval()(batch), corr.eval()(batch)
+    assert torch.equal(a.depth, b.depth)
+    assert all(torch.equal(a.residual_flow[f][s], b.residual_flow[f][s]) for f in a.residual_flow for s in range(4))
+    x = torch.rand(1, 12, 32, 64)
+    corr.flow.conv4[0].weight.data[:, -25:] = 0.01  # as after a step: the correlation encoder now gets a gradient
+    corr.flow(x)[0].square().sum().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in corr.flow.corr.parameters())

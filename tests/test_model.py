@@ -38,6 +38,7 @@ def photometric_grads(model, loss):
 
 @pytest.mark.parametrize("preset, overrides, b", [
     ("tiny", {}, 1),                                  # the tiny preset at its own 256 x 96
+    ("tiny", dict(flow_correlation=2), 1),            # ... with the flow net's correlation volume
     ("paper-kitti", dict(height=64, width=64), 1),    # the paper's networks, reduced input
 ])
 def test_forward_backward_every_parameter_learns(preset, overrides, b):
@@ -423,3 +424,20 @@ def test_consistency_cost_dynamic_reads_the_dynamic_volume():
     assert not torch.equal(lowest["complementary"], dyn)  # the default reads CV_com, not CV_D
     with pytest.raises(ValueError, match="must be complementary, fused or dynamic"):
         DSDepth(replace(cfg, consistency_cost="static")).eval()(batch)
+
+
+def test_local_correlation_peaks_at_the_displacement_and_each_channel_is_its_own():
+    """local_correlation(a, b, r) channel (dy + r)(2r + 1) + (dx + r) is mean_c a(p) b(p + d): b a copy of a
+    moved by (dx, dy) = (2, -1) cells peaks there on interior cells; one channel against a direct product."""
+    from dsdepth.model.networks.flow_net import local_correlation
+
+    torch.manual_seed(0)
+    a = torch.randn(2, 64, 12, 20)
+    b = torch.roll(a, shifts=(-1, 2), dims=(2, 3))  # b(p + (2, -1)) = a(p)
+    c = local_correlation(a, b, 3)
+    assert c.shape == (2, 49, 12, 20)
+    assert (c[:, :, 3:-3, 3:-3].argmax(1) == (-1 + 3) * 7 + (2 + 3)).all()
+    dy, dx = 1, -2
+    direct = (a[:, :, 4:9, 6:14] * b[:, :, 4 + dy:9 + dy, 6 + dx:14 + dx]).mean(1)
+    assert torch.allclose(c[:, (dy + 3) * 7 + dx + 3, 4:9, 6:14], direct)
+    assert (c[:, 0, 0, :] == 0).all()  # p + d above the top row: zero

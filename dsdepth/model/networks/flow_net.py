@@ -47,18 +47,57 @@ def _crop_like(x, ref):
     return x[:, :, :ref.shape[2], :ref.shape[3]]
 
 
+def local_correlation(a, b, radius: int):
+    """FlowNetC's correlation: B x (2r+1)^2 x h x w, channel (dy + r) (2r + 1) + (dx + r) the channel mean of
+    a(p) b(p + (dx, dy)), displacements in cells of a and b (B x C x h x w); zero where p + d leaves b."""
+    h, w = a.shape[2:]
+    bp = F.pad(b, (radius, radius, radius, radius))
+    k = 2 * radius + 1
+    return torch.cat([(a * bp[:, :, dy:dy + h, dx:dx + w]).mean(1, keepdim=True)
+                      for dy in range(k) for dx in range(k)], 1)
+
+
+class CorrelationFeatures(nn.Module):
+    """Not in the paper or the authors' code (`model.flow_correlation`): a shared 3-stage encoder (1/8 of
+    the input) of the two images whose residual motion the net estimates -- input channels 3-5 and 6-8 in
+    both layouts (the current frame and the source warped onto it, or the source and the current warped
+    onto it) -- and their local correlation, B x (2r+1)^2 x H/8 x W/8 (r cells of 8 pixels each way).
+    FlowNetC's remedy for a FlowNetS that learns large displacements slowly."""
+
+    def __init__(self, radius: int, width: int = 32):
+        super().__init__()
+        self.radius = int(radius)
+        self.encode = nn.Sequential(
+            nn.Conv2d(3, width // 2, 7, 2, 3), nn.LeakyReLU(0.1, inplace=True),
+            nn.Conv2d(width // 2, width, 5, 2, 2), nn.LeakyReLU(0.1, inplace=True),
+            nn.Conv2d(width, width, 3, 2, 1), nn.LeakyReLU(0.1, inplace=True))
+
+    @property
+    def channels(self) -> int:
+        return (2 * self.radius + 1) ** 2
+
+    def forward(self, x):
+        fa, fb = self.encode(torch.cat([x[:, 3:6], x[:, 6:9]], 0)).chunk(2, 0)
+        return F.leaky_relu(local_correlation(fa, fb, self.radius), 0.1)
+
+
 class ResidualFlowNet(nn.Module):
     """input B x 12 x H x W -> {s: B x 2 x H/2^s x W/2^s residual flow (normalised units)}, s = 0..3.
 
-    conv: widths of conv1..conv7; up: widths of upconv7..upconv1; scale: output scale (0.1)."""
+    conv: widths of conv1..conv7; up: widths of upconv7..upconv1; scale: output scale (0.1);
+    correlation: 0 (the authors' net) or the radius of a `CorrelationFeatures` volume that conv4 also reads."""
 
     def __init__(self, conv: Sequence[int] = (32, 64, 128, 256, 512, 512, 512),
-                 up: Sequence[int] = (512, 512, 256, 128, 64, 32, 16), scale: float = 0.1):
+                 up: Sequence[int] = (512, 512, 256, 128, 64, 32, 16), scale: float = 0.1,
+                 correlation: int = 0):
         super().__init__()
         self.scale = scale
         c, u = list(conv), list(up)
         ks = (7, 5, 3, 3, 3, 3, 3)
+        self.corr = CorrelationFeatures(correlation) if correlation else None
         cins = [IN_CHANNELS] + c[:-1]
+        if self.corr is not None:
+            cins[3] += self.corr.channels  # conv4 reads conv3 (1/8) and the correlation at 1/8
         for i in range(7):
             setattr(self, f"conv{i + 1}", _conv(cins[i], c[i], ks[i]))
         # upconv7..1 and iconv7..1; skips from conv6..conv1, and the coarser flow from iconv4 down
@@ -77,7 +116,11 @@ class ResidualFlowNet(nn.Module):
     def forward(self, x) -> Dict[int, torch.Tensor]:
         feats = [x]
         for i in range(1, 8):
-            feats.append(getattr(self, f"conv{i}")(feats[-1]))
+            inp = feats[-1]
+            if i == 4 and self.corr is not None:
+                cv = self.corr(x)
+                inp = torch.cat([inp, _crop_like(cv, inp)], 1)
+            feats.append(getattr(self, f"conv{i}")(inp))
         y = feats[7]
         flows = {}
         flow = None
@@ -94,6 +137,24 @@ class ResidualFlowNet(nn.Module):
                 flow = self.scale * getattr(self, f"flow{lvl}")(y)
                 flows[lvl - 1] = flow
         return flows
+
+
+@torch.no_grad()
+def add_correlation(src: ResidualFlowNet, dst: ResidualFlowNet) -> None:
+    """Copies the authors' net `src` into `dst` (the same widths, with a correlation volume) so that dst
+    computes exactly src's flow: conv4's weights on the correlation channels start at zero, the correlation
+    encoder keeps its random initialisation (and gets a gradient through those weights once they move)."""
+    if src.corr is not None or dst.corr is None:
+        raise ValueError("add_correlation: from a net without a correlation volume to one with it")
+    theirs = src.state_dict()
+    for k, v in dst.state_dict().items():
+        if k.startswith("corr."):
+            continue
+        if k == "conv4.0.weight":
+            v.zero_()
+            v[:, :theirs[k].shape[1]] = theirs[k]
+        else:
+            v.copy_(theirs[k])
 
 
 def _image_similarity(x, y, alpha: float = 0.85):
