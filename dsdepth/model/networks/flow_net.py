@@ -61,7 +61,8 @@ class CorrelationFeatures(nn.Module):
     """Not in the paper or the authors' code (`model.flow_correlation`): a shared 3-stage encoder (1/8 of
     the input) of the two images whose residual motion the net estimates -- input channels 3-5 and 6-8 in
     both layouts (the current frame and the source warped onto it, or the source and the current warped
-    onto it) -- and their local correlation, B x (2r+1)^2 x H/8 x W/8 (r cells of 8 pixels each way).
+    onto it) -- and their local correlation, B x (2r+1)^2 x H/8 x W/8 (r cells of 8 pixels each way), each
+    channel the cosine similarity of the two images' feature vectors at that displacement.
     FlowNetC's remedy for a FlowNetS that learns large displacements slowly."""
 
     def __init__(self, radius: int, width: int = 32):
@@ -77,7 +78,10 @@ class CorrelationFeatures(nn.Module):
         return (2 * self.radius + 1) ** 2
 
     def forward(self, x):
-        fa, fb = self.encode(torch.cat([x[:, 3:6], x[:, 6:9]], 0)).chunk(2, 0)
+        f = self.encode(torch.cat([x[:, 3:6], x[:, 6:9]], 0))
+        # unit feature vectors make each channel a cosine similarity in [-1, 1]: raw products of freshly
+        # initialised features were 1e-4 against conv3's 0.2, too small for the net to start reading them
+        fa, fb = (F.normalize(f, dim=1) * f.shape[1] ** 0.5).chunk(2, 0)
         return F.leaky_relu(local_correlation(fa, fb, self.radius), 0.1)
 
 
