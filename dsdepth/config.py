@@ -192,6 +192,10 @@ class DataConfig:
     # each training scene's chance of a crossing car (the test and validation scenes keep the renderer's 0.4):
     # crossing cars are the residual flow's hardest movers and few scenes have one (docs/FIDELITY.md)
     synthetic_crossing_car_prob: float = 0.4
+    # the synthetic training samples' chance of a left-right mirror (`hflip_sample`, truth and camera with it).
+    # The real loaders flip at 0.5 in training, as Monodepth2, ManyDepth and the authors do; the synthetic set
+    # did not, and its streets have a handedness (oncoming traffic on the left): an experiment (docs/FIDELITY.md)
+    synthetic_flip_p: float = 0.0
     seed: int = 0
 
 

@@ -279,3 +279,49 @@ def test_crossing_car_prob_sets_the_share_of_scenes_with_a_crossing_car(tmp_path
     spec = SyntheticDataset(num_sequences=4, frames_per_sequence=3, size=(W, H), cache_dir=False,
                             crossing_car_prob=1.0).sequences
     assert all("crossing car" in s.spec.mover_kinds() for s in spec)
+
+
+def test_a_mirrored_sample_keeps_its_truth_exact(ds, samples):
+    """hflip_sample: the static GT flow is the rigid reprojection under the mirrored K and pose (< 1e-3 px, as
+    unflipped), warping t-1 by it reproduces t on static interior pixels, a sideways motion changes sign, and two
+    flips give the sample back bit for bit."""
+    import random
+
+    from dsdepth.data.transforms import hflip_sample
+
+    worst, err = 0.0, []
+    for i, s in enumerate(samples):
+        f = hflip_sample(s)
+        st = (f["gt_depth"][0] > 0) & (f["gt_dynamic_mask"][0] == 0)
+        target = _pixels(H, W) + f["gt_flow"].permute(1, 2, 0).double()
+        worst = max(worst, (_rigid_target(f) - target).norm(dim=-1)[st].max().item())
+        keep = st & (f["gt_occlusion"][0] == 0) & _interior(s, ds, i).flip(-1)
+        err.append((_warp(f["color/-1"], _rigid_target(f)) - f["color/0"]).abs().mean(0)[keep])
+        assert torch.allclose(f["K/0"][0, 2], (W - 1) - s["K/0"][0, 2])
+        assert f["gt_pose/-1"][0, 3] == -s["gt_pose/-1"][0, 3] and f["gt_pose/-1"][2, 3] == s["gt_pose/-1"][2, 3]
+        back = hflip_sample(f)
+        assert all(torch.equal(back[k], s[k]) for k in s if k != "index"), [k for k in s if k != "index" and not torch.equal(back[k], s[k])]
+    assert worst < 1e-3
+    assert torch.cat(err).mean() < 0.02
+    # the data set's flip_p: 1 mirrors every sample; 0 draws nothing, so runs without it keep their random stream
+    flipped = SyntheticDataset(split="val", num_sequences=3, frames_per_sequence=5, size=(W, H), seed=7,
+                               cache_dir=False, flip_p=1.0)[2]
+    assert all(torch.equal(flipped[k], hflip_sample(samples[2])[k]) for k in flipped if k != "index")
+    state = random.getstate()
+    ds[2]
+    assert random.getstate() == state
+    with pytest.raises(ValueError, match="flip_p"):
+        SyntheticDataset(num_sequences=1, frames_per_sequence=3, size=(W, H), cache_dir=False, flip_p=2)
+
+
+def test_synthetic_flip_p_reaches_the_training_set_only():
+    """`data.synthetic_flip_p` (default 0: the shipped runs' data) mirrors training samples; validation never."""
+    from dsdepth.config import get_preset
+    from dsdepth.training.train_data import build_datasets
+
+    cfg = get_preset("tiny")
+    assert cfg.data.synthetic_flip_p == 0.0
+    cfg.data.synthetic_sequences, cfg.data.synthetic_frames, cfg.data.synthetic_val_sequences = 1, 3, 1
+    cfg.data.synthetic_flip_p = 0.5
+    train, val = build_datasets(cfg)
+    assert (train.flip_p, val.flip_p) == (0.5, 0.0)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import random
 from collections import OrderedDict
 from pathlib import Path
 from typing import Dict, Optional, Sequence, Tuple, Union
@@ -36,7 +37,7 @@ from dsdepth.data import NUM_SCALES
 from dsdepth.data import scene_cache
 from dsdepth.data import synthetic_render
 from dsdepth.data import synthetic_scene
-from dsdepth.data.transforms import ColorAug, intrinsics_pyramid, to_tensor_rgb
+from dsdepth.data.transforms import ColorAug, hflip_sample, intrinsics_pyramid, to_tensor_rgb
 from dsdepth.io import write_npz, write_png
 
 VERSION = "synthetic-v4"  # bump when the renderer changes: it keys the cache (v3: textured surfaces)
@@ -192,6 +193,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
     through its own size-d window of a W_s x H_s camera (`synthetic_scene.window_intrinsics`), which keeps
     the principal point `window_margin` of the window from its edges (None: anywhere).
     crossing_car_prob: each scene's chance of a crossing car (`synthetic_scene.make_scene`).
+    flip_p: each sample's chance of being mirrored left-right, truth and camera with it (`hflip_sample`; drawn
+    from `random` after the colour jitter, nothing drawn at 0).
     Each sequence of `frames_per_sequence` frames gives frames_per_sequence - 2 samples.
     """
 
@@ -202,8 +205,10 @@ class SyntheticDataset(torch.utils.data.Dataset):
     def __init__(self, root=None, split: str = "train", num_sequences: int = 8, frames_per_sequence: int = 20,
                  size=(256, 96), seed: int = 0, augment: bool = False, cache_dir=None, sensor=None,
                  window_margin=synthetic_scene.WINDOW_MARGIN,
-                 crossing_car_prob: float = synthetic_scene.CROSSING_CAR_PROB):
-        self.augment = augment
+                 crossing_car_prob: float = synthetic_scene.CROSSING_CAR_PROB, flip_p: float = 0.0):
+        if not 0.0 <= flip_p <= 1.0:
+            raise ValueError(f"flip_p must be in [0, 1], got {flip_p}")
+        self.augment, self.flip_p = augment, float(flip_p)
         self._in_memory: "OrderedDict[int, None]" = OrderedDict()
         if root is not None:
             root = Path(root)
@@ -253,6 +258,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
             T = relative_pose(seq.pose(t), seq.pose(t + k))
             out[f"gt_pose/{k}"] = torch.from_numpy(T.astype(np.float32))
         out["index"] = i
+        if self.flip_p > 0 and random.random() < self.flip_p:
+            out = hflip_sample(out)
         return out
 
     def _hold(self, s: int) -> None:

@@ -25,6 +25,33 @@ def intrinsics_pyramid(K: np.ndarray, num_scales: int = NUM_SCALES) -> Dict[str,
             for s in range(num_scales)}
 
 
+# the mirror x -> -x of the camera frame: a point X of a world is MIRROR @ X of its mirrored world
+MIRROR = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0]))
+_IMAGE_KEYS = ("color/", "color_aug/", "gt_depth", "gt_dynamic_mask", "gt_occlusion")
+
+
+def hflip_sample(sample: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
+    """A sample (`dsdepth.data` keys) of the mirrored world, its ground truth exact: every image and map
+    flipped left-right (C x H x W), the flow's x component negated (pixels), cx -> (W - 1) - cx (the mirror of
+    the integer pixel grid) with the pyramid rebuilt from it (`intrinsics_pyramid`), and each 4 x 4 pose
+    T_cur_to_src conjugated by the mirror, MIRROR @ T @ MIRROR (a yaw and a sideways motion change sign).
+    The flip of Monodepth2, ManyDepth and the authors' loaders, with the truth that a synthetic frame carries."""
+    out = dict(sample)
+    for k, v in sample.items():
+        if k.startswith(_IMAGE_KEYS):
+            out[k] = v.flip(-1)
+    if "gt_flow" in sample:
+        out["gt_flow"] = sample["gt_flow"].flip(-1) * sample["gt_flow"].new_tensor([-1.0, 1.0]).view(2, 1, 1)
+    K = sample["K/0"].numpy().copy()
+    K[0, 2] = (sample["color/0"].shape[-1] - 1) - K[0, 2]
+    out.update(intrinsics_pyramid(K, sum(k.startswith("K/") for k in sample)))
+    for k in ("gt_pose/-1", "gt_pose/1"):
+        if k in sample:
+            M = MIRROR.to(sample[k].dtype)
+            out[k] = M @ sample[k] @ M
+    return out
+
+
 _RGB2YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
 _YIQ2RGB = torch.linalg.inv(_RGB2YIQ)
 _GRAY = torch.tensor([0.299, 0.587, 0.114])

@@ -62,12 +62,13 @@ def _build(cfg: Config):
         size = (m.width, m.height)
         windows = tuple(cfg.train.crop) if (cfg.train.crop and d.synthetic_sensor) else size
         if d.path:
-            train = SyntheticDataset(root=d.path, augment=True)
+            train = SyntheticDataset(root=d.path, augment=True, flip_p=d.synthetic_flip_p)
             _check_size(train, cfg, f"synthetic data in {d.path}:")
         else:
             train = SyntheticDataset(split="train", num_sequences=d.synthetic_sequences,
                                      frames_per_sequence=d.synthetic_frames, size=windows, seed=d.seed, augment=True,
-                                     sensor=d.synthetic_sensor, crossing_car_prob=d.synthetic_crossing_car_prob)
+                                     sensor=d.synthetic_sensor, crossing_car_prob=d.synthetic_crossing_car_prob,
+                                     flip_p=d.synthetic_flip_p)
         val = None
         if d.synthetic_val_sequences > 0:
             val = SyntheticDataset(split="val", num_sequences=d.synthetic_val_sequences,
