@@ -11,7 +11,8 @@ as more large motions or as a worse flow at the same motions. With `--per-sequen
 with its teacher's error on the moving pixels (the flow net reads a source frame warped with the teacher's
 depth, while the true residual is read against the true depth). With `--by-mover`, the same rows per kind of
 moving object (`SceneSpec.mover_kinds`: lead car, oncoming car, crossing car, crossing pedestrian, walker),
-read from the renderer's scene of each test frame.
+read from the renderer's scene of each test frame, and split by the sign of the true residual's x (leftward /
+rightward).
 
     .venv/bin/python benchmarks/flow_by_magnitude.py --weights demo [--test-sequences 36 --test-frames 8]
         [--per-sequence] [--by-mover]
@@ -38,7 +39,7 @@ def frame_movers(dataset, i: int):
 
 
 def flow_pixels(model, loader):
-    """Per moving pixel of every test frame: (true residual length px, EPE px, flow length px, gain along the
+    """Per moving pixel of every test frame: (true residual length px, its x component px, EPE px, flow length px, gain along the
     true direction, the teacher depth's signed relative error (unscaled), the teacher residual's length px (the
     true flow minus the rigid flow of the teacher's depth under the volumes' motion: the misalignment left in the
     source frame the flow net reads), frame index, mover kind (index in MOVER_KINDS; -1 where the loader's data
@@ -48,7 +49,8 @@ def flow_pixels(model, loader):
     from dsdepth.evaluation.diagnostic_metrics import region_masks, true_residual_flow
     from dsdepth.model.geometry import as_3x3, residual_of_rigid
 
-    cols = {k: [] for k in ("true", "epe", "length", "gain", "teacher_rel", "teacher_residual", "frame", "mover")}
+    cols = {k: [] for k in ("true", "true_x", "epe", "length", "gain", "teacher_rel", "teacher_residual", "frame",
+                            "mover")}
     frame = 0
     model.eval()
     with torch.no_grad():
@@ -64,6 +66,7 @@ def flow_pixels(model, loader):
                 t, f = target[i][:, m], flow[i][:, m]  # 2 x N px
                 tn = t.norm(dim=0)
                 cols["true"].append(tn.numpy())
+                cols["true_x"].append(t[0].numpy())
                 cols["epe"].append((f - t).norm(dim=0).numpy())
                 cols["length"].append(f.norm(dim=0).numpy())
                 cols["gain"].append(((f * t).sum(0) / tn.clamp_min(1e-6) ** 2).numpy())
@@ -129,7 +132,10 @@ def main(argv=None):
                   "gain (median) |")
             print("|---|---|---|---|---|---|---|---|")
             for j, kind in enumerate(MOVER_KINDS):
-                for part, m in (("all", np.ones(first.shape, bool)), (f"first {a.first}", first), ("rest", ~first)):
+                # the true residual's sideways sense too: the streets have a handedness (oncoming traffic
+                # on the left, residual x > 0), which a flow net can learn as a prior instead of matching
+                for part, m in (("all", np.ones(first.shape, bool)), (f"first {a.first}", first), ("rest", ~first),
+                                ("residual x < 0", px["true_x"] < 0), ("residual x > 0", px["true_x"] > 0)):
                     r = summary(px, m & (px["mover"] == j), None, int(m.sum()))
                     print(f"| {kind} | {part} | {r['share']:.3f} | {r['true']:.2f} | {r['epe']:.2f} | "
                           f"{r['epe_ratio']:.1%} | {r['length']:.2f} | {r['gain']:.2f} |")

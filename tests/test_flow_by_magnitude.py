@@ -21,6 +21,7 @@ def test_the_true_residual_scores_zero_error_and_full_gain_and_a_net_does_not():
     px = fm.flow_pixels(oracle, [batch])
     assert px["true"].size == 32 * 32  # the block's pixels, the moving region
     np.testing.assert_allclose(px["true"], np.hypot(3.0, 1.5), rtol=1e-4)
+    np.testing.assert_allclose(px["true_x"], 3.0, rtol=1e-4)  # its sideways sense, for the by-mover rows
     assert px["epe"].max() < 1e-3 and np.allclose(px["gain"], 1.0, atol=1e-3)
     with torch.no_grad():
         mono = oracle(batch, diagnostics=True).diagnostics.mono_depth[0, 0, 16:48, 16:48].reshape(-1).numpy()
