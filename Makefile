@@ -4,6 +4,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 APT_PKGS := libusb-1.0-0
+VENV_GB ?= 8
 # `make test` runs the test files on TEST_WORKERS processes (pytest-xdist), one torch thread each: most tests
 # are single-threaded `dsviz` subprocesses, so one process per core roughly halves the wall time on 2 cores
 TEST_WORKERS ?= 2
@@ -26,6 +27,9 @@ apt:
 
 $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory apt
+	@# a fresh venv is ~8 GB (torch's CUDA build is 5.6 GB of it): say so before pip dies half-way with ENOSPC
+	@test -x $(BIN)/python || { free=$$(df -Pk . | awk 'NR==2 {print int($$4 / 1048576)}'); \
+	  if [ "$$free" -lt $(VENV_GB) ]; then echo "make: the virtual environment needs about $(VENV_GB) GB, only $$free GB free here (dsviz's scene cache, ~/.cache/dsviz/synthetic, may be removed)" >&2; exit 1; fi; }
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --disable-pip-version-check torch==2.14.1 torchvision==0.29.1
 	$(BIN)/pip install -q --disable-pip-version-check -e ".[dev]" torch==2.14.1 torchvision==0.29.1
