@@ -27,7 +27,7 @@ apt:
 
 $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory apt
-	@# a fresh venv is ~8 GB (torch's CUDA build is 5.6 GB of it): say so before pip dies half-way with ENOSPC
+	@# a fresh venv is ~8 GB (torch's CUDA build with its NVIDIA libraries is 4.4 GB): say so before pip dies half-way with ENOSPC
 	@test -x $(BIN)/python || { free=$$(df -Pk . | awk 'NR==2 {print int($$4 / 1048576)}'); \
 	  if [ "$$free" -lt $(VENV_GB) ]; then echo "make: the virtual environment needs about $(VENV_GB) GB, only $$free GB free here (dsviz's scene cache, ~/.cache/dsviz/synthetic, may be removed)" >&2; exit 1; fi; }
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)

@@ -24,7 +24,7 @@ def each_folder(a, batch_size: int, data=None):
     for w in a.weights or ["demo"]:
         model, cfg = load_weights_folder(resolve_weights(w, newest_without_last=True))
         d = data or cfg.data
-        test = SyntheticDataset(split="test", num_sequences=a.test_sequences, frames_per_sequence=a.test_frames,
+        test = SyntheticDataset(split=getattr(a, "split", "test"), num_sequences=a.test_sequences, frames_per_sequence=a.test_frames,
                                 size=(cfg.model.width, cfg.model.height), seed=d.seed, sensor=d.synthetic_sensor)
         yield w, model, torch.utils.data.DataLoader(test, batch_size=batch_size, shuffle=False)
 
