@@ -71,7 +71,7 @@ def main(argv=None):
     a = parser(__doc__, sequences=6, frames=12).parse_args(argv)
     # the preset's scenes, seen at the weights' own frame size (a `pipeline_synthetic.py --size` run)
     for w, model, loader in each_folder(a, batch_size=4, data=get_preset("tiny").data):
-        print(f"\n{w}: synthetic test split, {a.test_sequences} x {a.test_frames} frames at {model.cfg.width}x"
+        print(f"\n{w}: synthetic {a.split} split, {a.test_sequences} x {a.test_frames} frames at {model.cfg.width}x"
               f"{model.cfg.height}, median scaling\n")
         print(table(ceiling(model, loader)))
 

@@ -42,7 +42,7 @@ def main(argv=None):
     a = parser(__doc__, sequences=12, frames=8).parse_args(argv)
     for w, model, loader in each_folder(a, batch_size=4):
         gts, preds, mono = depths_on_test_split(model, loader)
-        print(f"\n{w}: synthetic test split, {len(gts)} frames, per-image median scaling\n")
+        print(f"\n{w}: synthetic {a.split} split, {len(gts)} frames, per-image median scaling\n")
         print("| true depth (m) | pixels | multi-frame AbsRel (share) | RMSE m (share of sq.) | teacher AbsRel (share) | RMSE m (share) |")
         print("|---|---|---|---|---|---|")
         for r, t in zip(band_table(gts, preds), band_table(gts, mono)):

@@ -113,7 +113,7 @@ def main(argv=None):
         px = flow_pixels(model, loader)
         per_seq = len(loader.dataset) // a.test_sequences  # frames scored per sequence, in sequence order
         first = px["frame"] < a.first * per_seq
-        print(f"\n{w}: synthetic test split, {len(loader.dataset)} frames, {px['true'].size} moving pixels")
+        print(f"\n{w}: synthetic {a.split} split, {len(loader.dataset)} frames, {px['true'].size} moving pixels")
         for part, m in (("all", np.ones(first.shape, bool)), (f"the first {a.first} sequences", first),
                         ("the rest", ~first)):
             sub = {k: v[m] for k, v in px.items()}

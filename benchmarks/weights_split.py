@@ -1,5 +1,6 @@
 """The command line shared by the benchmarks that score weights folders on the synthetic test split
-(`dynamic_ceiling.py`, `pose_volume.py`): --weights (repeatable), --test-sequences, --test-frames, --threads."""
+(`dynamic_ceiling.py`, `pose_volume.py`): --weights (repeatable), --test-sequences, --test-frames, --threads,
+--split."""
 import argparse
 
 
@@ -9,6 +10,9 @@ def parser(doc: str, sequences: int, frames: int) -> argparse.ArgumentParser:
     ap.add_argument("--test-sequences", type=int, default=sequences)
     ap.add_argument("--test-frames", type=int, default=frames)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--split", default="test", choices=("train", "val", "test"),
+                    help="the synthetic split scored (default test; train: the training seeds at the renderer's "
+                         "crossing-car share, to ask whether a net fits what it was shown)")
     return ap
 
 
@@ -24,7 +28,7 @@ def each_folder(a, batch_size: int, data=None):
     for w in a.weights or ["demo"]:
         model, cfg = load_weights_folder(resolve_weights(w, newest_without_last=True))
         d = data or cfg.data
-        test = SyntheticDataset(split=getattr(a, "split", "test"), num_sequences=a.test_sequences, frames_per_sequence=a.test_frames,
+        test = SyntheticDataset(split=a.split, num_sequences=a.test_sequences, frames_per_sequence=a.test_frames,
                                 size=(cfg.model.width, cfg.model.height), seed=d.seed, sensor=d.synthetic_sensor)
         yield w, model, torch.utils.data.DataLoader(test, batch_size=batch_size, shuffle=False)
 

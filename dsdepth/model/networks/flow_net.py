@@ -63,7 +63,7 @@ class CorrelationFeatures(nn.Module):
     both layouts (the current frame and the source warped onto it, or the source and the current warped
     onto it) -- and their local correlation, B x (2r+1)^2 x H/8 x W/8 (r cells of 8 pixels each way), each
     channel the cosine similarity of the two images' feature vectors at that displacement.
-    FlowNetC's remedy for a FlowNetS that learns large displacements slowly."""
+    FlowNetC's remedy for a FlowNetS that learns large displacements slowly (here it did not help: docs/FIDELITY.md)."""
 
     def __init__(self, radius: int, width: int = 32):
         super().__init__()
