@@ -160,6 +160,11 @@ class TrainConfig:
     # in eval mode, no gradient: the input the flow net meets at inference). The target is the true
     # residual flow either way.
     flow_pretrain_input: str = "truth"
+    # flying patches per training sample in `dsviz pretrain flow` (`training.flying_patches`: FlyingChairs-style
+    # flat objects moving by a random residual on top of their rigid flow, truth exact; 0: the renderer's
+    # movers only), and the largest residual a patch moves by, as a fraction of the image width
+    flow_pretrain_patches: int = 0
+    flow_pretrain_patch_residual: float = 0.1
     # weight of the rotation term (|R - R_gt|_1, radians-sized entries) in `dsviz pretrain pose`'s loss,
     # against the translation's L1 in metres. At 1 the frame-to-frame rotation (median 0.06 deg) is 1/50
     # of the loss, and the shipped pose net had learnt none of it: its rotation error equalled the true

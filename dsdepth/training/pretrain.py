@@ -45,6 +45,7 @@ from dsdepth.model.networks.decoders import widen_depth_decoder
 from dsdepth.model.networks.flow_net import add_correlation
 from dsdepth.model.oracle import truth_on_grid
 from dsdepth.training import run_dir as run_folder
+from dsdepth.training.flying_patches import paste_flying_patches
 from dsdepth.training.losses import pose_supervision_loss
 from dsdepth.training.sampling import ResumableBatchSampler, SeededDataset, capture_rng, restore_rng
 from dsdepth.training.train_data import build_datasets
@@ -373,6 +374,15 @@ def stage_report(model: DSDepth, stage: str, dataset, device="cpu", batch_size: 
     return {k: acc[k] / max(acc["n_" + k], 1) for k in acc if not k.startswith("n_")}
 
 
+def with_patches(batch: Dict[str, Tensor], cfg: Config, step: int) -> Dict[str, Tensor]:
+    """The flow stage's batch with `train.flow_pretrain_patches` flying patches per sample, drawn from a
+    generator seeded by (train.seed, step): a resumed run pastes the same patches at the same step."""
+    g = torch.Generator().manual_seed(cfg.train.seed * 1_000_003 + step)
+    W = batch["gt_depth"].shape[-1]
+    return paste_flying_patches(batch, cfg.train.flow_pretrain_patches, cfg.train.flow_pretrain_patch_residual * W,
+                                g, cfg.model.max_depth)
+
+
 def pretrain_stage(folder: Path) -> Optional[str]:
     """The stage a weights folder was pretrained by (its trainer_state.pth says), else None."""
     f = Path(folder) / STATE_FILE
@@ -466,6 +476,8 @@ def pretrain(cfg: Config, stage: str, out, steps: int, weights=None, resume: boo
         sampler.set_epoch(step // sampler.batches_per_epoch, step % sampler.batches_per_epoch)
         for batch in loader:
             batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+            if stage == "flow" and cfg.train.flow_pretrain_patches > 0:
+                batch = with_patches(batch, cfg, step)
             loss, info = stage_loss(model, stage, batch, sharp, cfg.train.flow_pretrain_input,
                                     cfg.train.pose_pretrain_rotation_weight,
                                     cfg.train.pose_pretrain_direction_weight,
