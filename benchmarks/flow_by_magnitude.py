@@ -12,16 +12,19 @@ with its teacher's error on the moving pixels (the flow net reads a source frame
 depth, while the true residual is read against the true depth). With `--by-mover`, the same rows per kind of
 moving object (`SceneSpec.mover_kinds`: lead car, oncoming car, crossing car, crossing pedestrian, walker),
 read from the renderer's scene of each test frame, and split by the sign of the true residual's x (leftward /
-rightward).
+rightward). With `--by-total`, per kind of moving object the same rows by the sense of the true residual against the
+rigid flow of the true depth (adds to it: along > 0; opposes it) and by bands of the total flow's length (the
+displacement between the two frames): a net that matches reads alike at a small total displacement either way.
 
     .venv/bin/python benchmarks/flow_by_magnitude.py --weights demo [--test-sequences 36 --test-frames 8]
-        [--per-sequence] [--by-mover]
+        [--per-sequence] [--by-mover] [--by-total]
 """
 from __future__ import annotations
 
 import numpy as np
 
 BANDS = (0.0, 2.0, 4.0, 8.0, 16.0, 32.0, float("inf"))  # px, the true residual's length
+TOTAL_BANDS = (0.0, 8.0, 16.0, 32.0, 64.0, float("inf"))  # px, the total flow's length
 
 
 def frame_movers(dataset, i: int):
@@ -39,7 +42,8 @@ def frame_movers(dataset, i: int):
 
 
 def flow_pixels(model, loader):
-    """Per moving pixel of every test frame: (true residual length px, its x component px, EPE px, flow length px, gain along the
+    """Per moving pixel of every test frame: (true residual length px, its x component px, its component along the
+    rigid flow of the true depth and motion px, the true (total) flow's length px, EPE px, flow length px, gain along the
     true direction, the teacher depth's signed relative error (unscaled), the teacher residual's length px (the
     true flow minus the rigid flow of the teacher's depth under the volumes' motion: the misalignment left in the
     source frame the flow net reads), frame index, mover kind (index in MOVER_KINDS; -1 where the loader's data
@@ -49,8 +53,8 @@ def flow_pixels(model, loader):
     from dsdepth.evaluation.diagnostic_metrics import region_masks, true_residual_flow
     from dsdepth.model.geometry import as_3x3, residual_of_rigid
 
-    cols = {k: [] for k in ("true", "true_x", "epe", "length", "gain", "teacher_rel", "teacher_residual", "frame",
-                            "mover")}
+    cols = {k: [] for k in ("true", "true_x", "along", "total", "epe", "length", "gain", "teacher_rel",
+                            "teacher_residual", "frame", "mover")}
     frame = 0
     model.eval()
     with torch.no_grad():
@@ -59,6 +63,7 @@ def flow_pixels(model, loader):
             regions = region_masks(d.gt_depth.float(), d.gt_dynamic_mask, d.gt_occlusion)
             target = true_residual_flow(d, regions["all"])
             flow = d.residual_flow.float()
+            rigid = d.gt_flow.float() - target  # the rigid flow of the true depth and motion
             seen = residual_of_rigid(d.gt_flow.float(), d.mono_depth.float(), regions["all"].unsqueeze(1),
                                      as_3x3(d.K).float(), d.pose.float())
             for i in range(flow.shape[0]):
@@ -67,6 +72,9 @@ def flow_pixels(model, loader):
                 tn = t.norm(dim=0)
                 cols["true"].append(tn.numpy())
                 cols["true_x"].append(t[0].numpy())
+                r = rigid[i][:, m]
+                cols["along"].append(((t * r).sum(0) / r.norm(dim=0).clamp_min(1e-6)).numpy())
+                cols["total"].append(d.gt_flow[i].float()[:, m].norm(dim=0).numpy())
                 cols["epe"].append((f - t).norm(dim=0).numpy())
                 cols["length"].append(f.norm(dim=0).numpy())
                 cols["gain"].append(((f * t).sum(0) / tn.clamp_min(1e-6) ** 2).numpy())
@@ -101,6 +109,24 @@ def summary(px, m, band, n_all) -> dict:
             "length": float(px["length"][m].mean()), "gain": float(np.median(px["gain"][m]))}
 
 
+def by_total(px) -> None:
+    """Prints per mover kind the rows of `summary` by the residual's sense against the rigid flow and TOTAL_BANDS."""
+    from dsdepth.data.synthetic_scene import MOVER_KINDS
+
+    print("\n| moving object | residual against the rigid flow | total flow (px) | share of the kind | true length | "
+          "total length | EPE / true | gain (median) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for j, kind in enumerate(MOVER_KINDS):
+        mk = px["mover"] == j
+        for sense, ms in (("adds", px["along"] > 0), ("opposes", px["along"] <= 0)):
+            for lo, hi in zip(TOTAL_BANDS[:-1], TOTAL_BANDS[1:]):
+                m = mk & ms & (px["total"] >= lo) & (px["total"] < hi)
+                if m.any():
+                    r = summary(px, m, None, int(mk.sum()))
+                    print(f"| {kind} | {sense} | {lo:g}-{hi:g} | {r['share']:.3f} | {r['true']:.2f} | "
+                          f"{float(px['total'][m].mean()):.2f} | {r['epe_ratio']:.1%} | {r['gain']:.2f} |")
+
+
 def main(argv=None):
     from weights_split import each_folder, parser
 
@@ -108,6 +134,8 @@ def main(argv=None):
     ap.add_argument("--first", type=int, default=12, help="sequences of the first part (default 12: the 72 images)")
     ap.add_argument("--per-sequence", action="store_true", help="also one row per test sequence")
     ap.add_argument("--by-mover", action="store_true", help="also one row per kind of moving object")
+    ap.add_argument("--by-total", action="store_true",
+                    help="also per kind of moving object, rows by the residual's sense against the rigid flow and the total flow")
     a = ap.parse_args(argv)
     for w, model, loader in each_folder(a, batch_size=4):
         px = flow_pixels(model, loader)
@@ -139,6 +167,8 @@ def main(argv=None):
                     r = summary(px, m & (px["mover"] == j), None, int(m.sum()))
                     print(f"| {kind} | {part} | {r['share']:.3f} | {r['true']:.2f} | {r['epe']:.2f} | "
                           f"{r['epe_ratio']:.1%} | {r['length']:.2f} | {r['gain']:.2f} |")
+        if a.by_total:
+            by_total(px)
         if a.per_sequence:
             seq = px["frame"] // per_seq
             print("\n| sequence | moving pixels | true length | EPE (px) | EPE / true | flow length | gain (median) | "

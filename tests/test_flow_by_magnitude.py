@@ -36,6 +36,12 @@ def test_the_true_residual_scores_zero_error_and_full_gain_and_a_net_does_not():
     np.testing.assert_allclose(px["teacher_residual"], seen[0][:, 16:48, 16:48].norm(dim=0).reshape(-1).numpy(),
                                rtol=1e-4, atol=1e-4)
     assert not np.allclose(px["teacher_residual"], px["true"], atol=1e-2)  # the teacher is not the truth
+    # the by-total rows' columns: the total flow's length and the residual's component along the true rigid flow
+    rig = rigid_flow(d.gt_depth, as_3x3(d.K), d.gt_pose)[0][:, 16:48, 16:48].reshape(2, -1).numpy()
+    np.testing.assert_allclose(px["total"], d.gt_flow[0][:, 16:48, 16:48].norm(dim=0).reshape(-1).numpy(), rtol=1e-5)
+    res = np.array([3.0, -1.5])[:, None]
+    np.testing.assert_allclose(px["along"], (res * rig).sum(0) / np.linalg.norm(rig, axis=0), rtol=1e-3, atol=1e-4)
+    assert not np.allclose(px["total"], px["true"], atol=1e-2)  # the camera moves too: total != residual
     rows = fm.band_rows(px)
     assert [r["share"] for r in rows] == [0.0, 1.0, 0.0, 0.0, 0.0, 0.0]  # 3.35 px lies in the 2-4 band
     assert rows[1]["epe_ratio"] < 1e-3
