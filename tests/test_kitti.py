@@ -8,7 +8,7 @@ import torch
 from dsdepth.data.kitti import (KittiRawDataset, export_gt_depths_kitti, generate_depth_map,
                                 load_gt_depths)
 from dsdepth.data.splits import parse_kitti_lines, read_split, split_path
-from dsdepth.data.transforms import load_rgb, to_tensor_rgb
+from dsdepth.data.transforms import hflip_sample, load_rgb, to_tensor_rgb
 from tests import real_fixtures as F
 
 
@@ -57,6 +57,19 @@ def test_flip_mirrors_image_and_cx(tmp_path):
     s = ds[0]
     assert torch.equal(s["color/0"], to_tensor_rgb(np.ascontiguousarray(_img(root, 2)[:, ::-1])))
     assert s["K/0"][0, 2].item() == pytest.approx(95 - 47.3, abs=1e-5)
+    # the loader's mirror is hflip_sample's, colour jitter included: the same draws (a flip_p that draws the
+    # coin and never flips), then the mirror, give the flipped sample
+    jittered = 0
+    for seed in range(6):
+        got = KittiRawDataset(root, [F.kitti_line(2)], height=32, width=96, is_train=True, flip_p=1.0, seed=seed)[0]
+        plain = KittiRawDataset(root, [F.kitti_line(2)], height=32, width=96, is_train=True, flip_p=1e-12,
+                                seed=seed)[0]
+        want = hflip_sample(plain)
+        jittered += not torch.allclose(plain["color_aug/0"], plain["color/0"])
+        for k in got:
+            if torch.is_tensor(got[k]):
+                torch.testing.assert_close(got[k], want[k], rtol=0, atol=1e-6)
+    assert jittered  # some of the seeds drew a jitter
 
 
 def test_missing_neighbour_repeats_centre_and_corrupt_is_skipped(tmp_path):

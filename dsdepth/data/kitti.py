@@ -34,7 +34,7 @@ import torch
 
 from dsdepth.data import FRAME_IDS, NUM_SCALES
 from dsdepth.data.splits import KittiItem, load_items, parse_kitti_lines
-from dsdepth.data.transforms import ColorAug, intrinsics_pyramid, load_rgb, to_tensor_rgb
+from dsdepth.data.transforms import ColorAug, hflip_sample, intrinsics_pyramid, load_rgb, to_tensor_rgb
 from dsdepth.model.geometry import resize_intrinsics
 
 PathLike = Union[str, Path]
@@ -133,9 +133,7 @@ class RealFramesDataset(torch.utils.data.Dataset):
 
     def _assemble(self, i: int, frames: Dict[int, np.ndarray], K: np.ndarray) -> Dict[str, torch.Tensor]:
         K = np.asarray(K, dtype=np.float32).copy()
-        if self.flip_p > 0 and self.rng.random() < self.flip_p:
-            frames = {f: np.ascontiguousarray(img[:, ::-1]) for f, img in frames.items()}
-            K[0, 2] = (self.width - 1) - K[0, 2]
+        flip = self.flip_p > 0 and self.rng.random() < self.flip_p
         ids = list(self.frame_ids)
         colors = [to_tensor_rgb(frames[f]) for f in ids]
         augs = self.color_aug(colors)
@@ -145,7 +143,9 @@ class RealFramesDataset(torch.utils.data.Dataset):
             sample[f"color_aug/{f}"] = a
         sample.update(intrinsics_pyramid(K, self.num_scales))
         sample["index"] = i
-        return sample
+        # the jitter is global per frame (brightness, contrast, saturation, hue), so mirroring after it is
+        # mirroring before it; hflip_sample is the one mirror rule (images, cx -> (W - 1) - cx, the pyramid)
+        return hflip_sample(sample) if flip else sample
 
 
 # ----------------------------------------------------------------------------- calibration
