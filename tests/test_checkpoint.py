@@ -267,3 +267,30 @@ def test_a_flow_net_given_a_correlation_volume_keeps_its_flow_and_learns_through
     corr.flow.conv4[0].weight.data[:, -25:] = 0.01  # as after a step: the correlation encoder now gets a gradient
     corr.flow(x)[0].square().sum().backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in corr.flow.corr.parameters())
+
+
+def test_a_flow_net_given_a_block_match_keeps_its_flow():
+    """`load_weights` into a model with `model.flow_block_match` from a folder without it: one log line saying
+    so, the same residual flow and depth as the folder's own model (zero weights on the match's features and
+    closed gates), and the flow moves once a gate opens."""
+    from dsdepth.data.synthetic import SyntheticDataset
+    from dsdepth.predictor import resolve_weights
+    from dsdepth.training.pretrain import load_weights
+
+    folder = resolve_weights("demo")
+    plain, cfg = load_weights_folder(folder)
+    cfg.model.flow_block_match = 3
+    matched = DSDepth(cfg.model)
+    lines = []
+    load_weights(matched, folder, log=lines.append)
+    assert len(lines) == 1 and "given a block match (radius 3 cells) with its flow kept" in lines[0], lines
+    ds = SyntheticDataset(split="test", num_sequences=1, frames_per_sequence=3, size=(cfg.model.width, cfg.model.height),
+                          seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor)
+    batch = {k: (v[None] if torch.is_tensor(v) else v) for k, v in ds[0].items()}
+    with torch.no_grad():
+        a, b = plain.eval()(batch), matched.eval()(batch)
+        assert torch.equal(a.depth, b.depth)
+        assert all(torch.equal(a.residual_flow[f][s], b.residual_flow[f][s]) for f in a.residual_flow for s in range(4))
+        matched.flow.gate1.bias.fill_(1.0)
+        c = matched(batch)
+    assert not torch.equal(a.residual_flow[-1][0], c.residual_flow[-1][0])

@@ -15,6 +15,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from dsdepth.model.networks.block_match import BlockMatchFeatures, resize_to
 from dsdepth.model.geometry import invert_pose, rigid_flow, warp_by_flow_w_normalised
 from dsdepth.model.networks.decoders import disp_to_depth
 from dsdepth.model.photometric import ssim_map
@@ -89,16 +90,20 @@ class ResidualFlowNet(nn.Module):
     """input B x 12 x H x W -> {s: B x 2 x H/2^s x W/2^s residual flow (normalised units)}, s = 0..3.
 
     conv: widths of conv1..conv7; up: widths of upconv7..upconv1; scale: output scale (0.1);
-    correlation: 0 (the authors' net) or the radius of a `CorrelationFeatures` volume that conv4 also reads."""
+    correlation: 0 (the authors' net) or the radius of a `CorrelationFeatures` volume that conv4 also reads;
+    block_match: 0 (the authors' net) or the radius in 2-px cells of a `BlockMatchFeatures` match that iconv4..1
+    also read, its displacement added to each flow head through a learnt gate (a 1x1 conv of the head's input)."""
 
     def __init__(self, conv: Sequence[int] = (32, 64, 128, 256, 512, 512, 512),
                  up: Sequence[int] = (512, 512, 256, 128, 64, 32, 16), scale: float = 0.1,
-                 correlation: int = 0):
+                 correlation: int = 0, block_match: int = 0):
         super().__init__()
         self.scale = scale
         c, u = list(conv), list(up)
         ks = (7, 5, 3, 3, 3, 3, 3)
         self.corr = CorrelationFeatures(correlation) if correlation else None
+        self.bm = BlockMatchFeatures(block_match, scale) if block_match else None
+        bm_ch = BlockMatchFeatures.FEATURES if self.bm is not None else 0
         cins = [IN_CHANNELS] + c[:-1]
         if self.corr is not None:
             cins[3] += self.corr.channels  # conv4 reads conv3 (1/8) and the correlation at 1/8
@@ -109,15 +114,21 @@ class ResidualFlowNet(nn.Module):
         skips = [c[5], c[4], c[3], c[2], c[1], c[0], 0]
         for k, lvl in enumerate(range(7, 0, -1)):
             setattr(self, f"upconv{lvl}", _upconv(ups_in[k], u[k]))
-            extra = 2 if lvl <= 3 else 0
+            extra = (2 if lvl <= 3 else 0) + (bm_ch if lvl <= 4 else 0)
             setattr(self, f"iconv{lvl}", _iconv(u[k] + skips[k] + extra, u[k]))
         for lvl, ch in zip((4, 3, 2, 1), (u[3], u[4], u[5], u[6])):
             head = nn.Conv2d(ch, 2, 1)
             nn.init.normal_(head.weight, std=1e-3)  # start near zero residual flow: the static case
             nn.init.zeros_(head.bias)
             setattr(self, f"flow{lvl}", head)
+            if self.bm is not None:
+                gate = nn.Conv2d(ch, 1, 1)
+                nn.init.zeros_(gate.weight)  # starts closed: the net without the match
+                nn.init.zeros_(gate.bias)
+                setattr(self, f"gate{lvl}", gate)
 
     def forward(self, x) -> Dict[int, torch.Tensor]:
+        bm_disp, bm_feats = self.bm(x) if self.bm is not None else (None, None)
         feats = [x]
         for i in range(1, 8):
             inp = feats[-1]
@@ -136,11 +147,33 @@ class ResidualFlowNet(nn.Module):
             if lvl <= 3:  # the coarser flow, upsampled x2 then cropped (not resized to the odd size)
                 up = F.interpolate(flow, scale_factor=2, mode="bilinear", align_corners=False)
                 parts.append(_crop_like(up, ref))
+            if lvl <= 4 and bm_feats is not None:
+                parts.append(resize_to(bm_feats, y))
             y = getattr(self, f"iconv{lvl}")(torch.cat(parts, 1))
             if lvl <= 4:
-                flow = self.scale * getattr(self, f"flow{lvl}")(y)
+                head = getattr(self, f"flow{lvl}")(y)
+                if bm_disp is not None:
+                    head = head + getattr(self, f"gate{lvl}")(y) * resize_to(bm_disp, y)
+                flow = self.scale * head
                 flows[lvl - 1] = flow
         return flows
+
+
+@torch.no_grad()
+def add_block_match(src: ResidualFlowNet, dst: ResidualFlowNet) -> None:
+    """Copies `src` into `dst` (the same net with a block match: `block_match` > 0) so that dst computes exactly
+    src's flow: iconv4..1's weights on the match's features start at zero, and so do the gates."""
+    if src.bm is not None or dst.bm is None:
+        raise ValueError("add_block_match: from a net without a block match to one with it")
+    theirs = src.state_dict()
+    for k, v in dst.state_dict().items():
+        if k.startswith("gate"):
+            v.zero_()
+        elif k in theirs and theirs[k].shape != v.shape:  # iconv4..1: the match's input channels come last
+            v.zero_()
+            v[:, :theirs[k].shape[1]] = theirs[k]
+        else:
+            v.copy_(theirs[k])
 
 
 @torch.no_grad()
