@@ -33,8 +33,9 @@ DEMO_STEPS = 100
 # the schedule fields a continued demo takes from the shipped checkpoint's config: what learns, and how fast
 CARRIED_TRAIN = ("lr", "freeze_teacher_epoch", "freeze_pose_net", "freeze_flow_net", "freeze_matching_features")
 # ... and the size it was trained at (the shipped checkpoint is the tiny network at 512x192; the preset's 256x96
-# keeps `dsviz train --preset tiny` fast), so the demo's scenes are rendered at the checkpoint's own size
-CARRIED_MODEL = ("width", "height")
+# keeps `dsviz train --preset tiny` fast), so the demo's scenes are rendered at the checkpoint's own size, and its
+# flow net's block match (`model.flow_block_match`: the shipped one has it since session 33, the preset not)
+CARRIED_MODEL = ("width", "height", "flow_block_match")
 
 
 def add_arguments(p):

@@ -3,11 +3,11 @@
 Why: the authors' flow net (a FlowNetS) learnt, from the renderer's truth, the movers whose residual runs along
 the rigid flow (oncoming cars, 26-39% of the true residual at 512x192) and gives the sideways ones no flow at all
 (crossing cars: median gain 0.00 at every total displacement, `benchmarks/flow_by_magnitude.py --by-total`): it
-scales its rigid-flow input channels instead of matching. A FlowNetS learns to match from FlyingChairs over about
-a million steps; this budget has thousands. Plain block matching of the two images whose residual motion the net
-estimates (input channels 3-5 and 6-8: the current frame and the source warped onto it by the rigid flow) puts
-the crossing cars' residual at 49% EPE of its length (median 3.1 px, the 24 test frames of the first 4 test
-sequences, 512x192, radius 12 cells of 2 px) where the net reads 97%. The net gets the match and learns where to
+scales its rigid-flow input channels instead of matching. A FlowNetS learns to match from FlyingChairs over
+hundreds of thousands of steps; this budget has thousands. Plain block matching of the two images whose residual
+motion the net estimates (input channels 3-5 and 6-8: the current frame and the source warped onto it by the rigid
+flow), radius 8 cells of 4 px, puts the crossing cars' residual at 58.8% EPE of its length (median 4.3 px; the 72
+test frames at 512x192, the shipped teacher and pose net) where the net reads 97.0%. The net gets the match and learns where to
 trust it (`ResidualFlowNet`: its decoder reads these features, and a learnt gate adds the displacement to each
 flow head).
 """
