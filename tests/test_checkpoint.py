@@ -240,57 +240,63 @@ def test_training_from_a_narrower_checkpoint_widens_its_multi_frame_decoder(widt
         load_weights(DSDepth(cfg.model), folder, log=lines.append)
 
 
-def test_a_flow_net_given_a_correlation_volume_keeps_its_flow_and_learns_through_it():
-    """`load_weights` into a model with `model.flow_correlation` from a folder without it: the same residual flow
-    and depth as the folder's own model, one log line saying so, and a gradient on the correlation encoder once
-    conv4's (zero) weights on its channels have moved."""
+def _grown_from_a_plain_flow_net(tmp_path, **grow):
+    """(model of a folder whose flow net has neither a correlation volume nor a block match, the same model with
+    `grow` set (model fields) loaded from that folder by `load_weights`, its log lines, a test batch of that size):
+    the shipped folder with those two switched off and a fresh flow net."""
+    from dataclasses import replace
+
+    from dsdepth.checkpoint import save_weights_folder
     from dsdepth.data.synthetic import SyntheticDataset
     from dsdepth.predictor import resolve_weights
     from dsdepth.training.pretrain import load_weights
 
-    folder = resolve_weights("demo")
-    plain, cfg = load_weights_folder(folder)
-    cfg.model.flow_correlation = 2
-    corr = DSDepth(cfg.model)
+    shipped, cfg = load_weights_folder(resolve_weights("demo"))
+    cfg = replace(cfg, model=replace(cfg.model, flow_correlation=0, flow_block_match=0))
+    torch.manual_seed(0)
+    plain = DSDepth(cfg.model)
+    mine = plain.state_dict()
+    plain.load_state_dict({k: v for k, v in shipped.state_dict().items() if not k.startswith("flow.")} |
+                          {k: v for k, v in mine.items() if k.startswith("flow.")})
+    folder = save_weights_folder(plain, tmp_path / "plain", cfg)
+    grown = DSDepth(replace(cfg.model, **grow))
     lines = []
-    load_weights(corr, folder, log=lines.append)
-    assert len(lines) == 1 and "given a correlation volume (radius 2) with its flow kept" in lines[0], lines
-    assert corr.flow.conv4[0].weight.shape[1] == plain.flow.conv4[0].weight.shape[1] + 25
+    load_weights(grown, folder, log=lines.append)
     ds = SyntheticDataset(split="test", num_sequences=1, frames_per_sequence=3, size=(cfg.model.width, cfg.model.height),
                           seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor)
     batch = {k: (v[None] if torch.is_tensor(v) else v) for k, v in ds[0].items()}
+    return plain.eval(), grown.eval(), lines, batch
+
+
+def _same_outputs(a, b) -> bool:
+    return torch.equal(a.depth, b.depth) and all(torch.equal(a.residual_flow[f][s], b.residual_flow[f][s])
+                                                 for f in a.residual_flow for s in range(4))
+
+
+def test_a_flow_net_given_a_correlation_volume_keeps_its_flow_and_learns_through_it(tmp_path):
+    """`load_weights` into a model with `model.flow_correlation` from a folder without it: the same residual flow
+    and depth as the folder's own model, one log line saying so, and a gradient on the correlation encoder once
+    conv4's (zero) weights on its channels have moved."""
+    plain, corr, lines, batch = _grown_from_a_plain_flow_net(tmp_path, flow_correlation=2)
+    assert len(lines) == 1 and "given a correlation volume (radius 2) with its flow kept" in lines[0], lines
+    assert corr.flow.conv4[0].weight.shape[1] == plain.flow.conv4[0].weight.shape[1] + 25
     with torch.no_grad():
-        a, b = plain.eval()(batch), corr.eval()(batch)
-    assert torch.equal(a.depth, b.depth)
-    assert all(torch.equal(a.residual_flow[f][s], b.residual_flow[f][s]) for f in a.residual_flow for s in range(4))
+        assert _same_outputs(plain(batch), corr(batch))
     x = torch.rand(1, 12, 32, 64)
     corr.flow.conv4[0].weight.data[:, -25:] = 0.01  # as after a step: the correlation encoder now gets a gradient
     corr.flow(x)[0].square().sum().backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in corr.flow.corr.parameters())
 
 
-def test_a_flow_net_given_a_block_match_keeps_its_flow():
+def test_a_flow_net_given_a_block_match_keeps_its_flow(tmp_path):
     """`load_weights` into a model with `model.flow_block_match` from a folder without it: one log line saying
     so, the same residual flow and depth as the folder's own model (zero weights on the match's features and
     closed gates), and the flow moves once a gate opens."""
-    from dsdepth.data.synthetic import SyntheticDataset
-    from dsdepth.predictor import resolve_weights
-    from dsdepth.training.pretrain import load_weights
-
-    folder = resolve_weights("demo")
-    plain, cfg = load_weights_folder(folder)
-    cfg.model.flow_block_match = 3
-    matched = DSDepth(cfg.model)
-    lines = []
-    load_weights(matched, folder, log=lines.append)
+    plain, matched, lines, batch = _grown_from_a_plain_flow_net(tmp_path, flow_block_match=3)
     assert len(lines) == 1 and "given a block match (radius 3 cells) with its flow kept" in lines[0], lines
-    ds = SyntheticDataset(split="test", num_sequences=1, frames_per_sequence=3, size=(cfg.model.width, cfg.model.height),
-                          seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor)
-    batch = {k: (v[None] if torch.is_tensor(v) else v) for k, v in ds[0].items()}
     with torch.no_grad():
-        a, b = plain.eval()(batch), matched.eval()(batch)
-        assert torch.equal(a.depth, b.depth)
-        assert all(torch.equal(a.residual_flow[f][s], b.residual_flow[f][s]) for f in a.residual_flow for s in range(4))
+        a = plain(batch)
+        assert _same_outputs(a, matched(batch))
         matched.flow.gate1.bias.fill_(1.0)
         c = matched(batch)
     assert not torch.equal(a.residual_flow[-1][0], c.residual_flow[-1][0])
