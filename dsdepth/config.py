@@ -57,7 +57,7 @@ class ModelConfig:
     # not in the paper: >0 gives the flow net a FlowNetC-style correlation of radius this many 8-px cells
     # (`flow_net.CorrelationFeatures`); a start without it gets zero weights there, its flow kept
     flow_correlation: int = 0
-    # not in the paper: >0 gives the flow net a block match of its two aligned images, radius this many 2-px
+    # not in the paper: >0 gives the flow net a block match of its two aligned images, radius this many 4-px
     # cells (`networks.block_match`), that its decoder reads and its heads add through learnt gates; a start
     # without it gets zero weights there, its flow kept (`flow_net.add_block_match`)
     flow_block_match: int = 0

@@ -15,8 +15,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from dsdepth.model.networks.block_match import BlockMatchFeatures, resize_to
 from dsdepth.model.geometry import invert_pose, rigid_flow, warp_by_flow_w_normalised
+from dsdepth.model.networks.block_match import BlockMatchFeatures, resize_to
 from dsdepth.model.networks.decoders import disp_to_depth
 from dsdepth.model.photometric import ssim_map
 
@@ -91,7 +91,7 @@ class ResidualFlowNet(nn.Module):
 
     conv: widths of conv1..conv7; up: widths of upconv7..upconv1; scale: output scale (0.1);
     correlation: 0 (the authors' net) or the radius of a `CorrelationFeatures` volume that conv4 also reads;
-    block_match: 0 (the authors' net) or the radius in 2-px cells of a `BlockMatchFeatures` match that iconv4..1
+    block_match: 0 (the authors' net) or the radius in 4-px cells of a `BlockMatchFeatures` match that iconv4..1
     also read, its displacement added to each flow head through a learnt gate (a 1x1 conv of the head's input)."""
 
     def __init__(self, conv: Sequence[int] = (32, 64, 128, 256, 512, 512, 512),
