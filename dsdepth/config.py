@@ -59,7 +59,7 @@ class ModelConfig:
     flow_correlation: int = 0
     # not in the paper: >0 gives the flow net a block match of its two aligned images, radius this many 4-px
     # cells (`networks.block_match`), that its decoder reads and its heads add through learnt gates; a start
-    # without it gets zero weights there, its flow kept (`flow_net.add_block_match`)
+    # without it gets zero weights there, its flow kept (`flow_net.grow_flow_net`)
     flow_block_match: int = 0
     flow_input: str = "authors_eval"     # flow-net input layout at inference: authors_eval | authors_train
     flow_input_train: str = "authors_eval"  # ... in training (their trainer.py differs: authors_train)

@@ -2,7 +2,7 @@
 import torch
 
 from dsdepth.model.networks.block_match import CELL, BlockMatchFeatures, block_match
-from dsdepth.model.networks.flow_net import ResidualFlowNet, add_block_match
+from dsdepth.model.networks.flow_net import ResidualFlowNet, grow_flow_net
 
 CONV, UP = (8, 16, 24, 32, 48, 48, 48), (48, 48, 32, 24, 16, 8, 8)
 
@@ -40,7 +40,7 @@ def test_the_features_give_the_displacement_in_the_heads_units_split_by_sign():
 def test_an_open_gate_adds_the_match_to_the_flow_and_a_closed_one_keeps_the_donor():
     torch.manual_seed(2)
     src, dst = ResidualFlowNet(CONV, UP, 0.1), ResidualFlowNet(CONV, UP, 0.1, block_match=3)
-    add_block_match(src, dst)
+    grow_flow_net(src, dst)
     x = torch.rand(2, 12, 64, 128)
     x[:, 6:9] = torch.roll(x[:, 3:6], shifts=2 * CELL, dims=3)
     with torch.no_grad():

@@ -42,7 +42,7 @@ from dsdepth.model.cost_volume import build_cost_volumes, nearest_bin
 from dsdepth.model.geometry import normalised_to_pixels, residual_of_rigid
 from dsdepth.model.model import DSDepth
 from dsdepth.model.networks.decoders import widen_depth_decoder
-from dsdepth.model.networks.flow_net import add_block_match, add_correlation
+from dsdepth.model.networks.flow_net import added_parts, grow_flow_net
 from dsdepth.model.oracle import truth_on_grid
 from dsdepth.training import run_dir as run_folder
 from dsdepth.training.flying_patches import paste_flying_patches
@@ -225,21 +225,16 @@ def _narrower_decoder(donor: DSDepth, model: DSDepth, left) -> bool:
             and ia in (0, ib))
 
 
-def _gains_correlation(donor: DSDepth, model: DSDepth, left) -> bool:
-    """Whether the tensors `left` unloaded are the flow net's and the donor's is the same net without the
-    correlation volume this model's has (`model.flow_correlation`), which `add_correlation` can give it."""
-    return (bool(left) and all(k.startswith("flow.") for k in left) and donor.flow is not None
-            and model.flow is not None and donor.flow.corr is None and model.flow.corr is not None
-            and (donor.cfg.flow_conv, donor.cfg.flow_up) == (model.cfg.flow_conv, model.cfg.flow_up))
-
-
-def _gains_block_match(donor: DSDepth, model: DSDepth, left) -> bool:
-    """Whether the tensors `left` unloaded are the flow net's and the donor's is the same net without the block
-    match this model's has (`model.flow_block_match`), which `add_block_match` can give it."""
-    return (bool(left) and all(k.startswith("flow.") for k in left) and donor.flow is not None
-            and model.flow is not None and donor.flow.bm is None and model.flow.bm is not None
-            and (donor.flow.corr is None) == (model.flow.corr is None)
-            and (donor.cfg.flow_conv, donor.cfg.flow_up) == (model.cfg.flow_conv, model.cfg.flow_up))
+def _flow_net_grown(donor: DSDepth, model: DSDepth, left) -> str:
+    """What this model's flow net adds to the donor's (`added_parts`, joined for the log), where the tensors `left`
+    unloaded are all the flow net's and the two nets have the same widths, so `grow_flow_net` can fill it; else ""."""
+    if not (left and all(k.startswith("flow.") for k in left) and donor.flow is not None and model.flow is not None
+            and (donor.cfg.flow_conv, donor.cfg.flow_up) == (model.cfg.flow_conv, model.cfg.flow_up)):
+        return ""
+    try:
+        return " and ".join(added_parts(donor.flow, model.flow))
+    except ValueError:
+        return ""
 
 
 def _widening(donor: DSDepth, model: DSDepth) -> str:
@@ -276,27 +271,21 @@ def load_weights(model: DSDepth, weights, log: Callable[[str], None] = print, an
         widened = _narrower_decoder(donor, model, left)
         if widened:  # a multi-frame decoder saved narrower (`model.multi_dec_widths`): widened, its function kept
             left = [k for k in left if not k.startswith("depth.")]
-        correlated = _gains_correlation(donor, model, left)
-        matched = not correlated and _gains_block_match(donor, model, left)
-        if correlated or matched:  # a flow net saved without the correlation volume / block match: given it, its flow kept
+        grown = _flow_net_grown(donor, model, left)
+        if grown:  # a flow net saved without a correlation volume or block match: given them, its flow kept
             left = []
         if len(items) == 1 and left:  # alone, it must be a superset of this model
             raise
         model.load_state_dict(take, strict=False)
         if widened:
             widen_depth_decoder(donor.depth, model.depth)
-        if correlated:
-            add_correlation(donor.flow, model.flow)
-        if matched:
-            add_block_match(donor.flow, model.flow)
+        if grown:
+            grow_flow_net(donor.flow, model.flow)
         log(f"starting from the weights in {first}: {len(take)} of {len(mine)} tensors ({e}); "
             f"not in it: {', '.join(left[:4])}{' ...' if len(left) > 4 else ''}" if left else
             f"starting from the weights in {first}, its multi-frame depth decoder {_widening(donor, model)} "
             f"with its function kept" if widened else
-            f"starting from the weights in {first}, its flow net given a correlation volume "
-            f"(radius {model.cfg.flow_correlation}) with its flow kept" if correlated else
-            f"starting from the weights in {first}, its flow net given a block match "
-            f"(radius {model.cfg.flow_block_match} cells) with its flow kept" if matched else
+            f"starting from the weights in {first}, its flow net given {grown} with its flow kept" if grown else
             f"starting from the weights in {first} ({len(take)} tensors; its extra parts left out)")
     for item in items[1:]:
         folder = resolve_weights(item, newest_without_last=True)

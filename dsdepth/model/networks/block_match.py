@@ -43,8 +43,8 @@ def block_match(a: torch.Tensor, b: torch.Tensor, radius: int, window: int = WIN
 
 
 class BlockMatchFeatures(nn.Module):
-    """input B x 12 x H x W (the flow net's) -> (displacement B x 2 x H/2 x W/2 in the flow heads' units, i.e.
-    normalised grid units over the net's output scale; features B x 5 x H/2 x W/2: the displacement split by
+    """input B x 12 x H x W (the flow net's) -> (displacement B x 2 x H/CELL x W/CELL in the flow heads' units, i.e.
+    normalised grid units over the net's output scale; features B x 5 x H/CELL x W/CELL: the displacement split by
     sign, relu(x), relu(-x), relu(y), relu(-y), for the decoder's ReLU layers, and the match's cost x 10).
     No gradient: an argmin over images."""
 

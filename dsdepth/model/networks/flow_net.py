@@ -159,39 +159,37 @@ class ResidualFlowNet(nn.Module):
         return flows
 
 
-@torch.no_grad()
-def add_block_match(src: ResidualFlowNet, dst: ResidualFlowNet) -> None:
-    """Copies `src` into `dst` (the same net with a block match: `block_match` > 0) so that dst computes exactly
-    src's flow: iconv4..1's weights on the match's features start at zero, and so do the gates."""
-    if src.bm is not None or dst.bm is None:
-        raise ValueError("add_block_match: from a net without a block match to one with it")
-    theirs = src.state_dict()
-    for k, v in dst.state_dict().items():
-        if k.startswith("gate"):
-            v.zero_()
-        elif k in theirs and theirs[k].shape != v.shape:  # iconv4..1: the match's input channels come last
-            v.zero_()
-            v[:, :theirs[k].shape[1]] = theirs[k]
-        else:
-            v.copy_(theirs[k])
+def added_parts(src: ResidualFlowNet, dst: ResidualFlowNet) -> list:
+    """What `dst` has that `src` lacks, for a log line: "a correlation volume (radius r)", "a block match (radius r
+    cells)"; ValueError where src has a part dst lacks (that is not a growth)."""
+    parts = []
+    for name, what in (("corr", "a correlation volume (radius {})"), ("bm", "a block match (radius {} cells)")):
+        mine, theirs = getattr(dst, name), getattr(src, name)
+        if theirs is not None and mine is None:
+            raise ValueError(f"the flow net to load has {what.format(theirs.radius)}, which this one lacks")
+        if mine is not None and theirs is None:
+            parts.append(what.format(mine.radius))
+    return parts
 
 
 @torch.no_grad()
-def add_correlation(src: ResidualFlowNet, dst: ResidualFlowNet) -> None:
-    """Copies the authors' net `src` into `dst` (the same widths, with a correlation volume) so that dst
-    computes exactly src's flow: conv4's weights on the correlation channels start at zero, the correlation
-    encoder keeps its random initialisation (and gets a gradient through those weights once they move)."""
-    if src.corr is not None or dst.corr is None:
-        raise ValueError("add_correlation: from a net without a correlation volume to one with it")
+def grow_flow_net(src: ResidualFlowNet, dst: ResidualFlowNet) -> None:
+    """Copies `src` into `dst`, the same widths with matching parts added (`added_parts`: a correlation volume,
+    a block match), so that dst computes exactly src's flow: a layer that reads a new part has its weights on those
+    input channels (the last ones) at zero -- conv4 for the correlation, iconv4..1 for the match --, the match's gates
+    start at zero (closed), and the correlation encoder keeps its random initialisation (it gets a gradient through
+    conv4's weights once they move)."""
+    if not added_parts(src, dst):
+        raise ValueError("grow_flow_net: the net to fill has no part the loaded one lacks")
     theirs = src.state_dict()
     for k, v in dst.state_dict().items():
-        if k.startswith("corr."):
-            continue
-        if k == "conv4.0.weight":
+        if k in theirs and theirs[k].shape == v.shape:
+            v.copy_(theirs[k])
+        elif k in theirs:
             v.zero_()
             v[:, :theirs[k].shape[1]] = theirs[k]
-        else:
-            v.copy_(theirs[k])
+        elif k.startswith("gate"):
+            v.zero_()
 
 
 def _image_similarity(x, y, alpha: float = 0.85):
