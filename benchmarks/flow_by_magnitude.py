@@ -15,11 +15,15 @@ read from the renderer's scene of each test frame, and split by the sign of the 
 rightward). With `--by-total`, per kind of moving object the same rows by the sense of the true residual against the
 rigid flow of the true depth (adds to it: along > 0; opposes it) and by bands of the total flow's length (the
 displacement between the two frames): a net that matches reads alike at a small total displacement either way.
+With `--match-alone`, every table scores the flow net's block match (`model.flow_block_match`: its argmin's
+displacement, in whole 4-px cells) in place of the net's flow: what the net's decoder and gates were given.
 
     .venv/bin/python benchmarks/flow_by_magnitude.py --weights demo [--test-sequences 36 --test-frames 8]
-        [--per-sequence] [--by-mover] [--by-total]
+        [--per-sequence] [--by-mover] [--by-total] [--match-alone]
 """
 from __future__ import annotations
+
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -88,6 +92,30 @@ def flow_pixels(model, loader):
     return {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
 
 
+@contextmanager
+def match_alone(model):
+    """Within the block, the model's flow net returns its block match's displacement (normalised units, nearest-
+    upsampled to each head's size, H/2^s x W/2^s rounded up) instead of its flow; SystemExit for a flow net
+    without a match."""
+    import torch.nn.functional as F
+
+    net = getattr(model, "flow", None)
+    if net is None or getattr(net, "bm", None) is None:
+        raise SystemExit("--match-alone: this flow net has no block match (model.flow_block_match is 0)")
+
+    def forward(x):
+        d, _ = net.bm(x)
+        H, W = x.shape[2:]
+        return {s: net.scale * F.interpolate(d, size=(-(-H // 2 ** s), -(-W // 2 ** s)), mode="nearest")
+                for s in range(4)}
+
+    net.forward = forward
+    try:
+        yield
+    finally:
+        del net.forward
+
+
 def band_rows(px, bands=BANDS) -> list:
     """[{"band", "share", "true", "epe", "epe_ratio", "length", "gain"}] over lo <= |true| < hi."""
     rows = []
@@ -136,9 +164,16 @@ def main(argv=None):
     ap.add_argument("--by-mover", action="store_true", help="also one row per kind of moving object")
     ap.add_argument("--by-total", action="store_true",
                     help="also per kind of moving object, rows by the residual's sense against the rigid flow and the total flow")
+    ap.add_argument("--match-alone", action="store_true",
+                    help="score the flow net's block match (its displacement alone) in place of the net's flow")
     a = ap.parse_args(argv)
     for w, model, loader in each_folder(a, batch_size=4):
-        px = flow_pixels(model, loader)
+        if a.match_alone:
+            with match_alone(model):
+                px = flow_pixels(model, loader)
+            w = f"{w} (its block match alone)"
+        else:
+            px = flow_pixels(model, loader)
         per_seq = len(loader.dataset) // a.test_sequences  # frames scored per sequence, in sequence order
         first = px["frame"] < a.first * per_seq
         print(f"\n{w}: synthetic {a.split} split, {len(loader.dataset)} frames, {px['true'].size} moving pixels")

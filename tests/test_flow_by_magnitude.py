@@ -71,3 +71,31 @@ def test_frame_movers_cover_exactly_the_moving_pixels():
             found.add(names[o - 1])
     assert "crossing car" in found and "oncoming car" in found  # test sequences 0-2 show both
     assert fm.frame_movers([None], 0) is None  # a list of batches has no scenes
+
+
+def test_match_alone_scores_the_block_match_then_gives_the_net_back():
+    """--match-alone: the scored flow is the flow net's block match (CELL px per cell of its argmin, on the very
+    input the net read), not the net's; outside the block the net's own flow again; no match, a clear exit."""
+    import pytest
+
+    from dsdepth.model.networks.block_match import CELL, block_match
+
+    fm = load_benchmark("flow_by_magnitude")
+    torch.manual_seed(0)
+    cfg = replace(model_config("tiny", height=64, width=64), flow_block_match=2)
+    batch = moving_block_batch(cfg)
+    model = DSDepth(cfg).eval()
+    seen = []
+    model.flow.register_forward_pre_hook(lambda m, args: seen.append(args[0]))
+    net_px = fm.flow_pixels(model, [batch])
+    with fm.match_alone(model):
+        px = fm.flow_pixels(model, [batch])
+    x = seen[-1]  # the input scored last; its cells' displacements:
+    d, _ = block_match(*(torch.nn.functional.avg_pool2d(x[:, c:c + 3], CELL) for c in (3, 6)), 2)
+    want = (CELL * torch.nn.functional.interpolate(d, size=(64, 64), mode="nearest"))[0][:, 16:48, 16:48]
+    np.testing.assert_allclose(px["length"], want.norm(dim=0).reshape(-1).numpy(), rtol=1e-4, atol=1e-4)
+    assert want.abs().max() > 0 and not np.allclose(px["length"], net_px["length"], atol=1e-3)
+    np.testing.assert_allclose(fm.flow_pixels(model, [batch])["length"], net_px["length"], rtol=1e-6)
+    with pytest.raises(SystemExit, match="no block match"):
+        with fm.match_alone(DSDepth(model_config("tiny", height=64, width=64)).eval()):
+            pass
