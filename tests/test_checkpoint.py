@@ -300,3 +300,36 @@ def test_a_flow_net_given_a_block_match_keeps_its_flow(tmp_path):
         matched.flow.gate1.bias.fill_(1.0)
         c = matched(batch)
     assert not torch.equal(a.residual_flow[-1][0], c.residual_flow[-1][0])
+
+
+def test_a_block_match_given_gates_that_read_it_keeps_its_flow_and_the_reverse_is_refused(tmp_path):
+    """`load_weights` of the shipped folder (a block match, gates of the decoder's features) into a model with
+    `model.flow_match_gate`: one log line saying so, the same flow and depth (zero weights on the match's features
+    in each gate), and the flow moves once a gate reads the match; a folder with such gates does not load into a
+    net without them."""
+    from dataclasses import replace
+
+    from dsdepth.checkpoint import CheckpointError, save_weights_folder
+    from dsdepth.data.synthetic import SyntheticDataset
+    from dsdepth.predictor import resolve_weights
+    from dsdepth.training.pretrain import load_weights
+
+    shipped, cfg = load_weights_folder(resolve_weights("demo"))
+    assert cfg.model.flow_block_match > 0 and not cfg.model.flow_match_gate
+    gated = DSDepth(replace(cfg.model, flow_match_gate=True))
+    lines = []
+    load_weights(gated, resolve_weights("demo"), log=lines.append)
+    assert len(lines) == 1 and "given gates that read the match with its flow kept" in lines[0], lines
+    assert gated.flow.gate1.weight.shape[1] == shipped.flow.gate1.weight.shape[1] + 5
+    ds = SyntheticDataset(split="test", num_sequences=1, frames_per_sequence=3, size=(cfg.model.width, cfg.model.height),
+                          seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor)
+    batch = {k: (v[None] if torch.is_tensor(v) else v) for k, v in ds[0].items()}
+    shipped.eval(), gated.eval()
+    with torch.no_grad():
+        a = shipped(batch)
+        assert _same_outputs(a, gated(batch))
+        gated.flow.gate1.weight[:, -5:-1] = 1.0  # the gate opens where the match moves
+        assert not torch.equal(a.residual_flow[-1][0], gated(batch).residual_flow[-1][0])
+    folder = save_weights_folder(gated, tmp_path / "gated", replace(cfg, model=gated.cfg))
+    with pytest.raises(CheckpointError):
+        load_weights(DSDepth(cfg.model), folder, log=lambda s: None)

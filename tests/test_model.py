@@ -40,6 +40,7 @@ def photometric_grads(model, loss):
     ("tiny", {}, 1),                                  # the tiny preset at its own 256 x 96
     ("tiny", dict(flow_correlation=2), 1),            # ... with the flow net's correlation volume
     ("tiny", dict(flow_block_match=2), 1),            # ... with the flow net's block match (its gates start at 0)
+    ("tiny", dict(flow_block_match=2, flow_match_gate=True), 1),  # ... its gates reading the match too
     ("paper-kitti", dict(height=64, width=64), 1),    # the paper's networks, reduced input
 ])
 def test_forward_backward_every_parameter_learns(preset, overrides, b):

@@ -73,7 +73,7 @@ class DSDepth(nn.Module):
         self.pose_encoder = ResnetEncoder(cfg.num_layers, cfg.pose_enc_widths or w, 2, cfg.pretrained)
         self.pose = PoseDecoder(self.pose_encoder.num_ch_enc, cfg.pose_dec_width, translation_scale=cfg.pose_translation_scale)
         self.flow = (ResidualFlowNet(cfg.flow_conv, cfg.flow_up, cfg.flow_scale, cfg.flow_correlation,
-                                     cfg.flow_block_match)
+                                     cfg.flow_block_match, cfg.flow_match_gate)
                      if cfg.use_flow_net else None)
         if cfg.init_depth:
             for dec in (self.depth, self.mono_depth):

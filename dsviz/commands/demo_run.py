@@ -34,8 +34,9 @@ DEMO_STEPS = 100
 CARRIED_TRAIN = ("lr", "freeze_teacher_epoch", "freeze_pose_net", "freeze_flow_net", "freeze_matching_features")
 # ... and the size it was trained at (the shipped checkpoint is the tiny network at 512x192; the preset's 256x96
 # keeps `dsviz train --preset tiny` fast), so the demo's scenes are rendered at the checkpoint's own size, and its
-# flow net's block match (`model.flow_block_match`: the shipped one has it since session 33, the preset not)
-CARRIED_MODEL = ("width", "height", "flow_block_match")
+# flow net's block match (`model.flow_block_match`: the shipped one has it since session 33, the preset not) and
+# whether its gates read the match (`model.flow_match_gate`)
+CARRIED_MODEL = ("width", "height", "flow_block_match", "flow_match_gate")
 
 
 def add_arguments(p):

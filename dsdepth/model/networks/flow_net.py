@@ -92,17 +92,22 @@ class ResidualFlowNet(nn.Module):
     conv: widths of conv1..conv7; up: widths of upconv7..upconv1; scale: output scale (0.1);
     correlation: 0 (the authors' net) or the radius of a `CorrelationFeatures` volume that conv4 also reads;
     block_match: 0 (the authors' net) or the radius in 4-px cells of a `BlockMatchFeatures` match that iconv4..1
-    also read, its displacement added to each flow head through a learnt gate (a 1x1 conv of the head's input)."""
+    also read, its displacement added to each flow head through a learnt gate (a 1x1 conv of the head's input;
+    match_gate: of the head's input and the match's features, so that the gate can open on the match's own
+    evidence where the decoder's few channels carry nothing, as they carry no -x motion in the shipped net)."""
 
     def __init__(self, conv: Sequence[int] = (32, 64, 128, 256, 512, 512, 512),
                  up: Sequence[int] = (512, 512, 256, 128, 64, 32, 16), scale: float = 0.1,
-                 correlation: int = 0, block_match: int = 0):
+                 correlation: int = 0, block_match: int = 0, match_gate: bool = False):
         super().__init__()
         self.scale = scale
         c, u = list(conv), list(up)
         ks = (7, 5, 3, 3, 3, 3, 3)
         self.corr = CorrelationFeatures(correlation) if correlation else None
         self.bm = BlockMatchFeatures(block_match, scale) if block_match else None
+        if match_gate and self.bm is None:
+            raise ValueError("model.flow_match_gate needs the block match (model.flow_block_match > 0)")
+        self.match_gate = bool(match_gate)
         bm_ch = BlockMatchFeatures.FEATURES if self.bm is not None else 0
         cins = [IN_CHANNELS] + c[:-1]
         if self.corr is not None:
@@ -122,7 +127,7 @@ class ResidualFlowNet(nn.Module):
             nn.init.zeros_(head.bias)
             setattr(self, f"flow{lvl}", head)
             if self.bm is not None:
-                gate = nn.Conv2d(ch, 1, 1)
+                gate = nn.Conv2d(ch + (bm_ch if self.match_gate else 0), 1, 1)
                 nn.init.zeros_(gate.weight)  # starts closed: the net without the match
                 nn.init.zeros_(gate.bias)
                 setattr(self, f"gate{lvl}", gate)
@@ -153,7 +158,8 @@ class ResidualFlowNet(nn.Module):
             if lvl <= 4:
                 head = getattr(self, f"flow{lvl}")(y)
                 if bm_disp is not None:
-                    head = head + getattr(self, f"gate{lvl}")(y) * resize_to(bm_disp, y)
+                    g_in = torch.cat([y, resize_to(bm_feats, y)], 1) if self.match_gate else y
+                    head = head + getattr(self, f"gate{lvl}")(g_in) * resize_to(bm_disp, y)
                 flow = self.scale * head
                 flows[lvl - 1] = flow
         return flows
@@ -169,6 +175,11 @@ def added_parts(src: ResidualFlowNet, dst: ResidualFlowNet) -> list:
             raise ValueError(f"the flow net to load has {what.format(theirs.radius)}, which this one lacks")
         if mine is not None and theirs is None:
             parts.append(what.format(mine.radius))
+    if src.bm is not None and dst.bm is not None:
+        if src.match_gate and not dst.match_gate:
+            raise ValueError("the flow net to load has gates that read the match, which this one lacks")
+        if dst.match_gate and not src.match_gate:
+            parts.append("gates that read the match")
     return parts
 
 
@@ -176,8 +187,8 @@ def added_parts(src: ResidualFlowNet, dst: ResidualFlowNet) -> list:
 def grow_flow_net(src: ResidualFlowNet, dst: ResidualFlowNet) -> None:
     """Copies `src` into `dst`, the same widths with matching parts added (`added_parts`: a correlation volume,
     a block match), so that dst computes exactly src's flow: a layer that reads a new part has its weights on those
-    input channels (the last ones) at zero -- conv4 for the correlation, iconv4..1 for the match --, the match's gates
-    start at zero (closed), and the correlation encoder keeps its random initialisation (it gets a gradient through
+    input channels (the last ones) at zero -- conv4 for the correlation, iconv4..1 for the match, the gates for the
+    match's features --, new gates start at zero (closed), and the correlation encoder keeps its random initialisation (it gets a gradient through
     conv4's weights once they move)."""
     if not added_parts(src, dst):
         raise ValueError("grow_flow_net: the net to fill has no part the loaded one lacks")
