@@ -53,3 +53,26 @@ def test_an_open_gate_adds_the_match_to_the_flow_and_a_closed_one_keeps_the_dono
     for s in c:  # the gate adds the match at every scale, on top of the donor's flow
         got = (c[s] - a[s])[:, 0, c[s].shape[2] // 4: -c[s].shape[2] // 4, c[s].shape[3] // 4: -c[s].shape[3] // 4]
         torch.testing.assert_close(got, torch.full_like(got, want), rtol=1e-4, atol=1e-5)
+
+
+def test_the_evidence_is_what_the_match_gains_over_no_motion():
+    """BlockMatchFeatures(evidence=True): a 6th feature, 10 x (the cost at displacement 0 - the match's cost): the
+    SAD of the unshifted pair where the images moved (the match itself costs 0), and 0 where they are aligned."""
+    import torch.nn.functional as F
+
+    from dsdepth.model.networks.block_match import WINDOW
+
+    torch.manual_seed(3)
+    H, W = 48, 96
+    x = torch.rand(1, 12, H, W)
+    x[:, 6:9] = torch.roll(x[:, 3:6], shifts=2 * CELL, dims=3)
+    disp, feats = BlockMatchFeatures(3, 0.1, evidence=True)(x)
+    assert feats.shape[1] == BlockMatchFeatures.FEATURES + 1
+    torch.testing.assert_close(feats[:, :5], BlockMatchFeatures(3, 0.1)(x)[1])  # the decoder's five as before
+    a, b = F.avg_pool2d(x[:, 3:6], CELL), F.avg_pool2d(x[:, 6:9], CELL)
+    still = F.avg_pool2d((a - b).abs().mean(1, keepdim=True), WINDOW, 1, WINDOW // 2, count_include_pad=False)
+    mid = (slice(None), slice(None), slice(3, -3), slice(4, -4))
+    torch.testing.assert_close(feats[:, 5:][mid], 10.0 * still[mid])
+    assert float(feats[:, 5:][mid].min()) > 0.5
+    x[:, 6:9] = x[:, 3:6]  # aligned: no gain
+    assert float(BlockMatchFeatures(3, 0.1, evidence=True)(x)[1][:, 5].abs().max()) == 0.0

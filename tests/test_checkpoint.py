@@ -320,7 +320,7 @@ def test_a_block_match_given_gates_that_read_it_keeps_its_flow_and_the_reverse_i
     lines = []
     load_weights(gated, resolve_weights("demo"), log=lines.append)
     assert len(lines) == 1 and "given gates that read the match with its flow kept" in lines[0], lines
-    assert gated.flow.gate1.weight.shape[1] == shipped.flow.gate1.weight.shape[1] + 5
+    assert gated.flow.gate1.weight.shape[1] == shipped.flow.gate1.weight.shape[1] + 6  # the features and the evidence
     ds = SyntheticDataset(split="test", num_sequences=1, frames_per_sequence=3, size=(cfg.model.width, cfg.model.height),
                           seed=cfg.data.seed, sensor=cfg.data.synthetic_sensor)
     batch = {k: (v[None] if torch.is_tensor(v) else v) for k, v in ds[0].items()}
@@ -328,7 +328,7 @@ def test_a_block_match_given_gates_that_read_it_keeps_its_flow_and_the_reverse_i
     with torch.no_grad():
         a = shipped(batch)
         assert _same_outputs(a, gated(batch))
-        gated.flow.gate1.weight[:, -5:-1] = 1.0  # the gate opens where the match moves
+        gated.flow.gate1.weight[:, -1] = 1.0  # the gate opens where the match gains over no motion
         assert not torch.equal(a.residual_flow[-1][0], gated(batch).residual_flow[-1][0])
     folder = save_weights_folder(gated, tmp_path / "gated", replace(cfg, model=gated.cfg))
     with pytest.raises(CheckpointError):

@@ -45,14 +45,16 @@ def block_match(a: torch.Tensor, b: torch.Tensor, radius: int, window: int = WIN
 class BlockMatchFeatures(nn.Module):
     """input B x 12 x H x W (the flow net's) -> (displacement B x 2 x H/CELL x W/CELL in the flow heads' units, i.e.
     normalised grid units over the net's output scale; features B x 5 x H/CELL x W/CELL: the displacement split by
-    sign, relu(x), relu(-x), relu(y), relu(-y), for the decoder's ReLU layers, and the match's cost x 10).
+    sign, relu(x), relu(-x), relu(y), relu(-y), for the decoder's ReLU layers, and the match's cost x 10; with
+    `evidence`, a 6th: what the match gains over no motion, (cost at displacement 0 - its cost) x 10, >= 0, which
+    tells a mover the rigid warp missed (large) from a static pixel the warp aligned (0 where the argmin is 0)).
     No gradient: an argmin over images."""
 
     FEATURES = 5
 
-    def __init__(self, radius: int, scale: float):
+    def __init__(self, radius: int, scale: float, evidence: bool = False):
         super().__init__()
-        self.radius, self.scale = int(radius), float(scale)
+        self.radius, self.scale, self.evidence = int(radius), float(scale), bool(evidence)
 
     def forward(self, x):
         with torch.no_grad():
@@ -61,8 +63,12 @@ class BlockMatchFeatures(nn.Module):
             H, W = x.shape[2:]
             unit = d.new_tensor([CELL * 2.0 / max(W - 1, 1), CELL * 2.0 / max(H - 1, 1)]).view(1, 2, 1, 1)
             disp = d * unit / self.scale
-            feats = torch.cat([disp.clamp_min(0), (-disp).clamp_min(0), 10.0 * cost], 1)
-            return disp, feats[:, [0, 2, 1, 3, 4]]
+            feats = torch.cat([disp.clamp_min(0), (-disp).clamp_min(0), 10.0 * cost], 1)[:, [0, 2, 1, 3, 4]]
+            if self.evidence:
+                still = F.avg_pool2d((a - b).abs().mean(1, keepdim=True), WINDOW, 1, WINDOW // 2,
+                                     count_include_pad=False)
+                feats = torch.cat([feats, 10.0 * (still - cost).clamp_min(0)], 1)
+            return disp, feats
 
 
 def resize_to(t: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:

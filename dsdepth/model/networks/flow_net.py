@@ -93,8 +93,9 @@ class ResidualFlowNet(nn.Module):
     correlation: 0 (the authors' net) or the radius of a `CorrelationFeatures` volume that conv4 also reads;
     block_match: 0 (the authors' net) or the radius in 4-px cells of a `BlockMatchFeatures` match that iconv4..1
     also read, its displacement added to each flow head through a learnt gate (a 1x1 conv of the head's input;
-    match_gate: of the head's input and the match's features, so that the gate can open on the match's own
-    evidence where the decoder's few channels carry nothing, as they carry no -x motion in the shipped net)."""
+    match_gate: of the head's input, the match's features and its evidence (`BlockMatchFeatures(evidence=True)`:
+    what the match gains over no motion), so that the gate can open on the match's own evidence where the decoder's
+    few channels carry nothing, as they carry no -x motion in the shipped net)."""
 
     def __init__(self, conv: Sequence[int] = (32, 64, 128, 256, 512, 512, 512),
                  up: Sequence[int] = (512, 512, 256, 128, 64, 32, 16), scale: float = 0.1,
@@ -104,7 +105,7 @@ class ResidualFlowNet(nn.Module):
         c, u = list(conv), list(up)
         ks = (7, 5, 3, 3, 3, 3, 3)
         self.corr = CorrelationFeatures(correlation) if correlation else None
-        self.bm = BlockMatchFeatures(block_match, scale) if block_match else None
+        self.bm = BlockMatchFeatures(block_match, scale, evidence=match_gate) if block_match else None
         if match_gate and self.bm is None:
             raise ValueError("model.flow_match_gate needs the block match (model.flow_block_match > 0)")
         self.match_gate = bool(match_gate)
@@ -127,7 +128,7 @@ class ResidualFlowNet(nn.Module):
             nn.init.zeros_(head.bias)
             setattr(self, f"flow{lvl}", head)
             if self.bm is not None:
-                gate = nn.Conv2d(ch + (bm_ch if self.match_gate else 0), 1, 1)
+                gate = nn.Conv2d(ch + (bm_ch + 1 if self.match_gate else 0), 1, 1)
                 nn.init.zeros_(gate.weight)  # starts closed: the net without the match
                 nn.init.zeros_(gate.bias)
                 setattr(self, f"gate{lvl}", gate)
@@ -153,7 +154,7 @@ class ResidualFlowNet(nn.Module):
                 up = F.interpolate(flow, scale_factor=2, mode="bilinear", align_corners=False)
                 parts.append(_crop_like(up, ref))
             if lvl <= 4 and bm_feats is not None:
-                parts.append(resize_to(bm_feats, y))
+                parts.append(resize_to(bm_feats[:, :BlockMatchFeatures.FEATURES], y))
             y = getattr(self, f"iconv{lvl}")(torch.cat(parts, 1))
             if lvl <= 4:
                 head = getattr(self, f"flow{lvl}")(y)
