@@ -61,9 +61,9 @@ class ModelConfig:
     # cells (`networks.block_match`), that its decoder reads and its heads add through learnt gates; a start
     # without it gets zero weights there, its flow kept (`flow_net.grow_flow_net`)
     flow_block_match: int = 0
-    # with the block match: its gates also read the match's own features (displacement by sign, cost), not the
-    # decoder's alone, whose last 8-channel layers carry one sign of x (session 34); a start without it gets zero
-    # weights there (its flow kept)
+    # with the block match: its gates also read the match's own features (displacement by sign, cost) and its
+    # evidence (what it gains over no motion), not the decoder's alone, whose last 8-channel layers carry one sign of
+    # x; a start without it gets zero weights there (its flow kept). An experiment, not adopted (docs/FIDELITY.md)
     flow_match_gate: bool = False
     flow_input: str = "authors_eval"     # flow-net input layout at inference: authors_eval | authors_train
     flow_input_train: str = "authors_eval"  # ... in training (their trainer.py differs: authors_train)
