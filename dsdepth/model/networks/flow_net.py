@@ -153,13 +153,14 @@ class ResidualFlowNet(nn.Module):
             if lvl <= 3:  # the coarser flow, upsampled x2 then cropped (not resized to the odd size)
                 up = F.interpolate(flow, scale_factor=2, mode="bilinear", align_corners=False)
                 parts.append(_crop_like(up, ref))
-            if lvl <= 4 and bm_feats is not None:
-                parts.append(resize_to(bm_feats[:, :BlockMatchFeatures.FEATURES], y))
+            match = resize_to(bm_feats, y) if lvl <= 4 and bm_feats is not None else None
+            if match is not None:
+                parts.append(match[:, :BlockMatchFeatures.FEATURES])
             y = getattr(self, f"iconv{lvl}")(torch.cat(parts, 1))
             if lvl <= 4:
                 head = getattr(self, f"flow{lvl}")(y)
                 if bm_disp is not None:
-                    g_in = torch.cat([y, resize_to(bm_feats, y)], 1) if self.match_gate else y
+                    g_in = torch.cat([y, match], 1) if self.match_gate else y
                     head = head + getattr(self, f"gate{lvl}")(g_in) * resize_to(bm_disp, y)
                 flow = self.scale * head
                 flows[lvl - 1] = flow
@@ -189,8 +190,8 @@ def grow_flow_net(src: ResidualFlowNet, dst: ResidualFlowNet) -> None:
     """Copies `src` into `dst`, the same widths with matching parts added (`added_parts`: a correlation volume,
     a block match), so that dst computes exactly src's flow: a layer that reads a new part has its weights on those
     input channels (the last ones) at zero -- conv4 for the correlation, iconv4..1 for the match, the gates for the
-    match's features --, new gates start at zero (closed), and the correlation encoder keeps its random initialisation (it gets a gradient through
-    conv4's weights once they move)."""
+    match's features --, new gates start at zero (closed), and the correlation encoder keeps its random
+    initialisation (it gets a gradient through conv4's weights once they move)."""
     if not added_parts(src, dst):
         raise ValueError("grow_flow_net: the net to fill has no part the loaded one lacks")
     theirs = src.state_dict()
